@@ -69,10 +69,11 @@ FIGURE_KEYS = ("1", "2", "3", "4", "extra")
 """What ``--figures`` may name."""
 TAU_VALUES = (1, 10, 50, 200, 1000)
 """The clustering periods tau_c of figure 4 (and of the table)."""
-DEFAULT_DA_POLICY = "da-ppo:greedy=false"
-"""DA-PPO as drawn: the shipped policy, sampled (much better than argmax for the
-shipped medium-run checkpoints, see ``learned/README.md``); the table has both."""
-DEFAULT_SA_POLICY = "sa-ppo:greedy=false"
+DEFAULT_DA_POLICY = "da-ppo"
+"""DA-PPO as drawn: the shipped checkpoint, acting greedily (the deterministic policy a
+deployment would fly, and ``mapopt compare``'s default); the table has the sampled
+policy too."""
+DEFAULT_SA_POLICY = "sa-ppo"
 DEFAULT_RH_POLICY = "receding-horizon"
 CHECKPOINT_DIR = Path(__file__).resolve().parents[1] / "learned" / "checkpoints"
 DEFAULT_DA_METRICS = CHECKPOINT_DIR / "da-ppo-metrics.csv"
