@@ -752,11 +752,11 @@ def _add_reproduce_parser(sub) -> None:
     p.add_argument(
         "--da-policy",
         metavar="POLICY",
-        help="DA-PPO policy string drawn (default da-ppo, greedy; e.g. "
+        help="DA-PPO policy string drawn (default da-ppo:greedy=false; e.g. "
         "da-ppo:checkpoint=runs/da-ppo-seed0/policy.pt)",
     )
     p.add_argument(
-        "--sa-policy", metavar="POLICY", help="SA-PPO policy string (default sa-ppo, greedy)"
+        "--sa-policy", metavar="POLICY", help="SA-PPO policy string (default sa-ppo:greedy=false)"
     )
     p.add_argument(
         "--rh-policy", metavar="POLICY", help="receding-horizon policy string (receding-horizon)"

@@ -69,11 +69,12 @@ FIGURE_KEYS = ("1", "2", "3", "4", "extra")
 """What ``--figures`` may name."""
 TAU_VALUES = (1, 10, 50, 200, 1000)
 """The clustering periods tau_c of figure 4 (and of the table)."""
-DEFAULT_DA_POLICY = "da-ppo"
-"""DA-PPO as drawn: the shipped checkpoint, acting greedily (the deterministic policy a
-deployment would fly, and ``mapopt compare``'s default); the table has the sampled
-policy too."""
-DEFAULT_SA_POLICY = "sa-ppo"
+DEFAULT_DA_POLICY = "da-ppo:greedy=false"
+"""DA-PPO as drawn: the shipped checkpoint, sampling its stochastic policy (the policy PPO
+trained). Argmax actions are as good in most deployments but stall in a few (two MAPs
+that mirror each other with nothing to break the tie), which lowers their mean and widens
+its CI; the table has both modes, and ``docs/results.md`` the numbers."""
+DEFAULT_SA_POLICY = "sa-ppo:greedy=false"
 DEFAULT_RH_POLICY = "receding-horizon"
 CHECKPOINT_DIR = Path(__file__).resolve().parents[1] / "learned" / "checkpoints"
 DEFAULT_DA_METRICS = CHECKPOINT_DIR / "da-ppo-metrics.csv"
