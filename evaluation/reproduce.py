@@ -780,6 +780,7 @@ TABLE_HEADER = (
     "policy",
     "sum_rate_mbps",
     "ci95_mbps",
+    "worst_run_sum_rate_mbps",
     "served_fraction",
     "coverage",
     "load",
@@ -803,6 +804,7 @@ def table(s: Settings, long: Summary, fig_dir: Path) -> dict[str, Path]:
                 p,
                 sc["sum_rate_mbps"],
                 sc["ci95_mbps"],
+                min(sc["per_run_sum_rate_mbps"]),
                 sc["served_fraction"],
                 sc["coverage"],
                 sc["load"],
@@ -820,23 +822,51 @@ def table(s: Settings, long: Summary, fig_dir: Path) -> dict[str, Path]:
     return {"table_csv": csv_path, "table_md": md_path}
 
 
+def _phases_line(summary: Summary, policies: Sequence[str]) -> str:
+    """Per policy: the settled sum-rate over slot windows, when it is first reached (95 %),
+    the early peak and the settled load; the numbers the verdicts of ``docs/results.md`` cite.
+
+    The settled phase starts at slot 100 (a third of the run for shorter runs); runs of 400
+    slots or more are split in two halves to show a drift.
+    """
+    steps = summary.steps
+    start = min(100, steps // 3)
+    windows = [(start, steps // 2), (steps // 2, steps)] if steps >= 400 else [(start, steps)]
+    load_from = min(50, steps // 3)
+    parts = []
+    for p in policies:
+        rate = summary.per_slot[p]["sum_rate_mbps_mean"] / 1e3
+        load = summary.per_slot[p]["load_mean"]
+        means = [f"{rate[a:b].mean():.2f} over slots {a}-{b - 1}" for a, b in windows]
+        settled = rate[start:].mean()
+        reached = int(np.argmax(rate >= 0.95 * settled))
+        peak = int(np.argmax(rate[:start])) if start > 0 else 0
+        parts.append(
+            f"{label(p)}: {', '.join(means)} Gbps; 95 % of its settled rate first at slot "
+            f"{reached}; highest of slots 0-{start - 1} at slot {peak}; mean MAP load "
+            f"{load[load_from:].mean():.3f} over slots {load_from}-{steps - 1}"
+        )
+    return "; ".join(parts)
+
+
 def table_markdown(long: Summary, policies: Sequence[str]) -> str:
     demand = long.policies[policies[0]]["demand_mbps"]
     lines = [
-        "| planner | policy string | R [Mbps] | ±95 % CI | served fraction | MAP coverage "
-        "| ms per decision | p95 ms | violations |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| planner | policy string | R [Mbps] | ±95 % CI | worst run [Mbps] | served fraction "
+        "| MAP load | MAP coverage | ms per decision | p95 ms | violations |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for p in policies:
         sc = long.policies[p]
         ci = "n/a" if sc["ci95_mbps"] is None else f"{sc['ci95_mbps']:.0f}"
         served = "n/a" if sc["served_fraction"] is None else f"{sc['served_fraction']:.3f}"
         lines.append(
-            f"| {label(p)} | `{p}` | {sc['sum_rate_mbps']:.0f} | {ci} | {served} | "
+            f"| {label(p)} | `{p}` | {sc['sum_rate_mbps']:.0f} | {ci} | "
+            f"{min(sc['per_run_sum_rate_mbps']):.0f} | {served} | {sc['load']:.3f} | "
             f"{sc['coverage']:.3f} | {sc['decision_ms']:.2f} | {sc['decision_ms_p95']:.2f} | "
             f"{sc['violations']} |"
         )
-    lines.append(f"| {DEMAND_LABEL} | | {demand:.0f} | | 1 | | | | |")
+    lines.append(f"| {DEMAND_LABEL} | | {demand:.0f} | | | 1 | | | | | |")
     return "\n".join(lines)
 
 
@@ -1273,6 +1303,8 @@ def write_report(result: Reproduction, command: str | None) -> dict[str, Path]:
                 lines += [
                     f"Time-averaged R, {n[5:]} [Gbps]: {_scores_line(done[n], fig2_policies(s))}.",
                     "",
+                    f"Phases, {n[5:]}: {_phases_line(done[n], fig2_policies(s))}.",
+                    "",
                 ]
     if "3" in s.figures:
         lines += [
@@ -1296,6 +1328,8 @@ def write_report(result: Reproduction, command: str | None) -> dict[str, Path]:
         if "moving-long" in done:
             lines += [
                 f"Time-averaged R [Gbps]: {_scores_line(done['moving-long'], fig3_policies(s))}.",
+                "",
+                f"Phases: {_phases_line(done['moving-long'], fig3_policies(s))}.",
                 "",
             ]
     if "4" in s.figures:

@@ -81,6 +81,7 @@ def test_table_has_a_row_per_planner_and_served_at_most_one(done):
         assert 0.0 <= float(r["served_fraction"]) <= 1.0 + 1e-12, r
         assert float(r["sum_rate_mbps"]) > 0 and float(r["decision_ms"]) >= 0
         assert int(r["runs"]) == TINY.runs and int(r["steps"]) == TINY.steps
+        assert float(r["worst_run_sum_rate_mbps"]) <= float(r["sum_rate_mbps"]) + 1e-9, r
     md = (out / "figures" / "table_planners.md").read_text()
     assert md.count("\n| ") == len(rows) + 1  # a row per planner and the demand bound
     for r in _rows(out / "figures" / "grid_generalisation.csv"):
@@ -211,3 +212,16 @@ def test_settings_are_validated():
         rep.Settings(grid_speeds=(float("nan"),))
     assert rep.quick_settings().figures == rep.FIGURE_KEYS
     assert rep.settings_argv(rep.Settings()) == ["--seed", "0"]
+
+
+def test_phases_line_reads_the_curves():
+    from types import SimpleNamespace
+
+    rate_gbps = np.r_[np.linspace(10.0, 20.0, 50), np.full(50, 20.0), np.full(400, 18.0)]
+    per_slot = {"hover": {"sum_rate_mbps_mean": rate_gbps * 1e3, "load_mean": np.full(500, 0.3)}}
+    line = rep._phases_line(SimpleNamespace(steps=500, per_slot=per_slot), ["hover"])
+    # settled (slots 100-499) = 18: 95 % of it (17.1) is first reached at slot 35
+    assert "20.00 over slots 100-249" not in line and "18.00 over slots 100-249" in line
+    assert "18.00 over slots 250-499" in line
+    assert "first at slot 35" in line and "highest of slots 0-99 at slot 49" in line
+    assert "mean MAP load 0.300 over slots 50-499" in line
