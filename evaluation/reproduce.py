@@ -822,6 +822,16 @@ def table(s: Settings, long: Summary, fig_dir: Path) -> dict[str, Path]:
     return {"table_csv": csv_path, "table_md": md_path}
 
 
+def _computed_here(estimate: dict[str, Any] | None) -> str:
+    """How much of the work this invocation did (the rest was resumed from earlier ones)."""
+    if not estimate or estimate["runs_pending"] == estimate["runs_total"]:
+        return ""
+    return (
+        f" (this invocation computed {estimate['runs_pending']} of {estimate['runs_total']} "
+        "runs; the rest were finished by earlier ones)"
+    )
+
+
 def _phases_line(summary: Summary, policies: Sequence[str]) -> str:
     """Per policy: the settled sum-rate over slot windows, when it is first reached (95 %),
     the early peak and the settled load; the numbers the verdicts of ``docs/results.md`` cite.
@@ -1228,6 +1238,7 @@ def write_report(result: Reproduction, command: str | None) -> dict[str, Path]:
         f"Produced by `{cmd}`",
         f"on {when}"
         + (f" in {_duration(total)}" if total is not None else "")
+        + _computed_here(result.estimate)
         + f" (commit {commit or 'unknown'}; {versions}; {_cores()} CPU cores, "
         f"runs at once: {s.jobs if s.jobs != -1 else 'all cores'}).",
         "",

@@ -122,6 +122,7 @@ def test_results_md_names_each_figure_command_and_seed(done):
         if not name.endswith(".md"):
             assert name in md, name
     assert "Seed 0" in md and "mapopt reproduce --quick" in md and "Quick mode" in md
+    assert "this invocation computed" not in md  # the fixture computed every run itself
     for exp in rep.plan(TINY):
         assert exp.compare_command(out) in md or exp.name.startswith("grid-")
     meta = json.loads((out / "reproduce.json").read_text())
@@ -135,6 +136,8 @@ def test_a_second_run_resumes_without_new_runs(done):
     again = rep.reproduce(TINY.replace(figures=("4",)), out, progress=False, log=lambda _t: None)
     assert again.estimate["runs_pending"] == 0
     assert (out / "figures" / "fig4_sum_rate_vs_tau.png").is_file()
+    total = again.estimate["runs_total"]
+    assert f"this invocation computed 0 of {total} runs" in (out / "results.md").read_text()
 
 
 def test_sweeps_are_the_ones_compare_would_run(done):
