@@ -27,34 +27,34 @@ class _Parser(argparse.ArgumentParser):
         raise _UsageError(message)
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
-    return value
+def _bounded(
+    cast: type, low: float, *, strict: bool = False, also: tuple = (), also_text: str = ""
+):
+    """An argparse ``type``: ``cast`` of the text, finite, and >= ``low`` (> if ``strict``),
+    or one of ``also`` (described by ``also_text``); anything else is one clear message
+    (exit status 2)."""
+    noun = "an integer" if cast is int else "a number"
+    bound = f"{'>' if strict else '>='} {low:g}" + (f", or {also_text}" if also_text else "")
+
+    def parse(text: str):
+        try:
+            value = cast(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {noun}") from None
+        if value in also:
+            return value
+        if not np.isfinite(value) or value < low or (strict and value == low):
+            finite = "a finite number " if cast is float else ""
+            raise argparse.ArgumentTypeError(f"{text!r} must be {finite}{bound}")
+        return value
+
+    return parse
 
 
-def _nonnegative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
-    return value
-
-
-def _nonnegative_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not np.isfinite(value) or value < 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number >= 0")
-    return value
+_positive_int = _bounded(int, 1)
+_nonnegative_int = _bounded(int, 0)
+_nonnegative_float = _bounded(float, 0.0)
+_positive_float = _bounded(float, 0.0, strict=True)
 
 
 def _network_arguments(p: argparse.ArgumentParser, *, ues: bool) -> None:
@@ -151,14 +151,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 # -- mapopt compare ------------------------------------------------------------------------
 
 
-def _jobs(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1 and value != -1:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1, or -1 for all cores")
-    return value
+_jobs = _bounded(int, 1, also=(-1,), also_text="-1 for all cores")
+"""Runs at once: >= 1, or -1 for all cores."""
 
 
 def _add_compare_parser(sub) -> None:
@@ -486,16 +480,6 @@ def _cmd_snapshot(args: argparse.Namespace) -> int:
     return 0
 
 
-def _train_positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not np.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number > 0")
-    return value
-
-
 def _train_config_from(args: argparse.Namespace):
     """The TrainConfig of ``mapopt train``: a fresh run, or one resumed from a checkpoint."""
     from learned.ppo import PPOConfig
@@ -632,9 +616,7 @@ def _add_train_parser(sub) -> None:
         help="PPO clip: a reading of the paper's (eps1, eps2) = (0.01, 0.5), or the standard "
         "0.2 (default: learned.ppo.PPOConfig's)",
     )
-    t.add_argument(
-        "--lr", type=_train_positive_float, help="Adam learning rate (default: PPOConfig's)"
-    )
+    t.add_argument("--lr", type=_positive_float, help="Adam learning rate (default: PPOConfig's)")
     t.add_argument(
         "--constant-lr", action="store_true", help="no linear decay of the learning rate"
     )
