@@ -16,6 +16,7 @@ and C5 by construction.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any, Literal
 
@@ -26,6 +27,7 @@ from mapopt.config import ScenarioConfig
 from mapopt.kinematics import HOVER, lattice_axes, unit_moves
 from mapopt.planning import PlannerState
 from mapopt.targets import assign_targets, centroid_targets, kmeans_batched, kmeans_sklearn
+from mapopt.validation import Integer, Options, Validated, as_positions, invalid
 
 KMEANS_BACKENDS = ("sklearn", "batched")
 SEARCHES = ("dijkstra", "astar")
@@ -110,8 +112,8 @@ def lattice_path(
 
     ``search="dijkstra"`` (the paper's) runs :func:`networkx.dijkstra_path` on
     :func:`lattice_graph`; ``"astar"`` runs :func:`networkx.astar_path` with the
-    L1 heuristic, which is exact on this graph (admissible) and about ten
-    times faster on average for long paths. Either way the length P is the L1
+    L1 heuristic, which is exact on this graph (admissible) and faster on
+    long paths (docs/performance.md). Either way the length P is the L1
     distance in steps; among the many shortest paths each picks one,
     deterministically (they may pick different ones).
 
@@ -126,7 +128,7 @@ def lattice_path(
     elif search == "astar":
         nodes = nx.astar_path(graph, s, g, heuristic=_l1_heuristic(shape), weight="weight")
     else:
-        raise ValueError(f"search={search!r} is invalid: must be one of {', '.join(SEARCHES)}")
+        raise invalid("search", search, Options(SEARCHES).describe())
     return np.stack(np.unravel_index(np.asarray(nodes, dtype=np.int64), shape), axis=-1)
 
 
@@ -149,10 +151,35 @@ def path_actions(path_indices: np.ndarray) -> np.ndarray:
     return code
 
 
-def _check_tau(tau_c: Any) -> int:
-    if isinstance(tau_c, bool) or not isinstance(tau_c, (int, np.integer)) or tau_c < 1:
-        raise ValueError(f"tau_c={tau_c!r} is invalid: must be an integer >= 1")
-    return int(tau_c)
+@dataclass(frozen=True)
+class CentralizedSettings(Validated):
+    """The settings of :class:`CentralizedPlanner`, each checked when it is built.
+
+    >>> CentralizedSettings(tau_c=np.int64(200)).tau_c
+    200
+    >>> CentralizedSettings(search="bfs")
+    Traceback (most recent call last):
+    ...
+    ValueError: search='bfs' is invalid: must be one of dijkstra, astar
+    """
+
+    tau_c: int = 1
+    """Slots between two re-clusterings (the paper's tau_c)."""
+    kmeans_backend: Literal["sklearn", "batched"] = "sklearn"
+    """``"sklearn"`` (scikit-learn's KMeans) or ``"batched"`` (the numpy KMeans of
+    :mod:`mapopt.targets`: k-means++ and Lloyd)."""
+    n_init: int = 10
+    """KMeans restarts per re-clustering."""
+    search: Literal["dijkstra", "astar"] = "dijkstra"
+    """Shortest-path search on the lattice: the paper's Dijkstra, or A* with the L1
+    heuristic (equally short paths, possibly other ones among the ties)."""
+
+    _parameter_constraints = {
+        "tau_c": Integer(1),
+        "kmeans_backend": Options(KMEANS_BACKENDS),
+        "n_init": Integer(1),
+        "search": Options(SEARCHES),
+    }
 
 
 class CentralizedPlanner:
@@ -181,10 +208,9 @@ class CentralizedPlanner:
     re-planned because a MAP was not where its plan said). ``targets_m`` (C, 3)
     and ``assignment`` (M,) hold the last plan's snapped targets and matching.
 
-    ``search="astar"`` swaps the paper's Dijkstra for A* with the L1 heuristic:
-    equally short paths (possibly other ones among the ties), about ten times
-    less CPU on long paths. ``kmeans_backend="batched"`` uses the numpy KMeans
-    of :mod:`mapopt.targets` (k-means++ and Lloyd, ``n_init`` restarts).
+    The keywords are the fields of :class:`CentralizedSettings` (checked there,
+    kept in ``settings``); ``search="astar"`` swaps the paper's Dijkstra for A*,
+    which finds equally short paths with less CPU (measured in docs/performance.md).
 
     >>> from mapopt import ScenarioConfig
     >>> from mapopt.planning import rollout
@@ -201,20 +227,8 @@ class CentralizedPlanner:
         n_init: int = 10,
         search: Literal["dijkstra", "astar"] = "dijkstra",
     ) -> None:
-        self.tau_c = _check_tau(tau_c)
-        if kmeans_backend not in KMEANS_BACKENDS:
-            raise ValueError(
-                f"kmeans_backend={kmeans_backend!r} is invalid: must be one of "
-                f"{', '.join(KMEANS_BACKENDS)}"
-            )
-        self.kmeans_backend = kmeans_backend
-        if isinstance(n_init, bool) or not isinstance(n_init, (int, np.integer)) or n_init < 1:
-            raise ValueError(f"n_init={n_init!r} is invalid: must be an integer >= 1")
-        self.n_init = int(n_init)
-        if search not in SEARCHES:
-            raise ValueError(f"search={search!r} is invalid: must be one of {', '.join(SEARCHES)}")
-        self.search = search
-        self.name = f"centralized:tau={self.tau_c}"
+        self.settings = CentralizedSettings(tau_c, kmeans_backend, n_init, search)
+        self.name = f"centralized:tau={self.settings.tau_c}"
         self.stats: dict[str, Any] = {"decision_s": [], "replans": 0, "repaths": 0}
         self.targets_m: np.ndarray | None = None
         self.assignment: np.ndarray | None = None
@@ -249,7 +263,7 @@ class CentralizedPlanner:
         node = snap_to_lattice(pos, cfg)
         node_m = lattice_positions(node, cfg)
         on_node = np.all(np.abs(pos - node_m) <= _ON_NODE_TOLERANCE * cfg.step_m, axis=1)
-        if self._slot % self.tau_c == 0:
+        if self._slot % self.settings.tau_c == 0:
             self._due = True
         if self._due and np.any(state.ue_mask):
             self._replan(state, node)
@@ -279,17 +293,17 @@ class CentralizedPlanner:
 
     # -- planning ----------------------------------------------------------------
     def _path(self, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
-        return lattice_path(start, goal, self._shape, self.search)
+        return lattice_path(start, goal, self._shape, self.settings.search)
 
     def _replan(self, state: PlannerState, node: np.ndarray) -> None:
         cfg = self._config
         xy = np.asarray(state.ue_positions_m)[np.asarray(state.ue_mask, bool), :2]
         c = cfg.clusters
-        if self.kmeans_backend == "sklearn":
+        if self.settings.kmeans_backend == "sklearn":
             seed = int(self._rng.integers(2**31 - 1))
-            cent, labels = kmeans_sklearn(xy, c, seed=seed, n_init=self.n_init)
+            cent, labels = kmeans_sklearn(xy, c, seed=seed, n_init=self.settings.n_init)
         else:
-            cent_b, labels_b = kmeans_batched(xy[None], None, c, self._rng, self.n_init)
+            cent_b, labels_b = kmeans_batched(xy[None], None, c, self._rng, self.settings.n_init)
             cent, labels = cent_b[0], labels_b[0]
         targets = centroid_targets(cent[None], labels[None], xy[None], cfg)[0]
         goal = snap_to_lattice(targets, cfg)
@@ -312,24 +326,20 @@ class CentralizedPlanner:
 
 def _validate(state: PlannerState) -> None:
     """Reject states the planner cannot act on, naming the offending field."""
-    maps = np.asarray(state.map_positions_m, dtype=float)
-    if maps.ndim != 2 or maps.shape[1] != 3:
-        raise ValueError(f"map_positions_m must have shape (M, 3), got {maps.shape}")
-    if not np.all(np.isfinite(maps)):
-        raise ValueError("map_positions_m contains NaN or infinite values")
+    as_positions("map_positions_m", state.map_positions_m)
     ues = np.asarray(state.ue_positions_m, dtype=float)
-    mask = np.asarray(state.ue_mask)
+    mask = np.asarray(state.ue_mask, dtype=bool)
     if ues.ndim != 2 or ues.shape[1] != 3 or mask.shape != ues.shape[:1]:
         raise ValueError(
             f"ue_positions_m (K, 3) and ue_mask (K,) disagree: {ues.shape}, {mask.shape}"
         )
     # inactive rows are placeholders: only active UEs must have finite positions
-    if not np.all(np.isfinite(ues[mask.astype(bool)])):
-        raise ValueError("ue_positions_m contains NaN or infinite values for active UEs")
+    as_positions("ue_positions_m", ues[mask])
 
 
 __all__ = [
     "CentralizedPlanner",
+    "CentralizedSettings",
     "lattice_graph",
     "lattice_path",
     "lattice_positions",

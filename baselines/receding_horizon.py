@@ -27,7 +27,7 @@ flight to the KMeans targets, hover) are scored on the *exact* model
 predicted UE positions, plus a short rollout of a base policy beyond it (the
 better of hovering and flying to the KMeans targets), and the best is flown:
 the rollout is what frees a plan stuck in a poor local optimum of the
-surrogate (measured: +4.5 % time-averaged sum-rate).
+surrogate (its gain is measured in docs/performance.md).
 A solver failure or time-out (IPOPT ``max_cpu_time``) never stops a run: the
 planner falls back to the previous plan (or hover) and counts the failure.
 
@@ -42,8 +42,10 @@ planner falls back to the previous plan (or hover) and counts the failure.
 from __future__ import annotations
 
 import dataclasses
-import math
+import inspect
 import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from importlib.metadata import version as _version
 from typing import Any
 
@@ -56,9 +58,25 @@ from mapopt.config import MobilityConfig, ObservationConfig, RewardConfig, Scena
 from mapopt.network import ChannelDraws, NetworkModel, draw_channel
 from mapopt.planning import PlannerState
 from mapopt.targets import assign_targets, cluster_ues
+from mapopt.validation import (
+    REJECT,
+    Boolean,
+    Constraint,
+    InstanceOf,
+    Integer,
+    Optional,
+    Options,
+    Real,
+    Validated,
+    as_positions,
+    invalid,
+    validate,
+)
 
 #: Radial safety factor on the executed step: C5 is then met despite rounding.
 STEP_SAFETY = 1.0 - 1e-9
+#: The values of ``RecedingHorizonSettings.hessian``.
+HESSIANS = ("auto", "exact", "limited-memory")
 #: Largest M for which ``hessian="auto"`` uses IPOPT's exact Hessian (else L-BFGS).
 _EXACT_HESSIAN_MAX_MAPS = 3
 #: OSQP renamed ``polish`` to ``polishing`` in 1.0 (the old name still works, with a warning).
@@ -66,21 +84,6 @@ _OSQP_POLISH = {"polishing" if int(_version("osqp").split(".")[0]) >= 1 else "po
 #: Extra metres added to the separation inside the NLP, so IPOPT's constraint
 #: tolerance never lets a pair end below ``separation_m``.
 _SEPARATION_MARGIN_M = 1e-2
-
-
-def _check_positive_int(name: str, value: Any) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{name}={value!r} is invalid: must be an integer >= 1")
-    return int(value)
-
-
-def _check_nonneg_float(name: str, value: Any, *, positive: bool = False) -> float:
-    ok = isinstance(value, (int, float, np.floating)) and not isinstance(value, bool)
-    if not ok or not math.isfinite(value) or value < 0 or (positive and value == 0):
-        raise ValueError(
-            f"{name}={value!r} is invalid: must be a finite number {'>' if positive else '>='} 0"
-        )
-    return float(value)
 
 
 # -- the NLP ----------------------------------------------------------------------------
@@ -336,36 +339,133 @@ def safe_displacement(p0: np.ndarray, d: np.ndarray, config: ScenarioConfig) -> 
 
 
 # -- the planner ------------------------------------------------------------------------------
+class _IpoptOptions(Constraint):
+    """None (no extra option) or a mapping of IPOPT option names to values, stored as a dict."""
+
+    def convert(self, value: Any) -> Any:
+        if value is None:
+            return {}
+        if not isinstance(value, Mapping) or not all(isinstance(k, str) for k in value):
+            return REJECT
+        return dict(value)
+
+    def describe(self) -> str:
+        return "None or a mapping of IPOPT option names (str) to values"
+
+
+@dataclass(frozen=True)
+class RecedingHorizonSettings(Validated):
+    """Every setting of :class:`RecedingHorizonPlanner`, each checked when it is built.
+
+    The literal reading of the method (mean-channel surrogate; plan, previous plan
+    and hover scored on the next slot only) is ``RecedingHorizonSettings(
+    fading_aware=False, score_steps=1, continuation_slots=0, target_candidate=False)``.
+
+    >>> RecedingHorizonSettings(horizon=3).scored_steps
+    3
+    >>> RecedingHorizonSettings(horizon=2, score_steps=3)
+    Traceback (most recent call last):
+    ...
+    ValueError: score_steps=3 is invalid: must be None or an integer in [1, 2] (at most horizon=2)
+    """
+
+    horizon: int = 5
+    """H, the waypoints planned per MAP."""
+    replan_every: int = 1
+    """Slots between two solves; in between the MAPs fly the current plan."""
+    separation_m: float = 10.0
+    """Minimum distance between two MAPs (0: none)."""
+    surrogate: SurrogateSettings = SurrogateSettings(2.0, 1.5, 0.05)
+    """Smoothing of the surrogate that the NLP maximises."""
+    fading_aware: bool = True
+    """Maximise the surrogate's expected rate under Rayleigh fading
+    (``SurrogateModel(fading=True)``) rather than the mean channel's rate."""
+    n_random_starts: int = 1
+    """Random starts at an episode's first slot, beside hover and straight-to-KMeans."""
+    max_iter: int = 100
+    """IPOPT iteration limit per solve."""
+    max_cpu_time_s: float = 2.0
+    """IPOPT CPU-time limit per solve; a solve that hits it falls back (see ``stats``)."""
+    tol: float = 1e-4
+    """IPOPT convergence tolerance."""
+    hessian: str = "auto"
+    """``"auto"`` (exact Hessian up to M = 3 MAPs, L-BFGS above), ``"exact"`` or
+    ``"limited-memory"``."""
+    ipopt_options: dict[str, Any] = field(default_factory=dict)
+    """Extra IPOPT options, applied last (None: none)."""
+    warm_start: bool = True
+    """False re-builds the NLP and solves from hover every slot (the cold reference)."""
+    move_weight: float = 1e-4
+    """Penalty on squared moves, per step_m^2, that keeps flat stretches of the
+    objective well-posed."""
+    score_steps: int | None = None
+    """Waypoints of each candidate scored on the exact model (None: all H; 1: the
+    next slot only)."""
+    continuation_slots: int = 20
+    """Slots of the base-policy rollout (the better of hovering and flying to the
+    KMeans targets) scored after the last scored waypoint (0: none)."""
+    discount: float = 0.95
+    """Discount per slot of the exact scores."""
+    target_candidate: bool = True
+    """Add the straight flight to the KMeans targets to the candidates."""
+    score_draws: int = 0
+    """Score with this many common shadowing/fading draws (the expected realised
+    rate) instead of the mean channel (0)."""
+    osqp_projection: bool = True
+    """Fly the OSQP projection of the chosen waypoint; candidates are screened with
+    the closed-form radial shrink and clip, which agrees with it to 1e-6 for the
+    near-feasible waypoints IPOPT returns. False flies the screened move (no QP)."""
+
+    _parameter_constraints = {
+        "horizon": Integer(1),
+        "replan_every": Integer(1),
+        "separation_m": Real(0),
+        "surrogate": InstanceOf(SurrogateSettings),
+        "fading_aware": Boolean(),
+        "n_random_starts": Integer(0),
+        "max_iter": Integer(0),
+        "max_cpu_time_s": Real(0, closed="right"),
+        "tol": Real(0, closed="right"),
+        "hessian": Options(HESSIANS),
+        "ipopt_options": _IpoptOptions(),
+        "warm_start": Boolean(),
+        "move_weight": Real(0),
+        "score_steps": Optional(Integer(1)),
+        "continuation_slots": Integer(0),
+        "discount": Real(0, 1, closed="right"),
+        "target_candidate": Boolean(),
+        "score_draws": Integer(0),
+        "osqp_projection": Boolean(),
+    }
+
+    def _check(self) -> None:
+        if self.score_steps is not None and self.score_steps > self.horizon:
+            allowed = Optional(Integer(1, self.horizon)).describe()
+            raise invalid(
+                "score_steps", self.score_steps, f"{allowed} (at most horizon={self.horizon})"
+            )
+
+    @property
+    def scored_steps(self) -> int:
+        """``score_steps``, None resolved to ``horizon``."""
+        return self.horizon if self.score_steps is None else self.score_steps
+
+
+_SETTINGS = Optional(
+    InstanceOf(
+        RecedingHorizonSettings,
+        "a RecedingHorizonSettings (the surrogate's smoothing is its field surrogate)",
+    )
+)
+_SETTING_NAMES = tuple(f.name for f in dataclasses.fields(RecedingHorizonSettings))
+
+
 class RecedingHorizonPlanner:
     """Receding-horizon MAP placement on the surrogate (see the module docstring).
 
-    Parameters:
-
-    * ``horizon`` H >= 1 waypoints; ``replan_every`` >= 1 slots between solves
-      (in between the plan is flown); ``separation_m`` minimum MAP distance;
-    * ``settings`` the surrogate smoothing; ``fading_aware`` optimise the
-      expected rate under Rayleigh fading (``SurrogateModel(fading=True)``)
-      rather than the mean channel's (measured +5 % realised sum-rate, see
-      ``benchmarks/planners.py``);
-    * ``n_random_starts`` random starts at an episode's first slot (beside
-      hover and straight-to-KMeans); ``max_iter``, ``max_cpu_time_s``, ``tol``
-      IPOPT limits; ``hessian`` ``"auto"`` (exact up to M = 3, L-BFGS above),
-      ``"exact"`` or ``"limited-memory"``; ``ipopt_options`` extra options;
-      ``warm_start`` False re-builds the NLP and solves from hover every slot
-      (the cold reference of the benchmarks); ``move_weight`` a small penalty
-      on squared moves (per step_m^2) that keeps flat stretches well-posed;
-    * candidate scoring on the exact model: ``score_steps`` waypoints of each
-      plan (default H; 1 scores the next slot only), discounted by
-      ``discount``, plus a ``continuation_slots`` rollout of the better of
-      "hover" and "fly to the KMeans targets" from the last scored waypoint
-      (0 turns it off); ``target_candidate`` adds the straight flight to the
-      KMeans targets as a candidate; ``score_draws`` > 0 scores with that many
-      common shadowing/fading draws (expected realised rate) instead of the
-      mean channel (default 0: the mean channel);
-    * ``osqp_projection``: the flown move is the OSQP projection of the chosen
-      waypoint (about 3 ms); candidates are screened with the closed-form
-      radial shrink and clip, which agrees to 1e-6 for the near-feasible
-      waypoints IPOPT returns. False flies the screened move (no QP).
+    Built from a :class:`RecedingHorizonSettings`, from keyword overrides of its
+    fields (``RecedingHorizonPlanner(horizon=5, replan_every=1)``, as policy
+    strings pass them), or both (the keywords override the given settings).
 
     ``stats`` (reset per episode, ``builds`` cumulative): per replanning slot
     ``slot``, ``solve_s`` (IPOPT wall time, all starts), ``iterations``,
@@ -373,101 +473,26 @@ class RecedingHorizonPlanner:
     flown candidate: ``plan``, ``previous``, ``target`` or ``hover``); and
     ``failures``, ``builds``, ``decision_s``.
 
-    The literal reading (mean-channel surrogate, next-slot scoring of plan,
-    previous and hover) is ``RecedingHorizonPlanner(fading_aware=False,
-    score_steps=1, continuation_slots=0, target_candidate=False)``.
+    >>> RecedingHorizonPlanner(horizon=3, score_draws=2).settings.score_draws
+    2
+    >>> RecedingHorizonPlanner(horizon=0)
+    Traceback (most recent call last):
+    ...
+    ValueError: horizon=0 is invalid: must be an integer in [1, inf]
     """
 
     name = "receding-horizon"
 
-    def __init__(
-        self,
-        horizon: int = 5,
-        replan_every: int = 1,
-        *,
-        separation_m: float = 10.0,
-        settings: SurrogateSettings | None = None,
-        n_random_starts: int = 1,
-        max_iter: int = 100,
-        max_cpu_time_s: float = 2.0,
-        warm_start: bool = True,
-        move_weight: float = 1e-4,
-        tol: float = 1e-4,
-        hessian: str = "auto",
-        ipopt_options: dict[str, Any] | None = None,
-        score_steps: int | None = None,
-        continuation_slots: int = 20,
-        discount: float = 0.95,
-        target_candidate: bool = True,
-        score_draws: int = 0,
-        fading_aware: bool = True,
-        osqp_projection: bool = True,
-    ) -> None:
-        if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
-            raise ValueError(f"horizon={horizon!r} is invalid: must be an integer >= 1")
-        self.horizon = int(horizon)
-        self.replan_every = _check_positive_int("replan_every", replan_every)
-        self.separation_m = _check_nonneg_float("separation_m", separation_m)
-        self.settings = SurrogateSettings(2.0, 1.5, 0.05) if settings is None else settings
-        if not isinstance(self.settings, SurrogateSettings):
-            raise ValueError(f"settings={settings!r} is invalid: must be a SurrogateSettings")
-        if isinstance(n_random_starts, bool) or not isinstance(n_random_starts, (int, np.integer)):
-            raise ValueError(f"n_random_starts={n_random_starts!r} is invalid: must be an integer")
-        if n_random_starts < 0:
-            raise ValueError(f"n_random_starts={n_random_starts!r} is invalid: must be >= 0")
-        self.n_random_starts = int(n_random_starts)
-        if (
-            isinstance(max_iter, bool)
-            or not isinstance(max_iter, (int, np.integer))
-            or max_iter < 0
-        ):
-            raise ValueError(f"max_iter={max_iter!r} is invalid: must be an integer >= 0")
-        self.max_iter = int(max_iter)
-        self.max_cpu_time_s = _check_nonneg_float("max_cpu_time_s", max_cpu_time_s, positive=True)
-        if not isinstance(warm_start, bool):
-            raise ValueError(f"warm_start={warm_start!r} is invalid: must be True or False")
-        self.warm_start = warm_start
-        self.move_weight = _check_nonneg_float("move_weight", move_weight)
-        self.tol = _check_nonneg_float("tol", tol, positive=True)
-        if hessian not in ("auto", "exact", "limited-memory"):
+    def __init__(self, settings: RecedingHorizonSettings | None = None, **overrides: Any) -> None:
+        base = validate("settings", settings, _SETTINGS)
+        unknown = sorted(set(overrides) - set(_SETTING_NAMES))
+        if unknown:
             raise ValueError(
-                f"hessian={hessian!r} is invalid: must be auto, exact or limited-memory"
+                f"{unknown[0]}={overrides[unknown[0]]!r} is invalid: not a setting of "
+                f"RecedingHorizonPlanner (settings: {', '.join(_SETTING_NAMES)})"
             )
-        self.hessian = hessian
-        self.extra_ipopt_options = dict(ipopt_options or {})
-        if score_steps is not None:
-            score_steps = _check_positive_int("score_steps", score_steps)
-            if score_steps > self.horizon:
-                raise ValueError(f"score_steps={score_steps} is invalid: must be <= horizon")
-        self.score_steps = self.horizon if score_steps is None else score_steps
-        if (
-            isinstance(continuation_slots, bool)
-            or not isinstance(continuation_slots, (int, np.integer))
-            or continuation_slots < 0
-        ):
-            raise ValueError(
-                f"continuation_slots={continuation_slots!r} is invalid: must be an integer >= 0"
-            )
-        self.continuation_slots = int(continuation_slots)
-        self.discount = _check_nonneg_float("discount", discount, positive=True)
-        if self.discount > 1.0:
-            raise ValueError(f"discount={discount!r} is invalid: must be in (0, 1]")
-        if not isinstance(target_candidate, bool):
-            raise ValueError(f"target_candidate={target_candidate!r} is invalid: must be a bool")
-        self.target_candidate = target_candidate
-        if (
-            isinstance(score_draws, bool)
-            or not isinstance(score_draws, (int, np.integer))
-            or score_draws < 0
-        ):
-            raise ValueError(f"score_draws={score_draws!r} is invalid: must be an integer >= 0")
-        self.score_draws = int(score_draws)
-        if not isinstance(fading_aware, bool):
-            raise ValueError(f"fading_aware={fading_aware!r} is invalid: must be a bool")
-        self.fading_aware = fading_aware
-        if not isinstance(osqp_projection, bool):
-            raise ValueError(f"osqp_projection={osqp_projection!r} is invalid: must be a bool")
-        self.osqp_projection = osqp_projection
+        base = RecedingHorizonSettings() if base is None else base
+        self.settings = dataclasses.replace(base, **overrides) if overrides else base
         self.n_builds = 0
         self._nlp: HorizonNLP | None = None
         self._nlp_key: tuple | None = None
@@ -476,10 +501,10 @@ class RecedingHorizonPlanner:
 
     # -- options and building -------------------------------------------------------------
     def _hessian_for(self, n_maps: int) -> str:
-        if self.hessian != "auto":
-            return self.hessian
-        # the exact Hessian costs ~3M sweeps of the graph, L-BFGS one gradient: measured
-        # (benchmarks/planners.py) exact wins up to M = 3, L-BFGS by ~10x at M = 6
+        if self.settings.hessian != "auto":
+            return self.settings.hessian
+        # the exact Hessian costs ~3M sweeps of the graph, L-BFGS one gradient; where the
+        # crossover lies was measured (docs/performance.md)
         return "exact" if n_maps <= _EXACT_HESSIAN_MAX_MAPS else "limited-memory"
 
     def ipopt_options(self, n_maps: int = 3) -> dict[str, Any]:
@@ -488,16 +513,16 @@ class RecedingHorizonPlanner:
             "ipopt.print_level": 0,
             "print_time": 0,
             "ipopt.sb": "yes",
-            "ipopt.max_iter": self.max_iter,
-            "ipopt.max_cpu_time": self.max_cpu_time_s,
-            "ipopt.tol": self.tol,
+            "ipopt.max_iter": self.settings.max_iter,
+            "ipopt.max_cpu_time": float(self.settings.max_cpu_time_s),
+            "ipopt.tol": float(self.settings.tol),
             "ipopt.acceptable_tol": 1e-3,
             "ipopt.acceptable_iter": 5,
             "expand": True,
         }
         if self._hessian_for(n_maps) == "limited-memory":
             opts["ipopt.hessian_approximation"] = "limited-memory"
-        if self.warm_start:
+        if self.settings.warm_start:
             opts.update(
                 {
                     "ipopt.warm_start_init_point": "yes",
@@ -507,13 +532,19 @@ class RecedingHorizonPlanner:
                     "ipopt.mu_init": 1e-3,
                 }
             )
-        opts.update(self.extra_ipopt_options)
+        opts.update(self.settings.ipopt_options)
         return opts
 
     def _build(self, config: ScenarioConfig, m: int, k: int) -> None:
         opts = self.ipopt_options(m)
         self._nlp = HorizonNLP(
-            config, m, k, self.horizon, opts, self.move_weight, fading=self.fading_aware
+            config,
+            m,
+            k,
+            self.settings.horizon,
+            opts,
+            self.settings.move_weight,
+            fading=self.settings.fading_aware,
         )
         self._nlp_key = _build_key(config, m, k)
         self._projector = StepProjector(config, m)
@@ -560,7 +591,7 @@ class RecedingHorizonPlanner:
             raise RuntimeError("call reset() before act()")
         p0 = np.asarray(state.map_positions_m, float)
         ue_pred = self._predict(state)
-        if self._slot % self.replan_every == 0 or self._plan is None:
+        if self._slot % self.settings.replan_every == 0 or self._plan is None:
             move = self._replan(state, p0, ue_pred)
         else:
             move = self._follow(p0)
@@ -578,7 +609,7 @@ class RecedingHorizonPlanner:
             both = mask & self._prev_mask
             vel[both] = ues[both] - self._prev_ues[both]
         self._prev_ues, self._prev_mask = ues.copy(), mask.copy()
-        steps = np.arange(1, self.horizon + 1, dtype=float)[:, None, None]
+        steps = np.arange(1, self.settings.horizon + 1, dtype=float)[:, None, None]
         pred = ues[None] + steps * vel[None]
         w = self._config.area_size_m
         pred[..., :2] = np.clip(pred[..., :2], 0.0, w)
@@ -589,23 +620,27 @@ class RecedingHorizonPlanner:
     def _separation_bounds(self, p0: np.ndarray) -> np.ndarray:
         """(pairs, H) separation lower bound per pair and step (relaxed if they start close)."""
         assert self._nlp is not None
-        sep = self.separation_m + _SEPARATION_MARGIN_M if self.separation_m > 0 else 0.0
-        out = np.zeros((len(self._nlp.pairs), self.horizon))
+        sep = (
+            self.settings.separation_m + _SEPARATION_MARGIN_M
+            if self.settings.separation_m > 0
+            else 0.0
+        )
+        out = np.zeros((len(self._nlp.pairs), self.settings.horizon))
         step = self._config.step_m
         for p, (i, j) in enumerate(self._nlp.pairs):
             d0 = float(np.linalg.norm(p0[i] - p0[j]))
-            out[p] = np.minimum(sep, d0 + step * np.arange(1, self.horizon + 1))
+            out[p] = np.minimum(sep, d0 + step * np.arange(1, self.settings.horizon + 1))
         return out
 
     def _replan(self, state: PlannerState, p0: np.ndarray, ue_pred: np.ndarray) -> np.ndarray:
         cfg = self._config
         mask = np.asarray(state.ue_mask, bool)
-        hover_plan = np.repeat(p0[None], self.horizon, axis=0)
+        hover_plan = np.repeat(p0[None], self.settings.horizon, axis=0)
         if not mask.any():  # nothing to serve
             self._record(0.0, 0, "no_active_ues", "hover")
-            self._plan = hover_plan[1:] if self.horizon > 1 else None
+            self._plan = hover_plan[1:] if self.settings.horizon > 1 else None
             return np.zeros_like(p0)
-        if not self.warm_start:  # cold reference: rebuild, solve from hover
+        if not self.settings.warm_start:  # cold reference: rebuild, solve from hover
             self._build(cfg, p0.shape[0], state.ue_positions_m.shape[0])
         nlp = self._nlp
         assert nlp is not None and self._projector is not None
@@ -620,12 +655,12 @@ class RecedingHorizonPlanner:
             se,
             served_mbs,
             self._separation_bounds(p0),
-            self.settings,
+            self.settings.surrogate,
         )
         previous = self._shifted_previous(p0)
         goal = self._goal(p0, ue_pred[-1], mask)
-        if self._first or not self.warm_start or self._lam is None:
-            starts = self._starts(p0, goal) if self.warm_start else [hover_plan]
+        if self._first or not self.settings.warm_start or self._lam is None:
+            starts = self._starts(p0, goal) if self.settings.warm_start else [hover_plan]
             lam0 = None
         else:
             starts = [previous if previous is not None else hover_plan]
@@ -648,8 +683,8 @@ class RecedingHorizonPlanner:
             cands.append(("plan", plan, lam))
         if previous is not None:
             cands.append(("previous", previous, None))
-        if self.target_candidate:
-            cands.append(("target", _line(p0, goal, cfg.step_m, self.horizon), None))
+        if self.settings.target_candidate:
+            cands.append(("target", _line(p0, goal, cfg.step_m, self.settings.horizon), None))
         cands.append(("hover", hover_plan, None))
         if not plans:
             self.stats["failures"] += 1
@@ -680,7 +715,7 @@ class RecedingHorizonPlanner:
         self._lam = best_lam if best_lam is not None else self._lam
         move = self._final_move(p0, plan[0] - p0, firsts[best])
         executed = np.concatenate([(p0 + move)[None], plan[1:]])
-        self._plan = executed[1:] if self.horizon > 1 else None
+        self._plan = executed[1:] if self.settings.horizon > 1 else None
         self._record(solve_s, iters, status, choice)
         return move
 
@@ -704,7 +739,7 @@ class RecedingHorizonPlanner:
         or ``screened`` (the fast projection the candidate was screened with) if the QP
         result were to break the separation the screened move kept."""
         assert self._projector is not None
-        if not self.osqp_projection:
+        if not self.settings.osqp_projection:
             return screened
         d = self._projector.solve_qp(p0, target)
         return d if self._separated(p0, p0 + d) else screened
@@ -714,19 +749,19 @@ class RecedingHorizonPlanner:
         if self._plan is None or self._plan.shape[0] == 0:
             return None
         rest = self._plan
-        pad = np.repeat(rest[-1:], self.horizon - rest.shape[0], axis=0)
+        pad = np.repeat(rest[-1:], self.settings.horizon - rest.shape[0], axis=0)
         return np.concatenate([rest, pad]) if pad.size else rest.copy()
 
     def _starts(self, p0: np.ndarray, goal: np.ndarray) -> list[np.ndarray]:
         """Multi-start plans (H, M, 3): hover, straight to the KMeans targets, random headings."""
         cfg = self._config
         lo, hi = np.asarray(cfg.zone_low_m), np.asarray(cfg.zone_high_m)
-        steps = cfg.step_m * np.arange(1, self.horizon + 1, dtype=float)[:, None, None]
+        steps = cfg.step_m * np.arange(1, self.settings.horizon + 1, dtype=float)[:, None, None]
         starts = [
-            np.repeat(p0[None], self.horizon, axis=0),
-            _line(p0, goal, cfg.step_m, self.horizon),
+            np.repeat(p0[None], self.settings.horizon, axis=0),
+            _line(p0, goal, cfg.step_m, self.settings.horizon),
         ]
-        for _ in range(self.n_random_starts):
+        for _ in range(self.settings.n_random_starts):
             head = self._rng.normal(size=p0.shape)
             head /= np.maximum(np.linalg.norm(head, axis=1, keepdims=True), 1e-12)
             starts.append(np.clip(p0[None] + steps * head[None], lo, hi))
@@ -740,12 +775,12 @@ class RecedingHorizonPlanner:
 
     def _separated(self, p_old: np.ndarray, p_new: np.ndarray) -> bool:
         """Every pair at least ``separation_m`` apart, or no closer than before."""
-        if self.separation_m <= 0 or p_new.shape[0] < 2:
+        if self.settings.separation_m <= 0 or p_new.shape[0] < 2:
             return True
         i, j = np.triu_indices(p_new.shape[0], 1)
         d_new = np.linalg.norm(p_new[i] - p_new[j], axis=1)
         d_old = np.linalg.norm(p_old[i] - p_old[j], axis=1)
-        return bool(np.all((d_new >= self.separation_m) | (d_new >= d_old)))
+        return bool(np.all((d_new >= self.settings.separation_m) | (d_new >= d_old)))
 
     def _exact_scores(
         self, plans: list[np.ndarray], ue_pred: np.ndarray, mask: np.ndarray, goal: np.ndarray
@@ -761,11 +796,11 @@ class RecedingHorizonPlanner:
         Rates are the mean channel's, or with ``score_draws`` the average over
         that many shadowing/fading draws (common to all plans).
         """
-        h, big_l = self.score_steps, self.continuation_slots
+        h, big_l = self.settings.scored_steps, self.settings.continuation_slots
         cfg = self._config
         ends = np.stack([p[h - 1] for p in plans])
         value = self._rates(np.stack([p[:h] for p in plans]), ue_pred[:h], mask)
-        gamma = self.discount
+        gamma = self.settings.discount
         value = value @ (gamma ** np.arange(h))
         if big_l:
             w_c = gamma ** np.arange(h, h + big_l)
@@ -780,10 +815,10 @@ class RecedingHorizonPlanner:
         """(N, T) exact sum-rate of N placements over T slots: ``maps`` (N, T, M, 3), ``ues``
         (T, K, 3); mean channel, or the mean over ``score_draws`` common channel draws."""
         n, t, m = maps.shape[:3]
-        s = max(self.score_draws, 1)
+        s = max(self.settings.score_draws, 1)
         k = ues.shape[1]
         draws = None
-        if self.score_draws:
+        if self.settings.score_draws:
             one = draw_channel(self._rng, t * s, k, m, self._config)  # indexed (slot, draw)
             draws = _tile_draws(one, n)
         flat_maps = np.repeat(maps, s, axis=1).reshape(n * t * s, m, 3)
@@ -801,6 +836,19 @@ class RecedingHorizonPlanner:
         s["iterations"].append(iters)
         s["status"].append(status)
         s["choice"].append(choice)
+
+
+def _planner_signature() -> inspect.Signature:
+    """``(settings=None, *, horizon=5, ...)``: the keywords the planner accepts, for
+    ``help()`` and for the checks of policy strings (``**overrides`` would hide them)."""
+    params = [inspect.Parameter("settings", inspect.Parameter.POSITIONAL_OR_KEYWORD, default=None)]
+    for f in dataclasses.fields(RecedingHorizonSettings):
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        params.append(inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=default))
+    return inspect.Signature(params)
+
+
+RecedingHorizonPlanner.__signature__ = _planner_signature()  # type: ignore[attr-defined]
 
 
 def _tile_draws(draws: ChannelDraws, reps: int) -> ChannelDraws:
@@ -850,23 +898,25 @@ def _untangle(plan: np.ndarray) -> np.ndarray:
 
 
 def _validate_state(state: PlannerState) -> None:
-    if not isinstance(state, PlannerState):
-        raise ValueError(f"state must be a PlannerState, got {type(state).__name__}")
-    maps = np.asarray(state.map_positions_m, dtype=float)
+    """Reject states the planner cannot act on, naming the offending field."""
+    validate("state", state, InstanceOf(PlannerState))
+    maps = as_positions("map_positions_m", state.map_positions_m)
+    if maps.shape[0] < 1:
+        raise invalid("map_positions_m", maps, "an (M, 3) array with M >= 1")
     ues = np.asarray(state.ue_positions_m, dtype=float)
-    if maps.ndim != 2 or maps.shape[1] != 3 or maps.shape[0] < 1:
-        raise ValueError(f"map_positions_m must have shape (M, 3), got {maps.shape}")
     if ues.ndim != 2 or ues.shape[1] != 3:
         raise ValueError(f"ue_positions_m must have shape (K, 3), got {ues.shape}")
-    if not np.all(np.isfinite(maps)):
-        raise ValueError("map_positions_m contains NaN or infinite values")
     mask = np.asarray(state.ue_mask, dtype=bool)
     if mask.shape != (ues.shape[0],):
         raise ValueError(f"ue_mask must have shape ({ues.shape[0]},), got {mask.shape}")
-    if not np.all(np.isfinite(ues[mask])):
-        raise ValueError("ue_positions_m contains NaN or infinite values")
-    if not isinstance(state.config, ScenarioConfig):
-        raise ValueError(f"config must be a ScenarioConfig, got {type(state.config).__name__}")
+    as_positions("ue_positions_m", ues[mask])  # inactive rows are placeholders
+    validate("config", state.config, InstanceOf(ScenarioConfig))
 
 
-__all__ = ["HorizonNLP", "RecedingHorizonPlanner", "StepProjector", "safe_displacement"]
+__all__ = [
+    "HorizonNLP",
+    "RecedingHorizonPlanner",
+    "RecedingHorizonSettings",
+    "StepProjector",
+    "safe_displacement",
+]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mapopt.kinematics import HOVER, N_ACTIONS, feasible_actions
+from mapopt.kinematics import HOVER, feasible_actions
 from mapopt.planning import PlannerState
 
 
@@ -22,7 +22,7 @@ class HoverPlanner:
     name = "hover"
 
     def reset(self, initial_state: PlannerState, rng: np.random.Generator) -> None:
-        self._m = initial_state.map_positions_m.shape[0]
+        """Nothing to remember: hovering needs no state and no randomness."""
 
     def act(self, state: PlannerState) -> np.ndarray:
         return np.full(state.map_positions_m.shape[0], HOVER, dtype=np.int64)
@@ -34,6 +34,7 @@ class RandomPlanner:
     name = "random"
 
     def reset(self, initial_state: PlannerState, rng: np.random.Generator) -> None:
+        """Start an episode; ``rng`` draws every move."""
         self._rng = rng
 
     def act(self, state: PlannerState) -> np.ndarray:
@@ -43,4 +44,4 @@ class RandomPlanner:
         return u.argmax(axis=1).astype(np.int64)
 
 
-__all__ = ["HoverPlanner", "RandomPlanner", "N_ACTIONS"]
+__all__ = ["HoverPlanner", "RandomPlanner"]

@@ -40,7 +40,20 @@ from mapopt.config import ScenarioConfig
 from mapopt.network import NetworkModel
 from mapopt.snapshot import SnapshotResult, evaluate_snapshot
 from mapopt.targets import centroid_targets, kmeans_sklearn
-from mapopt.validation import as_demands, as_positions, check_int
+from mapopt.validation import (
+    REJECT,
+    Constraint,
+    InstanceOf,
+    Integer,
+    Optional,
+    Options,
+    Real,
+    Vector,
+    as_demands,
+    as_positions,
+    invalid,
+    validate,
+)
 
 METHODS = ("kmeans", "nlp", "grid")
 
@@ -65,6 +78,37 @@ _DEFAULT_GRID_ALTITUDES_M = (12.0, 20.0, 27.0, 35.0, 45.0, 60.0, 80.0)
 _GRID_CHUNK = 8192
 
 
+#: Largest |coordinate| of a UE position accepted, metres: far beyond any zone, and
+#: small enough that squared distances stay well inside the float range.
+MAX_COORDINATE_M = 1e6
+
+
+class _NonEmptyVector(Vector):
+    """A :class:`~mapopt.validation.Vector` of any length but zero."""
+
+    def __init__(self, item: Constraint) -> None:
+        super().__init__(None, item)
+
+    def convert(self, value: Any) -> Any:
+        out = super().convert(value)
+        return REJECT if out == () else out
+
+    def describe(self) -> str:
+        return "a non-empty " + super().describe().removeprefix("a ")
+
+
+#: The checks of :func:`solve_snapshot`'s scalar arguments (as a settings table).
+SOLVE_CONSTRAINTS: dict[str, Constraint] = {
+    "config": Optional(InstanceOf(ScenarioConfig)),
+    "n_maps": Optional(Integer(1)),
+    "method": Options(METHODS),
+    "seed": Integer(0),
+    "n_random_starts": Integer(0),
+    "grid_spacing_m": Real(0, closed="right"),
+    "grid_altitudes_m": Optional(_NonEmptyVector(Real())),
+}
+
+
 def solve_snapshot(
     ue_positions_m: Any,
     demands_bps: Any,
@@ -79,38 +123,58 @@ def solve_snapshot(
 ) -> tuple[np.ndarray, SnapshotResult]:
     """MAP positions (M, 3) maximising the mean-channel sum-rate, and their evaluation.
 
-    ``ue_positions_m`` (K, 3), or (K, 2) at the config's UE height;
-    ``demands_bps`` (K,) non-negative; ``n_maps`` defaults to ``config.n_maps``;
-    ``method`` one of ``"kmeans"``, ``"nlp"``, ``"grid"`` (M <= 2 only);
-    ``seed`` drives KMeans and the random starts. ``n_random_starts`` (nlp)
-    adds uniformly drawn starts to the structured ones; ``grid_spacing_m`` and
-    ``grid_altitudes_m`` (None: a fixed set from 12 m to 80 m, clipped to the
-    zone) define the grid lattice. Returns ``(positions, result)``, ``result``
-    being :func:`mapopt.evaluate_snapshot` at ``positions`` (mean channel).
+    ``ue_positions_m`` (K, 3), or (K, 2) at the config's UE height, every
+    coordinate within +-:data:`MAX_COORDINATE_M` and every UE below the MAPs'
+    ``min_altitude_m``; ``demands_bps`` (K,) non-negative; ``n_maps`` defaults
+    to ``config.n_maps``; ``method`` one of ``"kmeans"``, ``"nlp"``, ``"grid"``
+    (M <= 2 only); ``seed`` drives KMeans and the random starts.
+    ``n_random_starts`` (nlp) adds uniformly drawn starts to the structured
+    ones; ``grid_spacing_m`` and ``grid_altitudes_m`` (None: a fixed set from
+    12 m to 80 m, clipped to the zone) define the grid lattice. With no UE
+    (K = 0), ``"kmeans"`` and ``"nlp"`` park the MAPs at the zone's centre, lowest
+    altitude.
+    Returns ``(positions, result)``, ``result`` being
+    :func:`mapopt.evaluate_snapshot` at ``positions`` (mean channel).
     """
-    cfg = ScenarioConfig() if config is None else config
-    if not isinstance(cfg, ScenarioConfig):
-        raise ValueError(f"config must be a ScenarioConfig, got {type(cfg).__name__}")
-    if method not in METHODS:
-        raise ValueError(f"method={method!r} is invalid: must be one of {', '.join(METHODS)}")
-    m = cfg.n_maps if n_maps is None else check_int("n_maps", n_maps, 1)
+    given = dict(
+        config=config,
+        n_maps=n_maps,
+        method=method,
+        seed=seed,
+        n_random_starts=n_random_starts,
+        grid_spacing_m=grid_spacing_m,
+        grid_altitudes_m=grid_altitudes_m,
+    )
+    args = {name: validate(name, given[name], c) for name, c in SOLVE_CONSTRAINTS.items()}
+    cfg = ScenarioConfig() if args["config"] is None else args["config"]
+    m = cfg.n_maps if args["n_maps"] is None else args["n_maps"]
+    method, seed = args["method"], args["seed"]
     ues = as_positions("ue_positions_m", ue_positions_m, default_height_m=cfg.link.ue_height_m)
     demand = as_demands("demands_bps", demands_bps, ues.shape[0])
-    if ues.shape[0] and np.max(ues[:, 2]) >= cfg.min_altitude_m:
-        raise ValueError(
-            f"ue_positions_m: every UE must be below min_altitude_m={cfg.min_altitude_m}"
+    far = np.flatnonzero(np.any(np.abs(ues) > MAX_COORDINATE_M, axis=1))
+    if far.size:
+        i = int(far[0])
+        raise invalid(
+            f"ue_positions_m[{i}]",
+            tuple(ues[i].tolist()),
+            f"within +-{MAX_COORDINATE_M:g} m on every axis",
         )
-    check_int("seed", seed, 0)
-    check_int("n_random_starts", n_random_starts, 0)
+    if ues.shape[0] and np.max(ues[:, 2]) >= cfg.min_altitude_m:
+        i = int(np.argmax(ues[:, 2]))
+        raise invalid(
+            f"ue_positions_m[{i}]",
+            tuple(ues[i].tolist()),
+            f"below min_altitude_m={cfg.min_altitude_m} (the MAPs fly above the UEs)",
+        )
     if method == "grid" and m > 2:
-        raise ValueError(f"n_maps={m} is invalid for method='grid': must be 1 or 2")
+        raise invalid("n_maps", m, "1 or 2 for method='grid'")
 
     if method == "kmeans":
         pos = kmeans_placement(ues, m, cfg, seed)
     elif method == "grid":
-        pos = _grid_search(ues, demand, m, cfg, grid_spacing_m, grid_altitudes_m)
+        pos = _grid_search(ues, demand, m, cfg, args["grid_spacing_m"], args["grid_altitudes_m"])
     else:
-        pos = _nlp(ues, demand, m, cfg, seed, n_random_starts)
+        pos = _nlp(ues, demand, m, cfg, seed, args["n_random_starts"])
     return pos, evaluate_snapshot(pos, ues, demand, cfg)
 
 
@@ -233,9 +297,9 @@ def _exact_rates(cfg: ScenarioConfig, cands: np.ndarray, ues: np.ndarray, demand
 
 
 def _nlp(ues, demand, m, cfg, seed, n_random) -> np.ndarray:
+    if ues.shape[0] == 0:  # nothing to serve: the kmeans answer (parked), no random starts
+        return kmeans_placement(ues, m, cfg, seed)
     starts = _starts(ues, m, cfg, seed, n_random)
-    if ues.shape[0] == 0:
-        return starts[0]
     nlp = snapshot_nlp(cfg, m, ues.shape[0])
     nlp.set_snapshot(ues, demand)
     cands = list(starts)
@@ -255,12 +319,10 @@ def grid_points(
     config: ScenarioConfig, spacing_m: float = 20.0, altitudes_m: Sequence[float] | None = None
 ) -> np.ndarray:
     """(N, 3) lattice of the grid search: xy every ``spacing_m``, the given altitudes."""
-    if not (np.isfinite(spacing_m) and spacing_m > 0):
-        raise ValueError(f"grid_spacing_m={spacing_m!r} is invalid: must be a finite number > 0")
+    spacing_m = validate("grid_spacing_m", spacing_m, SOLVE_CONSTRAINTS["grid_spacing_m"])
+    altitudes_m = validate("grid_altitudes_m", altitudes_m, SOLVE_CONSTRAINTS["grid_altitudes_m"])
     lo, hi = np.asarray(config.zone_low_m), np.asarray(config.zone_high_m)
-    alts = np.asarray(_DEFAULT_GRID_ALTITUDES_M if altitudes_m is None else altitudes_m, float)
-    if alts.ndim != 1 or alts.size == 0 or not np.all(np.isfinite(alts)):
-        raise ValueError("grid_altitudes_m must be a non-empty sequence of finite altitudes")
+    alts = np.asarray(altitudes_m or _DEFAULT_GRID_ALTITUDES_M, float)
     alts = np.unique(np.clip(alts, lo[2], hi[2]))
     xs = np.arange(lo[0], hi[0] + 1e-9, spacing_m)
     ys = np.arange(lo[1], hi[1] + 1e-9, spacing_m)
@@ -317,4 +379,11 @@ def _grid_search(ues, demand, m, cfg, spacing_m, altitudes_m) -> np.ndarray:
     return pts[best]
 
 
-__all__ = ["METHODS", "SnapshotNLP", "grid_points", "kmeans_placement", "solve_snapshot"]
+__all__ = [
+    "MAX_COORDINATE_M",
+    "METHODS",
+    "SnapshotNLP",
+    "grid_points",
+    "kmeans_placement",
+    "solve_snapshot",
+]

@@ -7,11 +7,15 @@ constants on the *mean* channel (no shadowing, no fading) and replaces each
 switch by a smooth stand-in, so IPOPT gets useful first and second derivatives:
 
 * **path loss**: FSPL + the Al-Hourani LoS-probability mix of eta_LoS/eta_NLoS
-  (elevation in degrees), exactly as ``NetworkModel.map_links`` (mean channel).
+  (elevation in degrees), the laws of :mod:`mapopt.channel` that
+  ``NetworkModel.map_links`` calls (mean channel), built as CasADi expressions
+  through the namespace :mod:`baselines.casadi_ops`. A small ``_HORIZ_EPS_M2``
+  added to the squared horizontal distance keeps the gradient defined above a UE.
   Distances are not floored at ``link.min_distance_m``: in the zone every MAP
   flies above ``min_altitude_m > ue_height_m``, so they never fall below it
   unless ``min_altitude_m - ue_height_m < min_distance_m``.
-* **aperture**: the indicator ``elev >= 90 - aperture / 2`` becomes
+* **aperture**: the indicator :func:`mapopt.channel.in_aperture`,
+  ``elev >= elev_min = 90 - aperture / 2``, becomes
   ``c = sigmoid((elev - elev_min) / w)`` with a width ``w`` in degrees; the
   antenna gain is ``side + (main - side) c``.
 * **association** (``coverage_max_snr``): a UE is covered with probability
@@ -43,10 +47,11 @@ demand as soon as the SINR clears it, so it is blind to the fading margin;
 this form rewards the margin (lower, closer MAPs), which is what the
 realised sum-rate of the environment pays for.
 
-Two implementations share these formulas: :meth:`SurrogateModel.sum_rate`
-(numpy, batched, for checking) and :meth:`SurrogateModel.casadi_function`
-(CasADi SX, for IPOPT). ``tests/test_snapshot_solver.py`` checks that they
-agree and that the surrogate tracks :func:`mapopt.evaluate_snapshot`.
+One implementation: :meth:`SurrogateModel.casadi_function` builds the CasADi SX
+expression IPOPT optimises, and :meth:`SurrogateModel.sum_rate` evaluates that
+same function numerically over a batch (``Function.map``), so what
+``tests/test_snapshot_solver.py`` checks against :func:`mapopt.evaluate_snapshot`
+is the code the planners run.
 
 >>> import numpy as np
 >>> from mapopt import ScenarioConfig, evaluate_snapshot
@@ -68,6 +73,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from baselines import casadi_ops
+from mapopt import channel
 from mapopt.config import ScenarioConfig
 from mapopt.network import NetworkModel
 from mapopt.units import thermal_noise_dbm
@@ -109,10 +116,6 @@ class SurrogateSettings:
         return np.array([self.aperture_width_deg, self.snr_temperature_db, self.min_scale])
 
 
-def _softplus_np(x: np.ndarray) -> np.ndarray:
-    return np.logaddexp(0.0, x)
-
-
 def _log2_ca(x):
     return ca.log(x) * (1.0 / math.log(2.0))
 
@@ -123,14 +126,15 @@ def _softplus_ca(x):
 
 
 class SurrogateModel:
-    """Smooth sum-rate of one :class:`ScenarioConfig`, numpy and CasADi.
+    """Smooth sum-rate of one :class:`ScenarioConfig`: a CasADi function, evaluated or optimised.
 
     ``fading=False``: the mean channel's rate; ``True``: its expectation under
     Rayleigh fading (only ``link.nakagami_m == 1``; no effect when
     ``link.fading`` is False).
 
-    Constants (FSPL at 1 m, S-curve, gains, noise, powers) are those of
-    :class:`NetworkModel`; :meth:`mbs_terms` calls ``NetworkModel.mbs_links``.
+    Constants (S-curve, gains, noise, powers) are those of :class:`NetworkModel`,
+    the laws those of :mod:`mapopt.channel`; :meth:`mbs_terms` calls
+    ``NetworkModel.mbs_links``.
     """
 
     def __init__(self, config: ScenarioConfig | None = None, *, fading: bool = False) -> None:
@@ -150,10 +154,10 @@ class SurrogateModel:
         radio, mbs, link = cfg.map_radio, cfg.mbs, cfg.link
         self.network = NetworkModel(cfg)
         self.a, self.b, self.eta_los, self.eta_nlos = radio.s_curve()
-        self.fspl_1m_db = 20.0 * math.log10(4.0 * math.pi * radio.carrier_hz / 299_792_458.0)
+        self.carrier_hz = radio.carrier_hz
+        self.aperture_deg = radio.aperture_deg
         self.main_dbi = radio.mainlobe_gain()
         self.side_dbi = radio.sidelobe_gain_dbi
-        self.elev_min_deg = 90.0 - radio.aperture_deg / 2.0
         self.tx_dbm = radio.tx_power_dbm
         self.noise_map_dbm = thermal_noise_dbm(
             radio.bandwidth_hz, link.noise_psd_dbm_per_hz, link.noise_figure_db
@@ -169,6 +173,7 @@ class SurrogateModel:
         self.xi = link.intra_cell_interference_factor
         self.idle_interferes = link.interference_from_idle_maps
         self.demand_mean = cfg.traffic.demand_mean_bps
+        self._functions: dict[tuple[int, int], ca.Function] = {}
 
     # -- MBS constants -----------------------------------------------------------
     def mbs_terms(
@@ -197,7 +202,7 @@ class SurrogateModel:
         p = np.exp(-(np.exp2(r / self.band_mbs) - 1.0) / snr[..., None])
         return snr_db, se, top * (p @ (w / 2.0))
 
-    # -- numpy twin -----------------------------------------------------------------
+    # -- numerical evaluation ---------------------------------------------------------
     def sum_rate(
         self,
         map_pos: np.ndarray,
@@ -206,100 +211,43 @@ class SurrogateModel:
         ue_mask: np.ndarray | None = None,
         settings: SurrogateSettings | None = None,
     ) -> np.ndarray:
-        """(B,) smooth sum-rate in bps; shapes as in :meth:`NetworkModel.evaluate`.
+        """(B,) smooth sum-rate in bps: :meth:`casadi_function` evaluated at each scenario.
 
         ``map_pos`` (B, M, 3), ``ue_pos`` (B, K, 3), ``demand_bps`` (B, K),
-        ``ue_mask`` (B, K) bool or None (all active).
+        ``ue_mask`` (B, K) bool or None (all active); shapes as in
+        :meth:`NetworkModel.evaluate`. The function of each (M, K) is built once.
         """
         s = SurrogateSettings() if settings is None else settings
         map_pos = np.asarray(map_pos, float)
         ue_pos = np.asarray(ue_pos, float)
         demand = np.asarray(demand_bps, float)
+        bsz, m = map_pos.shape[:2]
+        k = ue_pos.shape[1]
         active = np.ones(demand.shape) if ue_mask is None else np.asarray(ue_mask, float)
         snr_mbs_db, se_mbs, served_mbs = self.mbs_terms(ue_pos, demand)
-        return self._sum_rate_np(map_pos, ue_pos, demand, active, snr_mbs_db, se_mbs, served_mbs, s)
+        if (m, k) not in self._functions:
+            self._functions[(m, k)] = self.casadi_function(m, k)
+        batched = self._functions[(m, k)].map(bsz)
 
-    def _sum_rate_np(self, map_pos, ue_pos, demand, active, snr_mbs_db, se_mbs, served_mbs, s):
-        w_ap, temp, min_scale = s.aperture_width_deg, s.snr_temperature_db, s.min_scale
-        dx = map_pos[:, None, :, 0] - ue_pos[:, :, None, 0]  # (B, K, M)
-        dy = map_pos[:, None, :, 1] - ue_pos[:, :, None, 1]
-        dz = map_pos[:, None, :, 2] - ue_pos[:, :, None, 2]
-        h2 = dx * dx + dy * dy + _HORIZ_EPS_M2
-        elev = np.degrees(np.arctan2(dz, np.sqrt(h2)))
-        p_los = 1.0 / (1.0 + self.a * np.exp(-self.b * (elev - self.a)))
-        pl = 10.0 * np.log10(h2 + dz * dz) + self.fspl_1m_db + self.eta_nlos  # 20 log10(d)
-        pl = pl + p_los * (self.eta_los - self.eta_nlos)
-        x_ap = (elev - self.elev_min_deg) / w_ap
-        sp = _softplus_np(x_ap)  # log(cov) = x - sp, log(1 - cov) = -sp
-        cov = np.exp(x_ap - sp)
-        rx_dbm = self.tx_dbm + self.side_dbi + (self.main_dbi - self.side_dbi) * cov - pl
-        snr_db = rx_dbm - self.noise_map_dbm
-        rx_mw = np.exp(rx_dbm * _LN10_OVER_10)
+        def columns(x: np.ndarray) -> np.ndarray:  # (B, N, 3) -> (3, B N): slot b's N columns
+            return x.transpose(2, 0, 1).reshape(3, -1)
 
-        # soft association: w_map (B, K, M), w_mbs (B, K)
-        if self.rule == "coverage_max_snr":
-            logit = snr_db / temp + (x_ap - sp)  # + log(cov)
-            logit = logit - logit.mean(axis=2, keepdims=True)
-            ex = np.exp(logit)
-            share = ex / ex.sum(axis=2, keepdims=True)
-            q = 1.0 - np.exp(-sp.sum(axis=2))  # 1 - prod(1 - cov)
-            w_map, w_mbs = q[..., None] * share, 1.0 - q
-        else:
-            if self.rule == "max_snr":
-                pref_map, pref_mbs = snr_db, snr_mbs_db
-            else:  # max_rate, in dB of bps
-                pref_map = 10.0 * np.log10(self.band_map * np.log2(1.0 + 10.0 ** (snr_db / 10)))
-                pref_mbs = 10.0 * np.log10(self.band_mbs * se_mbs)
-            logit = np.concatenate([pref_map, pref_mbs[..., None]], axis=2) / temp
-            logit = logit - logit.mean(axis=2, keepdims=True)
-            ex = np.exp(logit)
-            share = ex / ex.sum(axis=2, keepdims=True)
-            w_map, w_mbs = share[..., :-1], share[..., -1]
-        w_map = w_map * active[..., None]
-        w_mbs = w_mbs * active
-        n_map = w_map.sum(axis=1)  # (B, M) expected loads
-        tx = np.ones_like(n_map) if self.idle_interferes else n_map / np.sqrt(n_map**2 + _TX_EPS**2)
-        # C3, softly: MAP i keeps smin(1, P / n_i) of its UEs, the rest join the MBS
-        ratio = self.capacity / (n_map + 1e-9)
-        keep = 0.5 * (1.0 + ratio - np.sqrt((1.0 - ratio) ** 2 + _CAP_EPS**2))
-        w_kept = w_map * keep[:, None, :]
-        w_mbs = w_mbs + (w_map - w_kept).sum(axis=2)
-        w_map = w_kept
-        n_map = w_map.sum(axis=1)
-        n_mbs = w_mbs.sum(axis=1)
-
-        power = rx_mw * tx[:, None, :]
-        inter = power.sum(axis=2, keepdims=True) - power  # from the other MAPs
-        others = n_map[:, None, :] - w_map  # expected other UEs on the same MAP
-        noise = 10.0 ** (self.noise_map_dbm / 10.0)
-        if self.shared:
-            sinr = rx_mw / (inter + noise)
-            band = self.band_map / (1.0 + others)
-            # the MBS split depends on its (soft) load: mean channel, min kept exact
-            served_mbs = np.minimum(demand, self.band_mbs * se_mbs / (1.0 + n_mbs[:, None] - w_mbs))
-        else:
-            sinr = rx_mw / (inter + self.xi * others * rx_mw + noise)
-            band = self.band_map
-        dem = demand[..., None]
-        if self.fading:
-            # E[min(D, B log2(1 + SINR))] = int_0^D P(SINR > 2^(r/B) - 1) dr with
-            # P(SINR > g) ~ exp(-g / mean SINR) (Rayleigh signal; exact without
-            # interference, a lower bound with Rayleigh interferers)
-            served = np.zeros_like(sinr)
-            for x, w in zip(_GL_X, _GL_W, strict=True):
-                gam = np.exp2(dem * (1.0 + x) / (2.0 * band)) - 1.0
-                served = served + (w / 2.0) * np.exp(-gam / sinr)
-            served = dem * served
-        else:
-            rate = band * np.log2(1.0 + sinr)
-            scale = min_scale * self.demand_mean
-            served = dem - scale * _softplus_np((dem - rate) / scale)
-        total = (w_map * served).sum(axis=2) + w_mbs * served_mbs
-        return total.sum(axis=1)
+        out = batched(
+            columns(map_pos),
+            columns(ue_pos),
+            active.T,
+            demand.T,
+            snr_mbs_db.T,
+            se_mbs.T,
+            served_mbs.T,
+            s.as_vector(),  # inputs of the unbatched size are shared by every scenario
+            1.0,
+        )
+        return np.asarray(out, float).reshape(bsz)
 
     # -- CasADi ---------------------------------------------------------------------
     def casadi_function(self, n_maps: int, n_ues: int) -> ca.Function:
-        """SX function of one slot: the same sum-rate as :meth:`sum_rate`, divided by ``norm``.
+        """SX function of one slot: the smooth sum-rate (:meth:`sum_rate`) divided by ``norm``.
 
         Inputs: ``P`` (3, M) MAP positions, ``U`` (3, K) UE positions,
         ``active`` (K,) 0/1, ``demand`` (K,) bps, ``snr_mbs_db``, ``se_mbs``,
@@ -334,13 +282,15 @@ class SurrogateModel:
         def grid(row_p, row_u):  # (K, M): MAP coordinate minus UE coordinate
             return ca.repmat(row_p, k, 1) - ca.repmat(row_u.T, 1, m)
 
+        cx = casadi_ops  # the laws of mapopt.channel, built as SX expressions
         dx, dy, dz = grid(P[0, :], U[0, :]), grid(P[1, :], U[1, :]), grid(P[2, :], U[2, :])
         h2 = dx * dx + dy * dy + _HORIZ_EPS_M2
-        elev = ca.atan2(dz, ca.sqrt(h2)) * (180.0 / math.pi)
-        p_los = 1.0 / (1.0 + self.a * ca.exp(-self.b * (elev - self.a)))
-        pl = 10.0 * ca.log10(h2 + dz * dz) + self.fspl_1m_db + self.eta_nlos
-        pl = pl + p_los * (self.eta_los - self.eta_nlos)
-        x_ap = (elev - self.elev_min_deg) / w_ap
+        elev = channel.elevation_deg(ca.sqrt(h2), dz, xp=cx)
+        p_los = channel.los_probability(elev, self.a, self.b, xp=cx)
+        fspl = channel.free_space_path_loss_db(ca.sqrt(h2 + dz * dz), self.carrier_hz, xp=cx)
+        pl = fspl + channel.los_mixture_db(p_los, self.eta_los, self.eta_nlos, xp=cx)
+        # the aperture's indicator (channel.in_aperture) relaxed to a sigmoid of the elevation
+        x_ap = (elev - channel.aperture_min_elevation_deg(self.aperture_deg)) / w_ap
         sp = _softplus_ca(x_ap)
         cov = ca.exp(x_ap - sp)
         rx_dbm = self.tx_dbm + self.side_dbi + (self.main_dbi - self.side_dbi) * cov - pl

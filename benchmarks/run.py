@@ -4,8 +4,12 @@ Run from the repository root::
 
     python3 benchmarks/run.py            # everything, a few minutes
     python3 benchmarks/run.py --quick    # fewer repetitions
+    python3 benchmarks/run.py --against ../other-checkout   # this tree vs another, same run
 
 Prints absolute figures and ratios. ``docs/performance.md`` records a run.
+``--against DIR`` times the batched step at 256 envs of this tree and of the
+checkout in ``DIR`` in alternating child processes (so both see the same machine
+load) and prints the median of each and their ratio.
 """
 
 from __future__ import annotations
@@ -16,7 +20,11 @@ import io
 import os
 import platform
 import pstats
+import statistics
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -99,10 +107,61 @@ def bench_snapshot(ue_counts: list[int], repeats: int) -> None:
         )
 
 
+def _child_rate(tree: Path, num_envs: int, steps: int) -> float:
+    """Agent-steps/s of one ``bench_env`` run of the code in ``tree``, in a fresh process."""
+    code = (
+        "import sys; sys.path.insert(0, sys.argv[1]);"
+        "from benchmarks.run import bench_env;"
+        "import contextlib, io;"
+        "buf = io.StringIO();"
+        "ctx = contextlib.redirect_stdout(buf);"
+        "ctx.__enter__();"
+        "r = bench_env([int(sys.argv[2])], int(sys.argv[3]), 1)[int(sys.argv[2])];"
+        "ctx.__exit__(None, None, None);"
+        "print(r)"
+    )
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(tree), str(num_envs), str(steps)],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=tree,
+    )
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def compare_trees(other: Path, num_envs: int, steps: int, rounds: int) -> float:
+    """Median agent-steps/s of this tree over ``other``'s, measured alternately."""
+    here = Path(__file__).resolve().parents[1]
+    mine, theirs = [], []
+    for _ in range(rounds):
+        mine.append(_child_rate(here, num_envs, steps))
+        theirs.append(_child_rate(other.resolve(), num_envs, steps))
+    a, b = statistics.median(mine), statistics.median(theirs)
+    print(f"this tree:  median {a:10.0f} agent-steps/s over {rounds} runs (num_envs={num_envs})")
+    print(f"other tree: median {b:10.0f} agent-steps/s over {rounds} runs ({other})")
+    print(f"ratio this / other: {a / b:.3f}")
+    return a / b
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer steps and repetitions")
+    parser.add_argument(
+        "--against",
+        type=Path,
+        metavar="DIR",
+        help="compare the batched step at 256 envs with the checkout in DIR, alternating",
+    )
+    parser.add_argument("--rounds", type=int, default=7, help="alternations for --against")
     args = parser.parse_args()
+    if args.against is not None:
+        if not (args.against / "mapopt" / "env").is_dir():
+            parser.error(f"--against {args.against}: not a mapopt checkout")
+        compare_trees(args.against, 256, 100 if args.quick else 300, args.rounds)
+        return
     steps, repeats = (100, 2) if args.quick else (300, 3)
     print(f"python {platform.python_version()}, numpy {np.__version__}, {os.cpu_count()} CPUs")
     print("== environment throughput (paper scenario: M = 3, K = 25) ==")

@@ -14,8 +14,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from mapopt import ScenarioConfig
-from mapopt.env import VectorEnv
-from mapopt.kinematics import HOVER
+from mapopt.planning import rollout
+from mapopt.units import BPS_PER_MBPS
 
 
 class _UsageError(Exception):
@@ -114,20 +114,16 @@ def _config_from(args: argparse.Namespace) -> ScenarioConfig:
 
 def simulate(config: ScenarioConfig, steps: int, seed: int) -> dict[str, float]:
     """One seeded episode with every MAP hovering at its start position."""
-    env = VectorEnv(config.replace(episode_length_slots=steps), num_envs=1, auto_reset=False)
-    env.reset(seed=seed)
-    hover = np.full((1, config.n_maps), HOVER)
-    rates, demand, coverage = [], [], []
-    for _ in range(steps):
-        _, _, _, _, info = env.step(hover)
-        rates.append(float(info["sum_rate_bps"][0]))
-        demand.append(float(info["total_demand_bps"][0]))
-        coverage.append(float(info["coverage"][0]))
+    from baselines.simple import HoverPlanner  # baselines imports the optimizers: only here
+
+    run = rollout(HoverPlanner(), config, seed, steps)
     return {
-        "sum_rate_mbps": float(np.mean(rates)) / 1e6,
-        "total_demand_mbps": float(np.mean(demand)) / 1e6,
-        "served_fraction": float(np.sum(rates) / max(np.sum(demand), 1e-300)),
-        "map_coverage": float(np.mean(coverage)),
+        "sum_rate_mbps": float(np.mean(run.sum_rate_bps)) / BPS_PER_MBPS,
+        "total_demand_mbps": float(np.mean(run.total_demand_bps)) / BPS_PER_MBPS,
+        "served_fraction": float(
+            np.sum(run.sum_rate_bps) / max(np.sum(run.total_demand_bps), 1e-300)
+        ),
+        "map_coverage": float(np.mean(run.coverage)),
         "steps": steps,
         "seed": seed,
     }
@@ -156,9 +152,9 @@ _jobs = _bounded(int, 1, also=(-1,), also_text="-1 for all cores")
 
 
 def _add_compare_parser(sub) -> None:
-    from evaluation.policies import DEFAULT_POLICIES, REGISTRY
+    from evaluation.policies import DEFAULT_POLICIES, DESCRIPTIONS, REGISTRY
 
-    names = "\n".join(f"  {name:<18} {entry.description}" for name, entry in REGISTRY.items())
+    names = "\n".join(f"  {name:<18} {DESCRIPTIONS.get(name, '')}" for name in REGISTRY)
     p = sub.add_parser(
         "compare",
         help="every policy on the same seeded realisations: scores, CSV and figures",
@@ -229,7 +225,7 @@ def _add_compare_parser(sub) -> None:
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     from evaluation.harness import run_sweep
-    from evaluation.policies import DEFAULT_POLICIES, PolicyError, available, parse_policies
+    from evaluation.policies import DEFAULT_POLICIES, available, parse_policies
 
     if args.address is not None and args.backend != "ray":
         raise _UsageError("--address needs --backend ray")
@@ -263,9 +259,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
             progress=not args.no_progress,
             plots=not args.no_plots,
         )
-    except PolicyError as err:
-        raise _UsageError(str(err)) from None
-    except ValueError as err:
+    except ValueError as err:  # a PolicyError too
         raise _UsageError(" ".join(str(err).split())) from None
     except OSError as err:
         raise _UsageError(f"cannot write {args.out}: {err.strerror or err}") from None
@@ -284,7 +278,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         f"{args.steps} slots, seed {args.seed}; time-averaged sum-rate R with 95 % CI:"
     )
     print(summary.table())
-    worst = {p: s["violations"] for p, s in summary.policies.items() if s["violations"]}
+    worst = {p: s.violations for p, s in summary.policies.items() if s.violations}
     if worst:
         print(f"warning: constraint violations (moves the env changed): {worst}")
     print(f"outputs: {', '.join(str(p) for p in summary.files.values())}")
@@ -429,28 +423,14 @@ def _cmd_snapshot(args: argparse.Namespace) -> int:
         raise _UsageError(str(err)) from None
     if demand is None:
         demand = np.full(ues.shape[0], cfg.traffic.demand_mean_bps)
+    from baselines.snapshot import solve_snapshot
+
     try:
-        from baselines.snapshot import solve_snapshot
-    except Exception as err:
-        raise _UsageError(
-            f"the snapshot solver is not available ({type(err).__name__}: {err})"
-        ) from None
-    try:
-        solved = solve_snapshot(
+        positions, result = solve_snapshot(
             ues, demand, cfg, n_maps=args.maps, method=args.method, seed=args.seed
         )
     except ValueError as err:
         raise _UsageError(" ".join(str(err).split())) from None
-    if isinstance(solved, tuple):
-        positions, result = solved[0], solved[1]
-    else:  # a result object that carries its positions
-        positions = getattr(solved, "map_positions_m", getattr(solved, "positions_m", None))
-        result = solved
-    positions = np.asarray(positions, dtype=float)
-    if getattr(result, "sum_rate_bps", None) is None:
-        from mapopt import evaluate_snapshot
-
-        result = evaluate_snapshot(positions, ues, demand, cfg)
     serving = np.asarray(result.serving)
     total = float(np.sum(demand))
     out = {
@@ -458,8 +438,8 @@ def _cmd_snapshot(args: argparse.Namespace) -> int:
         "n_maps": int(positions.shape[0]),
         "n_ues": int(ues.shape[0]),
         "map_positions_m": positions.tolist(),
-        "sum_rate_mbps": float(result.sum_rate_bps) / 1e6,
-        "total_demand_mbps": total / 1e6,
+        "sum_rate_mbps": float(result.sum_rate_bps) / BPS_PER_MBPS,
+        "total_demand_mbps": total / BPS_PER_MBPS,
         "served_fraction": float(result.sum_rate_bps) / total if total > 0 else None,
         "ues_per_map": [int(np.sum(serving == i)) for i in range(positions.shape[0])],
         "ues_on_mbs": int(np.sum(serving < 0)),
@@ -670,13 +650,14 @@ def _add_reproduce_parser(sub) -> None:
         help="every figure of the paper's Section IV (and more): PNG, CSV and results.md",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description=textwrap.fill(
-            "Regenerate the figures of Section IV: (1) learning convergence from the training "
-            "CSVs; (2) instantaneous sum-rate, static and moving UEs, centralized tau_c = 200 "
-            "against DA-PPO; (3) sum-rate and load over a long moving episode with tau_c = 1 "
-            "and 200 and DA-PPO; (4) average sum-rate against tau_c in {1, 10, 50, 200, 1000} "
-            "with DA-PPO as a line; and beyond the paper (extra) the receding-horizon "
-            "optimizer and the demand bound on figures 2-4, a table of every planner (sum-rate "
-            "with 95 % CI, compute per decision) and a generalisation grid (M, K, UE speed) "
+            "Regenerate the figures of Section IV, numbered as in the paper: (3) learning "
+            "convergence from the training CSVs; (4) instantaneous sum-rate, static and moving "
+            "UEs, centralized tau_c = 200 against DA-PPO; (5) sum-rate and load over a long "
+            "moving episode with tau_c = 1 and 200 and DA-PPO; (6) average sum-rate against "
+            "tau_c in {1, 10, 50, 200, 1000} with DA-PPO as a line; and beyond the paper "
+            "(extra) the receding-horizon optimizer and the demand bound on figures 4-6, a "
+            "table of every planner (sum-rate with 95 % CI, compute per decision) and a "
+            "generalisation grid (M, K, UE speed) "
             "without re-training. Each experiment is a resumable sweep of the comparison "
             "harness in DIR/sweeps/<name> (common random numbers); figures and their CSVs go "
             "to DIR/figures, and DIR/results.md describes them with the commands and seeds. "
@@ -694,12 +675,12 @@ def _add_reproduce_parser(sub) -> None:
         help="output directory, also the resume state (default results/reproduce)",
     )
     p.add_argument(
-        "--runs", type=_positive_int, help="deployments per planner, figures 2-4 (50; quick 2)"
+        "--runs", type=_positive_int, help="deployments per planner, figures 4-6 (50; quick 2)"
     )
     p.add_argument(
-        "--steps", type=_positive_int, help="slots of figures 3-4 and the table (1000; quick 60)"
+        "--steps", type=_positive_int, help="slots of figures 5-6 and the table (1000; quick 60)"
     )
-    p.add_argument("--fig2-steps", type=_positive_int, help="slots of figure 2 (min(300, --steps))")
+    p.add_argument("--fig4-steps", type=_positive_int, help="slots of figure 4 (min(300, --steps))")
     p.add_argument(
         "--grid-runs", type=_positive_int, help="deployments per grid cell (min(20, --runs))"
     )
@@ -721,9 +702,9 @@ def _add_reproduce_parser(sub) -> None:
     )
     p.add_argument(
         "--figures",
-        default=",".join(("1", "2", "3", "4", "extra")),
+        default="3,4,5,6,extra",
         metavar="LIST",
-        help="comma-separated subset of 1,2,3,4,extra (default all)",
+        help="comma-separated subset of 3,4,5,6,extra, the paper's figure numbers (default all)",
     )
     p.add_argument(
         "--da-metrics", metavar="CSV", help="DA-PPO training metrics.csv (default: shipped)"
@@ -759,11 +740,11 @@ def _reproduce_settings(args: argparse.Namespace):
         changes["figures"] = parse_figures(args.figures)
     except ValueError as err:
         raise _UsageError(f"--figures: {err}") from None
-    for name in ("runs", "steps", "fig2_steps", "grid_runs", "grid_steps"):
+    for name in ("runs", "steps", "fig4_steps", "grid_runs", "grid_steps"):
         if getattr(args, name) is not None:
             changes[name] = getattr(args, name)
     runs, steps = changes.get("runs", base.runs), changes.get("steps", base.steps)
-    changes.setdefault("fig2_steps", min(base.fig2_steps, steps))
+    changes.setdefault("fig4_steps", min(base.fig4_steps, steps))
     changes.setdefault("grid_runs", min(base.grid_runs, runs))
     changes.setdefault("grid_steps", min(base.grid_steps, steps))
     for name in ("grid_maps", "grid_ues", "grid_speeds"):
@@ -780,7 +761,6 @@ def _reproduce_settings(args: argparse.Namespace):
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from evaluation import reproduce as rep
-    from evaluation.policies import PolicyError
 
     settings = _reproduce_settings(args)
     try:
@@ -801,9 +781,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
             )
             return 0
         result = rep.reproduce(settings, args.out, progress=not args.no_progress)
-    except PolicyError as err:
-        raise _UsageError(str(err)) from None
-    except ValueError as err:
+    except ValueError as err:  # a PolicyError too
         raise _UsageError(" ".join(str(err).split())) from None
     except OSError as err:
         raise _UsageError(f"cannot write {args.out}: {err.strerror or err}") from None

@@ -20,7 +20,10 @@ planner's code or weights, use a fresh directory.
 Runs execute in this process (``jobs=1``), in joblib's loky worker processes
 (``jobs > 1``, or ``-1`` for all cores), or as Ray tasks (``backend="ray"``,
 on the cluster at ``address`` or on a local instance); the numbers are the
-same in every case, only the decision times differ.
+same in every case, only the decision times differ. Each process builds a
+policy's planner once per sweep and reuses it for all its runs: every run
+starts with ``planner.reset``, which must forget the previous episode.
+Every episode is one :func:`mapopt.planning.rollout`.
 
 Outputs in ``DIR``: ``summary.json``, ``per_slot.csv`` and the figures of
 :mod:`evaluation.plots` (``sum_rate.png``, ``load.png``, ``trajectories.png``).
@@ -37,17 +40,20 @@ import os
 import re
 import sys
 import time
-from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass, field
+import uuid
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from evaluation._io import atomic_write
-from evaluation.policies import PolicyError, parse_policies
+from evaluation.policies import PolicyError, parse_policies, parse_policy
 from mapopt.config import ScenarioConfig
-from mapopt.planning import planner_state
+from mapopt.planning import Planner, Rollout, rollout
+from mapopt.units import BPS_PER_MBPS, MS_PER_S
+from mapopt.validation import AnyOf, InstanceOf, Integer, Options, invalid, validate
 
 BACKENDS = ("local", "ray")
 SUMMARY_KEYS = (
@@ -98,101 +104,19 @@ def planner_seed(seed: int, run: int) -> int:
 
 
 def run_episode(
-    planner: Any,
+    planner: Planner,
     config: ScenarioConfig,
     scenario_seed: int,
     planner_seed: int,
     steps: int,
-) -> dict[str, Any]:
-    """Drive ``planner`` through one seeded episode, as :func:`mapopt.planning.rollout` does.
-
-    Returns the per-slot arrays ``sum_rate_bps`` (T,), ``total_demand_bps``
-    (T,), ``load`` (T, M), ``coverage`` (T,), ``violations`` (T,),
-    ``decision_s`` (T,), ``map_positions_m`` (T + 1, M, 3), ``ue_xy_m``
-    (T + 1, K_max, 2) float32 and ``ue_mask`` (T + 1, K_max), and
-    ``failures``: the planner's ``stats["failures"]`` at the end, or None
-    when it keeps no such count.
-    """
-    from mapopt.env import VectorEnv
-
-    env = VectorEnv(config.replace(episode_length_slots=steps), num_envs=1, auto_reset=False)
-    obs = env.reset(seed=int(scenario_seed))
-    rng = np.random.default_rng(int(planner_seed))
-    planner.reset(planner_state(env, 0, obs), rng)
-    m = config.n_maps
-    k = config.ue_capacity
-    rate = np.zeros(steps)
-    demand = np.zeros(steps)
-    load = np.zeros((steps, m))
-    coverage = np.zeros(steps)
-    violations = np.zeros(steps, dtype=np.int64)
-    decision = np.zeros(steps)
-    maps = np.zeros((steps + 1, m, 3))
-    ue_xy = np.zeros((steps + 1, k, 2), dtype=np.float32)
-    ue_mask = np.zeros((steps + 1, k), dtype=bool)
-    maps[0] = env.map_positions_m[0]
-    ue_xy[0] = env.ue_positions_m()[0, :, :2]
-    ue_mask[0] = env.ues.active[0]
-    for t in range(steps):
-        state = planner_state(env, 0, obs)
-        t0 = time.perf_counter()
-        moves = np.asarray(planner.act(state))
-        decision[t] = time.perf_counter() - t0
-        if moves.shape == (m,) and np.issubdtype(moves.dtype, np.integer):
-            batch = moves[None].astype(np.int64)
-        elif moves.shape == (m,) and np.issubdtype(moves.dtype, np.floating):
-            if not np.all(np.isfinite(moves)) or np.any(moves != np.round(moves)):
-                raise ValueError(f"returned non-integer move indices {moves.tolist()}")
-            batch = moves[None].astype(np.int64)
-        elif moves.shape == (m, 3):
-            batch = moves[None].astype(float)
-        else:
-            raise ValueError(
-                f"returned moves of shape {moves.shape}; expected ({m},) ints or ({m}, 3) "
-                "displacements"
-            )
-        obs, _, _, _, info = env.step(batch)
-        rate[t] = info["sum_rate_bps"][0]
-        demand[t] = info["total_demand_bps"][0]
-        load[t] = info["load"][0]
-        coverage[t] = info["coverage"][0]
-        violations[t] = int(info["moves_modified"][0].sum())
-        maps[t + 1] = env.map_positions_m[0]
-        ue_xy[t + 1] = info["state"]["ue_positions_m"][0, :, :2]
-        ue_mask[t + 1] = info["state"]["ue_mask"][0]
-    return {
-        "sum_rate_bps": rate,
-        "total_demand_bps": demand,
-        "load": load,
-        "coverage": coverage,
-        "violations": violations,
-        "decision_s": decision,
-        "map_positions_m": maps,
-        "ue_xy_m": ue_xy,
-        "ue_mask": ue_mask,
-        "failures": _failures(planner),
-    }
-
-
-def _failures(planner: Any) -> int | None:
-    stats = getattr(planner, "stats", None)
-    if not isinstance(stats, Mapping):
-        return None
-    for key in ("failures", "solver_failures"):
-        if key in stats:
-            value = stats[key]
-            if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
-                return int(value)
-            try:
-                return len(value)
-            except TypeError:
-                return None
-    return None
+) -> Rollout:
+    """One seeded episode of the sweep: :func:`mapopt.planning.rollout` with both seeds."""
+    return rollout(planner, config, int(scenario_seed), steps, planner_seed=int(planner_seed))
 
 
 # -- one task: (policy, run) ---------------------------------------------------------------
 
-_ARRAY_KEYS = (
+_ARRAY_KEYS = (  # the fields of a Rollout kept in a run's .npz
     "sum_rate_bps",
     "total_demand_bps",
     "load",
@@ -205,12 +129,36 @@ _ARRAY_KEYS = (
 )
 
 
+# Planners built in this process for the sweep ``_built["sweep"]``: one per policy and worker.
+_built: dict[str, Any] = {"sweep": None, "planners": {}}
+
+
+def _planner(policy: str, sweep: str) -> Planner:
+    """The planner of ``policy``, built once per process and sweep and reset by every run.
+
+    ``sweep`` identifies the sweep, so that a later sweep in a reused worker
+    builds afresh (the planner's code or checkpoint may have changed).
+    """
+    if _built["sweep"] != sweep:
+        _built["sweep"], _built["planners"] = sweep, {}
+    key = parse_policy(policy).canonical
+    planners = _built["planners"]
+    if key not in planners:
+        planners[key] = parse_policy(policy).make()
+    return planners[key]
+
+
 def _task(
-    config: ScenarioConfig, policy: str, run: int, seed: int, steps: int, fingerprint: str
+    config: ScenarioConfig,
+    policy: str,
+    run: int,
+    seed: int,
+    steps: int,
+    fingerprint: str,
+    sweep: str,
 ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """Build a fresh planner, run one episode; returns (record, arrays). Runs in any worker."""
-    spec = parse_policies([policy])[0]
-    planner = spec.make()
+    """Run one episode with this worker's planner; returns (record, arrays). Runs in any worker."""
+    planner = _planner(policy, sweep)
     s_seed, p_seed = scenario_seed(seed, run), planner_seed(seed, run)
     wall = time.perf_counter()
     try:
@@ -221,8 +169,8 @@ def _task(
             f"policy {policy!r} failed in run {run}: {type(err).__name__}: {text}"
         ) from None
     wall = time.perf_counter() - wall
-    arrays = {key: out[key] for key in _ARRAY_KEYS}
-    total_demand = float(out["total_demand_bps"].sum())
+    arrays = {key: getattr(out, key) for key in _ARRAY_KEYS}
+    total_demand = float(out.total_demand_bps.sum())
     record = {
         "policy": policy,
         "run": int(run),
@@ -231,13 +179,13 @@ def _task(
         "scenario_seed": s_seed,
         "planner_seed": p_seed,
         "fingerprint": fingerprint,
-        "sum_rate_mbps": float(out["sum_rate_bps"].mean()) / 1e6,
-        "served_fraction": float(out["sum_rate_bps"].sum()) / total_demand
+        "sum_rate_mbps": float(out.sum_rate_bps.mean()) / BPS_PER_MBPS,
+        "served_fraction": float(out.sum_rate_bps.sum()) / total_demand
         if total_demand > 0
         else None,
-        "violations": int(out["violations"].sum()),
-        "failures": out["failures"],
-        "decision_ms_mean": float(out["decision_s"].mean()) * 1e3,
+        "violations": int(out.violations.sum()),
+        "failures": out.failures,
+        "decision_ms_mean": float(out.decision_s.mean()) * MS_PER_S,
         "wall_s": wall,
         "planner": str(getattr(planner, "name", policy)),
     }
@@ -294,7 +242,8 @@ def _save_run(out_dir: Path, record: dict[str, Any], arrays: dict[str, np.ndarra
 
 
 def load_run(out_dir: str | os.PathLike, policy: str, run: int) -> dict[str, np.ndarray]:
-    """The per-slot arrays of one finished (policy, run) (see :func:`run_episode`)."""
+    """The per-slot arrays of one finished (policy, run), named as the fields of
+    :class:`~mapopt.planning.Rollout`."""
     npz, _ = run_paths(out_dir, policy, run)
     with np.load(npz) as data:
         return {key: data[key] for key in data.files}
@@ -351,31 +300,74 @@ def _finite_or_none(value: float) -> float | None:
     return None if value is None or not math.isfinite(value) else float(value)
 
 
-def _score_policy(runs: list[dict[str, np.ndarray]], records: list[dict[str, Any]]):
-    rate = np.stack([r["sum_rate_bps"] for r in runs]) / 1e6  # (N, T) Mbps
-    demand = np.stack([r["total_demand_bps"] for r in runs]) / 1e6
+@dataclass(frozen=True)
+class Scores:
+    """The scores of one policy over a sweep (one entry of ``summary.json``'s ``policies``)."""
+
+    sum_rate_mbps: float
+    """Mean over runs of the time-averaged sum-rate R (problem P1)."""
+    ci95_mbps: float | None
+    """Half-width of its 95 % t interval over runs (None with one run)."""
+    served_fraction: float | None
+    """Mean over runs of served / demanded bits (None if nothing was demanded)."""
+    load: float
+    """Mean MAP load L_i(t)."""
+    coverage: float
+    """Mean share of the active UEs served by a MAP."""
+    violations: int
+    """Moves the environment had to change, over every run."""
+    decision_ms: float
+    """Mean wall time of one ``act`` call."""
+    runs: int
+    decision_ms_p95: float
+    """95th percentile of the ``act`` wall time."""
+    solver_failures: int | None
+    """Total of the planner's failure counts (None if it keeps none)."""
+    sum_rate_std_mbps: float | None
+    """Standard deviation over runs of the time-averaged sum-rate (None with one run)."""
+    demand_mbps: float
+    """Mean total demand per slot."""
+    load_per_map: tuple[float, ...]
+    """(M,) mean load of each MAP."""
+    per_run_sum_rate_mbps: tuple[float, ...]
+    """(runs,) time-averaged sum-rate of each run."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON form, keys in field order (tuples as lists)."""
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            out[f.name] = list(value) if isinstance(value, tuple) else value
+        return out
+
+
+def _score_policy(
+    runs: list[dict[str, np.ndarray]], records: list[dict[str, Any]]
+) -> tuple[Scores, dict[str, np.ndarray]]:
+    rate = np.stack([r["sum_rate_bps"] for r in runs]) / BPS_PER_MBPS  # (N, T)
+    demand = np.stack([r["total_demand_bps"] for r in runs]) / BPS_PER_MBPS
     load = np.stack([r["load"] for r in runs])  # (N, T, M)
     coverage = np.stack([r["coverage"] for r in runs])
-    decision_ms = np.concatenate([r["decision_s"] for r in runs]) * 1e3
+    decision_ms = np.concatenate([r["decision_s"] for r in runs]) * MS_PER_S
     per_run = rate.mean(axis=1)
     served = [rec["served_fraction"] for rec in records if rec["served_fraction"] is not None]
     failures = [rec["failures"] for rec in records if rec.get("failures") is not None]
-    scores = {
-        "sum_rate_mbps": float(per_run.mean()),
-        "ci95_mbps": _finite_or_none(ci95_halfwidth(per_run)),
-        "served_fraction": float(np.mean(served)) if served else None,
-        "load": float(load.mean()),
-        "coverage": float(coverage.mean()),
-        "violations": int(sum(int(r["violations"].sum()) for r in runs)),
-        "decision_ms": float(decision_ms.mean()) if decision_ms.size else 0.0,
-        "runs": len(runs),
-        "decision_ms_p95": float(np.percentile(decision_ms, 95)) if decision_ms.size else 0.0,
-        "solver_failures": int(sum(failures)) if failures else None,
-        "sum_rate_std_mbps": float(per_run.std(ddof=1)) if len(runs) > 1 else None,
-        "demand_mbps": float(demand.mean()),
-        "load_per_map": load.mean(axis=(0, 1)).tolist(),
-        "per_run_sum_rate_mbps": per_run.tolist(),
-    }
+    scores = Scores(
+        sum_rate_mbps=float(per_run.mean()),
+        ci95_mbps=_finite_or_none(ci95_halfwidth(per_run)),
+        served_fraction=float(np.mean(served)) if served else None,
+        load=float(load.mean()),
+        coverage=float(coverage.mean()),
+        violations=int(sum(int(r["violations"].sum()) for r in runs)),
+        decision_ms=float(decision_ms.mean()) if decision_ms.size else 0.0,
+        runs=len(runs),
+        decision_ms_p95=float(np.percentile(decision_ms, 95)) if decision_ms.size else 0.0,
+        solver_failures=int(sum(failures)) if failures else None,
+        sum_rate_std_mbps=float(per_run.std(ddof=1)) if len(runs) > 1 else None,
+        demand_mbps=float(demand.mean()),
+        load_per_map=tuple(load.mean(axis=(0, 1)).tolist()),
+        per_run_sum_rate_mbps=tuple(per_run.tolist()),
+    )
     slots = {
         "sum_rate_mbps_mean": rate.mean(axis=0),
         "sum_rate_mbps_ci95": np.asarray(ci95_halfwidth(rate, axis=0)),
@@ -389,8 +381,8 @@ def _score_policy(runs: list[dict[str, np.ndarray]], records: list[dict[str, Any
 class Summary:
     """Scores of a finished sweep (what ``summary.json`` and ``per_slot.csv`` hold)."""
 
-    policies: dict[str, dict[str, Any]]
-    """Per policy string, as given: the scores (keys :data:`SUMMARY_KEYS` first)."""
+    policies: dict[str, Scores]
+    """Per policy string, as given: its scores."""
     per_slot: dict[str, dict[str, np.ndarray]]
     """Per policy: (T,) arrays ``sum_rate_mbps_mean``, ``sum_rate_mbps_ci95``, ``load_mean``,
     ``coverage_mean``."""
@@ -405,7 +397,7 @@ class Summary:
     def to_dict(self) -> dict[str, Any]:
         """The content of ``summary.json``."""
         return {
-            "policies": self.policies,
+            "policies": {p: s.to_dict() for p, s in self.policies.items()},
             "config": self.config.to_dict(),
             "seed": self.seed,
             "steps": self.steps,
@@ -420,13 +412,13 @@ class Summary:
         )
         lines = [head, "-" * len(head)]
         for name, s in self.policies.items():
-            ci = "n/a" if s["ci95_mbps"] is None else f"{s['ci95_mbps']:.1f}"
-            served = "n/a" if s["served_fraction"] is None else f"{s['served_fraction']:.3f}"
-            fail = "-" if s["solver_failures"] is None else str(s["solver_failures"])
+            ci = "n/a" if s.ci95_mbps is None else f"{s.ci95_mbps:.1f}"
+            served = "n/a" if s.served_fraction is None else f"{s.served_fraction:.3f}"
+            fail = "-" if s.solver_failures is None else str(s.solver_failures)
             lines.append(
-                f"{name:<28} {s['sum_rate_mbps']:>10.1f} {ci:>8} {served:>7} {s['load']:>6.3f} "
-                f"{s['coverage']:>6.3f} {s['violations']:>5d} {s['decision_ms']:>8.2f} "
-                f"{s['decision_ms_p95']:>8.2f} {fail:>5}"
+                f"{name:<28} {s.sum_rate_mbps:>10.1f} {ci:>8} {served:>7} {s.load:>6.3f} "
+                f"{s.coverage:>6.3f} {s.violations:>5d} {s.decision_ms:>8.2f} "
+                f"{s.decision_ms_p95:>8.2f} {fail:>5}"
             )
         return "\n".join(lines)
 
@@ -441,7 +433,7 @@ def summarise(
 ) -> Summary:
     """Scores from the run files in ``out_dir`` (every (policy, run) must be there)."""
     out = Path(out_dir)
-    scores: dict[str, dict[str, Any]] = {}
+    scores: dict[str, Scores] = {}
     slots: dict[str, dict[str, np.ndarray]] = {}
     for policy in policies:
         arrays = [load_run(out, policy, r) for r in range(runs)]
@@ -552,12 +544,6 @@ def _ray_cause(err: BaseException) -> str:
     return str(err).strip().splitlines()[-1]
 
 
-def _check_int(name: str, value: Any, lo: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
-        raise ValueError(f"{name}={value!r} is invalid: must be an integer >= {lo}")
-    return int(value)
-
-
 def run_sweep(
     config: ScenarioConfig,
     policies: list[str],
@@ -582,21 +568,18 @@ def run_sweep(
     policies) on bad arguments, on a planner that cannot be built or fails,
     and on an ``out_dir`` that holds another sweep's runs.
     """
-    if not isinstance(config, ScenarioConfig):
-        raise ValueError(f"config must be a ScenarioConfig, got {type(config).__name__}")
-    runs = _check_int("runs", runs, 1)
-    steps = _check_int("steps", steps, 1)
-    seed = _check_int("seed", seed, 0)
-    if backend not in BACKENDS:
-        raise ValueError(f"backend={backend!r} is invalid: must be one of {', '.join(BACKENDS)}")
-    if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs == 0:
-        raise ValueError(f"jobs={jobs!r} is invalid: must be an integer >= 1, or -1 for all")
+    validate("config", config, InstanceOf(ScenarioConfig))
+    runs = validate("runs", runs, Integer(1))
+    steps = validate("steps", steps, Integer(1))
+    seed = validate("seed", seed, Integer(0))
+    validate("backend", backend, Options(BACKENDS))
+    jobs = validate("jobs", jobs, AnyOf(Integer(1), Options((-1,))))
     if address is not None and backend != "ray":
-        raise ValueError("address is only for backend 'ray'")
-    specs = parse_policies(policies)
-    names = [s.text for s in specs]
-    for spec in specs:  # fail fast, before any run, on a planner that cannot be built
-        spec.make()
+        raise invalid("address", address, "None unless backend is 'ray'")
+    names = [s.text for s in parse_policies(policies)]
+    sweep = uuid.uuid4().hex
+    for name in names:  # fail fast, before any run; in this process the runs reuse them
+        _planner(name, sweep)
     out = Path(out_dir)
     fingerprint = sweep_fingerprint(config, seed, steps)
     manifest = out / "sweep.json"
@@ -618,7 +601,7 @@ def run_sweep(
     # run-major order: an interrupted sweep holds every policy for its first runs
     all_tasks = [(r, p) for r in range(runs) for p in names]
     pending = [
-        (config, p, r, seed, steps, fingerprint)
+        (config, p, r, seed, steps, fingerprint, sweep)
         for r, p in all_tasks
         if not _is_done(out, p, r, fingerprint)
     ]
@@ -641,9 +624,10 @@ def run_sweep(
             bar.set_postfix_str(f"{record['policy']} #{record['run']}", refresh=False)
             bar.update(1)
 
-        _execute(pending, backend, int(jobs), address, done)
+        _execute(pending, backend, jobs, address, done)
     finally:
         bar.close()
+        _built["sweep"], _built["planners"] = None, {}  # free this process's planners
     summary = summarise(out, config, names, runs, steps, seed)
     write_outputs(summary, plots=plots)
     return summary
@@ -654,6 +638,7 @@ __all__ = [
     "PER_SLOT_COLUMNS",
     "SUMMARY_KEYS",
     "PlannerRunError",
+    "Scores",
     "Summary",
     "ci95_halfwidth",
     "load_record",

@@ -18,7 +18,8 @@ import numpy as np
 from evaluation._io import atomic_write
 
 
-def _figure(width: float, height: float):
+def new_figure(width: float, height: float):
+    """A figure of ``width`` x ``height`` inches on its own Agg canvas (constrained layout)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -27,7 +28,8 @@ def _figure(width: float, height: float):
     return fig
 
 
-def _save(fig: Any, path: Path) -> Path:
+def save_png(fig: Any, path: Path) -> Path:
+    """Write ``fig`` to ``path`` as a 120 dpi PNG, atomically; returns ``path``."""
     atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=120))
     return path
 
@@ -41,7 +43,7 @@ def _colours(n: int) -> list[Any]:
 
 def plot_sum_rate(per_slot: dict[str, dict[str, np.ndarray]], path: Path, runs: int) -> Path:
     """R(t) in Mbps per policy, mean across runs with the 95 % CI band."""
-    fig = _figure(8, 4.5)
+    fig = new_figure(8, 4.5)
     ax = fig.add_subplot()
     for colour, (policy, cols) in zip(_colours(len(per_slot)), per_slot.items(), strict=True):
         mean = cols["sum_rate_mbps_mean"]
@@ -55,12 +57,12 @@ def plot_sum_rate(per_slot: dict[str, dict[str, np.ndarray]], path: Path, runs: 
     ax.set_title(f"Sum-rate, mean of {runs} runs with 95 % confidence band")
     ax.grid(alpha=0.3)
     ax.legend(fontsize="small", loc="best")
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def plot_load(per_slot: dict[str, dict[str, np.ndarray]], path: Path) -> Path:
     """Mean MAP load and MAP coverage (fraction of UEs served by MAPs) over time."""
-    fig = _figure(8, 6)
+    fig = new_figure(8, 6)
     ax_load, ax_cov = fig.subplots(2, 1, sharex=True)
     for colour, (policy, cols) in zip(_colours(len(per_slot)), per_slot.items(), strict=True):
         t = np.arange(cols["load_mean"].size)
@@ -74,7 +76,7 @@ def plot_load(per_slot: dict[str, dict[str, np.ndarray]], path: Path) -> Path:
         ax.set_ylim(bottom=0)
     ax_load.legend(fontsize="small", loc="best")
     ax_load.set_title("Load of the MAPs, mean across runs")
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def plot_trajectories(
@@ -84,7 +86,7 @@ def plot_trajectories(
     n = len(tracks)
     cols = min(n, 3)
     rows = math.ceil(n / cols)
-    fig = _figure(4.2 * cols, 4.0 * rows)
+    fig = new_figure(4.2 * cols, 4.0 * rows)
     axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False)).ravel()
     w = config.area_size_m
     mbs = config.mbs_position_m
@@ -114,7 +116,7 @@ def plot_trajectories(
     for ax in axes[n:]:
         ax.set_axis_off()
     fig.suptitle(f"Run {run}: MAP trajectories (o start, ^ end) over the UE tracks")
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def write_figures(
@@ -129,4 +131,11 @@ def write_figures(
     }
 
 
-__all__ = ["plot_load", "plot_sum_rate", "plot_trajectories", "write_figures"]
+__all__ = [
+    "new_figure",
+    "plot_load",
+    "plot_sum_rate",
+    "plot_trajectories",
+    "save_png",
+    "write_figures",
+]

@@ -1,4 +1,4 @@
-"""Policy strings of the command line and the harness, and a lazy registry of planners.
+"""Policy strings of the command line and the harness, and the registry of planners.
 
 A policy string names a planner and, after a colon, options ``key=value``
 separated by commas::
@@ -6,22 +6,26 @@ separated by commas::
     hover
     random
     centralized                    # tau_c = 1
-    centralized:tau=10
+    centralized:tau=10             # tau is short for the constructor's tau_c
     receding-horizon:horizon=5,replan_every=1
     da-ppo                         # the shipped checkpoint learned/checkpoints/da-ppo.pt
     da-ppo:checkpoint=runs/x.pt,greedy=false
     sa-ppo
 
 Values are read as int, float, bool (``true``/``false``), ``none`` or, failing
-those, a string. Each planner's module is imported only when its policy is
-resolved, so a planner that is missing or unfinished gives one clear
-:class:`PolicyError` (a ``ValueError``) and leaves the others usable.
+those, a string. :func:`parse_policy` is the one parser: it resolves the
+aliases of :data:`ALIASES`, so a :class:`PolicySpec` holds the factory's own
+keyword names, and :func:`render_policy` writes a spec back as a string.
 
-Planners are stateful: :meth:`PolicySpec.make` builds a fresh one for each run.
+:data:`REGISTRY` maps each name to a factory that takes the options as
+keywords. A factory imports its planner's module only when called, so naming
+``hover`` does not import torch; a planner that cannot be imported or built
+gives one clear :class:`PolicyError` (a ``ValueError``) and leaves the others
+usable. Planners are stateful: :meth:`PolicySpec.make` builds a fresh one.
 
 >>> spec = parse_policy("centralized:tau=10")
->>> spec.name, spec.options
-('centralized', {'tau': 10})
+>>> spec.name, spec.options, spec.canonical
+('centralized', {'tau_c': 10}, 'centralized:tau_c=10')
 >>> split_policy_list("hover,receding-horizon:horizon=5,replan_every=2,random")
 ['hover', 'receding-horizon:horizon=5,replan_every=2', 'random']
 >>> parse_policy("hover").make().name
@@ -32,8 +36,9 @@ from __future__ import annotations
 
 import importlib
 import inspect
+import numbers
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -49,36 +54,57 @@ class PolicyUnavailable(PolicyError):
 
 
 @dataclass(frozen=True)
-class PolicyEntry:
-    """Where a policy's planner lives: imported only when the policy is resolved."""
+class LazyFactory:
+    """``module.attribute(**options)``, the module imported at the first call."""
 
     module: str
     attribute: str
-    description: str
-    aliases: tuple[tuple[str, str], ...] = ()
-    """Option names of the policy string mapped to the constructor's keywords."""
-    call: str = "class"
-    """``class``: ``attribute(**options)``; ``loader``: ``attribute(name, **options)``."""
+
+    def target(self) -> Callable[..., Planner]:
+        """The class or function that builds the planner (imports its module)."""
+        module = importlib.import_module(self.module)
+        target = getattr(module, self.attribute, None)
+        if target is None:
+            raise PolicyUnavailable(f"{self.module} has no {self.attribute}")
+        return target
+
+    def __call__(self, **options: Any) -> Planner:
+        return self.target()(**options)
 
 
-REGISTRY: dict[str, PolicyEntry] = {
-    "hover": PolicyEntry("baselines.simple", "HoverPlanner", "every MAP hovers at its start"),
-    "random": PolicyEntry("baselines.simple", "RandomPlanner", "uniform feasible moves"),
-    "centralized": PolicyEntry(
-        "baselines.centralized",
-        "CentralizedPlanner",
-        "KMeans + Hungarian + Dijkstra, re-planned every tau slots (tau=1)",
-        aliases=(("tau", "tau_c"),),
-    ),
-    "receding-horizon": PolicyEntry(
-        "baselines.receding_horizon",
-        "RecedingHorizonPlanner",
-        "receding-horizon optimisation over the next slots",
-    ),
-    "da-ppo": PolicyEntry("learned", "load_policy", "dual-attention PPO agents", call="loader"),
-    "sa-ppo": PolicyEntry("learned", "load_policy", "single-attention PPO agents", call="loader"),
+def _learned(algo: str) -> Callable[..., Planner]:
+    """Factory of a learned policy: the shipped checkpoint of ``algo``, or ``checkpoint``."""
+
+    def load(checkpoint: str | None = None, greedy: bool = True) -> Planner:
+        from learned.policy import load_policy  # imports torch: only when asked for
+
+        return load_policy(algo if checkpoint is None else str(checkpoint), greedy=greedy)
+
+    return load
+
+
+REGISTRY: dict[str, Callable[..., Planner]] = {
+    "hover": LazyFactory("baselines.simple", "HoverPlanner"),
+    "random": LazyFactory("baselines.simple", "RandomPlanner"),
+    "centralized": LazyFactory("baselines.centralized", "CentralizedPlanner"),
+    "receding-horizon": LazyFactory("baselines.receding_horizon", "RecedingHorizonPlanner"),
+    "da-ppo": _learned("da-ppo"),
+    "sa-ppo": _learned("sa-ppo"),
 }
-"""Every policy name the harness knows, whether or not its planner exists yet."""
+"""Policy name -> factory called with the options as keywords."""
+
+DESCRIPTIONS: dict[str, str] = {
+    "hover": "every MAP hovers at its start",
+    "random": "uniform feasible moves",
+    "centralized": "KMeans + Hungarian + Dijkstra, re-planned every tau slots (tau=1)",
+    "receding-horizon": "receding-horizon optimisation over the next slots",
+    "da-ppo": "dual-attention PPO agents",
+    "sa-ppo": "single-attention PPO agents",
+}
+"""One line per policy name, for ``mapopt compare --help``."""
+
+ALIASES: dict[str, dict[str, str]] = {"centralized": {"tau": "tau_c"}}
+"""Per policy name: short option names of the policy string -> the factory's keyword."""
 
 DEFAULT_POLICIES: tuple[str, ...] = (
     "hover",
@@ -115,6 +141,68 @@ def parse_value(text: str) -> Any:
         return text
 
 
+def _render_value(name: str, key: str, value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if value is None:
+        return "none"
+    if isinstance(value, numbers.Integral):
+        return str(int(value))
+    if isinstance(value, numbers.Real):
+        return repr(float(value))
+    text = str(value)
+    # a value must read back as itself: no separators, and not taken for a number or bool
+    if not text or text != text.strip() or "," in text or parse_value(text) != text:
+        raise PolicyError(f"policy {name!r}: option {key}={text!r} cannot be written back")
+    return text
+
+
+def _resolve(name: str, options: Mapping[str, Any], text: str) -> dict[str, Any]:
+    """``options`` with the aliases of ``name`` replaced by the factory's keywords."""
+    aliases = ALIASES.get(name, {})
+    out: dict[str, Any] = {}
+    given_as: dict[str, str] = {}
+    for given, value in options.items():
+        key = aliases.get(given, given)
+        if key in out:
+            raise PolicyError(
+                f"policy {text!r}: options {given_as[key]!r} and {given!r} are the same"
+            )
+        out[key], given_as[key] = value, given
+    return out
+
+
+def render_policy(name: str, options: Mapping[str, Any] | None = None) -> str:
+    """The canonical policy string of ``name`` with ``options`` (aliases resolved).
+
+    >>> render_policy("da-ppo", {"greedy": False})
+    'da-ppo:greedy=false'
+    >>> render_policy("centralized", {"tau": 200}) == parse_policy("centralized:tau=200").canonical
+    True
+    """
+    resolved = _resolve(name, options or {}, name)
+    items = [f"{key}={_render_value(name, key, value)}" for key, value in resolved.items()]
+    return name + (":" + ",".join(items) if items else "")
+
+
+def _one_line(err: BaseException) -> str:
+    text = " ".join(str(err).split())
+    return text or type(err).__name__
+
+
+def _keywords(factory: Callable[..., Any]) -> list[str] | None:
+    """The keywords ``factory`` accepts, or None when it takes any (or has no signature)."""
+    target = factory.target() if isinstance(factory, LazyFactory) else factory
+    try:
+        params = inspect.signature(target).parameters.values()
+    except (TypeError, ValueError):
+        return None
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params):
+        return None
+    kinds = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+    return [p.name for p in params if p.kind in kinds]
+
+
 @dataclass(frozen=True)
 class PolicySpec:
     """One parsed policy string."""
@@ -124,90 +212,61 @@ class PolicySpec:
     name: str
     """The registry name (``centralized``, ``da-ppo``, ...)."""
     options: dict[str, Any]
-    """Options parsed from ``key=value`` pairs, in the given order."""
+    """Options in the given order, under the factory's keyword names (aliases resolved)."""
 
     def __hash__(self) -> int:
         return hash(self.text)
 
     @property
-    def entry(self) -> PolicyEntry:
-        return REGISTRY[self.name]
+    def canonical(self) -> str:
+        """The policy string of :func:`render_policy`: the same for every spelling."""
+        return render_policy(self.name, self.options)
 
-    def _target(self) -> Callable[..., Any]:
-        entry = self.entry
+    def _check_options(self, factory: Callable[..., Any]) -> None:
+        accepted = _keywords(factory)
+        if accepted is None:
+            return
+        short = {key: alias for alias, key in ALIASES.get(self.name, {}).items()}
+        for key in self.options:
+            if key not in accepted:
+                names = ", ".join(f"{a} (or {short[a]})" if a in short else a for a in accepted)
+                raise PolicyError(
+                    f"policy {self.text!r}: unknown option {key!r} (options of {self.name}: "
+                    f"{names or 'none'})"
+                )
+
+    def check_options(self) -> None:
+        """Refuse options the planner does not take, without building it (imports its module)."""
         try:
-            module = importlib.import_module(entry.module)
+            self._check_options(REGISTRY[self.name])
+        except PolicyUnavailable as err:
+            raise PolicyUnavailable(f"policy {self.text!r} is not available: {err}") from None
         except ImportError as err:
             raise PolicyUnavailable(
-                f"policy {self.text!r} is not available: cannot import {entry.module} ({err})"
+                f"policy {self.text!r} is not available: cannot import its planner ({err})"
             ) from None
-        except Exception as err:  # a module that is still being written may fail anyhow
-            raise PolicyUnavailable(
-                f"policy {self.text!r} is not available: importing {entry.module} failed "
-                f"({type(err).__name__}: {_one_line(err)})"
-            ) from None
-        target = getattr(module, entry.attribute, None)
-        if target is None:
-            raise PolicyUnavailable(
-                f"policy {self.text!r} is not available: {entry.module} has no {entry.attribute}"
-            )
-        return target
-
-    def _kwargs(self, target: Callable[..., Any]) -> dict[str, Any]:
-        aliases = dict(self.entry.aliases)
-        kwargs: dict[str, Any] = {}
-        given_as: dict[str, str] = {}
-        for given, value in self.options.items():
-            key = aliases.get(given, given)
-            if key in kwargs:
-                raise PolicyError(
-                    f"policy {self.text!r}: options {given_as[key]!r} and {given!r} are the same"
-                )
-            kwargs[key], given_as[key] = value, given
-        try:
-            params = inspect.signature(target).parameters
-        except (TypeError, ValueError):  # no signature to check against: let the call decide
-            return kwargs
-        if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
-            return kwargs
-        skip = 1 if self.entry.call == "loader" else 0
-        accepted = [
-            name
-            for i, (name, p) in enumerate(params.items())
-            if i >= skip
-            and p.kind in (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
-        ]
-        if self.entry.call == "loader":
-            accepted.insert(0, "checkpoint")
-        inverse = {v: k for k, v in aliases.items()}
-        for key, given in given_as.items():
-            if key not in accepted:
-                names = ", ".join(inverse.get(a, a) for a in accepted) or "none"
-                raise PolicyError(
-                    f"policy {self.text!r}: unknown option {given!r} (options of "
-                    f"{self.name}: {names})"
-                )
-        return kwargs
 
     def make(self) -> Planner:
         """A fresh planner of this policy (raises :class:`PolicyError` if it cannot be built)."""
-        target = self._target()
-        kwargs = self._kwargs(target)
+        factory = REGISTRY[self.name]
         try:
-            if self.entry.call == "loader":  # checkpoint=PATH loads that file instead
-                source = kwargs.pop("checkpoint", self.name)
-                planner = target(str(source), **kwargs)
-            else:
-                planner = target(**kwargs)
+            self._check_options(factory)
+            planner = factory(**self.options)
+        except PolicyUnavailable as err:
+            raise PolicyUnavailable(f"policy {self.text!r} is not available: {err}") from None
         except PolicyError:
             raise
+        except ImportError as err:
+            raise PolicyUnavailable(
+                f"policy {self.text!r} is not available: cannot import its planner ({err})"
+            ) from None
         except (ValueError, TypeError) as err:
             raise PolicyError(f"policy {self.text!r}: {_one_line(err)}") from None
         except NotImplementedError as err:
             raise PolicyUnavailable(
-                f"policy {self.text!r} is not available: not implemented yet ({_one_line(err)})"
+                f"policy {self.text!r} is not available: not implemented ({_one_line(err)})"
             ) from None
-        except Exception as err:  # missing weights, unfinished code, ...
+        except Exception as err:  # a missing checkpoint, a module that fails to import, ...
             raise PolicyUnavailable(
                 f"policy {self.text!r} is not available: {type(err).__name__}: {_one_line(err)}"
             ) from None
@@ -219,16 +278,6 @@ class PolicySpec:
                 "lacks reset()/act()"
             )
         return planner
-
-    def factory(self) -> Callable[[], Planner]:
-        """A callable that builds a fresh planner per call (checked once now)."""
-        self.make()
-        return self.make
-
-
-def _one_line(err: BaseException) -> str:
-    text = " ".join(str(err).split())
-    return text or type(err).__name__
 
 
 def parse_policy(text: str) -> PolicySpec:
@@ -243,14 +292,12 @@ def parse_policy(text: str) -> PolicySpec:
     """
     if not isinstance(text, str):
         raise PolicyError(f"a policy must be a string, got {type(text).__name__}")
-    raw = text.strip()
-    name, sep, rest = raw.partition(":")
+    name, sep, rest = text.strip().partition(":")
     name = name.strip()
     if not name:
         raise PolicyError(f"empty policy name in {text!r}")
     if not _NAME.match(name) or name not in REGISTRY:
-        known = ", ".join(REGISTRY)
-        raise PolicyError(f"unknown policy {name!r} (known: {known})")
+        raise PolicyError(f"unknown policy {name!r} (known: {', '.join(REGISTRY)})")
     options: dict[str, Any] = {}
     if sep:
         if not rest.strip():
@@ -265,7 +312,7 @@ def parse_policy(text: str) -> PolicySpec:
             if key in options:
                 raise PolicyError(f"policy {text!r}: option {key!r} given twice")
             options[key] = parse_value(value)
-    return PolicySpec(text=text, name=name, options=options)
+    return PolicySpec(text=text, name=name, options=_resolve(name, options, text))
 
 
 def split_policy_list(text: str) -> list[str]:
@@ -315,9 +362,11 @@ def available(policies: list[str] | tuple[str, ...] = DEFAULT_POLICIES) -> dict[
 
 
 __all__ = [
+    "ALIASES",
     "DEFAULT_POLICIES",
+    "DESCRIPTIONS",
     "REGISTRY",
-    "PolicyEntry",
+    "LazyFactory",
     "PolicyError",
     "PolicySpec",
     "PolicyUnavailable",
@@ -325,5 +374,6 @@ __all__ = [
     "parse_policies",
     "parse_policy",
     "parse_value",
+    "render_policy",
     "split_policy_list",
 ]

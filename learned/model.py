@@ -1,4 +1,4 @@
-"""The dual-attention actor-critic of the paper (Section III-B, Fig. 1).
+"""The dual-attention actor-critic of the paper (Section III-B, Fig. 2).
 
 Agent i receives messages from two neighbourhoods r in {UE, MAP}. For every
 neighbour j it forms a key and a value from the relative position l_i - l_j,
@@ -19,8 +19,8 @@ Choices the paper leaves open (each a :class:`ModelConfig` field):
   relative position is divided by ``length_scale_m`` (default 200 m, the area
   side) inside the network, so the inputs are O(1). With raw metres
   (``length_scale_m=1``) the first-layer pre-activations and the attention
-  logits are hundreds of times larger; a short training run then ended about
-  twice as far from the targets and its critic explained none of the return.
+  logits are hundreds of times larger, and a short training run learned far
+  worse (measured in ``learned/README.md``).
 * **The learnable maps f_k, f_v, f_q.** The paper writes them as matrices in
   R^{n x 3} "(e.g. a hidden layer of dimension n)". A purely linear map makes
   phi an affine function of one weighted mean of the relative positions (three
@@ -54,22 +54,25 @@ from typing import Any
 import torch
 from torch import nn
 
+from mapopt.validation import (
+    Boolean,
+    Integer,
+    Optional,
+    Options,
+    Real,
+    Validated,
+    Vector,
+    invalid,
+    validate,
+)
+
 ALGORITHMS = ("da-ppo", "sa-ppo")
 ACTIVATIONS = ("tanh", "relu", "none")
 OBS_KEYS = ("position_m", "ue_relative_m", "ue_mask", "map_relative_m", "map_mask")
 
 
-def _fail(name: str, value: Any, allowed: str) -> None:
-    raise ValueError(f"{name}={value!r} is invalid: must be {allowed}")
-
-
-def _check_int(name: str, value: Any, lo: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
-        _fail(name, value, f"an integer >= {lo}")
-
-
 @dataclass(frozen=True)
-class ModelConfig:
+class ModelConfig(Validated):
     """Architecture of the (dual-)attention actor-critic.
 
     >>> ModelConfig().embed_dim, ModelConfig().hidden_sizes
@@ -77,7 +80,7 @@ class ModelConfig:
     >>> ModelConfig(embed_dim=0)
     Traceback (most recent call last):
     ...
-    ValueError: embed_dim=0 is invalid: must be an integer >= 1
+    ValueError: embed_dim=0 is invalid: must be an integer in [1, inf]
     """
 
     use_map_attention: bool = True
@@ -91,8 +94,8 @@ class ModelConfig:
     encoder_activation: str = "relu"
     """Activation after every encoder layer: ``relu``, ``tanh`` or ``none`` (``none``
     with one layer is the paper's literal matrices Theta in R^{n x 3}, plus a bias).
-    ReLU: the encoders see 15 neighbours per agent, and tanh there cost a third of
-    the training time on CPU for no gain seen."""
+    ReLU rather than tanh: cheaper over the encoders' 15 neighbours per agent, and it
+    learned at least as well (measured in ``learned/README.md``)."""
     hidden_sizes: tuple[int, ...] = (256,)
     """Hidden layers of the actor and of the critic MLPs (Section IV: one MLP of 2n)."""
     activation: str = "tanh"
@@ -110,32 +113,28 @@ class ModelConfig:
     n_agents: int | None = None
     """Number of agents when ``shared_parameters`` is False (ignored otherwise)."""
 
-    def __post_init__(self) -> None:
-        for name in ("use_map_attention", "include_own_position", "shared_parameters"):
-            if not isinstance(getattr(self, name), bool):
-                _fail(name, getattr(self, name), "True or False")
-        _check_int("embed_dim", self.embed_dim, 1)
-        _check_int("encoder_layers", self.encoder_layers, 1)
-        _check_int("n_actions", self.n_actions, 1)
-        if self.encoder_activation not in ACTIVATIONS:
-            _fail("encoder_activation", self.encoder_activation, f"one of {ACTIVATIONS}")
-        if self.activation not in ACTIVATIONS:
-            _fail("activation", self.activation, f"one of {ACTIVATIONS}")
-        if not isinstance(self.hidden_sizes, tuple) or any(
-            isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in self.hidden_sizes
-        ):
-            _fail("hidden_sizes", self.hidden_sizes, "a tuple of integers >= 1")
-        ls = self.length_scale_m
-        if isinstance(ls, bool) or not isinstance(ls, (int, float)) or not (0 < ls < math.inf):
-            _fail("length_scale_m", ls, "a finite number > 0")
-        if not self.shared_parameters:
-            _check_int("n_agents", self.n_agents, 1)
+    _parameter_constraints = {
+        "use_map_attention": Boolean(),
+        "embed_dim": Integer(1),
+        "encoder_layers": Integer(1),
+        "encoder_activation": Options(ACTIVATIONS),
+        "hidden_sizes": Vector(None, Integer(1)),
+        "activation": Options(ACTIVATIONS),
+        "include_own_position": Boolean(),
+        "length_scale_m": Real(0, closed="right"),
+        "n_actions": Integer(1),
+        "shared_parameters": Boolean(),
+        "n_agents": Optional(Integer(1)),
+    }
+
+    def _check(self) -> None:
+        if not self.shared_parameters and self.n_agents is None:
+            raise invalid("n_agents", None, "an integer in [1, inf] when shared_parameters=False")
 
     @classmethod
     def for_algorithm(cls, algo: str, **changes: Any) -> ModelConfig:
         """The architecture of ``da-ppo`` (dual attention) or ``sa-ppo`` (UE attention only)."""
-        if algo not in ALGORITHMS:
-            _fail("algo", algo, f"one of {ALGORITHMS}")
+        validate("algo", algo, Options(ALGORITHMS))
         return cls(use_map_attention=(algo == "da-ppo"), **changes)
 
     def to_dict(self) -> dict[str, Any]:
@@ -151,10 +150,7 @@ class ModelConfig:
         unknown = set(data) - names
         if unknown:
             raise ValueError(f"unknown ModelConfig field(s) {sorted(unknown)}")
-        data = dict(data)
-        if "hidden_sizes" in data:
-            data["hidden_sizes"] = tuple(data["hidden_sizes"])
-        return cls(**data)
+        return cls(**data)  # hidden_sizes given as a list is stored as a tuple
 
 
 def _activation(name: str) -> nn.Module:

@@ -1,4 +1,4 @@
-"""The paper's training figure (Fig. 2): per-agent reward and Gompertz delta vs runs.
+"""The paper's training figure (Fig. 3): per-agent reward and Gompertz delta vs runs.
 
 From the ``metrics.csv`` of a DA-PPO and an SA-PPO training run (see
 :mod:`learned.train`), draws two panels against the training runs: the
@@ -22,6 +22,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+
+from mapopt.validation import Integer, validate
 
 
 def read_metrics(path: str | Path) -> dict[str, np.ndarray]:
@@ -63,6 +65,7 @@ def plot_training_rewards(
 
     if not runs:
         raise ValueError("no training runs to plot")
+    window = validate("window", window, Integer(1))
     fig = Figure(figsize=(7.0, 6.0))
     FigureCanvasAgg(fig)
     ax_r, ax_d = fig.subplots(2, 1, sharex=True)
@@ -111,7 +114,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """``python -m learned.plots``: bad input exits 2 with one line on stderr."""
     p = _Parser(
         prog="python -m learned.plots",
-        description="Per-agent training reward and Gompertz delta vs runs (the paper's Fig. 2).",
+        description="Per-agent training reward and Gompertz delta vs runs (the paper's Fig. 3).",
     )
     p.add_argument("--da", help="metrics.csv of a DA-PPO run")
     p.add_argument("--sa", help="metrics.csv of an SA-PPO run")
@@ -126,8 +129,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if not runs:
             raise ValueError("give --da and/or --sa metrics files")
-        if args.window < 1:
-            raise ValueError("--window must be >= 1")
+        validate("--window", args.window, Integer(1))
         from mapopt import ScenarioConfig
         from mapopt.env import gompertz_delta
 

@@ -32,6 +32,7 @@ from learned.model import ALGORITHMS, OBS_KEYS, ActorCritic, ModelConfig, flatte
 from mapopt.config import ScenarioConfig
 from mapopt.kinematics import feasible_actions
 from mapopt.planning import PlannerState
+from mapopt.validation import Boolean, Optional, Options, validate
 
 FORMAT = "mapopt.learned.checkpoint"
 """Value of the ``format`` key of every checkpoint."""
@@ -101,8 +102,7 @@ def make_checkpoint(
     model_state: dict[str, torch.Tensor] | None = None,
 ) -> dict[str, Any]:
     """The checkpoint dict (see the module docstring); training ones carry optimizer and RNG."""
-    if kind not in _KINDS:
-        raise ValueError(f"kind={kind!r} is invalid: must be one of {_KINDS}")
+    validate("kind", kind, Options(_KINDS))
     state = model.state_dict() if model_state is None else model_state
     ckpt: dict[str, Any] = {
         "format": FORMAT,
@@ -148,6 +148,14 @@ def load_checkpoint(path: str | os.PathLike, kind: str | None = None) -> dict[st
     file that is not a readable checkpoint of this format, or whose weights do
     not match its architecture.
     """
+    return _read_checkpoint(path, kind)[0]
+
+
+def _read_checkpoint(
+    path: str | os.PathLike, kind: str | None = None
+) -> tuple[dict[str, Any], ActorCritic]:
+    """:func:`load_checkpoint`, and the network it checked the weights with."""
+    validate("kind", kind, Optional(Options(_KINDS)))
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no checkpoint at {path}")
@@ -174,8 +182,8 @@ def load_checkpoint(path: str | os.PathLike, kind: str | None = None) -> dict[st
         raise ValueError(f"{path} lacks checkpoint field(s) {missing}")
     if ckpt["algo"] not in ALGORITHMS:
         raise ValueError(f"{path} has unknown algorithm {ckpt['algo']!r}")
-    build_model(ckpt, source=str(path))  # architecture and weights must agree
-    return ckpt
+    model = build_model(ckpt, source=str(path))  # architecture and weights must agree
+    return ckpt, model
 
 
 def build_model(ckpt: dict[str, Any], source: str = "checkpoint") -> ActorCritic:
@@ -244,8 +252,10 @@ class LearnedPlanner:
         self.algo = algo
         self.name = algo
         self.config = scenario_config
-        self.greedy = greedy
-        self.mask_infeasible_moves = mask_infeasible_moves
+        self.greedy = validate("greedy", greedy, Boolean())
+        self.mask_infeasible_moves = validate(
+            "mask_infeasible_moves", mask_infeasible_moves, Boolean()
+        )
         self.metadata = dict(metadata or {})
         self._rng = np.random.default_rng(0)
 
@@ -300,10 +310,18 @@ class LearnedPlanner:
 
 
 def policy_from_checkpoint(
-    ckpt: dict[str, Any], *, greedy: bool = True, source: str = "checkpoint"
+    ckpt: dict[str, Any],
+    *,
+    greedy: bool = True,
+    source: str = "checkpoint",
+    model: ActorCritic | None = None,
 ) -> LearnedPlanner:
-    """A :class:`LearnedPlanner` from a loaded checkpoint dict."""
-    model = build_model(ckpt, source)
+    """A :class:`LearnedPlanner` from a loaded checkpoint dict.
+
+    ``model``: the checkpoint's network when the caller has already built it
+    (as :func:`load_policy` has), so it is not built twice.
+    """
+    model = build_model(ckpt, source) if model is None else model
     scenario = ScenarioConfig.from_dict(ckpt["scenario_config"])
     mask = bool(ckpt["train_config"].get("mask_infeasible_moves", True))
     meta = {k: v for k, v in ckpt.items() if k not in ("model_state", "optimizer_state")}
@@ -327,5 +345,5 @@ def load_policy(name_or_path: str | os.PathLike = "da-ppo", *, greedy: bool = Tr
     """
     text = os.fspath(name_or_path)
     path = CHECKPOINT_DIR / f"{text}.pt" if text in ALGORITHMS else Path(text)
-    ckpt = load_checkpoint(path)
-    return policy_from_checkpoint(ckpt, greedy=greedy, source=str(path))
+    ckpt, model = _read_checkpoint(path)  # read and build once
+    return policy_from_checkpoint(ckpt, greedy=greedy, source=str(path), model=model)

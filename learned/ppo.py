@@ -11,18 +11,15 @@ plausible readings (``PPOConfig.reading``):
   eps2 = 0.5;
 * ``standard``: the usual symmetric ratio clip 0.2, no value clip.
 
-**Defaults.** :class:`PPOConfig` defaults to ``standard`` and a learning rate
-of 1e-3 decayed linearly to zero, not to the paper's reading and a constant
-1e-4, because those learned far more slowly than any budget we could afford
-(measured, see ``learned/README.md``). With a lower clip of 0.01, every
-negative-advantage sample stops contributing once its probability has dropped
-by 1 %, within the first minibatch steps of an update: at lr 1e-3 each update
-moved the policy about 50 times less than with the 0.2 clip (approximate KL
-1e-4 against 5e-3) and learning was several times slower per run; the 0.01
-symmetric clip of ``policy_value`` behaves the same. At lr 1e-4 the clips
-matter less than the step size itself: the paper's settings and the 0.2 clip at
-1e-4 both learned about four times slower per run than our defaults. The
-paper's settings are one call away:
+**Defaults.** :class:`PPOConfig` defaults to ``standard`` and a learning
+rate of 1e-3 decayed linearly over the run (``anneal_lr``: the full rate at
+the first update, ``learning_rate / updates`` at the last, never zero), not to
+the paper's reading and a constant 1e-4, because those learned several times
+more slowly per run (measured in ``learned/README.md``): with a lower clip of
+0.01, every negative-advantage sample stops contributing once its
+probability has dropped by 1 %, within the first minibatch steps of an
+update, and the 0.01 symmetric clip of ``policy_value`` behaves the same.
+The paper's settings are one call away:
 ``PPOConfig.reading("asymmetric", learning_rate=1e-4, anneal_lr=False)``
 (``mapopt train --clip-reading asymmetric --lr 1e-4 --constant-lr``).
 """
@@ -30,11 +27,12 @@ paper's settings are one call away:
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 from typing import Any
 
 import torch
+
+from mapopt.validation import Boolean, Integer, Optional, Options, Real, Validated, validate
 
 CLIP_READINGS: dict[str, dict[str, Any]] = {
     "asymmetric": {"clip_low": 0.01, "clip_high": 0.5, "dual_clip": None, "value_clip": None},
@@ -44,24 +42,8 @@ CLIP_READINGS: dict[str, dict[str, Any]] = {
 """The readings of the paper's (eps1, eps2) = (0.01, 0.5) and the standard PPO clip."""
 
 
-def _fail(name: str, value: Any, allowed: str) -> None:
-    raise ValueError(f"{name}={value!r} is invalid: must be {allowed}")
-
-
-def _number(name: str, value: Any, lo: float, hi: float = math.inf, lo_open: bool = False):
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        _fail(name, value, "a finite number")
-    if value < lo or value > hi or (lo_open and value == lo):
-        _fail(name, value, f"in {'(' if lo_open else '['}{lo}, {hi}]")
-
-
-def _integer(name: str, value: Any, lo: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
-        _fail(name, value, f"an integer >= {lo}")
-
-
 @dataclass(frozen=True)
-class PPOConfig:
+class PPOConfig(Validated):
     """Every PPO setting (see the module docstring for where the defaults leave the paper).
 
     >>> PPOConfig().clip_low, PPOConfig().clip_high, PPOConfig().gamma
@@ -73,7 +55,7 @@ class PPOConfig:
     >>> PPOConfig(dual_clip=0.5)
     Traceback (most recent call last):
     ...
-    ValueError: dual_clip=0.5 is invalid: must be None or a number > 1
+    ValueError: dual_clip=0.5 is invalid: must be None or a finite number in (1, inf)
     """
 
     learning_rate: float = 1e-3
@@ -113,42 +95,29 @@ class PPOConfig:
     target_kl: float | None = None
     """Stop an update's epochs early once the approximate KL exceeds this; None: never."""
 
-    def __post_init__(self) -> None:
-        _number("learning_rate", self.learning_rate, 0, 1, lo_open=True)
-        _number("adam_eps", self.adam_eps, 0, 1, lo_open=True)
-        _number("gamma", self.gamma, 0, 1)
-        if self.gamma >= 1:
-            _fail("gamma", self.gamma, "in [0, 1)")
-        _number("gae_lambda", self.gae_lambda, 0, 1)
-        _number("clip_low", self.clip_low, 0, 1)
-        if self.clip_low >= 1:
-            _fail("clip_low", self.clip_low, "in [0, 1)")
-        _number("clip_high", self.clip_high, 0, 1e6)
-        if self.dual_clip is not None and (
-            isinstance(self.dual_clip, bool)
-            or not isinstance(self.dual_clip, (int, float))
-            or not math.isfinite(self.dual_clip)
-            or self.dual_clip <= 1
-        ):
-            _fail("dual_clip", self.dual_clip, "None or a number > 1")
-        if self.value_clip is not None:
-            _number("value_clip", self.value_clip, 0, 1e6, lo_open=True)
-        _number("entropy_coef", self.entropy_coef, 0, 1e3)
-        _number("value_coef", self.value_coef, 0, 1e3)
-        _integer("epochs", self.epochs, 1)
-        _integer("minibatch_size", self.minibatch_size, 1)
-        _number("max_grad_norm", self.max_grad_norm, 0, 1e6, lo_open=True)
-        for name in ("normalize_advantages", "anneal_lr"):
-            if not isinstance(getattr(self, name), bool):
-                _fail(name, getattr(self, name), "True or False")
-        if self.target_kl is not None:
-            _number("target_kl", self.target_kl, 0, 1e6, lo_open=True)
+    _parameter_constraints = {
+        "learning_rate": Real(0, 1, closed="right"),
+        "anneal_lr": Boolean(),
+        "adam_eps": Real(0, 1, closed="right"),
+        "gamma": Real(0, 1, closed="left"),
+        "gae_lambda": Real(0, 1),
+        "clip_low": Real(0, 1, closed="left"),
+        "clip_high": Real(0, 1e6),
+        "dual_clip": Optional(Real(1, None, closed="neither")),
+        "value_clip": Optional(Real(0, 1e6, closed="right")),
+        "entropy_coef": Real(0, 1e3),
+        "value_coef": Real(0, 1e3),
+        "epochs": Integer(1),
+        "minibatch_size": Integer(1),
+        "max_grad_norm": Real(0, 1e6, closed="right"),
+        "normalize_advantages": Boolean(),
+        "target_kl": Optional(Real(0, 1e6, closed="right")),
+    }
 
     @classmethod
     def reading(cls, name: str, **changes: Any) -> PPOConfig:
         """The config of one clip reading (:data:`CLIP_READINGS`), with changes."""
-        if name not in CLIP_READINGS:
-            _fail("reading", name, f"one of {tuple(CLIP_READINGS)}")
+        validate("reading", name, Options(tuple(CLIP_READINGS)))
         return cls(**{**CLIP_READINGS[name], **changes})
 
     def to_dict(self) -> dict[str, Any]:

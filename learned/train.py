@@ -7,7 +7,8 @@ PPO loss over every agent-step of those runs. ``runs`` counts episodes (the
 paper trains 10 000). Every agent is one sample stream of one shared policy
 (parameter sharing), its value from its own observation; by default each agent
 learns the team-mean reward (``team_reward``, see its docstring for why) and
-the learning rate decays linearly over the run (``PPOConfig.anneal_lr``).
+the learning rate decays linearly from ``PPOConfig.learning_rate`` at the first
+update to ``learning_rate / updates`` at the last (``PPOConfig.anneal_lr``).
 
 Outputs, in ``out_dir / run_name`` (default name ``<algo>-seed<seed>``):
 
@@ -39,6 +40,7 @@ import copy
 import csv
 import dataclasses
 import math
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -59,6 +61,19 @@ from learned.ppo import PPOConfig, gae, ppo_loss
 from mapopt.config import ScenarioConfig
 from mapopt.env import VectorEnv
 from mapopt.kinematics import feasible_actions
+from mapopt.units import BPS_PER_MBPS
+from mapopt.validation import (
+    REJECT,
+    Boolean,
+    Constraint,
+    InstanceOf,
+    Integer,
+    Optional,
+    Options,
+    Real,
+    Validated,
+    invalid,
+)
 
 METRIC_COLUMNS = (
     "update",
@@ -102,17 +117,21 @@ def _derived_seed(seed: int, stream: int, index: int = 0) -> int:
     return int(np.random.SeedSequence([seed, stream, index]).generate_state(1, np.uint64)[0] >> 1)
 
 
-def _fail(name: str, value: Any, allowed: str) -> None:
-    raise ValueError(f"{name}={value!r} is invalid: must be {allowed}")
+class _Path(Constraint):
+    """A path (str or os.PathLike), stored as a str so that the config stays JSON."""
 
+    def convert(self, value: Any) -> Any:
+        if not isinstance(value, (str, os.PathLike)):
+            return REJECT
+        text = os.fspath(value)
+        return text if isinstance(text, str) and text else REJECT
 
-def _int_field(name: str, value: Any, lo: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
-        _fail(name, value, f"an integer >= {lo}")
+    def describe(self) -> str:
+        return "a non-empty path (str or os.PathLike)"
 
 
 @dataclass(frozen=True)
-class TrainConfig:
+class TrainConfig(Validated):
     """One training run of DA-PPO or SA-PPO.
 
     >>> cfg = TrainConfig(algo="sa-ppo", runs=32, seed=3)
@@ -121,7 +140,7 @@ class TrainConfig:
     >>> TrainConfig(num_envs=0)
     Traceback (most recent call last):
     ...
-    ValueError: num_envs=0 is invalid: must be an integer >= 1
+    ValueError: num_envs=0 is invalid: must be an integer in [1, inf]
     """
 
     algo: str = "da-ppo"
@@ -137,7 +156,8 @@ class TrainConfig:
     model: ModelConfig | None = None
     """Architecture; None: ``ModelConfig.for_algorithm(algo)``."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
-    """PPO settings (default: standard 0.2 clip, lr 3e-4; see :mod:`learned.ppo`)."""
+    """PPO settings (default: standard 0.2 clip, lr 1e-3 decayed linearly over the run;
+    see :mod:`learned.ppo`)."""
     mask_infeasible_moves: bool = True
     """Give zero probability to moves that would leave the operating zone (C4), in
     training and in testing, so the environment never has to clip a move (not in
@@ -164,40 +184,42 @@ class TrainConfig:
     progress: bool = True
     """Show a tqdm progress bar (reward, sum-rate, coverage) on stderr."""
 
-    def __post_init__(self) -> None:
-        if self.algo not in ALGORITHMS:
-            _fail("algo", self.algo, f"one of {ALGORITHMS}")
-        _int_field("runs", self.runs, 1)
-        _int_field("num_envs", self.num_envs, 1)
-        _int_field("seed", self.seed, 0)
-        _int_field("threads", self.threads, 1)
-        _int_field("checkpoint_every", self.checkpoint_every, 1)
-        tw = self.team_reward
-        if isinstance(tw, bool) or not isinstance(tw, (int, float)) or not 0.0 <= tw <= 1.0:
-            _fail("team_reward", tw, "a number in [0, 1]")
-        if not isinstance(self.scenario, ScenarioConfig):
-            _fail("scenario", self.scenario, "a ScenarioConfig")
-        if not isinstance(self.ppo, PPOConfig):
-            _fail("ppo", self.ppo, "a PPOConfig")
+    _parameter_constraints = {
+        "algo": Options(ALGORITHMS),
+        "runs": Integer(1),
+        "num_envs": Integer(1),
+        "seed": Integer(0),
+        "scenario": InstanceOf(ScenarioConfig),
+        "model": Optional(InstanceOf(ModelConfig)),
+        "ppo": InstanceOf(PPOConfig),
+        "mask_infeasible_moves": Boolean(),
+        "team_reward": Real(0, 1),
+        "threads": Integer(1),
+        "out_dir": _Path(),
+        "run_name": Optional(InstanceOf(str, "a plain directory name")),
+        "checkpoint_every": Integer(1),
+        "resume_from": Optional(_Path()),
+        "progress": Boolean(),
+    }
+
+    def _check(self) -> None:
         if self.model is None:
             object.__setattr__(self, "model", ModelConfig.for_algorithm(self.algo))
-        if not isinstance(self.model, ModelConfig):
-            _fail("model", self.model, "None or a ModelConfig")
-        if self.model.use_map_attention != (self.algo == "da-ppo"):
-            _fail(
+        model = self.model
+        assert model is not None
+        if model.use_map_attention != (self.algo == "da-ppo"):
+            raise invalid(
                 "model.use_map_attention",
-                self.model.use_map_attention,
+                model.use_map_attention,
                 f"{self.algo == 'da-ppo'} for algo={self.algo!r}",
             )
-        if not self.model.shared_parameters and self.model.n_agents != self.scenario.n_maps:
-            _fail("model.n_agents", self.model.n_agents, f"scenario.n_maps={self.scenario.n_maps}")
-        for name in ("mask_infeasible_moves", "progress"):
-            if not isinstance(getattr(self, name), bool):
-                _fail(name, getattr(self, name), "True or False")
-        if self.run_name is not None and (
-            not self.run_name or "/" in self.run_name or self.run_name in (".", "..")
-        ):
-            _fail("run_name", self.run_name, "None or a plain directory name")
+        if not model.shared_parameters and model.n_agents != self.scenario.n_maps:
+            raise invalid(
+                "model.n_agents", model.n_agents, f"scenario.n_maps={self.scenario.n_maps}"
+            )
+        name = self.run_name
+        if name is not None and (not name or "/" in name or name in (".", "..")):
+            raise invalid("run_name", name, "None or a plain directory name")
 
     @property
     def name(self) -> str:
@@ -429,13 +451,13 @@ def collect_runs(
         metrics[f"delta_agent_{i}"] = float(delta[:, :, i].mean())
     rate = np.stack(rec["rate"])
     metrics.update(
-        sum_rate_mbps=float(rate.mean() / 1e6),
+        sum_rate_mbps=float(rate.mean() / BPS_PER_MBPS),
         load_mean=float(np.stack(rec["load"]).mean()),
         coverage=float(np.stack(rec["coverage"]).mean()),
         target_distance_m=float(dist.mean()),
         final_target_distance_m=float(dist[-tail:].mean()),
         reached_frac=float((dist[-tail:] <= d0).mean()),
-        final_sum_rate_mbps=float(rate[-tail:].mean() / 1e6),
+        final_sum_rate_mbps=float(rate[-tail:].mean() / BPS_PER_MBPS),
     )
     return rollout, metrics
 

@@ -10,16 +10,35 @@ or, for nested fields, :meth:`ScenarioConfig.replace` with dotted names::
     >>> cfg.n_maps, cfg.mobility.ue_speed_mps
     (4, 0.8)
 
-Construction validates every field and raises ``ValueError`` naming the field
-and its allowed range.
+Construction validates every field against its section's table of constraints
+(``_parameter_constraints``, see :mod:`mapopt.validation`), stores it as a plain
+Python value (numpy scalars and lists are accepted), and raises ``ValueError``
+naming the field, the value and what is allowed. Values that would make a later
+step impossible (a Poisson mean numpy cannot draw, a zone lattice too large to
+allocate) are refused here, not at the first step.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
+
+import numpy as np
+
+from mapopt.validation import (
+    Boolean,
+    InstanceOf,
+    Integer,
+    Optional,
+    Options,
+    Real,
+    Validated,
+    Vector,
+    invalid,
+)
 
 # Al-Hourani, Kandeepan, Lardner, IEEE WCL 2014, Table I: S-curve parameters
 # (a, b) of the LoS probability (elevation in degrees) and the mean excess
@@ -43,63 +62,21 @@ DELTA_MODES = ("gompertz", "step")
 RATE_NORMALISATIONS = ("total_demand", "fixed")
 
 
-def _fail(name: str, value: Any, allowed: str) -> None:
-    raise ValueError(f"{name}={value!r} is invalid: must be {allowed}")
+# Every reset deploys the MAPs on the zone's step_m lattice (kinematics.lattice_axes), which
+# allocates span / step_m + 1 nodes per axis: 8 MB at this bound, and far beyond it memory
+# runs out before the first step (and a step vanishes in the rounding of the coordinates).
+MAX_LATTICE_STEPS = 10**6
+# Generator.poisson raises "lam value too large" above C long max - 10 sqrt(C long max), the
+# bound numpy computes; scenario.draw_demands calls it with demand_mean_bps / demand_unit_bps.
+_C_LONG_MAX = float(np.iinfo("l").max)
+POISSON_LAM_MAX = float(_C_LONG_MAX - np.sqrt(_C_LONG_MAX) * 10)
+
+_POSITIVE = Real(0, None, closed="neither")
+_NON_NEGATIVE = Real(0, None)
 
 
-def _finite(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        _fail(name, value, "a finite number")
-    return float(value)
-
-
-def _range(
-    name: str,
-    value: Any,
-    lo: float | None = None,
-    hi: float | None = None,
-    *,
-    lo_open: bool = False,
-    hi_open: bool = False,
-    allow_inf: bool = False,
-) -> None:
-    if allow_inf and isinstance(value, (int, float)) and value == math.inf:
-        return
-    v = _finite(name, value)
-    lo_s = "(" if lo_open else "["
-    hi_s = ")" if hi_open else "]"
-    text = f"in {lo_s}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{hi_s}"
-    if lo is not None and (v < lo or (lo_open and v == lo)):
-        _fail(name, value, text)
-    if hi is not None and (v > hi or (hi_open and v == hi)):
-        _fail(name, value, text)
-
-
-def _integer(name: str, value: Any, lo: int, hi: int | None = None) -> None:
-    if isinstance(value, bool) or not isinstance(value, int):
-        _fail(name, value, "an integer")
-    if value < lo or (hi is not None and value > hi):
-        _fail(name, value, f"an integer in [{lo}, {'inf' if hi is None else hi}]")
-
-
-def _bool(name: str, value: Any) -> None:
-    if not isinstance(value, bool):
-        _fail(name, value, "True or False")
-
-
-def _choice(name: str, value: Any, choices: tuple[str, ...]) -> None:
-    if value not in choices:
-        _fail(name, value, f"one of {', '.join(choices)}")
-
-
-class _Validated:
-    """Mixin: nested validation with a dotted field prefix in error messages."""
-
-    def _validate(self, prefix: str) -> None:  # pragma: no cover - overridden
-        raise NotImplementedError
-
-    def __post_init__(self) -> None:
-        self._validate("")
+class _Section(Validated):
+    """A config section: the class's constraint table is checked on construction."""
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (JSON-serialisable) of every field."""
@@ -107,7 +84,7 @@ class _Validated:
 
 
 @dataclass(frozen=True)
-class MBSConfig(_Validated):
+class MBSConfig(_Section):
     """The sub-6 GHz macro base station and its ground-to-ground link (Table I, MBS column)."""
 
     carrier_hz: float = 2e9
@@ -141,28 +118,26 @@ class MBSConfig(_Validated):
     """Log-normal shadowing standard deviation. Table I gives a 'variance' of
     3 dB; read as sigma^2 = 3 dB^2, so sigma = sqrt(3) dB."""
 
-    def _validate(self, prefix: str) -> None:
-        p = prefix
-        _range(p + "carrier_hz", self.carrier_hz, 0, None, lo_open=True)
-        _range(p + "bandwidth_hz", self.bandwidth_hz, 0, None, lo_open=True)
-        _range(p + "tx_power_dbm", self.tx_power_dbm, -50, 90)
-        _range(p + "antenna_gain_dbi", self.antenna_gain_dbi, -50, 60)
-        _range(p + "height_m", self.height_m, 0, 1000)
-        if self.position_xy_m is not None:
-            if len(self.position_xy_m) != 2:
-                _fail(p + "position_xy_m", self.position_xy_m, "None or a pair (x, y)")
-            for v in self.position_xy_m:
-                _finite(p + "position_xy_m", v)
-        for name in ("los_alpha", "nlos_alpha", "los_gamma", "nlos_gamma"):
-            _range(p + name, getattr(self, name), 0, 10)
-        for name in ("los_beta_db", "nlos_beta_db"):
-            _range(p + name, getattr(self, name), -100, 200)
-        _choice(p + "los_probability_model", self.los_probability_model, G2G_LOS_MODELS)
-        _range(p + "shadowing_std_db", self.shadowing_std_db, 0, 30)
+    _parameter_constraints = {
+        "carrier_hz": _POSITIVE,
+        "bandwidth_hz": _POSITIVE,
+        "tx_power_dbm": Real(-50, 90),
+        "antenna_gain_dbi": Real(-50, 60),
+        "height_m": Real(0, 1000),
+        "position_xy_m": Optional(Vector(2, Real())),
+        "los_alpha": Real(0, 10),
+        "los_beta_db": Real(-100, 200),
+        "los_gamma": Real(0, 10),
+        "nlos_alpha": Real(0, 10),
+        "nlos_beta_db": Real(-100, 200),
+        "nlos_gamma": Real(0, 10),
+        "los_probability_model": Options(G2G_LOS_MODELS),
+        "shadowing_std_db": Real(0, 30),
+    }
 
 
 @dataclass(frozen=True)
-class MAPRadioConfig(_Validated):
+class MAPRadioConfig(_Section):
     """The mmWave MAPs and their air-to-ground link (Table I, MAP column)."""
 
     carrier_hz: float = 28e9
@@ -205,29 +180,26 @@ class MAPRadioConfig(_Validated):
     capacity_ues: int = 10
     """P of constraint C3: most UEs one MAP serves at once (assumption)."""
 
-    def _validate(self, prefix: str) -> None:
-        p = prefix
-        _range(p + "carrier_hz", self.carrier_hz, 0, None, lo_open=True)
-        _range(p + "bandwidth_hz", self.bandwidth_hz, 0, None, lo_open=True)
-        _range(p + "tx_power_dbm", self.tx_power_dbm, -50, 90)
-        _range(p + "aperture_deg", self.aperture_deg, 0, 180, lo_open=True, hi_open=True)
-        if self.mainlobe_gain_dbi is not None:
-            _range(p + "mainlobe_gain_dbi", self.mainlobe_gain_dbi, -50, 60)
-        _range(p + "sidelobe_gain_dbi", self.sidelobe_gain_dbi, -100, 60)
-        _choice(p + "environment", self.environment, tuple(ENVIRONMENT_PRESETS))
-        if self.los_a is not None:
-            _range(p + "los_a", self.los_a, 0, None, lo_open=True)
-        if self.los_b is not None:
-            _range(p + "los_b", self.los_b, 0, None, lo_open=True)
-        for name in ("eta_los_db", "eta_nlos_db"):
-            if getattr(self, name) is not None:
-                _range(p + name, getattr(self, name), 0, 100)
-        _choice(p + "shadowing_mode", self.shadowing_mode, SHADOWING_MODES)
-        for name in ("shadow_los_alpha_db", "shadow_nlos_alpha_db", "constant_shadowing_std_db"):
-            _range(p + name, getattr(self, name), 0, 60)
-        for name in ("shadow_los_beta_per_deg", "shadow_nlos_beta_per_deg"):
-            _range(p + name, getattr(self, name), 0, 10)
-        _integer(p + "capacity_ues", self.capacity_ues, 1)
+    _parameter_constraints = {
+        "carrier_hz": _POSITIVE,
+        "bandwidth_hz": _POSITIVE,
+        "tx_power_dbm": Real(-50, 90),
+        "aperture_deg": Real(0, 180, closed="neither"),
+        "mainlobe_gain_dbi": Optional(Real(-50, 60)),
+        "sidelobe_gain_dbi": Real(-100, 60),
+        "environment": Options(tuple(ENVIRONMENT_PRESETS)),
+        "los_a": Optional(_POSITIVE),
+        "los_b": Optional(_POSITIVE),
+        "eta_los_db": Optional(Real(0, 100)),
+        "eta_nlos_db": Optional(Real(0, 100)),
+        "shadowing_mode": Options(SHADOWING_MODES),
+        "shadow_los_alpha_db": Real(0, 60),
+        "shadow_los_beta_per_deg": Real(0, 10),
+        "shadow_nlos_alpha_db": Real(0, 60),
+        "shadow_nlos_beta_per_deg": Real(0, 10),
+        "constant_shadowing_std_db": Real(0, 60),
+        "capacity_ues": Integer(1, None),
+    }
 
     def s_curve(self) -> tuple[float, float, float, float]:
         """(a, b, eta_LoS dB, eta_NLoS dB), explicit values overriding the preset."""
@@ -247,7 +219,7 @@ class MAPRadioConfig(_Validated):
 
 
 @dataclass(frozen=True)
-class LinkConfig(_Validated):
+class LinkConfig(_Section):
     """Receiver, fading, association, interference and rate model (Section II)."""
 
     noise_psd_dbm_per_hz: float = -174.0
@@ -281,24 +253,24 @@ class LinkConfig(_Validated):
     min_distance_m: float = 1.0
     """Distances are floored here so that path-loss laws stay finite (d >= 1 m)."""
 
-    def _validate(self, prefix: str) -> None:
-        p = prefix
-        _range(p + "noise_psd_dbm_per_hz", self.noise_psd_dbm_per_hz, -250, 0)
-        _range(p + "noise_figure_db", self.noise_figure_db, 0, 30)
-        _range(p + "ue_height_m", self.ue_height_m, 0, 50)
-        _range(p + "nakagami_m", self.nakagami_m, 0.5, 100)
-        _bool(p + "fading", self.fading)
-        _bool(p + "association_uses_fading", self.association_uses_fading)
-        _bool(p + "interference_from_idle_maps", self.interference_from_idle_maps)
-        _choice(p + "los_mode", self.los_mode, LOS_MODES)
-        _choice(p + "association_rule", self.association_rule, ASSOCIATION_RULES)
-        _choice(p + "bandwidth_mode", self.bandwidth_mode, BANDWIDTH_MODES)
-        _range(p + "intra_cell_interference_factor", self.intra_cell_interference_factor, 0, 1)
-        _range(p + "min_distance_m", self.min_distance_m, 0, 100, lo_open=True)
+    _parameter_constraints = {
+        "noise_psd_dbm_per_hz": Real(-250, 0),
+        "noise_figure_db": Real(0, 30),
+        "ue_height_m": Real(0, 50),
+        "nakagami_m": Real(0.5, 100),
+        "fading": Boolean(),
+        "los_mode": Options(LOS_MODES),
+        "association_rule": Options(ASSOCIATION_RULES),
+        "association_uses_fading": Boolean(),
+        "bandwidth_mode": Options(BANDWIDTH_MODES),
+        "intra_cell_interference_factor": Real(0, 1),
+        "interference_from_idle_maps": Boolean(),
+        "min_distance_m": Real(0, 100, closed="right"),
+    }
 
 
 @dataclass(frozen=True)
-class TrafficConfig(_Validated):
+class TrafficConfig(_Section):
     """Per-UE demand D_j(t), drawn afresh every slot (Section IV)."""
 
     demand_mean_bps: float = 1e9
@@ -308,15 +280,24 @@ class TrafficConfig(_Validated):
     distribution: str = "poisson"
     """``poisson`` (the paper) or ``constant`` (D = mean, for tests)."""
 
-    def _validate(self, prefix: str) -> None:
-        p = prefix
-        _range(p + "demand_mean_bps", self.demand_mean_bps, 0, None, lo_open=True)
-        _range(p + "demand_unit_bps", self.demand_unit_bps, 0, None, lo_open=True)
-        _choice(p + "distribution", self.distribution, DEMAND_DISTRIBUTIONS)
+    _parameter_constraints = {
+        "demand_mean_bps": _POSITIVE,
+        "demand_unit_bps": _POSITIVE,
+        "distribution": Options(DEMAND_DISTRIBUTIONS),
+    }
+
+    def _check(self) -> None:
+        if self.distribution == "poisson":
+            if not self.demand_mean_bps / self.demand_unit_bps <= POISSON_LAM_MAX:
+                raise invalid(
+                    "demand_mean_bps",
+                    self.demand_mean_bps,
+                    f"<= demand_unit_bps * {POISSON_LAM_MAX} (numpy's largest Poisson mean)",
+                )
 
 
 @dataclass(frozen=True)
-class MobilityConfig(_Validated):
+class MobilityConfig(_Section):
     """UE deployment and motion (Section IV)."""
 
     model: str = "static"
@@ -336,20 +317,19 @@ class MobilityConfig(_Validated):
     max_ues: int | None = None
     """Room for UEs when K(t) varies; None means n_ues (no joins beyond K)."""
 
-    def _validate(self, prefix: str) -> None:
-        p = prefix
-        _choice(p + "model", self.model, MOBILITY_MODELS)
-        _range(p + "ue_speed_mps", self.ue_speed_mps, 0, 100)
-        _integer(p + "pause_slots", self.pause_slots, 0)
-        _choice(p + "cluster_split", self.cluster_split, CLUSTER_SPLITS)
-        _range(p + "join_probability", self.join_probability, 0, 1)
-        _range(p + "leave_probability", self.leave_probability, 0, 1)
-        if self.max_ues is not None:
-            _integer(p + "max_ues", self.max_ues, 1)
+    _parameter_constraints = {
+        "model": Options(MOBILITY_MODELS),
+        "ue_speed_mps": Real(0, 100),
+        "pause_slots": Integer(0, None),
+        "cluster_split": Options(CLUSTER_SPLITS),
+        "join_probability": Real(0, 1),
+        "leave_probability": Real(0, 1),
+        "max_ues": Optional(Integer(1, None)),
+    }
 
 
 @dataclass(frozen=True)
-class ObservationConfig(_Validated):
+class ObservationConfig(_Section):
     """What each agent observes (Section III-B, Section IV)."""
 
     max_neighbour_ues: int = 15
@@ -359,15 +339,15 @@ class ObservationConfig(_Validated):
     sensing_range_m: float = math.inf
     """Neighbours farther than this are masked out (the paper sets no range)."""
 
-    def _validate(self, prefix: str) -> None:
-        p = prefix
-        _integer(p + "max_neighbour_ues", self.max_neighbour_ues, 0)
-        _integer(p + "max_neighbour_maps", self.max_neighbour_maps, 0)
-        _range(p + "sensing_range_m", self.sensing_range_m, 0, None, lo_open=True, allow_inf=True)
+    _parameter_constraints = {
+        "max_neighbour_ues": Integer(0, None),
+        "max_neighbour_maps": Integer(0, None),
+        "sensing_range_m": Real(0, None, closed="neither", allow_inf=True),
+    }
 
 
 @dataclass(frozen=True)
-class RewardConfig(_Validated):
+class RewardConfig(_Section):
     """The training reward, Eq. (reward) and Remark 1."""
 
     d0_m: float = 10.0
@@ -391,22 +371,33 @@ class RewardConfig(_Validated):
     kmeans_restarts: int = 10
     """k-means++ restarts of the batched KMeans (10, as scikit-learn's n_init)."""
 
-    def _validate(self, prefix: str) -> None:
-        p = prefix
-        _range(p + "d0_m", self.d0_m, 0, None)
-        _choice(p + "delta_mode", self.delta_mode, DELTA_MODES)
-        _range(p + "gompertz_drop", self.gompertz_drop, 0, 1)
-        _range(p + "gompertz_slope_per_m", self.gompertz_slope_per_m, 0, None, lo_open=True)
-        if self.max_distance_m is not None:
-            _range(p + "max_distance_m", self.max_distance_m, 0, None, lo_open=True)
-        _choice(p + "rate_normalisation", self.rate_normalisation, RATE_NORMALISATIONS)
-        _range(p + "rate_scale_bps", self.rate_scale_bps, 0, None, lo_open=True)
-        _integer(p + "target_update_period_slots", self.target_update_period_slots, 1)
-        _integer(p + "kmeans_restarts", self.kmeans_restarts, 1)
+    _parameter_constraints = {
+        "d0_m": _NON_NEGATIVE,
+        "delta_mode": Options(DELTA_MODES),
+        "gompertz_drop": Real(0, 1),
+        "gompertz_slope_per_m": _POSITIVE,
+        "max_distance_m": Optional(_POSITIVE),
+        "rate_normalisation": Options(RATE_NORMALISATIONS),
+        "rate_scale_bps": _POSITIVE,
+        "target_update_period_slots": Integer(1, None),
+        "kmeans_restarts": Integer(1, None),
+    }
+
+
+_SECTIONS: dict[str, type[_Section]] = {
+    "mbs": MBSConfig,
+    "map_radio": MAPRadioConfig,
+    "link": LinkConfig,
+    "traffic": TrafficConfig,
+    "mobility": MobilityConfig,
+    "observation": ObservationConfig,
+    "reward": RewardConfig,
+}
+"""The nested sections of :class:`ScenarioConfig`, by field name."""
 
 
 @dataclass(frozen=True)
-class ScenarioConfig(_Validated):
+class ScenarioConfig(_Section):
     """The whole scenario: geometry, kinematics and every model setting.
 
     The defaults are the paper's training scenario (Section IV): M = 3 MAPs,
@@ -457,46 +448,55 @@ class ScenarioConfig(_Validated):
     reward: RewardConfig = field(default_factory=RewardConfig)
     """Training reward."""
 
-    def _validate(self, prefix: str) -> None:
-        sub = {
-            "mbs": (self.mbs, MBSConfig),
-            "map_radio": (self.map_radio, MAPRadioConfig),
-            "link": (self.link, LinkConfig),
-            "traffic": (self.traffic, TrafficConfig),
-            "mobility": (self.mobility, MobilityConfig),
-            "observation": (self.observation, ObservationConfig),
-            "reward": (self.reward, RewardConfig),
-        }
-        for name, (value, cls) in sub.items():
-            if not isinstance(value, cls):
-                _fail(name, value, f"a {cls.__name__}")
-        _integer("n_maps", self.n_maps, 1)
-        _integer("n_ues", self.n_ues, 0)
-        if self.n_clusters is not None:
-            _integer("n_clusters", self.n_clusters, 1)
-        _range("cluster_radius_m", self.cluster_radius_m, 0, None)
-        _range("area_size_m", self.area_size_m, 0, None, lo_open=True)
-        _range("min_altitude_m", self.min_altitude_m, 0, None)
-        _range("max_altitude_m", self.max_altitude_m, 0, None)
+    _parameter_constraints = {
+        # the sections first: the checks across fields below read them
+        **{name: InstanceOf(cls) for name, cls in _SECTIONS.items()},
+        "n_maps": Integer(1, None),
+        "n_ues": Integer(0, None),
+        "n_clusters": Optional(Integer(1, None)),
+        "cluster_radius_m": _NON_NEGATIVE,
+        "area_size_m": _POSITIVE,
+        "min_altitude_m": _NON_NEGATIVE,
+        "max_altitude_m": _NON_NEGATIVE,
+        "step_m": _POSITIVE,
+        "slot_duration_s": _POSITIVE,
+        "episode_length_slots": Integer(1, None),
+    }
+
+    def _check(self) -> None:
         if self.max_altitude_m < self.min_altitude_m:
-            _fail("max_altitude_m", self.max_altitude_m, f">= min_altitude_m={self.min_altitude_m}")
+            raise invalid(
+                "max_altitude_m", self.max_altitude_m, f">= min_altitude_m={self.min_altitude_m}"
+            )
         if self.min_altitude_m <= self.link.ue_height_m:
-            _fail(
+            raise invalid(
                 "min_altitude_m",
                 self.min_altitude_m,
                 f"> link.ue_height_m={self.link.ue_height_m} (MAPs fly above the UEs)",
             )
-        _range("step_m", self.step_m, 0, None, lo_open=True)
-        _range("slot_duration_s", self.slot_duration_s, 0, None, lo_open=True)
-        _integer("episode_length_slots", self.episode_length_slots, 1)
         if 2 * self.cluster_radius_m >= self.area_size_m:
-            _fail(
+            raise invalid(
                 "cluster_radius_m",
                 self.cluster_radius_m,
                 f"< area_size_m / 2 = {self.area_size_m / 2}",
             )
+        most = MAX_LATTICE_STEPS * self.step_m
+        if self.area_size_m > most:
+            raise invalid(
+                "area_size_m",
+                self.area_size_m,
+                f"<= {MAX_LATTICE_STEPS} steps of step_m={self.step_m}, i.e. <= {most:g} "
+                "(the MAPs are deployed on the zone's step lattice)",
+            )
+        if self.max_altitude_m - self.min_altitude_m > most:
+            raise invalid(
+                "max_altitude_m",
+                self.max_altitude_m,
+                f"<= min_altitude_m + {MAX_LATTICE_STEPS} steps of step_m={self.step_m}, "
+                f"i.e. <= {self.min_altitude_m + most:g} (the zone's step lattice)",
+            )
         if self.mobility.max_ues is not None and self.mobility.max_ues < self.n_ues:
-            _fail("mobility.max_ues", self.mobility.max_ues, f">= n_ues={self.n_ues}")
+            raise invalid("mobility.max_ues", self.mobility.max_ues, f">= n_ues={self.n_ues}")
 
     # -- derived quantities -------------------------------------------------
     @property
@@ -562,36 +562,24 @@ class ScenarioConfig(_Validated):
         return dataclasses.replace(self, **top)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> ScenarioConfig:
+    def from_dict(cls, data: Mapping[str, Any]) -> ScenarioConfig:
         """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError``."""
-        sections = {
-            "mbs": MBSConfig,
-            "map_radio": MAPRadioConfig,
-            "link": LinkConfig,
-            "traffic": TrafficConfig,
-            "mobility": MobilityConfig,
-            "observation": ObservationConfig,
-            "reward": RewardConfig,
-        }
+        if not isinstance(data, Mapping):
+            raise invalid("data", data, "a mapping of ScenarioConfig field names to values")
         kwargs: dict[str, Any] = {}
         names = {f.name for f in dataclasses.fields(cls)}
         for key, value in data.items():
             if key not in names:
                 raise ValueError(f"unknown field {key!r} of ScenarioConfig")
-            if key in sections:
-                sub_cls = sections[key]
-                if not isinstance(value, dict):
-                    raise ValueError(
-                        f"section {key!r} must be a mapping, got {type(value).__name__}"
-                    )
+            if key in _SECTIONS:
+                sub_cls = _SECTIONS[key]
+                if not isinstance(value, Mapping):
+                    raise invalid(key, value, f"a mapping of {sub_cls.__name__} field names")
                 sub_names = {f.name for f in dataclasses.fields(sub_cls)}
                 unknown = set(value) - sub_names
                 if unknown:
                     raise ValueError(f"unknown field(s) {sorted(unknown)} in section {key!r}")
-                value = dict(value)
-                if key == "mbs" and value.get("position_xy_m") is not None:
-                    value["position_xy_m"] = tuple(value["position_xy_m"])
-                kwargs[key] = _build_section(sub_cls, key, value)
+                kwargs[key] = _build_section(sub_cls, key, dict(value))
             else:
                 kwargs[key] = value
         return cls(**kwargs)

@@ -7,6 +7,8 @@ metres, x and y in [0, W], z in [min_altitude_m, max_altitude_m].
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from mapopt.config import ScenarioConfig
@@ -31,6 +33,71 @@ def unit_moves() -> np.ndarray:
 def action_displacements(actions: np.ndarray, step_m: float) -> np.ndarray:
     """(..., 3) displacement in metres of integer actions (...,)."""
     return _UNIT_MOVES[actions] * step_m
+
+
+ACTIONS_RULE = (
+    f"integer move indices in 0..{N_ACTIONS - 1} or finite displacements (M, 3) in metres"
+)
+"""What an action is, as every entry point's error message states it."""
+
+
+def _bad_actions(value: np.ndarray) -> ValueError:
+    return ValueError(f"actions must be {ACTIONS_RULE}; got {value.dtype} {value.item()!r}")
+
+
+def check_move_indices(actions: np.ndarray) -> np.ndarray:
+    """``actions`` (any shape) as int64 move indices, or the move rule's ``ValueError``.
+
+    Only integer dtypes are move indices: a float, even an integral 2.0, and a
+    bool are refused rather than truncated or cast, so a planner that computes
+    a move as a float fails loudly instead of moving "forward" by accident.
+
+    >>> check_move_indices(np.array([0, 6])).tolist()
+    [0, 6]
+    >>> check_move_indices(np.array([0.7]))
+    Traceback (most recent call last):
+    ...
+    ValueError: actions must be integer move indices in 0..6 ...; got float64 0.7
+    """
+    arr = np.asarray(actions)
+    if arr.dtype.kind not in "iu":
+        flat = arr.ravel()
+        if arr.dtype.kind == "f":  # name a fractional or non-finite entry when there is one
+            odd = np.flatnonzero(~np.isfinite(flat) | (flat != np.round(flat)))
+            flat = flat[odd] if odd.size else flat
+        raise _bad_actions(flat[:1].reshape(()))
+    if arr.size and (arr.min() < 0 or arr.max() >= N_ACTIONS):
+        raise _bad_actions(arr[(arr < 0) | (arr >= N_ACTIONS)][:1].reshape(()))
+    return arr.astype(np.int64, copy=False)
+
+
+def as_displacements(
+    actions: Any, n_maps: int, step_m: float, batch_shape: tuple[int, ...] = ()
+) -> np.ndarray:
+    """(*batch_shape, M, 3) displacements in metres of ``actions``: the one move rule.
+
+    ``actions`` are move indices (*batch_shape, M) of an integer dtype in
+    ``range(7)`` (see :func:`check_move_indices`), or finite displacements
+    (*batch_shape, M, 3) in metres of any real dtype. Anything else raises
+    ``ValueError``; the message is the same whichever entry point (the
+    environment, the PettingZoo adapter, :func:`mapopt.planning.rollout`)
+    received the action, except that a wrong shape names the shape expected
+    there.
+    """
+    arr = np.asarray(actions)
+    lead = (*batch_shape, n_maps)
+    if arr.shape == lead:
+        return action_displacements(check_move_indices(arr), step_m)
+    if arr.shape == (*lead, 3) and arr.dtype.kind in "iuf":
+        disp = arr.astype(float)
+        if not np.all(np.isfinite(disp)):
+            raise _bad_actions(disp[~np.isfinite(disp)][:1].reshape(()))
+        return disp
+    if arr.shape == (*lead, 3) and arr.size:
+        raise _bad_actions(arr.ravel()[:1].reshape(()))
+    raise ValueError(
+        f"actions must be {ACTIONS_RULE}: of shape {lead} or {(*lead, 3)}; got shape {arr.shape}"
+    )
 
 
 def zone_bounds(config: ScenarioConfig) -> tuple[np.ndarray, np.ndarray]:

@@ -11,6 +11,11 @@ is the MBS. The pieces follow Section II of the paper:
 * SINR with inter-cell (other MAPs) and intra-cell interference, Shannon
   rate (Eq. (1)), demand-limited sum-rate R(t) (Eq. (6)) and load L_i(t).
 
+Every law of a link budget (path losses, LoS probabilities, shadowing,
+elevation, aperture and antenna gain) is a function of :mod:`mapopt.channel`,
+looked up there at each call: this module only combines them, so a law changed
+in ``mapopt.channel`` changes what the simulator computes.
+
 Random quantities come in as :class:`ChannelDraws`, standard variates whose
 shapes do not depend on the geometry, so that two planners given the same
 generator state see the same shadowing and fading (common random numbers).
@@ -23,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mapopt import channel
 from mapopt.config import ScenarioConfig
 from mapopt.units import thermal_noise_dbm
 
@@ -154,10 +160,8 @@ class NetworkModel:
         self.config = cfg
         radio, mbs, link = cfg.map_radio, cfg.mbs, cfg.link
         self._a, self._b, self._eta_los, self._eta_nlos = radio.s_curve()
-        self._fspl_1m_db = 20.0 * math.log10(4.0 * math.pi * radio.carrier_hz / 299_792_458.0)
         self._main_dbi = radio.mainlobe_gain()
         self._side_dbi = radio.sidelobe_gain_dbi
-        self._min_elev_in_aperture_deg = 90.0 - radio.aperture_deg / 2.0
         self._map_tx_dbm = radio.tx_power_dbm
         self._noise_map_mw = 10.0 ** (
             thermal_noise_dbm(radio.bandwidth_hz, link.noise_psd_dbm_per_hz, link.noise_figure_db)
@@ -167,12 +171,9 @@ class NetworkModel:
             thermal_noise_dbm(mbs.bandwidth_hz, link.noise_psd_dbm_per_hz, link.noise_figure_db)
             / 10.0
         )
-        f_ghz_log = math.log10(mbs.carrier_hz / 1e9)
-        self._abg_los = (10.0 * mbs.los_alpha, mbs.los_beta_db + 10.0 * mbs.los_gamma * f_ghz_log)
-        self._abg_nlos = (
-            10.0 * mbs.nlos_alpha,
-            mbs.nlos_beta_db + 10.0 * mbs.nlos_gamma * f_ghz_log,
-        )
+        # ABG rows (alpha, beta, gamma) of the ground link
+        self._abg_los = (mbs.los_alpha, mbs.los_beta_db, mbs.los_gamma)
+        self._abg_nlos = (mbs.nlos_alpha, mbs.nlos_beta_db, mbs.nlos_gamma)
         self._mbs_eirp_dbm = mbs.tx_power_dbm + mbs.antenna_gain_dbi
         self._mbs_pos = np.asarray(cfg.mbs_position_m, dtype=float)
         self._capacity = radio.capacity_ues
@@ -195,33 +196,34 @@ class NetworkModel:
         horiz_sq = dx * dx + dy * dy
         dist = np.sqrt(horiz_sq + vert * vert)
         np.maximum(dist, self._min_d, out=dist)
-        elev = np.degrees(np.arctan2(vert, np.sqrt(horiz_sq)))
-        p_los = 1.0 / (1.0 + self._a * np.exp(-self._b * (elev - self._a)))
+        elev = channel.elevation_deg(np.sqrt(horiz_sq), vert)
+        p_los = channel.los_probability(elev, self._a, self._b)
         random_state = draws is not None and draws.los_uniform_map is not None
         if random_state:  # a Bernoulli(p) LoS state per link
             los = draws.los_uniform_map < p_los
             excess = np.where(los, self._eta_los, self._eta_nlos)
         else:  # Eq. (2): the p-weighted mix of the LoS and NLoS losses
-            excess = self._eta_nlos + p_los * (self._eta_los - self._eta_nlos)
+            excess = channel.los_mixture_db(p_los, self._eta_los, self._eta_nlos)
         if draws is not None and draws.shadow_map is not None:
             if radio.shadowing_mode == "elevation":
-                sig_los = radio.shadow_los_alpha_db * np.exp(-radio.shadow_los_beta_per_deg * elev)
-                sig_nlos = radio.shadow_nlos_alpha_db * np.exp(
-                    -radio.shadow_nlos_beta_per_deg * elev
+                sig_los = channel.elevation_shadowing_std_db(
+                    elev, radio.shadow_los_alpha_db, radio.shadow_los_beta_per_deg
+                )
+                sig_nlos = channel.elevation_shadowing_std_db(
+                    elev, radio.shadow_nlos_alpha_db, radio.shadow_nlos_beta_per_deg
                 )
             else:
                 sig_los = sig_nlos = radio.constant_shadowing_std_db
             if random_state:
                 sigma = np.where(los, sig_los, sig_nlos)
             else:
-                # p chi_LoS + (1 - p) chi_NLoS with independent chi_l is one
-                # Gaussian of this standard deviation: draw it once.
-                sigma = np.sqrt((p_los * sig_los) ** 2 + ((1.0 - p_los) * sig_nlos) ** 2)
+                sigma = channel.los_mixture_shadowing_std_db(p_los, sig_los, sig_nlos)
             excess = excess + sigma * draws.shadow_map
-        # the tolerance puts a UE exactly on the cone's edge inside, despite rounding
-        inside = elev >= self._min_elev_in_aperture_deg - 1e-9
-        gain = np.where(inside, self._main_dbi, self._side_dbi)
-        rx_dbm = self._map_tx_dbm + gain - (20.0 * np.log10(dist) + self._fspl_1m_db + excess)
+        aperture = radio.aperture_deg
+        inside = channel.in_aperture(elev, aperture)
+        gain = channel.map_antenna_gain_dbi(elev, aperture, self._main_dbi, self._side_dbi)
+        loss = channel.free_space_path_loss_db(dist, radio.carrier_hz) + excess
+        rx_dbm = self._map_tx_dbm + gain - loss
         return rx_dbm, inside
 
     def mbs_links(self, ue_pos: np.ndarray, draws: ChannelDraws | None = None) -> np.ndarray:
@@ -230,21 +232,19 @@ class NetworkModel:
         delta = ue_pos - self._mbs_pos
         d2 = np.sqrt(delta[..., 0] ** 2 + delta[..., 1] ** 2)
         d3 = np.maximum(np.sqrt(d2**2 + delta[..., 2] ** 2), self._min_d)
-        log_d = np.log10(d3)
-        pl_los = self._abg_los[0] * log_d + self._abg_los[1]
-        pl_nlos = self._abg_nlos[0] * log_d + self._abg_nlos[1]
-        model = mbs.los_probability_model
+        model, f_hz = mbs.los_probability_model, mbs.carrier_hz
         if model == "los":
-            pl = pl_los
+            pl = channel.abg_path_loss_db(d3, f_hz, *self._abg_los)
         elif model == "nlos":
-            pl = pl_nlos
+            pl = channel.abg_path_loss_db(d3, f_hz, *self._abg_nlos)
         else:
-            ratio = np.minimum(18.0 / np.maximum(d2, 1e-9), 1.0)
-            p = ratio + np.exp(-d2 / 36.0) * (1.0 - ratio)
+            pl_los = channel.abg_path_loss_db(d3, f_hz, *self._abg_los)
+            pl_nlos = channel.abg_path_loss_db(d3, f_hz, *self._abg_nlos)
+            p = channel.umi_street_canyon_los_probability(d2)
             if draws is not None and draws.los_uniform_mbs is not None:
                 pl = np.where(draws.los_uniform_mbs < p, pl_los, pl_nlos)
             else:
-                pl = p * pl_los + (1.0 - p) * pl_nlos
+                pl = channel.los_mixture_db(p, pl_los, pl_nlos)
         if draws is not None and draws.shadow_mbs is not None:
             pl = pl + mbs.shadowing_std_db * draws.shadow_mbs
         return self._mbs_eirp_dbm - pl

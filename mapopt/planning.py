@@ -1,12 +1,17 @@
-"""The one small interface every planner implements, and a reference rollout.
+"""The one small interface every planner implements, and the one loop that drives it.
 
 A planner controls the M MAPs of one scenario. The driver calls
 ``reset(initial_state, rng)`` once per episode and ``act(state)`` once per
-slot; ``act`` returns the moves of all MAPs for this slot, either move indices
-(M,) in ``range(7)`` or displacements (M, 3) in metres. Moves must already
+slot; ``act`` returns the moves of all MAPs for this slot, either integer move
+indices (M,) in ``range(7)`` or finite displacements (M, 3) in metres (the
+rule of :func:`mapopt.kinematics.as_displacements`). Moves must already
 satisfy C4 and C5: the environment's enforcement (:func:`mapopt.kinematics.apply_moves`)
 must accept them unchanged, and :func:`rollout` counts every move it had to
 change as a violation.
+
+:func:`rollout` is the only episode loop: the comparison harness, the command
+line and the reproduction scripts all call it, so the loop that is tested is
+the loop that produces the published numbers.
 
 ``state`` is a :class:`PlannerState` of one scenario (no batch axis). What a
 planner may use is its own business, but the comparisons are fair only if
@@ -17,12 +22,16 @@ fields, decentralised agents their ``observation``.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from mapopt.config import ScenarioConfig
+from mapopt.env.core import VectorEnv
+from mapopt.kinematics import as_displacements
+from mapopt.validation import InstanceOf, Integer, Optional, validate
 
 
 @dataclass(frozen=True)
@@ -56,7 +65,7 @@ class Planner(Protocol):
         """Moves of all MAPs for this slot: ints (M,) or displacements (M, 3)."""
 
 
-def planner_state(env: Any, index: int, observation: dict[str, np.ndarray]) -> PlannerState:
+def planner_state(env: VectorEnv, index: int, observation: dict[str, np.ndarray]) -> PlannerState:
     """The :class:`PlannerState` of scenario ``index`` of a :class:`~mapopt.env.VectorEnv`."""
     return PlannerState(
         t=int(env.t[index]),
@@ -68,9 +77,9 @@ def planner_state(env: Any, index: int, observation: dict[str, np.ndarray]) -> P
     )
 
 
-@dataclass
+@dataclass(frozen=True)
 class Rollout:
-    """Per-slot record of one episode driven by a planner."""
+    """Per-slot record of one episode driven by a planner (T slots, M MAPs, K_max UE slots)."""
 
     sum_rate_bps: np.ndarray
     """(T,) R(t)."""
@@ -78,20 +87,48 @@ class Rollout:
     """(T,) total demand of the active UEs."""
     load: np.ndarray
     """(T, M) L_i(t)."""
-    map_positions_m: np.ndarray
-    """(T + 1, M, 3) MAP positions, the start included."""
+    coverage: np.ndarray
+    """(T,) share of the active UEs that a MAP serves (the env's ``info["coverage"]``)."""
     violations: np.ndarray
-    """(T,) moves the environment had to change (C4/C5 not met by the planner)."""
+    """(T,) int64: moves the environment had to change (C4/C5 not met by the planner)."""
     decision_s: np.ndarray
     """(T,) wall time of each ``act`` call."""
+    map_positions_m: np.ndarray
+    """(T + 1, M, 3) MAP positions, the start included."""
+    ue_xy_m: np.ndarray
+    """(T + 1, K_max, 2) float32 horizontal UE positions, the start included (for figures)."""
+    ue_mask: np.ndarray
+    """(T + 1, K_max) bool: active UEs, the start included."""
     rewards: np.ndarray
     """(T, M) training rewards, for reference."""
-    extra: dict[str, Any] = field(default_factory=dict)
+    failures: int | None
+    """The planner's ``stats["failures"]`` at the end (see :func:`planner_failures`)."""
 
     @property
     def mean_sum_rate_bps(self) -> float:
         """The P1 estimate: time-averaged sum-rate."""
         return float(self.sum_rate_bps.mean())
+
+
+def planner_failures(planner: Any) -> int | None:
+    """How often ``planner`` failed to solve, from its ``stats``; None if it keeps no count.
+
+    ``stats["failures"]`` (or ``"solver_failures"``) may be a count or a
+    sequence of failures.
+    """
+    stats = getattr(planner, "stats", None)
+    if not isinstance(stats, Mapping):
+        return None
+    for key in ("failures", "solver_failures"):
+        if key in stats:
+            value = stats[key]
+            if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+                return int(value)
+            try:
+                return len(value)
+            except TypeError:
+                return None
+    return None
 
 
 def rollout(
@@ -104,44 +141,59 @@ def rollout(
     """Drive ``planner`` through one seeded episode of ``steps`` slots.
 
     The scenario (deployment, UEs, demands, channel) depends on ``seed``
-    alone, so two planners given the same seed face identical realisations.
+    alone, so two planners given the same seed face identical realisations;
+    the planner's generator is seeded by ``planner_seed`` (default ``seed``).
+    Moves that break the move rule raise ``ValueError``
+    (:func:`mapopt.kinematics.as_displacements`).
     """
-    from mapopt.env import VectorEnv  # local: mapopt.env imports this module's users
-
+    validate("config", config, InstanceOf(ScenarioConfig))
+    seed = validate("seed", seed, Integer(0))
+    steps = validate("steps", steps, Integer(1))
+    planner_seed = validate("planner_seed", planner_seed, Optional(Integer(0)))
     env = VectorEnv(config.replace(episode_length_slots=steps), num_envs=1, auto_reset=False)
     obs = env.reset(seed=seed)
     rng = np.random.default_rng(seed if planner_seed is None else planner_seed)
     planner.reset(planner_state(env, 0, obs), rng)
-    m = config.n_maps
-    rates, demand, load, viol, dec, rew = [], [], [], [], [], []
-    positions = [env.map_positions_m[0].copy()]
-    for _ in range(steps):
+    m, k = config.n_maps, env.ues.active.shape[1]
+    rate = np.zeros(steps)
+    demand = np.zeros(steps)
+    load = np.zeros((steps, m))
+    coverage = np.zeros(steps)
+    violations = np.zeros(steps, dtype=np.int64)
+    decision = np.zeros(steps)
+    rewards = np.zeros((steps, m))
+    maps = np.zeros((steps + 1, m, 3))
+    ue_xy = np.zeros((steps + 1, k, 2), dtype=np.float32)
+    ue_mask = np.zeros((steps + 1, k), dtype=bool)
+    maps[0] = env.map_positions_m[0]
+    ue_xy[0] = env.ue_positions_m()[0, :, :2]
+    ue_mask[0] = env.ues.active[0]
+    for t in range(steps):
         state = planner_state(env, 0, obs)
         t0 = time.perf_counter()
-        moves = np.asarray(planner.act(state))
-        dec.append(time.perf_counter() - t0)
-        if moves.shape == (m,):
-            batch_moves = moves[None].astype(np.int64)
-        elif moves.shape == (m, 3):
-            batch_moves = moves[None].astype(float)
-        else:
-            raise ValueError(
-                f"planner {planner.name!r} returned moves of shape {moves.shape}; "
-                f"expected ({m},) ints or ({m}, 3) displacements"
-            )
-        obs, r, _, _, info = env.step(batch_moves)
-        rates.append(info["sum_rate_bps"][0])
-        demand.append(info["total_demand_bps"][0])
-        load.append(info["load"][0])
-        viol.append(int(info["moves_modified"][0].sum()))
-        rew.append(r[0])
-        positions.append(env.map_positions_m[0].copy())
+        moves = planner.act(state)
+        decision[t] = time.perf_counter() - t0
+        disp = as_displacements(moves, m, config.step_m)
+        obs, r, _, _, info = env.step(disp[None])
+        rate[t] = info["sum_rate_bps"][0]
+        demand[t] = info["total_demand_bps"][0]
+        load[t] = info["load"][0]
+        coverage[t] = info["coverage"][0]
+        violations[t] = int(info["violations"][0].sum())
+        rewards[t] = r[0]
+        maps[t + 1] = env.map_positions_m[0]
+        ue_xy[t + 1] = info["state"]["ue_positions_m"][0, :, :2]
+        ue_mask[t + 1] = info["state"]["ue_mask"][0]
     return Rollout(
-        sum_rate_bps=np.asarray(rates),
-        total_demand_bps=np.asarray(demand),
-        load=np.asarray(load),
-        map_positions_m=np.asarray(positions),
-        violations=np.asarray(viol),
-        decision_s=np.asarray(dec),
-        rewards=np.asarray(rew),
+        sum_rate_bps=rate,
+        total_demand_bps=demand,
+        load=load,
+        coverage=coverage,
+        violations=violations,
+        decision_s=decision,
+        map_positions_m=maps,
+        ue_xy_m=ue_xy,
+        ue_mask=ue_mask,
+        rewards=rewards,
+        failures=planner_failures(planner),
     )

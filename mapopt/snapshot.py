@@ -10,7 +10,7 @@ import numpy as np
 
 from mapopt.config import ScenarioConfig
 from mapopt.network import NetworkModel, draw_channel
-from mapopt.validation import as_demands, as_generator, as_positions
+from mapopt.validation import InstanceOf, as_demands, as_generator, as_positions, validate
 
 
 @dataclass(frozen=True)
@@ -58,8 +58,7 @@ def evaluate_snapshot(
     True
     """
     cfg = _default_config() if config is None else config
-    if not isinstance(cfg, ScenarioConfig):
-        raise ValueError(f"config must be a ScenarioConfig, got {type(cfg).__name__}")
+    validate("config", cfg, InstanceOf(ScenarioConfig))
     maps = as_positions("map_positions_m", map_positions_m)
     ues = as_positions("ue_positions_m", ue_positions_m, default_height_m=cfg.link.ue_height_m)
     demand = as_demands("demands_bps", demands_bps, ues.shape[0])

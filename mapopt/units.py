@@ -14,6 +14,12 @@ from numpy.typing import ArrayLike
 #: Speed of light in vacuum, m/s.
 SPEED_OF_LIGHT_MPS = 299_792_458.0
 
+#: Bit/s in one Mbit/s and in one Gbit/s: rates are bit/s inside, these scale what is shown.
+BPS_PER_MBPS = 1e6
+BPS_PER_GBPS = 1e9
+#: Milliseconds in one second (decision times are measured in s, reported in ms).
+MS_PER_S = 1e3
+
 
 def db_to_linear(value_db: ArrayLike) -> np.ndarray:
     """Power ratio from dB: ``10 ** (value_db / 10)``.

@@ -1,12 +1,389 @@
-"""Input checks shared by the public API: each failure is a ValueError naming the field."""
+"""Input checks of the public API: one idiom, each failure a ValueError naming the argument.
+
+A check is a *constraint* object; :func:`validate` applies one to one value and
+returns the value normalised to a plain Python type (``int``, ``float``,
+``bool``, ``str``, ``tuple``), so that stored settings compare, hash and
+serialise to JSON exactly like hand-typed ones. A frozen dataclass declares a
+table ``{field name: constraint}`` (as scikit-learn's ``_parameter_constraints``)
+and inherits :class:`Validated`, whose ``__post_init__`` applies it; checks that
+relate two fields go in ``_check`` and raise :func:`invalid`, so that every
+message reads alike::
+
+    >>> from dataclasses import dataclass
+    >>> @dataclass(frozen=True)
+    ... class Antenna(Validated):
+    ...     gain_dbi: float = 8.0
+    ...     elements: int = 4
+    ...     offset_m: tuple[float, float] = (0.0, 0.0)
+    ...     _parameter_constraints = {
+    ...         "gain_dbi": Real(-50, 60),
+    ...         "elements": Integer(1, None),
+    ...         "offset_m": Vector(2, Real()),
+    ...     }
+    ...     def _check(self) -> None:
+    ...         if self.elements > 64 and self.gain_dbi < 0:
+    ...             raise invalid("gain_dbi", self.gain_dbi, ">= 0 with more than 64 elements")
+    >>> import numpy as np
+    >>> Antenna(elements=np.int64(8), offset_m=[1, 2.5])
+    Antenna(gain_dbi=8.0, elements=8, offset_m=(1, 2.5))
+    >>> Antenna(elements=0)
+    Traceback (most recent call last):
+    ...
+    ValueError: elements=0 is invalid: must be an integer in [1, inf]
+
+Outside dataclasses, ``validate("rng_seed", seed, Integer(0, None))`` checks one
+argument and returns it normalised.
+
+The rules: numpy scalars (and 0-d arrays) are numbers, ``bool`` is not;
+strings and complex numbers are not numbers; NaN is never a number; vectors may
+be lists, tuples or 1-d arrays and are stored as tuples. A ``Real`` keeps an
+``int`` as ``int`` (``np.int64(3)`` becomes ``3``, ``np.float32(2)`` becomes
+``2.0``), so configurations written with ints serialise as before.
+"""
 
 from __future__ import annotations
 
-from typing import Any
+import math
+import numbers
+from collections.abc import Mapping
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 
+__all__ = [
+    "AnyOf",
+    "Boolean",
+    "Constraint",
+    "InstanceOf",
+    "Integer",
+    "Optional",
+    "Options",
+    "REJECT",
+    "Real",
+    "Validated",
+    "Vector",
+    "as_demands",
+    "as_float_array",
+    "as_generator",
+    "as_positions",
+    "check_int",
+    "invalid",
+    "validate",
+    "validate_fields",
+]
 
+
+class _Rejected:
+    """Sentinel: what a constraint's ``convert`` returns for a value it refuses."""
+
+    __slots__ = ()
+
+    def __repr__(self) -> str:
+        return "<REJECT>"
+
+
+REJECT: Any = _Rejected()
+
+
+def invalid(name: str, value: Any, allowed: str) -> ValueError:
+    """The library's message for a refused value: raise what this returns.
+
+    >>> invalid("n_maps", 0, "an integer in [1, inf]")
+    ValueError('n_maps=0 is invalid: must be an integer in [1, inf]')
+    """
+    return ValueError(f"{name}={value!r} is invalid: must be {allowed}")
+
+
+def _scalar(value: Any) -> Any:
+    """A 0-d numpy array as its scalar; anything else unchanged."""
+    if isinstance(value, np.ndarray) and value.ndim == 0:
+        return value[()]
+    return value
+
+
+def _is_bool(value: Any) -> bool:
+    return isinstance(value, (bool, np.bool_))
+
+
+class Constraint:
+    """What a value may be: :meth:`convert` normalises or refuses, :meth:`describe` says."""
+
+    def convert(self, value: Any) -> Any:
+        """The value normalised to a plain Python type, or ``REJECT``."""
+        raise NotImplementedError
+
+    def describe(self) -> str:
+        """The allowed values, phrased to follow "must be"."""
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__}: {self.describe()}>"
+
+
+def _bound_text(bound: float | None, sign: str) -> str:
+    return f"{sign}inf" if bound is None else f"{bound}"
+
+
+class Integer(Constraint):
+    """An integer (Python or numpy, not bool) in [lo, hi]; None is an open end.
+
+    >>> Integer(1, None).describe(), Integer(0, 6).convert(np.int32(3))
+    ('an integer in [1, inf]', 3)
+    """
+
+    def __init__(self, lo: int | None = None, hi: int | None = None) -> None:
+        self.lo, self.hi = lo, hi
+
+    def convert(self, value: Any) -> Any:
+        value = _scalar(value)
+        if _is_bool(value) or not isinstance(value, numbers.Integral):
+            return REJECT
+        value = int(value)
+        if (self.lo is not None and value < self.lo) or (self.hi is not None and value > self.hi):
+            return REJECT
+        return value
+
+    def describe(self) -> str:
+        if self.lo is None and self.hi is None:
+            return "an integer"
+        return f"an integer in [{_bound_text(self.lo, '-')}, {_bound_text(self.hi, '')}]"
+
+
+class Real(Constraint):
+    """A real number (int, float, numpy, not bool) between lo and hi; None is an open end.
+
+    ``closed`` says which ends belong to the interval; ``allow_inf`` admits
+    infinities that lie inside it. An ``int`` stays an ``int``; any other
+    number becomes a ``float``.
+
+    >>> Real(0, None, closed="neither").describe()
+    'a finite number in (0, inf)'
+    >>> Real(0, None, closed="neither", allow_inf=True).describe()
+    'a number in (0, inf]'
+    >>> Real(0, 1).convert(np.float32(0.5)), Real(0, 1).convert(1), Real(0, 1).convert(1.5)
+    (0.5, 1, <REJECT>)
+    """
+
+    def __init__(
+        self,
+        lo: float | None = None,
+        hi: float | None = None,
+        *,
+        closed: Literal["both", "left", "right", "neither"] = "both",
+        allow_inf: bool = False,
+    ) -> None:
+        if closed not in ("both", "left", "right", "neither"):
+            raise invalid("closed", closed, "one of both, left, right, neither")
+        self.lo, self.hi, self.closed, self.allow_inf = lo, hi, closed, allow_inf
+
+    def convert(self, value: Any) -> Any:
+        value = _scalar(value)
+        if _is_bool(value) or not isinstance(value, numbers.Real):
+            return REJECT
+        number: int | float = int(value) if isinstance(value, numbers.Integral) else float(value)
+        try:
+            finite = math.isfinite(number)
+        except OverflowError:  # an int beyond the float range
+            return REJECT
+        if math.isnan(number) or (not finite and not self.allow_inf):
+            return REJECT
+        lo_closed = self.closed in ("both", "left")
+        hi_closed = self.closed in ("both", "right")
+        if self.lo is not None and (number < self.lo or (not lo_closed and number == self.lo)):
+            return REJECT
+        if self.hi is not None and (number > self.hi or (not hi_closed and number == self.hi)):
+            return REJECT
+        return number
+
+    def describe(self) -> str:
+        kind = "a number" if self.allow_inf else "a finite number"
+        if self.lo is None and self.hi is None:
+            return kind + (" or +-inf" if self.allow_inf else "")
+        if self.lo is None:
+            left = "[" if self.allow_inf else "("
+        else:
+            left = "[" if self.closed in ("both", "left") else "("
+        if self.hi is None:
+            right = "]" if self.allow_inf else ")"
+        else:
+            right = "]" if self.closed in ("both", "right") else ")"
+        return f"{kind} in {left}{_bound_text(self.lo, '-')}, {_bound_text(self.hi, '')}{right}"
+
+
+class Boolean(Constraint):
+    """True or False (``numpy.bool_`` included; 0 and 1 are not booleans)."""
+
+    def convert(self, value: Any) -> Any:
+        value = _scalar(value)
+        return bool(value) if _is_bool(value) else REJECT
+
+    def describe(self) -> str:
+        return "True or False"
+
+
+class Options(Constraint):
+    """One of a fixed set of values (usually strings); the stored value is the option itself.
+
+    >>> Options(("full", "shared")).describe()
+    'one of full, shared'
+    """
+
+    def __init__(self, options: tuple[Any, ...]) -> None:
+        self.options = tuple(options)
+
+    def convert(self, value: Any) -> Any:
+        for option in self.options:
+            # same kind only: "1" is not 1, True is not 1
+            if isinstance(value, str) != isinstance(option, str):
+                continue
+            if _is_bool(value) != isinstance(option, bool):
+                continue
+            try:
+                if value == option:
+                    return option
+            except (TypeError, ValueError):  # e.g. an array, whose == is elementwise
+                return REJECT
+        return REJECT
+
+    def describe(self) -> str:
+        return "one of " + ", ".join(o if isinstance(o, str) else repr(o) for o in self.options)
+
+
+class InstanceOf(Constraint):
+    """An instance of ``cls`` (or of one of a tuple of classes), kept as it is."""
+
+    def __init__(self, cls: type | tuple[type, ...], description: str | None = None) -> None:
+        self.cls = cls
+        if description is None:
+            classes = cls if isinstance(cls, tuple) else (cls,)
+            description = " or ".join(f"a {c.__name__}" for c in classes)
+        self.description = description
+
+    def convert(self, value: Any) -> Any:
+        return value if isinstance(value, self.cls) else REJECT
+
+    def describe(self) -> str:
+        return self.description
+
+
+class Optional(Constraint):
+    """None, or a value that ``inner`` accepts."""
+
+    def __init__(self, inner: Constraint) -> None:
+        self.inner = inner
+
+    def convert(self, value: Any) -> Any:
+        return None if value is None else self.inner.convert(value)
+
+    def describe(self) -> str:
+        return "None or " + self.inner.describe()
+
+
+class AnyOf(Constraint):
+    """A value that one of ``constraints`` accepts; the first that does normalises it."""
+
+    def __init__(self, *constraints: Constraint) -> None:
+        self.constraints = constraints
+
+    def convert(self, value: Any) -> Any:
+        for constraint in self.constraints:
+            out = constraint.convert(value)
+            if out is not REJECT:
+                return out
+        return REJECT
+
+    def describe(self) -> str:
+        return " or ".join(c.describe() for c in self.constraints)
+
+
+class Vector(Constraint):
+    """A list, tuple or 1-d array of ``length`` items (None: any length), stored as a tuple.
+
+    >>> Vector(2, Real()).convert([1, np.float64(2.5)])
+    (1, 2.5)
+    >>> Vector(2, Real()).describe()
+    'a list or tuple of 2 finite numbers'
+    """
+
+    def __init__(self, length: int | None, item: Constraint | None = None) -> None:
+        self.length = length
+        self.item = Real() if item is None else item
+
+    def convert(self, value: Any) -> Any:
+        if isinstance(value, np.ndarray):
+            if value.ndim != 1:
+                return REJECT
+            value = value.tolist()
+        if not isinstance(value, (list, tuple)):
+            return REJECT
+        if self.length is not None and len(value) != self.length:
+            return REJECT
+        out = tuple(self.item.convert(v) for v in value)
+        return REJECT if any(v is REJECT for v in out) else out
+
+    def describe(self) -> str:
+        what = self.item.describe()
+        # "a finite number in [0, 1]" -> "finite numbers in [0, 1]"
+        for article in ("an ", "a "):
+            if what.startswith(article):
+                head, _, tail = what[len(article) :].partition(" in ")
+                what = head + "s" + (f" in {tail}" if tail else "")
+                break
+        else:
+            what = f"items each {what}"
+        count = "" if self.length is None else f"{self.length} "
+        return f"a list or tuple of {count}{what}"
+
+
+def validate(name: str, value: Any, constraint: Constraint) -> Any:
+    """``value`` normalised by ``constraint``; a ValueError naming ``name`` if refused.
+
+    >>> validate("n_maps", np.int64(3), Integer(1))
+    3
+    >>> validate("mode", "bogus", Options(("full", "shared")))
+    Traceback (most recent call last):
+    ...
+    ValueError: mode='bogus' is invalid: must be one of full, shared
+    """
+    out = constraint.convert(value)
+    if out is REJECT:
+        raise invalid(name, value, constraint.describe())
+    return out
+
+
+def validate_fields(obj: Any, table: Mapping[str, Constraint], prefix: str = "") -> None:
+    """Validate the fields of ``obj`` named in ``table``, storing each normalised value.
+
+    For frozen dataclasses too (the normalised value is written with
+    ``object.__setattr__``). ``prefix`` (for example ``"link."``) is put before
+    each field name in messages.
+    """
+    for field_name, constraint in table.items():
+        value = getattr(obj, field_name)
+        out = validate(prefix + field_name, value, constraint)
+        if out is not value:
+            object.__setattr__(obj, field_name, out)
+
+
+class Validated:
+    """Mixin of (frozen) dataclasses: ``__post_init__`` validates every field in the table.
+
+    Subclasses set ``_parameter_constraints`` (a plain class attribute, so not a
+    dataclass field) and may override ``_check`` for checks across fields,
+    which run after every field has been normalised.
+    """
+
+    _parameter_constraints: ClassVar[Mapping[str, Constraint]] = {}
+
+    def __post_init__(self) -> None:
+        validate_fields(self, self._parameter_constraints)
+        self._check()
+
+    def _check(self) -> None:
+        """Checks relating several fields: raise :func:`invalid` naming the field at fault."""
+
+
+# -- arrays ---------------------------------------------------------------------------
 def as_float_array(name: str, value: Any, *, shape_tail: tuple[int, ...] = ()) -> np.ndarray:
     """A finite float array whose trailing dimensions equal ``shape_tail``."""
     try:
@@ -45,18 +422,15 @@ def as_demands(name: str, value: Any, n_ues: int) -> np.ndarray:
     return demand
 
 
+# -- scalars used by many signatures -----------------------------------------------------
+_GENERATOR = Optional(InstanceOf(np.random.Generator, "a numpy.random.Generator"))
+
+
 def as_generator(name: str, rng: Any) -> np.random.Generator | None:
     """None, or a numpy Generator (an int seed is refused: pass default_rng(seed))."""
-    if rng is None or isinstance(rng, np.random.Generator):
-        return rng
-    raise ValueError(f"{name} must be None or a numpy.random.Generator, got {type(rng).__name__}")
+    return validate(name, rng, _GENERATOR)
 
 
 def check_int(name: str, value: Any, lo: int, hi: int | None = None) -> int:
-    """An int in [lo, hi]."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"{name}={value!r} is invalid: must be an integer")
-    if value < lo or (hi is not None and value > hi):
-        upper = "inf" if hi is None else hi
-        raise ValueError(f"{name}={value!r} is invalid: must be in [{lo}, {upper}]")
-    return int(value)
+    """An int in [lo, hi] (numpy integers included, bools refused): ``Integer(lo, hi)``."""
+    return validate(name, value, Integer(lo, hi))

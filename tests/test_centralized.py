@@ -12,6 +12,7 @@ import baselines.centralized as centralized
 from baselines import HoverPlanner
 from baselines.centralized import (
     CentralizedPlanner,
+    CentralizedSettings,
     lattice_graph,
     lattice_path,
     lattice_positions,
@@ -24,6 +25,7 @@ from mapopt.env import VectorEnv
 from mapopt.kinematics import HOVER, action_displacements, apply_moves, in_zone, lattice_axes
 from mapopt.planning import PlannerState, planner_state, rollout
 from mapopt.targets import assign_targets, centroid_targets, kmeans_sklearn
+from mapopt.validation import Integer, Optional, Real
 
 # fast runs: UEs move at 3 m/s so 200 slots of stale clustering show clearly
 MOVING_FAST = {"mobility.model": "group_random_waypoint", "mobility.ue_speed_mps": 3.0}
@@ -165,7 +167,7 @@ def _mean_distance_to_current_targets(seed: int, tau_c: int, steps: int):
     to_maps, to_plan = [], []
     for _ in range(steps):
         obs, _, _, _, info = env.step(planner.act(planner_state(env, 0, obs))[None])
-        assert not info["moves_modified"].any()
+        assert not info["violations"].any()
         current = info["state"]["targets_m"]  # the env's KMeans of the UEs as they are now
         for ref, out in ((env.map_positions_m, to_maps), (planner.targets_m[None], to_plan)):
             k = assign_targets(ref, current)
@@ -187,6 +189,7 @@ def test_large_tau_plans_once_and_its_targets_go_stale(seed):
     assert fresh_maps[-50:].mean() < 12.0  # tau_c = 1 keeps up (observed 5-8 m)
 
 
+@pytest.mark.slow
 def test_tau1_beats_tau200_with_moving_ues():
     cfg = ScenarioConfig().replace(**MOVING_FAST)
     for seed in range(3):
@@ -247,7 +250,7 @@ def test_off_lattice_maps_snap_first_then_fly_int_moves():
                 new[0], lattice_positions(snap_to_lattice(new, cfg), cfg)[0]
             )
         obs, _, _, _, info = env.step(batch)
-        assert not info["moves_modified"].any()
+        assert not info["violations"].any()
     assert kinds[0] == (3, 3) and all(k == (3,) for k in kinds[1:])
 
 
@@ -283,6 +286,16 @@ def test_bad_options_are_rejected(kwargs, field):
         CentralizedPlanner(**kwargs)
 
 
+def test_numpy_integers_are_integers_and_messages_say_what_is_allowed():
+    planner = CentralizedPlanner(tau_c=np.int64(200), n_init=np.int32(3))
+    assert planner.settings.tau_c == 200 and type(planner.settings.tau_c) is int
+    assert planner.name == "centralized:tau=200" and planner.settings.n_init == 3
+    with pytest.raises(ValueError, match=r"tau_c='2' is invalid: must be an integer in \[1, inf\]"):
+        CentralizedPlanner(tau_c="2")
+    with pytest.raises(ValueError, match="kmeans_backend='faiss' is invalid: must be one of"):
+        CentralizedPlanner(kmeans_backend="faiss")
+
+
 def test_nan_positions_are_rejected_naming_the_field():
     cfg = ScenarioConfig()
     _, _, state = _first_state(cfg, seed=0)
@@ -302,3 +315,33 @@ def test_nan_positions_are_rejected_naming_the_field():
     mask = state.ue_mask.copy()
     mask[4] = False
     planner.act(dataclasses.replace(state, ue_positions_m=ues, ue_mask=mask))
+
+
+# -- the validation idiom: one constraint per field ----------------------------------
+CLASSES = [CentralizedSettings]
+
+
+def _numeric_fields(classes):
+    """(class, field, default) of every Integer/Real field (Optional unwrapped) with a value."""
+    for cls in classes:
+        for name, constraint in cls._parameter_constraints.items():
+            value = getattr(cls(), name)
+            inner = constraint.inner if isinstance(constraint, Optional) else constraint
+            if isinstance(inner, (Integer, Real)) and value is not None:
+                yield pytest.param(cls, name, value, id=f"{cls.__name__}.{name}")
+
+
+@pytest.mark.parametrize("cls", CLASSES, ids=lambda c: c.__name__)
+def test_every_field_has_a_constraint(cls):
+    assert set(cls._parameter_constraints) == {f.name for f in dataclasses.fields(cls)}
+
+
+@pytest.mark.parametrize(("cls", "name", "value"), list(_numeric_fields(CLASSES)))
+def test_numbers_accept_numpy_scalars_and_refuse_bools_and_strings(cls, name, value):
+    numpy_value = np.int64(value) if isinstance(value, int) else np.float64(value)
+    cfg = cls(**{name: numpy_value})
+    assert getattr(cfg, name) == value and type(getattr(cfg, name)) is type(value)
+    assert cfg == cls()
+    for bad in (True, str(value)):
+        with pytest.raises(ValueError, match=f"^{name}=.* is invalid: must be "):
+            cls(**{name: bad})

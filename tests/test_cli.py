@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from evaluation import cli
-from evaluation.policies import DEFAULT_POLICIES, REGISTRY, PolicyEntry
+from evaluation.policies import DEFAULT_POLICIES, REGISTRY, LazyFactory
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = ["--area-m", "100", "--ues", "10", "--steps", "4", "--runs", "2", "--no-progress"]
@@ -51,6 +51,7 @@ def test_help(capsys, argv):
 # -- compare -------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_compare_writes_outputs_and_prints_a_table(capsys, tmp_path):
     out_dir = tmp_path / "cmp"
     argv = ["compare", *SMALL, "--policies", "hover,random", "--out", str(out_dir)]
@@ -69,21 +70,27 @@ def test_compare_writes_outputs_and_prints_a_table(capsys, tmp_path):
     assert again["policies"]["hover"]["sum_rate_mbps"] == data["policies"]["hover"]["sum_rate_mbps"]
 
 
-def test_compare_default_policies_are_the_available_ones(capsys, tmp_path):
-    expensive = ("receding-horizon", "da-ppo", "sa-ppo")
-    rc = cli.main(
-        ["compare", *SMALL, "--steps", "2", "--runs", "1", "--out", str(tmp_path), "--no-plots"]
-        + ["--json"]
-    )
+@pytest.mark.slow
+def test_compare_default_policies_are_the_available_ones(capsys, tmp_path, monkeypatch):
+    argv = ["compare", *SMALL, "--steps", "2", "--runs", "1", "--no-plots", "--json"]
+    rc = cli.main(argv + ["--out", str(tmp_path / "all")])
     out, err = capsys.readouterr()
     assert rc == 0, err
-    ran = list(json.loads(out)["policies"])
-    assert {"hover", "random", "centralized", "centralized:tau=200"} <= set(ran)
-    assert ran == [p for p in DEFAULT_POLICIES if p in ran]  # in the documented order
-    skipped = [p for p in DEFAULT_POLICIES if p not in ran]
-    if skipped:
-        assert err.count("\n") == 1 and "skipping unavailable" in err
-        assert all(p in expensive for p in skipped)
+    # the test extra installs every planner: all defaults run, in the documented order
+    assert list(json.loads(out)["policies"]) == list(DEFAULT_POLICIES)
+    assert "skipping" not in err
+    # an unavailable default is left out with one line on stderr
+    import evaluation.policies
+
+    def only_hover(policies):
+        return {p: None if p == "hover" else "not installed" for p in policies}
+
+    monkeypatch.setattr(evaluation.policies, "available", only_hover)
+    rc = cli.main(argv + ["--out", str(tmp_path / "hover")])
+    out, err = capsys.readouterr()
+    assert rc == 0, err
+    assert list(json.loads(out)["policies"]) == ["hover"]
+    assert err.count("\n") == 1 and "skipping unavailable" in err
 
 
 @pytest.mark.parametrize(
@@ -115,7 +122,7 @@ def test_compare_bad_input(capsys, tmp_path, extra):
 
 
 def test_compare_unavailable_policy(capsys, tmp_path, monkeypatch):
-    monkeypatch.setitem(REGISTRY, "ghost", PolicyEntry("no_such_module_xyz", "P", "missing"))
+    monkeypatch.setitem(REGISTRY, "ghost", LazyFactory("no_such_module_xyz", "P"))
     line = _fails_cleanly(
         capsys, ["compare", *SMALL, "--policies", "hover,ghost", "--out", str(tmp_path)]
     )
@@ -152,7 +159,6 @@ def test_console_script_bad_input_has_no_traceback():
 
 
 def test_snapshot_csv_and_json(capsys, tmp_path, ue_csv):
-    pytest.importorskip("baselines.snapshot")
     rc = cli.main(["snapshot", str(ue_csv), "--maps", "2", "--method", "kmeans", "--json"])
     out, err = capsys.readouterr()
     assert rc == 0, err
@@ -189,7 +195,6 @@ def test_snapshot_csv_and_json(capsys, tmp_path, ue_csv):
     ],
 )
 def test_snapshot_malformed_input(capsys, tmp_path, name, content):
-    pytest.importorskip("baselines.snapshot")
     path = tmp_path / name
     path.write_text(content)
     _fails_cleanly(capsys, ["snapshot", str(path), "--method", "kmeans"])
@@ -204,5 +209,4 @@ def test_snapshot_bad_arguments(capsys, tmp_path, ue_csv):
     _fails_cleanly(capsys, ["snapshot", str(ue_csv), "--maps", "-1"])
     _fails_cleanly(capsys, ["snapshot", str(ue_csv), "--method", "simplex"])
     _fails_cleanly(capsys, ["snapshot"])
-    pytest.importorskip("baselines.snapshot")
     _fails_cleanly(capsys, ["snapshot", str(ue_csv), "--maps", "3", "--method", "grid"])

@@ -7,6 +7,7 @@ import json
 import math
 import re
 
+import numpy as np
 import pytest
 
 from mapopt import (
@@ -103,11 +104,17 @@ def test_replace_rejects_unknown_names():
         ({"n_maps": -1}, "n_maps"),
         ({"n_maps": 2.5}, "n_maps"),
         ({"n_maps": True}, "n_maps"),
+        ({"n_maps": "3"}, "n_maps"),
+        ({"n_maps": np.float64(3.0)}, "n_maps"),
         ({"n_ues": -1}, "n_ues"),
         ({"n_clusters": 0}, "n_clusters"),
         ({"area_size_m": 0.0}, "area_size_m"),
         ({"area_size_m": math.nan}, "area_size_m"),
         ({"area_size_m": math.inf}, "area_size_m"),
+        ({"area_size_m": "200"}, "area_size_m"),
+        ({"area_size_m": 1e12}, "area_size_m"),
+        ({"step_m": 1e-6}, "area_size_m"),
+        ({"max_altitude_m": 1e12}, "max_altitude_m"),
         ({"cluster_radius_m": -1.0}, "cluster_radius_m"),
         ({"cluster_radius_m": 100.0}, "cluster_radius_m"),
         ({"max_altitude_m": 5.0}, "max_altitude_m"),
@@ -143,6 +150,9 @@ def test_scenario_out_of_range_names_field(kwargs, field):
         (MBSConfig, {"los_probability_model": "rma"}, "los_probability_model"),
         (MBSConfig, {"position_xy_m": (1.0, 2.0, 3.0)}, "position_xy_m"),
         (MBSConfig, {"position_xy_m": (1.0, math.nan)}, "position_xy_m"),
+        (MBSConfig, {"position_xy_m": "xy"}, "position_xy_m"),
+        (MBSConfig, {"position_xy_m": 5.0}, "position_xy_m"),
+        (LinkConfig, {"fading": 1}, "fading"),
         (LinkConfig, {"association_rule": "nearest"}, "association_rule"),
         (LinkConfig, {"bandwidth_mode": "bogus"}, "bandwidth_mode"),
         (LinkConfig, {"los_mode": "sometimes"}, "los_mode"),
@@ -151,6 +161,8 @@ def test_scenario_out_of_range_names_field(kwargs, field):
         (LinkConfig, {"min_distance_m": 0.0}, "min_distance_m"),
         (TrafficConfig, {"demand_mean_bps": -1.0}, "demand_mean_bps"),
         (TrafficConfig, {"distribution": "pareto"}, "distribution"),
+        (TrafficConfig, {"demand_mean_bps": 1e30}, "demand_mean_bps"),
+        (MobilityConfig, {"pause_slots": np.int64(-1)}, "pause_slots"),
         (MobilityConfig, {"join_probability": 1.5}, "join_probability"),
         (MobilityConfig, {"model": "levy"}, "model"),
         (ObservationConfig, {"max_neighbour_ues": -1}, "max_neighbour_ues"),
@@ -174,6 +186,8 @@ def test_section_out_of_range_names_field(cls, kwargs, field):
         ({"map_radio.environment": "rural"}, "map_radio.environment"),
         ({"mbs.bandwidth_hz": -1.0}, "mbs.bandwidth_hz"),
         ({"traffic.demand_mean_bps": 0.0}, "traffic.demand_mean_bps"),
+        ({"traffic.demand_unit_bps": 1e-12}, "traffic.demand_mean_bps"),
+        ({"mbs.position_xy_m": [1.0, 2.0, 3.0]}, "mbs.position_xy_m"),
         ({"n_maps": 0}, "n_maps"),
         ({"max_altitude_m": 5.0}, "max_altitude_m"),
     ],
@@ -236,5 +250,13 @@ def test_from_dict_refuses_unknown_keys():
 
 def test_from_dict_refuses_a_section_that_is_not_a_mapping():
     # Construction promises a ValueError naming the field for every bad input.
-    with pytest.raises(ValueError, match="link"):
+    with pytest.raises(ValueError, match=r"^link=3 is invalid: must be a mapping"):
         ScenarioConfig.from_dict({"link": 3})
+    with pytest.raises(ValueError, match=r"^data=\[\] is invalid: must be a mapping"):
+        ScenarioConfig.from_dict([])
+
+
+def test_from_dict_takes_json_lists_as_tuples():
+    cfg = ScenarioConfig.from_dict({"mbs": {"position_xy_m": [20, 180.5]}})
+    assert cfg.mbs.position_xy_m == (20, 180.5) and isinstance(cfg.mbs.position_xy_m, tuple)
+    assert cfg.mbs_position_m == (20.0, 180.5, 25.0)

@@ -24,7 +24,7 @@ def test_results_document_is_a_full_run():
     text = (ROOT / "docs" / "results.md").read_text()
     assert "Quick mode" not in text
     assert "Not produced yet" not in text
-    for figure in ("fig1_learning", "fig2_sum_rate_static_moving", "fig3_sum_rate_long"):
+    for figure in ("fig3_learning", "fig4_sum_rate_static_moving", "fig5_sum_rate_long"):
         assert f"figures/{figure}.png" in text
 
 

@@ -118,6 +118,9 @@ def test_reset_seed_none_continues_the_streams_and_seed_restarts_them():
         env.reset(seed="5")
     with pytest.raises(ValueError, match="seed"):
         env.reset(seed=1.5)
+    with pytest.raises(ValueError, match=r"seed=-1 is invalid: must be None or an integer in \[0"):
+        env.reset(seed=-1)
+    _assert_same(env.reset(seed=np.int64(5)), first)  # numpy integers are integers
 
 
 @pytest.mark.parametrize("changes", [MOVING, CHURN_ROOM], ids=["moving", "joins_leaves"])
@@ -193,8 +196,8 @@ def test_int_moves_stay_in_zone_and_within_one_step():
         moved = np.linalg.norm(after - before, axis=-1)
         # an int move is exactly one step unless the zone clipped it (then flagged)
         exact = np.isclose(moved, np.where(moves == HOVER, 0.0, cfg.step_m), rtol=0, atol=1e-9)
-        np.testing.assert_array_equal(info["moves_modified"], ~exact)
-        clipped_seen |= bool(info["moves_modified"].any())
+        np.testing.assert_array_equal(info["violations"], ~exact)
+        clipped_seen |= bool(info["violations"].any())
         assert np.all(np.isfinite(rew))
     assert clipped_seen
 
@@ -213,7 +216,7 @@ def test_float_moves_stay_in_zone_within_one_step_and_flag_rescaled_moves():
         _check_moves(cfg, before, after)
         long_ = np.linalg.norm(disp, axis=-1) > cfg.step_m * (1 + 1e-9)
         # a move too long for C5 is always flagged
-        assert np.all(info["moves_modified"][long_])
+        assert np.all(info["violations"][long_])
         assert np.all(np.isfinite(rew))
 
 
@@ -228,13 +231,13 @@ def test_huge_float_displacement_is_scaled_back_onto_the_step():
     moved = obs["position_m"] - start
     expected = np.array([[[5.0, 0.0, 0.0], [3.0, -4.0, 0.0], [0.0, 0.0, -5.0]]])
     np.testing.assert_allclose(moved, expected, rtol=0, atol=1e-12)
-    assert info["moves_modified"].all()
+    assert info["violations"].all()
     # a move shorter than the step, away from the walls, is applied as is and not flagged
     env.map_positions_m = start.copy()
     small = np.array([[[1.0, 2.0, -2.0], [0.0, 0.0, 0.0], [-3.0, 0.0, 4.0]]])
     obs, _, _, _, info = env.step(small)
     np.testing.assert_array_equal(obs["position_m"], start + small)
-    assert not info["moves_modified"].any()
+    assert not info["violations"].any()
 
 
 def test_astronomically_long_finite_displacement_still_moves_one_step():
@@ -249,7 +252,7 @@ def test_astronomically_long_finite_displacement_still_moves_one_step():
     moved = obs["position_m"] - start
     expected = np.array([[[5.0, 0.0, 0.0], [0.0, -5.0, 0.0], [0.0, 0.0, 5.0]]])
     np.testing.assert_allclose(moved, expected, rtol=0, atol=1e-12)
-    assert info["moves_modified"].all()
+    assert info["violations"].all()
 
 
 # -- observations ------------------------------------------------------------------------
@@ -586,6 +589,12 @@ def test_bad_num_envs_raise(num_envs):
         VectorEnv(num_envs=num_envs)
 
 
+def test_numpy_num_envs_and_a_non_bool_auto_reset():
+    assert VectorEnv(num_envs=np.int64(2)).num_envs == 2
+    with pytest.raises(ValueError, match="auto_reset=1 is invalid: must be True or False"):
+        VectorEnv(auto_reset=1)
+
+
 @pytest.mark.parametrize("config", [{"n_maps": 3}, "default", 3])
 def test_non_config_raises(config):
     with pytest.raises(ValueError, match="ScenarioConfig"):
@@ -614,7 +623,7 @@ def test_maps_on_the_boundary_pushing_outwards_stay_put_with_finite_rewards():
         moves = np.array([[outward[b][i][k] for i in range(3)] for b in range(2)])
         obs, rew, _, _, info = env.step(moves)
         np.testing.assert_array_equal(obs["position_m"], corners)
-        assert info["moves_modified"].all()
+        assert info["violations"].all()
         assert np.all(np.isfinite(rew))
         assert np.all(np.isfinite(info["sum_rate_bps"]))
     # float pushes outwards along a wall slide along it but never leave the zone

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import subprocess
 import sys
@@ -18,6 +19,7 @@ from evaluation.harness import (
     PER_SLOT_COLUMNS,
     SUMMARY_KEYS,
     PlannerRunError,
+    Scores,
     load_record,
     load_run,
     run_episode,
@@ -27,16 +29,17 @@ from evaluation.harness import (
 )
 from evaluation.policies import (
     REGISTRY,
-    PolicyEntry,
+    LazyFactory,
     PolicyError,
     PolicyUnavailable,
     available,
     parse_policies,
     parse_policy,
+    render_policy,
     split_policy_list,
 )
 from mapopt import ScenarioConfig
-from mapopt.planning import rollout
+from mapopt.planning import Rollout, rollout
 
 ROOT = Path(__file__).resolve().parents[1]
 # small (a 100 m x 100 m x 60 m zone, 12 UEs) but with moving UEs, so that the UE
@@ -65,7 +68,7 @@ def _sweep(out, policies, runs=2, steps=8, **kw):
 def _scores(summary):
     """Every score but the timings, which legitimately differ between executions."""
     return {
-        p: {k: v for k, v in s.items() if not k.startswith("decision_ms")}
+        p: {k: v for k, v in s.to_dict().items() if not k.startswith("decision_ms")}
         for p, s in summary.policies.items()
     }
 
@@ -137,12 +140,37 @@ def test_unknown_option_and_bad_value():
         parse_policy("centralized:tau=0").make()
 
 
-def test_factory_builds_fresh_planners():
-    make = parse_policy("random").factory()
-    assert make() is not make()
+def test_make_builds_fresh_planners():
+    spec = parse_policy("random")
+    assert spec.make() is not spec.make()
 
 
-def test_missing_and_unfinished_planners(monkeypatch, tmp_path):
+def test_aliases_are_resolved_once_and_specs_render_back():
+    short, long_ = parse_policy("centralized:tau=10"), parse_policy("centralized:tau_c=10")
+    assert short.options == long_.options == {"tau_c": 10}
+    assert short.canonical == long_.canonical == render_policy("centralized", {"tau": 10})
+    assert short.make().name == "centralized:tau=10"
+    with pytest.raises(PolicyError, match="'tau' and 'tau_c' are the same"):
+        parse_policy("centralized:tau=1,tau_c=2")
+    for text in (
+        "hover",
+        "da-ppo:greedy=false,checkpoint=runs/a b/x.pt",
+        "receding-horizon:horizon=5,tol=1e-06,solver=ipopt,warm_start=true,osqp=none",
+    ):
+        spec = parse_policy(text)
+        again = parse_policy(spec.canonical)
+        assert (again.name, again.options, again.canonical) == (
+            spec.name,
+            spec.options,
+            spec.canonical,
+        )
+    assert render_policy("da-ppo", {"greedy": False}) == "da-ppo:greedy=false"
+    for bad in ("a,b", "5", "true", " x"):  # would not read back as the same string
+        with pytest.raises(PolicyError, match="cannot be written back"):
+            render_policy("da-ppo", {"checkpoint": bad})
+
+
+def test_missing_and_broken_planners(monkeypatch, tmp_path):
     (tmp_path / "half_done_planner.py").write_text(
         textwrap.dedent(
             """
@@ -162,11 +190,11 @@ def test_missing_and_unfinished_planners(monkeypatch, tmp_path):
     (tmp_path / "syntax_error_planner.py").write_text("def oops(:\n")
     monkeypatch.syspath_prepend(str(tmp_path))
     entries = {
-        "missing": PolicyEntry("no_such_module_xyz", "P", "missing"),
-        "no-class": PolicyEntry("half_done_planner", "Nope", "no class"),
-        "no-init": PolicyEntry("half_done_planner", "NoInit", "no init"),
-        "syntax": PolicyEntry("syntax_error_planner", "P", "bad syntax"),
-        "broken": PolicyEntry("half_done_planner", "Broken", "act raises"),
+        "missing": LazyFactory("no_such_module_xyz", "P"),
+        "no-class": LazyFactory("half_done_planner", "Nope"),
+        "no-init": LazyFactory("half_done_planner", "NoInit"),
+        "syntax": LazyFactory("syntax_error_planner", "P"),
+        "broken": LazyFactory("half_done_planner", "Broken"),
     }
     for name, entry in entries.items():
         monkeypatch.setitem(REGISTRY, name, entry)
@@ -184,16 +212,144 @@ def test_missing_and_unfinished_planners(monkeypatch, tmp_path):
 # -- one episode -------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("policy", ["hover", "random"])
-def test_episode_matches_the_reference_rollout(policy):
+def test_run_episode_is_the_rollout_with_both_seeds():
     s_seed, p_seed = scenario_seed(3, 1), harness.planner_seed(3, 1)
-    ours = run_episode(parse_policy(policy).make(), CFG, s_seed, p_seed, 10)
-    ref = rollout(parse_policy(policy).make(), CFG, s_seed, 10, planner_seed=p_seed)
-    np.testing.assert_array_equal(ours["sum_rate_bps"], ref.sum_rate_bps)
-    np.testing.assert_array_equal(ours["total_demand_bps"], ref.total_demand_bps)
-    np.testing.assert_array_equal(ours["load"], ref.load)
-    np.testing.assert_array_equal(ours["map_positions_m"], ref.map_positions_m)
-    np.testing.assert_array_equal(ours["violations"], ref.violations)
+    ours = run_episode(parse_policy("random").make(), CFG, s_seed, p_seed, 10)
+    ref = rollout(parse_policy("random").make(), CFG, s_seed, 10, planner_seed=p_seed)
+    assert isinstance(ours, Rollout)
+    for key in NUMERIC + ("map_positions_m", "ue_xy_m", "ue_mask", "rewards"):
+        np.testing.assert_array_equal(getattr(ours, key), getattr(ref, key), err_msg=key)
+    assert ours.ue_xy_m.dtype == np.float32 and ours.ue_mask.dtype == bool
+    assert ours.ue_xy_m.shape == (11, CFG.ue_capacity, 2) and ours.load.shape == (10, 3)
+    # the planner's generator is seeded apart from the scenario: another seed, other moves
+    other = run_episode(parse_policy("random").make(), CFG, s_seed, p_seed + 1, 10)
+    np.testing.assert_array_equal(other.total_demand_bps, ours.total_demand_bps)
+    assert not np.array_equal(other.map_positions_m, ours.map_positions_m)
+
+
+# the planners that keep state between slots, each reused across runs by the sweep
+REUSED = ["random", "centralized:tau=3", "da-ppo:greedy=false", "receding-horizon:horizon=2"]
+
+
+@pytest.mark.parametrize("policy", REUSED)
+def test_a_reused_planner_gives_the_numbers_of_a_fresh_one(policy, tmp_path):
+    """The sweep builds a planner once per worker; every run equals a freshly built one."""
+    _sweep(tmp_path, [policy], runs=3, steps=6)
+    for r in range(3):
+        fresh = run_episode(
+            parse_policy(policy).make(), CFG, scenario_seed(7, r), harness.planner_seed(7, r), 6
+        )
+        stored = load_run(tmp_path, policy, r)
+        for key in NUMERIC + ("map_positions_m", "ue_xy_m", "ue_mask"):
+            if policy.startswith("receding-horizon"):  # IPOPT and OSQP, warm-started
+                np.testing.assert_allclose(stored[key], getattr(fresh, key), rtol=1e-6, atol=1e-6)
+            else:
+                np.testing.assert_array_equal(stored[key], getattr(fresh, key), f"run {r} {key}")
+        assert load_record(tmp_path, policy, r)["failures"] == fresh.failures
+
+
+def test_each_planner_is_built_once_per_sweep_and_process(monkeypatch, tmp_path):
+    built = []
+
+    def counting(**options):
+        built.append(options)
+        return REGISTRY["random"]()
+
+    monkeypatch.setitem(REGISTRY, "counted", counting)
+    _sweep(tmp_path / "a", ["counted", "hover"], runs=3, steps=3)
+    assert len(built) == 1
+    _sweep(tmp_path / "b", ["counted"], runs=2, steps=3)  # a new sweep builds afresh
+    assert len(built) == 2
+
+
+def test_a_learned_checkpoint_is_read_and_built_once(monkeypatch):
+    import torch
+
+    import learned.policy as lp
+
+    calls = {"load": 0, "build": 0}
+    load, build = torch.load, lp.build_model
+
+    def counting_load(*args, **kwargs):
+        calls["load"] += 1
+        return load(*args, **kwargs)
+
+    def counting_build(*args, **kwargs):
+        calls["build"] += 1
+        return build(*args, **kwargs)
+
+    monkeypatch.setattr(lp.torch, "load", counting_load)
+    monkeypatch.setattr(lp, "build_model", counting_build)
+    planner = parse_policy("sa-ppo").make()
+    assert calls == {"load": 1, "build": 1}
+    assert planner.name == "sa-ppo"
+
+
+# -- one move rule ---------------------------------------------------------------------
+
+
+class _Returns:
+    """A planner that plays ``moves`` at every slot."""
+
+    name = "returns"
+
+    def __init__(self, moves):
+        self.moves = moves
+
+    def reset(self, initial_state, rng):
+        pass
+
+    def act(self, state):
+        return self.moves
+
+
+BAD_MOVES = {
+    "fraction": (np.array([0.7, 0.0, 6.0]), "got float64 0.7"),
+    "integral_float": (np.array([2.0, 0.0, 6.0]), "got float64 2.0"),
+    "too_big": (np.array([0, 7, 6]), "got int64 7"),
+    "negative": (np.array([0, -1, 6]), "got int64 -1"),
+    "bool": (np.array([True, False, True]), "got bool True"),
+    "string": (np.array(["up", "up", "up"]), "got <U2 'up'"),
+    "nan_displacement": (np.array([[0.0, np.nan, 0.0]] * 3), "got float64 nan"),
+    "inf_displacement": (np.array([[np.inf, 0.0, 0.0]] * 3), "got float64 inf"),
+}
+
+
+@pytest.mark.parametrize("name", list(BAD_MOVES))
+def test_a_bad_action_is_the_same_error_at_every_entry_point(name, monkeypatch, tmp_path):
+    from mapopt.env import VectorEnv, parallel_env
+    from mapopt.kinematics import ACTIONS_RULE
+
+    moves, got = BAD_MOVES[name]
+    expected = f"actions must be {ACTIONS_RULE}; {got}"
+    messages = {}
+    env = VectorEnv(CFG)
+    env.reset(seed=0)
+    with pytest.raises(ValueError) as err:
+        env.step(moves[None])
+    messages["VectorEnv.step"] = str(err.value)
+    with pytest.raises(ValueError) as err:
+        rollout(_Returns(moves), CFG, seed=0, steps=2)
+    messages["rollout"] = str(err.value)
+    with pytest.raises(ValueError) as err:
+        run_episode(_Returns(moves), CFG, 0, 0, 2)
+    messages["run_episode"] = str(err.value)
+    if moves.ndim == 1:  # the PettingZoo adapter takes move indices only
+        pz = parallel_env(CFG)
+        pz.reset(seed=0)
+        with pytest.raises(ValueError) as err:
+            pz.step({agent: moves[i] for i, agent in enumerate(pz.agents)})
+        messages["MAPParallelEnv.step"] = str(err.value)
+    assert messages == dict.fromkeys(messages, expected)
+    monkeypatch.setitem(REGISTRY, "bad", lambda: _Returns(moves))
+    with pytest.raises(PlannerRunError) as err:
+        _sweep(tmp_path, ["bad"], runs=1, steps=2)
+    assert str(err.value) == f"policy 'bad' failed in run 0: ValueError: {expected}"
+
+
+def test_a_wrong_shape_names_the_shape_expected_there():
+    with pytest.raises(ValueError, match=r"of shape \(3,\) or \(3, 3\); got shape \(2,\)"):
+        rollout(_Returns(np.array([6, 6])), CFG, seed=0, steps=1)
 
 
 # -- the sweep ---------------------------------------------------------------------------
@@ -222,21 +378,22 @@ def test_common_random_numbers_across_policies(tmp_path):
 @pytest.mark.parametrize("name", list(CHEAP))
 def test_every_available_planner_is_feasible_and_served_at_most_one(name, tmp_path):
     policy = CHEAP[name]
-    why = available([policy])[policy]
-    if why is not None:
-        pytest.skip(why)
+    assert available([policy])[policy] is None  # every planner is installed with the test extra
     summary = _sweep(tmp_path, [policy], runs=2, steps=6)
     s = summary.policies[policy]
-    assert s["violations"] == 0
-    assert 0.0 <= s["served_fraction"] <= 1.0
-    assert 0.0 <= s["coverage"] <= 1.0 + 1e-12
+    assert s.violations == 0
+    assert 0.0 <= s.served_fraction <= 1.0
+    assert 0.0 <= s.coverage <= 1.0 + 1e-12
     for r in range(2):
         arr = load_run(tmp_path, policy, r)
         assert np.all(arr["violations"] == 0)
         assert np.all(arr["sum_rate_bps"] <= arr["total_demand_bps"] * (1 + 1e-12))
         assert np.all(arr["decision_s"] >= 0)
-    failures = s["solver_failures"]
-    assert failures is None or failures >= 0
+    failures = s.solver_failures
+    if name == "receding-horizon":  # the one planner whose solver can fail: a count per slot
+        assert isinstance(failures, int) and 0 <= failures <= 2 * 6
+    else:
+        assert failures is None
 
 
 def test_summary_files_and_scores(tmp_path):
@@ -264,11 +421,20 @@ def test_summary_files_and_scores(tmp_path):
     for name in ("sum_rate.png", "load.png", "trajectories.png"):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "hover" in summary.table() and "centralized:tau=5" in summary.table()
+    # the scores are read by attribute; summary.json holds exactly their fields, in order
+    for p in policies:
+        scores = summary.policies[p]
+        assert isinstance(scores, Scores)
+        assert list(data["policies"][p]) == [f.name for f in dataclasses.fields(Scores)]
+        assert data["policies"][p] == json.loads(json.dumps(scores.to_dict()))
+        assert len(scores.load_per_map) == CFG.n_maps and len(scores.per_run_sum_rate_mbps) == 3
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        summary.policies["hover"].sum_rate_mbps = 0.0
 
 
 def test_single_run_has_no_interval(tmp_path):
     summary = _sweep(tmp_path, ["hover"], runs=1, steps=4)
-    assert summary.policies["hover"]["ci95_mbps"] is None
+    assert summary.policies["hover"].ci95_mbps is None
     assert json.loads((tmp_path / "summary.json").read_text())["policies"]["hover"]["runs"] == 1
 
 
@@ -313,6 +479,7 @@ def test_resumed_sweep_equals_uninterrupted(tmp_path):
             assert a[p][key] == b[p][key]
 
 
+@pytest.mark.slow
 def test_killed_sweep_resumes(tmp_path):
     """SIGKILL a sweep in the middle of run 2, resume it: the same numbers as uninterrupted."""
     policies = ["hover", "centralized:tau=4"]
@@ -354,8 +521,10 @@ def test_local_processes_agree_with_in_process(tmp_path):
     _same_runs(tmp_path / "j1", tmp_path / "j2", policies, 3)
 
 
+@pytest.mark.slow
 def test_ray_agrees_with_local(tmp_path):
-    ray = pytest.importorskip("ray")
+    import ray  # in the test extra: a missing ray fails this test rather than skipping it
+
     policies = ["hover", "random", "centralized:tau=4"]
     local = _sweep(tmp_path / "local", policies, runs=3, steps=6, jobs=1)
     started = not ray.is_initialized()
@@ -373,31 +542,28 @@ def test_ray_agrees_with_local(tmp_path):
 
 def test_learned_policy_from_a_checkpoint(tmp_path):
     """An untrained DA-PPO network through the harness: feasible moves, CRN, same in workers."""
-    learned = pytest.importorskip("learned")
-    try:
-        from learned.policy import make_checkpoint, save_checkpoint
+    import learned
+    from learned.policy import make_checkpoint, save_checkpoint
 
-        ckpt = make_checkpoint(
-            kind="policy",
-            model=learned.ActorCritic(learned.ModelConfig()),
-            algo="da-ppo",
-            scenario_config=CFG,
-            train_config={},
-            seed=0,
-            updates_done=0,
-            runs_done=0,
-            agent_steps=0,
-            training_wall_s=0.0,
-            final_metrics={},
-            commit=None,
-        )
-        path = save_checkpoint(ckpt, tmp_path / "untrained.pt")
-    except Exception as err:  # the learned package's API is not settled yet
-        pytest.skip(f"cannot make a checkpoint with learned's API: {err}")
+    ckpt = make_checkpoint(
+        kind="policy",
+        model=learned.ActorCritic(learned.ModelConfig()),
+        algo="da-ppo",
+        scenario_config=CFG,
+        train_config={},
+        seed=0,
+        updates_done=0,
+        runs_done=0,
+        agent_steps=0,
+        training_wall_s=0.0,
+        final_metrics={},
+        commit=None,
+    )
+    path = save_checkpoint(ckpt, tmp_path / "untrained.pt")
     policy = f"da-ppo:checkpoint={path}"
     summary = _sweep(tmp_path / "out", ["hover", policy], runs=2, steps=6)
     s = summary.policies[policy]
-    assert s["violations"] == 0 and 0.0 <= s["served_fraction"] <= 1.0
+    assert s.violations == 0 and 0.0 <= s.served_fraction <= 1.0
     for r in range(2):
         a, b = load_run(tmp_path / "out", policy, r), load_run(tmp_path / "out", "hover", r)
         np.testing.assert_array_equal(a["total_demand_bps"], b["total_demand_bps"])

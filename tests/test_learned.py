@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 
 import numpy as np
@@ -22,6 +23,7 @@ from learned.train import TrainConfig, metric_columns, resume_config, train
 from mapopt import ScenarioConfig
 from mapopt.env import VectorEnv
 from mapopt.planning import Planner, rollout
+from mapopt.validation import Integer, Optional, Real
 
 TIMING = {"wall_s", "rollout_s", "update_s"}
 
@@ -170,6 +172,13 @@ def test_model_config_validation_names_the_field():
     with pytest.raises(ValueError, match="n_agents"):
         ModelConfig(shared_parameters=False)
     assert ModelConfig.from_dict(ModelConfig().to_dict()) == ModelConfig()
+    with pytest.raises(ValueError, match="embed_dim='16' is invalid: must be an integer"):
+        ModelConfig(embed_dim="16")
+    with pytest.raises(ValueError, match="hidden_sizes"):
+        ModelConfig(hidden_sizes=(64, 0))
+    cfg = ModelConfig(embed_dim=np.int64(16), hidden_sizes=[32, np.int32(8)])
+    assert cfg.embed_dim == 16 and cfg.hidden_sizes == (32, 8)
+    assert cfg == ModelConfig(embed_dim=16, hidden_sizes=(32, 8))
 
 
 # -- PPO loss -------------------------------------------------------------------------------
@@ -277,12 +286,20 @@ def test_ppo_config_validation_names_the_field():
             PPOConfig(**{field: value})
     with pytest.raises(ValueError, match="reading"):
         PPOConfig.reading("symmetric")
+    with pytest.raises(ValueError, match="learning_rate='1e-3' is invalid: must be a finite"):
+        PPOConfig(learning_rate="1e-3")
+    with pytest.raises(ValueError, match="anneal_lr"):
+        PPOConfig(anneal_lr=np.int64(1))
+    ppo = PPOConfig(learning_rate=np.float32(0.5), epochs=np.int64(2), anneal_lr=np.bool_(False))
+    assert (ppo.learning_rate, ppo.epochs, ppo.anneal_lr) == (0.5, 2, False)
+    assert type(ppo.epochs) is int and type(ppo.anneal_lr) is bool
     assert PPOConfig.from_dict(PPOConfig().to_dict()) == PPOConfig()
 
 
 # -- training -------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_short_training_run_improves_the_reward(tmp_path):
     cfg = TrainConfig(
         runs=200,
@@ -437,6 +454,16 @@ def test_train_config_validation_names_the_field():
         TrainConfig(model=ModelConfig(shared_parameters=False, n_agents=2))
     cfg = TrainConfig(algo="sa-ppo", ppo=PPOConfig.reading("standard"))
     assert TrainConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ValueError, match="num_envs='4' is invalid"):
+        TrainConfig(num_envs="4")
+    with pytest.raises(ValueError, match="team_reward"):
+        TrainConfig(team_reward=True)
+    with pytest.raises(ValueError, match="run_name"):
+        TrainConfig(run_name="a/b")
+    from pathlib import Path
+
+    cfg = TrainConfig(runs=np.int64(8), num_envs=np.int32(4), out_dir=Path("x") / "y")
+    assert (cfg.runs, cfg.num_envs, cfg.updates, cfg.out_dir) == (8, 4, 2, str(Path("x/y")))
 
 
 # -- checkpoints and the planner ------------------------------------------------------------
@@ -544,8 +571,7 @@ def test_missing_checkpoint_is_a_file_not_found_error(tmp_path):
 @pytest.mark.parametrize("name", ["da-ppo", "sa-ppo"])
 def test_shipped_policies_load_and_plan(name):
     path = CHECKPOINT_DIR / f"{name}.pt"
-    if not path.exists():
-        pytest.skip(f"{path} is not shipped")
+    assert path.is_file(), f"{path} is not shipped"
     raw = torch.load(path, weights_only=True)
     assert raw["algo"] == name and raw["runs_done"] > 0
     assert path.stat().st_size < 2 * 1024 * 1024
@@ -558,21 +584,7 @@ def test_shipped_policies_load_and_plan(name):
     assert many.shape == (2, 20)
 
 
-def test_learned_and_mapopt_import_boundaries():
-    import ast
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parents[1]
-    for folder, banned in (("learned", "baselines"), ("mapopt", "torch")):
-        for file in (root / folder).rglob("*.py"):
-            tree = ast.parse(file.read_text())
-            for node in ast.walk(tree):
-                names = []
-                if isinstance(node, ast.Import):
-                    names = [a.name for a in node.names]
-                elif isinstance(node, ast.ImportFrom) and node.module:
-                    names = [node.module]
-                assert not any(n.split(".")[0] == banned for n in names), (file, names)
+# (the import boundaries of learned and mapopt are checked in tests/test_layering.py)
 
 
 # -- the figure and the command line --------------------------------------------------------
@@ -588,6 +600,10 @@ def test_training_figure_from_csvs(tiny_run, tmp_path):
     assert out.stat().st_size > 1000
     assert plots_main(["--da", str(tiny_run.metrics_path), "--out", str(tmp_path / "g.png")]) == 0
     assert plots_main(["--out", str(tmp_path / "h.png")]) == 2
+    args = ["--da", str(tiny_run.metrics_path), "--window", "0"]
+    assert plots_main([*args, "--out", str(tmp_path / "i.png")]) == 2
+    with pytest.raises(ValueError, match="window=0 is invalid"):
+        plot_training_rewards({"DA-PPO": tiny_run.metrics_path}, tmp_path / "j.png", window=0)
 
 
 def test_cli_train_and_resume(tmp_path, capsys):
@@ -620,3 +636,33 @@ def test_cli_train_and_resume(tmp_path, capsys):
         assert main(argv) == 2, argv
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and err.startswith("mapopt: error:"), (argv, err)
+
+
+# -- the validation idiom: one constraint per field ----------------------------------
+CLASSES = [ModelConfig, PPOConfig, TrainConfig]
+
+
+def _numeric_fields(classes):
+    """(class, field, default) of every Integer/Real field (Optional unwrapped) with a value."""
+    for cls in classes:
+        for name, constraint in cls._parameter_constraints.items():
+            value = getattr(cls(), name)
+            inner = constraint.inner if isinstance(constraint, Optional) else constraint
+            if isinstance(inner, (Integer, Real)) and value is not None:
+                yield pytest.param(cls, name, value, id=f"{cls.__name__}.{name}")
+
+
+@pytest.mark.parametrize("cls", CLASSES, ids=lambda c: c.__name__)
+def test_every_field_has_a_constraint(cls):
+    assert set(cls._parameter_constraints) == {f.name for f in dataclasses.fields(cls)}
+
+
+@pytest.mark.parametrize(("cls", "name", "value"), list(_numeric_fields(CLASSES)))
+def test_numbers_accept_numpy_scalars_and_refuse_bools_and_strings(cls, name, value):
+    numpy_value = np.int64(value) if isinstance(value, int) else np.float64(value)
+    cfg = cls(**{name: numpy_value})
+    assert getattr(cfg, name) == value and type(getattr(cfg, name)) is type(value)
+    assert cfg == cls()
+    for bad in (True, str(value)):
+        with pytest.raises(ValueError, match=f"^{name}=.* is invalid: must be "):
+            cls(**{name: bad})

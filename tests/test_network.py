@@ -799,9 +799,13 @@ def test_draw_channel_is_reproducible():
     cfg = CFG.replace(**{"link.los_mode": "random"})
     a = draw_channel(np.random.default_rng(0), 4, 6, 3, cfg)
     b = draw_channel(np.random.default_rng(0), 4, 6, 3, cfg)
-    assert a == a and isinstance(a, ChannelDraws)
-    for name in ("fading_map", "fading_mbs", "los_uniform_map", "los_uniform_mbs", "shadow_mbs"):
+    assert isinstance(a, ChannelDraws) and a is not b
+    names = ("shadow_map", "shadow_mbs", "fading_map", "fading_mbs")
+    names += ("los_uniform_map", "los_uniform_mbs")
+    other = draw_channel(np.random.default_rng(1), 4, 6, 3, cfg)
+    for name in names:
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+        assert not np.array_equal(getattr(a, name), getattr(other, name)), name
     assert a.fading_map.shape == (4, 6, 3) and a.fading_mbs.shape == (4, 6)
     off = CFG.replace(**{"link.fading": False})
     assert draw_channel(np.random.default_rng(0), 4, 6, 3, off).fading_map is None

@@ -5,10 +5,9 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import nbclient  # the test extra installs both: a missing one is a failure, not a skip
+import nbformat
 import pytest
-
-nbclient = pytest.importorskip("nbclient", reason="nbclient is not installed (test extra)")
-nbformat = pytest.importorskip("nbformat", reason="nbformat is not installed (test extra)")
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
@@ -32,6 +31,7 @@ def test_committed_without_outputs_and_with_a_quick_flag(path):
     assert "MAPOPT_NOTEBOOK_QUICK" in first.source and "QUICK" in first.source
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
 def test_notebook_runs(path, monkeypatch, tmp_path):
     monkeypatch.setenv("MAPOPT_NOTEBOOK_QUICK", "1")

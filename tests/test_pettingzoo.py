@@ -148,7 +148,7 @@ def test_parity_with_the_vector_env_over_a_full_episode(changes):
             assert info["delta"] == core_info["delta"][0, i]
             assert info["target_distance_m"] == core_info["target_distance_m"][0, i]
             assert info["assigned_target"] == core_info["assigned_target"][0, i]
-            assert info["move_modified"] == core_info["moves_modified"][0, i]
+            assert info["violation"] == core_info["violations"][0, i]
             assert info["n_active_ues"] == core_info["n_active_ues"][0]
             assert info["t"] == t
         assert env.state_space.contains(env.state())
@@ -221,13 +221,13 @@ def _ready_env(**changes):
     [
         ({"map_0": 0, "map_1": 0}, r"missing.*map_2"),
         ({"map_0": 0, "map_1": 0, "map_2": 0, "map_3": 0}, r"unknown agent.*map_3"),
-        ({"map_0": 0, "map_1": 7, "map_2": 0}, r"map_1.*\[0, 6\]"),
-        ({"map_0": -1, "map_1": 0, "map_2": 0}, r"map_0.*\[0, 6\]"),
-        ({"map_0": 0, "map_1": 0, "map_2": 1.0}, r"map_2.*integer"),
-        ({"map_0": True, "map_1": 0, "map_2": 0}, r"map_0.*integer"),
-        ({"map_0": np.array([1, 2]), "map_1": 0, "map_2": 0}, r"map_0.*integer"),
-        ({"map_0": "up", "map_1": 0, "map_2": 0}, r"map_0.*integer"),
-        ({"map_0": None, "map_1": 0, "map_2": 0}, r"map_0.*integer"),
+        ({"map_0": 0, "map_1": 7, "map_2": 0}, r"0\.\.6.*got int64 7$"),
+        ({"map_0": -1, "map_1": 0, "map_2": 0}, r"0\.\.6.*got int64 -1$"),
+        ({"map_0": 0, "map_1": 0, "map_2": 1.0}, r"integer move indices.*got float64 1\.0$"),
+        ({"map_0": True, "map_1": 0, "map_2": 0}, r"integer move indices.*got bool True$"),
+        ({"map_0": np.array([1, 2]), "map_1": 0, "map_2": 0}, r"map_0.*one move index.*\(2,\)"),
+        ({"map_0": "up", "map_1": 0, "map_2": 0}, r"integer move indices.*got <U2 'up'$"),
+        ({"map_0": None, "map_1": 0, "map_2": 0}, r"integer move indices.*got object None$"),
         ([0, 0, 0], r"dict"),
         (np.zeros((1, 3), dtype=int), r"dict"),
     ],

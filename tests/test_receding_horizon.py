@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -9,12 +11,15 @@ import pytest
 from baselines.receding_horizon import (
     STEP_SAFETY,
     RecedingHorizonPlanner,
+    RecedingHorizonSettings,
     StepProjector,
     safe_displacement,
 )
+from baselines.surrogate import SurrogateSettings
 from mapopt import ScenarioConfig
 from mapopt.kinematics import apply_moves, in_zone
 from mapopt.planning import PlannerState, rollout
+from mapopt.validation import Integer, Optional, Real
 
 MOVING = {"mobility.model": "group_random_waypoint", "mobility.ue_speed_mps": 0.8}
 
@@ -220,6 +225,13 @@ def _state(cfg: ScenarioConfig, maps: np.ndarray, t: int = 0) -> PlannerState:
         ({"target_candidate": "yes"}, "target_candidate"),
         ({"osqp_projection": None}, "osqp_projection"),
         ({"horizon": 2, "score_steps": 3}, "score_steps"),
+        ({"horizon": "5"}, "horizon"),
+        ({"separation_m": "10"}, "separation_m"),
+        ({"max_cpu_time_s": True}, "max_cpu_time_s"),
+        ({"ipopt_options": [("ipopt.tol", 1e-3)]}, "ipopt_options"),
+        ({"surrogate": (2.0, 1.5, 0.05)}, "surrogate"),
+        ({"settings": SurrogateSettings()}, "field surrogate"),
+        ({"horizon_slots": 5}, "horizon_slots.*not a setting"),
     ],
 )
 def test_bad_parameters_raise(kwargs, field):
@@ -248,9 +260,68 @@ def test_ipopt_options_silent_and_sized():
     planner = RecedingHorizonPlanner()
     opts = planner.ipopt_options(3)
     assert opts["ipopt.print_level"] == 0 and opts["print_time"] == 0 and opts["ipopt.sb"] == "yes"
-    assert opts["ipopt.max_cpu_time"] == planner.max_cpu_time_s
+    assert opts["ipopt.max_cpu_time"] == planner.settings.max_cpu_time_s
     assert "ipopt.hessian_approximation" not in opts  # exact Hessian for small M
     assert planner.ipopt_options(6)["ipopt.hessian_approximation"] == "limited-memory"
     assert "ipopt.warm_start_init_point" not in RecedingHorizonPlanner(
         warm_start=False
     ).ipopt_options(3)
+
+
+def test_settings_normalise_numpy_scalars_and_keywords_override_them():
+    planner = RecedingHorizonPlanner(
+        horizon=np.int64(3), separation_m=np.float32(20.0), max_cpu_time_s=np.int32(1)
+    )
+    s = planner.settings
+    assert (s.horizon, s.separation_m, s.max_cpu_time_s) == (3, 20.0, 1)
+    assert type(s.horizon) is int and type(s.separation_m) is float
+    assert planner.ipopt_options(3)["ipopt.max_cpu_time"] == 1.0
+    base = RecedingHorizonSettings(horizon=4, score_draws=2)
+    assert RecedingHorizonPlanner(base).settings == base
+    both = RecedingHorizonPlanner(base, horizon=2).settings
+    assert (both.horizon, both.score_draws, both.scored_steps) == (2, 2, 2)
+    assert RecedingHorizonSettings(horizon=4, score_steps=1).scored_steps == 1
+
+
+def test_policy_strings_reach_the_settings_by_name():
+    import inspect
+
+    from evaluation.policies import PolicyError, parse_policy
+
+    params = inspect.signature(RecedingHorizonPlanner).parameters
+    assert list(params)[:3] == ["settings", "horizon", "replan_every"]
+    assert set(params) == {"settings"} | set(RecedingHorizonSettings.__dataclass_fields__)
+    planner = parse_policy("receding-horizon:horizon=2,replan_every=3,score_draws=1").make()
+    assert (planner.settings.horizon, planner.settings.replan_every) == (2, 3)
+    with pytest.raises(PolicyError, match="horizon_slots"):
+        parse_policy("receding-horizon:horizon_slots=2").make()
+
+
+# -- the validation idiom: one constraint per field ----------------------------------
+CLASSES = [RecedingHorizonSettings]
+
+
+def _numeric_fields(classes):
+    """(class, field, default) of every Integer/Real field (Optional unwrapped) with a value."""
+    for cls in classes:
+        for name, constraint in cls._parameter_constraints.items():
+            value = getattr(cls(), name)
+            inner = constraint.inner if isinstance(constraint, Optional) else constraint
+            if isinstance(inner, (Integer, Real)) and value is not None:
+                yield pytest.param(cls, name, value, id=f"{cls.__name__}.{name}")
+
+
+@pytest.mark.parametrize("cls", CLASSES, ids=lambda c: c.__name__)
+def test_every_field_has_a_constraint(cls):
+    assert set(cls._parameter_constraints) == {f.name for f in dataclasses.fields(cls)}
+
+
+@pytest.mark.parametrize(("cls", "name", "value"), list(_numeric_fields(CLASSES)))
+def test_numbers_accept_numpy_scalars_and_refuse_bools_and_strings(cls, name, value):
+    numpy_value = np.int64(value) if isinstance(value, int) else np.float64(value)
+    cfg = cls(**{name: numpy_value})
+    assert getattr(cfg, name) == value and type(getattr(cfg, name)) is type(value)
+    assert cfg == cls()
+    for bad in (True, str(value)):
+        with pytest.raises(ValueError, match=f"^{name}=.* is invalid: must be "):
+            cls(**{name: bad})

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import shlex
+import string
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +20,7 @@ from evaluation.harness import load_run
 TINY = rep.quick_settings(
     runs=2,
     steps=6,
-    fig2_steps=5,
+    fig4_steps=5,
     grid_runs=1,
     grid_steps=4,
     grid_maps=(2,),
@@ -27,14 +29,14 @@ TINY = rep.quick_settings(
     jobs=1,
 )
 FILES = (
-    "figures/fig1_learning.png",
-    "figures/fig1_learning.csv",
-    "figures/fig2_sum_rate_static_moving.png",
-    "figures/fig2_sum_rate_static_moving.csv",
-    "figures/fig3_sum_rate_long.png",
-    "figures/fig3_sum_rate_long.csv",
-    "figures/fig4_sum_rate_vs_tau.png",
-    "figures/fig4_sum_rate_vs_tau.csv",
+    "figures/fig3_learning.png",
+    "figures/fig3_learning.csv",
+    "figures/fig4_sum_rate_static_moving.png",
+    "figures/fig4_sum_rate_static_moving.csv",
+    "figures/fig5_sum_rate_long.png",
+    "figures/fig5_sum_rate_long.csv",
+    "figures/fig6_sum_rate_vs_tau.png",
+    "figures/fig6_sum_rate_vs_tau.csv",
     "figures/table_planners.csv",
     "figures/table_planners.md",
     "figures/grid_generalisation.png",
@@ -57,6 +59,7 @@ def done(tmp_path_factory):
     return out, result
 
 
+@pytest.mark.slow
 def test_every_figure_and_csv_is_written(done):
     out, result = done
     for name in FILES:
@@ -69,6 +72,7 @@ def test_every_figure_and_csv_is_written(done):
         assert (out / "sweeps" / exp.name / "summary.json").is_file()
 
 
+@pytest.mark.slow
 def test_table_has_a_row_per_planner_and_served_at_most_one(done):
     out, _ = done
     rows = _rows(out / "figures" / "table_planners.csv")
@@ -88,24 +92,26 @@ def test_table_has_a_row_per_planner_and_served_at_most_one(done):
         assert 0.0 <= float(r["served_fraction"]) <= 1.0 + 1e-12, r
 
 
+@pytest.mark.slow
 def test_curves_have_every_slot_and_stay_under_the_demand(done):
     out, _ = done
-    fig2 = _rows(out / "figures" / "fig2_sum_rate_static_moving.csv")
-    assert len(fig2) == 2 * len(rep.fig2_policies(TINY)) * TINY.fig2_steps
-    fig3 = _rows(out / "figures" / "fig3_sum_rate_long.csv")
-    assert len(fig3) == len(rep.fig3_policies(TINY)) * TINY.steps
-    assert {r["policy"] for r in fig3} == set(rep.fig3_policies(TINY))
-    for r in fig2 + fig3:
+    fig4 = _rows(out / "figures" / "fig4_sum_rate_static_moving.csv")
+    assert len(fig4) == 2 * len(rep.fig4_policies(TINY)) * TINY.fig4_steps
+    fig5 = _rows(out / "figures" / "fig5_sum_rate_long.csv")
+    assert len(fig5) == len(rep.fig5_policies(TINY)) * TINY.steps
+    assert {r["policy"] for r in fig5} == set(rep.fig5_policies(TINY))
+    for r in fig4 + fig5:
         assert 0 <= float(r["sum_rate_mbps_mean"]) <= float(r["demand_mbps_mean"]) + 1e-6
         assert 0 <= float(r["load_mean"]) <= 1
-    fig4 = _rows(out / "figures" / "fig4_sum_rate_vs_tau.csv")
-    taus = [int(r["tau_c"]) for r in fig4 if r["tau_c"]]
+    fig6 = _rows(out / "figures" / "fig6_sum_rate_vs_tau.csv")
+    taus = [int(r["tau_c"]) for r in fig6 if r["tau_c"]]
     assert taus == list(rep.TAU_VALUES)
-    assert {r["policy"] for r in fig4} >= {TINY.da_policy, TINY.rh_policy, "demand"}
-    fig1 = _rows(out / "figures" / "fig1_learning.csv")
-    assert {r["algo"] for r in fig1} == {"DA-PPO", "SA-PPO"}
+    assert {r["policy"] for r in fig6} >= {TINY.da_policy, TINY.rh_policy, "demand"}
+    fig3 = _rows(out / "figures" / "fig3_learning.csv")
+    assert {r["algo"] for r in fig3} == {"DA-PPO", "SA-PPO"}
 
 
+@pytest.mark.slow
 def test_planners_share_the_realisations(done):
     out, _ = done
     sweep = out / "sweeps" / "moving-long"
@@ -115,6 +121,7 @@ def test_planners_share_the_realisations(done):
             np.testing.assert_array_equal(load_run(sweep, p, r)["total_demand_bps"], ref)
 
 
+@pytest.mark.slow
 def test_results_md_names_each_figure_command_and_seed(done):
     out, _ = done
     md = (out / "results.md").read_text()
@@ -131,15 +138,17 @@ def test_results_md_names_each_figure_command_and_seed(done):
     )
 
 
+@pytest.mark.slow
 def test_a_second_run_resumes_without_new_runs(done):
     out, _ = done
-    again = rep.reproduce(TINY.replace(figures=("4",)), out, progress=False, log=lambda _t: None)
+    again = rep.reproduce(TINY.replace(figures=("6",)), out, progress=False, log=lambda _t: None)
     assert again.estimate["runs_pending"] == 0
-    assert (out / "figures" / "fig4_sum_rate_vs_tau.png").is_file()
+    assert (out / "figures" / "fig6_sum_rate_vs_tau.png").is_file()
     total = again.estimate["runs_total"]
     assert f"this invocation computed 0 of {total} runs" in (out / "results.md").read_text()
 
 
+@pytest.mark.slow
 def test_sweeps_are_the_ones_compare_would_run(done):
     """``mapopt compare`` with the printed arguments builds the same config (same run files)."""
     out, _ = done
@@ -155,29 +164,30 @@ def test_full_plan_has_the_papers_sizes_and_an_estimate(tmp_path):
     full = rep.Settings()
     exps = {e.name: e for e in rep.plan(full)}
     assert exps["moving-long"].runs == 50 and exps["moving-long"].steps == 1000
-    assert exps["fig2-static"].steps == 300 and exps["fig2-moving"].runs == 50
+    assert exps["fig4-static"].steps == 300 and exps["fig4-moving"].runs == 50
     assert sum(n.startswith("grid-") for n in exps) == 3 * 3 * 2
     est = rep.estimate(list(exps.values()), tmp_path, jobs=2)
     assert est["runs_pending"] == est["runs_total"] > 1000
     assert 600 < est["wall_s"] < 48 * 3600
-    assert rep.plan(full.replace(figures=("1",))) == []
+    assert rep.plan(full.replace(figures=("3",))) == []
 
 
 @pytest.mark.parametrize(
     "argv",
     [
-        ["reproduce", "--figures", "5"],
-        ["reproduce", "--figures", "1,,2"],
-        ["reproduce", "--figures", "2,2"],
+        ["reproduce", "--figures", "7"],
+        ["reproduce", "--figures", "1"],
+        ["reproduce", "--figures", "3,,4"],
+        ["reproduce", "--figures", "4,4"],
         ["reproduce", "--runs", "0"],
         ["reproduce", "--steps", "x"],
         ["reproduce", "--jobs", "0"],
         ["reproduce", "--grid-maps", "2,x"],
         ["reproduce", "--grid-speeds", "-1"],
-        ["reproduce", "--figures", "1", "--da-metrics", "/nonexistent/metrics.csv"],
-        ["reproduce", "--figures", "2", "--da-policy", "hover"],
-        ["reproduce", "--figures", "2", "--da-policy", "da-ppo:bogus=1"],
-        ["reproduce", "--figures", "3", "--rh-policy", "nonsense"],
+        ["reproduce", "--figures", "3", "--da-metrics", "/nonexistent/metrics.csv"],
+        ["reproduce", "--figures", "4", "--da-policy", "hover"],
+        ["reproduce", "--figures", "4", "--da-policy", "da-ppo:bogus=1"],
+        ["reproduce", "--figures", "5", "--rh-policy", "nonsense"],
         ["reproduce", "--quick", "--bogus"],
     ],
 )
@@ -191,26 +201,26 @@ def test_bad_input_is_one_line_and_exit_2(capsys, tmp_path, argv):
     assert not (tmp_path / "out").exists()
 
 
-def test_cli_estimate_and_figure_1(capsys, tmp_path):
+def test_cli_estimate_and_figure_3(capsys, tmp_path):
     out = tmp_path / "r"
     assert cli.main(["reproduce", "--quick", "--estimate", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "moving-long" in text and "runs to compute" in text
     assert not out.exists()
-    rc = cli.main(["reproduce", "--figures", "1", "--out", str(out), "--no-progress"])
+    rc = cli.main(["reproduce", "--figures", "3", "--out", str(out), "--no-progress"])
     printed, err = capsys.readouterr()
     assert rc == 0, err
-    assert (out / "figures" / "fig1_learning.png").is_file()
+    assert (out / "figures" / "fig3_learning.png").is_file()
     assert "results.md" in printed and "estimated" in err
     md = (out / "results.md").read_text()
-    assert "Figure 1" in md and "Figure 2" not in md
+    assert "## Figure 3: learning convergence" in md and "Figure 4" not in md
 
 
 def test_settings_are_validated():
     with pytest.raises(ValueError, match="runs"):
         rep.Settings(runs=0)
-    with pytest.raises(ValueError, match="unknown figure"):
-        rep.Settings(figures=("6",))
+    with pytest.raises(ValueError, match="figures=.*the paper's figure numbers"):
+        rep.Settings(figures=("1",))  # the paper's Figs. 1-2 are diagrams
     with pytest.raises(ValueError, match="grid_speeds"):
         rep.Settings(grid_speeds=(float("nan"),))
     assert rep.quick_settings().figures == rep.FIGURE_KEYS
@@ -221,10 +231,76 @@ def test_phases_line_reads_the_curves():
     from types import SimpleNamespace
 
     rate_gbps = np.r_[np.linspace(10.0, 20.0, 50), np.full(50, 20.0), np.full(400, 18.0)]
-    per_slot = {"hover": {"sum_rate_mbps_mean": rate_gbps * 1e3, "load_mean": np.full(500, 0.3)}}
+    rate_mbps, load = rate_gbps * rep.MBPS_PER_GBPS, np.full(500, 0.3)
+    per_slot = {"hover": {"sum_rate_mbps_mean": rate_mbps, "load_mean": load}}
     line = rep._phases_line(SimpleNamespace(steps=500, per_slot=per_slot), ["hover"])
     # settled (slots 100-499) = 18: 95 % of it (17.1) is first reached at slot 35
     assert "20.00 over slots 100-249" not in line and "18.00 over slots 100-249" in line
     assert "18.00 over slots 250-499" in line
     assert "first at slot 35" in line and "highest of slots 0-99 at slot 49" in line
     assert "mean MAP load 0.300 over slots 50-499" in line
+
+
+def test_report_prose_comes_from_the_template(done, monkeypatch):
+    _, result = done
+    md = rep._report_markdown(result, "mapopt reproduce", None)  # results.md of the fixture
+    assert "$" not in md and "<!--" not in md  # every field filled, no marker left
+    headings = [line for line in md.splitlines() if line.startswith("## Figure")]
+    assert [h.split(":")[0] for h in headings] == [f"## Figure {n}" for n in (3, 4, 5, 6)]
+    blocks = dict(rep.report_template())
+    assert all(any(h in b.template for b in blocks.values()) for h in headings)
+    blocks["fig5"] = string.Template("## Figure 5, reworded for $runs runs")
+    monkeypatch.setattr(rep, "report_template", lambda: blocks)
+    changed = rep._report_markdown(result, "mapopt reproduce", None)
+    assert f"## Figure 5, reworded for {TINY.runs} runs" in changed
+    assert "## Figure 5: sum-rate and load" not in changed
+
+
+def test_check_builds_no_planner(monkeypatch):
+    from evaluation.policies import PolicySpec
+
+    def refuse(self):
+        raise AssertionError(f"built {self.text}")
+
+    monkeypatch.setattr(PolicySpec, "make", refuse)
+    rep.check(TINY)  # every policy of every sweep: parsed and its options checked, none built
+    with pytest.raises(ValueError, match="bogus"):
+        rep.check(TINY.replace(da_policy="da-ppo:bogus=1"))
+
+
+def test_policy_aliases_are_resolved_once():
+    assert rep.label("centralized:tau_c=10") == rep.label("centralized:tau=10")
+    assert rep.label("centralized:tau=10") != rep.label("centralized")
+    model = rep.COST_MODEL
+    spellings = ("centralized:tau=10", "centralized:tau_c=10")
+    cost = {p: model.run_cpu_s(p, 3, 25, 100) for p in spellings}
+    assert len(set(cost.values())) == 1
+    assert model.run_cpu_s("centralized", 3, 25, 100) != cost["centralized:tau=10"]
+    twin = rep._greedy_twin("da-ppo:checkpoint=runs/x.pt")
+    assert twin == "da-ppo:checkpoint=runs/x.pt,greedy=false"
+
+
+def test_cost_model_coefficients_act_on_their_planner_only():
+    base = rep.CostModel()
+    slow = dataclasses.replace(base, rh_ms_per_slot_moving=2 * base.rh_ms_per_slot_moving)
+    args = (3, 25, 100)
+    assert slow.run_cpu_s("receding-horizon", *args) > base.run_cpu_s("receding-horizon", *args)
+    for p in ("hover", "centralized", "da-ppo"):
+        assert slow.run_cpu_s(p, *args) == base.run_cpu_s(p, *args), p
+    static = base.run_cpu_s("receding-horizon", *args, static=True)
+    assert static == slow.run_cpu_s("receding-horizon", *args, static=True)
+    exps = rep.plan(TINY)
+    est = rep.estimate(exps, Path("nonexistent"), jobs=1, model=slow)
+    assert est["cpu_s"] > rep.estimate(exps, Path("nonexistent"), jobs=1)["cpu_s"]
+
+
+def test_settings_take_numpy_numbers_and_lists():
+    s = rep.Settings(runs=np.int64(3), grid_maps=[2, 4], grid_speeds=np.array([0.8, 3.0]))
+    assert s.runs == 3 and type(s.runs) is int
+    assert s.grid_maps == (2, 4) and s.grid_speeds == (0.8, 3.0)
+    with pytest.raises(ValueError, match="jobs=0"):
+        rep.Settings(jobs=0)
+    with pytest.raises(ValueError, match="grid_ues"):
+        rep.Settings(grid_ues=())
+    with pytest.raises(ValueError, match="rh_policy"):
+        rep.Settings(rh_policy="hover")

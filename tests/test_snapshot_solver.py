@@ -30,7 +30,7 @@ def _random_snapshots(cfg: ScenarioConfig, n: int, seed: int):
     [(1, "full", 0.99, 0.02), (3, "full", 0.975, 0.04), (3, "shared", 0.975, 0.10)],
 )
 def test_surrogate_tracks_the_exact_sum_rate(n_maps, mode, min_corr, max_median_rel):
-    """Numpy twin vs evaluate_snapshot (mean channel) on 200 random snapshots.
+    """The surrogate (its CasADi function) vs evaluate_snapshot (mean channel), 200 snapshots.
 
     Measured (seed 1): M=1 full corr 0.996, median rel. error 0.5 %; M=3 full
     0.983 / 2.4 %; M=3 shared 0.987 / 7.7 %. The largest errors are UEs just
@@ -53,7 +53,8 @@ def test_surrogate_tracks_the_exact_sum_rate(n_maps, mode, min_corr, max_median_
 @pytest.mark.parametrize("fading", [False, True])
 @pytest.mark.parametrize("rule", ["coverage_max_snr", "max_snr", "max_rate"])
 @pytest.mark.parametrize("mode", ["full", "shared"])
-def test_casadi_and_numpy_surrogates_agree(rule, mode, fading):
+def test_batched_sum_rate_is_the_casadi_function(rule, mode, fading):
+    """``sum_rate`` (one mapped evaluation of B scenarios) equals B calls of the NLP's function."""
     cfg = ScenarioConfig().replace(
         **{
             "link.association_rule": rule,
@@ -135,6 +136,7 @@ def test_nlp_never_worse_than_kmeans(n_maps):
     assert np.mean(gains) > 1.0  # the NLP does improve on the clustering targets
 
 
+@pytest.mark.slow
 def test_nlp_within_two_percent_of_the_grid_optimum():
     """M = 2, 10 seeded snapshots: "nlp" >= 0.98 x "grid" (20 m lattice, 7 altitudes).
 
@@ -198,8 +200,33 @@ def test_result_is_the_exact_evaluation():
         (([[0.0, 0.0]], [1e9]), {"n_maps": 3, "method": "grid"}, "n_maps"),
         (([[0.0, 0.0, 50.0]], [1e9]), {}, "ue_positions_m"),
         (([[0.0, 0.0]], [1e9]), {"config": "paper"}, "config"),
+        (([[1e308, 0.0]], [1e9]), {}, r"ue_positions_m\[0\].*within"),
+        (([[0.0, -2e6]], [1e9]), {"method": "kmeans"}, r"ue_positions_m\[0\]"),
+        (([[0.0, 0.0]], [1e9]), {"seed": "1"}, "seed"),
+        (([[0.0, 0.0]], [1e9]), {"n_random_starts": -1}, "n_random_starts"),
+        (([[0.0, 0.0]], [1e9]), {"grid_spacing_m": 0.0}, "grid_spacing_m"),
+        (([[0.0, 0.0]], [1e9]), {"grid_altitudes_m": []}, "grid_altitudes_m"),
+        (([[0.0, 0.0]], [1e9]), {"grid_altitudes_m": [20.0, np.nan]}, "grid_altitudes_m"),
     ],
 )
 def test_bad_inputs_raise(args, kwargs, field):
     with pytest.raises(ValueError, match=field):
         solve_snapshot(*args, **kwargs)
+
+
+@pytest.mark.parametrize("method", ["kmeans", "nlp"])
+def test_no_ue_parks_the_maps(method):
+    cfg = ScenarioConfig()
+    pos, res = solve_snapshot(np.zeros((0, 2)), np.zeros(0), cfg, method=method)
+    lo, hi = np.asarray(cfg.zone_low_m), np.asarray(cfg.zone_high_m)
+    centre = [(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]]
+    assert pos.tolist() == [centre] * cfg.n_maps and res.sum_rate_bps == 0.0
+
+
+def test_numpy_scalars_are_numbers():
+    ues = np.array([[40.0, 40.0], [150.0, 160.0]])
+    a, _ = solve_snapshot(ues, np.full(2, 1e9), n_maps=np.int64(2), method="kmeans", seed=1)
+    b, _ = solve_snapshot(ues, np.full(2, 1e9), n_maps=2, method="kmeans", seed=np.int32(1))
+    assert np.array_equal(a, b)
+    pts = grid_points(ScenarioConfig(), np.float32(50.0), np.array([20.0, 40.0]))
+    assert np.array_equal(pts, grid_points(ScenarioConfig(), 50.0, (20.0, 40.0)))

@@ -13,13 +13,20 @@ import numpy as np
 import pytest
 
 from mapopt.channel import (
+    APERTURE_EDGE_TOLERANCE_DEG,
+    UMI_LOS_BREAKPOINT_M,
+    UMI_LOS_DECAY_M,
     abg_path_loss_db,
     air_to_ground_mean_path_loss_db,
+    aperture_min_elevation_deg,
     coverage_radius_m,
     covering_altitude_m,
     elevation_deg,
     elevation_shadowing_std_db,
     free_space_path_loss_db,
+    in_aperture,
+    los_mixture_db,
+    los_mixture_shadowing_std_db,
     los_probability,
     map_antenna_gain_dbi,
     optimal_altitude_m,
@@ -200,6 +207,28 @@ def test_elevation_deg_geometry():
     assert float(elevation_deg(math.sqrt(3.0), 1.0)) == pytest.approx(30.0)
 
 
+@pytest.mark.parametrize(
+    ("p", "los", "nlos"), [(0.0, 1.0, 20.0), (1.0, 1.0, 20.0), (0.3, 77.7, 100.1)]
+)
+def test_los_mixture_is_the_probability_weighted_loss(p, los, nlos):
+    # Eq. (2): p L_LoS + (1 - p) L_NLoS by hand.
+    assert float(los_mixture_db(p, los, nlos)) == pytest.approx(p * los + (1 - p) * nlos, abs=1e-12)
+
+
+def test_los_mixture_shadowing_std_hand_values():
+    # p chi_L + (1 - p) chi_N, independent: variance p^2 s_L^2 + (1 - p)^2 s_N^2.
+    # p = 0.5, (6, 8): sqrt(9 + 16) = 5; p = 1 keeps the LoS sigma; p = 0.2, (10, 5): sqrt(4 + 16).
+    assert float(los_mixture_shadowing_std_db(0.5, 6.0, 8.0)) == pytest.approx(5.0, abs=1e-12)
+    assert float(los_mixture_shadowing_std_db(1.0, 6.0, 8.0)) == pytest.approx(6.0, abs=1e-12)
+    assert float(los_mixture_shadowing_std_db(0.2, 10.0, 5.0)) == pytest.approx(
+        math.sqrt(20.0), abs=1e-12
+    )
+    # a Monte-Carlo check of the variance of the mixture
+    rng = np.random.default_rng(0)
+    chi = 0.3 * 4.0 * rng.standard_normal(400_000) + 0.7 * 9.0 * rng.standard_normal(400_000)
+    assert float(los_mixture_shadowing_std_db(0.3, 4.0, 9.0)) == pytest.approx(chi.std(), rel=5e-3)
+
+
 def test_air_to_ground_mean_loss_hand_value():
     # Notes point 3: FSPL + p eta_LoS + (1 - p) eta_NLoS; urban, 28 GHz.
     h, v = 30.0, 40.0
@@ -307,6 +336,11 @@ def test_umi_los_probability_matches_38901(d):
     assert float(umi_street_canyon_los_probability(d)) == pytest.approx(expected, rel=1e-12)
 
 
+def test_umi_constants_are_the_38901_distances():
+    # TR 38.901 Table 7.4.2-1, UMi street canyon: d1 = 18 m, d2 = 36 m.
+    assert (UMI_LOS_BREAKPOINT_M, UMI_LOS_DECAY_M) == (18.0, 36.0)
+
+
 def test_umi_los_probability_hand_numbers():
     # 36 m: 0.5 + e^-1 * 0.5 = 0.683940; 100 m: 0.18 + e^-2.77778 * 0.82 = 0.230985.
     assert float(umi_street_canyon_los_probability(36.0)) == pytest.approx(0.683940, abs=1e-6)
@@ -366,6 +400,19 @@ def test_map_antenna_gain_inside_and_outside_aperture():
     np.testing.assert_array_equal(gain, [8.34, 8.34, 8.34, -10.0, -10.0, -10.0])
     gain60 = map_antenna_gain_dbi(np.array([60.0, 59.9]), 60.0, 11.0, -20.0)
     np.testing.assert_array_equal(gain60, [11.0, -20.0])
+
+
+def test_aperture_edge_is_inside_within_the_named_tolerance():
+    # 90 - elevation <= aperture / 2: the edge of a 90 deg cone is elevation 45 deg.
+    assert aperture_min_elevation_deg(90.0) == 45.0
+    assert aperture_min_elevation_deg(60.0) == 60.0
+    tol = APERTURE_EDGE_TOLERANCE_DEG
+    assert 0.0 < tol <= 1e-6
+    elev = np.array([45.0, 45.0 - 0.5 * tol, 45.0 - 2.0 * tol, 90.0, 0.0])
+    assert in_aperture(elev, 90.0).tolist() == [True, True, False, True, False]
+    # the gain follows the same test
+    gain = map_antenna_gain_dbi(elev, 90.0, 8.34, -10.0)
+    np.testing.assert_array_equal(gain, np.where(in_aperture(elev, 90.0), 8.34, -10.0))
 
 
 @pytest.mark.parametrize(

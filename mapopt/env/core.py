@@ -29,10 +29,11 @@ from typing import Any
 import numpy as np
 
 from mapopt.config import ScenarioConfig
-from mapopt.kinematics import N_ACTIONS, action_displacements, apply_moves, random_deployment
+from mapopt.kinematics import apply_moves, as_displacements, random_deployment
 from mapopt.network import NetworkModel, NetworkState, draw_channel
 from mapopt.scenario import UEPopulation, deploy_ues, draw_demands, step_ues
 from mapopt.targets import assign_targets, cluster_ues
+from mapopt.validation import Boolean, InstanceOf, Integer, Optional, validate
 
 _STREAMS = ("deployment", "ues", "traffic", "channel", "clustering")
 
@@ -53,9 +54,12 @@ class VectorEnv:
     * ``ue_mask`` (B, M, Nu) bool: which of those rows hold a UE;
     * ``map_relative_m`` (B, M, Nm, 3), ``map_mask`` (B, M, Nm): the same for other MAPs.
 
-    ``step(actions)`` takes int moves (B, M) in ``range(7)`` (see
-    :data:`mapopt.kinematics.ACTION_NAMES`) or float displacements (B, M, 3),
-    and returns ``(obs, rewards (B, M), terminated (B,), truncated (B,), info)``.
+    ``step(actions)`` takes integer move indices (B, M) in ``range(7)`` (see
+    :data:`mapopt.kinematics.ACTION_NAMES`) or finite displacements (B, M, 3)
+    in metres (the rule of :func:`mapopt.kinematics.as_displacements`), and
+    returns ``(obs, rewards (B, M), terminated (B,), truncated (B,), info)``.
+    ``info["violations"]`` (B, M) flags the moves that C4/C5 made the
+    environment change.
 
     >>> env = VectorEnv(num_envs=2)
     >>> obs = env.reset(seed=0)
@@ -69,19 +73,13 @@ class VectorEnv:
     def __init__(
         self, config: ScenarioConfig | None = None, num_envs: int = 1, *, auto_reset: bool = True
     ) -> None:
-        cfg = ScenarioConfig() if config is None else config
-        if not isinstance(cfg, ScenarioConfig):
-            raise ValueError(f"config must be a ScenarioConfig, got {type(cfg).__name__}")
-        if (
-            isinstance(num_envs, bool)
-            or not isinstance(num_envs, (int, np.integer))
-            or num_envs < 1
-        ):
-            raise ValueError(f"num_envs={num_envs!r} is invalid: must be an integer >= 1")
+        cfg = validate(
+            "config", ScenarioConfig() if config is None else config, InstanceOf(ScenarioConfig)
+        )
         self.config = cfg
-        self.num_envs = int(num_envs)
+        self.num_envs = validate("num_envs", num_envs, Integer(1))
         self.n_agents = cfg.n_maps
-        self.auto_reset = auto_reset
+        self.auto_reset = validate("auto_reset", auto_reset, Boolean())
         self.model = NetworkModel(cfg)
         self._rngs: dict[str, np.random.Generator] | None = None
         self._moving_ues = cfg.mobility.model != "static" or (
@@ -111,10 +109,9 @@ class VectorEnv:
         ``seed`` (an int) restarts every random stream; ``None`` continues the
         current streams (or seeds from fresh entropy on the first call).
         """
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
-            raise ValueError(f"seed={seed!r} is invalid: must be None or an integer")
+        seed = validate("seed", seed, Optional(Integer(0)))
         if seed is not None or self._rngs is None:
-            self._seed(None if seed is None else int(seed))
+            self._seed(seed)
         self._reset_envs(np.ones(self.num_envs, bool))
         self._needs_reset = False
         return self.observe()
@@ -191,30 +188,13 @@ class VectorEnv:
         }
 
     # -- step --------------------------------------------------------------------
-    def _displacements(self, actions: Any) -> np.ndarray:
-        arr = np.asarray(actions)
-        b, m = self.num_envs, self.n_agents
-        if arr.shape == (b, m) and np.issubdtype(arr.dtype, np.integer):
-            if arr.size and (arr.min() < 0 or arr.max() >= N_ACTIONS):
-                raise ValueError(f"actions must be move indices in [0, {N_ACTIONS - 1}]")
-            return action_displacements(arr, self.config.step_m)
-        if arr.shape == (b, m, 3) and np.issubdtype(arr.dtype, np.number):
-            arr = arr.astype(float)
-            if not np.all(np.isfinite(arr)):
-                raise ValueError("actions contain NaN or infinite displacements")
-            return arr
-        raise ValueError(
-            f"actions must be ints of shape ({b}, {m}) or floats of shape ({b}, {m}, 3); "
-            f"got {arr.dtype} {arr.shape}"
-        )
-
     def step(self, actions: Any):
         """Advance every environment one slot; see the class docstring."""
         if self._needs_reset or self.ues is None or self._rngs is None:
             raise RuntimeError("call reset() before step()")
         cfg = self.config
-        disp = self._displacements(actions)
-        self.map_positions_m, modified = apply_moves(self.map_positions_m, disp, cfg)
+        disp = as_displacements(actions, self.n_agents, cfg.step_m, (self.num_envs,))
+        self.map_positions_m, violations = apply_moves(self.map_positions_m, disp, cfg)
         step_ues(self._rngs["ues"], self.ues, cfg)
         ue_pos = self.ue_positions_m()
         mask = self.ues.active
@@ -249,7 +229,7 @@ class VectorEnv:
             "delta": delta,
             "target_distance_m": dist,
             "assigned_target": assignment,
-            "moves_modified": modified,
+            "violations": violations,
             "t": self.t.copy(),
             "state": self.global_state(ue_pos),
             "network": net,

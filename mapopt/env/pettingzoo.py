@@ -42,9 +42,12 @@ from pettingzoo import ParallelEnv
 
 from mapopt.config import ScenarioConfig
 from mapopt.env.core import VectorEnv
-from mapopt.kinematics import ACTION_NAMES, N_ACTIONS
+from mapopt.kinematics import ACTION_NAMES, N_ACTIONS, check_move_indices
+from mapopt.units import BPS_PER_GBPS
+from mapopt.validation import InstanceOf, Optional, Options, validate
 
 AGENT_PREFIX = "map_"
+_ACTION_DICT = InstanceOf(dict, f"a dict from agent name to a move index in [0, {N_ACTIONS - 1}]")
 
 
 def _mask_space(n: int) -> spaces.Space:
@@ -71,7 +74,7 @@ class MAPParallelEnv(ParallelEnv):
     * rewards: the core's per-agent reward (Eq. (reward), Remark 1) as floats;
     * infos (per agent, after a step): ``sum_rate_bps`` R(t) and ``coverage``
       (shared), the agent's ``load`` L_i(t), ``delta``, ``target_distance_m``,
-      ``assigned_target``, ``move_modified`` (C4/C5 changed the move), and the
+      ``assigned_target``, ``violation`` (C4/C5 made the core change the move), and the
       shared ``n_active_ues`` and slot ``t``;
     * :meth:`state`: a flat float32 vector of every MAP position, every UE
       position (zeros for vacant slots), the UE mask, the centroid targets and
@@ -89,11 +92,9 @@ class MAPParallelEnv(ParallelEnv):
     def __init__(
         self, config: ScenarioConfig | None = None, render_mode: str | None = None
     ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode={render_mode!r} is invalid: must be None or one of "
-                f"{', '.join(self.metadata['render_modes'])}"
-            )
+        validate(
+            "render_mode", render_mode, Optional(Options(tuple(self.metadata["render_modes"])))
+        )
         self.core = VectorEnv(config, num_envs=1, auto_reset=False)
         self.config: ScenarioConfig = self.core.config
         self.render_mode = render_mode
@@ -184,11 +185,7 @@ class MAPParallelEnv(ParallelEnv):
         return self._agent_obs(obs), {agent: {} for agent in self.agents}
 
     def _actions_array(self, actions: Any) -> np.ndarray:
-        if not isinstance(actions, dict):
-            raise ValueError(
-                f"actions must be a dict from agent name to a move in [0, {N_ACTIONS - 1}], "
-                f"got {type(actions).__name__}"
-            )
+        validate("actions", actions, _ACTION_DICT)
         unknown = sorted(set(actions) - set(self.agents), key=str)
         if unknown:
             raise ValueError(f"actions name unknown agent(s) {unknown}: agents are {self.agents}")
@@ -197,24 +194,14 @@ class MAPParallelEnv(ParallelEnv):
             raise ValueError(f"actions are missing for agent(s) {missing}")
         out = np.empty((1, len(self.possible_agents)), dtype=np.int64)
         for agent in self.agents:
-            value = actions[agent]
-            arr = np.asarray(value)
-            if (
-                isinstance(value, (bool, np.bool_))
-                or arr.shape != ()
-                or not np.issubdtype(arr.dtype, np.integer)
-            ):
+            arr = np.asarray(actions[agent])
+            if arr.shape != ():
                 raise ValueError(
-                    f"action of {agent} must be an integer move in [0, {N_ACTIONS - 1}], "
-                    f"got {value!r}"
+                    f"action of {agent} must be one move index in [0, {N_ACTIONS - 1}] "
+                    f"({', '.join(ACTION_NAMES)}), got shape {arr.shape}"
                 )
-            move = int(arr)
-            if not 0 <= move < N_ACTIONS:
-                raise ValueError(
-                    f"action of {agent} is {move}: must be a move in [0, {N_ACTIONS - 1}] "
-                    f"({', '.join(ACTION_NAMES)})"
-                )
-            out[0, self._index[agent]] = move
+            # the environment's move rule, and its message
+            out[0, self._index[agent]] = check_move_indices(arr)
         return out
 
     def step(self, actions: dict[str, Any]):
@@ -250,7 +237,7 @@ class MAPParallelEnv(ParallelEnv):
                 "delta": float(info["delta"][0, i]),
                 "target_distance_m": float(info["target_distance_m"][0, i]),
                 "assigned_target": int(info["assigned_target"][0, i]),
-                "move_modified": bool(info["moves_modified"][0, i]),
+                "violation": bool(info["violations"][0, i]),
             }
         if terminated[0] or truncated[0]:
             self.agents = []
@@ -311,7 +298,8 @@ class MAPParallelEnv(ParallelEnv):
             rate = float(info["sum_rate_bps"][0])
             demand = float(info["total_demand_bps"][0])
             lines[0] += (
-                f", sum-rate {rate / 1e9:.3f} Gbps of {demand / 1e9:.3f} Gbps demanded, "
+                f", sum-rate {rate / BPS_PER_GBPS:.3f} Gbps of "
+                f"{demand / BPS_PER_GBPS:.3f} Gbps demanded, "
                 f"{int(info['n_active_ues'][0])} UEs, MAP coverage {float(info['coverage'][0]):.2f}"
             )
         for agent, i in self._index.items():

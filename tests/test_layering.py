@@ -1,0 +1,241 @@
+"""The layering of the packages, checked on every module's import statements and at runtime.
+
+``mapopt`` (the model) imports no planner (``baselines``, ``learned``), not the harness
+(``evaluation``) and never torch; ``baselines`` and ``learned`` never import each other;
+neither planner package imports ``evaluation``. The static check reads every ``import``
+with :mod:`ast`, those inside functions and ``TYPE_CHECKING`` blocks included, and string
+literals given to ``importlib.import_module`` / ``__import__``; the runtime check imports
+the packages in a fresh interpreter and lists what landed in ``sys.modules``. Both
+checkers are exercised on forbidden imports of their own, so the test can fail.
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: package -> top-level names it must never import.
+FORBIDDEN: dict[str, frozenset[str]] = {
+    "mapopt": frozenset({"baselines", "learned", "evaluation", "torch"}),
+    "baselines": frozenset({"learned", "evaluation"}),
+    "learned": frozenset({"baselines", "evaluation"}),
+}
+
+
+def module_name(path: Path, root: Path) -> str:
+    """Dotted module name of ``path`` under ``root`` (``pkg/__init__.py`` -> ``pkg``)."""
+    parts = list(path.relative_to(root).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def imported_modules(source: str, module: str, is_package: bool = False) -> set[str]:
+    """Every module ``source`` (the text of ``module``) can import, relative imports resolved.
+
+    ``from a.b import c`` yields both ``a.b`` and ``a.b.c`` (``c`` may be a submodule).
+    """
+    package = module.split(".") if is_package else module.split(".")[:-1]
+    found: set[str] = set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                if node.level > len(package):
+                    raise ValueError(f"{module}: relative import beyond the top-level package")
+                base = package[: len(package) - (node.level - 1)]
+                target = ".".join(base + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            found.add(target)
+            found.update(f"{target}.{alias.name}" for alias in node.names if alias.name != "*")
+        elif (
+            isinstance(node, ast.Call)
+            and _call_name(node.func) in {"import_module", "__import__"}
+            and node.args
+            and isinstance(node.args[0], ast.Constant)
+            and isinstance(node.args[0].value, str)
+        ):
+            found.add(node.args[0].value)
+    found.discard("")
+    return found
+
+
+def _call_name(func: ast.expr) -> str:
+    if isinstance(func, ast.Name):
+        return func.id
+    if isinstance(func, ast.Attribute):
+        return func.attr
+    return ""
+
+
+def violations(source: str, module: str, is_package: bool = False) -> list[str]:
+    """The imports of ``module`` that cross a forbidden edge, sorted."""
+    banned = FORBIDDEN.get(module.split(".")[0], frozenset())
+    return sorted(
+        name
+        for name in imported_modules(source, module, is_package)
+        if name.split(".")[0] in banned
+    )
+
+
+def tree_violations(root: Path) -> dict[str, list[str]]:
+    """``{module: forbidden imports}`` over every module of the layered packages under root."""
+    bad: dict[str, list[str]] = {}
+    for path in layered_files(root):
+        name = module_name(path, root)
+        found = violations(path.read_text(), name, path.name == "__init__.py")
+        if found:
+            bad[name] = found
+    return bad
+
+
+def layered_files(root: Path) -> list[Path]:
+    return sorted(p for pkg in FORBIDDEN for p in (root / pkg).rglob("*.py"))
+
+
+FILES = layered_files(ROOT)
+
+
+def test_every_package_is_scanned():
+    names = {module_name(p, ROOT) for p in FILES}
+    # a wrong root or a renamed folder would otherwise make the parametrized test vacuous
+    for expected in ("mapopt", "mapopt.network", "mapopt.env.core", "baselines", "learned"):
+        assert expected in names
+    assert {n.split(".")[0] for n in names} == set(FORBIDDEN)
+
+
+@pytest.mark.parametrize("path", FILES, ids=[module_name(p, ROOT) for p in FILES])
+def test_module_imports_respect_layering(path):
+    name = module_name(path, ROOT)
+    assert violations(path.read_text(), name, path.name == "__init__.py") == []
+
+
+# -- the static checker can fail -----------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("module", "source", "expected"),
+    [
+        ("mapopt.network", "import torch", ["torch"]),
+        ("mapopt.network", "import torch.nn as nn", ["torch.nn"]),
+        ("mapopt.network", "from torch import nn", ["torch", "torch.nn"]),
+        (
+            "mapopt.planning",
+            "def f():\n    from baselines.simple import HoverPlanner\n",
+            [
+                "baselines.simple",
+                "baselines.simple.HoverPlanner",
+            ],
+        ),
+        ("mapopt.env.core", "if TYPE_CHECKING:\n    import learned\n", ["learned"]),
+        ("mapopt.snapshot", "import numpy, evaluation.harness", ["evaluation.harness"]),
+        ("mapopt.units", "import importlib\nimportlib.import_module('torch')", ["torch"]),
+        ("mapopt.units", "__import__('learned.policy')", ["learned.policy"]),
+        (
+            "baselines.simple",
+            "class A:\n    def f(self):\n        import learned.policy\n",
+            ["learned.policy"],
+        ),
+        (
+            "baselines.centralized",
+            "from evaluation import harness",
+            [
+                "evaluation",
+                "evaluation.harness",
+            ],
+        ),
+        (
+            "learned.policy",
+            "from baselines import HoverPlanner",
+            [
+                "baselines",
+                "baselines.HoverPlanner",
+            ],
+        ),
+        ("learned.train", "from evaluation.policies import *", ["evaluation.policies"]),
+        # allowed edges
+        ("baselines.simple", "import mapopt\nfrom mapopt.planning import PlannerState", []),
+        ("learned.policy", "import torch\nfrom .model import ActorCritic", []),
+        ("mapopt.network", "import torchvision_like_name, numpy as np", []),
+        ("mapopt.env", "from .core import VectorEnv\nfrom .. import planning", []),
+    ],
+)
+def test_static_checker_flags_forbidden_imports(module, source, expected):
+    is_package = module == "mapopt.env"
+    assert violations(source, module, is_package) == expected
+
+
+def test_relative_imports_resolve_to_their_package():
+    assert imported_modules("from .model import A", "learned.policy") >= {"learned.model"}
+    assert imported_modules("from .. import planning", "mapopt.env.core") >= {"mapopt.planning"}
+    assert imported_modules("from . import core", "mapopt.env", is_package=True) >= {
+        "mapopt.env.core"
+    }
+    with pytest.raises(ValueError, match="beyond the top-level package"):
+        imported_modules("from ... import x", "mapopt.env.core")
+
+
+def test_tree_checker_finds_a_forbidden_import_in_a_scratch_copy(tmp_path):
+    for pkg in FORBIDDEN:
+        shutil.copytree(ROOT / pkg, tmp_path / pkg, ignore=shutil.ignore_patterns("*.pt"))
+    assert tree_violations(tmp_path) == {}
+    target = tmp_path / "mapopt" / "network.py"
+    target.write_text(target.read_text() + "\n\ndef _late():\n    import torch\n")
+    other = tmp_path / "learned" / "policy.py"
+    other.write_text(other.read_text() + "\nfrom baselines.simple import HoverPlanner\n")
+    assert tree_violations(tmp_path) == {
+        "mapopt.network": ["torch"],
+        "learned.policy": ["baselines.simple", "baselines.simple.HoverPlanner"],
+    }
+
+
+# -- runtime: what importing a package loads -----------------------------------------------
+
+_PROBE = """
+import importlib, json, pkgutil, sys
+roots, banned = sys.argv[1].split(","), set(sys.argv[2].split(","))
+for root in roots:
+    pkg = importlib.import_module(root)
+    for info in pkgutil.walk_packages(getattr(pkg, "__path__", []), root + "."):
+        importlib.import_module(info.name)
+print(json.dumps(sorted(m for m in sys.modules if m.split(".")[0] in banned)))
+"""
+
+
+def loaded_in_fresh_interpreter(roots: list[str], banned: set[str]) -> list[str]:
+    """Modules with a top-level name in ``banned`` that importing ``roots`` (and every
+    submodule of each) leaves in ``sys.modules`` of a new interpreter."""
+    proc = subprocess.run(
+        [sys.executable, "-c", _PROBE, ",".join(roots), ",".join(sorted(banned))],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=300,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def test_importing_mapopt_loads_no_torch_and_no_planner():
+    assert loaded_in_fresh_interpreter(["mapopt", "mapopt.env"], set(FORBIDDEN["mapopt"])) == []
+
+
+@pytest.mark.parametrize("package", ["baselines", "learned"])
+def test_importing_a_planner_package_loads_no_other_planner_nor_evaluation(package):
+    assert loaded_in_fresh_interpreter([package], set(FORBIDDEN[package])) == []
+
+
+def test_runtime_checker_can_fail():
+    # json is imported by the probe itself, so it must be reported when banned
+    assert "json" in loaded_in_fresh_interpreter(["mapopt"], {"json"})
