@@ -10,7 +10,10 @@ paper: tau_c = 1 tracks moving UEs, tau_c = 200 falls behind).
 The path graph is the 3D lattice of the operating zone (``step_m`` spacing,
 :func:`mapopt.kinematics.lattice_axes`) with the six axis moves as edges, so a
 path is a sequence of the paper's discrete actions and every move meets C4
-and C5 by construction.
+and C5 by construction. Dijkstra's path on this graph has a closed form (x
+moves, then y, then z; proof in :func:`lattice_path`), so the default costs no
+graph search: at M = 20, K = 1000 a slot's decision is the KMeans alone
+(``benchmarks/scale_planners.py``).
 """
 
 from __future__ import annotations
@@ -25,9 +28,9 @@ import numpy as np
 
 from mapopt.config import ScenarioConfig
 from mapopt.kinematics import HOVER, lattice_axes, unit_moves
-from mapopt.planning import PlannerState
+from mapopt.planning import PlannerState, check_planner_state
 from mapopt.targets import assign_targets, centroid_targets, kmeans_batched, kmeans_sklearn
-from mapopt.validation import Integer, Options, Validated, as_positions, invalid
+from mapopt.validation import Integer, Options, Validated, invalid
 
 KMEANS_BACKENDS = ("sklearn", "batched")
 SEARCHES = ("dijkstra", "astar")
@@ -48,6 +51,12 @@ def _step_code_table() -> np.ndarray:
 _STEP_CODE_TO_ACTION = _step_code_table()
 # |position - node| below this fraction of step_m counts as "on the node"
 _ON_NODE_TOLERANCE = 1e-6
+
+
+@lru_cache(maxsize=1)
+def _warm_sklearn() -> None:
+    """Run one tiny scikit-learn KMeans so that its one-off loading cost is paid once."""
+    kmeans_sklearn(np.arange(4.0).reshape(2, 2), 1, seed=0, n_init=1)
 
 
 def lattice_shape(config: ScenarioConfig) -> tuple[int, int, int]:
@@ -102,6 +111,38 @@ def _l1_heuristic(shape: tuple[int, int, int]):
     return h
 
 
+def _lattice_node(name: str, index: Any, shape: tuple[int, int, int]) -> np.ndarray:
+    """``index`` as (3,) int64 node indices inside ``shape``, or ValueError naming ``name``."""
+    node = np.asarray(index)
+    if (
+        node.shape != (3,)
+        or node.dtype.kind not in "iu"
+        or np.any(node < 0)
+        or np.any(node >= np.asarray(shape))
+    ):
+        shown = node.tolist() if node.size <= 6 else f"array of shape {node.shape}"
+        nx_, ny_, nz_ = shape
+        allowed = f"3 integers i, j, k with 0 <= i < {nx_}, 0 <= j < {ny_}, 0 <= k < {nz_}"
+        raise invalid(name, shown, allowed)
+    return node.astype(np.int64)
+
+
+def _x_then_y_then_z(start: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """(P + 1, 3) the monotone lattice path that moves along x, then y, then z."""
+    delta = goal - start
+    n = np.abs(delta)
+    path = np.empty((int(n.sum()) + 1, 3), dtype=np.int64)
+    path[:] = goal  # every axis ends at the goal: fill the axes not moved yet below
+    path[0] = start
+    row = 1
+    for axis in range(3):
+        steps = np.arange(1, n[axis] + 1, dtype=np.int64) * np.sign(delta[axis])
+        path[row : row + n[axis], axis] = start[axis] + steps
+        path[row : row + n[axis], axis + 1 :] = start[axis + 1 :]
+        row += n[axis]
+    return path
+
+
 def lattice_path(
     start_index: np.ndarray,
     goal_index: np.ndarray,
@@ -110,26 +151,38 @@ def lattice_path(
 ) -> np.ndarray:
     """(P + 1, 3) int node indices of a shortest lattice path, both ends included.
 
-    ``search="dijkstra"`` (the paper's) runs :func:`networkx.dijkstra_path` on
-    :func:`lattice_graph`; ``"astar"`` runs :func:`networkx.astar_path` with the
-    L1 heuristic, which is exact on this graph (admissible) and faster on
-    long paths (docs/performance.md). Either way the length P is the L1
-    distance in steps; among the many shortest paths each picks one,
-    deterministically (they may pick different ones).
+    ``search="dijkstra"`` (the paper's, the default) returns the path that
+    :func:`networkx.dijkstra_path` finds on :func:`lattice_graph`, node for
+    node, without searching: all x moves first, then all y, then all z. The
+    length P is the L1 distance in steps, and the choice among the many
+    shortest paths is networkx's. Why it is networkx's: with unit weights its
+    Dijkstra pops the nodes breadth first, equal distances in the order they
+    were reached, and each node keeps as predecessor the first node that
+    reached it. Every node's neighbours are visited in the order the edges
+    were added, -x, +x, -y, +y, -z, +z, so by induction on the distance the
+    path it keeps to a node is, among the shortest ones (which stay in the
+    start-goal box and move one way per axis), the first in lexicographic
+    order of its move sequence: x moves before y moves before z moves.
+    ``tests/test_centralized.py`` checks it against networkx on random pairs.
+    It costs O(P), against a graph search over up to the whole lattice.
+
+    ``"astar"`` runs :func:`networkx.astar_path` with the L1 heuristic
+    (admissible, so its paths are as short, but it may pick another of the
+    ties); it is kept for comparison and is slower than the closed form.
 
     >>> lattice_path(np.array([0, 0, 0]), np.array([1, 0, 2]), (3, 3, 3)).tolist()
     [[0, 0, 0], [1, 0, 0], [1, 0, 1], [1, 0, 2]]
     """
-    s = int(np.ravel_multi_index(tuple(int(c) for c in start_index), shape))
-    g = int(np.ravel_multi_index(tuple(int(c) for c in goal_index), shape))
-    graph = lattice_graph(shape)
+    start = _lattice_node("start_index", start_index, shape)
+    goal = _lattice_node("goal_index", goal_index, shape)
     if search == "dijkstra":
-        nodes = nx.dijkstra_path(graph, s, g, weight="weight")
-    elif search == "astar":
+        return _x_then_y_then_z(start, goal)
+    if search == "astar":
+        s, g = (int(np.ravel_multi_index(tuple(n.tolist()), shape)) for n in (start, goal))
+        graph = lattice_graph(shape)
         nodes = nx.astar_path(graph, s, g, heuristic=_l1_heuristic(shape), weight="weight")
-    else:
-        raise invalid("search", search, Options(SEARCHES).describe())
-    return np.stack(np.unravel_index(np.asarray(nodes, dtype=np.int64), shape), axis=-1)
+        return np.stack(np.unravel_index(np.asarray(nodes, dtype=np.int64), shape), axis=-1)
+    raise invalid("search", search, Options(SEARCHES).describe())
 
 
 def path_actions(path_indices: np.ndarray) -> np.ndarray:
@@ -171,8 +224,10 @@ class CentralizedSettings(Validated):
     n_init: int = 10
     """KMeans restarts per re-clustering."""
     search: Literal["dijkstra", "astar"] = "dijkstra"
-    """Shortest-path search on the lattice: the paper's Dijkstra, or A* with the L1
-    heuristic (equally short paths, possibly other ones among the ties)."""
+    """Shortest paths on the lattice: ``"dijkstra"``, the paper's (networkx
+    Dijkstra's path, node for node, in closed form: :func:`lattice_path`), or
+    ``"astar"``, networkx A* with the L1 heuristic (equally short paths, possibly
+    other ones among the ties, and slower)."""
 
     _parameter_constraints = {
         "tau_c": Integer(1),
@@ -209,8 +264,11 @@ class CentralizedPlanner:
     and ``assignment`` (M,) hold the last plan's snapped targets and matching.
 
     The keywords are the fields of :class:`CentralizedSettings` (checked there,
-    kept in ``settings``); ``search="astar"`` swaps the paper's Dijkstra for A*,
-    which finds equally short paths with less CPU (measured in docs/performance.md).
+    kept in ``settings``). The default ``search="dijkstra"`` flies the paths
+    networkx's Dijkstra finds, computed without a graph search (see
+    :func:`lattice_path`); ``"astar"`` runs networkx A*, equally short paths
+    that may differ among the ties. ``reset`` pays the one-off set-up (the
+    graph for ``"astar"``, scikit-learn's first KMeans) outside the timed slots.
 
     >>> from mapopt import ScenarioConfig
     >>> from mapopt.planning import rollout
@@ -236,13 +294,19 @@ class CentralizedPlanner:
     # -- episode -----------------------------------------------------------------
     def reset(self, initial_state: PlannerState, rng: np.random.Generator) -> None:
         """Start an episode: forget the plan; the first ``act`` re-plans."""
-        _validate(initial_state)
+        check_planner_state(initial_state)
         self._rng = rng
         self._config = initial_state.config
         self._shape = lattice_shape(self._config)
-        # build (or fetch) the graph outside the timed slots: it is set-up, not decision time
-        lattice_graph(self._shape)
-        _l1_heuristic(self._shape)
+        # one-off set-up outside the timed slots, not decision time: the graph
+        # of the networkx search, and scikit-learn's first KMeans (imports and
+        # thread-pool discovery, about a second), run on dummy points with a
+        # fixed seed so that the planner's rng is not touched
+        if self.settings.search == "astar":
+            lattice_graph(self._shape)
+            _l1_heuristic(self._shape)
+        if self.settings.kmeans_backend == "sklearn":
+            _warm_sklearn()
         m = initial_state.map_positions_m.shape[0]
         self._slot = 0
         self._paths: list[np.ndarray] = [np.zeros((1, 3), np.int64)] * m
@@ -257,7 +321,7 @@ class CentralizedPlanner:
     def act(self, state: PlannerState) -> np.ndarray:
         """Moves of all MAPs: ints (M,), or displacements (M, 3) while snapping to the lattice."""
         t0 = time.perf_counter()
-        _validate(state)
+        check_planner_state(state)
         cfg = self._config
         pos = np.asarray(state.map_positions_m, dtype=float)
         node = snap_to_lattice(pos, cfg)
@@ -322,19 +386,6 @@ class CentralizedPlanner:
         self.targets_m = goal_m
         self.assignment = assignment
         self.stats["replans"] += 1
-
-
-def _validate(state: PlannerState) -> None:
-    """Reject states the planner cannot act on, naming the offending field."""
-    as_positions("map_positions_m", state.map_positions_m)
-    ues = np.asarray(state.ue_positions_m, dtype=float)
-    mask = np.asarray(state.ue_mask, dtype=bool)
-    if ues.ndim != 2 or ues.shape[1] != 3 or mask.shape != ues.shape[:1]:
-        raise ValueError(
-            f"ue_positions_m (K, 3) and ue_mask (K,) disagree: {ues.shape}, {mask.shape}"
-        )
-    # inactive rows are placeholders: only active UEs must have finite positions
-    as_positions("ue_positions_m", ues[mask])
 
 
 __all__ = [

@@ -45,7 +45,7 @@ import dataclasses
 import inspect
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from importlib.metadata import version as _version
 from typing import Any
 
@@ -56,7 +56,7 @@ import numpy as np
 from baselines.surrogate import SurrogateModel, SurrogateSettings
 from mapopt.config import MobilityConfig, ObservationConfig, RewardConfig, ScenarioConfig
 from mapopt.network import ChannelDraws, NetworkModel, draw_channel
-from mapopt.planning import PlannerState
+from mapopt.planning import PlannerState, check_planner_state
 from mapopt.targets import assign_targets, cluster_ues
 from mapopt.validation import (
     REJECT,
@@ -68,7 +68,6 @@ from mapopt.validation import (
     Options,
     Real,
     Validated,
-    as_positions,
     invalid,
     validate,
 )
@@ -340,14 +339,22 @@ def safe_displacement(p0: np.ndarray, d: np.ndarray, config: ScenarioConfig) -> 
 
 # -- the planner ------------------------------------------------------------------------------
 class _IpoptOptions(Constraint):
-    """None (no extra option) or a mapping of IPOPT option names to values, stored as a dict."""
+    """None (no extra option) or a mapping of IPOPT option names to values.
+
+    Stored as a sorted tuple of ``(name, value)`` pairs, so the settings stay frozen and hashable.
+    """
 
     def convert(self, value: Any) -> Any:
         if value is None:
-            return {}
+            return ()
+        if isinstance(value, tuple) and all(isinstance(p, tuple) and len(p) == 2 for p in value):
+            value = dict(value)
         if not isinstance(value, Mapping) or not all(isinstance(k, str) for k in value):
             return REJECT
-        return dict(value)
+        try:
+            return tuple(sorted(value.items(), key=lambda kv: kv[0]))
+        except TypeError:
+            return REJECT
 
     def describe(self) -> str:
         return "None or a mapping of IPOPT option names (str) to values"
@@ -391,8 +398,8 @@ class RecedingHorizonSettings(Validated):
     hessian: str = "auto"
     """``"auto"`` (exact Hessian up to M = 3 MAPs, L-BFGS above), ``"exact"`` or
     ``"limited-memory"``."""
-    ipopt_options: dict[str, Any] = field(default_factory=dict)
-    """Extra IPOPT options, applied last (None: none)."""
+    ipopt_options: tuple[tuple[str, Any], ...] = ()
+    """Extra IPOPT options, applied last: a mapping (or None: none), stored as sorted pairs."""
     warm_start: bool = True
     """False re-builds the NLP and solves from hover every slot (the cold reference)."""
     move_weight: float = 1e-4
@@ -566,7 +573,7 @@ class RecedingHorizonPlanner:
     # -- episode ------------------------------------------------------------------------
     def reset(self, initial_state: PlannerState, rng: np.random.Generator) -> None:
         """Start an episode; (re)build the NLP only if the config or the shapes changed."""
-        _validate_state(initial_state)
+        check_planner_state(initial_state)
         cfg = initial_state.config
         m = initial_state.map_positions_m.shape[0]
         k = initial_state.ue_positions_m.shape[0]
@@ -586,7 +593,7 @@ class RecedingHorizonPlanner:
     def act(self, state: PlannerState) -> np.ndarray:
         """Displacements (M, 3) for this slot; they satisfy C4, C5 and the separation."""
         t_start = time.perf_counter()
-        _validate_state(state)
+        check_planner_state(state)
         if not hasattr(self, "_slot"):
             raise RuntimeError("call reset() before act()")
         p0 = np.asarray(state.map_positions_m, float)
@@ -895,22 +902,6 @@ def _untangle(plan: np.ndarray) -> np.ndarray:
             same = np.linalg.norm(out[:, i] - out[:, j], axis=1) < 1e-6
             out[same, j, 0] += 1e-3 * (j - i)
     return out
-
-
-def _validate_state(state: PlannerState) -> None:
-    """Reject states the planner cannot act on, naming the offending field."""
-    validate("state", state, InstanceOf(PlannerState))
-    maps = as_positions("map_positions_m", state.map_positions_m)
-    if maps.shape[0] < 1:
-        raise invalid("map_positions_m", maps, "an (M, 3) array with M >= 1")
-    ues = np.asarray(state.ue_positions_m, dtype=float)
-    if ues.ndim != 2 or ues.shape[1] != 3:
-        raise ValueError(f"ue_positions_m must have shape (K, 3), got {ues.shape}")
-    mask = np.asarray(state.ue_mask, dtype=bool)
-    if mask.shape != (ues.shape[0],):
-        raise ValueError(f"ue_mask must have shape ({ues.shape[0]},), got {mask.shape}")
-    as_positions("ue_positions_m", ues[mask])  # inactive rows are placeholders
-    validate("config", state.config, InstanceOf(ScenarioConfig))
 
 
 __all__ = [

@@ -41,6 +41,7 @@ from mapopt.network import NetworkModel
 from mapopt.snapshot import SnapshotResult, evaluate_snapshot
 from mapopt.targets import centroid_targets, kmeans_sklearn
 from mapopt.validation import (
+    MAX_COORDINATE_M,
     REJECT,
     Constraint,
     InstanceOf,
@@ -76,11 +77,6 @@ _IPOPT_OPTIONS: dict[str, Any] = {
 }
 _DEFAULT_GRID_ALTITUDES_M = (12.0, 20.0, 27.0, 35.0, 45.0, 60.0, 80.0)
 _GRID_CHUNK = 8192
-
-
-#: Largest |coordinate| of a UE position accepted, metres: far beyond any zone, and
-#: small enough that squared distances stay well inside the float range.
-MAX_COORDINATE_M = 1e6
 
 
 class _NonEmptyVector(Vector):
@@ -124,7 +120,7 @@ def solve_snapshot(
     """MAP positions (M, 3) maximising the mean-channel sum-rate, and their evaluation.
 
     ``ue_positions_m`` (K, 3), or (K, 2) at the config's UE height, every
-    coordinate within +-:data:`MAX_COORDINATE_M` and every UE below the MAPs'
+    coordinate within +-:data:`mapopt.validation.MAX_COORDINATE_M` and every UE below the MAPs'
     ``min_altitude_m``; ``demands_bps`` (K,) non-negative; ``n_maps`` defaults
     to ``config.n_maps``; ``method`` one of ``"kmeans"``, ``"nlp"``, ``"grid"``
     (M <= 2 only); ``seed`` drives KMeans and the random starts.
@@ -151,14 +147,6 @@ def solve_snapshot(
     method, seed = args["method"], args["seed"]
     ues = as_positions("ue_positions_m", ue_positions_m, default_height_m=cfg.link.ue_height_m)
     demand = as_demands("demands_bps", demands_bps, ues.shape[0])
-    far = np.flatnonzero(np.any(np.abs(ues) > MAX_COORDINATE_M, axis=1))
-    if far.size:
-        i = int(far[0])
-        raise invalid(
-            f"ue_positions_m[{i}]",
-            tuple(ues[i].tolist()),
-            f"within +-{MAX_COORDINATE_M:g} m on every axis",
-        )
     if ues.shape[0] and np.max(ues[:, 2]) >= cfg.min_altitude_m:
         i = int(np.argmax(ues[:, 2]))
         raise invalid(

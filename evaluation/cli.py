@@ -86,8 +86,8 @@ def _scenario_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--scenario",
         choices=("static", "moving"),
-        default="static",
-        help="static UEs, or clusters on random waypoints (default static)",
+        default="moving",
+        help="static UEs, or clusters on random waypoints (default moving, as compare)",
     )
     p.add_argument("--steps", type=_positive_int, default=300, help="slots to simulate (300)")
     p.add_argument("--seed", type=_nonnegative_int, default=0, help="random seed (0)")
@@ -146,6 +146,61 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 # -- mapopt compare ------------------------------------------------------------------------
 
+COLUMNS_HELP = """\
+columns of the table (one row per policy; means over runs, rates in Mbps):
+  R [Mbps]  time-averaged sum-rate R of problem P1, mean over the runs
+  ±95%      half-width of its 95 % t confidence interval over the runs
+  served    fraction of the demanded bits that were served
+  load      mean MAP load L_i(t) = n_i / K(t): share of the active UEs one MAP serves
+  cover     MAP coverage, the sum of L_i(t): share served by any MAP (not the MBS)
+  viol      moves the environment had to change to keep the constraints, all runs
+  ms/slot   mean wall time of one decision (planner.act), one thread per planner
+  p95 ms    95th percentile of that decision time
+  fail      solver failures the planner counted (- if it keeps no count)"""
+"""What ``mapopt compare --help`` and the README say about the table's columns."""
+
+LARGE_SWEEP_S = 60.0
+"""Sweeps estimated to take longer (wall) than this print their estimate first..."""
+LARGE_SWEEP_BYTES = 2 * 2**30
+"""... and so do those estimated to need more memory than this."""
+
+
+def default_compare_out(cfg: ScenarioConfig, seed: int, steps: int, policies: list[str]) -> str:
+    """``results/compare-HASH``: HASH of what makes a sweep's runs, so two compares with
+    different settings never write to the same directory (and the same one resumes)."""
+    import hashlib
+
+    from evaluation.harness import sweep_fingerprint
+
+    key = sweep_fingerprint(cfg, seed, steps) + "\n" + "\n".join(policies)
+    return f"results/compare-{hashlib.sha1(key.encode()).hexdigest()[:8]}"
+
+
+def _conditions(jobs: int, backend: str, load_before: float | None) -> str:
+    """The footer line: under which conditions the decision times were measured."""
+    import os
+
+    from evaluation.harness import DECISION_THREADS, _cores
+
+    where = {
+        "local": "in this process" if jobs == 1 else "in loky worker processes",
+        "ray": "as Ray tasks",
+    }[backend]
+    at_once = "-1 (all cores)" if jobs == -1 else str(jobs)
+    try:
+        load_after: float | None = os.getloadavg()[0]
+    except (OSError, AttributeError):
+        load_after = None
+    load = (
+        "load average n/a"
+        if load_before is None or load_after is None
+        else f"load average {load_before:.2f} at the start, {load_after:.2f} at the end"
+    )
+    return (
+        f"decision times: {DECISION_THREADS} thread per planner, --jobs {at_once} "
+        f"({backend} backend, {where}), {_cores()} cores, {load}"
+    )
+
 
 _jobs = _bounded(int, 1, also=(-1,), also_text="-1 for all cores")
 """Runs at once: >= 1, or -1 for all cores."""
@@ -172,6 +227,7 @@ def _add_compare_parser(sub) -> None:
         ),
         epilog="policies (options after ':' as key=value, separated by commas):\n"
         f"{names}\n\n"
+        f"{COLUMNS_HELP}\n\n"
         "examples: centralized:tau=200   receding-horizon:horizon=5,replan_every=1\n"
         f"default --policies: {','.join(DEFAULT_POLICIES)}\n"
         "(only those available now; an explicitly named one that is unavailable is an error)",
@@ -194,9 +250,11 @@ def _add_compare_parser(sub) -> None:
     )
     p.add_argument(
         "--out",
-        default="results/compare",
+        default=None,
         metavar="DIR",
-        help="output directory, also the resume state (default results/compare)",
+        help="output directory, also the resume state (default results/compare-HASH, HASH "
+        "a short hash of the config, seed, steps and policies: another compare never "
+        "shares it)",
     )
     p.add_argument(
         "--backend",
@@ -224,7 +282,9 @@ def _add_compare_parser(sub) -> None:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from evaluation.harness import run_sweep
+    import os
+
+    from evaluation.harness import check_fits, estimate_sweep, run_sweep
     from evaluation.policies import DEFAULT_POLICIES, available, parse_policies
 
     if args.address is not None and args.backend != "ray":
@@ -246,6 +306,16 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
             if importlib.util.find_spec("ray") is None:
                 raise _UsageError("--backend ray needs the ray package (pip install ray)")
+        if args.out is None:
+            args.out = default_compare_out(cfg, args.seed, args.steps, policies)
+        estimate = estimate_sweep(cfg, policies, args.runs, args.steps, args.jobs, args.backend)
+        check_fits(estimate)
+        if estimate.wall_s > LARGE_SWEEP_S or estimate.memory_bytes > LARGE_SWEEP_BYTES:
+            print(f"mapopt: estimate: {estimate.describe()}", file=sys.stderr, flush=True)
+        try:
+            load_before: float | None = os.getloadavg()[0]
+        except (OSError, AttributeError):
+            load_before = None
         summary = run_sweep(
             cfg,
             policies,
@@ -271,13 +341,14 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         )
         return 130
     if args.json:
-        print(json.dumps(summary.to_dict(), indent=2))
+        print(json.dumps(summary.to_dict(), indent=2, allow_nan=False))  # strict JSON
         return 0
     print(
         f"M={cfg.n_maps}, K={cfg.n_ues}, {args.scenario} UEs, {args.runs} runs x "
         f"{args.steps} slots, seed {args.seed}; time-averaged sum-rate R with 95 % CI:"
     )
     print(summary.table())
+    print(_conditions(args.jobs, args.backend, load_before))
     worst = {p: s.violations for p, s in summary.policies.items() if s.violations}
     if worst:
         print(f"warning: constraint violations (moves the env changed): {worst}")
@@ -314,7 +385,7 @@ def _read_text(path: str) -> str:
         raise _UsageError(f"cannot read {path}: not a UTF-8 text file") from None
 
 
-def _ues_from_csv(text: str, name: str) -> tuple[np.ndarray, np.ndarray | None]:
+def _ues_from_csv(text: str, name: str) -> tuple[np.ndarray, np.ndarray | None, list[str]]:
     import csv
 
     rows = [
@@ -331,20 +402,30 @@ def _ues_from_csv(text: str, name: str) -> tuple[np.ndarray, np.ndarray | None]:
         raise _UsageError(
             f"{name} line {head_line}: header {','.join(cols)!r} is not x,y[,z][,demand_bps]"
         )
-    values = []
+    values, wheres = [], []
     for line, row in rows[1:]:
+        where = f"{name} line {line}"
         if len(row) != len(cols):
-            raise _UsageError(f"{name} line {line}: {len(row)} fields, expected {len(cols)}")
-        values.append([_number(v.strip(), f"{name} line {line}") for v in row])
+            raise _UsageError(f"{where}: {len(row)} fields, expected {len(cols)}")
+        values.append([_number(v.strip(), where) for v in row])
+        if "demand_bps" in cols:
+            _demand(values[-1][cols.index("demand_bps")], where)
+        wheres.append(where)
     if not values:
         raise _UsageError(f"{name}: no UE rows after the header")
     arr = np.asarray(values)
     xyz = [cols.index(c) for c in ("x", "y", "z") if c in cols]
     demand = arr[:, cols.index("demand_bps")] if "demand_bps" in cols else None
-    return arr[:, xyz], demand
+    return arr[:, xyz], demand, wheres
 
 
-def _ues_from_json(text: str, name: str) -> tuple[np.ndarray, np.ndarray | None]:
+def _demand(value: float, where: str) -> float:
+    if value < 0:
+        raise _UsageError(f"{where}: demand_bps {value:g} is negative (must be >= 0 bit/s)")
+    return value
+
+
+def _ues_from_json(text: str, name: str) -> tuple[np.ndarray, np.ndarray | None, list[str]]:
     try:
         data = json.loads(text)
     except ValueError as err:
@@ -361,7 +442,9 @@ def _ues_from_json(text: str, name: str) -> tuple[np.ndarray, np.ndarray | None]
             if unknown or "x" not in item or "y" not in item:
                 raise _UsageError(f"{where}: keys must be x, y[, z][, demand_bps]")
             points.append([_number(item[c], where) for c in ("x", "y", "z") if c in item])
-            demands.append(_number(item["demand_bps"], where) if "demand_bps" in item else None)
+            demands.append(
+                _demand(_number(item["demand_bps"], where), where) if "demand_bps" in item else None
+            )
         elif isinstance(item, list) and len(item) in (2, 3):
             points.append([_number(v, where) for v in item])
             demands.append(None)
@@ -372,7 +455,8 @@ def _ues_from_json(text: str, name: str) -> tuple[np.ndarray, np.ndarray | None]
     if any(d is None for d in demands) and any(d is not None for d in demands):
         raise _UsageError(f"{name}: give demand_bps for every UE or for none")
     demand = None if demands[0] is None else np.asarray(demands, dtype=float)
-    return np.asarray(points, dtype=float), demand
+    wheres = [f"{name} item {i}" for i in range(len(points))]
+    return np.asarray(points, dtype=float), demand, wheres
 
 
 def read_ue_file(path: str) -> tuple[np.ndarray, np.ndarray | None]:
@@ -381,10 +465,30 @@ def read_ue_file(path: str) -> tuple[np.ndarray, np.ndarray | None]:
     CSV needs a header with columns ``x,y`` and optionally ``z`` and ``demand_bps``;
     JSON is a list of ``[x, y]``, ``[x, y, z]`` or objects with those keys.
     """
+    positions, demand, _ = _read_ues(path)
+    return positions, demand
+
+
+def _read_ues(path: str) -> tuple[np.ndarray, np.ndarray | None, list[str]]:
+    """:func:`read_ue_file` and, per UE, where it is in the file ("F line 3", "F item 2")."""
     text = _read_text(path)
     name = "<stdin>" if path == "-" else path
     is_json = path.lower().endswith(".json") or text.lstrip()[:1] in ("[", "{")
     return _ues_from_json(text, name) if is_json else _ues_from_csv(text, name)
+
+
+def _check_in_zone(ues: np.ndarray, wheres: list[str], area_m: float) -> None:
+    """UEs must stand in the area [0, W] x [0, W] (the MAPs' zone seen from above): one
+    outside is refused, naming its line, rather than moved or quietly placed."""
+    outside = np.flatnonzero(~np.all((ues[:, :2] >= 0.0) & (ues[:, :2] <= area_m), axis=1))
+    if outside.size:
+        i = int(outside[0])
+        more = f" (and {outside.size - 1} more)" if outside.size > 1 else ""
+        x, y = ues[i, 0], ues[i, 1]
+        raise _UsageError(
+            f"{wheres[i]}: UE at x={x:g}, y={y:g} is outside the area [0, {area_m:g}] m x "
+            f"[0, {area_m:g}] m{more}; give --area-m or move the UE"
+        )
 
 
 def _add_snapshot_parser(sub) -> None:
@@ -396,7 +500,9 @@ def _add_snapshot_parser(sub) -> None:
         "positions, the sum-rate and who serves the UEs. FILE is CSV with a header "
         "x,y[,z][,demand_bps] (metres, bit/s) or JSON: a list of [x, y], [x, y, z] or "
         "objects with those keys; '-' reads standard input. Missing demands default to "
-        "the scenario's mean demand (1 Gbps).",
+        "the scenario's mean demand (1e9 bit/s = 1000 Mbps). Every UE must stand in the "
+        "area [0, W] x [0, W], W = --area-m: one outside is refused, naming its line. "
+        "Example: mapopt snapshot examples/ues.csv",
     )
     p.add_argument("file", metavar="FILE", help="CSV or JSON file of UE positions, or -")
     _network_arguments(p, ues=False)
@@ -412,7 +518,7 @@ def _add_snapshot_parser(sub) -> None:
 
 
 def _cmd_snapshot(args: argparse.Namespace) -> int:
-    ues, demand = read_ue_file(args.file)
+    ues, demand, wheres = _read_ues(args.file)
     try:
         cfg = ScenarioConfig().replace(
             n_maps=args.maps,
@@ -421,6 +527,7 @@ def _cmd_snapshot(args: argparse.Namespace) -> int:
         )
     except ValueError as err:
         raise _UsageError(str(err)) from None
+    _check_in_zone(ues, wheres, cfg.area_size_m)
     if demand is None:
         demand = np.full(ues.shape[0], cfg.traffic.demand_mean_bps)
     from baselines.snapshot import solve_snapshot
@@ -819,15 +926,44 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """The ``mapopt`` command: its exit status (0 done, 2 bad input, 130 interrupted).
+
+    A bare ``mapopt`` prints the commands and exits with 2 (nothing was asked). A reader
+    that closes the pipe early (``mapopt compare | head -1``) ends the command quietly
+    with the status of a shell's broken pipe, 141.
+    """
+    argv = sys.argv[1:] if argv is None else list(argv)
     try:
-        args = build_parser().parse_args(argv)
-        return int(args.func(args))
+        parser = build_parser()
+        if not argv:
+            parser.print_help(sys.stderr)
+            return 2
+        args = parser.parse_args(argv)
+        rc = int(args.func(args))
+        sys.stdout.flush()  # a closed pipe shows here, inside the handler below
+        return rc
+    except BrokenPipeError:
+        _silence_stdout()
+        return 141
     except _UsageError as err:
         print(f"mapopt: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("mapopt: interrupted", file=sys.stderr)
         return 130
+
+
+def _silence_stdout() -> None:
+    """After a broken pipe: point stdout at /dev/null, so that the interpreter's own final
+    flush at exit cannot fail (and print a traceback) again."""
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):  # no real stdout (captured by a test): nothing to flush
+        pass
 
 
 if __name__ == "__main__":

@@ -10,7 +10,11 @@ seeded separately by :func:`planner_seed` ``(seed, r)``.
 Each finished (policy, run) is written at once, atomically (temporary file,
 then :func:`os.replace`), to ``DIR/runs/<policy-slug>/run_NNNNN.npz`` with
 its record ``run_NNNNN.json`` beside it; the record is written last and marks
-the run done. A sweep that is interrupted and started again with the same
+the run done. The record carries the layout's schema version and the sha256
+of the arrays, and every stored run is validated when it is read (checksum,
+shapes, finite and physically possible values, see :func:`load_run`): a run
+that fails is named on stderr and computed again. One sweep at a time writes
+to a directory (the lock ``DIR/.lock``). A sweep that is interrupted and started again with the same
 arguments computes only the missing runs, and its final numbers equal those of
 an uninterrupted sweep. The summary is always computed from the files. Runs
 are keyed on the config, the seed, the slot count and the policy string (a
@@ -20,7 +24,12 @@ planner's code or weights, use a fresh directory.
 Runs execute in this process (``jobs=1``), in joblib's loky worker processes
 (``jobs > 1``, or ``-1`` for all cores), or as Ray tasks (``backend="ray"``,
 on the cluster at ``address`` or on a local instance); the numbers are the
-same in every case, only the decision times differ. Each process builds a
+same in every case, only the decision times differ. Every run is played with
+the native thread pools (BLAS, OpenMP, torch) limited to one thread, so decision
+times are those of one thread per planner whatever ``jobs``. Local workers exit
+by themselves when the sweep's process dies (``kill -9`` included), and a sweep
+estimated not to fit in the memory available is refused before it starts
+(:func:`estimate_sweep`). Each process builds a
 policy's planner once per sweep and reuses it for all its runs: every run
 starts with ``planner.reset``, which must forget the previous episode.
 Every episode is one :func:`mapopt.planning.rollout`.
@@ -48,7 +57,7 @@ from typing import Any
 
 import numpy as np
 
-from evaluation._io import atomic_write
+from evaluation._io import DirectoryLock, atomic_write, dumps_json, loads_json
 from evaluation.policies import PolicyError, parse_policies, parse_policy
 from mapopt.config import ScenarioConfig
 from mapopt.planning import Planner, Rollout, rollout
@@ -162,7 +171,8 @@ def _task(
     s_seed, p_seed = scenario_seed(seed, run), planner_seed(seed, run)
     wall = time.perf_counter()
     try:
-        out = run_episode(planner, config, s_seed, p_seed, steps)
+        with _OneThread():
+            out = run_episode(planner, config, s_seed, p_seed, steps)
     except Exception as err:
         text = " ".join(str(err).split()) or type(err).__name__
         raise PlannerRunError(
@@ -221,7 +231,7 @@ def run_paths(out_dir: str | os.PathLike, policy: str, run: int) -> tuple[Path, 
 
 
 def _write_json(path: Path, data: Any) -> None:
-    text = json.dumps(data, indent=2, default=_json_default)
+    text = dumps_json(data, indent=2, default=_json_default)  # strict: no NaN
     atomic_write(path, lambda f: f.write(text + "\n"), binary=False)
 
 
@@ -235,39 +245,312 @@ def _json_default(value: Any) -> Any:
     raise TypeError(f"{type(value).__name__} is not JSON serialisable")
 
 
+def config_to_json(config: ScenarioConfig) -> dict[str, Any]:
+    """``config.to_dict()`` for strict JSON: an infinite value (an unlimited sensing range)
+    is written as the string ``"inf"`` (``"-inf"``); :func:`config_from_json` reads it back.
+
+    >>> config_to_json(ScenarioConfig())["observation"]["sensing_range_m"]
+    'inf'
+    """
+
+    def safe(value: Any) -> Any:
+        if isinstance(value, dict):
+            return {k: safe(v) for k, v in value.items()}
+        if isinstance(value, list | tuple):
+            return [safe(v) for v in value]
+        if isinstance(value, float) and math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return value
+
+    return safe(config.to_dict())
+
+
+def config_from_json(data: dict[str, Any]) -> ScenarioConfig:
+    """The :class:`~mapopt.config.ScenarioConfig` of a ``config`` written by
+    :func:`config_to_json` (``summary.json``, ``sweep.json``).
+
+    >>> config_from_json(config_to_json(ScenarioConfig())) == ScenarioConfig()
+    True
+    """
+
+    def back(value: Any) -> Any:
+        if isinstance(value, dict):
+            return {k: back(v) for k, v in value.items()}
+        if isinstance(value, list):
+            return [back(v) for v in value]
+        if value in ("inf", "-inf"):
+            return float(value)
+        return value
+
+    return ScenarioConfig.from_dict(back(data))
+
+
+RUN_SCHEMA = "mapopt.run"
+"""Value of the ``schema`` key of every run record."""
+RUN_SCHEMA_VERSION = 1
+"""Version of the run files' layout; records without it (older mapopt) are recomputed."""
+_TOLERANCE = 1e-9  # relative slack of the physical bounds (rounding only)
+
+
+class StoredRunError(ValueError):
+    """A stored run that fails validation; the message names the file and the reason."""
+
+    def __init__(self, path: Path, reason: str) -> None:
+        super().__init__(f"{path}: {reason}")
+        self.path = Path(path)
+        self.reason = reason
+
+
+def arrays_digest(arrays: dict[str, np.ndarray]) -> str:
+    """sha256 of a run's arrays: each key's name, dtype, shape and bytes, keys sorted."""
+    h = hashlib.sha256()
+    for key in sorted(arrays):
+        a = np.ascontiguousarray(arrays[key])
+        h.update(f"{key}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
 def _save_run(out_dir: Path, record: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
     npz, js = run_paths(out_dir, record["policy"], record["run"])
+    arrays = {key: np.asarray(arrays[key]) for key in _ARRAY_KEYS}
+    record = {
+        "schema": RUN_SCHEMA,
+        "schema_version": RUN_SCHEMA_VERSION,
+        **record,
+        "n_maps": int(arrays["load"].shape[1]),
+        "k_max": int(arrays["ue_mask"].shape[1]),
+        "arrays_sha256": arrays_digest(arrays),
+    }
     atomic_write(npz, lambda f: np.savez_compressed(f, **arrays))
     _write_json(js, record)  # last: its presence marks the run done
 
 
-def load_run(out_dir: str | os.PathLike, policy: str, run: int) -> dict[str, np.ndarray]:
+def _read_run(
+    out_dir: str | os.PathLike,
+    policy: str,
+    run: int,
+    *,
+    fingerprint: str | None = None,
+    config: ScenarioConfig | None = None,
+    steps: int | None = None,
+) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """(record, arrays) of one stored run, validated; :class:`StoredRunError` if they fail.
+
+    Checked: the record parses as strict JSON, has this schema version and
+    belongs to this sweep (``fingerprint``: another sweep's run raises a plain
+    ``ValueError``); the arrays load, match the record's checksum, have the
+    shapes of ``steps`` slots, M MAPs and K UE slots (the record's, and
+    ``config``'s when given), are finite and physically possible (rates
+    between 0 and the demand, load and coverage in [0, 1], no negative counts
+    or times, positions inside the zone); the record's scores are those of
+    the arrays.
+    """
+    npz, js = run_paths(out_dir, policy, run)
+    try:
+        record = loads_json(js.read_text())
+    except FileNotFoundError:
+        raise StoredRunError(js, "missing") from None
+    except (OSError, ValueError) as err:  # UnicodeDecodeError and JSONDecodeError too
+        raise StoredRunError(js, f"unreadable record ({_one_line(err)})") from None
+    if not isinstance(record, dict):
+        raise StoredRunError(js, "the record is not a JSON object")
+    if fingerprint is not None and "fingerprint" in record:
+        if record["fingerprint"] != fingerprint or record.get("policy") != policy:
+            raise ValueError(f"{js} belongs to another sweep; use a fresh output directory")
+    if "schema_version" not in record:
+        raise StoredRunError(js, "no schema version (written by an older mapopt)")
+    if record.get("schema") != RUN_SCHEMA or record["schema_version"] != RUN_SCHEMA_VERSION:
+        raise StoredRunError(
+            js,
+            f"schema {record.get('schema')!r} version {record['schema_version']!r}; "
+            f"this code reads {RUN_SCHEMA!r} version {RUN_SCHEMA_VERSION}",
+        )
+    _check_record(js, record, policy, run, steps, config)
+    try:
+        with open(npz, "rb") as f:
+            if f.read(4) != b"PK\x03\x04":
+                raise StoredRunError(npz, "unreadable (not an .npz archive)")
+        with np.load(npz, allow_pickle=False) as data:
+            missing = [key for key in _ARRAY_KEYS if key not in data.files]
+            if missing:
+                raise StoredRunError(npz, f"lacks array(s) {', '.join(missing)}")
+            arrays = {key: data[key] for key in _ARRAY_KEYS}
+    except StoredRunError:
+        raise
+    except FileNotFoundError:
+        raise StoredRunError(npz, "missing") from None
+    except Exception as err:  # BadZipFile, bad CRC-32, zlib.error, EOFError, ValueError, ...
+        raise StoredRunError(npz, f"unreadable ({type(err).__name__}: {_one_line(err)})") from None
+    _check_arrays(npz, arrays, record, config)
+    if arrays_digest(arrays) != record["arrays_sha256"]:
+        raise StoredRunError(npz, "checksum mismatch")
+    _check_scores(js, record, arrays)
+    return record, arrays
+
+
+def _one_line(err: BaseException) -> str:
+    return " ".join(str(err).split())[:200] or type(err).__name__
+
+
+def _is_int(value: Any, low: int = 0) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= low
+
+
+def _is_real(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _check_record(
+    js: Path,
+    record: dict[str, Any],
+    policy: str,
+    run: int,
+    steps: int | None,
+    config: ScenarioConfig | None,
+) -> None:
+    def fail(key: str, allowed: str) -> None:
+        raise StoredRunError(js, f"{key}={record.get(key)!r} is invalid: must be {allowed}")
+
+    if record.get("policy") != policy:
+        fail("policy", repr(policy))
+    if record.get("run") != run or not _is_int(record.get("run")):
+        fail("run", str(run))
+    if not _is_int(record.get("steps"), 1) or (steps is not None and record["steps"] != steps):
+        fail("steps", "an integer >= 1" if steps is None else str(steps))
+    if not _is_int(record.get("n_maps"), 1) or (
+        config is not None and record["n_maps"] != config.n_maps
+    ):
+        fail("n_maps", "an integer >= 1" if config is None else str(config.n_maps))
+    if not _is_int(record.get("k_max")) or (
+        config is not None and record["k_max"] != config.ue_capacity
+    ):
+        fail("k_max", "an integer >= 0" if config is None else str(config.ue_capacity))
+    digest = record.get("arrays_sha256")
+    if not (isinstance(digest, str) and re.fullmatch(r"[0-9a-f]{64}", digest)):
+        fail("arrays_sha256", "a sha256 hex digest")
+    if not (_is_real(record.get("sum_rate_mbps")) and record["sum_rate_mbps"] >= 0):
+        fail("sum_rate_mbps", "a finite number >= 0")
+    served = record.get("served_fraction", "absent")
+    if served is not None and not (_is_real(served) and 0 <= served <= 1 + _TOLERANCE):
+        fail("served_fraction", "None or a number in [0, 1]")
+    if not _is_int(record.get("violations")):
+        fail("violations", "an integer >= 0")
+    if record.get("failures", "absent") is not None and not _is_int(record.get("failures")):
+        fail("failures", "None or an integer >= 0")
+    if not (_is_real(record.get("decision_ms_mean")) and record["decision_ms_mean"] >= 0):
+        fail("decision_ms_mean", "a finite number >= 0")
+
+
+def _check_arrays(
+    npz: Path, a: dict[str, np.ndarray], record: dict[str, Any], config: ScenarioConfig | None
+) -> None:
+    t, m, k = record["steps"], record["n_maps"], record["k_max"]
+    shapes = {
+        "sum_rate_bps": (t,),
+        "total_demand_bps": (t,),
+        "load": (t, m),
+        "coverage": (t,),
+        "violations": (t,),
+        "decision_s": (t,),
+        "map_positions_m": (t + 1, m, 3),
+        "ue_xy_m": (t + 1, k, 2),
+        "ue_mask": (t + 1, k),
+    }
+    for key, shape in shapes.items():
+        if a[key].shape != shape:
+            raise StoredRunError(
+                npz,
+                f"{key} has shape {a[key].shape}; the record (steps={t}, n_maps={m}, "
+                f"k_max={k}) needs {shape}",
+            )
+        kind = {"violations": "iu", "ue_mask": "b"}.get(key, "f")
+        if a[key].dtype.kind not in kind:
+            raise StoredRunError(npz, f"{key} has dtype {a[key].dtype}")
+        if kind == "f" and not np.isfinite(a[key]).all():
+            raise StoredRunError(npz, f"{key} holds NaN or infinite values")
+
+    def bound(key: str, ok: np.ndarray, allowed: str) -> None:
+        if not ok.all():
+            bad = np.argwhere(~ok)[0]
+            value = a[key][tuple(bad)].item()
+            raise StoredRunError(
+                npz, f"{key}[{', '.join(map(str, bad))}]={value!r} is outside {allowed}"
+            )
+
+    rate, demand = a["sum_rate_bps"], a["total_demand_bps"]
+    bound("total_demand_bps", demand >= 0, "[0, inf)")
+    bound("sum_rate_bps", rate >= 0, "[0, inf)")
+    bound("sum_rate_bps", rate <= demand * (1 + _TOLERANCE), "[0, total_demand_bps] (the demand)")
+    one = 1 + _TOLERANCE
+    bound("load", (a["load"] >= 0) & (a["load"] <= one), "[0, 1]")
+    bound("coverage", (a["coverage"] >= 0) & (a["coverage"] <= one), "[0, 1]")
+    bound("violations", a["violations"] >= 0, "[0, inf)")
+    bound("decision_s", a["decision_s"] >= 0, "[0, inf)")
+    if config is not None:
+        low, high = np.asarray(config.zone_low_m), np.asarray(config.zone_high_m)
+        slack = _TOLERANCE * max(1.0, float(np.abs(high).max()))
+        pos = a["map_positions_m"]
+        bound("map_positions_m", (pos >= low - slack) & (pos <= high + slack), "the zone")
+        xy, active = a["ue_xy_m"], a["ue_mask"][..., None]
+        w = float(config.area_size_m) * (1 + 1e-6)  # float32 positions
+        bound("ue_xy_m", ~active | ((xy >= -1e-6 * w) & (xy <= w)), "the area")
+
+
+def _check_scores(js: Path, record: dict[str, Any], a: dict[str, np.ndarray]) -> None:
+    """The record's summary numbers must be those of its arrays (same formulas)."""
+    total = float(a["total_demand_bps"].sum())
+    served = float(a["sum_rate_bps"].sum()) / total if total > 0 else None
+    expected = {
+        "sum_rate_mbps": float(a["sum_rate_bps"].mean()) / BPS_PER_MBPS,
+        "served_fraction": served,
+        "violations": int(a["violations"].sum()),
+    }
+    for key, value in expected.items():
+        stored = record[key]
+        if (value is None) != (stored is None) or (
+            value is not None and not math.isclose(stored, value, rel_tol=1e-12, abs_tol=1e-12)
+        ):
+            raise StoredRunError(js, f"{key}={stored!r} is not that of the arrays ({value!r})")
+
+
+def load_run(
+    out_dir: str | os.PathLike,
+    policy: str,
+    run: int,
+    *,
+    config: ScenarioConfig | None = None,
+) -> dict[str, np.ndarray]:
     """The per-slot arrays of one finished (policy, run), named as the fields of
-    :class:`~mapopt.planning.Rollout`."""
-    npz, _ = run_paths(out_dir, policy, run)
-    with np.load(npz) as data:
-        return {key: data[key] for key in data.files}
+    :class:`~mapopt.planning.Rollout`; validated (``config``: also against its
+    sizes and zone), :class:`StoredRunError` (a ``ValueError``) naming the file if not."""
+    return _read_run(out_dir, policy, run, config=config)[1]
 
 
 def load_record(out_dir: str | os.PathLike, policy: str, run: int) -> dict[str, Any]:
-    """The JSON record of one finished (policy, run)."""
-    _, js = run_paths(out_dir, policy, run)
-    return json.loads(js.read_text())
+    """The JSON record of one finished (policy, run), validated with its arrays."""
+    return _read_run(out_dir, policy, run)[0]
 
 
-def _is_done(out_dir: Path, policy: str, run: int, fingerprint: str) -> bool:
+def _is_done(
+    out_dir: Path,
+    policy: str,
+    run: int,
+    fingerprint: str,
+    config: ScenarioConfig | None = None,
+    steps: int | None = None,
+) -> bool:
+    """Whether a valid run is stored; a stored one that fails validation is reported
+    on stderr (``FILE: reason; recomputing``) and counts as not done."""
     npz, js = run_paths(out_dir, policy, run)
     if not (npz.is_file() and js.is_file()):
-        return False
+        return False  # not written yet, or torn before its record: nothing to report
     try:
-        record = json.loads(js.read_text())
-        with np.load(npz) as data:
-            complete = all(key in data.files for key in _ARRAY_KEYS)
-    except (OSError, ValueError, EOFError):  # torn or corrupt: compute it again
+        _read_run(out_dir, policy, run, fingerprint=fingerprint, config=config, steps=steps)
+    except StoredRunError as err:
+        print(f"{err}; recomputing", file=sys.stderr, flush=True)
         return False
-    if record.get("fingerprint") != fingerprint or record.get("policy") != policy:
-        raise ValueError(f"{js} belongs to another sweep; use a fresh output directory")
-    return complete
+    return True
 
 
 def sweep_fingerprint(config: ScenarioConfig, seed: int, steps: int) -> str:
@@ -373,6 +656,10 @@ def _score_policy(
         "sum_rate_mbps_ci95": np.asarray(ci95_halfwidth(rate, axis=0)),
         "load_mean": load.mean(axis=(0, 2)),
         "coverage_mean": coverage.mean(axis=0),
+        # for the figures' bands and demand bound (not in per_slot.csv)
+        "load_ci95": np.asarray(ci95_halfwidth(load.mean(axis=2), axis=0)),
+        "coverage_ci95": np.asarray(ci95_halfwidth(coverage, axis=0)),
+        "demand_mbps_mean": demand.mean(axis=0),
     }
     return scores, slots
 
@@ -385,7 +672,8 @@ class Summary:
     """Per policy string, as given: its scores."""
     per_slot: dict[str, dict[str, np.ndarray]]
     """Per policy: (T,) arrays ``sum_rate_mbps_mean``, ``sum_rate_mbps_ci95``, ``load_mean``,
-    ``coverage_mean``."""
+    ``coverage_mean`` (the columns of ``per_slot.csv``), and for the figures ``load_ci95``,
+    ``coverage_ci95`` and ``demand_mbps_mean``."""
     config: ScenarioConfig
     seed: int
     steps: int
@@ -398,7 +686,7 @@ class Summary:
         """The content of ``summary.json``."""
         return {
             "policies": {p: s.to_dict() for p, s in self.policies.items()},
-            "config": self.config.to_dict(),
+            "config": config_to_json(self.config),
             "seed": self.seed,
             "steps": self.steps,
             "runs": self.runs,
@@ -431,13 +719,21 @@ def summarise(
     steps: int,
     seed: int,
 ) -> Summary:
-    """Scores from the run files in ``out_dir`` (every (policy, run) must be there)."""
+    """Scores from the run files in ``out_dir`` (every (policy, run) must be there).
+
+    Every file is validated first (see :func:`load_run`); one that fails raises
+    :class:`StoredRunError`, a ``ValueError`` naming the file and the reason.
+    """
     out = Path(out_dir)
+    fingerprint = sweep_fingerprint(config, seed, steps)
     scores: dict[str, Scores] = {}
     slots: dict[str, dict[str, np.ndarray]] = {}
     for policy in policies:
-        arrays = [load_run(out, policy, r) for r in range(runs)]
-        records = [load_record(out, policy, r) for r in range(runs)]
+        stored = [
+            _read_run(out, policy, r, fingerprint=fingerprint, config=config, steps=steps)
+            for r in range(runs)
+        ]
+        records, arrays = [rec for rec, _ in stored], [arr for _, arr in stored]
         scores[policy], slots[policy] = _score_policy(arrays, records)
     return Summary(scores, slots, config, int(seed), int(steps), int(runs), out)
 
@@ -458,7 +754,7 @@ def write_outputs(summary: Summary, plots: bool = True) -> dict[str, Path]:
     if plots:
         from evaluation import plots as figures
 
-        tracks = {p: load_run(out, p, 0) for p in summary.policies}
+        tracks = {p: load_run(out, p, 0, config=summary.config) for p in summary.policies}
         files.update(figures.write_figures(summary, tracks, out))
     summary.files = files
     return files
@@ -482,11 +778,263 @@ def _execute(
         for task in tasks:
             on_result(_task(*task))
     else:
-        from joblib import Parallel, delayed
+        _execute_loky(tasks, jobs, on_result)
 
-        parallel = Parallel(n_jobs=jobs, backend="loky", return_as="generator_unordered")
-        for result in parallel(delayed(_task)(*task) for task in tasks):
-            on_result(result)
+
+_THREAD_VARIABLES = (
+    "OMP_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "OPENBLAS_NUM_THREADS",
+    "BLIS_NUM_THREADS",
+    "VECLIB_MAXIMUM_THREADS",
+    "NUMEXPR_NUM_THREADS",
+)
+"""Environment variables that make the native thread pools of a fresh process single-threaded."""
+
+PARENT_POLL_S = 0.5
+"""How often a worker process checks that the process that started it is still alive."""
+
+
+def _worker_init(parent_pid: int) -> None:
+    """Initializer of every local worker process.
+
+    A worker exits by itself when its parent dies (``kill -9`` included: nothing else
+    would tell it, and an idle loky worker otherwise waits for work until its timeout): a
+    daemon thread polls :func:`os.getppid`, which changes when the parent is gone and the
+    worker is re-parented. Ctrl-C is left to the parent, which stops the workers itself
+    (so that an interrupted sweep prints no traceback per worker). Native thread pools are
+    limited to one thread (decision times are then those of one thread per planner).
+    """
+    import signal
+    import threading
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="mapopt-parent-watch", daemon=True).start()
+
+
+class _OneThread:
+    """Native thread pools (BLAS, OpenMP, and torch's if it is loaded) limited to one thread
+    while it is entered; the previous limits come back on exit.
+
+    Every run is played under it, in this process, in a worker and on Ray alike, so that
+    the decision times compare like with like whatever ``jobs`` and the machine's cores.
+    Thread counts do not change the numbers of the planners here (they are measured equal
+    across backends).
+    """
+
+    def __enter__(self) -> _OneThread:
+        from threadpoolctl import threadpool_limits
+
+        self._limits = threadpool_limits(limits=1)
+        torch = sys.modules.get("torch")  # never imported here: only if a planner uses it
+        self._torch_threads = None
+        if torch is not None:
+            self._torch_threads = torch.get_num_threads()
+            torch.set_num_threads(1)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._torch_threads is not None:
+            sys.modules["torch"].set_num_threads(self._torch_threads)
+        self._limits.restore_original_limits()
+
+
+DECISION_THREADS = 1
+"""Native threads each planner's decisions are measured with (see :class:`_OneThread`)."""
+
+
+@dataclass(frozen=True)
+class SweepEstimate:
+    """What a sweep will take, worked out before it starts (see :func:`estimate_sweep`)."""
+
+    runs: int
+    """(policy, run) pairs of the sweep."""
+    cpu_s: float
+    """CPU seconds of all its runs (``evaluation.reproduce.COST_MODEL``: a fit on 2 cores)."""
+    wall_s: float
+    """Wall seconds with :attr:`parallel` runs at once."""
+    parallel: int
+    memory_bytes: int
+    """Peak memory of this process and its workers together, at most."""
+    available_bytes: int | None
+    """Memory the system has available now (None where it cannot tell)."""
+
+    @property
+    def fits(self) -> bool:
+        return self.available_bytes is None or self.memory_bytes <= self.available_bytes
+
+    def describe(self) -> str:
+        """One line: runs, time and memory."""
+        from evaluation.reproduce import _duration
+
+        gib = 2.0**30
+        have = (
+            ""
+            if self.available_bytes is None
+            else f" ({self.available_bytes / gib:.1f} GiB available)"
+        )
+        return (
+            f"{self.runs} runs: about {_duration(self.cpu_s)} of CPU, {_duration(self.wall_s)} "
+            f"wall with {self.parallel} at once, and up to {self.memory_bytes / gib:.1f} GiB "
+            f"of memory{have}"
+        )
+
+
+PROCESS_BYTES = 300 * 2**20
+"""Memory of one Python process with the planners loaded (numpy, scipy, CasADi, torch)."""
+ENV_BYTES_PER_LINK = 700
+"""Working memory of one episode per UE and access point (M MAPs and the MBS), measured."""
+
+
+RH_BYTES_PER_UE_MAP_STEP = 230_000
+"""Receding horizon: memory of its NLP per UE, MAP and horizon step (3.4 MB per UE at
+M = 3, H = 5: 0.34, 1.0 and 3.4 GB measured at K = 100, 300 and 1000)."""
+CENTRALIZED_BYTES_PER_UE = 8_000
+"""Centralized benchmark: clustering and path-search memory per UE (measured at K = 10^4)."""
+
+
+def planner_bytes(policy: str, config: ScenarioConfig) -> int:
+    """Working memory of one built and used planner of ``policy`` (a process keeps every
+    policy's planner for the whole sweep); 0 for those whose memory does not grow with K."""
+    spec = parse_policy(policy)
+    k = config.mobility.max_ues or config.n_ues
+    if spec.name == "receding-horizon":
+        horizon = int(spec.options.get("horizon", 5))
+        return RH_BYTES_PER_UE_MAP_STEP * k * config.n_maps * horizon
+    if spec.name == "centralized":
+        return CENTRALIZED_BYTES_PER_UE * k
+    return 0
+
+
+def run_bytes(config: ScenarioConfig, steps: int) -> int:
+    """Bytes of one stored run's arrays (:data:`_ARRAY_KEYS`) for ``steps`` slots."""
+    k = config.mobility.max_ues or config.n_ues
+    m = config.n_maps
+    per_slot = 8 * 5 + 8 * m  # the (T,) series and load (T, M)
+    per_position = 8 * 3 * m + (4 * 2 + 1) * k  # MAP positions, UE xy (float32) and mask
+    return steps * per_slot + (steps + 1) * per_position
+
+
+def estimate_sweep(
+    config: ScenarioConfig,
+    policies: list[str],
+    runs: int,
+    steps: int,
+    jobs: int = 1,
+    backend: str = "local",
+) -> SweepEstimate:
+    """Time and peak memory of a sweep (all its runs, as if none were done yet).
+
+    Memory: each process running episodes holds :data:`PROCESS_BYTES`, the episode's
+    working arrays (:data:`ENV_BYTES_PER_LINK` per UE and access point), its run twice
+    (as collected and as stacked) and every policy's planner (:func:`planner_bytes`, the
+    receding horizon's NLP above all); this process also holds, for the summary and the
+    figures, the runs of one policy and the first run of every policy. Time: the cost
+    model of ``mapopt reproduce`` (linear in M x K; large K costs more than it says).
+    """
+    from evaluation.reproduce import COST_MODEL
+
+    k = config.mobility.max_ues or config.n_ues
+    static = config.mobility.model == "static"
+    stored = run_bytes(config, steps)
+    tasks = runs * len(policies)
+    in_process = jobs == 1 and backend == "local"
+    parallel = 1 if in_process else max(1, min(tasks, _cores() if jobs == -1 else jobs))
+    episode = ENV_BYTES_PER_LINK * (config.n_maps + 1) * k + 2 * stored
+    episode += sum(planner_bytes(p, config) for p in policies)
+    driver = PROCESS_BYTES + (runs + len(policies)) * stored
+    workers = episode if in_process else parallel * (PROCESS_BYTES + episode)
+    speed = config.mobility.ue_speed_mps
+    per_run = [COST_MODEL.run_cpu_s(p, config.n_maps, k, steps, speed, static) for p in policies]
+    cpu = sum(per_run) * runs
+    return SweepEstimate(
+        runs=tasks,
+        cpu_s=cpu,
+        wall_s=cpu / parallel,
+        parallel=parallel,
+        memory_bytes=int(driver + workers),
+        available_bytes=_available_memory_bytes(),
+    )
+
+
+def _available_memory_bytes() -> int | None:
+    """MemAvailable of /proc/meminfo (Linux), else free pages; None where neither exists."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_fits(estimate: SweepEstimate) -> None:
+    """Refuse (``ValueError``) a sweep whose estimated memory exceeds what is available."""
+    if not estimate.fits:
+        raise ValueError(
+            f"this sweep does not fit in memory: {estimate.describe()}; use fewer UEs, "
+            "slots, runs or policies (the receding horizon's NLP grows with K), or fewer jobs"
+        )
+
+
+def _execute_loky(
+    tasks: list[tuple],
+    jobs: int,
+    on_result: Callable[[tuple[dict[str, Any], dict[str, np.ndarray]]], None],
+) -> None:
+    """The tasks on a fresh pool of ``jobs`` loky worker processes (-1: one per core).
+
+    One task per submission (a task is a whole episode: no batching), at most one per
+    worker submitted at a time, and no idle timeout: a worker that is not needed waits
+    (idle workers timing out while tasks were being given to the executor is what made
+    joblib warn "A worker stopped while some jobs were given to the executor"). The pool
+    is shut down before returning, and its workers killed on an error or Ctrl-C.
+    """
+    from concurrent.futures import FIRST_COMPLETED, wait
+
+    from joblib.externals.loky import ProcessPoolExecutor
+
+    workers = min(len(tasks), _cores() if jobs == -1 else jobs)
+    env = {name: "1" for name in _THREAD_VARIABLES}
+    pool = ProcessPoolExecutor(
+        max_workers=workers,
+        timeout=None,
+        initializer=_worker_init,
+        initargs=(os.getpid(),),
+        env=env,
+    )
+    clean = False
+    try:
+        queue = list(tasks)
+        pending: set = set()
+        while queue or pending:
+            while queue and len(pending) < workers:  # none waits in the executor's queue
+                pending.add(pool.submit(_task, *queue.pop(0)))
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for future in finished:
+                on_result(future.result())
+        clean = True
+    finally:
+        # on an error or Ctrl-C the workers are killed and the executor fails the queued
+        # futures itself (cancelling them here first would make its manager thread raise)
+        pool.shutdown(wait=True, kill_workers=not clean)
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
 
 
 def _execute_ray(
@@ -560,14 +1108,59 @@ def run_sweep(
     """Run every policy on ``runs`` common seeded realisations of ``steps`` slots; score them.
 
     Finished runs already in ``out_dir`` (from an interrupted sweep with the
-    same config, seed and steps) are kept, not run again. ``jobs``: runs at
+    same config, seed and steps) are kept, not run again, if they pass
+    validation; one that fails (damaged, truncated, impossible numbers, an
+    older layout) is named on stderr and computed again. ``jobs``: runs at
     once (1: in this process; -1: all cores, or no cap on Ray). Writes the
     outputs (see the module docstring) and returns the :class:`Summary`.
 
+    One sweep at a time writes to ``out_dir``: it holds the lock
+    ``out_dir/.lock`` until it returns (the system drops it if the process
+    dies), and a second sweep on the same directory raises
+    :class:`~evaluation._io.DirectoryBusy` (a ``ValueError`` naming the
+    directory and the holder's pid) instead of waiting.
+
     Raises ``ValueError`` (a :class:`~evaluation.policies.PolicyError` for
     policies) on bad arguments, on a planner that cannot be built or fails,
-    and on an ``out_dir`` that holds another sweep's runs.
+    and on an ``out_dir`` that holds another sweep's runs or is in use.
     """
+    held: list[DirectoryLock] = []
+    try:
+        return _run_sweep(
+            config,
+            policies,
+            runs,
+            steps,
+            seed,
+            out_dir,
+            backend,
+            jobs,
+            address,
+            progress,
+            plots,
+            held=held,
+        )
+    finally:
+        for lock in held:
+            lock.release()
+
+
+def _run_sweep(
+    config: ScenarioConfig,
+    policies: list[str],
+    runs: int,
+    steps: int,
+    seed: int,
+    out_dir: str | os.PathLike,
+    backend: str = "local",
+    jobs: int = 1,
+    address: str | None = None,
+    progress: bool = True,
+    plots: bool = True,
+    *,
+    held: list[DirectoryLock],
+) -> Summary:
+    """:func:`run_sweep`; the lock it takes goes into ``held``, for the caller to release."""
     validate("config", config, InstanceOf(ScenarioConfig))
     runs = validate("runs", runs, Integer(1))
     steps = validate("steps", steps, Integer(1))
@@ -577,10 +1170,12 @@ def run_sweep(
     if address is not None and backend != "ray":
         raise invalid("address", address, "None unless backend is 'ray'")
     names = [s.text for s in parse_policies(policies)]
+    check_fits(estimate_sweep(config, names, runs, steps, jobs, backend))
     sweep = uuid.uuid4().hex
     for name in names:  # fail fast, before any run; in this process the runs reuse them
         _planner(name, sweep)
     out = Path(out_dir)
+    held.append(DirectoryLock(out).acquire())  # one writer per directory, from here on
     fingerprint = sweep_fingerprint(config, seed, steps)
     manifest = out / "sweep.json"
     if manifest.is_file():
@@ -596,14 +1191,19 @@ def run_sweep(
     out.mkdir(parents=True, exist_ok=True)
     _write_json(
         manifest,
-        {"fingerprint": fingerprint, "config": config.to_dict(), "seed": seed, "steps": steps},
+        {
+            "fingerprint": fingerprint,
+            "config": config_to_json(config),
+            "seed": seed,
+            "steps": steps,
+        },
     )
     # run-major order: an interrupted sweep holds every policy for its first runs
     all_tasks = [(r, p) for r in range(runs) for p in names]
     pending = [
         (config, p, r, seed, steps, fingerprint, sweep)
         for r, p in all_tasks
-        if not _is_done(out, p, r, fingerprint)
+        if not _is_done(out, p, r, fingerprint, config, steps)
     ]
     from tqdm.auto import tqdm
 
@@ -638,9 +1238,14 @@ __all__ = [
     "PER_SLOT_COLUMNS",
     "SUMMARY_KEYS",
     "PlannerRunError",
+    "RUN_SCHEMA_VERSION",
     "Scores",
+    "StoredRunError",
     "Summary",
+    "arrays_digest",
     "ci95_halfwidth",
+    "config_from_json",
+    "config_to_json",
     "load_record",
     "load_run",
     "planner_seed",

@@ -77,6 +77,7 @@ from evaluation.policies import (
 from mapopt.config import ScenarioConfig
 from mapopt.units import BPS_PER_GBPS, BPS_PER_MBPS, MS_PER_S
 from mapopt.validation import (
+    REJECT,
     AnyOf,
     Boolean,
     Constraint,
@@ -91,6 +92,10 @@ from mapopt.validation import (
 
 FIGURE_KEYS = ("3", "4", "5", "6", "extra")
 """What ``--figures`` may name: the paper's figure numbers, and ``extra``."""
+_FIGURES_ALLOWED = (
+    f"a comma-separated list of {', '.join(FIGURE_KEYS)} (the paper's figure numbers: "
+    "its Figs. 1-2 are diagrams), each once"
+)
 TAU_VALUES = (1, 10, 50, 200, 1000)
 """The clustering periods tau_c of figure 6 (and of the table)."""
 DEFAULT_DA_POLICY = "da-ppo:greedy=false"
@@ -113,6 +118,19 @@ MBPS_PER_GBPS = BPS_PER_GBPS / BPS_PER_MBPS
 
 _POLICY_STRING = InstanceOf(str, "a policy string")
 _PATH = InstanceOf((str, os.PathLike), "a path")
+
+
+class _FigureList(Constraint):
+    """A figure selection (see :func:`parse_figures`), stored as a tuple of keys."""
+
+    def convert(self, value: Any) -> Any:
+        try:
+            return parse_figures(value)
+        except (TypeError, ValueError):
+            return REJECT
+
+    def describe(self) -> str:
+        return _FIGURES_ALLOWED
 
 
 @dataclass(frozen=True)
@@ -159,6 +177,7 @@ class Settings(Validated):
         "da_metrics": _PATH,
         "sa_metrics": _PATH,
         "quick": Boolean(),
+        "figures": _FigureList(),
     }
     _POLICY_KINDS: ClassVar[tuple[tuple[str, str], ...]] = (
         ("da_policy", "da-ppo"),
@@ -179,7 +198,6 @@ class Settings(Validated):
                 raise PolicyError(f"{name}: {err}") from None
             if given != kind:
                 raise invalid(name, value, f"a {kind} policy string")
-        object.__setattr__(self, "figures", parse_figures(self.figures))
 
     def replace(self, **changes: Any) -> Settings:
         return dataclasses.replace(self, **changes)
@@ -213,12 +231,8 @@ def parse_figures(figures: str | Iterable[str]) -> tuple[str, ...]:
     """
     items = figures.split(",") if isinstance(figures, str) else list(figures)
     keys = [str(item).strip().lower() for item in items]
-    allowed = (
-        f"a comma-separated list of {', '.join(FIGURE_KEYS)} (the paper's figure numbers: "
-        "its Figs. 1-2 are diagrams), each once"
-    )
     if not keys or any(k not in FIGURE_KEYS for k in keys) or len(set(keys)) != len(keys):
-        raise invalid("figures", figures, allowed)
+        raise invalid("figures", figures, _FIGURES_ALLOWED)
     return tuple(k for k in FIGURE_KEYS if k in keys)
 
 
@@ -634,27 +648,9 @@ def demand_per_slot_mbps(summary: Summary) -> np.ndarray:
 
 
 def _colour_map(policies: Sequence[str]) -> dict[str, Any]:
-    from matplotlib import colormaps
+    from evaluation.plots import policy_colours  # the same colours as mapopt compare's figures
 
-    cmap = colormaps["tab10"]
-    fixed = {
-        "centralized": 0,
-        "receding-horizon": 2,
-        "da-ppo": 3,
-        "sa-ppo": 4,
-        "hover": 7,
-        "random": 5,
-    }
-    names = {p: parse_policy(p).name for p in policies}
-    taus = [p for p in policies if names[p] == "centralized"]
-    blues = colormaps["Blues"]
-    out: dict[str, Any] = {}
-    for p in policies:
-        if names[p] == "centralized" and len(taus) > 1:
-            out[p] = blues(0.45 + 0.5 * taus.index(p) / max(1, len(taus) - 1))
-        else:
-            out[p] = cmap(fixed.get(names[p], 9))
-    return out
+    return policy_colours(policies)
 
 
 def _line_style(policy: str) -> str:
@@ -663,16 +659,15 @@ def _line_style(policy: str) -> str:
 
 
 def _draw_rate(ax: Any, summary: Summary, policies: Sequence[str], colours: dict[str, Any]):
+    from evaluation.plots import draw_band, time_label
+
     for p in policies:
         cols = summary.per_slot[p]
         mean, ci = _gbps(cols["sum_rate_mbps_mean"]), _gbps(cols["sum_rate_mbps_ci95"])
-        t = np.arange(mean.size)
-        ax.plot(t, mean, color=colours[p], lw=1.3, ls=_line_style(p), label=label(p))
-        if np.all(np.isfinite(ci)):
-            ax.fill_between(t, mean - ci, mean + ci, color=colours[p], alpha=0.15, lw=0)
+        draw_band(ax, mean, ci, colours[p], label=label(p), ls=_line_style(p))
     demand = _gbps(demand_per_slot_mbps(summary))
     ax.plot(np.arange(demand.size), demand, color="k", lw=1.0, ls="--", label=DEMAND_LABEL)
-    ax.set_xlabel("time slot t")
+    ax.set_xlabel(time_label(summary.config))
     ax.set_ylabel("sum-rate R(t) [Gbps]")
     ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)
@@ -762,7 +757,7 @@ def _trailing_mean(y: np.ndarray, window: int = SMOOTHING_WINDOW) -> np.ndarray:
 
 def figure4(s: Settings, static: Summary, moving: Summary, fig_dir: Path) -> dict[str, Path]:
     """R(t), static and moving UEs: centralized tau_c = 200, DA-PPO, receding horizon, demand."""
-    from evaluation.plots import new_figure, save_png
+    from evaluation.plots import legend_below, new_figure, save_png
 
     policies = list(fig4_policies(s))
     colours = _colour_map(policies)
@@ -771,7 +766,7 @@ def figure4(s: Settings, static: Summary, moving: Summary, fig_dir: Path) -> dic
     for ax, (name, summary) in zip(axes, (("Static", static), ("Moving", moving)), strict=True):
         _draw_rate(ax, summary, policies, colours)
         ax.set_title(f"{name} UEs: mean of {summary.runs} deployments, 95 % CI")
-    axes[0].legend(fontsize="small", loc="lower right")
+    legend_below(fig, *axes[0].get_legend_handles_labels())
     png = save_png(fig, fig_dir / "fig4_sum_rate_static_moving.png")
     rows = [
         *_per_slot_rows(static, policies, ("static",)),
@@ -785,22 +780,22 @@ def figure4(s: Settings, static: Summary, moving: Summary, fig_dir: Path) -> dic
 
 def figure5(s: Settings, long: Summary, fig_dir: Path) -> dict[str, Path]:
     """R(t) over the long moving episode (tau_c = 1, 200, DA-PPO, receding horizon), and L(t)."""
-    from evaluation.plots import new_figure, save_png
+    from evaluation.plots import draw_band, legend_right, new_figure, save_png, time_label
 
     policies = list(fig5_policies(s))
     colours = _colour_map(policies)
-    fig = new_figure(9, 7)
+    fig = new_figure(11, 7)
     ax_r, ax_l = fig.subplots(2, 1, sharex=True, height_ratios=(3, 2))
     _draw_rate(ax_r, long, policies, colours)
     ax_r.set_xlabel("")
     ax_r.set_title(f"Moving UEs: mean of {long.runs} deployments, 95 % CI")
-    ax_r.legend(fontsize="small", loc="lower right")
+    legend_right(ax_r)
     for p in policies:
-        load = long.per_slot[p]["load_mean"]
-        t = np.arange(load.size)
-        ax_l.plot(t, load, color=colours[p], lw=1.2, ls=_line_style(p), label=label(p))
-    ax_l.set_ylabel("MAP load L(t) = mean_i L_i(t)")
-    ax_l.set_xlabel("time slot t")
+        cols = long.per_slot[p]
+        ci = cols.get("load_ci95", np.full(cols["load_mean"].shape, np.nan))
+        draw_band(ax_l, cols["load_mean"], ci, colours[p], label=label(p), ls=_line_style(p))
+    ax_l.set_ylabel("MAP load L(t) = mean_i L_i(t)\n[fraction of UEs]")
+    ax_l.set_xlabel(time_label(long.config))
     ax_l.set_ylim(bottom=0)
     ax_l.grid(alpha=0.3)
     png = save_png(fig, fig_dir / "fig5_sum_rate_long.png")
@@ -812,11 +807,11 @@ def figure5(s: Settings, long: Summary, fig_dir: Path) -> dict[str, Path]:
 
 def figure6(s: Settings, long: Summary, fig_dir: Path) -> dict[str, Path]:
     """Time-averaged R against tau_c (centralized), DA-PPO and receding horizon as lines."""
-    from evaluation.plots import new_figure, save_png
+    from evaluation.plots import legend_right, new_figure, save_png
 
     cent = [centralized_policy(t) for t in TAU_VALUES]
     colours = _colour_map([*cent, s.da_policy, s.rh_policy])
-    fig = new_figure(8, 4.5)
+    fig = new_figure(10.5, 4.5)
     ax = fig.add_subplot()
     x = np.arange(len(TAU_VALUES))
     means = _gbps(np.array([long.policies[p].sum_rate_mbps for p in cent]))
@@ -845,7 +840,7 @@ def figure6(s: Settings, long: Summary, fig_dir: Path) -> dict[str, Path]:
     ax.set_title(f"Moving UEs, {long.steps} slots, mean of {long.runs} deployments with 95 % CI")
     ax.set_ylim(0, _gbps(demand_mbps) * 1.08)
     ax.grid(alpha=0.3, axis="y", zorder=0)
-    ax.legend(fontsize="small", loc="lower left")
+    legend_right(ax)
     png = save_png(fig, fig_dir / "fig6_sum_rate_vs_tau.png")
     rows = []
     for p in [*cent, s.da_policy, s.rh_policy]:
@@ -912,7 +907,7 @@ GRID_HEADER = tuple(
 
 def grid(s: Settings, summaries: dict[tuple[int, int, float], Summary], fig_dir: Path):
     """Generalisation grid: DA-PPO, hover and centralized tau_c = 1 per (M, K, speed)."""
-    from evaluation.plots import new_figure, save_png
+    from evaluation.plots import legend_below, new_figure, save_png
 
     policies = list(grid_policies(s))
     ref = centralized_policy(1)
@@ -958,7 +953,7 @@ def grid(s: Settings, summaries: dict[tuple[int, int, float], Summary], fig_dir:
             ax.set_ylim(bottom=0)
             if b == 0:
                 ax.set_ylabel("time-averaged R [Gbps]")
-    axes[0, 0].legend(fontsize="x-small", loc="best")
+    legend_below(fig, *axes[0, 0].get_legend_handles_labels())
     fig.suptitle(
         "Generalisation without re-training\n(DA-PPO trained with M = 3, K = 25, static UEs)",
         fontsize="medium",

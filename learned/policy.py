@@ -3,10 +3,13 @@
 A checkpoint is one ``torch.save`` of a plain dict: tensors (the network
 weights; for training checkpoints also the Adam state and the torch generator
 state) and plain metadata (configs as dicts, seed, counts, training time,
-final metrics, code version and git commit, format version). It loads with
+final metrics, code version and git commit, format version) and the sha256
+of its tensors (``tensors_sha256``, see :func:`tensors_digest`). It loads with
 ``torch.load(path, weights_only=True)``; :func:`load_checkpoint` adds the
-checks, so a damaged file or one whose weights do not fit its architecture
-raises ``ValueError`` with a clear message.
+checks (format version, metadata, the tensors' checksum, finite weights that
+fit the architecture), so a damaged file raises ``ValueError`` naming it.
+The checksum matters: torch reads the tensor data of the zip without checking
+its CRC, so flipped bytes there would otherwise load silently.
 
 :func:`load_policy` returns a :class:`LearnedPlanner`, which implements the
 :class:`mapopt.planning.Planner` protocol and, for fast evaluation, a batched
@@ -19,6 +22,7 @@ as in training, so the environment never has to change a move.
 from __future__ import annotations
 
 import datetime
+import hashlib
 import os
 import subprocess
 from pathlib import Path
@@ -36,8 +40,8 @@ from mapopt.validation import Boolean, Optional, Options, validate
 
 FORMAT = "mapopt.learned.checkpoint"
 """Value of the ``format`` key of every checkpoint."""
-FORMAT_VERSION = 1
-"""Bumped when the layout of the dict changes incompatibly."""
+FORMAT_VERSION = 2
+"""Bumped when the layout of the dict changes incompatibly (2: ``tensors_sha256`` added)."""
 CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
 """The shipped policies: ``da-ppo.pt`` and ``sa-ppo.pt``."""
 _KINDS = ("policy", "training")
@@ -58,6 +62,7 @@ _REQUIRED = (
     "final_metrics",
     "code_version",
     "git_commit",
+    "tensors_sha256",
 )
 _TRAINING_ONLY = ("optimizer_state", "torch_rng_state")
 
@@ -81,6 +86,30 @@ def git_commit() -> str | None:
         return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
     except (OSError, subprocess.SubprocessError):
         return None
+
+
+def tensors_digest(ckpt: dict[str, Any]) -> str:
+    """sha256 over every tensor of a checkpoint dict (weights; for training checkpoints
+    also the Adam state and the generator state): each one's path in the dict, dtype,
+    shape and bytes, in a fixed order. Other values are not hashed."""
+    h = hashlib.sha256()
+
+    def walk(path: str, value: Any) -> None:
+        if isinstance(value, torch.Tensor):
+            t = value.detach().cpu().contiguous()
+            h.update(f"{path}|{t.dtype}|{tuple(t.shape)}|".encode())
+            h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+        elif isinstance(value, dict):
+            for key in sorted(value, key=repr):
+                walk(f"{path}/{key!r}", value[key])
+        elif isinstance(value, list | tuple):
+            for i, item in enumerate(value):
+                walk(f"{path}/{i}", item)
+
+    for key in ("model_state", *_TRAINING_ONLY):
+        if key in ckpt:
+            walk(key, ckpt[key])
+    return h.hexdigest()
 
 
 def make_checkpoint(
@@ -128,6 +157,7 @@ def make_checkpoint(
             raise ValueError("a training checkpoint needs optimizer_state and torch_rng_state")
         ckpt["optimizer_state"] = optimizer_state
         ckpt["torch_rng_state"] = torch_rng_state
+    ckpt["tensors_sha256"] = tensors_digest(ckpt)
     return ckpt
 
 
@@ -136,7 +166,10 @@ def save_checkpoint(ckpt: dict[str, Any], path: str | os.PathLike) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    torch.save(ckpt, tmp)
+    with open(tmp, "wb") as f:
+        torch.save(ckpt, f)
+        f.flush()
+        os.fsync(f.fileno())  # on disk before the rename: a crash leaves old or new
     os.replace(tmp, path)
     return path
 
@@ -169,7 +202,7 @@ def _read_checkpoint(
     if ckpt.get("format_version") != FORMAT_VERSION:
         raise ValueError(
             f"{path} has checkpoint format version {ckpt.get('format_version')!r}; "
-            f"this code reads version {FORMAT_VERSION}"
+            f"this code reads version {FORMAT_VERSION} (train it again, or re-save it)"
         )
     if ckpt.get("kind") not in _KINDS:
         raise ValueError(f"{path} has unknown checkpoint kind {ckpt.get('kind')!r}")
@@ -180,6 +213,10 @@ def _read_checkpoint(
         missing += [k for k in _TRAINING_ONLY if k not in ckpt]
     if missing:
         raise ValueError(f"{path} lacks checkpoint field(s) {missing}")
+    if tensors_digest(ckpt) != ckpt["tensors_sha256"]:
+        raise ValueError(
+            f"{path} is damaged: its tensors do not match their stored checksum (tensors_sha256)"
+        )
     if ckpt["algo"] not in ALGORITHMS:
         raise ValueError(f"{path} has unknown algorithm {ckpt['algo']!r}")
     model = build_model(ckpt, source=str(path))  # architecture and weights must agree

@@ -29,6 +29,8 @@ from typing import Any
 import numpy as np
 
 from mapopt.validation import (
+    MAX_COORDINATE_M,
+    MAX_DEMAND_BPS,
     Boolean,
     InstanceOf,
     Integer,
@@ -60,6 +62,7 @@ CLUSTER_SPLITS = ("even", "random")
 DEMAND_DISTRIBUTIONS = ("poisson", "constant")
 DELTA_MODES = ("gompertz", "step")
 RATE_NORMALISATIONS = ("total_demand", "fixed")
+TARGET_REFRESHES = ("warm", "full")
 
 
 # Every reset deploys the MAPs on the zone's step_m lattice (kinematics.lattice_axes), which
@@ -73,6 +76,11 @@ POISSON_LAM_MAX = float(_C_LONG_MAX - np.sqrt(_C_LONG_MAX) * 10)
 
 _POSITIVE = Real(0, None, closed="neither")
 _NON_NEGATIVE = Real(0, None)
+# A length or coordinate of the geometry: within the API's bound on positions, so that
+# every position a scenario makes is one that evaluate_snapshot and the planners accept.
+_COORDINATE = Real(-MAX_COORDINATE_M, MAX_COORDINATE_M)
+# A demand: positive and at most the API's bound, so that K(t) times it stays finite.
+_DEMAND = Real(0, MAX_DEMAND_BPS, closed="right")
 
 
 class _Section(Validated):
@@ -124,7 +132,7 @@ class MBSConfig(_Section):
         "tx_power_dbm": Real(-50, 90),
         "antenna_gain_dbi": Real(-50, 60),
         "height_m": Real(0, 1000),
-        "position_xy_m": Optional(Vector(2, Real())),
+        "position_xy_m": Optional(Vector(2, _COORDINATE)),
         "los_alpha": Real(0, 10),
         "los_beta_db": Real(-100, 200),
         "los_gamma": Real(0, 10),
@@ -274,15 +282,16 @@ class TrafficConfig(_Section):
     """Per-UE demand D_j(t), drawn afresh every slot (Section IV)."""
 
     demand_mean_bps: float = 1e9
-    """Mean demand per UE per slot: Poisson 'k = 1000 Mbps' (Section IV)."""
+    """Mean demand per UE per slot: Poisson 'k = 1000 Mbps' (Section IV); at most
+    ``mapopt.validation.MAX_DEMAND_BPS`` (1e15 bit/s)."""
     demand_unit_bps: float = 1e6
     """The Poisson count is in these units (1 Mbps): D = unit * Poisson(mean/unit)."""
     distribution: str = "poisson"
     """``poisson`` (the paper) or ``constant`` (D = mean, for tests)."""
 
     _parameter_constraints = {
-        "demand_mean_bps": _POSITIVE,
-        "demand_unit_bps": _POSITIVE,
+        "demand_mean_bps": _DEMAND,
+        "demand_unit_bps": _DEMAND,
         "distribution": Options(DEMAND_DISTRIBUTIONS),
     }
 
@@ -370,6 +379,20 @@ class RewardConfig(_Section):
     (only when UEs move; static UEs are clustered once per episode)."""
     kmeans_restarts: int = 10
     """k-means++ restarts of the batched KMeans (10, as scikit-learn's n_init)."""
+    kmeans_restart_budget_pairs: int | None = 50_000
+    """Caps the restarts of a full clustering at this many UE-centroid pairs per
+    scenario, ``budget // (K C)`` restarts (at least 1): 10 up to K C = 5 000
+    (the paper's 75, (6, 100)'s 600), 2 at (20, 1000). None: no cap."""
+    target_refresh: str = "warm"
+    """How moving UEs' targets are refreshed: ``full`` re-clusters every slot
+    (k-means++ restarts); ``warm`` runs Lloyd iterations from the previous
+    centroids and re-clusters fully only when a UE joined or left, a cluster
+    emptied, or the full-refresh period came (docs/model.md)."""
+    target_warm_iterations: int = 10
+    """Most Lloyd iterations of a ``warm`` refresh."""
+    target_full_refresh_period_slots: int | None = 10
+    """``warm``: re-cluster fully also every this many slots, so that the targets
+    leave a local optimum of Lloyd (clusters that crossed); None: only when needed."""
 
     _parameter_constraints = {
         "d0_m": _NON_NEGATIVE,
@@ -381,6 +404,10 @@ class RewardConfig(_Section):
         "rate_scale_bps": _POSITIVE,
         "target_update_period_slots": Integer(1, None),
         "kmeans_restarts": Integer(1, None),
+        "kmeans_restart_budget_pairs": Optional(Integer(1, None)),
+        "target_refresh": Options(TARGET_REFRESHES),
+        "target_warm_iterations": Integer(1, None),
+        "target_full_refresh_period_slots": Optional(Integer(1, None)),
     }
 
 
@@ -422,7 +449,8 @@ class ScenarioConfig(_Section):
     cluster_radius_m: float = 25.0
     """Radius of each UE cluster (Section IV)."""
     area_size_m: float = 200.0
-    """Side of the square area [0, W] x [0, W] (Section IV)."""
+    """Side of the square area [0, W] x [0, W] (Section IV); at most
+    ``mapopt.validation.MAX_COORDINATE_M`` (1e6 m), the API's bound on coordinates."""
     min_altitude_m: float = 10.0
     """Lowest MAP altitude of the operating zone (C4; assumption)."""
     max_altitude_m: float = 120.0
@@ -455,9 +483,9 @@ class ScenarioConfig(_Section):
         "n_ues": Integer(0, None),
         "n_clusters": Optional(Integer(1, None)),
         "cluster_radius_m": _NON_NEGATIVE,
-        "area_size_m": _POSITIVE,
-        "min_altitude_m": _NON_NEGATIVE,
-        "max_altitude_m": _NON_NEGATIVE,
+        "area_size_m": Real(0, MAX_COORDINATE_M, closed="right"),
+        "min_altitude_m": Real(0, MAX_COORDINATE_M),
+        "max_altitude_m": Real(0, MAX_COORDINATE_M),
         "step_m": _POSITIVE,
         "slot_duration_s": _POSITIVE,
         "episode_length_slots": Integer(1, None),

@@ -24,6 +24,7 @@ generator state see the same shadowing and fading (common random numbers).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -137,6 +138,30 @@ def _argmax_rows(x: np.ndarray) -> np.ndarray:
         idx[better] = j
         best = np.where(better, row, best)
     return idx
+
+
+def _break_ties(
+    keep: np.ndarray,
+    tied: np.ndarray,
+    room: np.ndarray,
+    live: np.ndarray,
+    split: np.ndarray,
+    tie_keys: Sequence[np.ndarray],
+    shape: tuple[int, int],
+) -> None:
+    """Keep, at each capacity cut of ``split`` (rows (scenario, MAP)), the tied UEs first by
+    ``tie_keys`` (larger first; then the lower UE index), writing ``keep`` (B', M, K) in place.
+
+    Rare (exactly equal SNRs at a cut), so a loop over the cuts.
+    """
+    keys = [np.broadcast_to(key, shape) for key in tie_keys]
+    for s, i in split:
+        idx = np.flatnonzero(tied[s, i])
+        b = live[s]
+        # lexsort: last key primary, stable, so equal keys stay in UE index order
+        order = np.lexsort(tuple(-key[b, idx] for key in reversed(keys)))
+        keep[s, i, idx] = False
+        keep[s, i, idx[order[: room[s, i]]]] = True
 
 
 class NetworkModel:
@@ -256,6 +281,7 @@ class NetworkModel:
         snr_mbs: np.ndarray,
         inside: np.ndarray,
         ue_mask: np.ndarray | None,
+        tie_keys: Sequence[np.ndarray] | None = None,
     ) -> np.ndarray:
         """Serving AP of every UE under C1-C3 (deferred acceptance).
 
@@ -266,7 +292,12 @@ class NetworkModel:
         UEs propose to their preferred allowed AP; each MAP keeps its best
         ``capacity_ues`` proposers by SNR and rejects the rest, who propose
         again. Since both sides rank links by the same SNR, the result equals
-        greedy assignment in decreasing SNR order. Ties go to the lower index.
+        greedy assignment in decreasing SNR order. A UE's equal SNRs to two MAPs
+        go to the lower MAP index. Equal SNRs of several UEs at a MAP's capacity
+        cut go by ``tie_keys``, arrays broadcastable to (B, K) compared in order,
+        larger first (:meth:`evaluate` passes the demand, then x, y, z, so that the
+        result does not depend on the order of the UEs); what ties on every key,
+        or every tie when ``tie_keys`` is None, goes to the lower UE index.
         """
         link = self.config.link
         bsz, k, m = snr_map.shape
@@ -323,7 +354,13 @@ class NetworkModel:
             above = key > kth
             tied = prop & (key == kth)
             room = capacity - np.count_nonzero(above, axis=2)
-            keep = above | (tied & (np.cumsum(tied, axis=2) <= room[:, :, None]))
+            rank = np.cumsum(tied, axis=2)  # its last column counts the tied proposers
+            keep = above | (tied & (rank <= room[:, :, None]))
+            if tie_keys is not None:
+                inside_tie = rank[:, :, -1] > room  # cuts that fall inside a tie (rare)
+                if inside_tie.any():
+                    split = np.argwhere(inside_tie)
+                    _break_ties(keep, tied, room, live, split, tie_keys, (bsz, k))
             allowed[live] &= ~(prop & ~keep)
         serving = np.where(has_map, choice, MBS)
         if ue_mask is not None:
@@ -362,7 +399,10 @@ class NetworkModel:
             snr_map, snr_mbs = inst_map / self._noise_map_mw, inst_mbs / self._noise_mbs_mw
         else:
             snr_map, snr_mbs = rx_map / self._noise_map_mw, rx_mbs / self._noise_mbs_mw
-        serving = self.associate(snr_map, snr_mbs, inside, ue_mask)
+        # exact SNR ties at a capacity cut (UEs at one position) go to the larger demand,
+        # then the larger x, y, z: never to the UE's index
+        tie_keys = (demand_bps, ue_pos[..., 0], ue_pos[..., 1], ue_pos[..., 2])
+        serving = self.associate(snr_map, snr_mbs, inside, ue_mask, tie_keys)
 
         by_map = serving >= 0
         by_mbs = serving == MBS

@@ -31,7 +31,7 @@ import numpy as np
 from mapopt.config import ScenarioConfig
 from mapopt.env.core import VectorEnv
 from mapopt.kinematics import as_displacements
-from mapopt.validation import InstanceOf, Integer, Optional, validate
+from mapopt.validation import InstanceOf, Integer, Optional, as_positions, invalid, validate
 
 
 @dataclass(frozen=True)
@@ -50,6 +50,30 @@ class PlannerState:
     """Per-agent observations, each array with a leading M axis (see VectorEnv)."""
     config: ScenarioConfig
     """The scenario's configuration (zone, step, radio model)."""
+
+
+def check_planner_state(state: Any) -> None:
+    """Refuse a state a planner cannot act on, naming the offending field.
+
+    Positions of inactive UE rows are placeholders: only the active ones must be finite.
+
+    >>> check_planner_state(None)
+    Traceback (most recent call last):
+    ...
+    ValueError: state=None is invalid: must be a PlannerState
+    """
+    validate("state", state, InstanceOf(PlannerState))
+    maps = as_positions("map_positions_m", state.map_positions_m)
+    if maps.shape[0] < 1:
+        raise invalid("map_positions_m", maps, "an (M, 3) array with M >= 1")
+    ues = np.asarray(state.ue_positions_m, dtype=float)
+    if ues.ndim != 2 or ues.shape[1] != 3:
+        raise ValueError(f"ue_positions_m must have shape (K, 3), got {ues.shape}")
+    mask = np.asarray(state.ue_mask, dtype=bool)
+    if mask.shape != (ues.shape[0],):
+        raise ValueError(f"ue_mask must have shape ({ues.shape[0]},), got {mask.shape}")
+    as_positions("ue_positions_m", ues[mask])
+    validate("config", state.config, InstanceOf(ScenarioConfig))
 
 
 @runtime_checkable

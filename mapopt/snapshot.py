@@ -45,10 +45,16 @@ def evaluate_snapshot(
     """Association, SINR and sum-rate of M MAPs and K UEs at given positions.
 
     ``map_positions_m`` (M, 3); ``ue_positions_m`` (K, 3), or (K, 2) placed at
-    the config's UE height; ``demands_bps`` (K,) non-negative. The counts come
-    from the arrays, not the config. ``rng=None`` evaluates the mean channel
-    (no shadowing, no fading: deterministic); a ``numpy.random.Generator``
-    draws shadowing and fading for this one slot.
+    the config's UE height; ``demands_bps`` (K,) in [0, ``MAX_DEMAND_BPS``] (1e15).
+    Arrays hold integers or reals (strings, booleans and complex numbers are
+    refused), every coordinate within +-``MAX_COORDINATE_M`` (1e6 m) on each axis
+    (both bounds in :mod:`mapopt.validation`); UEs outside the zone are evaluated
+    where they are (nothing is clipped). The counts come from the arrays, not the
+    config. The result does not depend on the order of the UEs: exact SNR ties at a
+    MAP's capacity go to the larger demand (then the larger x, y, z).
+    ``rng=None`` evaluates the mean channel (no shadowing, no fading:
+    deterministic); a ``numpy.random.Generator`` draws shadowing and fading for
+    this one slot.
 
     >>> import numpy as np
     >>> res = evaluate_snapshot([[50, 50, 30]], [[50, 50], [55, 45], [180, 20]], [1e9, 1e9, 1e9])

@@ -6,6 +6,8 @@ zone); centroids are assigned one-to-one to MAPs by minimum total distance
 (Hungarian). Two KMeans back-ends give the same clustering law: scikit-learn
 for single snapshots, and a batched numpy Lloyd with k-means++ seeding for the
 environment's hot path (many scenarios at once, no Python loop over them).
+When UEs move, :func:`warm_targets` follows the previous slot's centroids with
+a few Lloyd iterations instead of re-clustering from scratch.
 """
 
 from __future__ import annotations
@@ -20,6 +22,103 @@ from mapopt.channel import covering_altitude_m
 from mapopt.config import ScenarioConfig
 
 _MAX_LLOYD_ITERATIONS = 100
+_CHUNK_ELEMENTS = 1 << 16
+"""Largest (rows x K x C) distance block computed at once (512 KiB of float64: cache-sized)."""
+
+
+def _sq_dist(px: np.ndarray, py: np.ndarray, cent: np.ndarray) -> np.ndarray:
+    """(n, K, C) squared distances, one coordinate at a time (no (n, K, C, 2) temporary)."""
+    dx = px[:, :, None] - cent[:, None, :, 0]
+    dy = py[:, :, None] - cent[:, None, :, 1]
+    return dx * dx + dy * dy
+
+
+def _nearest_labels(px, py, msk, cent) -> np.ndarray:
+    """(n, K) index of the nearest centroid (-1 for masked points), in row chunks.
+
+    Compares ``|c|^2 - 2 x.c`` (the squared distance less ``|x|^2``, the same
+    for every centroid) as one batched matrix product per chunk.
+    """
+    n, k = px.shape
+    c = cent.shape[1]
+    out = np.empty((n, k), dtype=np.int64)
+    aug = np.empty((n, 3, c))  # [-2 cx; -2 cy; |c|^2]
+    aug[:, 0] = -2.0 * cent[..., 0]
+    aug[:, 1] = -2.0 * cent[..., 1]
+    aug[:, 2] = cent[..., 0] ** 2 + cent[..., 1] ** 2
+    step = max(1, _CHUNK_ELEMENTS // max(1, k * c))
+    for lo in range(0, n, step):
+        sl = slice(lo, lo + step)
+        pts = np.stack([px[sl], py[sl], np.ones_like(px[sl])], axis=-1)  # (n', K, 3)
+        out[sl] = np.matmul(pts, aug[sl]).argmin(axis=2)
+    return np.where(msk, out, -1)
+
+
+def _member_means(px, py, labels, cent) -> np.ndarray:
+    """Centroids (n, C, 2) as the member means; an emptied cluster keeps ``cent``."""
+    n, c = cent.shape[:2]
+    valid = labels >= 0
+    flat = (np.arange(n)[:, None] * c + labels)[valid]
+    counts = np.bincount(flat, minlength=n * c).reshape(n, c)
+    sx = np.bincount(flat, weights=px[valid], minlength=n * c).reshape(n, c)
+    sy = np.bincount(flat, weights=py[valid], minlength=n * c).reshape(n, c)
+    safe = np.maximum(counts, 1)
+    new = np.stack([sx / safe, sy / safe], axis=-1)
+    return np.where(counts[..., None] > 0, new, cent)
+
+
+def lloyd(
+    points: np.ndarray,
+    mask: np.ndarray,
+    centroids: np.ndarray,
+    max_iterations: int = _MAX_LLOYD_ITERATIONS,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Lloyd iterations of B point sets from given centroids, each until its labels settle.
+
+    ``points`` (B, K, 2), ``mask`` (B, K) bool, ``centroids`` (B, C, 2). Returns
+    ``(centroids, labels (B, K), counts (B, C))`` after at most ``max_iterations``
+    label updates per set; a set whose labels settled is no longer computed.
+    An emptied cluster keeps its previous centroid (its count is 0).
+    """
+    n, k = points.shape[:2]
+    c = centroids.shape[1]
+    px, py = points[..., 0], points[..., 1]
+    cent = np.array(centroids, dtype=float)
+    labels = np.full((n, k), -1, dtype=np.int64)
+    live = np.arange(n)
+    for _ in range(max_iterations):
+        if live.size == 0:
+            break
+        new = _nearest_labels(px[live], py[live], mask[live], cent[live])
+        moved = (new != labels[live]).any(axis=1)
+        live = live[moved]
+        if live.size == 0:
+            break
+        labels[live] = new[moved]
+        cent[live] = _member_means(px[live], py[live], labels[live], cent[live])
+    return cent, labels, cluster_counts(labels, c)
+
+
+def cluster_counts(labels: np.ndarray, n_clusters: int) -> np.ndarray:
+    """(B, C) members of each cluster; ``labels`` (B, K), -1 for inactive points."""
+    n, c = labels.shape[0], n_clusters
+    valid = labels >= 0
+    flat = (np.arange(n)[:, None] * c + labels)[valid]
+    return np.bincount(flat, minlength=n * c).reshape(n, c)
+
+
+def inertia(points: np.ndarray, mask: np.ndarray | None, centroids: np.ndarray) -> np.ndarray:
+    """(B,) sum over the active points of the squared distance to the nearest centroid."""
+    if mask is None:
+        mask = np.ones(points.shape[:2], bool)
+    out = np.zeros(points.shape[0])
+    k, c = points.shape[1], centroids.shape[1]
+    step = max(1, _CHUNK_ELEMENTS // max(1, k * c))
+    for lo in range(0, points.shape[0], step):
+        sl = slice(lo, lo + step)
+        d2 = _sq_dist(points[sl, :, 0], points[sl, :, 1], centroids[sl]).min(axis=2)
+        out[sl] = np.where(mask[sl], d2, 0.0).sum(axis=1)
+    return out
 
 
 def kmeans_batched(
@@ -31,17 +130,19 @@ def kmeans_batched(
 ) -> tuple[np.ndarray, np.ndarray]:
     """KMeans of B point sets at once: k-means++ seeding, Lloyd iterations.
 
-    ``points`` (B, K, D), ``mask`` (B, K) bool or None. Returns ``(centroids
-    (B, C, D), labels (B, K))``; the best of ``restarts`` runs by inertia.
+    ``points`` (B, K, 2), ``mask`` (B, K) bool or None. Returns ``(centroids
+    (B, C, 2), labels (B, K))``; the best of ``restarts`` runs by inertia.
     Masked points take label -1. With fewer active points than clusters some
     centroids coincide. With no active point the centroids are all zero.
     """
     bsz, k, dim = points.shape
+    if dim != 2:
+        raise ValueError(f"points must have shape (B, K, 2), got {points.shape}")
     c = n_clusters
     if mask is None:
         mask = np.ones((bsz, k), bool)
     reps = restarts
-    pts = np.repeat(points, reps, axis=0)  # (B*R, K, D)
+    pts = np.repeat(points, reps, axis=0)  # (B*R, K, 2)
     msk = np.repeat(mask, reps, axis=0)
     n = pts.shape[0]
     rows = np.arange(n)
@@ -50,6 +151,7 @@ def kmeans_batched(
     centroids = np.zeros((n, c, dim))
     if k == 0:
         return centroids[::reps], np.zeros((bsz, 0), dtype=np.int64)
+    px, py = pts[..., 0], pts[..., 1]
     # k-means++ seeding: first centre uniform over active points, then by D^2.
     best_d2 = np.full((n, k), np.inf)
     for j in range(c):
@@ -64,25 +166,11 @@ def kmeans_batched(
         u = rng.random(n) * total
         idx = np.minimum((cum <= u[:, None]).sum(axis=1), k - 1)
         centroids[:, j] = pts[rows, idx]
-        d2 = ((pts - centroids[:, j][:, None, :]) ** 2).sum(axis=-1)
-        best_d2 = np.minimum(best_d2, d2)
-    labels = np.full((n, k), -1, dtype=np.int64)
-    for _ in range(_MAX_LLOYD_ITERATIONS):
-        d2 = ((pts[:, :, None, :] - centroids[:, None, :, :]) ** 2).sum(axis=-1)
-        new = np.where(msk, d2.argmin(axis=2), -1)
-        if np.array_equal(new, labels):
-            break
-        labels = new
-        onehot = (labels[..., None] == np.arange(c)).astype(float)  # (n, K, C)
-        counts = onehot.sum(axis=1)  # (n, C)
-        sums = np.einsum("nkc,nkd->ncd", onehot, pts)
-        # an emptied cluster keeps its previous centroid
-        centroids = np.where(
-            counts[..., None] > 0, sums / np.maximum(counts, 1)[..., None], centroids
-        )
-    d2 = ((pts[:, :, None, :] - centroids[:, None, :, :]) ** 2).sum(axis=-1)
-    inertia = np.where(msk, d2.min(axis=2), 0.0).sum(axis=1).reshape(bsz, reps)
-    best = inertia.argmin(axis=1)
+        dx = px - centroids[:, j, 0][:, None]
+        dy = py - centroids[:, j, 1][:, None]
+        best_d2 = np.minimum(best_d2, dx * dx + dy * dy)
+    centroids, labels, _ = lloyd(pts, msk, centroids)
+    best = inertia(pts, msk, centroids).reshape(bsz, reps).argmin(axis=1)
     pick = np.arange(bsz) * reps + best
     cent, lab = centroids[pick], labels[pick]
     cent = np.where(has_any[pick][:, None, None], cent, 0.0)
@@ -125,14 +213,14 @@ def centroid_targets(
     (B, K, 2). The altitude is r / tan(aperture / 2) above the UEs, r the
     largest member distance to the centroid, clipped to the zone (C4).
     """
-    c = centroids_xy.shape[1]
-    dist = np.linalg.norm(ue_xy[:, :, None, :] - centroids_xy[:, None, :, :], axis=-1)  # B,K,C
-    member = labels[..., None] == np.arange(c)
-    radius = (
-        np.where(member, dist, 0.0).max(axis=1)
-        if labels.shape[1]
-        else np.zeros(centroids_xy.shape[:2])
-    )
+    bsz, c = centroids_xy.shape[:2]
+    valid = labels >= 0
+    own = np.take_along_axis(centroids_xy, np.maximum(labels, 0)[..., None], axis=1)  # B,K,2
+    dx, dy = ue_xy[..., 0] - own[..., 0], ue_xy[..., 1] - own[..., 1]
+    dist = np.sqrt(dx * dx + dy * dy)  # each UE to its own centroid
+    radius = np.zeros(bsz * c)
+    np.maximum.at(radius, (np.arange(bsz)[:, None] * c + labels)[valid], dist[valid])
+    radius = radius.reshape(bsz, c)
     alt = covering_altitude_m(radius, cfg.map_radio.aperture_deg, cfg.link.ue_height_m)
     alt = np.clip(alt, cfg.min_altitude_m, cfg.max_altitude_m)
     return np.concatenate([centroids_xy, alt[..., None]], axis=-1)
@@ -148,8 +236,48 @@ def cluster_ues(
     """(B, C, 3) centroid targets of B scenarios (batched KMeans back-end)."""
     c = cfg.clusters if n_clusters is None else n_clusters
     xy = ue_positions_m[..., :2]
-    cent, lab = kmeans_batched(xy, mask, c, rng, cfg.reward.kmeans_restarts)
+    cent, lab = kmeans_batched(xy, mask, c, rng, restarts_for(cfg, xy.shape[1], c))
     return centroid_targets(cent, lab, xy, cfg)
+
+
+def restarts_for(cfg: ScenarioConfig, n_points: int, n_clusters: int) -> int:
+    """k-means++ restarts of a full clustering of ``n_points`` UEs into ``n_clusters``.
+
+    ``reward.kmeans_restarts``, capped at ``reward.kmeans_restart_budget_pairs //
+    (n_points n_clusters)`` (at least 1) so that a large scenario's cost stays bounded.
+    """
+    rcfg = cfg.reward
+    budget = rcfg.kmeans_restart_budget_pairs
+    if budget is None:
+        return rcfg.kmeans_restarts
+    return max(1, min(rcfg.kmeans_restarts, budget // max(1, n_points * n_clusters)))
+
+
+def warm_targets(
+    ue_positions_m: np.ndarray,
+    mask: np.ndarray,
+    previous_targets_m: np.ndarray,
+    cfg: ScenarioConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Targets of B scenarios refreshed by Lloyd iterations from the previous centroids.
+
+    ``ue_positions_m`` (B, K, 3), ``mask`` (B, K), ``previous_targets_m`` (B, C, 3)
+    (their xy are the previous centroids). One run, at most
+    ``reward.target_warm_iterations`` iterations, no randomness. Returns
+    ``(targets (B, C, 3), stale (B,))``: ``stale`` marks the scenarios where a
+    cluster emptied, whose targets the caller must re-cluster fully (their rows
+    of ``targets`` hold the previous targets).
+    """
+    xy = ue_positions_m[..., :2]
+    cent, lab, counts = lloyd(
+        xy, mask, previous_targets_m[..., :2], cfg.reward.target_warm_iterations
+    )
+    stale = (counts == 0).any(axis=1)
+    out = previous_targets_m.copy()
+    ok = ~stale
+    if ok.any():
+        out[ok] = centroid_targets(cent[ok], lab[ok], xy[ok], cfg)
+    return out, stale
 
 
 @lru_cache(maxsize=16)

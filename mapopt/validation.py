@@ -56,6 +56,8 @@ __all__ = [
     "Constraint",
     "InstanceOf",
     "Integer",
+    "MAX_COORDINATE_M",
+    "MAX_DEMAND_BPS",
     "Optional",
     "Options",
     "REJECT",
@@ -384,11 +386,56 @@ class Validated:
 
 
 # -- arrays ---------------------------------------------------------------------------
+#: Largest |coordinate| of a position the API accepts, metres (1000 km): far beyond any
+#: zone, and small enough that squared distances, path losses and their powers stay well
+#: inside the float range (beyond about 1e154 m a squared distance overflows to inf and the
+#: MBS link's 0 x inf gives a NaN sum-rate). ScenarioConfig keeps its zone inside it.
+MAX_COORDINATE_M = 1e6
+#: Largest demand of one UE the API accepts, bit/s (1 Pbit/s, 10^6 times the paper's mean):
+#: sums of demands over any count of UEs stay finite (at 1e307 they overflow to inf).
+MAX_DEMAND_BPS = 1e15
+
+# dtype kinds of a numeric array: signed, unsigned, float. Booleans, complex numbers,
+# strings, bytes, dates and objects are refused, not converted (as the scalar rules).
+_NUMERIC_KINDS = "iuf"
+
+
+def _numeric_object_item(item: Any) -> bool:
+    return isinstance(item, numbers.Real) and not _is_bool(item)
+
+
 def as_float_array(name: str, value: Any, *, shape_tail: tuple[int, ...] = ()) -> np.ndarray:
-    """A finite float array whose trailing dimensions equal ``shape_tail``."""
+    """A finite float array whose trailing dimensions equal ``shape_tail``.
+
+    Integers and reals only, as the scalar rules: strings (``"50"``), bytes, booleans
+    and complex numbers are refused, not converted.
+
+    >>> as_float_array("x", [1, 2.5]).tolist()
+    [1.0, 2.5]
+    >>> as_float_array("x", ["50"])
+    Traceback (most recent call last):
+    ...
+    ValueError: x must be a numeric array (integers or reals), got an array of str_
+    """
     try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
+        raw = np.asarray(value)
+    except (TypeError, ValueError):  # e.g. ragged nested lists
+        raise ValueError(f"{name} must be a numeric array, got {type(value).__name__}") from None
+    kind = raw.dtype.kind
+    if kind == "O":
+        bad = [v for v in raw.ravel().tolist() if not _numeric_object_item(v)]
+        if bad:
+            raise ValueError(
+                f"{name} must be a numeric array (integers or reals), got an item {bad[0]!r}"
+            )
+    elif kind not in _NUMERIC_KINDS:
+        raise ValueError(
+            f"{name} must be a numeric array (integers or reals), "
+            f"got an array of {raw.dtype.type.__name__}"
+        )
+    try:
+        arr = np.asarray(raw, dtype=float)
+    except (TypeError, ValueError, OverflowError):
         raise ValueError(f"{name} must be a numeric array, got {type(value).__name__}") from None
     if shape_tail and arr.shape[arr.ndim - len(shape_tail) :] != shape_tail:
         raise ValueError(
@@ -400,18 +447,30 @@ def as_float_array(name: str, value: Any, *, shape_tail: tuple[int, ...] = ()) -
 
 
 def as_positions(name: str, value: Any, *, default_height_m: float | None = None) -> np.ndarray:
-    """An (N, 3) array of finite positions in metres; (N, 2) gets ``default_height_m``."""
+    """An (N, 3) array of finite positions in metres; (N, 2) gets ``default_height_m``.
+
+    Every coordinate lies within +-:data:`MAX_COORDINATE_M`; the first row beyond is
+    named in the message.
+    """
     arr = as_float_array(name, value)
     if arr.ndim == 2 and arr.shape[1] == 2 and default_height_m is not None:
         arr = np.concatenate([arr, np.full((arr.shape[0], 1), default_height_m)], axis=1)
     if arr.ndim != 2 or arr.shape[1] != 3:
         allowed = "(N, 3)" if default_height_m is None else "(N, 3) or (N, 2)"
         raise ValueError(f"{name} must have shape {allowed}, got {arr.shape}")
+    far = np.flatnonzero(np.any(np.abs(arr) > MAX_COORDINATE_M, axis=1))
+    if far.size:
+        i = int(far[0])
+        raise invalid(
+            f"{name}[{i}]",
+            tuple(arr[i].tolist()),
+            f"within +-{MAX_COORDINATE_M:g} m on every axis (MAX_COORDINATE_M)",
+        )
     return arr
 
 
 def as_demands(name: str, value: Any, n_ues: int) -> np.ndarray:
-    """A finite, non-negative (K,) demand array matching ``n_ues`` UEs."""
+    """A finite (K,) demand array in [0, :data:`MAX_DEMAND_BPS`] matching ``n_ues`` UEs."""
     demand = as_float_array(name, value)
     if demand.shape != (n_ues,):
         raise ValueError(
@@ -419,6 +478,12 @@ def as_demands(name: str, value: Any, n_ues: int) -> np.ndarray:
         )
     if np.any(demand < 0):
         raise ValueError(f"{name} must be non-negative")
+    big = np.flatnonzero(demand > MAX_DEMAND_BPS)
+    if big.size:
+        i = int(big[0])
+        raise invalid(
+            f"{name}[{i}]", float(demand[i]), f"<= {MAX_DEMAND_BPS:g} bit/s (MAX_DEMAND_BPS)"
+        )
     return demand
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import doctest
 
+import networkx as nx
 import numpy as np
 import pytest
 
@@ -12,7 +13,6 @@ import baselines.centralized as centralized
 from baselines import HoverPlanner
 from baselines.centralized import (
     CentralizedPlanner,
-    CentralizedSettings,
     lattice_graph,
     lattice_path,
     lattice_positions,
@@ -25,12 +25,12 @@ from mapopt.env import VectorEnv
 from mapopt.kinematics import HOVER, action_displacements, apply_moves, in_zone, lattice_axes
 from mapopt.planning import PlannerState, planner_state, rollout
 from mapopt.targets import assign_targets, centroid_targets, kmeans_sklearn
-from mapopt.validation import Integer, Optional, Real
 
 # fast runs: UEs move at 3 m/s so 200 slots of stale clustering show clearly
 MOVING_FAST = {"mobility.model": "group_random_waypoint", "mobility.ue_speed_mps": 3.0}
-# the multi-seed runs use A* and the batched KMeans: the same shortest paths and the same
-# clustering law as the defaults (Dijkstra, scikit-learn), at a fraction of the test CPU
+# the multi-seed runs use A* and the batched KMeans: equally short paths and the same
+# clustering law as the defaults (Dijkstra in closed form, scikit-learn), so that the
+# options are exercised too; the batched KMeans saves test CPU
 FAST = {"search": "astar", "kmeans_backend": "batched"}
 
 
@@ -82,6 +82,84 @@ def test_lattice_path_is_a_shortest_axis_path_inside_the_zone(search, changes):
         # flying the actions from the start reproduces the path
         flown = pos[0] + np.cumsum(action_displacements(actions, cfg.step_m), axis=0)
         np.testing.assert_allclose(flown, pos[1:], atol=1e-9)
+
+
+def _networkx_path(start, goal, shape, search="dijkstra"):
+    """The lattice path networkx itself finds on :func:`lattice_graph`, as (P + 1, 3) indices."""
+    graph = lattice_graph(shape)
+    s, g = (int(np.ravel_multi_index(tuple(int(c) for c in n), shape)) for n in (start, goal))
+    if search == "dijkstra":
+        nodes = nx.dijkstra_path(graph, s, g, weight="weight")
+    else:
+        nodes = nx.astar_path(graph, s, g, heuristic=centralized._l1_heuristic(shape))
+    return np.stack(np.unravel_index(np.asarray(nodes), shape), axis=-1)
+
+
+def _random_pairs(shape, n, seed):
+    rng = np.random.default_rng(seed)
+    corner = np.asarray(shape) - 1
+    pairs = [(np.zeros(3, np.int64), corner), (corner, np.zeros(3, np.int64))]
+    pairs += [(corner // 2, corner // 2)]  # start = goal: the one-node path
+    pairs += [(rng.integers(0, shape), rng.integers(0, shape)) for _ in range(n)]
+    # short hops, the common case of a re-plan every slot
+    for _ in range(n):
+        a = rng.integers(0, shape)
+        pairs.append((a, np.clip(a + rng.integers(-2, 3, size=3), 0, corner)))
+    return pairs
+
+
+@pytest.mark.parametrize("shape", [(41, 41, 23), (13, 13, 5), (3, 5, 2), (1, 6, 1), (7, 1, 4)])
+def test_dijkstra_closed_form_is_networkx_dijkstra_node_for_node(shape):
+    # the default search must fly the paths networkx's Dijkstra flew (docs/results.md)
+    n = 40 if shape == (41, 41, 23) else 120
+    for start, goal in _random_pairs(shape, n, seed=sum(shape)):
+        got = lattice_path(start, goal, shape)
+        np.testing.assert_array_equal(got, _networkx_path(start, goal, shape), err_msg=f"{start}")
+        assert got.dtype == np.int64
+        # the closed form: one axis per step, x moves, then y, then z
+        steps = np.diff(got, axis=0)
+        assert np.all(np.abs(steps).sum(axis=1) == 1)
+        moved = np.nonzero(steps)[1]  # the axis each step moves along
+        assert np.all(np.diff(moved) >= 0)
+
+
+@pytest.mark.parametrize("shape", [(41, 41, 23), (6, 4, 3)])
+def test_astar_paths_are_as_short_as_networkx_dijkstra(shape):
+    for start, goal in _random_pairs(shape, 25, seed=7):
+        ref = _networkx_path(start, goal, shape)
+        got = lattice_path(start, goal, shape, "astar")
+        assert len(got) == len(ref)
+        np.testing.assert_array_equal(got, _networkx_path(start, goal, shape, "astar"))
+        assert np.all(np.abs(np.diff(got, axis=0)).sum(axis=1) == 1)
+
+
+@pytest.mark.parametrize(
+    ("start", "goal", "field"),
+    [
+        ([0, 0, 3], [0, 0, 0], "start_index"),
+        ([0, 0, 0], [-1, 0, 0], "goal_index"),
+        ([0, 0], [0, 0, 0], "start_index"),
+        ([0.0, 0.0, 0.0], [0, 0, 0], "start_index"),
+    ],
+)
+@pytest.mark.parametrize("search", ["dijkstra", "astar"])
+def test_lattice_path_rejects_nodes_outside_the_lattice(start, goal, field, search):
+    with pytest.raises(ValueError, match=rf"{field}=.* is invalid: must be 3 integers i, j, k"):
+        lattice_path(start, goal, (3, 3, 3), search)
+
+
+def test_reset_builds_no_graph_for_dijkstra_and_leaves_the_rng_alone():
+    cfg = ScenarioConfig()
+    _, _, state = _first_state(cfg, seed=0)
+    lattice_graph.cache_clear()
+    rng = np.random.default_rng(5)
+    before = rng.bit_generator.state
+    CentralizedPlanner(tau_c=1).reset(state, rng)
+    # the closed form needs no graph; the scikit-learn warm-up draws nothing from the rng
+    assert lattice_graph.cache_info().currsize == 0
+    assert rng.bit_generator.state == before
+    CentralizedPlanner(tau_c=1, search="astar").reset(state, rng)
+    assert lattice_graph.cache_info().currsize == 1
 
 
 def test_path_actions_follow_the_action_names_and_reject_non_axis_steps():
@@ -315,33 +393,3 @@ def test_nan_positions_are_rejected_naming_the_field():
     mask = state.ue_mask.copy()
     mask[4] = False
     planner.act(dataclasses.replace(state, ue_positions_m=ues, ue_mask=mask))
-
-
-# -- the validation idiom: one constraint per field ----------------------------------
-CLASSES = [CentralizedSettings]
-
-
-def _numeric_fields(classes):
-    """(class, field, default) of every Integer/Real field (Optional unwrapped) with a value."""
-    for cls in classes:
-        for name, constraint in cls._parameter_constraints.items():
-            value = getattr(cls(), name)
-            inner = constraint.inner if isinstance(constraint, Optional) else constraint
-            if isinstance(inner, (Integer, Real)) and value is not None:
-                yield pytest.param(cls, name, value, id=f"{cls.__name__}.{name}")
-
-
-@pytest.mark.parametrize("cls", CLASSES, ids=lambda c: c.__name__)
-def test_every_field_has_a_constraint(cls):
-    assert set(cls._parameter_constraints) == {f.name for f in dataclasses.fields(cls)}
-
-
-@pytest.mark.parametrize(("cls", "name", "value"), list(_numeric_fields(CLASSES)))
-def test_numbers_accept_numpy_scalars_and_refuse_bools_and_strings(cls, name, value):
-    numpy_value = np.int64(value) if isinstance(value, int) else np.float64(value)
-    cfg = cls(**{name: numpy_value})
-    assert getattr(cfg, name) == value and type(getattr(cfg, name)) is type(value)
-    assert cfg == cls()
-    for bad in (True, str(value)):
-        with pytest.raises(ValueError, match=f"^{name}=.* is invalid: must be "):
-            cls(**{name: bad})

@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from evaluation import cli
@@ -210,3 +211,354 @@ def test_snapshot_bad_arguments(capsys, tmp_path, ue_csv):
     _fails_cleanly(capsys, ["snapshot", str(ue_csv), "--method", "simplex"])
     _fails_cleanly(capsys, ["snapshot"])
     _fails_cleanly(capsys, ["snapshot", str(ue_csv), "--maps", "3", "--method", "grid"])
+
+
+# -- issue 10: first use, processes, input ---------------------------------------------------
+
+
+def _run_cli(*argv, **kwargs):
+    return subprocess.run(
+        [sys.executable, "-m", "evaluation.cli", *argv],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        **kwargs,
+    )
+
+
+def test_bare_mapopt_lists_the_commands(capsys):
+    assert cli.main([]) == 2
+    out, err = capsys.readouterr()
+    assert out == ""
+    for command in ("simulate", "compare", "snapshot", "train", "reproduce"):
+        assert command in err
+    assert "Traceback" not in err
+
+
+def test_simulate_and_compare_default_to_the_same_scenario():
+    parser = cli.build_parser()
+    simulate = parser.parse_args(["simulate"])
+    compare = parser.parse_args(["compare"])
+    assert simulate.scenario == compare.scenario == "moving"
+    assert (simulate.maps, simulate.ues, simulate.area_m) == (
+        compare.maps,
+        compare.ues,
+        compare.area_m,
+    )
+
+
+def test_default_compare_out_is_named_from_the_settings():
+    from mapopt import ScenarioConfig
+
+    cfg = ScenarioConfig()
+    base = cli.default_compare_out(cfg, 0, 200, ["hover", "random"])
+    assert base.startswith("results/compare-") and len(base) == len("results/compare-") + 8
+    assert base == cli.default_compare_out(cfg, 0, 200, ["hover", "random"])  # resumes
+    others = {
+        cli.default_compare_out(cfg, 1, 200, ["hover", "random"]),
+        cli.default_compare_out(cfg, 0, 100, ["hover", "random"]),
+        cli.default_compare_out(cfg, 0, 200, ["hover"]),
+        cli.default_compare_out(cfg.replace(n_ues=10), 0, 200, ["hover", "random"]),
+    }
+    assert base not in others and len(others) == 4
+
+
+def test_two_different_compares_with_the_default_out_do_not_clash(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    argv = ["compare", *SMALL, "--steps", "2", "--runs", "1", "--policies", "hover", "--no-plots"]
+    assert cli.main(argv) == 0
+    assert cli.main([*argv, "--seed", "5"]) == 0
+    out, err = capsys.readouterr()
+    assert len(list((tmp_path / "results").glob("compare-*"))) == 2, (out, err)
+
+
+def test_compare_table_columns_are_explained_in_help_and_readme(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["compare", "--help"])
+    help_text = capsys.readouterr().out
+    readme = (ROOT / "README.md").read_text()
+    for column in ("R [Mbps]", "±95%", "served", "load", "cover", "viol", "ms/slot", "p95 ms"):
+        assert column in help_text, column
+        assert f"`{column}`" in readme, column
+    assert "fail " in help_text and "`fail`" in readme
+
+
+def test_units_of_the_readme_are_those_of_the_cli():
+    # the README's table of results is in the CLI table's unit (figures state theirs on axes)
+    readme = (ROOT / "README.md").read_text()
+    assert "R [Gbps]" not in readme and "| R [Mbps] |" in readme
+    assert "23720 +/- 60" in readme  # 23.72 Gbps, the receding horizon's row
+
+
+def test_compare_prints_the_conditions_of_the_decision_times(capsys, tmp_path):
+    argv = ["compare", *SMALL, "--steps", "2", "--runs", "1", "--policies", "hover"]
+    assert cli.main([*argv, "--no-plots", "--jobs", "1", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    footer = next(line for line in out.splitlines() if line.startswith("decision times:"))
+    assert "1 thread per planner" in footer and "--jobs 1" in footer
+    assert "local backend" in footer and "cores" in footer and "load average" in footer
+
+
+def test_large_sweeps_print_their_estimate_first(capsys, tmp_path, monkeypatch):
+    monkeypatch.setattr(cli, "LARGE_SWEEP_BYTES", 0)
+    argv = ["compare", *SMALL, "--steps", "2", "--runs", "1", "--policies", "hover"]
+    assert cli.main([*argv, "--no-plots", "--jobs", "1", "--out", str(tmp_path)]) == 0
+    err = capsys.readouterr().err
+    assert err.startswith("mapopt: estimate: 1 runs: about ")
+    assert "GiB of memory" in err and "available" in err
+
+
+def test_a_sweep_that_does_not_fit_in_memory_is_refused_up_front(capsys, tmp_path, monkeypatch):
+    from evaluation import harness
+
+    monkeypatch.setattr(harness, "_available_memory_bytes", lambda: 2**20)
+    out_dir = tmp_path / "o"
+    line = _fails_cleanly(capsys, ["compare", *SMALL, "--policies", "hover", "--out", str(out_dir)])
+    assert "does not fit in memory" in line and "GiB" in line and "0.0 GiB available" in line
+    assert not out_dir.exists()  # nothing started
+    from mapopt import ScenarioConfig
+
+    with pytest.raises(ValueError, match="does not fit in memory"):  # the API refuses too
+        harness.run_sweep(ScenarioConfig(), ["hover"], 1, 2, 0, out_dir, progress=False)
+
+
+def test_memory_estimate_grows_with_the_sizes():
+    from evaluation import harness
+    from evaluation.harness import estimate_sweep, run_bytes
+    from mapopt import ScenarioConfig
+
+    small, big = ScenarioConfig(), ScenarioConfig().replace(n_ues=100_000)
+    assert run_bytes(big, 200) == 200 * (40 + 24) + 201 * (72 + 9 * 100_000)
+    a = estimate_sweep(small, ["hover"], 4, 200, jobs=2)
+    b = estimate_sweep(big, ["hover"], 4, 200, jobs=2)
+    assert b.memory_bytes > a.memory_bytes + 4 * run_bytes(big, 200)
+    assert b.cpu_s > a.cpu_s and b.parallel == a.parallel == 2
+    # the receding horizon's NLP grows with K, M and the horizon (measured 3.4 MB per UE)
+    rh = harness.planner_bytes("receding-horizon", small.replace(n_ues=100))
+    assert rh == 230_000 * 100 * 3 * 5
+    assert harness.planner_bytes("receding-horizon:horizon=10", small) == 2 * (
+        harness.planner_bytes("receding-horizon", small)
+    )
+    assert harness.planner_bytes("hover", big) == 0
+
+
+def test_the_quick_start_compare_prints_no_estimate_and_ues_1e5_is_refused(capsys):
+    from evaluation import harness
+    from mapopt import ScenarioConfig
+
+    cfg = ScenarioConfig().replace(**{"mobility.model": "group_random_waypoint"})
+    quick = harness.estimate_sweep(cfg, list(DEFAULT_POLICIES), 4, 200, jobs=-1)
+    assert quick.wall_s < cli.LARGE_SWEEP_S and quick.memory_bytes < cli.LARGE_SWEEP_BYTES
+    # the issue's case: 10^5 UEs with every default planner (the receding horizon's NLP)
+    line = _fails_cleanly(capsys, ["compare", "--ues", "100000", "--no-progress"])
+    assert "does not fit in memory" in line and "GiB available" in line
+
+
+def test_decisions_run_on_one_thread_and_the_limits_come_back(tmp_path, monkeypatch):
+    torch = pytest.importorskip("torch")
+    from threadpoolctl import threadpool_info
+
+    from evaluation import harness
+    from mapopt import ScenarioConfig
+
+    seen = []
+
+    class Counting:
+        name = "counting"
+
+        def reset(self, initial_state, rng):
+            pass
+
+        def act(self, state):
+            pools = [p["num_threads"] for p in threadpool_info()]
+            seen.append((torch.get_num_threads(), max(pools, default=1)))
+            return np.full(state.map_positions_m.shape[0], 0, dtype=np.int64)
+
+    monkeypatch.setitem(REGISTRY, "counting", Counting)
+    torch.set_num_threads(2)
+    try:
+        harness.run_sweep(
+            ScenarioConfig().replace(n_ues=5),
+            ["counting"],
+            1,
+            3,
+            0,
+            tmp_path,
+            progress=False,
+            plots=False,
+        )
+        assert seen and all(s == (1, 1) for s in seen), seen
+        assert torch.get_num_threads() == 2  # restored after the run
+    finally:
+        torch.set_num_threads(1)
+
+
+def _children(pid):
+    """Pids of the live processes whose parent is ``pid`` (Linux /proc)."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            fields = stat.rsplit(")", 1)[1].split()
+            if int(fields[1]) == pid and fields[0] != "Z":
+                out.append(int(entry.name))
+    return out
+
+
+def _alive(pid):
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+def test_workers_exit_when_compare_is_killed(tmp_path):
+    import os
+    import signal
+    import time
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "evaluation.cli", "compare", "--policies", "hover,random"]
+        + ["--ues", "10", "--steps", "5000", "--runs", "4", "--jobs", "2", "--no-progress"]
+        + ["--no-plots", "--out", str(tmp_path / "o")],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.monotonic() + 90
+        workers = []
+        while time.monotonic() < deadline and not (tmp_path / "o" / "sweep.json").exists():
+            time.sleep(0.2)
+        while time.monotonic() < deadline:
+            workers = [
+                p for p in _children(proc.pid) if b"loky" in Path(f"/proc/{p}/cmdline").read_bytes()
+            ]
+            if len(workers) >= 2:
+                break
+            time.sleep(0.2)
+        assert len(workers) >= 2, "the sweep started no worker processes"
+        time.sleep(1.0)  # let them start their runs
+        descendants = _children(proc.pid)
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and any(_alive(p) for p in descendants):
+        time.sleep(0.2)
+    left = [p for p in descendants if _alive(p)]
+    for pid in left:  # do not leave them behind for the rest of the suite
+        os.kill(pid, signal.SIGKILL)
+    assert not left, f"processes alive 10 s after their parent was killed: {left}"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+def test_ctrl_c_of_a_parallel_compare_ends_cleanly(tmp_path):
+    import os
+    import signal
+    import time
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "evaluation.cli", "compare", "--policies", "hover,random"]
+        + ["--ues", "10", "--steps", "3000", "--runs", "4", "--jobs", "2", "--no-progress"]
+        + ["--no-plots", "--out", str(tmp_path / "o")],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline and len(_children(proc.pid)) < 3:
+        time.sleep(0.2)
+    time.sleep(2.0)
+    descendants = _children(proc.pid)
+    os.kill(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert err.decode().strip().splitlines() == [
+        f"mapopt: interrupted; finished runs are kept in {tmp_path / 'o'}: "
+        "run the same command again to resume"
+    ]
+    time.sleep(1.0)
+    assert not [p for p in descendants if _alive(p)]
+
+
+@pytest.mark.slow
+def test_parallel_compare_prints_no_warning(tmp_path):
+    proc = _run_cli(
+        "compare",
+        *SMALL,
+        "--policies",
+        "hover,random",
+        "--jobs",
+        "2",
+        "--no-plots",
+        "--out",
+        str(tmp_path / "o"),
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr == "", proc.stderr
+    assert "hover" in proc.stdout
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["snapshot", "examples/ues.csv", "--method", "kmeans"],
+        ["compare", *SMALL, "--steps", "2", "--runs", "1", "--policies", "hover", "--jobs", "1"],
+    ],
+)
+def test_a_closed_pipe_ends_quietly(tmp_path, argv):
+    if argv[0] == "compare":
+        argv = [*argv, "--no-plots", "--out", str(tmp_path / "o")]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "evaluation.cli", *argv],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    proc.stdout.close()  # the reader is gone before the command prints (as with `| head -0`)
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141, err
+    assert "Traceback" not in err and "BrokenPipe" not in err, err
+
+
+def test_the_shipped_example_ue_file_works(capsys):
+    readme = (ROOT / "README.md").read_text()
+    assert "mapopt snapshot examples/ues.csv" in readme
+    rc = cli.main(["snapshot", str(ROOT / "examples" / "ues.csv"), "--method", "kmeans", "--json"])
+    out, err = capsys.readouterr()
+    assert rc == 0, err
+    res = json.loads(out)
+    assert res["n_ues"] >= 10 and 0 < res["served_fraction"] <= 1
+
+
+@pytest.mark.parametrize("x", ["-50", "3000", "200.5"])
+def test_snapshot_refuses_ues_outside_the_area(capsys, tmp_path, x):
+    path = tmp_path / "out.csv"
+    path.write_text(f"x,y\n10,10\n{x},20\n")
+    line = _fails_cleanly(capsys, ["snapshot", str(path), "--method", "kmeans"])
+    assert f"{path} line 3" in line and "outside the area [0, 200]" in line
+    path = tmp_path / "out.json"
+    path.write_text(f'[[10, 10], {{"x": 5, "y": {x}}}]')
+    line = _fails_cleanly(capsys, ["snapshot", str(path), "--method", "kmeans"])
+    assert f"{path} item 1" in line and "outside the area" in line
+
+
+def test_snapshot_edge_of_the_area_is_inside(capsys, tmp_path):
+    path = tmp_path / "edge.csv"
+    path.write_text("x,y\n0,0\n200,200\n100,50\n")
+    assert cli.main(["snapshot", str(path), "--method", "kmeans", "--maps", "2"]) == 0
+
+
+def test_snapshot_negative_demand_names_file_and_line(capsys, tmp_path):
+    path = tmp_path / "neg.csv"
+    path.write_text("x,y,demand_bps\n10,10,1e9\n\n20,20,-3\n")
+    line = _fails_cleanly(capsys, ["snapshot", str(path), "--method", "kmeans"])
+    assert f"{path} line 4" in line and "demand_bps -3 is negative" in line

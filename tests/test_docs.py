@@ -46,3 +46,50 @@ def test_no_absolute_paths_in_tracked_text():
         text = path.read_text(errors="ignore")
         hits += [f"{name}: {m.group(0)}" for m in pattern.finditer(text)]
     assert not hits, hits[:5]
+
+
+FENCE = re.compile(r"^```(\w*)\n(.*?)^```", re.M | re.S)
+
+
+def fenced_blocks(text: str, language: str) -> list[str]:
+    """The bodies of the ```language blocks of a markdown text, in order."""
+    return [body for lang, body in FENCE.findall(text) if lang == language]
+
+
+def test_fenced_blocks_are_found():
+    text = "a\n```python\nx = 1\n```\n```bash\nls\n```\n```python\ny = 2\n```\n"
+    assert fenced_blocks(text, "python") == ["x = 1\n", "y = 2\n"]
+    assert fenced_blocks(text, "bash") == ["ls\n"]
+
+
+README_SNIPPETS = fenced_blocks((ROOT / "README.md").read_text(), "python")
+
+
+def test_the_readme_has_python_snippets():
+    assert len(README_SNIPPETS) >= 3
+
+
+@pytest.mark.parametrize("index", range(len(README_SNIPPETS)))
+def test_readme_python_snippet_runs_alone(index, tmp_path):
+    """Each snippet in a fresh interpreter (its own imports only), run outside the checkout."""
+    import os
+    import sys
+
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if "PYTHONPATH" in env else "")
+    proc = subprocess.run(
+        [sys.executable, "-c", README_SNIPPETS[index]],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, f"README snippet {index + 1}:\n{proc.stderr[-2000:]}"
+
+
+def test_readme_commands_have_no_placeholders():
+    for block in fenced_blocks((ROOT / "README.md").read_text(), "bash"):
+        for line in block.splitlines():
+            command = line.split("#", 1)[0]
+            assert "..." not in command and "<" not in command, line

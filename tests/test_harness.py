@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import re
 import subprocess
 import sys
 import textwrap
@@ -401,7 +402,7 @@ def test_summary_files_and_scores(tmp_path):
     summary = _sweep(tmp_path, policies, runs=3, steps=6, plots=True)
     data = json.loads((tmp_path / "summary.json").read_text())
     assert list(data["policies"]) == policies  # keys: the strings exactly as given
-    assert ScenarioConfig.from_dict(data["config"]) == CFG
+    assert harness.config_from_json(data["config"]) == CFG
     assert (data["seed"], data["steps"], data["runs"]) == (7, 6, 3)
     for p in policies:
         s = data["policies"][p]
@@ -567,3 +568,269 @@ def test_learned_policy_from_a_checkpoint(tmp_path):
     for r in range(2):
         a, b = load_run(tmp_path / "out", policy, r), load_run(tmp_path / "out", "hover", r)
         np.testing.assert_array_equal(a["total_demand_bps"], b["total_demand_bps"])
+
+
+# -- stored runs are validated, never trusted ------------------------------------------------
+
+
+def _strict_json(path):
+    """Parse ``path`` refusing NaN and infinities, as strict JSON parsers do."""
+
+    def refuse(name):
+        raise ValueError(f"{path} holds the non-JSON constant {name}")
+
+    return json.loads(Path(path).read_text(), parse_constant=refuse)
+
+
+def _rewrite_npz(npz, js, change, fix_checksum):
+    """Change the stored arrays of a run (``change(arrays)`` edits the dict in place)."""
+    with np.load(npz) as data:
+        arrays = {k: data[k] for k in data.files}
+    change(arrays)
+    np.savez_compressed(npz, **arrays)
+    if fix_checksum:  # a consistent file: only the content checks can catch it
+        record = json.loads(js.read_text())
+        record["arrays_sha256"] = harness.arrays_digest(arrays)
+        js.write_text(json.dumps(record))
+
+
+def _edit_record(js, **changes):
+    record = json.loads(js.read_text())
+    for key, value in changes.items():
+        if value is None:
+            record.pop(key)
+        else:
+            record[key] = value
+    js.write_text(json.dumps(record))
+
+
+def _flip_byte(path, where=0.5):
+    data = bytearray(path.read_bytes())
+    data[int(len(data) * where)] ^= 0xFF
+    path.write_bytes(bytes(data))
+
+
+def _scale(key, factor):
+    def change(a):
+        a[key] = (a[key] * factor).astype(a[key].dtype)
+
+    return change
+
+
+def _set(key, index, value):
+    def change(a):
+        a[key][index] = value
+
+    return change
+
+
+def _cut(n):
+    def change(a):
+        for key in a:
+            a[key] = a[key][:n]
+
+    return change
+
+
+DAMAGE = {  # name -> (damage(npz, js), the reason named on stderr)
+    "bit flip": (lambda npz, js: _flip_byte(npz), r"unreadable|checksum mismatch"),
+    "flip in data": (
+        lambda npz, js: _rewrite_npz(npz, js, _scale("coverage", 0.5), False),
+        "checksum mismatch",
+    ),
+    "truncated": (
+        lambda npz, js: npz.write_bytes(npz.read_bytes()[: npz.stat().st_size // 2]),
+        "unreadable",
+    ),
+    "not a zip": (
+        lambda npz, js: npz.write_bytes(b"garbage" * 50),
+        r"unreadable \(not an .npz archive\)",
+    ),
+    "served 7.5": (lambda npz, js: _edit_record(js, served_fraction=7.5), "served_fraction=7.5"),
+    "served inconsistent": (
+        lambda npz, js: _edit_record(js, served_fraction=0.01),
+        "served_fraction=0.01 is not that of the arrays",
+    ),
+    "sum-rate 1e15": (
+        lambda npz, js: _rewrite_npz(npz, js, _set("sum_rate_bps", 1, 1e15), True),
+        r"sum_rate_bps\[1\]=.* is outside \[0, total_demand_bps\]",
+    ),
+    "sum-rate 1e15, stale checksum": (
+        lambda npz, js: _rewrite_npz(npz, js, _set("sum_rate_bps", 1, 1e15), False),
+        r"sum_rate_bps\[1\]=.* is outside",
+    ),
+    "NaN": (
+        lambda npz, js: _rewrite_npz(npz, js, _set("load", (2, 0), np.nan), True),
+        "load holds NaN",
+    ),
+    "load 2": (
+        lambda npz, js: _rewrite_npz(npz, js, _set("load", (2, 0), 2.0), True),
+        r"load\[2, 0\]=.* is outside \[0, 1\]",
+    ),
+    "coverage -1": (
+        lambda npz, js: _rewrite_npz(npz, js, _set("coverage", 0, -1.0), True),
+        r"coverage\[0\]=.* is outside \[0, 1\]",
+    ),
+    "negative time": (
+        lambda npz, js: _rewrite_npz(npz, js, _set("decision_s", 0, -1.0), True),
+        r"decision_s\[0\]=.* is outside",
+    ),
+    "outside the zone": (
+        lambda npz, js: _rewrite_npz(npz, js, _set("map_positions_m", (3, 0, 0), 5e3), True),
+        r"map_positions_m\[3, 0, 0\]=.* is outside the zone",
+    ),
+    "cut to 3 slots": (
+        lambda npz, js: _rewrite_npz(npz, js, _cut(3), True),
+        r"sum_rate_bps has shape \(3,\); the record \(steps=6",
+    ),
+    "old layout": (
+        lambda npz, js: _edit_record(js, schema_version=None),
+        r"no schema version \(written by an older mapopt\)",
+    ),
+    "bad record": (lambda npz, js: js.write_text('{"policy": NaN'), "unreadable record"),
+}
+
+
+@pytest.mark.parametrize("damage", list(DAMAGE))
+def test_a_damaged_run_is_named_and_recomputed(damage, tmp_path, capsys):
+    harm, reason = DAMAGE[damage]
+    full = _sweep(tmp_path, ["hover"], runs=2, steps=6)
+    npz, js = run_paths(tmp_path, "hover", 1)
+    untouched = run_paths(tmp_path, "hover", 0)[0].stat().st_mtime_ns
+    harm(npz, js)
+    capsys.readouterr()
+    again = _sweep(tmp_path, ["hover"], runs=2, steps=6)
+    err = capsys.readouterr().err.strip().splitlines()
+    bad = js if damage in ("served 7.5", "served inconsistent", "old layout", "bad record") else npz
+    assert len(err) == 1, err  # one line, naming the file and why
+    assert err[0].startswith(f"{bad}: ") and err[0].endswith("; recomputing"), err
+    assert re.search(reason, err[0]), err
+    assert _scores(again) == _scores(full)  # the true numbers, not the damaged ones
+    assert run_paths(tmp_path, "hover", 0)[0].stat().st_mtime_ns == untouched
+    load_run(tmp_path, "hover", 1, config=CFG)  # stored afresh, valid
+    _sweep(tmp_path, ["hover"], runs=2, steps=6)
+    assert capsys.readouterr().err == ""  # nothing left to recompute
+
+
+def test_a_damaged_run_read_directly_raises_naming_the_file(tmp_path):
+    _sweep(tmp_path, ["hover"], runs=1, steps=6)
+    npz, js = run_paths(tmp_path, "hover", 0)
+    _edit_record(js, served_fraction=7.5)
+    for read in (
+        lambda: load_run(tmp_path, "hover", 0),
+        lambda: load_record(tmp_path, "hover", 0),
+        lambda: harness.summarise(tmp_path, CFG, ["hover"], runs=1, steps=6, seed=7),
+    ):
+        with pytest.raises(harness.StoredRunError, match=re.escape(f"{js}: served_fraction=7.5")):
+            read()
+    assert issubclass(harness.StoredRunError, ValueError)
+
+
+def test_records_carry_a_schema_version_and_a_checksum(tmp_path):
+    _sweep(tmp_path, ["hover"], runs=1, steps=5)
+    npz, js = run_paths(tmp_path, "hover", 0)
+    record = _strict_json(js)
+    assert record["schema"] == "mapopt.run"
+    assert record["schema_version"] == harness.RUN_SCHEMA_VERSION
+    assert (record["steps"], record["n_maps"], record["k_max"]) == (5, CFG.n_maps, CFG.n_ues)
+    with np.load(npz) as data:
+        arrays = {k: data[k] for k in data.files}
+    assert record["arrays_sha256"] == harness.arrays_digest(arrays)
+    changed = dict(arrays, coverage=np.nextafter(arrays["coverage"], 2))  # one ulp
+    assert harness.arrays_digest(changed) != record["arrays_sha256"]
+
+
+def test_outputs_are_strict_json_with_null_for_missing_values(tmp_path):
+    _sweep(tmp_path, ["hover", "random"], runs=1, steps=4)  # one run: no interval, no spread
+    data = _strict_json(tmp_path / "summary.json")
+    for p in ("hover", "random"):
+        assert data["policies"][p]["ci95_mbps"] is None
+        assert data["policies"][p]["sum_rate_std_mbps"] is None
+    assert data["config"]["observation"]["sensing_range_m"] == "inf"  # not Infinity
+    assert harness.config_from_json(data["config"]) == CFG
+    assert harness.config_from_json(_strict_json(tmp_path / "sweep.json")["config"]) == CFG
+    for js in (tmp_path / "runs").rglob("*.json"):
+        _strict_json(js)
+    with pytest.raises(ValueError, match="not JSON compliant"):
+        harness._write_json(tmp_path / "x.json", {"a": float("nan")})
+    assert not (tmp_path / "x.json").exists()
+
+
+# -- one writer per output directory -----------------------------------------------------------
+
+_HOLD_SWEEP = """
+import json, sys, time
+from pathlib import Path
+from evaluation import harness
+from mapopt import ScenarioConfig
+out, gate = Path(sys.argv[1]), Path(sys.argv[2])
+original = harness.run_episode
+def run_episode(*args):
+    print("running", flush=True)  # the lock is held from here on
+    while not gate.exists():
+        time.sleep(0.05)
+    return original(*args)
+harness.run_episode = run_episode
+cfg = ScenarioConfig.from_dict(json.loads(sys.argv[3]))
+harness.run_sweep(cfg, ["hover"], runs=1, steps=3, seed=7, out_dir=out, progress=False,
+                  plots=False)
+"""
+
+
+def test_a_second_sweep_on_the_same_directory_refuses(tmp_path, capsys):
+    from evaluation import cli
+
+    out, gate = tmp_path / "out", tmp_path / "gate"
+    cfg = CFG
+    first = subprocess.Popen(
+        [sys.executable, "-c", _HOLD_SWEEP, str(out), str(gate), json.dumps(cfg.to_dict())],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert first.stdout.readline().strip() == "running", first.stderr.read()
+        with pytest.raises(ValueError, match=rf"{re.escape(str(out))} .*pid {first.pid}\)"):
+            run_sweep(cfg, ["hover"], runs=1, steps=3, seed=7, out_dir=out, progress=False)
+        assert not run_paths(out, "hover", 0)[1].exists()  # the second one computed nothing
+        # the CLI: exit 2 and one line naming the directory and the holder
+        rc = cli.main(["compare", "--policies", "hover", "--runs", "1", "--steps", "3",
+                       "--out", str(out), "--no-progress", "--no-plots"])  # fmt: skip
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc == 2 and len(err) == 1, err
+        assert str(out) in err[0] and f"pid {first.pid}" in err[0]
+    finally:
+        gate.touch()
+        assert first.wait(timeout=60) == 0, first.stderr.read()
+    first.stdout.close()
+    first.stderr.close()
+    # released at the end: the next sweep goes ahead and finds the run done
+    stamp = run_paths(out, "hover", 0)[1].stat().st_mtime_ns
+    run_sweep(cfg, ["hover"], runs=1, steps=3, seed=7, out_dir=out, progress=False, plots=False)
+    assert run_paths(out, "hover", 0)[1].stat().st_mtime_ns == stamp
+
+
+def test_the_lock_dies_with_its_holder(tmp_path):
+    from evaluation._io import DirectoryBusy, DirectoryLock
+
+    script = (
+        "import sys, time\nfrom evaluation._io import DirectoryLock\n"
+        "DirectoryLock(sys.argv[1]).acquire()\nprint('held', flush=True)\ntime.sleep(60)\n"
+    )
+    holder = subprocess.Popen(
+        [sys.executable, "-c", script, str(tmp_path)], cwd=ROOT, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(DirectoryBusy, match=f"pid {holder.pid}"):
+            DirectoryLock(tmp_path).acquire()
+    finally:
+        holder.kill()  # SIGKILL: no clean-up runs, the system drops the lock
+        holder.wait(timeout=30)
+        holder.stdout.close()
+    with DirectoryLock(tmp_path):  # free again; and the same process may take it again after
+        pass
+    with DirectoryLock(tmp_path):
+        with pytest.raises(DirectoryBusy):
+            DirectoryLock(tmp_path).acquire()  # one writer even within a process

@@ -23,7 +23,6 @@ from learned.train import TrainConfig, metric_columns, resume_config, train
 from mapopt import ScenarioConfig
 from mapopt.env import VectorEnv
 from mapopt.planning import Planner, rollout
-from mapopt.validation import Integer, Optional, Real
 
 TIMING = {"wall_s", "rollout_s", "update_s"}
 
@@ -409,7 +408,6 @@ def test_resume_rejects_a_changed_setting(tmp_path):
     with pytest.raises(ValueError, match="cannot change"):
         resume_config(part.checkpoint_path, seed=3)
     cfg = resume_config(part.checkpoint_path, progress=False)
-    import dataclasses
 
     bad = dataclasses.replace(cfg, ppo=PPOConfig(learning_rate=5e-4))
     with pytest.raises(ValueError, match="ppo differs"):
@@ -563,6 +561,101 @@ def test_mismatched_checkpoint_raises_a_clear_value_error(tiny_run, tmp_path, ch
         load_policy(path)
 
 
+def _flip_tensor_bytes(src, dst, record="archive/data/0", at=100):
+    """Copy ``src`` with bytes inside one tensor's stored data flipped (the zip's CRC is
+    left stale, as a disk error would leave it)."""
+    import zipfile
+
+    data = bytearray(src.read_bytes())
+    with zipfile.ZipFile(src) as z:
+        info = z.getinfo(record)
+    name_len = int.from_bytes(data[info.header_offset + 26 : info.header_offset + 28], "little")
+    extra_len = int.from_bytes(data[info.header_offset + 28 : info.header_offset + 30], "little")
+    start = info.header_offset + 30 + name_len + extra_len
+    assert info.compress_type == zipfile.ZIP_STORED and at + 4 <= info.file_size
+    for i in range(at, at + 4):
+        data[start + i] ^= 0xFF
+    dst.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize("which", ["policy", "training"])
+def test_flipped_bytes_in_tensor_data_are_refused(tiny_run, tmp_path, which):
+    src = tiny_run.policy_path if which == "policy" else tiny_run.checkpoint_path
+    path = tmp_path / "flipped.pt"
+    _flip_tensor_bytes(src, path)
+    raw = torch.load(path, weights_only=True)  # torch itself reads it without a word
+    assert not all(
+        torch.equal(raw["model_state"][k], v)
+        for k, v in torch.load(src, weights_only=True)["model_state"].items()
+    )
+    with pytest.raises(ValueError, match=r"flipped.pt is damaged: .*checksum"):
+        load_checkpoint(path)
+    if which == "policy":
+        with pytest.raises(ValueError, match="flipped.pt"):
+            load_policy(path)
+
+
+def test_checkpoint_checksum_covers_every_tensor(tiny_run):
+    from learned.policy import tensors_digest
+
+    raw = torch.load(tiny_run.checkpoint_path, weights_only=True)
+    assert raw["format_version"] == 2 and raw["tensors_sha256"] == tensors_digest(raw)
+    for key in ("model_state", "optimizer_state", "torch_rng_state"):
+        changed = dict(raw)
+        if key == "torch_rng_state":
+            changed[key] = raw[key].clone()
+            changed[key][-1] ^= 1
+        elif key == "model_state":
+            name = next(iter(raw[key]))
+            changed[key] = {**raw[key], name: raw[key][name] + 1e-6}
+        else:
+            state = raw[key]["state"]
+            first = next(iter(state))
+            changed[key] = {
+                **raw[key],
+                "state": {**state, first: {**state[first], "exp_avg": state[first]["exp_avg"] * 2}},
+            }
+        assert tensors_digest(changed) != raw["tensors_sha256"], key
+
+
+@pytest.mark.parametrize("damage", ["nan", "inf", "no_checksum", "version_1"])
+def test_non_finite_or_unchecked_checkpoints_are_refused(tiny_run, tmp_path, damage):
+    from learned.policy import tensors_digest
+
+    ckpt = torch.load(tiny_run.policy_path, weights_only=True)
+    if damage in ("nan", "inf"):
+        name = next(k for k, v in ckpt["model_state"].items() if v.is_floating_point())
+        weights = ckpt["model_state"][name].clone()
+        weights.view(-1)[0] = float(damage)
+        ckpt["model_state"] = {**ckpt["model_state"], name: weights}
+        ckpt["tensors_sha256"] = tensors_digest(ckpt)  # consistent: the value check catches it
+        message = "weights contain NaN or infinite values"
+    elif damage == "no_checksum":
+        del ckpt["tensors_sha256"]
+        message = r"lacks checkpoint field\(s\) \['tensors_sha256'\]"
+    else:  # written before checksums existed
+        del ckpt["tensors_sha256"]
+        ckpt["format_version"] = 1
+        message = "format version 1; this code reads version 2"
+    path = tmp_path / f"{damage}.pt"
+    torch.save(ckpt, path)
+    with pytest.raises(ValueError, match=f"{damage}.pt.*{message}"):
+        load_policy(path)
+
+
+def test_cli_refuses_a_damaged_checkpoint_in_one_line(tiny_run, tmp_path, capsys):
+    from evaluation.cli import main
+
+    path = tmp_path / "flipped.pt"
+    _flip_tensor_bytes(tiny_run.policy_path, path)
+    argv = ["compare", "--policies", f"da-ppo:checkpoint={path}", "--runs", "1", "--steps", "2"]
+    rc = main([*argv, "--out", str(tmp_path / "out"), "--no-progress", "--no-plots"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1, err
+    assert str(path) in err[0] and "checksum" in err[0] and "Traceback" not in err[0]
+    assert not (tmp_path / "out" / "runs").exists()
+
+
 def test_missing_checkpoint_is_a_file_not_found_error(tmp_path):
     with pytest.raises(FileNotFoundError):
         load_policy(tmp_path / "nothing.pt")
@@ -575,6 +668,10 @@ def test_shipped_policies_load_and_plan(name):
     raw = torch.load(path, weights_only=True)
     assert raw["algo"] == name and raw["runs_done"] > 0
     assert path.stat().st_size < 2 * 1024 * 1024
+    from learned.policy import FORMAT_VERSION, tensors_digest
+
+    assert raw["format_version"] == FORMAT_VERSION
+    assert raw["tensors_sha256"] == tensors_digest(raw)  # the shipped weights are intact
     planner = load_policy(name)
     assert planner.name == name and isinstance(planner, Planner)
     assert planner.model.cfg.use_map_attention == (name == "da-ppo")
@@ -636,33 +733,3 @@ def test_cli_train_and_resume(tmp_path, capsys):
         assert main(argv) == 2, argv
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and err.startswith("mapopt: error:"), (argv, err)
-
-
-# -- the validation idiom: one constraint per field ----------------------------------
-CLASSES = [ModelConfig, PPOConfig, TrainConfig]
-
-
-def _numeric_fields(classes):
-    """(class, field, default) of every Integer/Real field (Optional unwrapped) with a value."""
-    for cls in classes:
-        for name, constraint in cls._parameter_constraints.items():
-            value = getattr(cls(), name)
-            inner = constraint.inner if isinstance(constraint, Optional) else constraint
-            if isinstance(inner, (Integer, Real)) and value is not None:
-                yield pytest.param(cls, name, value, id=f"{cls.__name__}.{name}")
-
-
-@pytest.mark.parametrize("cls", CLASSES, ids=lambda c: c.__name__)
-def test_every_field_has_a_constraint(cls):
-    assert set(cls._parameter_constraints) == {f.name for f in dataclasses.fields(cls)}
-
-
-@pytest.mark.parametrize(("cls", "name", "value"), list(_numeric_fields(CLASSES)))
-def test_numbers_accept_numpy_scalars_and_refuse_bools_and_strings(cls, name, value):
-    numpy_value = np.int64(value) if isinstance(value, int) else np.float64(value)
-    cfg = cls(**{name: numpy_value})
-    assert getattr(cfg, name) == value and type(getattr(cfg, name)) is type(value)
-    assert cfg == cls()
-    for bad in (True, str(value)):
-        with pytest.raises(ValueError, match=f"^{name}=.* is invalid: must be "):
-            cls(**{name: bad})

@@ -12,6 +12,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mapopt import ScenarioConfig, evaluate_snapshot
 from mapopt.network import INACTIVE, MBS, ChannelDraws, NetworkModel, draw_channel
@@ -377,6 +379,90 @@ def test_ties_break_towards_lower_index():
     # deterministic: the same call gives the same answer
     again = evaluate_snapshot(twin, same, np.full(3, 1e9), cfg1)
     np.testing.assert_array_equal(again.serving, res2.serving)
+
+
+def test_exact_snr_ties_at_a_capacity_cut_go_to_the_larger_demand_not_the_index():
+    # issue 10: UEs at one position, different demands: the MAP (capacity 1) used to keep
+    # the lowest index, so the sum-rate depended on the order of the UEs.
+    cfg1 = CFG.replace(**{"map_radio.capacity_ues": 1})
+    same = _ues((50.0, 50.0), (50.0, 50.0), (50.0, 50.0))
+    demand = np.array([2e8, 3e9, 1e9])
+    res = evaluate_snapshot([[50.0, 50.0, 30.0]], same, demand, cfg1)
+    assert res.serving.tolist() == [MBS, 0, MBS]
+    for perm in ([2, 1, 0], [1, 0, 2], [0, 2, 1]):
+        res_p = evaluate_snapshot([[50.0, 50.0, 30.0]], same[perm], demand[perm], cfg1)
+        assert res_p.serving.tolist() == res.serving[perm].tolist()
+        assert res_p.sum_rate_bps == pytest.approx(res.sum_rate_bps, rel=1e-12)
+    # equal SNR from different positions (mirror images under the MAP), equal demands:
+    # the larger x keeps the MAP, whatever the order
+    mirror = _ues((45.0, 50.0), (55.0, 50.0))
+    for order in ([0, 1], [1, 0]):
+        res_m = evaluate_snapshot([[50.0, 50.0, 30.0]], mirror[order], [1e9, 1e9], cfg1)
+        assert res_m.snr_db[0, 0] == res_m.snr_db[1, 0]
+        assert res_m.serving[order.index(1)] == 0 and res_m.serving[order.index(0)] == MBS
+
+
+def test_associate_without_tie_keys_breaks_ties_by_index():
+    model = NetworkModel(CFG.replace(**{"map_radio.capacity_ues": 2}))
+    snr_map = np.full((1, 4, 1), 100.0)
+    snr_mbs = np.ones((1, 4))
+    inside = np.ones((1, 4, 1), bool)
+    assert model.associate(snr_map, snr_mbs, inside, None).tolist() == [[0, 0, MBS, MBS]]
+    keys = (np.array([[1.0, 1.0, 5.0, 5.0]]), np.array([[0.0, 1.0, 0.0, 1.0]]))
+    # larger first key wins; among equal first keys the larger second key
+    assert model.associate(snr_map, snr_mbs, inside, None, keys).tolist() == [[MBS, MBS, 0, 0]]
+    keys = (np.array([[5.0, 1.0, 5.0, 1.0]]),)  # a (1, K) key broadcasts; rest by index
+    snr_map[0, 1, 0] = 200.0  # a strictly better UE is kept before any tie
+    out = model.associate(snr_map, snr_mbs, inside, None, keys)
+    assert out.tolist() == [[0, 0, MBS, MBS]]
+
+
+_SITES = st.lists(
+    st.tuples(st.sampled_from([20.0, 45.0, 50.0, 55.0, 120.0]), st.sampled_from([50.0, 80.0])),
+    min_size=1,
+    max_size=4,
+)
+
+
+@settings(max_examples=150, derandomize=True, database=None, deadline=None)
+@given(
+    sites=_SITES,
+    picks=st.lists(st.integers(0, 3), min_size=1, max_size=16),
+    demand_levels=st.lists(st.sampled_from([0.0, 2e8, 1e9, 3e9]), min_size=16, max_size=16),
+    n_maps=st.integers(1, 3),
+    capacity=st.integers(1, 4),
+    rule=st.sampled_from(["coverage_max_snr", "max_snr", "max_rate"]),
+    perm_seed=st.integers(0, 2**32 - 1),
+)
+def test_permuting_the_ues_permutes_serving_and_keeps_the_sum_rate(
+    sites, picks, demand_levels, n_maps, capacity, rule, perm_seed
+):
+    cfg = CFG.replace(**{"map_radio.capacity_ues": capacity, "link.association_rule": rule})
+    model = NetworkModel(cfg)
+    k = len(picks)
+    ues = np.array([[*sites[p % len(sites)], UE_H] for p in picks])  # many exact ties
+    demand = np.array(demand_levels[:k])
+    maps = np.array([[50.0, 50.0, 30.0], [50.0, 80.0, 25.0], [120.0, 50.0, 40.0]])[:n_maps]
+    perm = np.random.default_rng(perm_seed).permutation(k)
+    # one batch: an untied scenario first (so the tied ones are a subset of the live
+    # scenarios), then the snapshot, then its permutation
+    free = np.column_stack([np.linspace(0.0, 200.0, k), np.linspace(200.0, 0.0, k), [UE_H] * k])
+    ue_b = np.stack([free, ues, ues[perm]])
+    dem_b = np.stack([demand, demand, demand[perm]])
+    state = model.evaluate(np.broadcast_to(maps, (3, n_maps, 3)), ue_b, dem_b)
+    serving, served = state.serving[1], state.served_bps[1]
+    serving_p, served_p = state.serving[2], state.served_bps[2]
+    assert state.sum_rate_bps[2] == pytest.approx(state.sum_rate_bps[1], rel=1e-12, abs=1e-6)
+
+    # UEs that differ in position or demand are told apart: row j of the permuted
+    # snapshot is UE perm[j]; identical UEs may swap, so compare them as multisets
+    def rows(pos, dem, srv, rate):
+        cols = (map(tuple, pos.tolist()), dem.tolist(), srv.tolist(), rate.tolist())
+        return sorted(zip(*cols, strict=True))
+
+    assert rows(ues[perm], demand[perm], serving_p, served_p) == rows(
+        ues[perm], demand[perm], serving[perm], served[perm]
+    )
 
 
 # ---------------------------------------------------------------------------

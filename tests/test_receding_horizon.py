@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import casadi as ca
 import numpy as np
 import pytest
@@ -19,7 +17,6 @@ from baselines.surrogate import SurrogateSettings
 from mapopt import ScenarioConfig
 from mapopt.kinematics import apply_moves, in_zone
 from mapopt.planning import PlannerState, rollout
-from mapopt.validation import Integer, Optional, Real
 
 MOVING = {"mobility.model": "group_random_waypoint", "mobility.ue_speed_mps": 0.8}
 
@@ -295,33 +292,3 @@ def test_policy_strings_reach_the_settings_by_name():
     assert (planner.settings.horizon, planner.settings.replan_every) == (2, 3)
     with pytest.raises(PolicyError, match="horizon_slots"):
         parse_policy("receding-horizon:horizon_slots=2").make()
-
-
-# -- the validation idiom: one constraint per field ----------------------------------
-CLASSES = [RecedingHorizonSettings]
-
-
-def _numeric_fields(classes):
-    """(class, field, default) of every Integer/Real field (Optional unwrapped) with a value."""
-    for cls in classes:
-        for name, constraint in cls._parameter_constraints.items():
-            value = getattr(cls(), name)
-            inner = constraint.inner if isinstance(constraint, Optional) else constraint
-            if isinstance(inner, (Integer, Real)) and value is not None:
-                yield pytest.param(cls, name, value, id=f"{cls.__name__}.{name}")
-
-
-@pytest.mark.parametrize("cls", CLASSES, ids=lambda c: c.__name__)
-def test_every_field_has_a_constraint(cls):
-    assert set(cls._parameter_constraints) == {f.name for f in dataclasses.fields(cls)}
-
-
-@pytest.mark.parametrize(("cls", "name", "value"), list(_numeric_fields(CLASSES)))
-def test_numbers_accept_numpy_scalars_and_refuse_bools_and_strings(cls, name, value):
-    numpy_value = np.int64(value) if isinstance(value, int) else np.float64(value)
-    cfg = cls(**{name: numpy_value})
-    assert getattr(cfg, name) == value and type(getattr(cfg, name)) is type(value)
-    assert cfg == cls()
-    for bad in (True, str(value)):
-        with pytest.raises(ValueError, match=f"^{name}=.* is invalid: must be "):
-            cls(**{name: bad})

@@ -10,6 +10,7 @@ from scipy.optimize import linear_sum_assignment
 from threadpoolctl import threadpool_limits  # a scikit-learn dependency
 
 from mapopt import ScenarioConfig
+from mapopt.env import VectorEnv
 from mapopt.kinematics import (
     ACTION_NAMES,
     action_displacements,
@@ -22,8 +23,12 @@ from mapopt.targets import (
     assign_targets,
     centroid_targets,
     cluster_ues,
+    inertia,
     kmeans_batched,
     kmeans_sklearn,
+    lloyd,
+    restarts_for,
+    warm_targets,
 )
 
 CFG = ScenarioConfig()
@@ -419,3 +424,189 @@ def test_assign_targets_rectangular(m, c):
             assert set(out[b].tolist()) == set(range(c))  # every target has a MAP
         else:
             assert len(set(out[b].tolist())) == m  # distinct targets
+
+
+# ---------------------------------------------------------------------------
+# warm-started target refresh (reward.target_refresh = "warm")
+# ---------------------------------------------------------------------------
+
+
+def _moving(m, k, **reward):
+    return ScenarioConfig(n_maps=m, n_ues=k).replace(
+        **{"mobility.model": "group_random_waypoint"},
+        **{f"reward.{name}": value for name, value in reward.items()},
+    )
+
+
+def _warm_against_full(m, k, seed, slots=150, envs=8):
+    """Per slot and env: inertia ratio warm / full re-clustering, mean matched centroid distance."""
+    env = VectorEnv(_moving(m, k), envs)
+    env.reset(seed=seed)
+    rng = np.random.default_rng(1000 + seed)
+    ratios, dists = [], []
+    for _ in range(slots):
+        env.step(np.full((envs, m), 6))
+        xy, mask = env.ue_positions_m()[..., :2], env.ues.active
+        full, _ = kmeans_batched(xy, mask, m, rng, restarts=10)
+        warm = env.targets_m[..., :2]
+        ratios.append(inertia(xy, mask, warm) / inertia(xy, mask, full))
+        for b in range(envs):
+            d = np.linalg.norm(warm[b][:, None] - full[b][None], axis=-1)
+            rows, cols = linear_sum_assignment(d)
+            dists.append(d[rows, cols].mean())
+    return np.concatenate(ratios), np.asarray(dists)
+
+
+@pytest.mark.parametrize(("m", "k"), [(3, 25), (6, 100)])
+def test_warm_targets_stay_within_tolerance_of_a_full_reclustering(m, k):
+    # 2 seeds x 8 envs x 150 slots of group random waypoint: the warm targets'
+    # inertia is within 5 % of a fresh 10-restart KMeans at the 95th percentile
+    # (the full re-clustering every 10 slots bounds the drift into a local optimum),
+    # and the matched centroids (Hungarian, mean over clusters) are a few metres apart
+    # in the median slot (clusters of radius 25 m in a 200 m zone).
+    ratios, dists = zip(*(_warm_against_full(m, k, seed) for seed in (3, 4)), strict=True)
+    ratios, dists = np.concatenate(ratios), np.concatenate(dists)
+    assert np.quantile(ratios, 0.95) <= 1.05
+    assert np.median(ratios) <= 1.005
+    # measured: median 0.0 m / 2.3 m, 95th percentile 6.2 m / 14.4 m at (3, 25) / (6, 100)
+    assert np.median(dists) <= 3.0
+    assert np.quantile(dists, 0.95) <= 20.0
+
+
+def test_warm_targets_drift_without_the_periodic_full_refresh():
+    # the failure the period guards against: with no full refresh the warm
+    # Lloyd keeps a local optimum once clusters have crossed
+    env = VectorEnv(_moving(6, 100, target_full_refresh_period_slots=None), 8)
+    env.reset(seed=3)
+    rng = np.random.default_rng(7)
+    ratios = []
+    for _ in range(150):
+        env.step(np.full((8, 6), 6))
+        xy, mask = env.ue_positions_m()[..., :2], env.ues.active
+        full, _ = kmeans_batched(xy, mask, 6, rng, restarts=10)
+        ratios.append(inertia(xy, mask, env.targets_m[..., :2]) / inertia(xy, mask, full))
+    assert np.quantile(np.concatenate(ratios), 0.95) > 1.05
+
+
+def test_warm_targets_is_a_lloyd_step_from_the_previous_centroids():
+    pop = deploy_ues(np.random.default_rng(20), 12, CFG)
+    ues = pop.positions_m(UE_H)
+    full = cluster_ues(ues, None, CFG, np.random.default_rng(21))
+    # at a Lloyd fixed point nothing moves
+    same, stale = warm_targets(ues, np.ones((12, 25), bool), full, CFG)
+    assert not stale.any()
+    np.testing.assert_allclose(same, full, atol=1e-9)
+    # moved UEs: the result is the fixed point reached from the previous centroids
+    shifted = ues + np.array([3.0, -2.0, 0.0])
+    out, stale = warm_targets(shifted, np.ones((12, 25), bool), full, CFG)
+    assert not stale.any()
+    cent, lab, _ = lloyd(shifted[..., :2], np.ones((12, 25), bool), full[..., :2])
+    np.testing.assert_array_equal(out, centroid_targets(cent, lab, shifted[..., :2], CFG))
+    # and a fixed point of the moved UEs: each UE's nearest centroid is its own
+    d2 = ((shifted[:, :, None, :2] - out[:, None, :, :2]) ** 2).sum(-1)
+    np.testing.assert_array_equal(lab, d2.argmin(axis=2))
+
+
+def test_warm_targets_flags_an_emptied_cluster():
+    ues = np.concatenate([np.zeros((1, 4, 2)), np.full((1, 4, 1), UE_H)], axis=2)
+    ues[0, :, 0] = [10.0, 11.0, 50.0, 51.0]
+    previous = np.array([[[10.5, 0.0, 10.0], [50.5, 0.0, 10.0], [190.0, 190.0, 10.0]]])
+    out, stale = warm_targets(ues, np.ones((1, 4), bool), previous, CFG)
+    assert stale.tolist() == [True]
+    np.testing.assert_array_equal(out, previous)  # left for the caller's full re-clustering
+
+
+def _clustering_twin(env):
+    """A generator in the state of ``env``'s clustering stream (to replay a full re-clustering)."""
+    twin = np.random.default_rng()
+    twin.bit_generator.state = env._rngs["clustering"].bit_generator.state
+    return twin
+
+
+def test_warm_refresh_reclusters_fully_when_a_ue_joins_or_leaves():
+    cfg = _moving(3, 25, target_full_refresh_period_slots=None).replace(
+        **{"mobility.join_probability": 0.05, "mobility.leave_probability": 0.05}
+    )
+    env = VectorEnv(cfg, 1)
+    env.reset(seed=5)
+    kinds = set()
+    for _ in range(40):
+        twin, before = _clustering_twin(env), env.ues.active.copy()
+        env.step(np.full((1, 3), 6))
+        changed = bool((env.ues.active != before).any())
+        full = cluster_ues(env.ue_positions_m(), env.ues.active, cfg, twin)
+        if changed:
+            np.testing.assert_array_equal(env.targets_m, full)
+        kinds.add(changed)
+    assert kinds == {True, False}
+
+
+def test_full_refresh_reclusters_every_slot():
+    cfg = _moving(3, 25, target_refresh="full")
+    env = VectorEnv(cfg, 4)
+    env.reset(seed=6)
+    for _ in range(5):
+        twin = _clustering_twin(env)
+        env.step(np.full((4, 3), 6))
+        full = cluster_ues(env.ue_positions_m(), env.ues.active, cfg, twin)
+        np.testing.assert_array_equal(env.targets_m, full)
+
+
+def test_warm_refresh_period_reclusters_fully_on_its_slots():
+    cfg = _moving(3, 25, target_full_refresh_period_slots=4)
+    env = VectorEnv(cfg, 4)
+    env.reset(seed=7)
+    for t in range(8):
+        twin = _clustering_twin(env)
+        env.step(np.full((4, 3), 6))
+        if (t + 1) % 4 == 0:
+            full = cluster_ues(env.ue_positions_m(), env.ues.active, cfg, twin)
+            np.testing.assert_array_equal(env.targets_m, full)
+        else:  # no randomness drawn by a warm refresh
+            assert env._rngs["clustering"].bit_generator.state == twin.bit_generator.state
+
+
+@pytest.mark.parametrize(
+    ("m", "k", "budget", "expected"),
+    [(3, 25, 50_000, 10), (6, 100, 50_000, 10), (20, 1000, 50_000, 2), (20, 1000, None, 10)],
+)
+def test_restarts_for_caps_the_restarts_of_large_scenarios(m, k, budget, expected):
+    cfg = ScenarioConfig(n_maps=m, n_ues=k).replace(
+        **{"reward.kmeans_restart_budget_pairs": budget}
+    )
+    assert restarts_for(cfg, k, m) == expected
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("target_refresh", "lazy"),
+        ("target_warm_iterations", 0),
+        ("target_full_refresh_period_slots", 0),
+        ("kmeans_restart_budget_pairs", 0),
+    ],
+)
+def test_target_refresh_settings_are_validated(field, value):
+    with pytest.raises(ValueError, match=f"reward.{field}"):
+        ScenarioConfig().replace(**{f"reward.{field}": value})
+
+
+def test_kmeans_batched_large_k_labels_are_the_nearest_centroid():
+    # the matrix-product label rule gives the exact nearest centroid at (20, 1000)
+    cfg = ScenarioConfig(n_maps=20, n_ues=1000)
+    xy = deploy_ues(np.random.default_rng(30), 2, cfg).positions_m(UE_H)[..., :2]
+    cent, lab = kmeans_batched(xy, None, 20, np.random.default_rng(31), restarts=2)
+    d2 = ((xy[:, :, None, :] - cent[:, None]) ** 2).sum(-1)
+    np.testing.assert_array_equal(lab, d2.argmin(axis=2))
+
+
+def test_scale_benchmark_measures_here_and_in_a_child_process():
+    import importlib.util
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("scale", root / "benchmarks" / "scale.py")
+    scale = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(scale)
+    assert scale.env_rate(3, 25, True, 2, 2, 1) > 0
+    assert scale._measure(root, "reset_seconds", 3, 25, 2, 1) > 0  # the --against path

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import json
 import math
+import pkgutil
 from fractions import Fraction
 
 import numpy as np
@@ -12,7 +14,6 @@ import pytest
 
 from mapopt import ScenarioConfig, evaluate_snapshot
 from mapopt.config import (
-    _SECTIONS,
     MAX_LATTICE_STEPS,
     POISSON_LAM_MAX,
     MBSConfig,
@@ -21,6 +22,8 @@ from mapopt.config import (
 from mapopt.kinematics import lattice_axes, random_deployment
 from mapopt.scenario import draw_demands
 from mapopt.validation import (
+    MAX_COORDINATE_M,
+    MAX_DEMAND_BPS,
     AnyOf,
     Boolean,
     InstanceOf,
@@ -237,13 +240,42 @@ def test_validate_fields_prefixes_names():
         validate_fields(a, _Antenna._parameter_constraints, prefix="radio.")
 
 
-@pytest.mark.parametrize("cls", [ScenarioConfig, *_SECTIONS.values()], ids=lambda c: c.__name__)
-def test_every_config_field_has_a_constraint(cls):
+def _validated_classes() -> list[type]:
+    """Every Validated dataclass of the four packages (so a new one is checked without a list)."""
+    for package in ("mapopt", "baselines", "learned", "evaluation"):
+        root = importlib.import_module(package)
+        for info in pkgutil.walk_packages(root.__path__, prefix=f"{package}."):
+            importlib.import_module(info.name)
+    found, todo = [], list(Validated.__subclasses__())
+    while todo:
+        cls = todo.pop()
+        todo.extend(cls.__subclasses__())
+        if dataclasses.is_dataclass(cls) and cls.__module__.split(".")[0] in (
+            "mapopt",
+            "baselines",
+            "learned",
+            "evaluation",
+        ):
+            found.append(cls)
+    return sorted(set(found), key=lambda c: (c.__module__, c.__name__))
+
+
+VALIDATED = _validated_classes()
+
+
+def test_the_discovery_finds_the_settings_of_every_layer():
+    names = {c.__name__ for c in VALIDATED}
+    expected = {"ScenarioConfig", "MBSConfig", "RecedingHorizonSettings", "CentralizedSettings"}
+    assert expected | {"TrainConfig", "PPOConfig", "ModelConfig", "Settings"} <= names
+
+
+@pytest.mark.parametrize("cls", VALIDATED, ids=lambda c: f"{c.__module__}.{c.__name__}")
+def test_every_field_has_a_constraint(cls):
     assert set(cls._parameter_constraints) == {f.name for f in dataclasses.fields(cls)}
 
 
 def _numeric_fields():
-    for cls in [ScenarioConfig, *_SECTIONS.values()]:
+    for cls in VALIDATED:
         default = cls()
         for name, constraint in cls._parameter_constraints.items():
             value = getattr(default, name)
@@ -254,12 +286,13 @@ def _numeric_fields():
 
 
 @pytest.mark.parametrize(("cls", "name", "value"), list(_numeric_fields()))
-def test_config_numbers_accept_numpy_scalars_and_refuse_bools_and_strings(cls, name, value):
+def test_numbers_accept_numpy_scalars_and_refuse_bools_and_strings(cls, name, value):
     numpy_value = np.int64(value) if isinstance(value, int) else np.float64(value)
     cfg = cls(**{name: numpy_value})
     assert getattr(cfg, name) == value and type(getattr(cfg, name)) is type(value)
     assert cfg == cls() and hash(cfg) == hash(cls())
-    json.dumps(cfg.to_dict())
+    if hasattr(cfg, "to_dict"):
+        json.dumps(cfg.to_dict())
     for bad in (True, str(value), complex(value)):
         with pytest.raises(ValueError, match=f"^{name}=.* is invalid: must be "):
             cls(**{name: bad})
@@ -312,7 +345,10 @@ def test_from_dict_of_a_non_mapping_is_a_value_error(data):
 def test_poisson_mean_beyond_numpy_is_refused_at_the_door():
     rng = np.random.default_rng(0)
     # the bound is numpy's own: at it the draw works, just above it numpy refuses
-    at_limit = ScenarioConfig().replace(**{"traffic.demand_mean_bps": POISSON_LAM_MAX * 1e6})
+    # (a unit of 1e-4 bit/s keeps the mean at the limit within MAX_DEMAND_BPS)
+    at_limit = ScenarioConfig().replace(
+        **{"traffic.demand_mean_bps": POISSON_LAM_MAX * 1e-4, "traffic.demand_unit_bps": 1e-4}
+    )
     assert np.all(draw_demands(rng, (3,), at_limit) > 0)
     with pytest.raises(ValueError, match="lam value too large"):
         rng.poisson(np.nextafter(POISSON_LAM_MAX, math.inf))
@@ -320,20 +356,35 @@ def test_poisson_mean_beyond_numpy_is_refused_at_the_door():
         ScenarioConfig().replace(**{"traffic.demand_mean_bps": 1e25})
     with pytest.raises(ValueError, match=r"^demand_mean_bps=1e\+19 is invalid"):
         TrafficConfig(demand_mean_bps=1e19, demand_unit_bps=1.0)
-    # constant demands never reach the Poisson draw
-    assert TrafficConfig(demand_mean_bps=1e25, distribution="constant").demand_mean_bps == 1e25
+    with pytest.raises(ValueError, match=r"^traffic\.demand_mean_bps=1000000000\.0 is invalid"):
+        ScenarioConfig().replace(**{"traffic.demand_unit_bps": 1e-300})
+    # constant demands never reach the Poisson draw: only the API's demand bound applies
+    constant = TrafficConfig(demand_mean_bps=MAX_DEMAND_BPS, distribution="constant")
+    assert constant.demand_mean_bps == MAX_DEMAND_BPS
+    beyond = r"^demand_mean_bps=1e\+25 is invalid: must be .*1000000000000000\.0\]"
+    with pytest.raises(ValueError, match=beyond):
+        TrafficConfig(demand_mean_bps=1e25, distribution="constant")
 
 
 def test_a_lattice_too_large_to_deploy_on_is_refused_at_the_door():
-    step = 5.0
+    step = 1.0  # the widest zone is both MAX_LATTICE_STEPS steps and MAX_COORDINATE_M wide
+    assert MAX_LATTICE_STEPS * step == MAX_COORDINATE_M
     widest = ScenarioConfig(area_size_m=MAX_LATTICE_STEPS * step, step_m=step)
     xs, _, _ = lattice_axes(widest)
     assert xs.size == MAX_LATTICE_STEPS + 1
     assert random_deployment(np.random.default_rng(0), 1, 3, widest).shape == (1, 3, 3)
     for changes, field in [
-        ({"area_size_m": 1e12}, "area_size_m"),
         ({"step_m": 1e-5}, "area_size_m"),
-        ({"max_altitude_m": 1e9}, "max_altitude_m"),
+        ({"area_size_m": 1e6, "step_m": 0.5}, "area_size_m"),
+        ({"max_altitude_m": 1e6, "step_m": 0.5}, "max_altitude_m"),
     ]:
         with pytest.raises(ValueError, match=f"^{field}=.* is invalid: .*step_m"):
+            ScenarioConfig().replace(**changes)
+    # beyond the API's coordinate bound the zone is refused whatever step_m
+    for changes, field in [
+        ({"area_size_m": 1e12, "step_m": 1e6}, "area_size_m"),
+        ({"max_altitude_m": 1e9, "step_m": 1e6}, "max_altitude_m"),
+        ({"mbs.position_xy_m": (2e6, 0.0)}, "mbs.position_xy_m"),
+    ]:
+        with pytest.raises(ValueError, match=rf"^{field}=.* is invalid: .*1000000\.0\]"):
             ScenarioConfig().replace(**changes)

@@ -5,7 +5,8 @@ scenario in lockstep; each MAP is an agent. Per slot:
 
 1. the agents' moves are applied under C5 and C4 (:func:`mapopt.kinematics.apply_moves`);
 2. the UEs move (group random waypoint), join or leave;
-3. the clustering targets are refreshed if the UEs can move;
+3. the clustering targets are refreshed if the UEs can move (``reward.target_refresh``:
+   warm-started Lloyd iterations, or a full re-clustering);
 4. demands and channel randomness are drawn, and the network is evaluated
    (association, SINR, sum-rate R(t));
 5. each agent is rewarded per the paper's reward equation and Remark 1;
@@ -32,7 +33,7 @@ from mapopt.config import ScenarioConfig
 from mapopt.kinematics import apply_moves, as_displacements, random_deployment
 from mapopt.network import NetworkModel, NetworkState, draw_channel
 from mapopt.scenario import UEPopulation, deploy_ues, draw_demands, step_ues
-from mapopt.targets import assign_targets, cluster_ues
+from mapopt.targets import assign_targets, cluster_ues, warm_targets
 from mapopt.validation import Boolean, InstanceOf, Integer, Optional, validate
 
 _STREAMS = ("deployment", "ues", "traffic", "channel", "clustering")
@@ -195,18 +196,12 @@ class VectorEnv:
         cfg = self.config
         disp = as_displacements(actions, self.n_agents, cfg.step_m, (self.num_envs,))
         self.map_positions_m, violations = apply_moves(self.map_positions_m, disp, cfg)
+        was_active = self.ues.active.copy()
         step_ues(self._rngs["ues"], self.ues, cfg)
         ue_pos = self.ue_positions_m()
         mask = self.ues.active
         if self._moving_ues:
-            due = (self.t + 1) % cfg.reward.target_update_period_slots == 0
-            if due.all():
-                self.targets_m = cluster_ues(ue_pos, mask, cfg, self._rngs["clustering"])
-            elif due.any():
-                self.targets_m = self.targets_m.copy()
-                self.targets_m[due] = cluster_ues(
-                    ue_pos[due], mask[due], cfg, self._rngs["clustering"]
-                )
+            self._refresh_targets(ue_pos, mask, (mask != was_active).any(axis=1))
         k_max = ue_pos.shape[1]
         demand = draw_demands(self._rngs["traffic"], (self.num_envs, k_max), cfg)
         draws = draw_channel(self._rngs["channel"], self.num_envs, k_max, self.n_agents, cfg)
@@ -242,6 +237,33 @@ class VectorEnv:
             else:
                 self._needs_reset = True
         return obs, rewards, terminated, truncated, info
+
+    def _refresh_targets(self, ue_pos: np.ndarray, mask: np.ndarray, joined_or_left) -> None:
+        """Refresh the due targets: full re-clustering, or warm Lloyd where that is enough."""
+        rcfg = self.config.reward
+        due = (self.t + 1) % rcfg.target_update_period_slots == 0
+        if not due.any():
+            return
+        full = due.copy()
+        targets = self.targets_m.copy()
+        if rcfg.target_refresh == "warm":
+            period = rcfg.target_full_refresh_period_slots
+            full &= joined_or_left
+            if period is not None:
+                full |= due & ((self.t + 1) % period == 0)
+            warm = np.flatnonzero(due & ~full)
+            if warm.size:
+                targets[warm], stale = warm_targets(
+                    ue_pos[warm], mask[warm], self.targets_m[warm], self.config
+                )
+                full[warm[stale]] = True
+        if full.all():
+            targets = cluster_ues(ue_pos, mask, self.config, self._rngs["clustering"])
+        elif full.any():
+            targets[full] = cluster_ues(
+                ue_pos[full], mask[full], self.config, self._rngs["clustering"]
+            )
+        self.targets_m = targets
 
     def _rewards(self, net: NetworkState, mask: np.ndarray):
         """Per-agent reward of Eq. (reward) with the normalisations of Remark 1."""
