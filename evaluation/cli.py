@@ -7,12 +7,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import textwrap
 from collections.abc import Sequence
 
 import numpy as np
 
+from evaluation._io import dumps_json
 from mapopt import ScenarioConfig
 from mapopt.planning import rollout
 from mapopt.units import BPS_PER_MBPS
@@ -129,11 +131,18 @@ def simulate(config: ScenarioConfig, steps: int, seed: int) -> dict[str, float]:
     }
 
 
+def _finite_or_none(value: object) -> object:
+    """``value``, or None where it is a non-finite float (strict JSON has no NaN)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     cfg = _config_from(args)
     result = simulate(cfg, args.steps, args.seed)
     if args.json:
-        print(json.dumps(result))
+        print(dumps_json(result))
     else:
         print(
             f"hover, M={cfg.n_maps}, K={cfg.n_ues}, {args.scenario} UEs, {args.steps} slots, "
@@ -341,7 +350,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         )
         return 130
     if args.json:
-        print(json.dumps(summary.to_dict(), indent=2, allow_nan=False))  # strict JSON
+        print(dumps_json(summary.to_dict(), indent=2))
         return 0
     print(
         f"M={cfg.n_maps}, K={cfg.n_ues}, {args.scenario} UEs, {args.runs} runs x "
@@ -552,7 +561,7 @@ def _cmd_snapshot(args: argparse.Namespace) -> int:
         "ues_on_mbs": int(np.sum(serving < 0)),
     }
     if args.json:
-        print(json.dumps(out))
+        print(dumps_json(out))
         return 0
     print(f"{out['n_ues']} UEs, {out['n_maps']} MAPs, method {args.method}:")
     print(f"{'MAP':>4} {'x [m]':>9} {'y [m]':>9} {'z [m]':>9} {'UEs':>5}")
@@ -656,8 +665,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         "sum_rate_mbps": m.get("sum_rate_mbps", nan),
         "coverage": m.get("coverage", nan),
     }
-    if args.json:
-        print(json.dumps(summary))
+    if args.json:  # strict JSON: a metric that does not exist yet is null
+        print(dumps_json({k: _finite_or_none(v) for k, v in summary.items()}))
     else:
         state = "stopped after" if result.interrupted else "trained"
         print(

@@ -49,7 +49,6 @@ import datetime
 import functools
 import importlib.resources
 import io
-import json
 import math
 import os
 import platform
@@ -65,7 +64,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from evaluation._io import atomic_write
+from evaluation._io import atomic_write, dumps_json
 from evaluation.harness import Summary, load_run, run_paths, run_sweep
 from evaluation.policies import (
     PolicyError,
@@ -1382,7 +1381,7 @@ def write_report(result: Reproduction, command: str | None) -> dict[str, Path]:
         },
         "files": {k: _rel(v, out) for k, v in files.items()},
     }
-    js = _write_text(out / "reproduce.json", json.dumps(meta, indent=2, default=str) + "\n")
+    js = _write_text(out / "reproduce.json", dumps_json(meta, indent=2, default=str) + "\n")
     files["results_md"], files["reproduce_json"] = md, js
     return {"results_md": md, "reproduce_json": js}
 

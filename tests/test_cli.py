@@ -562,3 +562,18 @@ def test_snapshot_negative_demand_names_file_and_line(capsys, tmp_path):
     path.write_text("x,y,demand_bps\n10,10,1e9\n\n20,20,-3\n")
     line = _fails_cleanly(capsys, ["snapshot", str(path), "--method", "kmeans"])
     assert f"{path} line 4" in line and "demand_bps -3 is negative" in line
+
+
+def test_json_outputs_of_simulate_and_snapshot_are_strict(capsys, ue_csv):
+    from evaluation._io import loads_json
+
+    assert cli.main(["simulate", "--steps", "2", "--json"]) == 0
+    loads_json(capsys.readouterr().out)
+    assert cli.main(["snapshot", str(ue_csv), "--maps", "2", "--method", "kmeans", "--json"]) == 0
+    loads_json(capsys.readouterr().out)
+
+
+def test_train_json_summary_writes_null_for_a_missing_metric():
+    assert cli._finite_or_none(float("nan")) is None
+    assert cli._finite_or_none(float("inf")) is None
+    assert cli._finite_or_none(0.5) == 0.5 and cli._finite_or_none("x") == "x"

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import json
 import shlex
 import string
 from pathlib import Path
@@ -14,6 +13,7 @@ import pytest
 
 from evaluation import cli
 from evaluation import reproduce as rep
+from evaluation._io import loads_json
 from evaluation.harness import load_run
 
 # Smaller than --quick: every figure and sweep, a few slots each (well under a minute).
@@ -132,7 +132,7 @@ def test_results_md_names_each_figure_command_and_seed(done):
     assert "this invocation computed" not in md  # the fixture computed every run itself
     for exp in rep.plan(TINY):
         assert exp.compare_command(out) in md or exp.name.startswith("grid-")
-    meta = json.loads((out / "reproduce.json").read_text())
+    meta = loads_json((out / "reproduce.json").read_text())  # strict JSON
     assert meta["settings"]["runs"] == TINY.runs and all(
         e["done"] for e in meta["experiments"].values()
     )
