@@ -31,6 +31,17 @@ surrogate (its gain is measured in docs/performance.md).
 A solver failure or time-out (IPOPT ``max_cpu_time``) never stops a run: the
 planner falls back to the previous plan (or hover) and counts the failure.
 
+At scale (more UE slots than ``max_ue_groups``, 64 by default) the NLP does not
+see the UEs one by one: they are clustered each slot into that many
+demand-weighted groups (Lloyd iterations on their next predicted positions,
+warm-started from the last slot's centroids), each group a column carrying its
+size and its members' mean predicted track (``SurrogateModel.casadi_function(
+grouped=True)`` scales loads and served rates by the size). The NLP is then
+built once whatever K, its solver constructed at build time (a trivial warm-up
+solve) rather than in the first decision, while the candidates are still scored
+on the exact model over every UE. With ten MAPs or more the L-BFGS Hessian uses
+the SR1 update. At the paper scale (K = 25) none of this applies.
+
 >>> from mapopt import ScenarioConfig
 >>> from mapopt.planning import rollout
 >>> planner = RecedingHorizonPlanner(horizon=2)
@@ -78,6 +89,10 @@ STEP_SAFETY = 1.0 - 1e-9
 HESSIANS = ("auto", "exact", "limited-memory")
 #: Largest M for which ``hessian="auto"`` uses IPOPT's exact Hessian (else L-BFGS).
 _EXACT_HESSIAN_MAX_MAPS = 3
+#: Smallest M for which the L-BFGS Hessian uses the SR1 update rather than BFGS: at
+#: M = 20 BFGS ran into the iteration cap where SR1 converged in a few iterations, at
+#: M = 6 BFGS planned better (docs/performance.md).
+_SR1_MIN_MAPS = 10
 #: OSQP renamed ``polish`` to ``polishing`` in 1.0 (the old name still works, with a warning).
 _OSQP_POLISH = {"polishing" if int(_version("osqp").split(".")[0]) >= 1 else "polish": True}
 #: Extra metres added to the separation inside the NLP, so IPOPT's constraint
@@ -105,10 +120,12 @@ class HorizonNLP:
         ipopt_options: dict[str, Any],
         move_weight: float,
         fading: bool = False,
+        grouped: bool = False,
     ) -> None:
         self.config, self.m, self.k, self.h = config, n_maps, n_ues, horizon
+        self.grouped = grouped
         self.surrogate = SurrogateModel(config, fading=fading)
-        f = self.surrogate.casadi_function(n_maps, n_ues)
+        f = self.surrogate.casadi_function(n_maps, n_ues, grouped=grouped)
         m, k, H = n_maps, n_ues, horizon
         self.pairs = [(i, j) for i in range(m) for j in range(i + 1, m)]
         opti = ca.Opti()
@@ -166,9 +183,11 @@ class HorizonNLP:
         served_mbs: np.ndarray,
         sep_lb: np.ndarray,
         settings: SurrogateSettings,
+        norm_bps: float | None = None,
     ) -> None:
         """Load one slot: ``p0`` (M, 3), ``ue_pred`` (H, K, 3), ``active``/``demand`` (K,),
-        ``snr``/``se`` (H, K), ``sep_lb`` (pairs, H) metres."""
+        ``snr``/``se`` (H, K), ``sep_lb`` (pairs, H) metres; ``norm_bps`` the objective's
+        scale (None: the total demand ``demand.sum()``; a grouped NLP passes the UEs')."""
         o = self.opti
         o.set_value(self.P0, p0.T)
         for h in range(self.h):
@@ -183,7 +202,8 @@ class HorizonNLP:
             sep2[:] = sep_lb**2
         o.set_value(self.sep2, sep2)
         o.set_value(self.settings, settings.as_vector())
-        o.set_value(self.norm, max(float(demand.sum()), 1.0))
+        total = float(demand.sum()) if norm_bps is None else float(norm_bps)
+        o.set_value(self.norm, max(total, 1.0))
 
     def solve(
         self, x0: np.ndarray, lam0: np.ndarray | None
@@ -215,6 +235,35 @@ class HorizonNLP:
             info["success"] = False
             return None, None, info
         return plan, lam, info
+
+    def warm_up(self, settings: SurrogateSettings) -> dict[str, Any]:
+        """Construct IPOPT and its derivative functions now, by one trivial solve.
+
+        Opti builds the solver lazily, at the first :meth:`solve`: seconds at scale,
+        which would land in the episode's first decision. Here the MAPs sit inside
+        the zone with nothing to serve and no separation bound, so the start is
+        optimal and IPOPT stops at once; later solves reuse the built solver (each
+        IPOPT run starts afresh, so what they return does not depend on this one).
+        """
+        lo, hi = np.asarray(self.config.zone_low_m), np.asarray(self.config.zone_high_m)
+        frac = (np.arange(self.m, dtype=float)[:, None] + 1.0) / (self.m + 1.0)
+        p0 = lo + (hi - lo) * frac
+        zeros_hk = np.zeros((self.h, self.k))
+        centre = np.append((lo[:2] + hi[:2]) / 2.0, self.config.link.ue_height_m)
+        self.set_parameters(
+            p0,
+            np.broadcast_to(centre, (self.h, self.k, 3)),
+            np.zeros(self.k),
+            np.zeros(self.k),
+            zeros_hk,
+            np.ones((self.h, self.k)),
+            zeros_hk,
+            np.zeros((len(self.pairs), self.h)),
+            settings,
+            norm_bps=1.0,
+        )
+        _, _, info = self.solve(np.repeat(p0[None], self.h, axis=0), None)
+        return info
 
     def shift_duals(self, lam: np.ndarray) -> np.ndarray:
         """Duals of the plan shifted by one step (the last step's block repeated)."""
@@ -418,6 +467,13 @@ class RecedingHorizonSettings(Validated):
     score_draws: int = 0
     """Score with this many common shadowing/fading draws (the expected realised
     rate) instead of the mean channel (0)."""
+    max_ue_groups: int | None = 64
+    """Largest number of UE columns in the NLP: with more UE slots than this, the
+    NLP sees this many demand-weighted groups of the UEs (Lloyd clustering of
+    their positions, warm-started slot to slot; a group carries its size and its
+    members' mean predicted track), so it is built once at that size whatever K;
+    candidates are still scored on the exact model over every UE. None: never
+    group. At the paper scale (K = 25) the default leaves the planner unchanged."""
     osqp_projection: bool = True
     """Fly the OSQP projection of the chosen waypoint; candidates are screened with
     the closed-form radial shrink and clip, which agrees with it to 1e-6 for the
@@ -443,6 +499,7 @@ class RecedingHorizonSettings(Validated):
         "target_candidate": Boolean(),
         "score_draws": Integer(0),
         "osqp_projection": Boolean(),
+        "max_ue_groups": Optional(Integer(1)),
     }
 
     def _check(self) -> None:
@@ -529,6 +586,8 @@ class RecedingHorizonPlanner:
         }
         if self._hessian_for(n_maps) == "limited-memory":
             opts["ipopt.hessian_approximation"] = "limited-memory"
+            if n_maps >= _SR1_MIN_MAPS:
+                opts["ipopt.limited_memory_update_type"] = "sr1"
         if self.settings.warm_start:
             opts.update(
                 {
@@ -542,18 +601,27 @@ class RecedingHorizonPlanner:
         opts.update(self.settings.ipopt_options)
         return opts
 
+    def _nlp_columns(self, k: int) -> tuple[int, bool]:
+        """UE columns of the NLP for K UE slots, and whether they are groups."""
+        g = self.settings.max_ue_groups
+        return (k, False) if g is None or k <= g else (g, True)
+
     def _build(self, config: ScenarioConfig, m: int, k: int) -> None:
         opts = self.ipopt_options(m)
+        cols, grouped = self._nlp_columns(k)
         self._nlp = HorizonNLP(
             config,
             m,
-            k,
+            cols,
             self.settings.horizon,
             opts,
             self.settings.move_weight,
             fading=self.settings.fading_aware,
+            grouped=grouped,
         )
-        self._nlp_key = _build_key(config, m, k)
+        if grouped:  # at scale: build the solver now rather than in the first decision
+            self._nlp.warm_up(self.settings.surrogate)
+        self._nlp_key = _build_key(config, m, k, self.settings.max_ue_groups)
         self._projector = StepProjector(config, m)
         self.n_builds += 1
         self.stats["builds"] = self.n_builds
@@ -581,13 +649,15 @@ class RecedingHorizonPlanner:
         self._config = cfg
         self._model = NetworkModel(cfg)
         self.stats = self._fresh_stats()
-        if k > 0 and (self._nlp is None or self._nlp_key != _build_key(cfg, m, k)):
+        key = _build_key(cfg, m, k, self.settings.max_ue_groups)
+        if k > 0 and (self._nlp is None or self._nlp_key != key):
             self._build(cfg, m, k)
         self._slot = 0
         self._plan: np.ndarray | None = None  # (H, M, 3) waypoints; _plan[0] is next
         self._lam: np.ndarray | None = None
         self._prev_ues: np.ndarray | None = None
         self._prev_mask: np.ndarray | None = None
+        self._group_xy: np.ndarray | None = None  # (G, 2) centroids of the last grouping
         self._first = True
 
     def act(self, state: PlannerState) -> np.ndarray:
@@ -624,6 +694,32 @@ class RecedingHorizonPlanner:
         pred[:, ~mask] = (w / 2.0, w / 2.0, self._config.link.ue_height_m)
         return pred
 
+    def _grouped(
+        self, ue_pred: np.ndarray, mask: np.ndarray, demand: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The NLP's view of K UEs as G groups: ``(pred (H, G, 3), size (G,), demand (G,))``.
+
+        The active UEs are clustered by their next predicted position (Lloyd
+        iterations from the last slot's centroids, or from a farthest-point
+        seeding at the first slot); a group's track is its members' mean
+        prediction, its size their count and its demand their mean (per UE, as
+        the surrogate takes it; an empty group has size and demand 0).
+        """
+        assert self._nlp is not None
+        g = self._nlp.k
+        xy = ue_pred[0, mask, :2]
+        cent = _lloyd(xy, g, self._group_xy, iterations=10 if self._group_xy is None else 3)
+        self._group_xy = cent
+        label = np.argmin(_sq_dist(xy, cent), axis=1)
+        size = np.bincount(label, minlength=g).astype(float)
+        sums = np.zeros((ue_pred.shape[0], g, 3))
+        np.add.at(sums, (slice(None), label), ue_pred[:, mask])
+        w = self._config.area_size_m
+        park = np.array([w / 2.0, w / 2.0, self._config.link.ue_height_m])
+        pred = np.where(size[None, :, None] > 0, sums / np.maximum(size, 1.0)[None, :, None], park)
+        dem = np.bincount(label, weights=demand[mask], minlength=g) / np.maximum(size, 1.0)
+        return pred, size, dem
+
     def _separation_bounds(self, p0: np.ndarray) -> np.ndarray:
         """(pairs, H) separation lower bound per pair and step (relaxed if they start close)."""
         assert self._nlp is not None
@@ -652,17 +748,22 @@ class RecedingHorizonPlanner:
         nlp = self._nlp
         assert nlp is not None and self._projector is not None
         demand = np.where(mask, cfg.traffic.demand_mean_bps, 0.0)
-        snr, se, served_mbs = nlp.surrogate.mbs_terms(ue_pred, demand)
+        if nlp.grouped:  # the NLP sees G demand-weighted groups; the scores see every UE
+            nlp_pred, nlp_active, nlp_demand = self._grouped(ue_pred, mask, demand)
+        else:
+            nlp_pred, nlp_active, nlp_demand = ue_pred, mask.astype(float), demand
+        snr, se, served_mbs = nlp.surrogate.mbs_terms(nlp_pred, nlp_demand)
         nlp.set_parameters(
             p0,
-            ue_pred,
-            mask.astype(float),
-            demand,
+            nlp_pred,
+            nlp_active,
+            nlp_demand,
             snr,
             se,
             served_mbs,
             self._separation_bounds(p0),
             self.settings.surrogate,
+            norm_bps=float(demand.sum()) if nlp.grouped else None,
         )
         previous = self._shifted_previous(p0)
         goal = self._goal(p0, ue_pred[-1], mask)
@@ -877,8 +978,9 @@ def _line(p0: np.ndarray, goal: np.ndarray, step_m: float, n: int) -> np.ndarray
     return p0[None] + np.minimum(steps, dist[None]) * unit[None]
 
 
-def _build_key(config: ScenarioConfig, m: int, k: int) -> tuple:
-    """What the NLP depends on: the config less the fields it never reads, and the shapes.
+def _build_key(config: ScenarioConfig, m: int, k: int, max_groups: int | None = None) -> tuple:
+    """What the NLP depends on: the config less the fields it never reads, and the shapes
+    (K UE slots, or ``max_groups`` columns when there are more slots than that).
 
     ``rollout`` sets ``episode_length_slots`` per call; mobility, reward and
     observation settings do not enter the NLP either, so they do not force a rebuild.
@@ -890,7 +992,45 @@ def _build_key(config: ScenarioConfig, m: int, k: int) -> tuple:
         reward=RewardConfig(),
         observation=ObservationConfig(),
     )
+    if max_groups is not None and k > max_groups:  # nor the UE count, once grouped
+        return dataclasses.replace(core, n_ues=1), m, "groups", max_groups
     return core, m, k
+
+
+def _sq_dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, G) squared distances of points ``a`` (N, d) to centres ``b`` (G, d)."""
+    return (a * a).sum(1)[:, None] - 2.0 * a @ b.T + (b * b).sum(1)[None]
+
+
+def _lloyd(xy: np.ndarray, g: int, init: np.ndarray | None, iterations: int) -> np.ndarray:
+    """(g, 2) centroids of the points ``xy`` (N, 2): Lloyd iterations from ``init`` (None:
+    farthest-point seeding from the point nearest the mean). Deterministic; an empty
+    centre moves to the point farthest from its own centre; with no points, zeros."""
+    if xy.shape[0] == 0:
+        return np.zeros((g, 2)) if init is None else init
+    if init is None:
+        first = int(np.argmin(((xy - xy.mean(0)) ** 2).sum(1)))
+        cent = np.empty((g, 2))
+        cent[0] = xy[first]
+        near = ((xy - cent[0]) ** 2).sum(1)
+        for c in range(1, g):
+            cent[c] = xy[int(np.argmax(near))]
+            near = np.minimum(near, ((xy - cent[c]) ** 2).sum(1))
+    else:
+        cent = np.array(init, float)
+    for _ in range(iterations):
+        d2 = _sq_dist(xy, cent)
+        label = np.argmin(d2, axis=1)
+        size = np.bincount(label, minlength=g)
+        for dim in range(2):
+            s = np.bincount(label, weights=xy[:, dim], minlength=g)
+            cent[:, dim] = np.where(size > 0, s / np.maximum(size, 1), cent[:, dim])
+        empty = np.flatnonzero(size == 0)
+        if empty.size:
+            own = d2[np.arange(xy.shape[0]), label]
+            far = np.argsort(own)[::-1][: empty.size]
+            cent[empty[: far.size]] = xy[far]
+    return cent
 
 
 def _untangle(plan: np.ndarray) -> np.ndarray:

@@ -340,6 +340,10 @@ class _TabulatedLinks(NetworkModel):
     def mbs_links(self, ue_pos, draws=None):
         return np.broadcast_to(self._mbs, ue_pos.shape[:2])
 
+    def _map_powers(self, map_pos, ue_pos, draws):
+        # the table answers for the whole chunk of placements at once: no sub-chunks
+        return self._map_powers_chunk(map_pos, ue_pos, draws)
+
 
 def _grid_search(ues, demand, m, cfg, spacing_m, altitudes_m) -> np.ndarray:
     pts = grid_points(cfg, spacing_m, altitudes_m)

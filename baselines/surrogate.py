@@ -246,8 +246,14 @@ class SurrogateModel:
         return np.asarray(out, float).reshape(bsz)
 
     # -- CasADi ---------------------------------------------------------------------
-    def casadi_function(self, n_maps: int, n_ues: int) -> ca.Function:
+    def casadi_function(self, n_maps: int, n_ues: int, *, grouped: bool = False) -> ca.Function:
         """SX function of one slot: the smooth sum-rate (:meth:`sum_rate`) divided by ``norm``.
+
+        ``grouped=True``: each of the K columns stands for a group of co-located
+        UEs and ``active`` holds its size (a count, not 0/1): loads, served rates
+        and the MBS share scale with it, and the "other UEs on the AP" that
+        intra-cell leakage and the shared band see exclude one UE of the group,
+        not the whole group. For 0/1 ``active`` both forms agree.
 
         Inputs: ``P`` (3, M) MAP positions, ``U`` (3, K) UE positions,
         ``active`` (K,) 0/1, ``demand`` (K,) bps, ``snr_mbs_db``, ``se_mbs``,
@@ -265,6 +271,8 @@ class SurrogateModel:
         >>> round(float(out), 3)  # one UE right below the MAP: its whole demand
         1.0
         """
+        if not isinstance(grouped, bool):
+            raise ValueError(f"grouped={grouped!r} is invalid: must be True or False")
         m, k = int(n_maps), int(n_ues)
         sx = ca.SX
         P = sx.sym("P", 3, m)
@@ -328,14 +336,17 @@ class SurrogateModel:
         n_mbs = ca.sum1(w_mbs)
         power = rx_mw * ca.repmat(tx, k, 1)
         inter = ca.repmat(ca.sum2(power), 1, m) - power
-        others = ca.repmat(n_map, k, 1) - w_map
+        # the other UEs on the AP: a group's members see each other, not themselves
+        own = w_map / ca.repmat(ca.fmax(active, 1.0), 1, m) if grouped else w_map
+        others = ca.repmat(n_map, k, 1) - own
         noise = 10.0 ** (self.noise_map_dbm / 10.0)
         if self.shared:
             sinr = rx_mw / (inter + noise)
             band = self.band_map / (1.0 + others)
             # min(D, R_mbs): exact; its kink is rarely active, the 10 MHz MBS rate
             # being far below a 1 Gbps demand
-            mbs_served = ca.fmin(demand, self.band_mbs * se_mbs / (1.0 + n_mbs * ones_k - w_mbs))
+            own_mbs = w_mbs / ca.fmax(active, 1.0) if grouped else w_mbs
+            mbs_served = ca.fmin(demand, self.band_mbs * se_mbs / (1.0 + n_mbs * ones_k - own_mbs))
         else:
             sinr = rx_mw / (inter + self.xi * others * rx_mw + noise)
             band = self.band_map

@@ -587,6 +587,13 @@ def _train_config_from(args: argparse.Namespace):
             changes["runs"] = args.runs
         if args.checkpoint_every is not None:
             changes["checkpoint_every"] = args.checkpoint_every
+        for key, value in (
+            ("backend", args.backend),
+            ("address", args.address),
+            ("rollout_workers", args.workers),
+        ):
+            if value is not None:
+                changes[key] = value
         try:
             cfg = resume_config(args.resume, **changes)
         except (OSError, ValueError) as err:
@@ -601,6 +608,7 @@ def _train_config_from(args: argparse.Namespace):
             "--clip-reading": (args.clip_reading, None),
             "--constant-lr": (args.constant_lr or None, not cfg.ppo.anneal_lr or None),
             "--team-reward": (args.team_reward, cfg.team_reward),
+            "--rollout-block": (args.rollout_block, cfg.rollout_block),
         }
         for flag, (given, saved) in kept.items():
             if given is not None and given != saved:
@@ -611,6 +619,8 @@ def _train_config_from(args: argparse.Namespace):
         return cfg
     if args.algo is None:
         raise _UsageError("--algo is required (or give --resume CKPT)")
+    if args.workers is not None and args.backend != "ray":
+        raise _UsageError("--workers needs --backend ray")
     try:
         ppo_changes = {} if args.lr is None else {"learning_rate": args.lr}
         if args.constant_lr:
@@ -635,6 +645,10 @@ def _train_config_from(args: argparse.Namespace):
             out_dir="runs" if args.out is None else args.out,
             checkpoint_every=10 if args.checkpoint_every is None else args.checkpoint_every,
             progress=not args.no_progress,
+            rollout_block=args.rollout_block,
+            backend="local" if args.backend is None else args.backend,
+            address=args.address,
+            rollout_workers=2 if args.workers is None else args.workers,
         )
     except ValueError as err:
         raise _UsageError(str(err)) from None
@@ -727,6 +741,28 @@ def _add_train_parser(sub) -> None:
     )
     t.add_argument(
         "--checkpoint-every", type=_positive_int, help="updates between checkpoints (default 10)"
+    )
+    t.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        help="where the rollouts run: in this process (default) or on Ray actors; ray gives "
+        "the numbers of local with the same --rollout-block",
+    )
+    t.add_argument(
+        "--address",
+        metavar="A",
+        help="Ray cluster to join (e.g. auto); default: start a local Ray instance",
+    )
+    t.add_argument(
+        "--workers", type=_positive_int, help="Ray actors playing the rollouts (default 2)"
+    )
+    t.add_argument(
+        "--rollout-block",
+        type=_positive_int,
+        metavar="G",
+        help="play each update as blocks of G envs, each with its own seeds, so that the "
+        "result does not depend on the backend (default: one batch, as the shipped runs; "
+        "8 with --backend ray)",
     )
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.add_argument("--json", action="store_true", help="print the summary as JSON")

@@ -22,7 +22,11 @@ diagrams), each a PNG with the CSV behind it in ``DIR/figures``:
 * ``extra``: a table of every planner (sum-rate with 95 % CI, served
   fraction, compute per decision) on the long moving experiment, and a
   generalisation grid (M, K, UE speed) of DA-PPO against hover and the
-  centralized benchmark with tau_c = 1, without re-training.
+  centralized benchmark with tau_c = 1, without re-training; and a table of the
+  planners that fit in time (hover, the centralized benchmark with tau_c = 1,
+  DA-PPO, the receding horizon) at scale, (M, K) = (20, 1000) with moving UEs,
+  over fewer runs (:attr:`Settings.scale_runs` x :attr:`Settings.scale_steps`:
+  3 x 100 by default; ``--quick``: (M, K) = (4, 40), 2 x 20).
 
 Beyond the paper, figures 4-6 also show the receding-horizon optimizer and the
 demand bound (the total demand of the active UEs, which no planner can exceed).
@@ -147,6 +151,12 @@ class Settings(Validated):
     grid_maps: tuple[int, ...] = (2, 4, 6)
     grid_ues: tuple[int, ...] = (10, 50, 100)
     grid_speeds: tuple[float, ...] = (0.8, 3.0)
+    scale_maps: int = 20
+    scale_ues: int = 1000
+    """(M, K) of the table at scale (moving UEs at 0.8 m/s)..."""
+    scale_runs: int = 3
+    scale_steps: int = 100
+    """... its runs and slots: fewer than the paper's, as one run there costs minutes."""
     seed: int = 0
     jobs: int = -1
     """Runs at once (joblib processes; -1: all cores; 1: in this process)."""
@@ -168,6 +178,10 @@ class Settings(Validated):
         "grid_maps": Vector(None, Integer(1)),
         "grid_ues": Vector(None, Integer(1)),
         "grid_speeds": Vector(None, Real(0)),
+        "scale_maps": Integer(1),
+        "scale_ues": Integer(1),
+        "scale_runs": Integer(1),
+        "scale_steps": Integer(1),
         "seed": Integer(0),
         "jobs": AnyOf(Integer(1), Options((-1,))),
         "da_policy": _POLICY_STRING,
@@ -213,6 +227,10 @@ def quick_settings(**changes: Any) -> Settings:
         grid_maps=(2, 4),
         grid_ues=(10, 50),
         grid_speeds=(3.0,),
+        scale_maps=4,
+        scale_ues=40,
+        scale_runs=2,
+        scale_steps=20,
         quick=True,
     )
     return base.replace(**changes)
@@ -300,6 +318,11 @@ def table_policies(s: Settings) -> tuple[str, ...]:
 
 def grid_policies(s: Settings) -> tuple[str, ...]:
     return (s.da_policy, "hover", centralized_policy(1))
+
+
+def scale_policies(s: Settings) -> tuple[str, ...]:
+    """The planners of the table at scale: those whose runs there fit in time."""
+    return ("hover", centralized_policy(1), s.da_policy, s.rh_policy)
 
 
 def label(policy: str) -> str:
@@ -393,6 +416,11 @@ def grid_name(maps: int, ues: int, speed: float) -> str:
     return f"grid-M{maps}-K{ues}-v{speed:g}"
 
 
+def scale_name(s: Settings) -> str:
+    """The sweep of the table at scale, named by its size."""
+    return f"scale-M{s.scale_maps}-K{s.scale_ues}"
+
+
 def plan(s: Settings) -> list[Experiment]:
     """The experiments (sweeps) the selected figures need, in the order they run."""
     out: list[Experiment] = []
@@ -432,6 +460,19 @@ def plan(s: Settings) -> list[Experiment]:
                             s.seed,
                         )
                     )
+        out.append(
+            Experiment(
+                scale_name(s),
+                "moving",
+                s.scale_maps,
+                s.scale_ues,
+                0.8,
+                scale_policies(s),
+                s.scale_runs,
+                s.scale_steps,
+                s.seed,
+            )
+        )
     return out
 
 
@@ -864,17 +905,28 @@ TABLE_HEADER = tuple(
 
 def table(s: Settings, long: Summary, fig_dir: Path) -> dict[str, Path]:
     """Every planner on the long moving experiment: CSV and markdown."""
+    csv_path, md_path = _planner_table(long, table_policies(s), fig_dir / "table_planners")
+    return {"table_csv": csv_path, "table_md": md_path}
+
+
+def scale_table(s: Settings, summary: Summary, fig_dir: Path) -> dict[str, Path]:
+    """The planners of :func:`scale_policies` at (scale_maps, scale_ues): CSV and markdown."""
+    csv_path, md_path = _planner_table(summary, scale_policies(s), fig_dir / "table_scale")
+    return {"scale_csv": csv_path, "scale_md": md_path}
+
+
+def _planner_table(summary: Summary, policies: Sequence[str], stem: Path) -> tuple[Path, Path]:
+    """``stem``.csv (:data:`TABLE_HEADER`) and ``stem``.md (:func:`table_markdown`)."""
     rows = []
-    for p in table_policies(s):
-        sc = long.policies[p]
+    for p in policies:
+        sc = summary.policies[p]
         worst_mbps = min(sc.per_run_sum_rate_mbps)
         row = {"planner": label(p), "policy": p, "worst_run_sum_rate_mbps": worst_mbps}
-        row["steps"] = long.steps
+        row["steps"] = summary.steps
         rows.append([row[c] if c in row else getattr(sc, c) for c in TABLE_HEADER])
-    csv_path = _write_csv(fig_dir / "table_planners.csv", TABLE_HEADER, rows)
-    md = table_markdown(long, table_policies(s))
-    md_path = _write_text(fig_dir / "table_planners.md", md + "\n")
-    return {"table_csv": csv_path, "table_md": md_path}
+    csv_path = _write_csv(stem.with_suffix(".csv"), TABLE_HEADER, rows)
+    md_path = _write_text(stem.with_suffix(".md"), table_markdown(summary, policies) + "\n")
+    return csv_path, md_path
 
 
 def table_markdown(long: Summary, policies: Sequence[str]) -> str:
@@ -1095,6 +1147,9 @@ def _draw_ready(s: Settings, result: Reproduction, fig_dir: Path, say) -> None:
         if all(n in done for n in names.values()):
             files.update(grid(s, {key: done[n] for key, n in names.items()}, fig_dir))
             say(f"generalisation grid: {files['grid_png']}")
+    if "extra" in s.figures and "scale_csv" not in files and scale_name(s) in done:
+        files.update(scale_table(s, done[scale_name(s)], fig_dir))
+        say(f"table at scale: {files['scale_md']}")
 
 
 # -- results.md ----------------------------------------------------------------------------
@@ -1346,6 +1401,12 @@ def _report_markdown(result: Reproduction, cmd: str, commit: str | None) -> str:
             blocks.append(_block("grid_done", table=Path(files["grid_md"]).read_text().strip()))
         example = sweeps([n for n in exps if n.startswith("grid-")][:1])
         blocks.append(_block("grid_command", figure_command=fig_cmd(["extra"]), sweeps=example))
+        blocks.append(_block("scale", **common, sweeps=sweeps([scale_name(s)])))
+        if "scale_md" in files:
+            table_md = Path(files["scale_md"]).read_text().strip()
+            blocks.append(_block("table_done", table=table_md, csv=_rel(files["scale_csv"], out)))
+        else:
+            blocks.append(_block("table_pending"))
     return "\n\n".join(blocks).rstrip() + "\n"
 
 
@@ -1402,6 +1463,7 @@ __all__ = [
     "plan",
     "quick_settings",
     "reproduce",
+    "scale_policies",
     "scenario_config",
     "settings_argv",
     "write_report",

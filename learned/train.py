@@ -32,6 +32,19 @@ Generator of the trainer's own). Resuming from a checkpoint therefore
 continues exactly the curve an uninterrupted run would have produced (same
 rows in ``metrics.csv`` except the timing columns); rows the CSV holds beyond
 the checkpoint (written after it, before a crash) are dropped first.
+
+**Rollout blocks and Ray.** With ``rollout_block`` = G the runs of an update are
+played as blocks of G envs, each block with its own ``VectorEnv`` seeded from
+``(seed, update, block)``, its own action generator seeded likewise and its own
+policy forward pass (a forward pass over more rows is not bit-identical per row,
+so blocks never share one). A block's arrays then depend only on the weights and
+on ``(seed, update, block)``, and ``backend="ray"`` plays consecutive runs of
+blocks on Ray actors (one torch thread each; weights sent each update with
+``ray.put``), concatenates them in env order and updates as locally: the metrics
+and weights equal ``backend="local"`` with the same G bit for bit (on machines
+whose CPUs compute the network the same way). Minibatches still come from the
+learner's generator, so resume works as above, on either backend. The default
+(None) keeps the single batch and single generator of the shipped runs.
 """
 
 from __future__ import annotations
@@ -39,6 +52,7 @@ from __future__ import annotations
 import copy
 import csv
 import dataclasses
+import logging
 import math
 import os
 import time
@@ -110,11 +124,18 @@ slots. Losses are means over the update's minibatches.
 """
 
 _STREAM_INIT, _STREAM_SAMPLING, _STREAM_ENV = 1, 2, 3
+_STREAM_BLOCK_ENV, _STREAM_BLOCK_SAMPLING = 4, 5
+
+BACKENDS = ("local", "ray")
+"""Where the rollouts of :func:`train` run: in the process, or on Ray actors."""
+DEFAULT_ROLLOUT_BLOCK = 8
+"""Envs per rollout block when ``backend="ray"`` and ``rollout_block`` is None."""
 
 
-def _derived_seed(seed: int, stream: int, index: int = 0) -> int:
-    """A 63-bit seed for one purpose, independent across ``(stream, index)``."""
-    return int(np.random.SeedSequence([seed, stream, index]).generate_state(1, np.uint64)[0] >> 1)
+def _derived_seed(seed: int, stream: int, index: int = 0, *more: int) -> int:
+    """A 63-bit seed for one purpose, independent across ``(stream, index, *more)``."""
+    entropy = [seed, stream, index, *more]
+    return int(np.random.SeedSequence(entropy).generate_state(1, np.uint64)[0] >> 1)
 
 
 class _Path(Constraint):
@@ -183,6 +204,25 @@ class TrainConfig(Validated):
     """Training checkpoint to continue from (see :func:`resume_config`)."""
     progress: bool = True
     """Show a tqdm progress bar (reward, sum-rate, coverage) on stderr."""
+    rollout_block: int | None = None
+    """None (with ``backend="local"``): one ``VectorEnv`` of the whole batch and one
+    action generator, as in the shipped runs. An integer G: the batch is played as
+    blocks of G envs (the last one may be smaller), each block its own ``VectorEnv``
+    with its own seed and its own action generator, both derived from ``(seed,
+    update, block)``, and its own policy forward pass; the result then does not
+    depend on which process plays which block, so ``backend="ray"`` gives the same
+    numbers as ``backend="local"`` with the same G. Changes the numbers against
+    None. With ``backend="ray"``, None becomes :data:`DEFAULT_ROLLOUT_BLOCK`."""
+    backend: str = "local"
+    """``local``: rollouts in this process. ``ray``: each update's blocks are split
+    across ``rollout_workers`` Ray actors (needs the ``ray`` package)."""
+    address: str | None = None
+    """Ray cluster to join (``ray.init(address=...)``); None: start a local Ray
+    instance with ``rollout_workers`` CPUs and shut it down at the end. Only with
+    ``backend="ray"``."""
+    rollout_workers: int = 2
+    """Ray actors that play the rollouts (one CPU and one torch thread each); only used
+    with ``backend="ray"``. More workers than blocks leaves some idle."""
 
     _parameter_constraints = {
         "algo": Options(ALGORITHMS),
@@ -200,6 +240,10 @@ class TrainConfig(Validated):
         "checkpoint_every": Integer(1),
         "resume_from": Optional(_Path()),
         "progress": Boolean(),
+        "rollout_block": Optional(Integer(1)),
+        "backend": Options(BACKENDS),
+        "address": Optional(InstanceOf(str, "None or a Ray address such as 'auto'")),
+        "rollout_workers": Integer(1),
     }
 
     def _check(self) -> None:
@@ -220,6 +264,13 @@ class TrainConfig(Validated):
         name = self.run_name
         if name is not None and (not name or "/" in name or name in (".", "..")):
             raise invalid("run_name", name, "None or a plain directory name")
+        if self.backend == "ray" and self.rollout_block is None:
+            object.__setattr__(self, "rollout_block", DEFAULT_ROLLOUT_BLOCK)
+        if self.address is not None:
+            if self.backend != "ray":
+                raise invalid("address", self.address, "None with backend='local'")
+            if not self.address.strip():
+                raise invalid("address", self.address, "None or a non-empty Ray address")
 
     @property
     def name(self) -> str:
@@ -267,6 +318,7 @@ _RESUME_FIXED = (
     "ppo",
     "mask_infeasible_moves",
     "team_reward",
+    "rollout_block",
 )
 
 
@@ -274,15 +326,27 @@ def resume_config(checkpoint: str | Path, **changes: Any) -> TrainConfig:
     """The config of a training checkpoint, set to resume it, with ``changes``.
 
     The run continues in the checkpoint's directory. Only ``runs`` (the new
-    total), ``threads``, ``checkpoint_every`` and ``progress`` may change.
+    total), ``threads``, ``checkpoint_every``, ``progress`` and where the rollouts
+    run (``backend``, ``address``, ``rollout_workers``) may change; a run with
+    ``rollout_block`` set continues with the same numbers on either backend.
     """
-    allowed = {"runs", "threads", "checkpoint_every", "progress"}
+    allowed = {
+        "runs",
+        "threads",
+        "checkpoint_every",
+        "progress",
+        "backend",
+        "address",
+        "rollout_workers",
+    }
     bad = sorted(set(changes) - allowed)
     if bad:
         raise ValueError(f"cannot change {bad} when resuming; allowed: {sorted(allowed)}")
     path = Path(checkpoint)
     ckpt = load_checkpoint(path, kind="training")
     data = dict(ckpt["train_config"])
+    if changes.get("backend") == "local" and "address" not in changes:
+        data["address"] = None  # a ray run resumed locally leaves its cluster behind
     data.update(changes)
     data["out_dir"] = str(path.resolve().parent.parent)
     data["run_name"] = path.resolve().parent.name
@@ -375,14 +439,34 @@ def collect_runs(
     actions, log-probs, values, next values, rewards, episode ends) and the
     batch's environment metrics.
     """
+    raw = _play(model, env, env_seed, generator, mask_infeasible)
+    return _assemble(raw, env.config, env.n_agents, team_reward)
+
+
+_RAW_TENSORS = ("feasible", "action", "logp", "value", "next_value")
+_RAW_ARRAYS = ("reward", "delta", "rate", "load", "coverage", "dist", "term", "end")
+
+
+def _play(
+    model: ActorCritic,
+    env: VectorEnv,
+    env_seed: int,
+    generator: torch.Generator,
+    mask_infeasible: bool,
+) -> dict[str, Any]:
+    """The raw rollout of one batch: every entry has the runs on axis 1, in env order.
+
+    ``obs`` (a dict) and :data:`_RAW_TENSORS` are (T, B*M, ...) tensors (rows
+    env-major); :data:`_RAW_ARRAYS` are (T, B, ...) numpy arrays. Raw rollouts of
+    consecutive env slices concatenate along axis 1 into the raw rollout of the
+    whole batch (:func:`_concat_raw`).
+    """
     cfg = env.config
     steps = cfg.episode_length_slots
     obs = env.reset(seed=env_seed)
     b, m = env.num_envs, env.n_agents
     store: dict[str, list] = {k: [] for k in ("obs", "feasible", "action", "logp", "value")}
-    rec: dict[str, list] = {
-        k: [] for k in ("reward", "delta", "rate", "load", "coverage", "dist", "term", "end")
-    }
+    rec: dict[str, list] = {k: [] for k in _RAW_ARRAYS}
     next_obs_values = []
     model.eval()
     with torch.no_grad():
@@ -423,24 +507,54 @@ def collect_runs(
         boot = next_obs_values[t] if next_obs_values[t] is not None else following
         v = torch.where(ended, boot, following)
         nxt[t] = v * (~torch.as_tensor(rec["term"][t]))[:, None]
-    signal = np.stack(rec["reward"])  # (T, B, M)
-    if team_reward:
-        signal = (1.0 - team_reward) * signal + team_reward * signal.mean(axis=2, keepdims=True)
-    rollout = {
+    raw: dict[str, Any] = {
         "obs": {k: torch.stack([o[k] for o in store["obs"]]) for k in store["obs"][0]},
         "feasible": torch.stack(store["feasible"]),
         "action": torch.stack(store["action"]),
         "logp": torch.stack(store["logp"]),
         "value": value.reshape(steps, b * m),
         "next_value": nxt.reshape(steps, b * m),
+    }
+    raw.update({k: np.stack(v) for k, v in rec.items()})
+    return raw
+
+
+def _concat_raw(parts: list[dict[str, Any]]) -> dict[str, Any]:
+    """Raw rollouts of consecutive env slices, joined in env order (axis 1)."""
+    if len(parts) == 1:
+        return parts[0]
+    out: dict[str, Any] = {
+        "obs": {k: torch.cat([p["obs"][k] for p in parts], 1) for k in parts[0]["obs"]}
+    }
+    out.update({k: torch.cat([p[k] for p in parts], 1) for k in _RAW_TENSORS})
+    out.update({k: np.concatenate([p[k] for p in parts], 1) for k in _RAW_ARRAYS})
+    return out
+
+
+def _assemble(
+    raw: dict[str, Any], cfg: ScenarioConfig, m: int, team_reward: float
+) -> tuple[dict[str, torch.Tensor], dict[str, float]]:
+    """The rollout for :func:`ppo_update` and the batch's metrics from a raw rollout."""
+    steps = cfg.episode_length_slots
+    reward = raw["reward"]  # (T, B, M)
+    b = reward.shape[1]
+    signal = reward
+    if team_reward:
+        signal = (1.0 - team_reward) * signal + team_reward * signal.mean(axis=2, keepdims=True)
+    rollout = {
+        "obs": raw["obs"],
+        "feasible": raw["feasible"],
+        "action": raw["action"],
+        "logp": raw["logp"],
+        "value": raw["value"],
+        "next_value": raw["next_value"],
         "reward": torch.as_tensor(signal, dtype=torch.float32).view(steps, -1),
-        "end": torch.as_tensor(np.stack(rec["end"]))[:, :, None].expand(steps, b, m),
+        "end": torch.as_tensor(raw["end"])[:, :, None].expand(steps, b, m),
         "index": torch.arange(m).repeat(b),
     }
     rollout["end"] = rollout["end"].reshape(steps, b * m)
-    reward = np.stack(rec["reward"])  # (T, B, M)
-    delta = np.stack(rec["delta"])
-    dist = np.stack(rec["dist"])
+    delta = raw["delta"]
+    dist = raw["dist"]
     tail = max(1, steps // 10)
     d0 = cfg.reward.d0_m
     metrics: dict[str, float] = {"reward_mean": float(reward.mean())}
@@ -449,17 +563,138 @@ def collect_runs(
     metrics["delta_mean"] = float(delta.mean())
     for i in range(m):
         metrics[f"delta_agent_{i}"] = float(delta[:, :, i].mean())
-    rate = np.stack(rec["rate"])
+    rate = raw["rate"]
     metrics.update(
         sum_rate_mbps=float(rate.mean() / BPS_PER_MBPS),
-        load_mean=float(np.stack(rec["load"]).mean()),
-        coverage=float(np.stack(rec["coverage"]).mean()),
+        load_mean=float(raw["load"].mean()),
+        coverage=float(raw["coverage"].mean()),
         target_distance_m=float(dist.mean()),
         final_target_distance_m=float(dist[-tail:].mean()),
         reached_frac=float((dist[-tail:] <= d0).mean()),
         final_sum_rate_mbps=float(rate[-tail:].mean() / BPS_PER_MBPS),
     )
     return rollout, metrics
+
+
+def block_sizes(batch: int, rollout_block: int) -> list[int]:
+    """Envs of each rollout block of a batch: blocks of ``rollout_block``, the last smaller."""
+    full, rest = divmod(batch, rollout_block)
+    return [rollout_block] * full + ([rest] if rest else [])
+
+
+class _BlockPlayer:
+    """Plays rollout blocks (see ``TrainConfig.rollout_block``): the same code locally
+    and inside a Ray actor, so both give the same arrays for a block."""
+
+    def __init__(
+        self,
+        scenario: ScenarioConfig,
+        model: ActorCritic | ModelConfig,
+        seed: int,
+        mask: bool,
+    ) -> None:
+        self.scenario, self.seed, self.mask = scenario, seed, mask
+        if isinstance(model, ModelConfig):  # its weights arrive with each play()
+            model = ActorCritic(model, generator=torch.Generator().manual_seed(0))
+        self.model = model
+        self._envs: dict[int, VectorEnv] = {}
+
+    def play(
+        self,
+        state: dict[str, torch.Tensor] | None,
+        update: int,
+        blocks: list[tuple[int, int]],
+    ) -> dict[str, Any]:
+        """The raw rollout of ``blocks`` (``(block index, envs)`` pairs, consecutive), joined
+        in env order; ``state``: the policy weights (None: keep the current ones)."""
+        if state is not None:
+            self.model.load_state_dict(state)
+        parts = []
+        for block, size in blocks:
+            env = self._envs.get(size)
+            if env is None:
+                env = self._envs[size] = VectorEnv(self.scenario, size, auto_reset=False)
+            env_seed = _derived_seed(self.seed, _STREAM_BLOCK_ENV, update, block)
+            gen = torch.Generator().manual_seed(
+                _derived_seed(self.seed, _STREAM_BLOCK_SAMPLING, update, block)
+            )
+            parts.append(_play(self.model, env, env_seed, gen, self.mask))
+        return _concat_raw(parts)
+
+
+class _RolloutActor(_BlockPlayer):
+    """The Ray actor's class: a :class:`_BlockPlayer` on one torch thread."""
+
+    def __init__(self, *args: Any) -> None:
+        torch.set_num_threads(1)
+        super().__init__(*args)
+
+
+class _RayRollouts:
+    """The Ray side of ``backend="ray"``: starts (or joins) Ray, holds the actors, and
+    splits each update's blocks across them in consecutive runs of blocks."""
+
+    def __init__(self, config: TrainConfig) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise ValueError(
+                "backend='ray' needs the ray package (pip install 'ray>=2.9', or the "
+                "project's ray extra)"
+            ) from None
+        self.ray = ray
+        self.started = False
+        if not ray.is_initialized():
+            kwargs: dict[str, Any] = {
+                "include_dashboard": False,
+                "log_to_driver": False,
+                "logging_level": logging.WARNING,
+            }
+            try:
+                if config.address is None:
+                    ray.init(num_cpus=config.rollout_workers, **kwargs)
+                else:
+                    ray.init(address=config.address, **kwargs)
+            except Exception as err:  # ray raises ConnectionError, RuntimeError, ...
+                first = (str(err).strip().splitlines() or [type(err).__name__])[0]
+                raise ValueError(
+                    f"address={config.address!r}: could not start or join Ray ({first[:200]})"
+                ) from None
+            self.started = True
+        cpus = ray.cluster_resources().get("CPU", 0)
+        if cpus < config.rollout_workers:  # the actors would wait for CPUs forever
+            if self.started:
+                ray.shutdown()
+            raise invalid(
+                "rollout_workers",
+                config.rollout_workers,
+                f"at most the Ray cluster's {cpus:g} CPUs (one actor per CPU)",
+            )
+        actor = ray.remote(num_cpus=1)(_RolloutActor)
+        args = (config.scenario, config.model, config.seed, config.mask_infeasible_moves)
+        self.actors = [actor.remote(*args) for _ in range(config.rollout_workers)]
+
+    def play(
+        self, model: ActorCritic, update: int, blocks: list[tuple[int, int]]
+    ) -> dict[str, Any]:
+        state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+        ref = self.ray.put(state)
+        shares = [s for s in np.array_split(np.arange(len(blocks)), len(self.actors)) if s.size]
+        futures = [
+            actor.play.remote(ref, update, [blocks[i] for i in share])
+            for actor, share in zip(self.actors, shares, strict=False)
+        ]
+        parts = self.ray.get(futures)
+        for part in parts:  # ray hands back numpy arrays read-only (zero-copy)
+            part.update({k: np.array(part[k]) for k in _RAW_ARRAYS})
+        return _concat_raw(parts)
+
+    def close(self) -> None:
+        for actor in self.actors:
+            self.ray.kill(actor)
+        self.actors = []
+        if self.started:
+            self.ray.shutdown()
 
 
 def ppo_update(
@@ -559,11 +794,18 @@ def train(config: TrainConfig) -> TrainResult:
         updates_done, runs_done = ckpt["updates_done"], ckpt["runs_done"]
         agent_steps, wall_before = ckpt["agent_steps"], ckpt["training_wall_s"]
         last_row = dict(ckpt["final_metrics"])
-    run_dir.mkdir(parents=True, exist_ok=True)
-    columns = metric_columns(scen.n_maps)
-    writer = _MetricsWriter(
-        run_dir / "metrics.csv", columns, updates_done if config.resume_from else None
-    )
+    # Ray first: a run that cannot start its workers leaves no metrics file behind
+    remote = _RayRollouts(config) if config.backend == "ray" else None
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        columns = metric_columns(scen.n_maps)
+        writer = _MetricsWriter(
+            run_dir / "metrics.csv", columns, updates_done if config.resume_from else None
+        )
+    except BaseException:
+        if remote is not None:
+            remote.close()
+        raise
     commit = git_commit()
     ckpt_path, policy_path = run_dir / "checkpoint.pt", run_dir / "policy.pt"
     snap = _snapshot(model, optimizer, gen)
@@ -602,21 +844,36 @@ def train(config: TrainConfig) -> TrainResult:
         dynamic_ncols=True,
     )
     env: VectorEnv | None = None
+    local_blocks: _BlockPlayer | None = None
     interrupted = False
     try:
+        if remote is None and config.rollout_block is not None:
+            # plays with the learner's own network
+            local_blocks = _BlockPlayer(scen, model, config.seed, config.mask_infeasible_moves)
         while runs_done < config.runs:
             batch = min(config.num_envs, config.runs - runs_done)
-            if env is None or env.num_envs != batch:
+            if config.rollout_block is None and (env is None or env.num_envs != batch):
                 env = VectorEnv(scen, batch, auto_reset=False)
             if ppo.anneal_lr:  # linear decay over the run's updates (CleanRL)
                 frac = max(1.0 - updates_done / config.updates, 1.0 / config.updates)
                 for group in optimizer.param_groups:
                     group["lr"] = frac * ppo.learning_rate
             t0 = time.perf_counter()
-            env_seed = _derived_seed(config.seed, _STREAM_ENV, updates_done)
-            rollout, env_metrics = collect_runs(
-                model, env, env_seed, gen, config.mask_infeasible_moves, config.team_reward
-            )
+            if config.rollout_block is None:
+                assert env is not None
+                env_seed = _derived_seed(config.seed, _STREAM_ENV, updates_done)
+                rollout, env_metrics = collect_runs(
+                    model, env, env_seed, gen, config.mask_infeasible_moves, config.team_reward
+                )
+            else:
+                sizes = block_sizes(batch, config.rollout_block)
+                blocks = list(enumerate(sizes))
+                if remote is not None:
+                    raw = remote.play(model, updates_done, blocks)
+                else:
+                    assert local_blocks is not None
+                    raw = local_blocks.play(None, updates_done, blocks)
+                rollout, env_metrics = _assemble(raw, scen, scen.n_maps, config.team_reward)
             t1 = time.perf_counter()
             loss_metrics = ppo_update(
                 model, optimizer, rollout, ppo, gen, config.mask_infeasible_moves
@@ -654,6 +911,8 @@ def train(config: TrainConfig) -> TrainResult:
     finally:
         pbar.close()
         writer.close()
+        if remote is not None:
+            remote.close()
     wall = last_row.get("wall_s", wall_before)
     write_checkpoints(snap, done, wall)
     return TrainResult(

@@ -23,6 +23,7 @@ generator state see the same shadowing and fading (common random numbers).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -39,6 +40,10 @@ INACTIVE = -2
 MBS = -1
 
 _LN10_OVER_10 = math.log(10.0) / 10.0
+#: Links per chunk of :meth:`NetworkModel._map_powers` (about 0.5 MB per float temporary).
+_CHUNK_LINKS = 1 << 16
+_ZERO = np.zeros(1, dtype=np.int64)
+_UINT16_MAX = 65535
 
 
 @dataclass(frozen=True)
@@ -123,45 +128,6 @@ class NetworkState:
         """(B, K, M + 1) ``snr`` in dB (computed on demand: off the hot path)."""
         with np.errstate(divide="ignore"):
             return 10.0 * np.log10(self.snr)
-
-
-def _argmax_rows(x: np.ndarray) -> np.ndarray:
-    """``argmax(x, axis=1)`` of a (B, M, K) array with few rows M; ties: lowest index.
-
-    A loop over the M rows of whole (B, K) slices beats numpy's strided argmax here.
-    """
-    best = x[:, 0]
-    idx = np.zeros(best.shape, dtype=np.int64)
-    for j in range(1, x.shape[1]):
-        row = x[:, j]
-        better = row > best
-        idx[better] = j
-        best = np.where(better, row, best)
-    return idx
-
-
-def _break_ties(
-    keep: np.ndarray,
-    tied: np.ndarray,
-    room: np.ndarray,
-    live: np.ndarray,
-    split: np.ndarray,
-    tie_keys: Sequence[np.ndarray],
-    shape: tuple[int, int],
-) -> None:
-    """Keep, at each capacity cut of ``split`` (rows (scenario, MAP)), the tied UEs first by
-    ``tie_keys`` (larger first; then the lower UE index), writing ``keep`` (B', M, K) in place.
-
-    Rare (exactly equal SNRs at a cut), so a loop over the cuts.
-    """
-    keys = [np.broadcast_to(key, shape) for key in tie_keys]
-    for s, i in split:
-        idx = np.flatnonzero(tied[s, i])
-        b = live[s]
-        # lexsort: last key primary, stable, so equal keys stay in UE index order
-        order = np.lexsort(tuple(-key[b, idx] for key in reversed(keys)))
-        keep[s, i, idx] = False
-        keep[s, i, idx[order[: room[s, i]]]] = True
 
 
 class NetworkModel:
@@ -303,18 +269,18 @@ class NetworkModel:
         bsz, k, m = snr_map.shape
         rule = link.association_rule
         if rule == "coverage_max_snr":
-            allowed_map = inside.copy()
+            allowed_map = np.array(inside, dtype=bool, order="C")  # a copy
             pref_map = snr_map
-            pref_mbs = np.full((bsz, k), -1.0)  # below any MAP: MBS is the fallback
+            pref_mbs = -1.0  # below any MAP: MBS is the fallback
         elif rule == "max_snr":
-            allowed_map = np.ones_like(inside)
+            allowed_map = np.ones((bsz, k, m), dtype=bool)
             pref_map, pref_mbs = snr_map, snr_mbs
         else:  # max_rate: full-band Shannon rate of each candidate
-            allowed_map = np.ones_like(inside)
+            allowed_map = np.ones((bsz, k, m), dtype=bool)
             pref_map = self.config.map_radio.bandwidth_hz * np.log2(1.0 + snr_map)
             pref_mbs = self.config.mbs.bandwidth_hz * np.log2(1.0 + snr_mbs)
         # a MAP is worth proposing to only if it beats the MBS for that UE
-        allowed_map &= pref_map > pref_mbs[..., None]
+        allowed_map &= pref_map > (pref_mbs if rule == "coverage_max_snr" else pref_mbs[..., None])
         capacity = self._capacity
         serving = np.full((bsz, k), MBS, dtype=np.int64)
         if m == 0 or k == 0:
@@ -323,49 +289,124 @@ class NetworkModel:
             return serving
         if ue_mask is not None:
             allowed_map &= ue_mask[..., None]
-        # Work MAP-major, (B, M, K): reductions over the few MAPs then run
-        # across long contiguous rows instead of along a length-M inner axis.
-        allowed = np.ascontiguousarray(allowed_map.transpose(0, 2, 1))
-        pref = np.ascontiguousarray(pref_map.transpose(0, 2, 1))
-        snr_mk = np.ascontiguousarray(snr_map.transpose(0, 2, 1))
         neg_inf = -np.inf
-        map_ids = np.arange(m)[None, :, None]
-        choice = np.zeros((bsz, k), dtype=np.int64)
-        has_map = np.zeros((bsz, k), dtype=bool)
-        live = np.arange(bsz)  # scenarios whose matching may still change
-        while live.size:
-            allowed_live = allowed[live]
-            masked = np.where(allowed_live, pref[live], neg_inf)
-            choice_live = _argmax_rows(masked)  # (B', K)
-            has_live = np.logical_or.reduce(allowed_live, axis=1)
-            choice[live] = choice_live
-            has_map[live] = has_live
-            proposing = (choice_live[:, None, :] == map_ids) & has_live[:, None, :]  # (B', M, K)
-            over = np.count_nonzero(proposing, axis=2) > capacity  # (B', M)
-            sub = np.flatnonzero(over.any(axis=1))
-            if not sub.size:
+        # UE rows (scenario, UE) flattened to one axis: row r = b * K + j
+        allowed_rows = allowed_map.reshape(bsz * k, m)  # a view (allowed_map is C-ordered)
+        allowed_flat = allowed_rows.reshape(-1)
+        pref_rows = np.ascontiguousarray(pref_map).reshape(bsz * k, m)
+        snr_rows = np.ascontiguousarray(snr_map).reshape(bsz * k, m)
+        snr_flat = snr_rows.reshape(-1)
+        # Round 1: every UE proposes to its preferred allowed MAP (ties: lower MAP index).
+        choice = np.where(allowed_rows, pref_rows, neg_inf).argmax(axis=1)  # (B K,)
+        has_map = allowed_rows.any(axis=1)
+        env_of = np.repeat(np.arange(bsz), k)
+        env_bins = env_of * (m + 1)
+        small = bsz * m <= _UINT16_MAX
+        cut_snr = np.full((bsz, m), neg_inf)  # SNR of the last UE a full MAP holds
+        while True:
+            # proposers per MAP (one bincount; UEs without a MAP land in bin m)
+            bins = env_bins + np.where(has_map, choice, m)
+            over = np.bincount(bins, minlength=bsz * (m + 1)) > capacity
+            over[m :: m + 1] = False
+            # Only a MAP over capacity rejects anyone: it keeps its `capacity` best proposers
+            # by SNR (ties: lower UE index, or tie_keys) and rejects the rest. Its proposers
+            # are few, so they are listed and sorted by (scenario, MAP, -SNR, UE index).
+            rows = np.flatnonzero(over[bins])
+            if not rows.size:
                 break
-            # Where a MAP is over capacity keep its `capacity` best proposers by
-            # SNR (ties: lower UE index) and reject the rest.
-            live = live[sub]
-            prop = proposing[sub]
-            key = np.where(prop, snr_mk[live], neg_inf)
-            kth = -np.partition(-key, capacity - 1, axis=2)[:, :, capacity - 1 : capacity]
-            above = key > kth
-            tied = prop & (key == kth)
-            room = capacity - np.count_nonzero(above, axis=2)
-            rank = np.cumsum(tied, axis=2)  # its last column counts the tied proposers
-            keep = above | (tied & (rank <= room[:, :, None]))
+            maps = choice[rows]
+            group = env_of[rows] * m + maps
+            snr = snr_flat[rows * m + maps]
+            # stable sorts: equal SNRs stay in UE index order (a 16-bit key sorts by radix)
+            order = np.argsort(-snr, kind="stable")
+            key = group[order]
+            order = order[np.argsort(key.astype(np.uint16) if small else key, kind="stable")]
+            group, snr = group[order], snr[order]
+            bounds = np.flatnonzero(group[1:] != group[:-1]) + 1
+            starts = np.concatenate((_ZERO, bounds))
+            sizes = np.diff(np.concatenate((starts, [group.size])))
+            rank = np.arange(group.size) - np.repeat(starts, sizes)
+            # above the cut, then the tied ones in UE index order: the first `capacity`
+            reject = rank >= capacity
             if tie_keys is not None:
-                inside_tie = rank[:, :, -1] > room  # cuts that fall inside a tie (rare)
-                if inside_tie.any():
-                    split = np.argwhere(inside_tie)
-                    _break_ties(keep, tied, room, live, split, tie_keys, (bsz, k))
-            allowed[live] &= ~(prop & ~keep)
+                cut = snr[starts + capacity] == snr[starts + capacity - 1]  # cut inside a tie
+                for g in np.flatnonzero(cut):
+                    lo, hi = starts[g], starts[g] + sizes[g]
+                    tied = snr[lo:hi] == snr[lo + capacity - 1]
+                    room = capacity - np.count_nonzero(snr[lo:hi] > snr[lo + capacity - 1])
+                    b_g, u_g = np.divmod(rows[order[lo:hi][tied]], k)  # u_g ascending
+                    keys = [np.broadcast_to(key, (bsz, k))[b_g, u_g] for key in tie_keys]
+                    # lexsort: last key primary, stable, so equal keys stay in UE index order
+                    pick = np.lexsort(tuple(-key for key in reversed(keys)))[:room]
+                    tied_reject = np.ones(u_g.size, bool)
+                    tied_reject[pick] = False
+                    reject[lo:hi][tied] = tied_reject
+            # A full MAP now holds `capacity` UEs at or above its cut: a later proposal
+            # strictly below the cut would be rejected without displacing anyone, so the
+            # rejected UEs skip those MAPs at once (the same matching, fewer rounds).
+            cut_snr.reshape(-1)[group[starts]] = snr[starts + capacity - 1]
+            out = order[reject]
+            rows, maps = rows[out], maps[out]
+            allowed_flat[rows * m + maps] = False
+            # Only the rejected UEs' allowed sets changed: they alone propose anew.
+            below = snr_rows.take(rows, axis=0) < cut_snr.take(env_of[rows], axis=0)
+            allowed_rej = allowed_rows.take(rows, axis=0) & ~below
+            allowed_rows[rows] = allowed_rej
+            pref_rej = pref_rows.take(rows, axis=0)
+            choice[rows] = np.where(allowed_rej, pref_rej, neg_inf).argmax(axis=1)
+            has_map[rows] = allowed_rej.any(axis=1)
+        choice, has_map = choice.reshape(bsz, k), has_map.reshape(bsz, k)
         serving = np.where(has_map, choice, MBS)
         if ue_mask is not None:
             serving = np.where(ue_mask, serving, INACTIVE)
         return serving
+
+    def _map_powers(
+        self, map_pos: np.ndarray, ue_pos: np.ndarray, draws: ChannelDraws | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Instantaneous received power (mW), association SNR and aperture mask of the
+        MAP links, each (B, K, M).
+
+        Computed a few scenarios at a time: the many (B, K, M) temporaries of
+        :meth:`map_links` then stay in cache instead of streaming through memory
+        (element-wise, so the values are those of one call on the whole batch).
+        """
+        bsz, k, m = ue_pos.shape[0], ue_pos.shape[1], map_pos.shape[1]
+        step = max(1, _CHUNK_LINKS // max(k * m, 1))
+        if step >= bsz:
+            return self._map_powers_chunk(map_pos, ue_pos, draws)
+        inst = np.empty((bsz, k, m))
+        snr = np.empty((bsz, k, m))
+        inside = np.empty((bsz, k, m), dtype=bool)
+        fields = [f.name for f in dataclasses.fields(ChannelDraws)]
+        for lo in range(0, bsz, step):
+            part = slice(lo, lo + step)
+            sub = None
+            if draws is not None:
+                sub = ChannelDraws(
+                    **{
+                        name: None if getattr(draws, name) is None else getattr(draws, name)[part]
+                        for name in fields
+                    }
+                )
+            inst[part], snr[part], inside[part] = self._map_powers_chunk(
+                map_pos[part], ue_pos[part], sub
+            )
+        return inst, snr, inside
+
+    def _map_powers_chunk(
+        self, map_pos: np.ndarray, ue_pos: np.ndarray, draws: ChannelDraws | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`_map_powers` of one chunk of scenarios."""
+        rx_map_dbm, inside = self.map_links(map_pos, ue_pos, draws)
+        rx_map = np.exp(rx_map_dbm * _LN10_OVER_10)  # mW
+        fade_map = draws.fading_map if draws is not None else None
+        inst_map = rx_map if fade_map is None else rx_map * fade_map
+        if self.config.link.association_uses_fading:
+            snr_map = inst_map / self._noise_map_mw
+        else:
+            snr_map = rx_map / self._noise_map_mw
+        return inst_map, snr_map, inside
 
     # -- one slot --------------------------------------------------------------
     def evaluate(
@@ -387,18 +428,15 @@ class NetworkModel:
         link = cfg.link
         bsz, k = ue_pos.shape[:2]
         m = map_pos.shape[1]
-        rx_map_dbm, inside = self.map_links(map_pos, ue_pos, draws)
+        inst_map, snr_map, inside = self._map_powers(map_pos, ue_pos, draws)
         rx_mbs_dbm = self.mbs_links(ue_pos, draws)
-        rx_map = np.exp(rx_map_dbm * _LN10_OVER_10)  # mW
         rx_mbs = np.exp(rx_mbs_dbm * _LN10_OVER_10)
-        fade_map = draws.fading_map if draws is not None else None
         fade_mbs = draws.fading_mbs if draws is not None else None
-        inst_map = rx_map if fade_map is None else rx_map * fade_map
         inst_mbs = rx_mbs if fade_mbs is None else rx_mbs * fade_mbs
         if link.association_uses_fading:
-            snr_map, snr_mbs = inst_map / self._noise_map_mw, inst_mbs / self._noise_mbs_mw
+            snr_mbs = inst_mbs / self._noise_mbs_mw
         else:
-            snr_map, snr_mbs = rx_map / self._noise_map_mw, rx_mbs / self._noise_mbs_mw
+            snr_mbs = rx_mbs / self._noise_mbs_mw
         # exact SNR ties at a capacity cut (UEs at one position) go to the larger demand,
         # then the larger x, y, z: never to the UE's index
         tie_keys = (demand_bps, ue_pos[..., 0], ue_pos[..., 1], ue_pos[..., 2])

@@ -648,3 +648,40 @@ def test_coincident_maps_and_flat_zone_give_finite_rewards():
         assert np.all(np.isfinite(info["sum_rate_bps"]))
     assert obs["map_mask"][0, :, :2].all()
     np.testing.assert_array_equal(obs["map_relative_m"][0, :, :2], 0.0)
+
+
+def test_smallest_first_is_the_stable_sort_on_every_neighbour(monkeypatch):
+    import mapopt.env.core as core
+
+    monkeypatch.setattr(core, "_PARTITION_MIN", 0)  # partition even the small arrays
+    rng = np.random.default_rng(5)
+    for trial in range(300):
+        b, m, n = rng.integers(1, 4), rng.integers(1, 5), rng.integers(1, 200)
+        if trial % 2:  # few distinct distances: ties at the cut
+            dist = rng.integers(0, rng.integers(1, 40), (b, m, n)).astype(float)
+        else:
+            dist = rng.random((b, m, n))
+        dist[rng.random((b, m, n)) < 0.3] = np.inf  # no neighbour there
+        take = int(rng.integers(1, n + 1))
+        got = core._smallest_first(dist, take)
+        want = np.argsort(dist, axis=2, kind="stable")[..., :take]
+        near = np.take_along_axis(dist, want, axis=2)
+        np.testing.assert_array_equal(np.take_along_axis(dist, got, axis=2), near)
+        finite = np.isfinite(near)  # which infinite entry fills a row is not observed
+        np.testing.assert_array_equal(got[finite], want[finite])
+
+
+def test_chunked_observations_equal_one_chunk_and_the_brute_force(monkeypatch):
+    import mapopt.env.core as core
+
+    cfg = _cfg(**{**CHURN_ROOM, "n_ues": 30, "mobility.max_ues": 90, "n_maps": 4})
+    env = VectorEnv(cfg, 5)
+    env.reset(seed=2)
+    env.step(_random_moves(3, 1, 5, cfg.n_maps)[0])
+    whole = env.observe()
+    monkeypatch.setattr(core, "_CHUNK_PAIRS", 2 * cfg.n_maps * 90)  # chunks of 2 envs
+    monkeypatch.setattr(core, "_PARTITION_MIN", 0)  # and partitioned, not sorted
+    parts = env.observe()
+    for key in whole:
+        np.testing.assert_array_equal(parts[key], whole[key])
+    _check_against_brute(cfg, parts, env.ue_positions_m(), env.ues.active)

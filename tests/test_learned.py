@@ -464,6 +464,127 @@ def test_train_config_validation_names_the_field():
     assert (cfg.runs, cfg.num_envs, cfg.updates, cfg.out_dir) == (8, 4, 2, str(Path("x/y")))
 
 
+# -- rollout blocks and the ray backend -------------------------------------------------------
+
+
+def _weights(result):
+    return torch.load(result.policy_path, weights_only=True)["model_state"]
+
+
+def _same_weights(a, b):
+    return set(a) == set(b) and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def _same_raw(a, b):
+    if set(a) != set(b):
+        return False
+    for k in a:
+        if k == "obs":
+            if not all(torch.equal(a[k][o], b[k][o]) for o in a[k]):
+                return False
+        elif isinstance(a[k], torch.Tensor):
+            if not torch.equal(a[k], b[k]):
+                return False
+        elif not np.array_equal(a[k], b[k]):
+            return False
+    return True
+
+
+def test_rollout_blocks_do_not_depend_on_how_they_are_split():
+    from learned.train import _BlockPlayer, _concat_raw, block_sizes
+
+    scen = ScenarioConfig(episode_length_slots=5)
+    model = ActorCritic(ModelConfig(), generator=torch.Generator().manual_seed(1))
+    state = model.state_dict()
+    blocks = list(enumerate(block_sizes(5, 2)))
+    assert blocks == [(0, 2), (1, 2), (2, 1)]
+    whole = _BlockPlayer(scen, model, 7, True).play(None, 3, blocks)
+    # fresh players (as the Ray actors are) given the weights, in other groupings
+    for split in ([[0], [1], [2]], [[0, 1], [2]], [[0], [1, 2]]):
+        parts = [
+            _BlockPlayer(scen, ModelConfig(), 7, True).play(state, 3, [blocks[i] for i in g])
+            for g in split
+        ]
+        assert _same_raw(_concat_raw(parts), whole), split
+    assert whole["reward"].shape == (5, 5, 3) and whole["action"].shape == (5, 15)
+    other = _BlockPlayer(scen, model, 7, True).play(None, 4, blocks)  # another update
+    assert not np.array_equal(other["reward"], whole["reward"])
+
+
+def test_rollout_block_mode_is_seeded_and_leaves_the_default_alone(tmp_path):
+    torch.manual_seed(5)
+    before = torch.get_rng_state()
+    a = train(_tiny(tmp_path, "a", rollout_block=1))
+    b = train(_tiny(tmp_path, "b", rollout_block=1))
+    assert torch.equal(torch.get_rng_state(), before)
+    assert _no_timing(_rows(a.metrics_path)) == _no_timing(_rows(b.metrics_path))
+    assert _same_weights(_weights(a), _weights(b))
+    shared = train(_tiny(tmp_path, "shared"))  # one VectorEnv and one generator: other numbers
+    assert _no_timing(_rows(shared.metrics_path)) != _no_timing(_rows(a.metrics_path))
+    assert TrainConfig().rollout_block is None and TrainConfig().backend == "local"
+
+
+def test_backend_settings_are_validated():
+    with pytest.raises(ValueError, match="backend='spark' is invalid"):
+        TrainConfig(backend="spark")
+    with pytest.raises(ValueError, match="address='auto' is invalid: must be None with backend"):
+        TrainConfig(address="auto")
+    with pytest.raises(ValueError, match="address=' ' is invalid"):
+        TrainConfig(backend="ray", address=" ")
+    with pytest.raises(ValueError, match="rollout_workers=0 is invalid"):
+        TrainConfig(backend="ray", rollout_workers=0)
+    with pytest.raises(ValueError, match="rollout_block=0 is invalid"):
+        TrainConfig(rollout_block=0)
+    from learned.train import DEFAULT_ROLLOUT_BLOCK
+
+    cfg = TrainConfig(backend="ray", address="auto", rollout_workers=3)
+    assert cfg.rollout_block == DEFAULT_ROLLOUT_BLOCK
+    assert TrainConfig.from_dict(cfg.to_dict()) == cfg
+    old = {k: v for k, v in TrainConfig().to_dict().items() if k not in ("backend",)}
+    del old["rollout_block"], old["address"], old["rollout_workers"]
+    assert TrainConfig.from_dict(old).rollout_block is None  # checkpoints from before
+
+
+def test_ray_backend_without_ray_is_a_value_error(tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
+    with pytest.raises(ValueError, match="needs the ray package"):
+        train(_tiny(tmp_path, "noray", backend="ray"))
+    assert not (tmp_path / "noray").exists()
+
+
+@pytest.mark.slow
+def test_ray_backend_gives_the_local_result(tmp_path):
+    ray = pytest.importorskip("ray")
+    flat = PPOConfig(anneal_lr=False)
+    # 3 envs an update in blocks of 2: blocks (2, 1) on 2 actors; resumed to 8 runs, the
+    # last batch has 2
+    kw = dict(runs=6, num_envs=3, rollout_block=2, ppo=flat)
+    local = train(_tiny(tmp_path, "local", **kw))
+    assert not ray.is_initialized()
+    remote = train(_tiny(tmp_path, "ray", backend="ray", rollout_workers=2, **kw))
+    assert not ray.is_initialized()  # the instance it started is shut down
+    assert _no_timing(_rows(remote.metrics_path)) == _no_timing(_rows(local.metrics_path))
+    assert _same_weights(_weights(remote), _weights(local))
+    # a ray run resumed locally continues the local curve
+    longer = train(_tiny(tmp_path, "longer", **{**kw, "runs": 8}))
+    resumed = train(resume_config(remote.checkpoint_path, runs=8, backend="local", progress=False))
+    assert resumed.updates_done == 3
+    assert _no_timing(_rows(resumed.metrics_path)) == _no_timing(_rows(longer.metrics_path))
+    assert _same_weights(_weights(resumed), _weights(longer))
+    # joining a running instance: it stays up; more actors than its CPUs are refused
+    ray.init(num_cpus=1, include_dashboard=False)
+    try:
+        with pytest.raises(ValueError, match="rollout_workers=2 is invalid: must be at most"):
+            train(_tiny(tmp_path, "big", backend="ray", rollout_workers=2, **kw))
+        joined = train(_tiny(tmp_path, "one", backend="ray", rollout_workers=1, **kw))
+        assert ray.is_initialized()
+        assert _no_timing(_rows(joined.metrics_path)) == _no_timing(_rows(local.metrics_path))
+    finally:
+        ray.shutdown()
+
+
 # -- checkpoints and the planner ------------------------------------------------------------
 
 
@@ -733,3 +854,44 @@ def test_cli_train_and_resume(tmp_path, capsys):
         assert main(argv) == 2, argv
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and err.startswith("mapopt: error:"), (argv, err)
+
+
+def test_cli_train_backend_options(tmp_path, capsys):
+    from evaluation.cli import _train_config_from, build_parser, main
+
+    def config(*extra):
+        return _train_config_from(build_parser().parse_args(["train", "--algo", "da-ppo", *extra]))
+
+    cfg = config("--backend", "ray", "--address", "auto", "--workers", "3")
+    got = (cfg.backend, cfg.address, cfg.rollout_workers, cfg.rollout_block)
+    assert got == ("ray", "auto", 3, 8)
+    cfg = config("--rollout-block", "2")
+    assert (cfg.backend, cfg.rollout_block) == ("local", 2)
+    assert config().rollout_block is None
+    common = ["train", "--algo", "sa-ppo", "--out", str(tmp_path), "--no-progress"]
+    for extra in (
+        ["--backend", "spark"],
+        ["--backend", "ray", "--workers", "0"],
+        ["--workers", "2"],
+        ["--address", "auto"],
+        ["--rollout-block", "0"],
+    ):
+        assert main(common + extra) == 2, extra
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and err.startswith("mapopt: error:"), (extra, err)
+    # a resumed run may move to another backend, not change its blocks
+    assert (
+        main(
+            common
+            + ["--runs", "2", "--num-envs", "2", "--episode-slots", "3", "--rollout-block", "1"]
+        )
+        == 0
+    )
+    ckpt = str(tmp_path / "sa-ppo-seed0" / "checkpoint.pt")
+    cfg = _train_config_from(
+        build_parser().parse_args(["train", "--resume", ckpt, "--backend", "ray", "--workers", "4"])
+    )
+    assert (cfg.backend, cfg.rollout_workers, cfg.rollout_block) == ("ray", 4, 1)
+    capsys.readouterr()
+    assert main(["train", "--resume", ckpt, "--rollout-block", "2", "--no-progress"]) == 2
+    assert "--rollout-block cannot be set" in capsys.readouterr().err

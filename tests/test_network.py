@@ -906,3 +906,89 @@ def test_snapshot_rng_is_reproducible_and_random():
     np.testing.assert_array_equal(a.sinr_db, b.sinr_db)
     assert not np.allclose(a.sinr_db, c.sinr_db)
     assert not np.allclose(a.sinr_db, mean.sinr_db)
+
+
+# ---------------------------------------------------------------------------
+# The association against round-by-round deferred acceptance; chunked link budgets
+# ---------------------------------------------------------------------------
+def _deferred_acceptance(snr, pref, allowed, capacity, tie_keys):
+    """Textbook deferred acceptance, one scenario (K, M), written from the definition: each
+    round every UE proposes to its best allowed MAP by ``pref`` (ties: lower MAP index);
+    a MAP keeps its ``capacity`` best proposers by SNR, then ``tie_keys`` larger first,
+    then the lower UE index, and rejects the rest."""
+    k, m = snr.shape
+    allowed = allowed.copy()
+    while True:
+        choice = [
+            max((j for j in range(m) if allowed[u, j]), key=lambda j: (pref[u, j], -j))
+            if allowed[u].any()
+            else None
+            for u in range(k)
+        ]
+        rejected = False
+        for j in range(m):
+            props = [u for u in range(k) if choice[u] == j]
+            ranked = sorted(props, key=lambda u: (-snr[u, j], *(-key[u] for key in tie_keys), u))
+            for u in ranked[capacity:]:
+                allowed[u, j] = False
+                rejected = True
+        if not rejected:
+            return [MBS if c is None else c for c in choice]
+
+
+@pytest.mark.parametrize("rule", ["coverage_max_snr", "max_snr", "max_rate"])
+def test_associate_is_deferred_acceptance_with_many_ties(rule):
+    rng = np.random.default_rng(17)
+    for trial in range(60):
+        b, k, m = int(rng.integers(1, 4)), int(rng.integers(0, 40)), int(rng.integers(0, 6))
+        capacity = int(rng.integers(1, 5))
+        model = NetworkModel(
+            CFG.replace(**{"map_radio.capacity_ues": capacity, "link.association_rule": rule})
+        )
+        levels = int(rng.integers(2, 12))
+        if trial % 2:  # few distinct SNRs: ties on both sides
+            snr_map = rng.integers(0, levels, (b, k, m)) * 3.0 + 0.5
+        else:
+            snr_map = rng.random((b, k, m)) * 100.0
+        snr_mbs = rng.random((b, k)) * 50.0
+        inside = rng.random((b, k, m)) < 0.7
+        mask = rng.random((b, k)) < 0.9
+        keys = (rng.integers(0, 3, (b, k)) * 1.0, rng.integers(0, 2, (b, k)) * 1.0)
+        got = model.associate(snr_map, snr_mbs, inside, mask, keys)
+        for s in range(b):
+            if rule == "coverage_max_snr":
+                allowed, pref = inside[s].copy(), snr_map[s]
+            else:
+                allowed, pref = np.ones((k, m), bool), snr_map[s]
+                if rule == "max_rate":
+                    pref = 5e8 * np.log2(1.0 + snr_map[s])
+                    allowed &= pref > 1e7 * np.log2(1.0 + snr_mbs[s])[:, None]
+                else:
+                    allowed &= pref > snr_mbs[s][:, None]
+            allowed &= mask[s][:, None]
+            want = _deferred_acceptance(
+                snr_map[s], pref, allowed, capacity, [key[s] for key in keys]
+            )
+            want = np.where(mask[s], want, INACTIVE)
+            np.testing.assert_array_equal(got[s], want)
+
+
+def test_link_budgets_in_chunks_equal_one_chunk(monkeypatch):
+    import mapopt.network as network
+
+    cfg = CFG.replace(n_maps=4, n_ues=30)
+    model = NetworkModel(cfg)
+    rng = np.random.default_rng(3)
+    b = 7
+    maps = np.column_stack([rng.uniform(0, 200, (b * 4, 2)), rng.uniform(20, 60, b * 4)]).reshape(
+        b, 4, 3
+    )
+    ues = np.column_stack([rng.uniform(0, 200, (b * 30, 2)), np.full(b * 30, UE_H)])
+    ues = ues.reshape(b, 30, 3)
+    demand = rng.uniform(1e8, 1e9, (b, 30))
+    draws = draw_channel(np.random.default_rng(4), b, 30, 4, cfg)
+    whole = model.evaluate(maps, ues, demand, None, draws)
+    monkeypatch.setattr(network, "_CHUNK_LINKS", 3 * 30 * 4)  # chunks of 3 scenarios
+    parts = model.evaluate(maps, ues, demand, None, draws)
+    for field in ("serving", "snr", "sinr_db", "rate_bps", "sum_rate_bps", "in_aperture"):
+        np.testing.assert_array_equal(getattr(parts, field), getattr(whole, field))

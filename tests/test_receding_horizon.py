@@ -11,6 +11,7 @@ from baselines.receding_horizon import (
     RecedingHorizonPlanner,
     RecedingHorizonSettings,
     StepProjector,
+    _lloyd,
     safe_displacement,
 )
 from baselines.surrogate import SurrogateSettings
@@ -221,6 +222,8 @@ def _state(cfg: ScenarioConfig, maps: np.ndarray, t: int = 0) -> PlannerState:
         ({"fading_aware": 1}, "fading_aware"),
         ({"target_candidate": "yes"}, "target_candidate"),
         ({"osqp_projection": None}, "osqp_projection"),
+        ({"max_ue_groups": 0}, "max_ue_groups"),
+        ({"max_ue_groups": 2.5}, "max_ue_groups"),
         ({"horizon": 2, "score_steps": 3}, "score_steps"),
         ({"horizon": "5"}, "horizon"),
         ({"separation_m": "10"}, "separation_m"),
@@ -260,6 +263,8 @@ def test_ipopt_options_silent_and_sized():
     assert opts["ipopt.max_cpu_time"] == planner.settings.max_cpu_time_s
     assert "ipopt.hessian_approximation" not in opts  # exact Hessian for small M
     assert planner.ipopt_options(6)["ipopt.hessian_approximation"] == "limited-memory"
+    assert "ipopt.limited_memory_update_type" not in planner.ipopt_options(6)  # BFGS
+    assert planner.ipopt_options(20)["ipopt.limited_memory_update_type"] == "sr1"
     assert "ipopt.warm_start_init_point" not in RecedingHorizonPlanner(
         warm_start=False
     ).ipopt_options(3)
@@ -292,3 +297,55 @@ def test_policy_strings_reach_the_settings_by_name():
     assert (planner.settings.horizon, planner.settings.replan_every) == (2, 3)
     with pytest.raises(PolicyError, match="horizon_slots"):
         parse_policy("receding-horizon:horizon_slots=2").make()
+
+
+def test_paper_scale_is_not_grouped():
+    """K = 25 <= max_ue_groups: the NLP has one column per UE, exactly as without grouping."""
+    cfg = ScenarioConfig().replace(**MOVING)
+    default = RecedingHorizonPlanner(horizon=2)
+    run = rollout(default, cfg, seed=0, steps=3)
+    assert default._nlp.k == cfg.n_ues and not default._nlp.grouped
+    plain = RecedingHorizonPlanner(horizon=2, max_ue_groups=None)
+    again = rollout(plain, cfg, seed=0, steps=3)
+    np.testing.assert_array_equal(run.map_positions_m, again.map_positions_m)
+
+
+def test_many_ues_are_grouped_in_the_nlp_and_scored_in_full():
+    cfg = ScenarioConfig(n_maps=4, n_ues=60).replace(**MOVING)
+    planner = RecedingHorizonPlanner(horizon=2, max_ue_groups=8)
+    run = rollout(planner, cfg, seed=1, steps=4)
+    nlp = planner._nlp
+    assert nlp.k == 8 and nlp.grouped and planner.n_builds == 1
+    assert run.violations.sum() == 0 and planner.stats["failures"] == 0
+    assert not any(s.startswith("fallback") for s in planner.stats["status"])
+    # a new K above the group count reuses the NLP built for 8 groups
+    rollout(planner, cfg.replace(n_ues=70), seed=2, steps=2)
+    assert planner.n_builds == 1 and planner._nlp is nlp
+    # the groups: every active UE in one, tracks the members' mean prediction
+    state = _state(
+        cfg,
+        np.array(
+            [[40.0, 40.0, 30.0], [160.0, 40.0, 30.0], [40.0, 160.0, 30.0], [160.0, 160.0, 30.0]]
+        ),
+    )
+    state.ue_mask[:10] = False
+    planner.reset(state, np.random.default_rng(0))
+    pred = planner._predict(state)
+    mask = state.ue_mask
+    demand = np.where(mask, cfg.traffic.demand_mean_bps, 0.0)
+    g_pred, size, g_demand = planner._grouped(pred, mask, demand)
+    assert g_pred.shape == (2, 8, 3) and size.sum() == mask.sum()
+    assert np.all(g_demand[size > 0] == cfg.traffic.demand_mean_bps)
+    mean_xy = (g_pred[0, :, :2] * size[:, None]).sum(0) / size.sum()
+    np.testing.assert_allclose(mean_xy, pred[0, mask, :2].mean(0))
+
+
+def test_lloyd_is_deterministic_and_fills_every_group():
+    xy = np.random.default_rng(0).uniform(0, 200, (50, 2))
+    a = _lloyd(xy, 6, None, iterations=10)
+    np.testing.assert_array_equal(a, _lloyd(xy, 6, None, iterations=10))
+    label = np.argmin(((xy[:, None] - a[None]) ** 2).sum(-1), axis=1)
+    assert len(set(label)) == 6
+    few = _lloyd(xy[:3], 5, None, iterations=3)  # more groups than points: no NaN
+    assert np.isfinite(few).all()
+    assert _lloyd(xy[:0], 4, a[:4], iterations=3) is not None

@@ -26,6 +26,10 @@ TINY = rep.quick_settings(
     grid_maps=(2,),
     grid_ues=(10,),
     grid_speeds=(3.0,),
+    scale_maps=2,
+    scale_ues=12,
+    scale_runs=1,
+    scale_steps=4,
     jobs=1,
 )
 FILES = (
@@ -42,6 +46,8 @@ FILES = (
     "figures/grid_generalisation.png",
     "figures/grid_generalisation.csv",
     "figures/grid_generalisation.md",
+    "figures/table_scale.csv",
+    "figures/table_scale.md",
     "results.md",
     "reproduce.json",
 )
@@ -90,6 +96,45 @@ def test_table_has_a_row_per_planner_and_served_at_most_one(done):
     assert md.count("\n| ") == len(rows) + 1  # a row per planner and the demand bound
     for r in _rows(out / "figures" / "grid_generalisation.csv"):
         assert 0.0 <= float(r["served_fraction"]) <= 1.0 + 1e-12, r
+
+
+@pytest.mark.slow
+def test_table_at_scale_has_its_planners_sizes_and_runs(done):
+    out, _ = done
+    rows = _rows(out / "figures" / "table_scale.csv")
+    assert [r["policy"] for r in rows] == list(rep.scale_policies(TINY))
+    assert [r["policy"] for r in rows] == ["hover", "centralized", TINY.da_policy, TINY.rh_policy]
+    for r in rows:
+        assert int(r["runs"]) == TINY.scale_runs and int(r["steps"]) == TINY.scale_steps
+        assert float(r["sum_rate_mbps"]) > 0 and 0 <= float(r["served_fraction"]) <= 1 + 1e-12
+    meta = loads_json((out / "reproduce.json").read_text())
+    exp = meta["experiments"]["scale-M2-K12"]
+    assert (exp["maps"], exp["ues"], exp["runs"], exp["steps"]) == (2, 12, 1, 4)
+    assert exp["scenario"] == "moving" and exp["done"]
+    md = (out / "results.md").read_text()
+    section = md[md.index("## At scale: 2 MAPs and 12 UEs") :]
+    assert "1 deployments of 4 slots" in section and "figures/table_scale.csv" in section
+    assert section.count("\n| ") == len(rows) + 2  # header, a row per planner, demand bound
+
+
+def test_scale_experiment_sizes_full_and_quick():
+    """The full plan runs (20, 1000) with 3 runs x 100 slots; --quick a much smaller K."""
+    full = {e.name: e for e in rep.plan(rep.Settings())}["scale-M20-K1000"]
+    assert (full.maps, full.ues, full.runs, full.steps, full.scenario) == (
+        20,
+        1000,
+        3,
+        100,
+        "moving",
+    )
+    assert "receding-horizon" in full.policies and "centralized" in full.policies
+    quick = {e.name: e for e in rep.plan(rep.quick_settings())}["scale-M4-K40"]
+    assert quick.ues <= 50 and quick.runs * quick.steps <= 40
+    est = rep.estimate([quick], Path("nonexistent"), jobs=1)
+    assert est["cpu_s"] < 30  # keeps --quick fast
+    assert rep.plan(rep.Settings(figures=("5",)))[-1].name == "moving-long"  # only with extra
+    with pytest.raises(ValueError, match="scale_ues"):
+        rep.Settings(scale_ues=0)
 
 
 @pytest.mark.slow

@@ -610,3 +610,29 @@ def test_scale_benchmark_measures_here_and_in_a_child_process():
     spec.loader.exec_module(scale)
     assert scale.env_rate(3, 25, True, 2, 2, 1) > 0
     assert scale._measure(root, "reset_seconds", 3, 25, 2, 1) > 0  # the --against path
+
+
+def test_scale_benchmark_planner_quality_tables_and_figure(tmp_path, capsys):
+    import importlib.util
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("scale", root / "benchmarks" / "scale.py")
+    scale = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(scale)
+    here = {"this": None}
+    planners = ("hover", "centralized")
+    times = scale.planner_table(here, True, [(2, 10)], planners)
+    quality = scale.quality_table(here, True, [(2, 10)], planners, seeds=(0, 1))
+    r = times[("this", 2, 10, "centralized")]
+    assert r["slots"] == scale.QUICK_SLOTS and 0 < r["median_wall_s"] <= r["max_wall_s"]
+    assert quality[("this", 2, 10, "centralized")]["ratio"] == 1.0
+    assert 0 < quality[("this", 2, 10, "hover")]["ratio"] < 10
+    child = scale._measure(root, "planner_episode", "hover", 2, 10, 3, 1)  # --against path
+    assert child == scale.planner_episode("hover", 2, 10, 3, 1) | {
+        k: child[k] for k in child if k.endswith("_s")
+    }  # same sum-rate in a fresh process (times differ)
+    png = scale.cost_figure(tmp_path / "cost.png", {("this", 2, 10): (1e4, 5e3)}, times)
+    assert png.read_bytes()[:4] == b"\x89PNG" and (tmp_path / "cost.csv").is_file()
+    with pytest.raises(ValueError, match="slots=1"):
+        scale.planner_episode("hover", 2, 10, 1, 0)

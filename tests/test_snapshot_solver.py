@@ -79,6 +79,43 @@ def test_batched_sum_rate_is_the_casadi_function(rule, mode, fading):
     np.testing.assert_allclose(got, want, rtol=1e-9)
 
 
+@pytest.mark.parametrize("fading", [False, True])
+@pytest.mark.parametrize("mode", ["full", "shared"])
+def test_grouped_surrogate_counts_a_group_as_its_members(mode, fading):
+    """``grouped=True``: one column of size c is c co-located UEs, and 0/1 sizes are plain."""
+    cfg = ScenarioConfig().replace(
+        **{"link.bandwidth_mode": mode, "link.intra_cell_interference_factor": 0.1}
+    )
+    sur = SurrogateModel(cfg, fading=fading)
+    ues, maps = _random_snapshots(cfg, 1, seed=3)
+    u = ues[0, :4]  # four groups
+    size = np.array([3.0, 1.0, 0.0, 5.0])
+    members = np.repeat(u, size.astype(int), axis=0)  # their 9 members, one column each
+    demand = cfg.traffic.demand_mean_bps
+    vec = SurrogateSettings(2.0, 1.5, 0.05).as_vector()
+
+    def value(f, pos, active):
+        snr, se, served = sur.mbs_terms(pos, np.full(len(pos), demand))
+        d = np.full(len(pos), demand)
+        return float(f(maps[0].T, pos.T, active, d, snr, se, served, vec, 1.0))
+
+    grouped = value(sur.casadi_function(cfg.n_maps, 4, grouped=True), u, size)
+    plain = value(sur.casadi_function(cfg.n_maps, 9), members, np.ones(9))
+    np.testing.assert_allclose(grouped, plain, rtol=1e-9)
+    # a sum of sizes is not a sum of 0/1 UEs of the plain function: the leakage differs
+    naive = value(sur.casadi_function(cfg.n_maps, 4), u, size)
+    if mode == "shared":
+        assert abs(naive - plain) > 1e-6 * abs(plain)
+    ones = np.array([1.0, 0.0, 1.0, 1.0])
+    np.testing.assert_allclose(
+        value(sur.casadi_function(cfg.n_maps, 4, grouped=True), u, ones),
+        value(sur.casadi_function(cfg.n_maps, 4), u, ones),
+        rtol=1e-12,
+    )
+    with pytest.raises(ValueError, match="grouped"):
+        sur.casadi_function(1, 1, grouped=1)
+
+
 def test_fading_surrogate_tracks_the_expected_sum_rate():
     """``fading=True`` vs the Monte-Carlo mean of evaluate_snapshot under shadowing and fading.
 

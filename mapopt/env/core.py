@@ -37,6 +37,11 @@ from mapopt.targets import assign_targets, cluster_ues, warm_targets
 from mapopt.validation import Boolean, InstanceOf, Integer, Optional, validate
 
 _STREAMS = ("deployment", "ues", "traffic", "channel", "clustering")
+#: (agent, other) pairs per chunk of :func:`_nearest` (about 0.5 MB per float temporary).
+_CHUNK_PAIRS = 1 << 16
+#: Fewest distances for which :func:`_smallest_first` partitions instead of sorting (its
+#: few extra calls cost more than they save on small arrays).
+_PARTITION_MIN = 1 << 14
 
 
 def gompertz_delta(distance_m: np.ndarray, d0_m: float, drop: float, slope_per_m: float):
@@ -299,7 +304,38 @@ def _nearest(
     ``origins`` (B, M, 3), ``others`` (B, N, 3), ``others_mask`` (B, N) ->
     ``(rel (B, M, count, 3), mask (B, M, count))``, nearest first, padded
     with zero rows and False where fewer exist. Ties go to the lower index.
+
+    Computed a few environments at a time where the (B, M, N) distances are large, so that
+    their temporaries stay in cache (row by row, so the result is the same).
     """
+    bsz, m = origins.shape[:2]
+    step = max(1, _CHUNK_PAIRS // max(m * others.shape[1], 1))
+    if step >= bsz:
+        return _nearest_chunk(origins, others, others_mask, count, range_m, exclude_self)
+    rel = np.empty((bsz, m, count, 3))
+    sel_mask = np.empty((bsz, m, count), bool)
+    for lo in range(0, bsz, step):
+        part = slice(lo, lo + step)
+        rel[part], sel_mask[part] = _nearest_chunk(
+            origins[part],
+            others[part],
+            None if others_mask is None else others_mask[part],
+            count,
+            range_m,
+            exclude_self,
+        )
+    return rel, sel_mask
+
+
+def _nearest_chunk(
+    origins: np.ndarray,
+    others: np.ndarray,
+    others_mask: np.ndarray | None,
+    count: int,
+    range_m: float,
+    exclude_self: bool,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_nearest` of one chunk of environments."""
     bsz, m = origins.shape[:2]
     n = others.shape[1]
     # per-coordinate differences: far faster than broadcasting a length-3 axis
@@ -315,7 +351,7 @@ def _nearest(
     sel_mask = np.zeros((bsz, m, count), bool)
     if take:
         dist = np.where(valid, dist, np.inf)
-        order = np.argsort(dist, axis=2, kind="stable")[..., :take]
+        order = _smallest_first(dist, take)
         # gather by flat index into the (B, M, N) arrays: cheaper than fancy indexing
         flat = order + (np.arange(bsz * m) * n).reshape(bsz, m, 1)
         picked = valid.ravel().take(flat)
@@ -323,3 +359,25 @@ def _nearest(
         for a in range(3):
             rel[..., :take, a] = np.where(picked, diffs[a].ravel().take(flat), 0.0)
     return rel, sel_mask
+
+
+def _smallest_first(dist: np.ndarray, take: int) -> np.ndarray:
+    """Indices of the ``take`` smallest entries of each row of ``dist`` (B, M, N), smallest
+    first, ties to the lower index: ``argsort(dist, kind="stable")[..., :take]``.
+
+    Where ``take`` is much smaller than N the rows are partitioned rather than sorted. Among
+    infinite entries (no neighbour) the pick may differ: the caller masks those out.
+    """
+    n = dist.shape[2]
+    if dist.size < _PARTITION_MIN or take * 4 > n:
+        return np.argsort(dist, axis=2, kind="stable")[..., :take]
+    part = np.argpartition(dist, take - 1, axis=2)[..., :take]
+    part.sort(axis=2)  # index order, so that the stable sort below breaks ties by index
+    near = np.take_along_axis(dist, part, axis=2)
+    order = np.take_along_axis(part, np.argsort(near, axis=2, kind="stable"), axis=2)
+    # a row whose cut falls inside a tie of finite distances may have kept a higher index
+    cut = near.max(axis=2, keepdims=True)
+    tie = (np.count_nonzero(dist <= cut, axis=2) > take) & np.isfinite(cut[..., 0])
+    if tie.any():
+        order[tie] = np.argsort(dist[tie], axis=1, kind="stable")[:, :take]
+    return order
