@@ -1,0 +1,263 @@
+"""Propulsion energy of the rotary-wing MAPs (groundwork for issue 12, item 4).
+
+Level flight follows Zeng, Xu, Zhang, "Energy minimization for wireless
+communication with rotary-wing UAV", IEEE TWC 2019, Eq. (12), with the
+parameters of its Table I (:class:`RotaryWingConfig`). Vertical motion adds a
+gravity term chosen by ``RotaryWingConfig.vertical_model`` (see
+``docs/model.md``, section 19). Slot energies come from each slot's
+displacement: the horizontal speed drives Eq. (12), the vertical speed the
+gravity term::
+
+    >>> import numpy as np
+    >>> cfg = RotaryWingConfig()
+    >>> round(level_flight_power_w(0.0, cfg), 2)  # hover: P0 + Pi
+    168.48
+    >>> path = np.zeros((3, 1, 3))  # one MAP hovering for 2 slots
+    >>> energy_per_map_kj(path, 1.0, cfg).round(4).tolist()
+    [0.337]
+
+The module uses numpy only; nothing here is wired into the environment yet.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from mapopt.validation import (
+    MAX_COORDINATE_M,
+    InstanceOf,
+    Options,
+    Real,
+    Validated,
+    as_float_array,
+    invalid,
+    validate,
+)
+
+__all__ = [
+    "VERTICAL_MODELS",
+    "RotaryWingConfig",
+    "energy_per_map_kj",
+    "level_flight_power_w",
+    "slot_energy_j",
+    "vertical_power_w",
+]
+
+#: How vertical motion is charged: ``climb_only`` adds W v_z when climbing and nothing when
+#: descending (no energy recovered); ``signed`` adds W v_z both ways (descent earns back the
+#: potential energy, total power floored at 0); ``none`` ignores vertical motion.
+VERTICAL_MODELS = ("climb_only", "signed", "none")
+
+_POSITIVE = Real(0, None, closed="neither")
+
+
+@dataclass(frozen=True)
+class RotaryWingConfig(Validated):
+    """Rotary-wing propulsion parameters (Zeng, Xu, Zhang, IEEE TWC 2019, Table I).
+
+    >>> cfg = RotaryWingConfig()
+    >>> round(cfg.blade_profile_power_w, 2), round(cfg.induced_power_w, 2), cfg.tip_speed_mps
+    (79.86, 88.63, 120.0)
+    >>> RotaryWingConfig(weight_n=0)
+    Traceback (most recent call last):
+    ...
+    ValueError: weight_n=0 is invalid: must be a finite number in (0, inf)
+    """
+
+    profile_drag_coefficient: float = 0.012
+    """delta, profile drag coefficient, dimensionless (Table I)."""
+    air_density_kg_m3: float = 1.225
+    """rho, air density, kg/m^3 (Table I)."""
+    rotor_solidity: float = 0.05
+    """s, rotor solidity (blade area / disc area), dimensionless (Table I)."""
+    rotor_disc_area_m2: float = 0.503
+    """A, rotor disc area, m^2 (Table I)."""
+    blade_angular_velocity_rad_s: float = 300.0
+    """Omega, blade angular velocity, rad/s (Table I)."""
+    rotor_radius_m: float = 0.4
+    """R, rotor radius, m (Table I)."""
+    induced_power_correction: float = 0.1
+    """k, incremental correction factor to the induced power, dimensionless (Table I)."""
+    weight_n: float = 20.0
+    """W, aircraft weight, N (Table I)."""
+    fuselage_drag_ratio: float = 0.6
+    """d0, fuselage drag ratio, dimensionless (Table I)."""
+    vertical_model: str = "climb_only"
+    """Charge for vertical motion, one of :data:`VERTICAL_MODELS` (assumption: the paper
+    treats level flight only; ``climb_only`` is the conservative minimum work against
+    gravity, see docs/model.md section 19)."""
+
+    _parameter_constraints = {
+        "profile_drag_coefficient": _POSITIVE,
+        "air_density_kg_m3": _POSITIVE,
+        "rotor_solidity": _POSITIVE,
+        "rotor_disc_area_m2": _POSITIVE,
+        "blade_angular_velocity_rad_s": _POSITIVE,
+        "rotor_radius_m": _POSITIVE,
+        "induced_power_correction": _POSITIVE,
+        "weight_n": _POSITIVE,
+        "fuselage_drag_ratio": _POSITIVE,
+        "vertical_model": Options(VERTICAL_MODELS),
+    }
+
+    def _check(self) -> None:
+        # a positive, finite parameter can still overflow the derived powers (Omega^3 R^3)
+        for name in ("blade_profile_power_w", "induced_power_w", "mean_induced_velocity_mps"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise invalid(name, value, "finite and positive (a parameter is out of range)")
+
+    @property
+    def blade_profile_power_w(self) -> float:
+        """P0 = (delta / 8) rho s A Omega^3 R^3, W: blade profile power in hover."""
+        return (
+            self.profile_drag_coefficient
+            / 8.0
+            * self.air_density_kg_m3
+            * self.rotor_solidity
+            * self.rotor_disc_area_m2
+            * self.blade_angular_velocity_rad_s**3
+            * self.rotor_radius_m**3
+        )
+
+    @property
+    def induced_power_w(self) -> float:
+        """Pi = (1 + k) W^1.5 / sqrt(2 rho A), W: induced power in hover."""
+        return (
+            (1.0 + self.induced_power_correction)
+            * self.weight_n**1.5
+            / math.sqrt(2.0 * self.air_density_kg_m3 * self.rotor_disc_area_m2)
+        )
+
+    @property
+    def tip_speed_mps(self) -> float:
+        """U_tip = Omega R, m/s: tip speed of the rotor blade."""
+        return self.blade_angular_velocity_rad_s * self.rotor_radius_m
+
+    @property
+    def mean_induced_velocity_mps(self) -> float:
+        """v0 = sqrt(W / (2 rho A)), m/s: mean rotor induced velocity in hover."""
+        return math.sqrt(self.weight_n / (2.0 * self.air_density_kg_m3 * self.rotor_disc_area_m2))
+
+    @property
+    def hover_power_w(self) -> float:
+        """P0 + Pi, W: the power of Eq. (12) at V = 0."""
+        return self.blade_profile_power_w + self.induced_power_w
+
+
+_CONFIG = InstanceOf(RotaryWingConfig)
+
+
+def _config(config: Any) -> RotaryWingConfig:
+    return RotaryWingConfig() if config is None else validate("config", config, _CONFIG)
+
+
+def _level_power(v: np.ndarray, cfg: RotaryWingConfig) -> np.ndarray:
+    p0, pi, utip = cfg.blade_profile_power_w, cfg.induced_power_w, cfg.tip_speed_mps
+    v0 = cfg.mean_induced_velocity_mps
+    v2 = v * v
+    blade = p0 * (1.0 + 3.0 * v2 / utip**2)
+    # sqrt(1 + x^2) - x with x = V^2 / (2 v0^2), written as 1 / (sqrt(1 + x^2) + x): the
+    # same value without the cancellation at high speed
+    x = v2 / (2.0 * v0**2)
+    induced = pi * np.sqrt(1.0 / (np.sqrt(1.0 + x * x) + x))
+    parasite = 0.5 * cfg.fuselage_drag_ratio * cfg.air_density_kg_m3
+    parasite *= cfg.rotor_solidity * cfg.rotor_disc_area_m2 * v2 * v
+    return blade + induced + parasite
+
+
+def level_flight_power_w(speed_mps: Any, config: RotaryWingConfig | None = None) -> Any:
+    """Propulsion power (W) in straight level flight at ``speed_mps`` (Zeng 2019, Eq. (12)).
+
+    P(V) = P0 (1 + 3 V^2 / U_tip^2) + Pi (sqrt(1 + V^4 / (4 v0^4)) - V^2 / (2 v0^2))^(1/2)
+    + d0 rho s A V^3 / 2, element-wise; a scalar gives a float. Speeds must be finite and
+    non-negative.
+
+    >>> p = level_flight_power_w([0.0, 10.0, 18.0, 30.0])
+    >>> p.round(1).tolist()
+    [168.5, 126.0, 159.0, 356.3]
+    """
+    cfg = _config(config)
+    v = as_float_array("speed_mps", speed_mps)
+    if np.any(v < 0):
+        raise ValueError("speed_mps must be non-negative")
+    power = _level_power(v, cfg)
+    return float(power) if power.ndim == 0 else power
+
+
+def _vertical_power(vz: np.ndarray, cfg: RotaryWingConfig) -> np.ndarray:
+    if cfg.vertical_model == "none":
+        return np.zeros_like(vz)
+    if cfg.vertical_model == "climb_only":
+        return cfg.weight_n * np.maximum(vz, 0.0)
+    return cfg.weight_n * vz
+
+
+def vertical_power_w(vertical_speed_mps: Any, config: RotaryWingConfig | None = None) -> Any:
+    """Power (W) added by vertical motion at ``vertical_speed_mps`` (positive: climbing).
+
+    ``climb_only``: W max(v_z, 0); ``signed``: W v_z (negative when descending; the slot
+    total is floored at 0 by :func:`slot_energy_j`); ``none``: 0.
+
+    >>> vertical_power_w([-2.0, 0.0, 1.5]).tolist()
+    [0.0, 0.0, 30.0]
+    >>> vertical_power_w(-2.0, RotaryWingConfig(vertical_model="signed"))
+    -40.0
+    """
+    cfg = _config(config)
+    vz = as_float_array("vertical_speed_mps", vertical_speed_mps)
+    power = _vertical_power(vz, cfg)
+    return float(power) if power.ndim == 0 else power
+
+
+def slot_energy_j(
+    positions_m: Any, slot_duration_s: float, config: RotaryWingConfig | None = None
+) -> np.ndarray:
+    """Propulsion energy (J) of every MAP in every slot, shape (..., T, M).
+
+    ``positions_m`` holds the MAPs' positions at the slot boundaries, shape (T+1, M, 3)
+    or (B, T+1, M, 3), in metres. Slot t moves each MAP from row t to row t+1 at constant
+    velocity: its horizontal speed (horizontal distance / ``slot_duration_s``) enters
+    Eq. (12) and its vertical speed the gravity term of ``config.vertical_model``; the
+    energy is the sum times ``slot_duration_s``, floored at 0.
+
+    >>> path = np.array([[[0.0, 0.0, 100.0]], [[10.0, 0.0, 100.0]], [[10.0, 0.0, 102.0]]])
+    >>> slot_energy_j(path, 1.0).round(1).tolist()  # 10 m/s level, then a 2 m/s climb
+    [[126.0], [208.5]]
+    """
+    cfg = _config(config)
+    duration = validate("slot_duration_s", slot_duration_s, _POSITIVE)
+    pos = as_float_array("positions_m", positions_m, shape_tail=(3,))
+    if pos.ndim not in (3, 4):
+        raise ValueError(
+            f"positions_m must have shape (T+1, M, 3) or (B, T+1, M, 3), got {pos.shape}"
+        )
+    if pos.shape[-3] < 2:
+        raise ValueError(f"positions_m needs at least 2 time rows (one slot), got {pos.shape}")
+    if np.any(np.abs(pos) > MAX_COORDINATE_M):
+        raise ValueError(
+            f"positions_m must lie within +-{MAX_COORDINATE_M:g} m on every axis (MAX_COORDINATE_M)"
+        )
+    step = np.diff(pos, axis=-3)  # (..., T, M, 3)
+    horizontal = np.hypot(step[..., 0], step[..., 1]) / duration
+    vertical = step[..., 2] / duration
+    power = _level_power(horizontal, cfg) + _vertical_power(vertical, cfg)
+    return np.maximum(power, 0.0) * duration
+
+
+def energy_per_map_kj(
+    positions_m: Any, slot_duration_s: float, config: RotaryWingConfig | None = None
+) -> np.ndarray:
+    """Total propulsion energy (kJ) of every MAP over the trajectory, shape (..., M).
+
+    The sum over slots of :func:`slot_energy_j`, divided by 1000; with a batch axis the
+    result is (B, M).
+
+    >>> energy_per_map_kj(np.zeros((11, 2, 3)), 1.0).round(3).tolist()  # 10 s of hover
+    [1.685, 1.685]
+    """
+    return slot_energy_j(positions_m, slot_duration_s, config).sum(axis=-2) / 1000.0
