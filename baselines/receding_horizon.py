@@ -91,7 +91,7 @@ HESSIANS = ("auto", "exact", "limited-memory")
 _EXACT_HESSIAN_MAX_MAPS = 3
 #: Smallest M for which the L-BFGS Hessian uses the SR1 update rather than BFGS: at
 #: M = 20 BFGS ran into the iteration cap where SR1 converged in a few iterations, at
-#: M = 6 BFGS planned better (docs/performance.md).
+#: M = 6 BFGS planned better (a development measurement; the choice is in docs/model.md).
 _SR1_MIN_MAPS = 10
 #: OSQP renamed ``polish`` to ``polishing`` in 1.0 (the old name still works, with a warning).
 _OSQP_POLISH = {"polishing" if int(_version("osqp").split(".")[0]) >= 1 else "polish": True}
@@ -619,7 +619,9 @@ class RecedingHorizonPlanner:
             fading=self.settings.fading_aware,
             grouped=grouped,
         )
-        if grouped:  # at scale: build the solver now rather than in the first decision
+        # at scale: build the solver now rather than in the first decision (not in the
+        # cold reference, which rebuilds every slot: there it would only add a solve)
+        if grouped and self.settings.warm_start:
             self._nlp.warm_up(self.settings.surrogate)
         self._nlp_key = _build_key(config, m, k, self.settings.max_ue_groups)
         self._projector = StepProjector(config, m)

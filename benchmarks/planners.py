@@ -41,6 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from baselines.receding_horizon import RecedingHorizonPlanner  # noqa: E402
 from baselines.simple import HoverPlanner  # noqa: E402
 from baselines.snapshot import solve_snapshot  # noqa: E402
+from benchmarks.scale import CpuTimed  # noqa: E402
 from mapopt import ScenarioConfig  # noqa: E402
 from mapopt.planning import rollout  # noqa: E402
 from mapopt.scenario import deploy_ues  # noqa: E402
@@ -58,26 +59,6 @@ def _summary(name: str, times: np.ndarray, extra: str = "") -> None:
         f"  {name:<34} median {_ms(np.median(times))}  p90 {_ms(np.quantile(times, 0.9))}"
         f"  max {_ms(np.max(times))}  {extra}"
     )
-
-
-class CpuTimed:
-    """Wraps a planner and records the process CPU time of each ``act``.
-
-    Wall time (``Rollout.decision_s``) is what a deployment sees, but on a
-    shared machine it also counts the other processes; CPU time does not.
-    """
-
-    def __init__(self, planner) -> None:
-        self.planner, self.name, self.cpu_s = planner, planner.name, []
-
-    def reset(self, initial_state, rng) -> None:
-        self.planner.reset(initial_state, rng)
-
-    def act(self, state):
-        c0 = time.process_time()
-        out = self.planner.act(state)
-        self.cpu_s.append(time.process_time() - c0)
-        return out
 
 
 def bench_rh_time(cfg: ScenarioConfig, slots: int, cold_slots: int, label: str) -> dict:

@@ -103,8 +103,14 @@ def reset_seconds(n_maps: int, n_ues: int, num_envs: int, repeats: int) -> float
     return best
 
 
-class _CpuTimed:
-    """Wraps a planner and records the process CPU time of each ``act``."""
+class CpuTimed:
+    """Wraps a planner and records the process CPU time of each ``act``.
+
+    Wall time (``Rollout.decision_s``) is what a deployment sees, but on a
+    shared machine it also counts the other processes; CPU time does not.
+    (Here, not in ``planners.py``: this script runs itself on another checkout
+    and must not put this repository on ``sys.path``.)
+    """
 
     def __init__(self, planner) -> None:
         self.planner, self.name, self.cpu_s = planner, planner.name, []
@@ -137,7 +143,7 @@ def planner_episode(policy: str, n_maps: int, n_ues: int, slots: int, seed: int)
     if slots < 2:
         raise ValueError(f"slots={slots!r} is invalid: must be an integer >= 2")
     cfg = ScenarioConfig().replace(n_maps=n_maps, n_ues=n_ues, **MOVING)
-    timed = _CpuTimed(parse_policy(policy).make())
+    timed = CpuTimed(parse_policy(policy).make())
     torch = sys.modules.get("torch")  # loaded by a learned planner only
     if torch is not None:
         torch.set_num_threads(1)

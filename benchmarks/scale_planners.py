@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -29,27 +28,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from baselines.centralized import SEARCHES, CentralizedPlanner  # noqa: E402
+from benchmarks.scale import MOVING, SIZES, CpuTimed  # noqa: E402
 from mapopt import ScenarioConfig  # noqa: E402
 from mapopt.planning import rollout  # noqa: E402
-
-MOVING = {"mobility.model": "group_random_waypoint", "mobility.ue_speed_mps": 0.8}
-SIZES = ((3, 25), (6, 100), (20, 1000))
-
-
-class _CpuTimed:
-    """Wraps a planner and records the process CPU time of each ``act``."""
-
-    def __init__(self, planner) -> None:
-        self.planner, self.name, self.cpu_s = planner, planner.name, []
-
-    def reset(self, initial_state, rng) -> None:
-        self.planner.reset(initial_state, rng)
-
-    def act(self, state):
-        c0 = time.process_time()
-        out = self.planner.act(state)
-        self.cpu_s.append(time.process_time() - c0)
-        return out
 
 
 def centralized_decision_times(
@@ -63,7 +44,7 @@ def centralized_decision_times(
     if slots < 2:
         raise ValueError(f"slots={slots!r} is invalid: must be an integer >= 2")
     cfg = ScenarioConfig().replace(n_maps=n_maps, n_ues=n_ues, **MOVING)
-    timed = _CpuTimed(CentralizedPlanner(tau_c=tau_c, **options))
+    timed = CpuTimed(CentralizedPlanner(tau_c=tau_c, **options))
     run = rollout(timed, cfg, seed=seed, steps=slots)
     wall, cpu = np.asarray(run.decision_s), np.asarray(timed.cpu_s)
     out: dict[str, float] = {"slots": float(slots)}

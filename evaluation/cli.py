@@ -185,10 +185,18 @@ def default_compare_out(cfg: ScenarioConfig, seed: int, steps: int, policies: li
     return f"results/compare-{hashlib.sha1(key.encode()).hexdigest()[:8]}"
 
 
-def _conditions(jobs: int, backend: str, load_before: float | None) -> str:
-    """The footer line: under which conditions the decision times were measured."""
+def _load_average() -> float | None:
+    """The 1-minute load average, or None where the system does not tell."""
     import os
 
+    try:
+        return os.getloadavg()[0]
+    except (OSError, AttributeError):
+        return None
+
+
+def _conditions(jobs: int, backend: str, load_before: float | None) -> str:
+    """The footer line: under which conditions the decision times were measured."""
     from evaluation.harness import DECISION_THREADS, _cores
 
     where = {
@@ -196,10 +204,7 @@ def _conditions(jobs: int, backend: str, load_before: float | None) -> str:
         "ray": "as Ray tasks",
     }[backend]
     at_once = "-1 (all cores)" if jobs == -1 else str(jobs)
-    try:
-        load_after: float | None = os.getloadavg()[0]
-    except (OSError, AttributeError):
-        load_after = None
+    load_after = _load_average()
     load = (
         "load average n/a"
         if load_before is None or load_after is None
@@ -291,8 +296,6 @@ def _add_compare_parser(sub) -> None:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    import os
-
     from evaluation.harness import check_fits, estimate_sweep, run_sweep
     from evaluation.policies import DEFAULT_POLICIES, available, parse_policies
 
@@ -321,10 +324,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         check_fits(estimate)
         if estimate.wall_s > LARGE_SWEEP_S or estimate.memory_bytes > LARGE_SWEEP_BYTES:
             print(f"mapopt: estimate: {estimate.describe()}", file=sys.stderr, flush=True)
-        try:
-            load_before: float | None = os.getloadavg()[0]
-        except (OSError, AttributeError):
-            load_before = None
+        load_before = _load_average()
         summary = run_sweep(
             cfg,
             policies,

@@ -1124,43 +1124,6 @@ def run_sweep(
     policies) on bad arguments, on a planner that cannot be built or fails,
     and on an ``out_dir`` that holds another sweep's runs or is in use.
     """
-    held: list[DirectoryLock] = []
-    try:
-        return _run_sweep(
-            config,
-            policies,
-            runs,
-            steps,
-            seed,
-            out_dir,
-            backend,
-            jobs,
-            address,
-            progress,
-            plots,
-            held=held,
-        )
-    finally:
-        for lock in held:
-            lock.release()
-
-
-def _run_sweep(
-    config: ScenarioConfig,
-    policies: list[str],
-    runs: int,
-    steps: int,
-    seed: int,
-    out_dir: str | os.PathLike,
-    backend: str = "local",
-    jobs: int = 1,
-    address: str | None = None,
-    progress: bool = True,
-    plots: bool = True,
-    *,
-    held: list[DirectoryLock],
-) -> Summary:
-    """:func:`run_sweep`; the lock it takes goes into ``held``, for the caller to release."""
     validate("config", config, InstanceOf(ScenarioConfig))
     runs = validate("runs", runs, Integer(1))
     steps = validate("steps", steps, Integer(1))
@@ -1175,62 +1138,62 @@ def _run_sweep(
     for name in names:  # fail fast, before any run; in this process the runs reuse them
         _planner(name, sweep)
     out = Path(out_dir)
-    held.append(DirectoryLock(out).acquire())  # one writer per directory, from here on
-    fingerprint = sweep_fingerprint(config, seed, steps)
-    manifest = out / "sweep.json"
-    if manifest.is_file():
+    with DirectoryLock(out):  # one writer per directory, from here on
+        fingerprint = sweep_fingerprint(config, seed, steps)
+        manifest = out / "sweep.json"
+        if manifest.is_file():
+            try:
+                previous = loads_json(manifest.read_text()).get("fingerprint")
+            except (OSError, ValueError, AttributeError):  # unreadable, or not an object
+                previous = None
+            if previous is not None and previous != fingerprint:
+                raise ValueError(
+                    f"{out} holds a sweep with another config, seed or steps; "
+                    "use a fresh output directory"
+                )
+        out.mkdir(parents=True, exist_ok=True)
+        _write_json(
+            manifest,
+            {
+                "fingerprint": fingerprint,
+                "config": config_to_json(config),
+                "seed": seed,
+                "steps": steps,
+            },
+        )
+        # run-major order: an interrupted sweep holds every policy for its first runs
+        all_tasks = [(r, p) for r in range(runs) for p in names]
+        pending = [
+            (config, p, r, seed, steps, fingerprint, sweep)
+            for r, p in all_tasks
+            if not _is_done(out, p, r, fingerprint, config, steps)
+        ]
+        from tqdm.auto import tqdm
+
+        bar = tqdm(
+            total=len(all_tasks),
+            initial=len(all_tasks) - len(pending),
+            desc="runs",
+            unit="run",
+            disable=not progress,
+            file=sys.stderr,
+            dynamic_ncols=True,
+        )
         try:
-            previous = json.loads(manifest.read_text()).get("fingerprint")
-        except (OSError, ValueError):
-            previous = None
-        if previous is not None and previous != fingerprint:
-            raise ValueError(
-                f"{out} holds a sweep with another config, seed or steps; "
-                "use a fresh output directory"
-            )
-    out.mkdir(parents=True, exist_ok=True)
-    _write_json(
-        manifest,
-        {
-            "fingerprint": fingerprint,
-            "config": config_to_json(config),
-            "seed": seed,
-            "steps": steps,
-        },
-    )
-    # run-major order: an interrupted sweep holds every policy for its first runs
-    all_tasks = [(r, p) for r in range(runs) for p in names]
-    pending = [
-        (config, p, r, seed, steps, fingerprint, sweep)
-        for r, p in all_tasks
-        if not _is_done(out, p, r, fingerprint, config, steps)
-    ]
-    from tqdm.auto import tqdm
 
-    bar = tqdm(
-        total=len(all_tasks),
-        initial=len(all_tasks) - len(pending),
-        desc="runs",
-        unit="run",
-        disable=not progress,
-        file=sys.stderr,
-        dynamic_ncols=True,
-    )
-    try:
+            def done(result: tuple[dict[str, Any], dict[str, np.ndarray]]) -> None:
+                record, arrays = result
+                _save_run(out, record, arrays)
+                bar.set_postfix_str(f"{record['policy']} #{record['run']}", refresh=False)
+                bar.update(1)
 
-        def done(result: tuple[dict[str, Any], dict[str, np.ndarray]]) -> None:
-            record, arrays = result
-            _save_run(out, record, arrays)
-            bar.set_postfix_str(f"{record['policy']} #{record['run']}", refresh=False)
-            bar.update(1)
-
-        _execute(pending, backend, jobs, address, done)
-    finally:
-        bar.close()
-        _built["sweep"], _built["planners"] = None, {}  # free this process's planners
-    summary = summarise(out, config, names, runs, steps, seed)
-    write_outputs(summary, plots=plots)
-    return summary
+            _execute(pending, backend, jobs, address, done)
+        finally:
+            bar.close()
+            _built["sweep"], _built["planners"] = None, {}  # free this process's planners
+        summary = summarise(out, config, names, runs, steps, seed)
+        write_outputs(summary, plots=plots)
+        return summary
 
 
 __all__ = [

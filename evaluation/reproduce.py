@@ -69,7 +69,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from evaluation._io import atomic_write, dumps_json
-from evaluation.harness import Summary, load_run, run_paths, run_sweep
+from evaluation.harness import Summary, _cores, load_run, run_paths, run_sweep
 from evaluation.policies import (
     PolicyError,
     PolicySpec,
@@ -586,13 +586,6 @@ class CostModel:
 
 
 COST_MODEL = CostModel()
-
-
-def _cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
 
 
 def estimate(

@@ -274,16 +274,16 @@ class NetworkModel:
             pref_mbs = -1.0  # below any MAP: MBS is the fallback
         elif rule == "max_snr":
             allowed_map = np.ones((bsz, k, m), dtype=bool)
-            pref_map, pref_mbs = snr_map, snr_mbs
+            pref_map, pref_mbs = snr_map, snr_mbs[..., None]
         else:  # max_rate: full-band Shannon rate of each candidate
             allowed_map = np.ones((bsz, k, m), dtype=bool)
             pref_map = self.config.map_radio.bandwidth_hz * np.log2(1.0 + snr_map)
-            pref_mbs = self.config.mbs.bandwidth_hz * np.log2(1.0 + snr_mbs)
+            pref_mbs = (self.config.mbs.bandwidth_hz * np.log2(1.0 + snr_mbs))[..., None]
         # a MAP is worth proposing to only if it beats the MBS for that UE
-        allowed_map &= pref_map > (pref_mbs if rule == "coverage_max_snr" else pref_mbs[..., None])
+        allowed_map &= pref_map > pref_mbs
         capacity = self._capacity
-        serving = np.full((bsz, k), MBS, dtype=np.int64)
         if m == 0 or k == 0:
+            serving = np.full((bsz, k), MBS, dtype=np.int64)
             if ue_mask is not None:
                 serving[~ue_mask] = INACTIVE
             return serving
@@ -335,9 +335,9 @@ class NetworkModel:
                     tied = snr[lo:hi] == snr[lo + capacity - 1]
                     room = capacity - np.count_nonzero(snr[lo:hi] > snr[lo + capacity - 1])
                     b_g, u_g = np.divmod(rows[order[lo:hi][tied]], k)  # u_g ascending
-                    keys = [np.broadcast_to(key, (bsz, k))[b_g, u_g] for key in tie_keys]
+                    keys = [np.broadcast_to(tk, (bsz, k))[b_g, u_g] for tk in tie_keys]
                     # lexsort: last key primary, stable, so equal keys stay in UE index order
-                    pick = np.lexsort(tuple(-key for key in reversed(keys)))[:room]
+                    pick = np.lexsort(tuple(-tk for tk in reversed(keys)))[:room]
                     tied_reject = np.ones(u_g.size, bool)
                     tied_reject[pick] = False
                     reject[lo:hi][tied] = tied_reject

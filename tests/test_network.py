@@ -936,8 +936,13 @@ def _deferred_acceptance(snr, pref, allowed, capacity, tie_keys):
             return [MBS if c is None else c for c in choice]
 
 
+@pytest.mark.parametrize("radix", [True, False])
 @pytest.mark.parametrize("rule", ["coverage_max_snr", "max_snr", "max_rate"])
-def test_associate_is_deferred_acceptance_with_many_ties(rule):
+def test_associate_is_deferred_acceptance_with_many_ties(rule, radix, monkeypatch):
+    if not radix:  # the int64 sort key of batches with B M > 65535, at a small size
+        import mapopt.network as network
+
+        monkeypatch.setattr(network, "_UINT16_MAX", 0)
     rng = np.random.default_rng(17)
     for trial in range(60):
         b, k, m = int(rng.integers(1, 4)), int(rng.integers(0, 40)), int(rng.integers(0, 6))

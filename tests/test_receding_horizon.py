@@ -348,4 +348,5 @@ def test_lloyd_is_deterministic_and_fills_every_group():
     assert len(set(label)) == 6
     few = _lloyd(xy[:3], 5, None, iterations=3)  # more groups than points: no NaN
     assert np.isfinite(few).all()
-    assert _lloyd(xy[:0], 4, a[:4], iterations=3) is not None
+    # no active point: the last centroids are kept as they were
+    np.testing.assert_array_equal(_lloyd(xy[:0], 4, a[:4], iterations=3), a[:4])
