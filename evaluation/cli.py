@@ -15,6 +15,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from evaluation._io import dumps_json
+from evaluation.cost import format_duration
 from mapopt import ScenarioConfig
 from mapopt.planning import rollout
 from mapopt.units import BPS_PER_MBPS
@@ -924,11 +925,11 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
                 cpu = est["per_experiment_cpu_s"][exp.name]
                 print(
                     f"{exp.name:<22} {len(exp.policies):>2} planners x {exp.runs} runs x "
-                    f"{exp.steps} slots: {rep._duration(cpu)} of CPU to go"
+                    f"{exp.steps} slots: {format_duration(cpu)} of CPU to go"
                 )
             print(
                 f"{est['runs_pending']} of {est['runs_total']} runs to compute: about "
-                f"{rep._duration(est['cpu_s'])} of CPU, {rep._duration(est['wall_s'])} wall "
+                f"{format_duration(est['cpu_s'])} of CPU, {format_duration(est['wall_s'])} wall "
                 f"with {est['parallel']} at once"
             )
             return 0

@@ -58,6 +58,7 @@ from typing import Any
 import numpy as np
 
 from evaluation._io import DirectoryLock, atomic_write, dumps_json, loads_json
+from evaluation.cost import COST_MODEL, format_duration
 from evaluation.policies import PolicyError, parse_policies, parse_policy
 from mapopt.config import ScenarioConfig
 from mapopt.planning import Planner, Rollout, rollout
@@ -856,7 +857,7 @@ class SweepEstimate:
     runs: int
     """(policy, run) pairs of the sweep."""
     cpu_s: float
-    """CPU seconds of all its runs (``evaluation.reproduce.COST_MODEL``: a fit on 2 cores)."""
+    """CPU seconds of all its runs (``evaluation.cost.COST_MODEL``: a fit on 2 cores)."""
     wall_s: float
     """Wall seconds with :attr:`parallel` runs at once."""
     parallel: int
@@ -871,7 +872,6 @@ class SweepEstimate:
 
     def describe(self) -> str:
         """One line: runs, time and memory."""
-        from evaluation.reproduce import _duration
 
         gib = 2.0**30
         have = (
@@ -880,9 +880,9 @@ class SweepEstimate:
             else f" ({self.available_bytes / gib:.1f} GiB available)"
         )
         return (
-            f"{self.runs} runs: about {_duration(self.cpu_s)} of CPU, {_duration(self.wall_s)} "
-            f"wall with {self.parallel} at once, and up to {self.memory_bytes / gib:.1f} GiB "
-            f"of memory{have}"
+            f"{self.runs} runs: about {format_duration(self.cpu_s)} of CPU, "
+            f"{format_duration(self.wall_s)} wall with {self.parallel} at once, "
+            f"and up to {self.memory_bytes / gib:.1f} GiB of memory{have}"
         )
 
 
@@ -938,7 +938,6 @@ def estimate_sweep(
     figures, the runs of one policy and the first run of every policy. Time: the cost
     model of ``mapopt reproduce`` (linear in M x K; large K costs more than it says).
     """
-    from evaluation.reproduce import COST_MODEL
 
     k = config.mobility.max_ues or config.n_ues
     static = config.mobility.model == "static"

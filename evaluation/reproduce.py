@@ -69,6 +69,8 @@ from typing import Any, ClassVar
 import numpy as np
 
 from evaluation._io import atomic_write, dumps_json
+from evaluation.cost import COST_MODEL, CostModel
+from evaluation.cost import format_duration as _duration
 from evaluation.harness import Summary, _cores, load_run, run_paths, run_sweep
 from evaluation.policies import (
     PolicyError,
@@ -78,7 +80,7 @@ from evaluation.policies import (
     render_policy,
 )
 from mapopt.config import ScenarioConfig
-from mapopt.units import BPS_PER_GBPS, BPS_PER_MBPS, MS_PER_S
+from mapopt.units import BPS_PER_GBPS, BPS_PER_MBPS
 from mapopt.validation import (
     REJECT,
     AnyOf,
@@ -479,115 +481,6 @@ def plan(s: Settings) -> list[Experiment]:
 # -- cost estimate -------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class CostModel:
-    """CPU seconds of the runs of a reproduction: what the estimate printed first is made of.
-
-    A hand fit to single runs measured one at a time, single-threaded, with
-    ``time.process_time`` on the development machine (2 cores): the environment step with
-    the harness's bookkeeping, then each planner's own decisions. The form of the fit and how
-    its predictions compare with measured runs are in ``docs/performance.md`` ("The estimate
-    of mapopt reproduce"). On another machine the seconds scale with the speed of one core;
-    nothing but the estimate reads this model.
-    """
-
-    run_setup_s: float = 0.05
-    """Per run: the environment's reset and writing the run's files."""
-    env_ms_per_slot: float = 0.5
-    """The environment step and the harness's bookkeeping, per slot..."""
-    env_ms_per_link_slot: float = 0.007
-    """... and per MAP-UE pair and slot."""
-    centralized_first_flight_s_per_map: float = 0.6
-    """tau_c = 1, per MAP: the flight to the first targets, re-planned every slot (its Dijkstra
-    searches are long while a MAP is far from its target)."""
-    centralized_ms_per_map_slot: float = 1.7
-    """tau_c = 1, per MAP and slot once near the targets: KMeans and short searches..."""
-    centralized_slowdown_per_mps: float = 0.15
-    """... more by this fraction per m/s of UE speed above :attr:`reference_speed_mps`."""
-    reference_speed_mps: float = 0.8
-    centralized_far_replan_s_per_map: float = 0.11
-    """tau_c > 1, per MAP: one re-plan towards far targets (the first; every one for static UEs
-    and for tau_c >= :attr:`centralized_far_tau_c`, whose targets moved far)."""
-    centralized_far_tau_c: int = 100
-    centralized_replan_s_per_map_at_10: float = 0.0033
-    """tau_c > 1, moving UEs, per MAP: a later re-plan at tau_c = 10 (targets moved little),
-    times (tau_c / 10) ** :attr:`centralized_replan_exponent`, at most a far re-plan."""
-    centralized_replan_exponent: float = 0.8
-    rh_first_slot_s: float = 1.5
-    """Receding horizon: the NLP build and the multi-started first slot (M = 3, K = 25, H = 5)."""
-    rh_ms_per_slot_moving: float = 34.0
-    """Receding horizon: a warm-started slot, moving UEs (M = 3, K = 25, H = 5)..."""
-    rh_ms_per_slot_static: float = 15.0
-    """... and static UEs; both scale with (M / 3) ** 1.5 (K / 25) ** 0.5 H / 5."""
-    rh_reference_maps: int = 3
-    rh_reference_ues: int = 25
-    rh_reference_horizon: int = 5
-    """The measured size (also the planner's default horizon)."""
-    rh_maps_exponent: float = 1.5
-    rh_ues_exponent: float = 0.5
-    learned_load_s: float = 0.2
-    """DA-PPO / SA-PPO: loading the checkpoint."""
-    learned_ms_per_map_slot: float = 0.3
-    learned_ms_offset: float = 0.2
-    learned_min_ms_per_slot: float = 0.3
-    """DA-PPO / SA-PPO per slot: ``max(min, per_map * M - offset)`` ms."""
-    reproduce_start_s: float = 8.0
-    """Wall seconds of a reproduction outside its runs: imports and figure 3..."""
-    sweep_s: float = 2.0
-    """... and per sweep: starting workers, the summary and the figures."""
-
-    def run_cpu_s(
-        self,
-        policy: str,
-        maps: int,
-        ues: int,
-        steps: int,
-        speed_mps: float = 0.8,
-        static: bool = False,
-    ) -> float:
-        """Estimated CPU seconds of one run of ``policy``."""
-        spec = parse_policy(policy)
-        per_slot_ms = self.env_ms_per_slot + self.env_ms_per_link_slot * maps * ues
-        seconds = self.run_setup_s + steps * per_slot_ms / MS_PER_S
-        if spec.name == "centralized":
-            tau_c = _tau_c(spec)
-            if tau_c <= 1:
-                above = max(0.0, speed_mps - self.reference_speed_mps)
-                pace = 1.0 + (0.0 if static else self.centralized_slowdown_per_mps * above)
-                steady_s = steps * self.centralized_ms_per_map_slot * pace / MS_PER_S
-                seconds += maps * (self.centralized_first_flight_s_per_map + steady_s)
-            else:
-                replans = math.ceil(steps / tau_c)
-                far = self.centralized_far_replan_s_per_map
-                if tau_c >= self.centralized_far_tau_c or static:
-                    later = far
-                else:
-                    growth = (tau_c / 10) ** self.centralized_replan_exponent
-                    later = min(far, self.centralized_replan_s_per_map_at_10 * growth)
-                seconds += maps * (far + (replans - 1) * later)
-        elif spec.name == "receding-horizon":
-            horizon = int(spec.options.get("horizon", self.rh_reference_horizon))
-            every = max(1, int(spec.options.get("replan_every", 1)))
-            scale = (
-                (maps / self.rh_reference_maps) ** self.rh_maps_exponent
-                * (ues / self.rh_reference_ues) ** self.rh_ues_exponent
-                * horizon
-                / self.rh_reference_horizon
-            )
-            slot_ms = self.rh_ms_per_slot_static if static else self.rh_ms_per_slot_moving
-            seconds += self.rh_first_slot_s * scale + steps * (slot_ms * scale / every) / MS_PER_S
-        elif spec.name in ("da-ppo", "sa-ppo"):
-            slot_ms = max(
-                self.learned_min_ms_per_slot,
-                self.learned_ms_per_map_slot * maps - self.learned_ms_offset,
-            )
-            seconds += self.learned_load_s + steps * slot_ms / MS_PER_S
-        return seconds
-
-
-COST_MODEL = CostModel()
-
-
 def estimate(
     experiments: Sequence[Experiment],
     out_dir: str | os.PathLike,
@@ -625,14 +518,6 @@ def estimate(
         "parallel": parallel,
         "per_experiment_cpu_s": per_exp,
     }
-
-
-def _duration(seconds: float) -> str:
-    if seconds < 90:
-        return f"{seconds:.0f} s"
-    if seconds < 5400:
-        return f"{seconds / 60:.0f} min"
-    return f"{seconds / 3600:.1f} h"
 
 
 # -- small helpers -------------------------------------------------------------------------
