@@ -41,6 +41,9 @@ built once whatever K, its solver constructed at build time (a trivial warm-up
 solve) rather than in the first decision, while the candidates are still scored
 on the exact model over every UE. With ten MAPs or more the L-BFGS Hessian uses
 the SR1 update. At the paper scale (K = 25) none of this applies.
+:data:`SCALE_OPTIONS` are the settings measured to decide within half a slot
+at (M, K) = (20, 1000) (docs/performance.md, "Scale"); the defaults stay those
+of the paper scale.
 
 >>> from mapopt import ScenarioConfig
 >>> from mapopt.planning import rollout
@@ -58,6 +61,7 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib.metadata import version as _version
+from types import MappingProxyType
 from typing import Any
 
 import casadi as ca
@@ -98,6 +102,14 @@ _OSQP_POLISH = {"polishing" if int(_version("osqp").split(".")[0]) >= 1 else "po
 #: Extra metres added to the separation inside the NLP, so IPOPT's constraint
 #: tolerance never lets a pair end below ``separation_m``.
 _SEPARATION_MARGIN_M = 1e-2
+#: Settings for (M, K) = (20, 1000) (``RecedingHorizonPlanner(**SCALE_OPTIONS)``): a
+#: horizon of 3, 32 UE groups and no random first-slot start cut IPOPT's work and the
+#: exact scoring, so every slot of 40 at that size was decided in under 0.5 s, slot 0
+#: included, against 1.06 s at slot 0 and 0.80 s at worst with the defaults, at the
+#: same sum-rate (docs/performance.md, "Scale").
+SCALE_OPTIONS: Mapping[str, Any] = MappingProxyType(
+    {"horizon": 3, "max_ue_groups": 32, "n_random_starts": 0}
+)
 
 
 # -- the NLP ----------------------------------------------------------------------------
@@ -215,8 +227,9 @@ class HorizonNLP:
         ``status``, ``iterations`` and ``success``.
         """
         o = self.opti
-        for h in range(self.h):
-            o.set_initial(self.X[h], x0[h].T)
+        # one call for the whole plan: o.x stacks X[0..H-1], each (3, M) column-major,
+        # which is x0 (H, M, 3) in C order (a call per step costs ms each at scale)
+        o.set_initial(o.x, np.asarray(x0, float).reshape(-1))
         o.set_initial(o.lam_g, np.zeros(o.ng) if lam0 is None else lam0)
         try:
             sol = o.solve()
@@ -317,6 +330,12 @@ class StepProjector:
         cons += [cp.sum(cp.multiply(a, self.d), axis=1) <= self.step for a in self.cuts]
         self.problem = cp.Problem(cp.Minimize(cp.sum_squares(self.d - self.target)), cons)
         self.solves = 0
+
+    def warm_up(self) -> None:
+        """Compile the QP now (cvxpy canonicalises a parametrised problem at its first
+        solve: tens of ms at M = 20 that would land in the first decision)."""
+        centre = np.broadcast_to((self.lo + self.hi) / 2.0, (self.m, 3))
+        self.solve_qp(np.array(centre), np.zeros((self.m, 3)))
 
     def project(self, p0: np.ndarray, target: np.ndarray) -> np.ndarray:
         """Feasible displacement (M, 3) closest to ``target``; ``p0`` (M, 3) in the zone.
@@ -621,10 +640,11 @@ class RecedingHorizonPlanner:
         )
         # at scale: build the solver now rather than in the first decision (not in the
         # cold reference, which rebuilds every slot: there it would only add a solve)
+        self._projector = StepProjector(config, m)
         if grouped and self.settings.warm_start:
             self._nlp.warm_up(self.settings.surrogate)
+            self._projector.warm_up()
         self._nlp_key = _build_key(config, m, k, self.settings.max_ue_groups)
-        self._projector = StepProjector(config, m)
         self.n_builds += 1
         self.stats["builds"] = self.n_builds
 
@@ -905,32 +925,70 @@ class RecedingHorizonPlanner:
         is what lets a plan that leaves a poor local optimum beat one that stays.
         Rates are the mean channel's, or with ``score_draws`` the average over
         that many shadowing/fading draws (common to all plans).
+
+        With the mean channel a placement's rate is a function of the placement
+        alone, so the straight flight is scored only up to the slot where every
+        MAP has arrived; that slot's rate stands for the rest (the same value,
+        computed once: at scale the scores are most of a slot's cost).
         """
         h, big_l = self.settings.scored_steps, self.settings.continuation_slots
         cfg = self._config
-        ends = np.stack([p[h - 1] for p in plans])
-        value = self._rates(np.stack([p[:h] for p in plans]), ue_pred[:h], mask)
         gamma = self.settings.discount
-        value = value @ (gamma ** np.arange(h))
+        n = len(plans)
+        horizon = np.stack([p[:h] for p in plans])  # (N, h, M, 3)
+        if self.settings.score_draws:  # per-slot draws: every slot is its own placement
+            value = self._rates(horizon, ue_pred[:h], mask) @ (gamma ** np.arange(h))
+            if big_l:
+                w_c = gamma ** np.arange(h, h + big_l)
+                ue_end = ue_pred[h - 1][None]
+                ends = horizon[:, -1]
+                hover_v = self._rates(ends[:, None], ue_end, mask)[:, 0] * w_c.sum()
+                lines = np.stack([_line(e, goal, cfg.step_m, big_l) for e in ends])
+                line_v = self._rates(lines, np.repeat(ue_end, big_l, axis=0), mask) @ w_c
+                value = value + np.maximum(hover_v, line_v)
+            return value
+        # mean channel: one batch of the distinct placements, each at its UE positions
+        maps = [horizon.reshape(n * h, *horizon.shape[2:])]
+        ues = [np.broadcast_to(ue_pred[:h][None], (n, *ue_pred[:h].shape)).reshape(n * h, -1, 3)]
+        line_rows: list[tuple[int, int]] = []  # (first row, distinct slots) per plan
+        if big_l:
+            ends = horizon[:, -1]
+            maps.append(ends)  # the hover continuation
+            row = n * h + n
+            for e in ends:
+                line = _line(e, goal, cfg.step_m, big_l)
+                arrived = np.all(line == line[-1], axis=(1, 2))  # False..False, True..True
+                distinct = int(np.argmax(arrived)) + 1
+                maps.append(line[:distinct])
+                line_rows.append((row, distinct))
+                row += distinct
+            ues.append(np.broadcast_to(ue_pred[h - 1], (row - n * h, *ue_pred.shape[1:])))
+        rates = self._rates_flat(np.concatenate(maps), np.concatenate(ues), mask)
+        value = rates[: n * h].reshape(n, h) @ (gamma ** np.arange(h))
         if big_l:
             w_c = gamma ** np.arange(h, h + big_l)
-            ue_end = ue_pred[h - 1][None]
-            hover_v = self._rates(ends[:, None], ue_end, mask)[:, 0] * w_c.sum()
-            lines = np.stack([_line(e, goal, cfg.step_m, big_l) for e in ends])
-            line_v = self._rates(lines, np.repeat(ue_end, big_l, axis=0), mask) @ w_c
+            hover_v = rates[n * h : n * h + n] * w_c.sum()
+            line_v = np.empty(n)
+            for i, (row, distinct) in enumerate(line_rows):
+                r = rates[row : row + distinct]
+                line_v[i] = r[:-1] @ w_c[: distinct - 1] + r[-1] * w_c[distinct - 1 :].sum()
             value = value + np.maximum(hover_v, line_v)
         return value
 
+    def _rates_flat(self, maps: np.ndarray, ues: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """(N,) mean-channel sum-rate of N placements ``maps`` (N, M, 3), UEs ``ues`` (N, K, 3)."""
+        demand = np.full(ues.shape[:2], self._config.traffic.demand_mean_bps)
+        state = self._model.evaluate(maps, ues, demand, np.broadcast_to(mask, demand.shape))
+        return state.sum_rate_bps
+
     def _rates(self, maps: np.ndarray, ues: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """(N, T) exact sum-rate of N placements over T slots: ``maps`` (N, T, M, 3), ``ues``
-        (T, K, 3); mean channel, or the mean over ``score_draws`` common channel draws."""
+        (T, K, 3); the mean over ``score_draws`` common channel draws (at least 1 draw)."""
         n, t, m = maps.shape[:3]
         s = max(self.settings.score_draws, 1)
         k = ues.shape[1]
-        draws = None
-        if self.settings.score_draws:
-            one = draw_channel(self._rng, t * s, k, m, self._config)  # indexed (slot, draw)
-            draws = _tile_draws(one, n)
+        one = draw_channel(self._rng, t * s, k, m, self._config)  # indexed (slot, draw)
+        draws = _tile_draws(one, n)
         flat_maps = np.repeat(maps, s, axis=1).reshape(n * t * s, m, 3)
         flat_ues = np.tile(np.repeat(ues, s, axis=0), (n, 1, 1))
         demand = np.full(flat_ues.shape[:2], self._config.traffic.demand_mean_bps)
@@ -1047,6 +1105,7 @@ def _untangle(plan: np.ndarray) -> np.ndarray:
 
 
 __all__ = [
+    "SCALE_OPTIONS",
     "HorizonNLP",
     "RecedingHorizonPlanner",
     "RecedingHorizonSettings",

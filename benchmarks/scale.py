@@ -52,12 +52,18 @@ PLANNERS = ("hover", "centralized", "da-ppo", "receding-horizon")
 reference of the quality ratios)."""
 REFERENCE = "centralized"
 MOVING = {"mobility.model": "group_random_waypoint", "mobility.ue_speed_mps": 0.8}
-PLANNER_SLOTS = {(3, 25): 50, (6, 100): 30, (20, 1000): 10}
+PLANNER_SLOTS = {(3, 25): 50, (6, 100): 30, (20, 1000): 30}
 """Slots per episode of the planner and quality tables (other sizes: 10)."""
+SCALE_RH = "receding-horizon:horizon=3,max_ue_groups=32,n_random_starts=0"
+"""The receding horizon with its options for (20, 1000) (``SCALE_OPTIONS`` of
+``baselines.receding_horizon``, spelled out: this file does not import the package)."""
+SCALE_PLANNERS = {(20, 1000): (SCALE_RH,)}
+"""Planners timed at one size only, and on this tree only (the other may lack their options)."""
 QUICK_SLOTS = 5
 QUALITY_SEEDS = (0, 1)
 RH_SLOT_CAP = {(20, 1000): 10}
-"""Slots of the receding horizon where a full episode of it would take too long."""
+"""Slots of the receding horizon with its defaults where a full episode of it would take too
+long (before issue 11, about 4 s a slot at (20, 1000))."""
 TABLES = ("env", "reset", "planners", "quality")
 
 
@@ -173,9 +179,21 @@ def _episode(tree: Path | None, policy: str, m: int, k: int, slots: int, seed: i
     return _EPISODES[key]
 
 
+def _trees_for(trees: dict, policy: str, size: tuple[int, int]) -> list[tuple[str, Path | None]]:
+    """The (label, tree) pairs that run ``policy`` at ``size``: every tree, or only the
+    first (this one) for a planner of :data:`SCALE_PLANNERS`."""
+    pairs = list(trees.items())
+    return pairs[:1] if policy in SCALE_PLANNERS.get(size, ()) else pairs
+
+
+def _short(policy: str) -> str:
+    """A table label: the scale options of the receding horizon abbreviated."""
+    return "receding-horizon/scale" if policy == SCALE_RH else policy
+
+
 def _slots(policy: str, size: tuple[int, int], quick: bool) -> int:
     slots = QUICK_SLOTS if quick else PLANNER_SLOTS.get(size, 10)
-    if policy.startswith("receding-horizon"):
+    if policy == "receding-horizon":
         slots = min(slots, RH_SLOT_CAP.get(size, slots))
     return slots
 
@@ -258,22 +276,22 @@ def planner_table(
     print("== decision time per slot, moving UEs (0.8 m/s), seed 0: slot 0, then median and")
     print("   max of slots 1 on; wall and process CPU time, ms ==")
     print(
-        f"{'tree':6s} {'(M, K)':>11s} {'planner':18s} {'slots':>5s} {'slot0 wall':>11s} "
+        f"{'tree':6s} {'(M, K)':>11s} {'planner':22s} {'slots':>5s} {'slot0 wall':>11s} "
         f"{'median wall':>11s} {'max wall':>10s} {'slot0 CPU':>10s} {'median CPU':>10s}"
     )
     for size in sizes:
-        for policy in planners:
-            for label, tree in trees.items():
+        for policy in (*planners, *SCALE_PLANNERS.get(size, ())):
+            for label, tree in _trees_for(trees, policy, size):
                 r = _episode(tree, policy, *size, _slots(policy, size, quick), 0)
                 rows[(label, *size, policy)] = r
                 print(
-                    f"{label:6s} {str(size):>11s} {policy:18s} {r['slots']:5d} "
+                    f"{label:6s} {str(size):>11s} {_short(policy):22s} {r['slots']:5d} "
                     f"{1e3 * r['slot0_wall_s']:11.2f} {1e3 * r['median_wall_s']:11.2f} "
                     f"{1e3 * r['max_wall_s']:10.2f} {1e3 * r['slot0_cpu_s']:10.2f} "
                     f"{1e3 * r['median_cpu_s']:10.2f}",
                     flush=True,
                 )
-            if len(trees) > 1:
+            if len(_trees_for(trees, policy, size)) > 1:
                 a, b = list(trees)[:2]
                 ra, rb = rows[(a, *size, policy)], rows[(b, *size, policy)]
                 print(
@@ -300,12 +318,14 @@ def quality_table(
     print(f"== quality: mean sum-rate over seeds {list(seeds)}, moving UEs, and the ratio to")
     print(f"   {REFERENCE} (tau_c = 1) on the same seeds and slots ==")
     print(
-        f"{'tree':6s} {'(M, K)':>11s} {'planner':18s} {'slots':>5s} {'sum-rate Mbps':>14s} "
+        f"{'tree':6s} {'(M, K)':>11s} {'planner':22s} {'slots':>5s} {'sum-rate Mbps':>14s} "
         f"{'/ centralized':>14s}"
     )
     for size in sizes:
         for label, tree in trees.items():
-            for policy in planners:
+            for policy in (*planners, *SCALE_PLANNERS.get(size, ())):
+                if (label, tree) not in _trees_for(trees, policy, size):
+                    continue
                 slots = _slots(policy, size, quick)
                 mine = [_episode(tree, policy, *size, slots, s)["mean_sum_rate_bps"] for s in seeds]
                 ref = [
@@ -316,7 +336,8 @@ def quality_table(
                 row = {"slots": slots, "rate_bps": rate_bps, "ratio": ratio}
                 rows[(label, *size, policy)] = row
                 print(
-                    f"{label:6s} {str(size):>11s} {policy:18s} {slots:5d} {rate_bps / 1e6:14.1f} "
+                    f"{label:6s} {str(size):>11s} {_short(policy):22s} {slots:5d} "
+                    f"{rate_bps / 1e6:14.1f} "
                     f"{ratio:14.3f}",
                     flush=True,
                 )
@@ -340,10 +361,11 @@ def cost_figure(path: Path, env_rows: dict, planner_rows: dict, label: str = "th
             series.setdefault(ENV_SERIES[1], []).append((m, k, 1.0 / moving))
     for (tree, m, k, policy), r in planner_rows.items():
         if tree == label:
-            series.setdefault(f"{policy} decision [median per slot]", []).append(
+            series.setdefault(f"{_short(policy)} decision [median per slot]", []).append(
                 (m, k, r["median_wall_s"])
             )
-            series.setdefault(f"{policy} decision [slot 0]", []).append((m, k, r["slot0_wall_s"]))
+            name = f"{_short(policy)} decision [slot 0]"
+            series.setdefault(name, []).append((m, k, r["slot0_wall_s"]))
     path.parent.mkdir(parents=True, exist_ok=True)
     csv_path = path.with_suffix(".csv")
     with csv_path.open("w", newline="") as fh:

@@ -811,7 +811,8 @@ def _add_reproduce_parser(sub) -> None:
             "(extra) the receding-horizon optimizer and the demand bound on figures 4-6, a "
             "table of every planner (sum-rate with 95 % CI, compute per decision) and a "
             "generalisation grid (M, K, UE speed) "
-            "without re-training. Each experiment is a resumable sweep of the comparison "
+            "without re-training; (scale) a table at M = 20, K = 1000. Each experiment is a "
+            "resumable sweep of the comparison "
             "harness in DIR/sweeps/<name> (common random numbers); figures and their CSVs go "
             "to DIR/figures, and DIR/results.md describes them with the commands and seeds. "
             "The default sizes are the paper's (50 runs, 1000 slots) and take hours; --quick "
@@ -855,9 +856,10 @@ def _add_reproduce_parser(sub) -> None:
     )
     p.add_argument(
         "--figures",
-        default="3,4,5,6,extra",
+        default="3,4,5,6,extra,scale",
         metavar="LIST",
-        help="comma-separated subset of 3,4,5,6,extra, the paper's figure numbers (default all)",
+        help="comma-separated subset of 3,4,5,6,extra,scale (the paper's figure numbers, "
+        "then the tables beyond it; default all)",
     )
     p.add_argument(
         "--da-metrics", metavar="CSV", help="DA-PPO training metrics.csv (default: shipped)"
@@ -876,6 +878,12 @@ def _add_reproduce_parser(sub) -> None:
     )
     p.add_argument(
         "--rh-policy", metavar="POLICY", help="receding-horizon policy string (receding-horizon)"
+    )
+    p.add_argument(
+        "--scale-rh-policy",
+        metavar="POLICY",
+        help="receding-horizon policy string of the table at scale (its options for M = 20, "
+        "K = 1000)",
     )
     p.add_argument(
         "--estimate", action="store_true", help="print the plan and estimate, run nothing"
@@ -903,7 +911,8 @@ def _reproduce_settings(args: argparse.Namespace):
     for name in ("grid_maps", "grid_ues", "grid_speeds"):
         if getattr(args, name) is not None:
             changes[name] = getattr(args, name)
-    for name in ("da_policy", "sa_policy", "rh_policy", "da_metrics", "sa_metrics"):
+    policies = ("da_policy", "sa_policy", "rh_policy", "scale_rh_policy")
+    for name in (*policies, "da_metrics", "sa_metrics"):
         if getattr(args, name) is not None:
             changes[name] = getattr(args, name)
     try:

@@ -22,11 +22,13 @@ diagrams), each a PNG with the CSV behind it in ``DIR/figures``:
 * ``extra``: a table of every planner (sum-rate with 95 % CI, served
   fraction, compute per decision) on the long moving experiment, and a
   generalisation grid (M, K, UE speed) of DA-PPO against hover and the
-  centralized benchmark with tau_c = 1, without re-training; and a table of the
-  planners that fit in time (hover, the centralized benchmark with tau_c = 1,
-  DA-PPO, the receding horizon) at scale, (M, K) = (20, 1000) with moving UEs,
-  over fewer runs (:attr:`Settings.scale_runs` x :attr:`Settings.scale_steps`:
-  3 x 100 by default; ``--quick``: (M, K) = (4, 40), 2 x 20).
+  centralized benchmark with tau_c = 1, without re-training;
+* ``scale``: a table of the planners that fit in time (hover, the centralized
+  benchmark with tau_c = 1, DA-PPO, the receding horizon configured for scale,
+  :attr:`Settings.scale_rh_policy`) at scale, (M, K) = (20, 1000) with moving
+  UEs, over fewer runs (:attr:`Settings.scale_runs` x
+  :attr:`Settings.scale_steps`: 3 x 100 by default; ``--quick``: (M, K) =
+  (4, 40), 2 x 20).
 
 Beyond the paper, figures 4-6 also show the receding-horizon optimizer and the
 demand bound (the total demand of the active UEs, which no planner can exceed).
@@ -68,6 +70,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from baselines.receding_horizon import SCALE_OPTIONS
 from evaluation._io import atomic_write, dumps_json
 from evaluation.cost import COST_MODEL, CostModel
 from evaluation.cost import format_duration as _duration
@@ -95,7 +98,7 @@ from mapopt.validation import (
     invalid,
 )
 
-FIGURE_KEYS = ("3", "4", "5", "6", "extra")
+FIGURE_KEYS = ("3", "4", "5", "6", "extra", "scale")
 """What ``--figures`` may name: the paper's figure numbers, and ``extra``."""
 _FIGURES_ALLOWED = (
     f"a comma-separated list of {', '.join(FIGURE_KEYS)} (the paper's figure numbers: "
@@ -110,6 +113,7 @@ that mirror each other with nothing to break the tie), which lowers their mean a
 its CI; the table has both modes, and ``docs/results.md`` the numbers."""
 DEFAULT_SA_POLICY = "sa-ppo:greedy=false"
 DEFAULT_RH_POLICY = "receding-horizon"
+DEFAULT_SCALE_RH_POLICY = render_policy("receding-horizon", SCALE_OPTIONS)
 CHECKPOINT_DIR = Path(__file__).resolve().parents[1] / "learned" / "checkpoints"
 DEFAULT_DA_METRICS = CHECKPOINT_DIR / "da-ppo-metrics.csv"
 DEFAULT_SA_METRICS = CHECKPOINT_DIR / "sa-ppo-metrics.csv"
@@ -166,6 +170,10 @@ class Settings(Validated):
     da_policy: str = DEFAULT_DA_POLICY
     sa_policy: str = DEFAULT_SA_POLICY
     rh_policy: str = DEFAULT_RH_POLICY
+    scale_rh_policy: str = DEFAULT_SCALE_RH_POLICY
+    """The receding horizon of the table at scale: the optimizer configured for
+    (20, 1000) (:data:`baselines.receding_horizon.SCALE_OPTIONS`), so that it decides
+    within half a slot there."""
     da_metrics: str = str(DEFAULT_DA_METRICS)
     sa_metrics: str = str(DEFAULT_SA_METRICS)
     quick: bool = False
@@ -189,6 +197,7 @@ class Settings(Validated):
         "da_policy": _POLICY_STRING,
         "sa_policy": _POLICY_STRING,
         "rh_policy": _POLICY_STRING,
+        "scale_rh_policy": _POLICY_STRING,
         "da_metrics": _PATH,
         "sa_metrics": _PATH,
         "quick": Boolean(),
@@ -198,6 +207,7 @@ class Settings(Validated):
         ("da_policy", "da-ppo"),
         ("sa_policy", "sa-ppo"),
         ("rh_policy", "receding-horizon"),
+        ("scale_rh_policy", "receding-horizon"),
     )
     """Which planner each policy setting must name."""
 
@@ -246,7 +256,7 @@ def parse_figures(figures: str | Iterable[str]) -> tuple[str, ...]:
     >>> parse_figures("7")
     Traceback (most recent call last):
     ...
-    ValueError: figures='7' is invalid: must be a comma-separated list of 3, 4, 5, 6, extra ...
+    ValueError: figures='7' is invalid: must be a comma-separated list of 3, 4, 5, 6, ...scale ...
     """
     items = figures.split(",") if isinstance(figures, str) else list(figures)
     keys = [str(item).strip().lower() for item in items]
@@ -324,7 +334,7 @@ def grid_policies(s: Settings) -> tuple[str, ...]:
 
 def scale_policies(s: Settings) -> tuple[str, ...]:
     """The planners of the table at scale: those whose runs there fit in time."""
-    return ("hover", centralized_policy(1), s.da_policy, s.rh_policy)
+    return ("hover", centralized_policy(1), s.da_policy, s.scale_rh_policy)
 
 
 def label(policy: str) -> str:
@@ -462,6 +472,7 @@ def plan(s: Settings) -> list[Experiment]:
                             s.seed,
                         )
                     )
+    if "scale" in s.figures:
         out.append(
             Experiment(
                 scale_name(s),
@@ -1025,7 +1036,7 @@ def _draw_ready(s: Settings, result: Reproduction, fig_dir: Path, say) -> None:
         if all(n in done for n in names.values()):
             files.update(grid(s, {key: done[n] for key, n in names.items()}, fig_dir))
             say(f"generalisation grid: {files['grid_png']}")
-    if "extra" in s.figures and "scale_csv" not in files and scale_name(s) in done:
+    if "scale" in s.figures and "scale_csv" not in files and scale_name(s) in done:
         files.update(scale_table(s, done[scale_name(s)], fig_dir))
         say(f"table at scale: {files['scale_md']}")
 
@@ -1047,6 +1058,7 @@ def settings_argv(s: Settings, figures: Sequence[str] | None = None) -> list[str
         ("--da-policy", "da_policy"),
         ("--sa-policy", "sa_policy"),
         ("--rh-policy", "rh_policy"),
+        ("--scale-rh-policy", "scale_rh_policy"),
         ("--da-metrics", "da_metrics"),
         ("--sa-metrics", "sa_metrics"),
     ]
@@ -1279,6 +1291,7 @@ def _report_markdown(result: Reproduction, cmd: str, commit: str | None) -> str:
             blocks.append(_block("grid_done", table=Path(files["grid_md"]).read_text().strip()))
         example = sweeps([n for n in exps if n.startswith("grid-")][:1])
         blocks.append(_block("grid_command", figure_command=fig_cmd(["extra"]), sweeps=example))
+    if "scale" in s.figures:
         blocks.append(_block("scale", **common, sweeps=sweeps([scale_name(s)])))
         if "scale_md" in files:
             table_md = Path(files["scale_md"]).read_text().strip()

@@ -350,3 +350,45 @@ def test_lloyd_is_deterministic_and_fills_every_group():
     assert np.isfinite(few).all()
     # no active point: the last centroids are kept as they were
     np.testing.assert_array_equal(_lloyd(xy[:0], 4, a[:4], iterations=3), a[:4])
+
+
+def _scores_slot_by_slot(planner, plans, ue_pred, mask, goal):
+    """The candidates' exact scores with every continuation slot evaluated on its own."""
+    from baselines.receding_horizon import _line
+
+    s, cfg = planner.settings, planner._config
+    h, big_l, gamma = s.scored_steps, s.continuation_slots, s.discount
+    demand = np.full((1, ue_pred.shape[1]), cfg.traffic.demand_mean_bps)
+
+    def rate(maps, ues):
+        return planner._model.evaluate(maps[None], ues[None], demand, mask[None]).sum_rate_bps[0]
+
+    out = []
+    for plan in plans:
+        value = sum(gamma**t * rate(plan[t], ue_pred[t]) for t in range(h))
+        w = gamma ** np.arange(h, h + big_l)
+        hover = rate(plan[h - 1], ue_pred[h - 1]) * w.sum()
+        line = _line(plan[h - 1], goal, cfg.step_m, big_l)
+        fly = sum(w[t] * rate(line[t], ue_pred[h - 1]) for t in range(big_l))
+        out.append(value + max(hover, fly))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("spread_m", [0.0, 3.0, 80.0])
+def test_scores_of_arrived_flights_equal_slot_by_slot_scores(spread_m):
+    """The straight flight is scored up to the slot where every MAP has arrived and that
+    slot's rate stands for the rest: equal to evaluating each slot (goals 0, 3 and 80 m
+    away: arrival at once, after a slot, late in the continuation)."""
+    cfg = ScenarioConfig(n_maps=3, n_ues=25).replace(**MOVING)
+    planner = RecedingHorizonPlanner(horizon=3)
+    p0 = np.array([[40.0, 40.0, 30.0], [160.0, 40.0, 40.0], [100.0, 160.0, 50.0]])
+    state = _state(cfg, p0)
+    planner.reset(state, np.random.default_rng(0))
+    ue_pred = planner._predict(state)
+    goal = p0 + np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.6, 0.8, 0.0]]) * spread_m
+    rng = np.random.default_rng(3)
+    plans = [np.repeat(p0[None], 3, axis=0)]
+    plans += [np.clip(p0 + rng.normal(0, 4, (3, 3, 3)), 15, 110) for _ in range(3)]
+    got = planner._exact_scores(plans, ue_pred, state.ue_mask, goal)
+    want = _scores_slot_by_slot(planner, plans, ue_pred, state.ue_mask, goal)
+    np.testing.assert_allclose(got, want, rtol=1e-12)

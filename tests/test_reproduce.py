@@ -11,10 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from baselines.receding_horizon import SCALE_OPTIONS
 from evaluation import cli
 from evaluation import reproduce as rep
 from evaluation._io import loads_json
 from evaluation.harness import load_run
+from evaluation.policies import parse_policy, split_policy_list
 
 # Smaller than --quick: every figure and sweep, a few slots each (well under a minute).
 TINY = rep.quick_settings(
@@ -103,7 +105,12 @@ def test_table_at_scale_has_its_planners_sizes_and_runs(done):
     out, _ = done
     rows = _rows(out / "figures" / "table_scale.csv")
     assert [r["policy"] for r in rows] == list(rep.scale_policies(TINY))
-    assert [r["policy"] for r in rows] == ["hover", "centralized", TINY.da_policy, TINY.rh_policy]
+    assert [r["policy"] for r in rows] == [
+        "hover",
+        "centralized",
+        TINY.da_policy,
+        TINY.scale_rh_policy,
+    ]
     for r in rows:
         assert int(r["runs"]) == TINY.scale_runs and int(r["steps"]) == TINY.scale_steps
         assert float(r["sum_rate_mbps"]) > 0 and 0 <= float(r["served_fraction"]) <= 1 + 1e-12
@@ -127,7 +134,13 @@ def test_scale_experiment_sizes_full_and_quick():
         100,
         "moving",
     )
-    assert "receding-horizon" in full.policies and "centralized" in full.policies
+    assert "centralized" in full.policies
+    # the receding horizon runs with its options for this size, which the policy string names
+    assert rep.DEFAULT_SCALE_RH_POLICY in full.policies
+    assert parse_policy(rep.DEFAULT_SCALE_RH_POLICY).options == dict(SCALE_OPTIONS)
+    only_scale = rep.plan(rep.Settings(figures=("scale",)))
+    assert [e.name for e in only_scale] == ["scale-M20-K1000"]
+    assert "scale-M20-K1000" not in {e.name for e in rep.plan(rep.Settings(figures=("extra",)))}
     quick = {e.name: e for e in rep.plan(rep.quick_settings())}["scale-M4-K40"]
     assert quick.ues <= 50 and quick.runs * quick.steps <= 40
     est = rep.estimate([quick], Path("nonexistent"), jobs=1)
@@ -202,7 +215,7 @@ def test_sweeps_are_the_ones_compare_would_run(done):
         argv = shlex.split(exp.compare_command(out))[1:]
         args = parser.parse_args(argv)
         assert cli._config_from(args) == exp.config, exp.name
-        assert args.policies.split(",") == list(exp.policies)
+        assert split_policy_list(args.policies) == list(exp.policies)
 
 
 def test_full_plan_has_the_papers_sizes_and_an_estimate(tmp_path):
