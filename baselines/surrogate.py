@@ -7,9 +7,10 @@ constants on the *mean* channel (no shadowing, no fading) and replaces each
 switch by a smooth stand-in, so IPOPT gets useful first and second derivatives:
 
 * **path loss**: FSPL + the Al-Hourani LoS-probability mix of eta_LoS/eta_NLoS
-  (elevation in degrees), the laws of :mod:`mapopt.channel` that
-  ``NetworkModel.map_links`` calls (mean channel), built as CasADi expressions
-  through the namespace :mod:`baselines.casadi_ops`. A small ``_HORIZ_EPS_M2``
+  (elevation in degrees), or with ``map_radio.air_to_ground_model`` a TR 36.777
+  model the p-weighted mix of its LoS and NLoS losses, the laws of
+  :mod:`mapopt.channel` that ``NetworkModel.map_links`` calls (mean channel), built
+  as CasADi expressions through the namespace :mod:`baselines.casadi_ops`. A small ``_HORIZ_EPS_M2``
   added to the squared horizontal distance keeps the gradient defined above a UE.
   Distances are not floored at ``link.min_distance_m``: in the zone every MAP
   flies above ``min_altitude_m > ue_height_m``, so they never fall below it
@@ -26,7 +27,8 @@ switch by a smooth stand-in, so IPOPT gets useful first and second derivatives:
 * **interference** from the other MAPs, each weighted by a smooth
   "transmitting" factor ``n / sqrt(n^2 + 0.01)`` of its expected load ``n``
   (or 1 with ``link.interference_from_idle_maps``); intra-cell leakage and the
-  shared-band split use the expected number of *other* UEs on the AP.
+  shared-band split use the expected number of *other* UEs on the AP; the MAP and
+  MBS tiers follow their own bandwidth mode (``ScenarioConfig.bandwidth_modes``).
 * **capacity** (C3) is penalised softly: a MAP with expected load ``n > P``
   keeps the fraction ``smin(1, P / n)`` of its UEs, the rest fall back to the
   MBS (the exact model drops its lowest-SNR UEs instead).
@@ -169,7 +171,12 @@ class SurrogateModel:
         self.band_mbs = mbs.bandwidth_hz
         self.capacity = float(radio.capacity_ues)
         self.rule = link.association_rule
-        self.shared = link.bandwidth_mode == "shared"
+        map_mode, mbs_mode = cfg.bandwidth_modes
+        self.shared = map_mode == "shared"
+        #: the MBS band split among its UEs (``mbs.bandwidth_mode``, or ``link``'s)
+        self.mbs_shared = mbs_mode == "shared"
+        #: TR 36.777 scenario of the MAP links (``map_radio.air_to_ground_model``), or None
+        self.tr36777 = self.network._tr36777
         self.xi = link.intra_cell_interference_factor
         self.idle_interferes = link.interference_from_idle_maps
         self.demand_mean = cfg.traffic.demand_mean_bps
@@ -294,9 +301,18 @@ class SurrogateModel:
         dx, dy, dz = grid(P[0, :], U[0, :]), grid(P[1, :], U[1, :]), grid(P[2, :], U[2, :])
         h2 = dx * dx + dy * dy + _HORIZ_EPS_M2
         elev = channel.elevation_deg(ca.sqrt(h2), dz, xp=cx)
-        p_los = channel.los_probability(elev, self.a, self.b, xp=cx)
-        fspl = channel.free_space_path_loss_db(ca.sqrt(h2 + dz * dz), self.carrier_hz, xp=cx)
-        pl = fspl + channel.los_mixture_db(p_los, self.eta_los, self.eta_nlos, xp=cx)
+        dist = ca.sqrt(h2 + dz * dz)
+        if self.tr36777 is None:  # Al-Hourani: FSPL plus the mixed excess loss
+            p_los = channel.los_probability(elev, self.a, self.b, xp=cx)
+            fspl = channel.free_space_path_loss_db(dist, self.carrier_hz, xp=cx)
+            pl = fspl + channel.los_mixture_db(p_los, self.eta_los, self.eta_nlos, xp=cx)
+        else:  # TR 36.777 Annex B, as NetworkModel.map_links: the MAP is the aerial node
+            height = ca.repmat(P[2, :], k, 1)
+            p_los = channel.aerial_los_probability(ca.sqrt(h2), height, self.tr36777, xp=cx)
+            pl_los, pl_nlos = channel.aerial_path_loss_db(
+                dist, height, self.carrier_hz, self.tr36777, xp=cx
+            )
+            pl = channel.los_mixture_db(p_los, pl_los, pl_nlos, xp=cx)
         # the aperture's indicator (channel.in_aperture) relaxed to a sigmoid of the elevation
         x_ap = (elev - channel.aperture_min_elevation_deg(self.aperture_deg)) / w_ap
         sp = _softplus_ca(x_ap)
@@ -343,13 +359,15 @@ class SurrogateModel:
         if self.shared:
             sinr = rx_mw / (inter + noise)
             band = self.band_map / (1.0 + others)
+        else:
+            sinr = rx_mw / (inter + self.xi * others * rx_mw + noise)
+            band = self.band_map
+        if self.mbs_shared:
             # min(D, R_mbs): exact; its kink is rarely active, the 10 MHz MBS rate
             # being far below a 1 Gbps demand
             own_mbs = w_mbs / ca.fmax(active, 1.0) if grouped else w_mbs
             mbs_served = ca.fmin(demand, self.band_mbs * se_mbs / (1.0 + n_mbs * ones_k - own_mbs))
         else:
-            sinr = rx_mw / (inter + self.xi * others * rx_mw + noise)
-            band = self.band_map
             mbs_served = served_mbs
         dem = ca.repmat(demand, 1, m)
         if self.fading:

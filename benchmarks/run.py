@@ -5,6 +5,7 @@ Run from the repository root::
     python3 benchmarks/run.py            # everything, a few minutes
     python3 benchmarks/run.py --quick    # fewer repetitions
     python3 benchmarks/run.py --against ../other-checkout   # this tree vs another, same run
+    python3 benchmarks/run.py --presets  # paper against realistic preset, same run
 
 Prints absolute figures and ratios. ``docs/performance.md`` records a run.
 ``--against DIR`` times the batched step at 256 envs of this tree and of the
@@ -15,6 +16,7 @@ load) and prints the median of each and their ratio.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import cProfile
 import io
 import os
@@ -41,12 +43,15 @@ def _best_of(fn, repeats: int) -> float:
     return best
 
 
-def bench_env(num_envs_list: list[int], steps: int, repeats: int) -> dict[int, float]:
-    """Agent-steps per second of VectorEnv on the paper's scenario, random moves.
+def bench_env(
+    num_envs_list: list[int], steps: int, repeats: int, config: ScenarioConfig | None = None
+) -> dict[int, float]:
+    """Agent-steps per second of VectorEnv on the paper's scenario (or ``config``), random
+    moves.
 
     Rewards, observations, clustering and the automatic resets are included.
     """
-    cfg = ScenarioConfig()
+    cfg = ScenarioConfig() if config is None else config
     rates: dict[int, float] = {}
     for b in num_envs_list:
         env = VectorEnv(cfg, num_envs=b)
@@ -146,6 +151,40 @@ def compare_trees(other: Path, num_envs: int, steps: int, rounds: int) -> float:
     return a / b
 
 
+def preset_configs() -> dict[str, ScenarioConfig]:
+    """The configurations of :func:`compare_presets`: the paper preset, the paper with
+    distance-correlated shadowing and the MBS band shared (issue 12's benchmark), and the
+    realistic preset (those two and the TR 36.777 air-to-ground channel)."""
+    paper = ScenarioConfig.preset("paper")
+    shared = paper.replace(
+        **{"link.shadowing_correlation": "distance", "mbs.bandwidth_mode": "shared"}
+    )
+    return {
+        "paper": paper,
+        "paper+shadowing+mbs-share": shared,
+        "realistic": ScenarioConfig.preset("realistic"),
+    }
+
+
+def compare_presets(num_envs: int, steps: int, rounds: int) -> dict[str, float]:
+    """Median agent-steps/s of each of :func:`preset_configs`, timed in alternation in one
+    process (each round times every configuration once), and its ratio to the paper's."""
+    configs = preset_configs()
+    rates: dict[str, list[float]] = {name: [] for name in configs}
+    quiet = io.StringIO()
+    for _ in range(rounds):
+        for name, cfg in configs.items():
+            with contextlib.redirect_stdout(quiet):  # bench_env prints each rate
+                rates[name].append(bench_env([num_envs], steps, 1, cfg)[num_envs])
+    medians = {name: statistics.median(r) for name, r in rates.items()}
+    for name, rate in medians.items():
+        print(
+            f"{name:28s} median {rate:10.0f} agent-steps/s over {rounds} rounds "
+            f"(num_envs={num_envs}), {rate / medians['paper']:.3f}x the paper preset"
+        )
+    return medians
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer steps and repetitions")
@@ -156,7 +195,15 @@ def main() -> None:
         help="compare the batched step at 256 envs with the checkout in DIR, alternating",
     )
     parser.add_argument("--rounds", type=int, default=7, help="alternations for --against")
+    parser.add_argument(
+        "--presets",
+        action="store_true",
+        help="only the batched step at 256 envs of the paper and realistic presets, alternating",
+    )
     args = parser.parse_args()
+    if args.presets:
+        compare_presets(256, 100 if args.quick else 300, 3 if args.quick else args.rounds)
+        return
     if args.against is not None:
         if not (args.against / "mapopt" / "env").is_dir():
             parser.error(f"--against {args.against}: not a mapopt checkout")
@@ -168,6 +215,8 @@ def main() -> None:
     bench_env([1, 64, 256, 1024], steps, repeats)
     print("== evaluate_snapshot against K (M = 3, one channel draw) ==")
     bench_snapshot([25, 100, 1000], repeats + 2)
+    print("== presets: batched step at 256 envs, alternating (ratio to the paper preset) ==")
+    compare_presets(256, steps, repeats)
     print("== profile of VectorEnv.step, num_envs = 256 (cumulative, mapopt functions) ==")
     print(profile_env(256, steps))
 

@@ -6,6 +6,7 @@ Bad input ends with exit status 2 and one line on stderr, never a traceback.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -17,6 +18,8 @@ import numpy as np
 from evaluation._io import dumps_json
 from evaluation.cost import format_duration
 from mapopt import ScenarioConfig
+from mapopt.config import PRESETS
+from mapopt.energy import VERTICAL_MODELS, RotaryWingConfig
 from mapopt.planning import rollout
 from mapopt.units import BPS_PER_MBPS
 
@@ -60,28 +63,78 @@ _nonnegative_float = _bounded(float, 0.0)
 _positive_float = _bounded(float, 0.0, strict=True)
 
 
+DEFAULT_PRESET = "paper"
+"""The scenario preset of every command without ``--preset`` (``ScenarioConfig()``)."""
+
+
+def _preset_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--preset",
+        choices=PRESETS,
+        default=None,
+        metavar="NAME",
+        help=f"scenario preset ScenarioConfig.preset(NAME), one of {', '.join(PRESETS)} "
+        f"(default {DEFAULT_PRESET}: the paper's); the other options apply on top of it",
+    )
+
+
+def _preset_name(args: argparse.Namespace) -> str:
+    return DEFAULT_PRESET if args.preset is None else args.preset
+
+
+def _preset_config(name: str) -> ScenarioConfig:
+    """``ScenarioConfig.preset(name)``; an unknown name is a usage error naming --preset."""
+    try:
+        return ScenarioConfig.preset(name)
+    except ValueError as err:
+        raise _UsageError(
+            f"--preset: {' '.join(str(err).split())} (known: {', '.join(PRESETS)})"
+        ) from None
+
+
+# (option's attribute, ScenarioConfig field it sets); an option not given keeps the preset's
+_NETWORK_FIELDS = (
+    ("maps", "n_maps"),
+    ("ues", "n_ues"),
+    ("ue_speed_mps", "mobility.ue_speed_mps"),
+    ("area_m", "area_size_m"),
+    ("bandwidth_mode", "link.bandwidth_mode"),
+)
+
+
 def _network_arguments(p: argparse.ArgumentParser, *, ues: bool) -> None:
-    """The scenario-size and radio options shared by simulate, compare and snapshot."""
-    p.add_argument("--maps", type=_positive_int, default=3, help="number of MAPs M (default 3)")
+    """The preset, scenario-size and radio options shared by simulate, compare and snapshot;
+    each one not given keeps the preset's value (the paper's default in brackets)."""
+    _preset_argument(p)
+    p.add_argument("--maps", type=_positive_int, help="number of MAPs M (preset's; paper 3)")
     if ues:
-        p.add_argument(
-            "--ues", type=_nonnegative_int, default=25, help="number of UEs K (default 25)"
-        )
+        p.add_argument("--ues", type=_nonnegative_int, help="number of UEs K (preset's; paper 25)")
         p.add_argument(
             "--ue-speed-mps",
             type=_nonnegative_float,
-            default=0.8,
-            help="UE speed when moving (0.8)",
+            help="UE speed when moving, m/s (preset's; paper 0.8)",
         )
     p.add_argument(
-        "--area-m", type=_nonnegative_float, default=200.0, help="side of the area (default 200)"
+        "--area-m", type=_nonnegative_float, help="side of the area, m (preset's; paper 200)"
     )
     p.add_argument(
         "--bandwidth-mode",
         choices=("full", "shared"),
-        default="full",
-        help="every link gets the full band (paper) or APs share it (default full)",
+        help="every link gets the full band (paper) or APs share it (preset's; paper full)",
     )
+
+
+def _network_config(args: argparse.Namespace, **changes: object) -> ScenarioConfig:
+    """The preset's config with the network options given and ``changes`` on top."""
+    base = _preset_config(_preset_name(args))
+    for attr, key in _NETWORK_FIELDS:
+        value = getattr(args, attr, None)
+        if value is not None:
+            changes[key] = value
+    try:
+        return base.replace(**changes)
+    except ValueError as err:
+        raise _UsageError(str(err)) from None
 
 
 def _scenario_arguments(p: argparse.ArgumentParser) -> None:
@@ -97,22 +150,14 @@ def _scenario_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _config_from(args: argparse.Namespace) -> ScenarioConfig:
-    try:
-        return ScenarioConfig().replace(
-            n_maps=args.maps,
-            n_ues=args.ues,
-            area_size_m=args.area_m,
-            episode_length_slots=args.steps,
-            **{
-                "mobility.model": "group_random_waypoint"
-                if args.scenario == "moving"
-                else "static",
-                "mobility.ue_speed_mps": args.ue_speed_mps,
-                "link.bandwidth_mode": args.bandwidth_mode,
-            },
-        )
-    except ValueError as err:
-        raise _UsageError(str(err)) from None
+    """The scenario of simulate and compare: the preset, the options given, ``--steps``
+    and ``--scenario`` (which always sets the mobility model)."""
+    moving = args.scenario == "moving"
+    return _network_config(
+        args,
+        episode_length_slots=args.steps,
+        **{"mobility.model": "group_random_waypoint" if moving else "static"},
+    )
 
 
 def simulate(config: ScenarioConfig, steps: int, seed: int) -> dict[str, float]:
@@ -141,12 +186,13 @@ def _finite_or_none(value: object) -> object:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     cfg = _config_from(args)
-    result = simulate(cfg, args.steps, args.seed)
+    result = {**simulate(cfg, args.steps, args.seed), "preset": _preset_name(args)}
     if args.json:
         print(dumps_json(result))
     else:
         print(
-            f"hover, M={cfg.n_maps}, K={cfg.n_ues}, {args.scenario} UEs, {args.steps} slots, "
+            f"hover, preset {result['preset']}, M={cfg.n_maps}, K={cfg.n_ues}, "
+            f"{args.scenario} UEs, {args.steps} slots, "
             f"seed {args.seed}: time-averaged sum-rate {result['sum_rate_mbps']:.1f} Mbps "
             f"(demand {result['total_demand_mbps']:.1f} Mbps, served fraction "
             f"{result['served_fraction']:.3f}, MAP coverage {result['map_coverage']:.3f})"
@@ -163,6 +209,10 @@ columns of the table (one row per policy; means over runs, rates in Mbps):
   served    fraction of the demanded bits that were served
   load      mean MAP load L_i(t) = n_i / K(t): share of the active UEs one MAP serves
   cover     MAP coverage, the sum of L_i(t): share served by any MAP (not the MBS)
+  kJ/MAP    propulsion energy of one MAP over the run, kJ (rotary-wing model, Zeng 2019;
+            hovering costs about 0.17 kJ per 1 s slot), mean over the MAPs and runs
+  Mbit/J    delivered bits (sum-rate x slot duration, summed over the slots) per joule
+            of propulsion energy of all MAPs, Mbit/J, mean over the runs
   viol      moves the environment had to change to keep the constraints, all runs
   ms/slot   mean wall time of one decision (planner.act), one thread per planner
   p95 ms    95th percentile of that decision time
@@ -234,7 +284,8 @@ def _add_compare_parser(sub) -> None:
             "realisations (common random numbers: run r has the same MAP deployment, UE "
             "trajectories, demands and channel draws for every policy) and score the "
             "time-averaged sum-rate (P1) with its 95 % t confidence interval, the served "
-            "fraction of the demand, the MAP load and coverage, constraint violations and "
+            "fraction of the demand, the MAP load and coverage, the propulsion energy per MAP "
+            "and the delivered bits per joule, constraint violations and "
             "decision times. Writes DIR/summary.json, DIR/per_slot.csv, DIR/sum_rate.png, "
             "DIR/load.png, DIR/trajectories.png and one file per finished run under DIR/runs/; "
             "rerunning the same command after an interruption resumes where it stopped.",
@@ -290,6 +341,14 @@ def _add_compare_parser(sub) -> None:
         metavar="J",
         help="runs at once (default -1: all cores, or no cap on Ray; 1: in this process)",
     )
+    p.add_argument(
+        "--energy-vertical-model",
+        choices=VERTICAL_MODELS,
+        default=None,
+        help="how the propulsion energy charges vertical motion: climb_only (W v_z when "
+        "climbing), signed (also earns it back descending) or none (default climb_only, "
+        "RotaryWingConfig's)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument("--json", action="store_true", help="print summary.json instead of a table")
@@ -303,6 +362,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     if args.address is not None and args.backend != "ray":
         raise _UsageError("--address needs --backend ray")
     cfg = _config_from(args)
+    vertical = args.energy_vertical_model
+    energy = RotaryWingConfig() if vertical is None else RotaryWingConfig(vertical_model=vertical)
     try:
         if args.policies is None:
             status = available(DEFAULT_POLICIES)
@@ -338,6 +399,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
             address=args.address,
             progress=not args.no_progress,
             plots=not args.no_plots,
+            energy_model=energy,
+            preset=_preset_name(args),
         )
     except ValueError as err:  # a PolicyError too
         raise _UsageError(" ".join(str(err).split())) from None
@@ -354,8 +417,9 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         print(dumps_json(summary.to_dict(), indent=2))
         return 0
     print(
-        f"M={cfg.n_maps}, K={cfg.n_ues}, {args.scenario} UEs, {args.runs} runs x "
-        f"{args.steps} slots, seed {args.seed}; time-averaged sum-rate R with 95 % CI:"
+        f"preset {_preset_name(args)}, M={cfg.n_maps}, K={cfg.n_ues}, {args.scenario} UEs, "
+        f"{args.runs} runs x {args.steps} slots, seed {args.seed}; time-averaged sum-rate R "
+        f"with 95 % CI, propulsion energy ({energy.vertical_model} vertical model):"
     )
     print(summary.table())
     print(_conditions(args.jobs, args.backend, load_before))
@@ -529,14 +593,7 @@ def _add_snapshot_parser(sub) -> None:
 
 def _cmd_snapshot(args: argparse.Namespace) -> int:
     ues, demand, wheres = _read_ues(args.file)
-    try:
-        cfg = ScenarioConfig().replace(
-            n_maps=args.maps,
-            area_size_m=args.area_m,
-            **{"link.bandwidth_mode": args.bandwidth_mode},
-        )
-    except ValueError as err:
-        raise _UsageError(str(err)) from None
+    cfg = _network_config(args)
     _check_in_zone(ues, wheres, cfg.area_size_m)
     if demand is None:
         demand = np.full(ues.shape[0], cfg.traffic.demand_mean_bps)
@@ -544,7 +601,7 @@ def _cmd_snapshot(args: argparse.Namespace) -> int:
 
     try:
         positions, result = solve_snapshot(
-            ues, demand, cfg, n_maps=args.maps, method=args.method, seed=args.seed
+            ues, demand, cfg, n_maps=cfg.n_maps, method=args.method, seed=args.seed
         )
     except ValueError as err:
         raise _UsageError(" ".join(str(err).split())) from None
@@ -552,6 +609,7 @@ def _cmd_snapshot(args: argparse.Namespace) -> int:
     total = float(np.sum(demand))
     out = {
         "method": args.method,
+        "preset": _preset_name(args),
         "n_maps": int(positions.shape[0]),
         "n_ues": int(ues.shape[0]),
         "map_positions_m": positions.tolist(),
@@ -610,6 +668,7 @@ def _train_config_from(args: argparse.Namespace):
             "--constant-lr": (args.constant_lr or None, not cfg.ppo.anneal_lr or None),
             "--team-reward": (args.team_reward, cfg.team_reward),
             "--rollout-block": (args.rollout_block, cfg.rollout_block),
+            "--preset": (args.preset, _resumed_preset(args.preset, cfg)),
         }
         for flag, (given, saved) in kept.items():
             if given is not None and given != saved:
@@ -631,7 +690,7 @@ def _train_config_from(args: argparse.Namespace):
             if args.clip_reading is None
             else PPOConfig.reading(args.clip_reading, **ppo_changes)
         )
-        scenario = ScenarioConfig()
+        scenario = _preset_config(_preset_name(args))
         if args.episode_slots is not None:
             scenario = scenario.replace(episode_length_slots=args.episode_slots)
         return TrainConfig(
@@ -640,6 +699,7 @@ def _train_config_from(args: argparse.Namespace):
             num_envs=16 if args.num_envs is None else args.num_envs,
             seed=0 if args.seed is None else args.seed,
             scenario=scenario,
+            scenario_preset=_preset_name(args),
             ppo=ppo,
             team_reward=1.0 if args.team_reward is None else args.team_reward,
             threads=args.threads,
@@ -655,6 +715,17 @@ def _train_config_from(args: argparse.Namespace):
         raise _UsageError(str(err)) from None
 
 
+def _resumed_preset(given: str | None, cfg) -> str | None:
+    """The preset of a resumed run as ``--preset`` would have to name it: the one its
+    checkpoint records, or (an older checkpoint) ``given`` if the run's scenario is that
+    preset's with the run's slots."""
+    if cfg.scenario_preset is not None or given is None:
+        return cfg.scenario_preset
+    slots = cfg.scenario.episode_length_slots
+    same = _preset_config(given).replace(episode_length_slots=slots) == cfg.scenario
+    return given if same else None
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from learned.train import train
 
@@ -667,6 +738,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     nan = float("nan")
     summary = {
         "algo": cfg.algo,
+        "preset": cfg.scenario_preset,
         "run_dir": str(result.run_dir),
         "metrics": str(result.metrics_path),
         "checkpoint": str(result.checkpoint_path),
@@ -704,13 +776,15 @@ def _add_train_parser(sub) -> None:
         "train",
         help="train DA-PPO or SA-PPO (Algorithm 1): metrics CSV and checkpoints",
         description="Train the dual-attention (da-ppo) or single-attention (sa-ppo) agents on "
-        "the paper's training scenario: random MAP deployments, static UEs, runs of 300 slots; "
+        "the paper's training scenario (or --preset's): random MAP deployments, static UEs, "
+        "runs of 300 slots; "
         "--num-envs runs are played in parallel per PPO update. Writes "
         "OUT/<algo>-seed<S>/metrics.csv (a row per update), checkpoint.pt and policy.pt. "
         "Ctrl-C writes a checkpoint; --resume CKPT continues the same run and curve in the "
         "checkpoint's directory (--runs then sets the new total).",
     )
     t.add_argument("--algo", choices=("da-ppo", "sa-ppo"), help="algorithm to train")
+    _preset_argument(t)
     t.add_argument(
         "--runs", type=_positive_int, help="training runs (episodes) in total (default 10000)"
     )
@@ -822,6 +896,7 @@ def _add_reproduce_parser(sub) -> None:
         ),
     )
     p.add_argument("--quick", action="store_true", help="tiny sizes: 2 runs x 60 slots, tiny grid")
+    _preset_argument(p)
     p.add_argument(
         "--out",
         default="results/reproduce",
@@ -915,6 +990,15 @@ def _reproduce_settings(args: argparse.Namespace):
     for name in (*policies, "da_metrics", "sa_metrics"):
         if getattr(args, name) is not None:
             changes[name] = getattr(args, name)
+    if args.preset is not None:
+        _preset_config(args.preset)
+        if "preset" in {f.name for f in dataclasses.fields(Settings)}:
+            changes["preset"] = args.preset
+        elif args.preset != DEFAULT_PRESET:  # until reproduce's Settings has a preset
+            raise _UsageError(
+                f"--preset {args.preset}: mapopt reproduce runs the {DEFAULT_PRESET} preset "
+                f"only for now (known presets: {', '.join(PRESETS)})"
+            )
     try:
         return base.replace(**changes)
     except ValueError as err:

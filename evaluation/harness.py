@@ -34,8 +34,15 @@ policy's planner once per sweep and reuses it for all its runs: every run
 starts with ``planner.reset``, which must forget the previous episode.
 Every episode is one :func:`mapopt.planning.rollout`.
 
-Outputs in ``DIR``: ``summary.json``, ``per_slot.csv`` and the figures of
-:mod:`evaluation.plots` (``sum_rate.png``, ``load.png``, ``trajectories.png``).
+Propulsion energy (:mod:`mapopt.energy`, the rotary-wing model of Zeng, Xu, Zhang,
+IEEE TWC 2019) is not stored: :func:`run_energy_j` derives it from a run's stored
+(validated, checksummed) MAP positions when the summary is made, so runs stored
+before it existed get it too, and another :class:`~mapopt.energy.RotaryWingConfig`
+needs no run played again.
+
+Outputs in ``DIR``: ``summary.json`` (the scores, the config, the preset's name and
+the energy model), ``per_slot.csv`` and the figures of :mod:`evaluation.plots`
+(``sum_rate.png``, ``load.png``, ``trajectories.png``).
 """
 
 from __future__ import annotations
@@ -61,9 +68,18 @@ from evaluation._io import DirectoryLock, atomic_write, dumps_json, loads_json
 from evaluation.cost import COST_MODEL, format_duration
 from evaluation.policies import PolicyError, parse_policies, parse_policy
 from mapopt.config import ScenarioConfig
+from mapopt.energy import RotaryWingConfig, slot_energy_j
 from mapopt.planning import Planner, Rollout, rollout
-from mapopt.units import BPS_PER_MBPS, MS_PER_S
-from mapopt.validation import AnyOf, InstanceOf, Integer, Options, invalid, validate
+from mapopt.units import BITS_PER_MBIT, BPS_PER_MBPS, J_PER_KJ, MS_PER_S
+from mapopt.validation import (
+    AnyOf,
+    InstanceOf,
+    Integer,
+    Optional,
+    Options,
+    invalid,
+    validate,
+)
 
 BACKENDS = ("local", "ray")
 SUMMARY_KEYS = (
@@ -75,6 +91,10 @@ SUMMARY_KEYS = (
     "violations",
     "decision_ms",
     "runs",
+    "energy_per_map_kj",
+    "energy_per_map_ci95_kj",
+    "bits_per_joule",
+    "bits_per_joule_ci95",
 )
 """Keys every entry of ``summary.json``'s ``policies`` has (more follow them)."""
 PER_SLOT_COLUMNS = (
@@ -84,7 +104,12 @@ PER_SLOT_COLUMNS = (
     "sum_rate_mbps_ci95",
     "load_mean",
     "coverage_mean",
+    "energy_j_mean",
+    "energy_j_ci95",
 )
+"""Columns of ``per_slot.csv``: per policy and slot t, means over the runs (and the
+half-width of their 95 % t interval); ``energy_j_*`` is the propulsion energy of all
+MAPs together in slot t, in J."""
 
 
 class PlannerRunError(PolicyError):
@@ -533,6 +558,32 @@ def load_record(out_dir: str | os.PathLike, policy: str, run: int) -> dict[str, 
     return _read_run(out_dir, policy, run)[0]
 
 
+def run_energy_j(
+    arrays: dict[str, np.ndarray],
+    config: ScenarioConfig,
+    energy: RotaryWingConfig | None = None,
+) -> np.ndarray:
+    """(T, M) propulsion energy in J of every MAP in every slot of one run.
+
+    ``arrays`` are those of :func:`load_run` (or the fields of a
+    :class:`~mapopt.planning.Rollout`); the energy is
+    :func:`mapopt.energy.slot_energy_j` of ``map_positions_m`` (T+1, M, 3) with the
+    config's ``slot_duration_s`` and ``energy`` (default ``RotaryWingConfig()``). A
+    hovering MAP uses P0 + Pi (about 168 W) times the slot duration.
+    """
+    return slot_energy_j(arrays["map_positions_m"], config.slot_duration_s, energy)
+
+
+def energy_model_to_json(energy: RotaryWingConfig) -> dict[str, Any]:
+    """The fields of a :class:`~mapopt.energy.RotaryWingConfig` (``summary.json``'s
+    ``energy_model``); ``RotaryWingConfig(**d)`` reads it back.
+
+    >>> RotaryWingConfig(**energy_model_to_json(RotaryWingConfig())) == RotaryWingConfig()
+    True
+    """
+    return {f.name: getattr(energy, f.name) for f in fields(energy)}
+
+
 def _is_done(
     out_dir: Path,
     policy: str,
@@ -603,6 +654,16 @@ class Scores:
     decision_ms: float
     """Mean wall time of one ``act`` call."""
     runs: int
+    energy_per_map_kj: float
+    """Mean over MAPs and runs of one MAP's propulsion energy over the episode (kJ)."""
+    energy_per_map_ci95_kj: float | None
+    """Half-width of the 95 % t interval over runs of the per-run mean over MAPs (None
+    with one run)."""
+    bits_per_joule: float | None
+    """Mean over runs of the delivered bits (sum over slots of the sum-rate times the
+    slot duration) per joule of propulsion energy of all MAPs (None if a run used none)."""
+    bits_per_joule_ci95: float | None
+    """Half-width of its 95 % t interval over runs (None with one run)."""
     decision_ms_p95: float
     """95th percentile of the ``act`` wall time."""
     solver_failures: int | None
@@ -615,6 +676,8 @@ class Scores:
     """(M,) mean load of each MAP."""
     per_run_sum_rate_mbps: tuple[float, ...]
     """(runs,) time-averaged sum-rate of each run."""
+    energy_by_map_kj: tuple[float, ...]
+    """(M,) mean over runs of each MAP's propulsion energy over the episode (kJ)."""
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON form, keys in field order (tuples as lists)."""
@@ -626,8 +689,17 @@ class Scores:
 
 
 def _score_policy(
-    runs: list[dict[str, np.ndarray]], records: list[dict[str, Any]]
+    runs: list[dict[str, np.ndarray]],
+    records: list[dict[str, Any]],
+    config: ScenarioConfig,
+    energy_model: RotaryWingConfig,
 ) -> tuple[Scores, dict[str, np.ndarray]]:
+    energy_j = np.stack([run_energy_j(r, config, energy_model) for r in runs])  # (N, T, M)
+    map_kj = energy_j.sum(axis=1) / J_PER_KJ  # (N, M)
+    per_run_kj = map_kj.mean(axis=1)  # (N,)
+    bits = np.array([r["sum_rate_bps"].sum() for r in runs]) * config.slot_duration_s  # (N,)
+    total_j = energy_j.sum(axis=(1, 2))  # (N,)
+    bits_per_j = bits / total_j if np.all(total_j > 0) else None
     rate = np.stack([r["sum_rate_bps"] for r in runs]) / BPS_PER_MBPS  # (N, T)
     demand = np.stack([r["total_demand_bps"] for r in runs]) / BPS_PER_MBPS
     load = np.stack([r["load"] for r in runs])  # (N, T, M)
@@ -645,18 +717,28 @@ def _score_policy(
         violations=int(sum(int(r["violations"].sum()) for r in runs)),
         decision_ms=float(decision_ms.mean()) if decision_ms.size else 0.0,
         runs=len(runs),
+        energy_per_map_kj=float(per_run_kj.mean()),
+        energy_per_map_ci95_kj=_finite_or_none(ci95_halfwidth(per_run_kj)),
+        bits_per_joule=None if bits_per_j is None else float(bits_per_j.mean()),
+        bits_per_joule_ci95=None
+        if bits_per_j is None
+        else _finite_or_none(ci95_halfwidth(bits_per_j)),
         decision_ms_p95=float(np.percentile(decision_ms, 95)) if decision_ms.size else 0.0,
         solver_failures=int(sum(failures)) if failures else None,
         sum_rate_std_mbps=float(per_run.std(ddof=1)) if len(runs) > 1 else None,
         demand_mbps=float(demand.mean()),
         load_per_map=tuple(load.mean(axis=(0, 1)).tolist()),
         per_run_sum_rate_mbps=tuple(per_run.tolist()),
+        energy_by_map_kj=tuple(map_kj.mean(axis=0).tolist()),
     )
+    slot_j = energy_j.sum(axis=2)  # (N, T): all MAPs together
     slots = {
         "sum_rate_mbps_mean": rate.mean(axis=0),
         "sum_rate_mbps_ci95": np.asarray(ci95_halfwidth(rate, axis=0)),
         "load_mean": load.mean(axis=(0, 2)),
         "coverage_mean": coverage.mean(axis=0),
+        "energy_j_mean": slot_j.mean(axis=0),
+        "energy_j_ci95": np.asarray(ci95_halfwidth(slot_j, axis=0)),
         # for the figures' bands and demand bound (not in per_slot.csv)
         "load_ci95": np.asarray(ci95_halfwidth(load.mean(axis=2), axis=0)),
         "coverage_ci95": np.asarray(ci95_halfwidth(coverage, axis=0)),
@@ -673,13 +755,19 @@ class Summary:
     """Per policy string, as given: its scores."""
     per_slot: dict[str, dict[str, np.ndarray]]
     """Per policy: (T,) arrays ``sum_rate_mbps_mean``, ``sum_rate_mbps_ci95``, ``load_mean``,
-    ``coverage_mean`` (the columns of ``per_slot.csv``), and for the figures ``load_ci95``,
-    ``coverage_ci95`` and ``demand_mbps_mean``."""
+    ``coverage_mean``, ``energy_j_mean``, ``energy_j_ci95`` (the columns of
+    ``per_slot.csv``), and for the figures ``load_ci95``, ``coverage_ci95`` and
+    ``demand_mbps_mean``."""
     config: ScenarioConfig
     seed: int
     steps: int
     runs: int
     out_dir: Path
+    energy_model: RotaryWingConfig = field(default_factory=RotaryWingConfig)
+    """The propulsion model the energy scores were computed with."""
+    preset: str | None = None
+    """Name of the ``ScenarioConfig.preset`` the config was built from (metadata only:
+    ``config`` is the whole truth); None if not given."""
     files: dict[str, Path] = field(default_factory=dict)
     """Name -> path of every output written (summary, per_slot, figures)."""
 
@@ -688,6 +776,8 @@ class Summary:
         return {
             "policies": {p: s.to_dict() for p, s in self.policies.items()},
             "config": config_to_json(self.config),
+            "preset": self.preset,
+            "energy_model": energy_model_to_json(self.energy_model),
             "seed": self.seed,
             "steps": self.steps,
             "runs": self.runs,
@@ -697,17 +787,21 @@ class Summary:
         """A plain-text table of the scores, one row per policy."""
         head = (
             f"{'policy':<28} {'R [Mbps]':>10} {'±95%':>8} {'served':>7} {'load':>6} "
-            f"{'cover':>6} {'viol':>5} {'ms/slot':>8} {'p95 ms':>8} {'fail':>5}"
+            f"{'cover':>6} {'kJ/MAP':>7} {'Mbit/J':>7} {'viol':>5} {'ms/slot':>8} "
+            f"{'p95 ms':>8} {'fail':>5}"
         )
         lines = [head, "-" * len(head)]
         for name, s in self.policies.items():
             ci = "n/a" if s.ci95_mbps is None else f"{s.ci95_mbps:.1f}"
             served = "n/a" if s.served_fraction is None else f"{s.served_fraction:.3f}"
             fail = "-" if s.solver_failures is None else str(s.solver_failures)
+            mbit_j = (
+                "n/a" if s.bits_per_joule is None else f"{s.bits_per_joule / BITS_PER_MBIT:.2f}"
+            )
             lines.append(
                 f"{name:<28} {s.sum_rate_mbps:>10.1f} {ci:>8} {served:>7} {s.load:>6.3f} "
-                f"{s.coverage:>6.3f} {s.violations:>5d} {s.decision_ms:>8.2f} "
-                f"{s.decision_ms_p95:>8.2f} {fail:>5}"
+                f"{s.coverage:>6.3f} {s.energy_per_map_kj:>7.1f} {mbit_j:>7} "
+                f"{s.violations:>5d} {s.decision_ms:>8.2f} {s.decision_ms_p95:>8.2f} {fail:>5}"
             )
         return "\n".join(lines)
 
@@ -719,12 +813,17 @@ def summarise(
     runs: int,
     steps: int,
     seed: int,
+    energy_model: RotaryWingConfig | None = None,
+    preset: str | None = None,
 ) -> Summary:
     """Scores from the run files in ``out_dir`` (every (policy, run) must be there).
 
     Every file is validated first (see :func:`load_run`); one that fails raises
-    :class:`StoredRunError`, a ``ValueError`` naming the file and the reason.
+    :class:`StoredRunError`, a ``ValueError`` naming the file and the reason. The
+    energy scores use ``energy_model`` (default ``RotaryWingConfig()``); ``preset`` is
+    recorded as given.
     """
+    energy_model = RotaryWingConfig() if energy_model is None else energy_model
     out = Path(out_dir)
     fingerprint = sweep_fingerprint(config, seed, steps)
     scores: dict[str, Scores] = {}
@@ -735,8 +834,10 @@ def summarise(
             for r in range(runs)
         ]
         records, arrays = [rec for rec, _ in stored], [arr for _, arr in stored]
-        scores[policy], slots[policy] = _score_policy(arrays, records)
-    return Summary(scores, slots, config, int(seed), int(steps), int(runs), out)
+        scores[policy], slots[policy] = _score_policy(arrays, records, config, energy_model)
+    return Summary(
+        scores, slots, config, int(seed), int(steps), int(runs), out, energy_model, preset
+    )
 
 
 def write_outputs(summary: Summary, plots: bool = True) -> dict[str, Path]:
@@ -1103,6 +1204,8 @@ def run_sweep(
     address: str | None = None,
     progress: bool = True,
     plots: bool = True,
+    energy_model: RotaryWingConfig | None = None,
+    preset: str | None = None,
 ) -> Summary:
     """Run every policy on ``runs`` common seeded realisations of ``steps`` slots; score them.
 
@@ -1112,6 +1215,10 @@ def run_sweep(
     older layout) is named on stderr and computed again. ``jobs``: runs at
     once (1: in this process; -1: all cores, or no cap on Ray). Writes the
     outputs (see the module docstring) and returns the :class:`Summary`.
+    ``energy_model`` (default ``RotaryWingConfig()``) scores the propulsion energy;
+    ``preset``, the name of the ``ScenarioConfig.preset`` that ``config`` was built
+    from, is recorded in ``sweep.json`` and ``summary.json`` (metadata: the runs are
+    keyed on ``config`` alone).
 
     One sweep at a time writes to ``out_dir``: it holds the lock
     ``out_dir/.lock`` until it returns (the system drops it if the process
@@ -1124,6 +1231,9 @@ def run_sweep(
     and on an ``out_dir`` that holds another sweep's runs or is in use.
     """
     validate("config", config, InstanceOf(ScenarioConfig))
+    validate("energy_model", energy_model, Optional(InstanceOf(RotaryWingConfig)))
+    energy_model = RotaryWingConfig() if energy_model is None else energy_model
+    preset = validate("preset", preset, Optional(InstanceOf(str, "None or a preset name")))
     runs = validate("runs", runs, Integer(1))
     steps = validate("steps", steps, Integer(1))
     seed = validate("seed", seed, Integer(0))
@@ -1156,6 +1266,7 @@ def run_sweep(
             {
                 "fingerprint": fingerprint,
                 "config": config_to_json(config),
+                "preset": preset,
                 "seed": seed,
                 "steps": steps,
             },
@@ -1190,7 +1301,7 @@ def run_sweep(
         finally:
             bar.close()
             _built["sweep"], _built["planners"] = None, {}  # free this process's planners
-        summary = summarise(out, config, names, runs, steps, seed)
+        summary = summarise(out, config, names, runs, steps, seed, energy_model, preset)
         write_outputs(summary, plots=plots)
         return summary
 
@@ -1208,10 +1319,12 @@ __all__ = [
     "ci95_halfwidth",
     "config_from_json",
     "config_to_json",
+    "energy_model_to_json",
     "load_record",
     "load_run",
     "planner_seed",
     "policy_slug",
+    "run_energy_j",
     "run_episode",
     "run_paths",
     "run_sweep",

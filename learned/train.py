@@ -72,7 +72,7 @@ from learned.policy import (
     save_checkpoint,
 )
 from learned.ppo import PPOConfig, gae, ppo_loss
-from mapopt.config import ScenarioConfig
+from mapopt.config import PRESETS, ScenarioConfig
 from mapopt.env import VectorEnv
 from mapopt.kinematics import feasible_actions
 from mapopt.units import BPS_PER_MBPS
@@ -174,6 +174,9 @@ class TrainConfig(Validated):
     """Seeds the network initialisation, the action sampling and every run's scenario."""
     scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
     """The training scenario; the default is the paper's (static UEs, T_e = 300 slots)."""
+    scenario_preset: str | None = None
+    """Name of the ``ScenarioConfig.preset`` that ``scenario`` was built from (metadata
+    kept in the checkpoints; ``scenario`` is the whole truth); None if not recorded."""
     model: ModelConfig | None = None
     """Architecture; None: ``ModelConfig.for_algorithm(algo)``."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
@@ -230,6 +233,7 @@ class TrainConfig(Validated):
         "num_envs": Integer(1),
         "seed": Integer(0),
         "scenario": InstanceOf(ScenarioConfig),
+        "scenario_preset": Optional(Options(PRESETS)),
         "model": Optional(InstanceOf(ModelConfig)),
         "ppo": InstanceOf(PPOConfig),
         "mask_infeasible_moves": Boolean(),

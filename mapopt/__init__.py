@@ -5,6 +5,7 @@ scenario and the multi-agent environment. See ``docs/model.md``.
 """
 
 from mapopt.config import (
+    PRESETS,
     LinkConfig,
     MAPRadioConfig,
     MBSConfig,
@@ -17,6 +18,7 @@ from mapopt.config import (
 from mapopt.snapshot import SnapshotResult, evaluate_snapshot
 
 __all__ = [
+    "PRESETS",
     "LinkConfig",
     "MAPRadioConfig",
     "MBSConfig",

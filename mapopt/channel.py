@@ -156,6 +156,118 @@ def umi_street_canyon_los_probability(distance_2d_m: Array, *, xp: Namespace = n
     return ratio + xp.exp(-d / UMI_LOS_DECAY_M) * (1.0 - ratio)
 
 
+# -- 3GPP TR 36.777 Annex B: aerial-node models (UMa-AV, UMi-AV) ---------------------------
+#: Per scenario of TR 36.777 Annex B, the coefficients of its laws (the aerial node at height
+#: h in metres, distances in metres, the carrier in GHz):
+#: ``d1``, ``p1``: (slope, offset) of ``max(slope log10 h + offset, 18)`` and of
+#: ``slope log10 h + offset`` (Table B-1); ``los_above_m``: above this height P_LoS = 1
+#: (Table B-1; None: the formula holds up to 300 m); ``sigma_los``: (scale dB, decay 1/m,
+#: floor dB) of ``max(scale exp(-decay h), floor)`` and ``sigma_nlos`` in dB (Table B-3).
+TR36777_SCENARIOS: dict[str, dict[str, Any]] = {
+    "uma_av": {
+        "d1": (460.0, -700.0),
+        "p1": (4300.0, -3800.0),
+        "los_above_m": 100.0,
+        "sigma_los": (4.64, 0.0066, 0.0),
+        "sigma_nlos": 6.0,
+    },
+    "umi_av": {
+        "d1": (294.05, -432.94),
+        "p1": (233.98, -0.95),
+        "los_above_m": None,
+        "sigma_los": (5.0, 0.01, 2.0),
+        "sigma_nlos": 8.0,
+    },
+}
+#: Floor of the d1 distance of TR 36.777 Table B-1 (as TR 38.901's 18 m breakpoint).
+TR36777_MIN_D1_M = 18.0
+#: 20 log10(40 pi / 3): the free-space constant of the TR's rows (fc in GHz, c = 3e8 m/s).
+_TR_FS_DB = 20.0 * math.log10(40.0 * math.pi / 3.0)
+
+
+def _tr36777(scenario: str) -> dict[str, Any]:
+    if scenario not in TR36777_SCENARIOS:
+        raise ValueError(
+            f"scenario={scenario!r} is invalid: must be one of " + ", ".join(TR36777_SCENARIOS)
+        )
+    return TR36777_SCENARIOS[scenario]
+
+
+def aerial_los_probability(
+    distance_2d_m: Array, height_m: Array, scenario: str, *, xp: Namespace = np
+) -> Array:
+    """TR 36.777 Table B-1 LoS probability of an aerial node at height ``h`` (22.5-300 m).
+
+    ``d1 = max(a log10 h + b, 18)``, ``p1 = c log10 h + e`` (per ``scenario``,
+    :data:`TR36777_SCENARIOS`); ``P = 1`` for ``d2 <= d1``, else
+    ``d1 / d2 + exp(-d2 / p1) (1 - d1 / d2)``; UMa-AV: ``P = 1`` above 100 m.
+    Element-wise over broadcastable ``distance_2d_m`` and ``height_m``.
+
+    >>> round(float(aerial_los_probability(100.0, 30.0, "umi_av")), 4)
+    0.7935
+    """
+    law = _tr36777(scenario)
+    d = xp.maximum(xp.asarray(distance_2d_m, dtype=float), _UMI_MIN_DISTANCE_M)
+    log_h = xp.log10(xp.asarray(height_m, dtype=float))
+    d1 = xp.maximum(law["d1"][0] * log_h + law["d1"][1], TR36777_MIN_D1_M)
+    p1 = law["p1"][0] * log_h + law["p1"][1]
+    ratio = xp.minimum(d1 / d, 1.0)
+    p = ratio + xp.exp(-d / p1) * (1.0 - ratio)
+    if law["los_above_m"] is None:
+        return p
+    return xp.where(xp.asarray(height_m, dtype=float) > law["los_above_m"], 1.0, p)
+
+
+def aerial_path_loss_db(
+    distance_3d_m: Array, height_m: Array, carrier_hz: float, scenario: str, *, xp: Namespace = np
+) -> tuple[Array, Array]:
+    """TR 36.777 Table B-2 path losses ``(PL_LoS, PL_NLoS)`` in dB of an aerial node at height
+    ``h`` (fc = ``carrier_hz`` in GHz; both rows at once, sharing their ``log10 d3``).
+
+    UMa-AV: ``PL_LoS = 28.0 + 22 log10 d3 + 20 log10 fc``,
+    ``PL_NLoS = -17.5 + (46 - 7 log10 h) log10 d3 + 20 log10(40 pi fc / 3)``.
+    UMi-AV: ``PL_LoS = max(PL_FS, 30.9 + (22.25 - 0.5 log10 h) log10 d3 + 20 log10 fc)`` with
+    the free-space ``PL_FS = 20 log10(40 pi d3 fc / 3)``, and
+    ``PL_NLoS = max(PL_LoS, 32.4 + (43.2 - 7.6 log10 h) log10 d3 + 20 log10 fc)``.
+
+    >>> los, nlos = aerial_path_loss_db(100.0, 30.0, 2e9, "uma_av")
+    >>> round(float(los), 2), round(float(nlos), 2)
+    (78.02, 92.28)
+    """
+    _tr36777(scenario)
+    log_d = xp.log10(xp.asarray(distance_3d_m, dtype=float))
+    log_h = xp.log10(xp.asarray(height_m, dtype=float))
+    fc_db = 20.0 * math.log10(carrier_hz / 1e9)
+    if scenario == "uma_av":
+        los = 28.0 + 22.0 * log_d + fc_db
+        return los, -17.5 + (46.0 - 7.0 * log_h) * log_d + (_TR_FS_DB + fc_db)
+    free = (_TR_FS_DB + fc_db) + 20.0 * log_d
+    los = xp.maximum(free, 30.9 + (22.25 - 0.5 * log_h) * log_d + fc_db)
+    return los, xp.maximum(los, 32.4 + (43.2 - 7.6 * log_h) * log_d + fc_db)
+
+
+def aerial_los_shadowing_std_db(height_m: Array, scenario: str, *, xp: Namespace = np) -> Array:
+    """TR 36.777 Table B-3 LoS shadowing sigma in dB: UMa-AV ``4.64 exp(-0.0066 h)``,
+    UMi-AV ``max(5 exp(-0.01 h), 2)``.
+
+    >>> round(float(aerial_los_shadowing_std_db(100.0, "umi_av")), 4)
+    2.0
+    """
+    scale, decay, floor = _tr36777(scenario)["sigma_los"]
+    sigma = scale * xp.exp(-decay * xp.asarray(height_m, dtype=float))
+    return xp.maximum(sigma, floor) if floor > 0 else sigma
+
+
+def aerial_nlos_shadowing_std_db(height_m: Array, scenario: str, *, xp: Namespace = np) -> Array:
+    """TR 36.777 Table B-3 NLoS shadowing sigma in dB (UMa-AV 6, UMi-AV 8), shaped as ``h``.
+
+    >>> aerial_nlos_shadowing_std_db(np.array([30.0, 60.0]), "uma_av").tolist()
+    [6.0, 6.0]
+    """
+    sigma = _tr36777(scenario)["sigma_nlos"]
+    return 0.0 * xp.asarray(height_m, dtype=float) + sigma
+
+
 def covering_altitude_m(radius_m: Array, aperture_deg: float, ue_height_m: float) -> np.ndarray:
     """Lowest altitude at which a downward cone of ``aperture_deg`` covers a disc.
 

@@ -40,6 +40,7 @@ from mapopt.validation import (
     Validated,
     Vector,
     invalid,
+    validate,
 )
 
 # Al-Hourani, Kandeepan, Lardner, IEEE WCL 2014, Table I: S-curve parameters
@@ -63,6 +64,15 @@ DEMAND_DISTRIBUTIONS = ("poisson", "constant")
 DELTA_MODES = ("gompertz", "step")
 RATE_NORMALISATIONS = ("total_demand", "fixed")
 TARGET_REFRESHES = ("warm", "full")
+SHADOWING_CORRELATIONS = ("independent", "distance")
+AIR_TO_GROUND_MODELS = ("al_hourani", "tr36777_uma_av", "tr36777_umi_av")
+#: Lowest aerial-node height of the TR 36.777 Annex B aerial models (Tables B-1 to B-3:
+#: 22.5 m < h <= 300 m); below it the TR hands over to TR 38.901's terrestrial models.
+TR36777_MIN_HEIGHT_M = 22.5
+#: Highest aerial-node height of the TR 36.777 Annex B aerial models.
+TR36777_MAX_HEIGHT_M = 300.0
+#: Names accepted by :meth:`ScenarioConfig.preset`.
+PRESETS = ("paper", "realistic")
 
 
 # Every reset deploys the MAPs on the zone's step_m lattice (kinematics.lattice_axes), which
@@ -125,6 +135,15 @@ class MBSConfig(_Section):
     shadowing_std_db: float = math.sqrt(3.0)
     """Log-normal shadowing standard deviation. Table I gives a 'variance' of
     3 dB; read as sigma^2 = 3 dB^2, so sigma = sqrt(3) dB."""
+    shadowing_decorrelation_m: float = 13.0
+    """d_corr of the MBS links' shadowing in ``link.shadowing_correlation='distance'``:
+    rho = exp(-delta_d / d_corr) per slot. 13 m: TR 38.901 Table 7.5-6, UMi street
+    canyon, SF correlation distance, NLoS (the UMi law of ``los_probability_model``;
+    most MBS links of the area are NLoS)."""
+    bandwidth_mode: str | None = None
+    """How the MBS band is used: ``full`` (every MBS link gets the whole band B),
+    ``shared`` (B split equally among the UEs the MBS serves), or None to follow
+    ``link.bandwidth_mode`` (the paper's single choice for both tiers)."""
 
     _parameter_constraints = {
         "carrier_hz": _POSITIVE,
@@ -141,6 +160,8 @@ class MBSConfig(_Section):
         "nlos_gamma": Real(0, 10),
         "los_probability_model": Options(G2G_LOS_MODELS),
         "shadowing_std_db": Real(0, 30),
+        "shadowing_decorrelation_m": Real(0, MAX_COORDINATE_M, closed="right"),
+        "bandwidth_mode": Optional(Options(BANDWIDTH_MODES)),
     }
 
 
@@ -161,6 +182,13 @@ class MAPRadioConfig(_Section):
     2 / (1 - cos(aperture/2)) (8.3 dBi at 90 deg)."""
     sidelobe_gain_dbi: float = -10.0
     """Gain outside the aperture (assumption; seen only by interfered UEs)."""
+    air_to_ground_model: str = "al_hourani"
+    """Law of the MAP links' LoS probability, path loss and shadowing sigma:
+    ``al_hourani`` (the paper: Al-Hourani 2014 S-curve, FSPL plus mean excess loss,
+    the elevation law of ``shadowing_mode``), or the aerial models of 3GPP TR 36.777
+    Annex B, ``tr36777_uma_av`` / ``tr36777_umi_av`` (LoS probability Table B-1, path
+    loss Table B-2, height-dependent shadowing sigma Table B-3, the MAP as the aerial
+    node; ``min_altitude_m`` must then exceed 22.5 m, see docs/model.md, Sec. 20.3)."""
     environment: str = "urban"
     """Al-Hourani 2014 environment preset for (a, b, eta_LoS, eta_NLoS)."""
     los_a: float | None = None
@@ -172,8 +200,10 @@ class MAPRadioConfig(_Section):
     eta_nlos_db: float | None = None
     """Mean excess loss in NLoS; None takes it from ``environment``."""
     shadowing_mode: str = "elevation"
-    """``elevation``: sigma_l(theta) = alpha_l exp(-beta_l theta) with Table I's
-    pairs; ``constant``: ``constant_shadowing_std_db``; ``none``."""
+    """``elevation``: the air-to-ground model's own sigma law, for ``al_hourani``
+    sigma_l(theta) = alpha_l exp(-beta_l theta) with Table I's pairs, for the TR 36.777
+    models the height law of Table B-3; ``constant``: ``constant_shadowing_std_db``;
+    ``none``."""
     shadow_los_alpha_db: float = 10.37
     """alpha of the LoS shadowing law (Table I, MAP LoS row)."""
     shadow_los_beta_per_deg: float = 0.05
@@ -187,6 +217,10 @@ class MAPRadioConfig(_Section):
     sigma^2 = 12 dB^2."""
     capacity_ues: int = 10
     """P of constraint C3: most UEs one MAP serves at once (assumption)."""
+    shadowing_decorrelation_m: float = 10.0
+    """d_corr of the MAP links' shadowing in ``link.shadowing_correlation='distance'``:
+    rho = exp(-delta_d / d_corr) per slot. 10 m: TR 38.901 Table 7.5-6, UMi street
+    canyon, SF correlation distance, LoS (the MAP links are mostly LoS)."""
 
     _parameter_constraints = {
         "carrier_hz": _POSITIVE,
@@ -207,6 +241,8 @@ class MAPRadioConfig(_Section):
         "shadow_nlos_beta_per_deg": Real(0, 10),
         "constant_shadowing_std_db": Real(0, 60),
         "capacity_ues": Integer(1, None),
+        "shadowing_decorrelation_m": Real(0, MAX_COORDINATE_M, closed="right"),
+        "air_to_ground_model": Options(AIR_TO_GROUND_MODELS),
     }
 
     def s_curve(self) -> tuple[float, float, float, float]:
@@ -260,6 +296,12 @@ class LinkConfig(_Section):
     """Whether a MAP serving no UE still transmits (and interferes)."""
     min_distance_m: float = 1.0
     """Distances are floored here so that path-loss laws stay finite (d >= 1 m)."""
+    shadowing_correlation: str = "independent"
+    """``independent``: a fresh shadowing draw per slot and link (the paper);
+    ``distance``: each link's standardised shadowing follows the AR(1)
+    s' = rho s + sqrt(1 - rho^2) n, rho = exp(-delta_d / d_corr), with delta_d the sum of
+    the distances its two ends moved in the slot and d_corr the tier's
+    ``shadowing_decorrelation_m`` (Gudmundson 1991; TR 38.901 Sec. 7.6.3)."""
 
     _parameter_constraints = {
         "noise_psd_dbm_per_hz": Real(-250, 0),
@@ -274,6 +316,7 @@ class LinkConfig(_Section):
         "intra_cell_interference_factor": Real(0, 1),
         "interference_from_idle_maps": Boolean(),
         "min_distance_m": Real(0, 100, closed="right"),
+        "shadowing_correlation": Options(SHADOWING_CORRELATIONS),
     }
 
 
@@ -525,6 +568,58 @@ class ScenarioConfig(_Section):
             )
         if self.mobility.max_ues is not None and self.mobility.max_ues < self.n_ues:
             raise invalid("mobility.max_ues", self.mobility.max_ues, f">= n_ues={self.n_ues}")
+        model = self.map_radio.air_to_ground_model
+        if model != "al_hourani":
+            if not self.min_altitude_m > TR36777_MIN_HEIGHT_M:
+                raise invalid(
+                    "min_altitude_m",
+                    self.min_altitude_m,
+                    f"> {TR36777_MIN_HEIGHT_M} with map_radio.air_to_ground_model={model!r} "
+                    "(TR 36.777 Annex B aerial models hold for 22.5 m < h <= 300 m)",
+                )
+            if self.max_altitude_m > TR36777_MAX_HEIGHT_M:
+                raise invalid(
+                    "max_altitude_m",
+                    self.max_altitude_m,
+                    f"<= {TR36777_MAX_HEIGHT_M} with map_radio.air_to_ground_model={model!r} "
+                    "(TR 36.777 Annex B aerial models hold for 22.5 m < h <= 300 m)",
+                )
+
+    # -- named presets -------------------------------------------------------
+    @classmethod
+    def preset(cls, name: str) -> ScenarioConfig:
+        """The named scenario: one of :data:`PRESETS`.
+
+        ``paper`` is ``ScenarioConfig()``, the paper's scenario. ``realistic`` adds
+        distance-correlated shadowing (``link.shadowing_correlation='distance'``), an
+        MBS band shared among its UEs (``mbs.bandwidth_mode='shared'``) and the
+        TR 36.777 UMi-AV air-to-ground model, with the MAPs' lowest altitude raised to
+        25 m (the TR's aerial models start above 22.5 m); see docs/model.md.
+
+        >>> ScenarioConfig.preset("paper") == ScenarioConfig()
+        True
+        >>> ScenarioConfig.preset("realistic").map_radio.air_to_ground_model
+        'tr36777_umi_av'
+        """
+        name = validate("preset", name, Options(PRESETS))
+        paper = cls()
+        if name == "paper":
+            return paper
+        return paper.replace(
+            **{
+                "min_altitude_m": 25.0,
+                "link.shadowing_correlation": "distance",
+                "mbs.bandwidth_mode": "shared",
+                "map_radio.air_to_ground_model": "tr36777_umi_av",
+            }
+        )
+
+    @property
+    def bandwidth_modes(self) -> tuple[str, str]:
+        """(MAP tier, MBS tier) bandwidth mode: ``link.bandwidth_mode``, the MBS's own
+        ``mbs.bandwidth_mode`` where set."""
+        mbs = self.mbs.bandwidth_mode
+        return self.link.bandwidth_mode, self.link.bandwidth_mode if mbs is None else mbs
 
     # -- derived quantities -------------------------------------------------
     @property

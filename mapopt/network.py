@@ -100,6 +100,121 @@ def draw_channel(
     return ChannelDraws(**draws)
 
 
+class ShadowingField:
+    """Spatially consistent shadowing of ``B`` scenarios (``shadowing_correlation='distance'``).
+
+    Holds the standardised shadowing of every link, ``map_state`` (B, K, M) and
+    ``mbs_state`` (B, K), and advances it once per slot by the AR(1) in the distance the
+    link's ends moved (Gudmundson's exponential autocorrelation):
+
+    ``s' = rho s + sqrt(1 - rho^2) n``, ``rho = exp(-delta_d / d_corr)``,
+
+    with ``n`` the slot's standard normals of :func:`draw_channel` (the same stream and
+    the same numbers as in the independent mode: a planner's moves change ``rho`` only),
+    ``delta_d`` the *sum* of the distances the link's two ends moved since the previous
+    slot (MAP link: UE and MAP; MBS link: the UE, the MBS being fixed) and ``d_corr`` the
+    tier's ``shadowing_decorrelation_m``. The sigma of each link is applied afterwards,
+    where it is in the independent mode (:meth:`NetworkModel.map_links`,
+    :meth:`NetworkModel.mbs_links`). A scenario's first slot after :meth:`reset`, and a
+    UE that joined, start afresh (``s = n``), so each link's shadowing is N(0, 1) at
+    every slot.
+
+    >>> import numpy as np
+    >>> from mapopt import ScenarioConfig
+    >>> cfg = ScenarioConfig().replace(**{"link.shadowing_correlation": "distance"})
+    >>> field = ShadowingField(cfg)
+    >>> field.reset(np.ones(1, bool))
+    >>> rng = np.random.default_rng(0)
+    >>> maps, ues = np.zeros((1, 1, 3)), np.ones((1, 1, 3))
+    >>> first = field.advance(draw_channel(rng, 1, 1, 1, cfg), maps, ues)
+    >>> second = field.advance(draw_channel(rng, 1, 1, 1, cfg), maps, ues)  # nothing moved
+    >>> bool(second.shadow_map == first.shadow_map)
+    True
+    """
+
+    def __init__(self, config: ScenarioConfig) -> None:
+        self.config = config
+        self._d_map = config.map_radio.shadowing_decorrelation_m
+        self._d_mbs = config.mbs.shadowing_decorrelation_m
+        self.map_state: np.ndarray | None = None
+        """(B, K, M) standardised shadowing of the MAP links after the last slot."""
+        self.mbs_state: np.ndarray | None = None
+        """(B, K) standardised shadowing of the MBS links after the last slot."""
+        self._map_pos: np.ndarray | None = None
+        self._ue_pos: np.ndarray | None = None
+        self._fresh: np.ndarray | None = None
+
+    def reset(self, which: np.ndarray) -> None:
+        """Start the scenarios ``which`` (B,) bool afresh: their next slot draws anew."""
+        which = np.asarray(which, dtype=bool)
+        self._fresh = which.copy() if self._fresh is None else self._fresh | which
+
+    def advance(
+        self,
+        draws: ChannelDraws,
+        map_pos: np.ndarray,
+        ue_pos: np.ndarray,
+        ue_new: np.ndarray | None = None,
+    ) -> ChannelDraws:
+        """``draws`` with its shadowing replaced by the advanced field.
+
+        ``map_pos`` (B, M, 3) and ``ue_pos`` (B, K, 3) are this slot's positions;
+        ``ue_new`` (B, K) bool marks UEs that joined in this slot (None: none).
+        """
+        bsz = ue_pos.shape[0]
+        fresh = np.ones(bsz, bool) if self._fresh is None else self._fresh
+        if self._ue_pos is None or self._ue_pos.shape != ue_pos.shape:
+            fresh = np.ones(bsz, bool)
+        changes: dict[str, np.ndarray] = {}
+        if self._ue_pos is None or fresh.all():
+            if draws.shadow_map is not None:
+                changes["shadow_map"] = self.map_state = draws.shadow_map.copy()
+            if draws.shadow_mbs is not None:
+                changes["shadow_mbs"] = self.mbs_state = draws.shadow_mbs.copy()
+        else:
+            assert self._map_pos is not None
+            restart = fresh[:, None] if ue_new is None else fresh[:, None] | ue_new  # (B, K)
+            # exp(-(du + dm) / d) = exp(-du / d) exp(-dm / d): the exponentials of the ends'
+            # moves, (B, K) and (B, M), then one product per link
+            du = _norm3(ue_pos - self._ue_pos)  # (B, K)
+            if draws.shadow_map is not None:
+                dm = _norm3(map_pos - self._map_pos)  # (B, M)
+                rho = np.exp(-du / self._d_map)[:, :, None] * np.exp(-dm / self._d_map)[:, None, :]
+                changes["shadow_map"] = self.map_state = _ar1(
+                    self.map_state, draws.shadow_map, rho, restart[:, :, None]
+                )
+            if draws.shadow_mbs is not None:
+                changes["shadow_mbs"] = self.mbs_state = _ar1(
+                    self.mbs_state, draws.shadow_mbs, np.exp(-du / self._d_mbs), restart
+                )
+        self._map_pos, self._ue_pos = map_pos.copy(), ue_pos.copy()
+        self._fresh = np.zeros(bsz, bool)
+        return dataclasses.replace(draws, **changes)
+
+
+def _norm3(delta: np.ndarray) -> np.ndarray:
+    """Euclidean norm over the last axis (of length 3)."""
+    return np.sqrt(delta[..., 0] ** 2 + delta[..., 1] ** 2 + delta[..., 2] ** 2)
+
+
+def _ar1(
+    state: np.ndarray | None, innovation: np.ndarray, rho: np.ndarray, restart: np.ndarray
+) -> np.ndarray:
+    """One AR(1) step ``rho s + sqrt(1 - rho^2) n`` (a new array); ``n`` where ``restart``
+    (broadcast to the state's shape) or where there is no previous state."""
+    if state is None or state.shape != innovation.shape:
+        return innovation.copy()
+    coef = rho * rho
+    np.subtract(1.0, coef, out=coef)
+    np.sqrt(coef, out=coef)
+    coef *= innovation
+    new = rho * state
+    new += coef
+    if restart.any():
+        new = np.where(restart, innovation, new)
+    return new
+
+
 @dataclass(frozen=True)
 class NetworkState:
     """Outcome of one slot for ``B`` scenarios (shapes in each field's doc)."""
@@ -169,6 +284,10 @@ class NetworkModel:
         self._mbs_pos = np.asarray(cfg.mbs_position_m, dtype=float)
         self._capacity = radio.capacity_ues
         self._min_d = link.min_distance_m
+        model = radio.air_to_ground_model
+        #: TR 36.777 scenario of the MAP links ("uma_av", "umi_av"), None for Al-Hourani
+        self._tr36777 = None if model == "al_hourani" else model.removeprefix("tr36777_")
+        self._bandwidth_modes = cfg.bandwidth_modes
 
     # -- link budgets --------------------------------------------------------
     def map_links(
@@ -187,22 +306,33 @@ class NetworkModel:
         horiz_sq = dx * dx + dy * dy
         dist = np.sqrt(horiz_sq + vert * vert)
         np.maximum(dist, self._min_d, out=dist)
-        elev = channel.elevation_deg(np.sqrt(horiz_sq), vert)
-        p_los = channel.los_probability(elev, self._a, self._b)
+        horiz = np.sqrt(horiz_sq)
+        elev = channel.elevation_deg(horiz, vert)
         random_state = draws is not None and draws.los_uniform_map is not None
+        tr = self._tr36777
+        if tr is None:  # Al-Hourani: FSPL plus the excess loss of the LoS state
+            p_los = channel.los_probability(elev, self._a, self._b)
+            los_db, nlos_db = self._eta_los, self._eta_nlos
+        else:  # TR 36.777 Annex B: the whole loss of each state, the MAP the aerial node
+            height = map_pos[:, None, :, 2]  # (B, 1, M) MAP altitude above the ground
+            p_los = channel.aerial_los_probability(horiz, height, tr)
+            los_db, nlos_db = channel.aerial_path_loss_db(dist, height, radio.carrier_hz, tr)
         if random_state:  # a Bernoulli(p) LoS state per link
             los = draws.los_uniform_map < p_los
-            excess = np.where(los, self._eta_los, self._eta_nlos)
+            excess = np.where(los, los_db, nlos_db)
         else:  # Eq. (2): the p-weighted mix of the LoS and NLoS losses
-            excess = channel.los_mixture_db(p_los, self._eta_los, self._eta_nlos)
+            excess = channel.los_mixture_db(p_los, los_db, nlos_db)
         if draws is not None and draws.shadow_map is not None:
-            if radio.shadowing_mode == "elevation":
+            if radio.shadowing_mode == "elevation" and tr is None:
                 sig_los = channel.elevation_shadowing_std_db(
                     elev, radio.shadow_los_alpha_db, radio.shadow_los_beta_per_deg
                 )
                 sig_nlos = channel.elevation_shadowing_std_db(
                     elev, radio.shadow_nlos_alpha_db, radio.shadow_nlos_beta_per_deg
                 )
+            elif radio.shadowing_mode == "elevation":  # the TR's height law (Table B-3)
+                sig_los = channel.aerial_los_shadowing_std_db(height, tr)
+                sig_nlos = channel.aerial_nlos_shadowing_std_db(height, tr)
             else:
                 sig_los = sig_nlos = radio.constant_shadowing_std_db
             if random_state:
@@ -213,7 +343,10 @@ class NetworkModel:
         aperture = radio.aperture_deg
         inside = channel.in_aperture(elev, aperture)
         gain = channel.map_antenna_gain_dbi(elev, aperture, self._main_dbi, self._side_dbi)
-        loss = channel.free_space_path_loss_db(dist, radio.carrier_hz) + excess
+        if tr is None:
+            loss = channel.free_space_path_loss_db(dist, radio.carrier_hz) + excess
+        else:
+            loss = excess
         rx_dbm = self._map_tx_dbm + gain - loss
         return rx_dbm, inside
 
@@ -462,7 +595,13 @@ class NetworkModel:
         own_count = np.take_along_axis(counts, ap, axis=1)
         band = np.where(by_map, cfg.map_radio.bandwidth_hz, cfg.mbs.bandwidth_hz)
         xi = link.intra_cell_interference_factor
-        if link.bandwidth_mode == "full":
+        map_mode, mbs_mode = self._bandwidth_modes
+        if map_mode != mbs_mode:  # per tier: each UE's AP decides (same formulas as below)
+            shared = by_map if map_mode == "shared" else ~by_map
+            intra = np.where(shared, 0.0, xi * np.maximum(own_count - 1, 0) * signal)
+            sinr = signal / (inter + intra + noise)
+            rate = band / np.where(shared, np.maximum(own_count, 1), 1) * np.log2(1.0 + sinr)
+        elif map_mode == "full":
             intra = xi * np.maximum(own_count - 1, 0) * signal
             sinr = signal / (inter + intra + noise)
             rate = band * np.log2(1.0 + sinr)

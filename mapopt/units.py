@@ -19,6 +19,10 @@ BPS_PER_MBPS = 1e6
 BPS_PER_GBPS = 1e9
 #: Milliseconds in one second (decision times are measured in s, reported in ms).
 MS_PER_S = 1e3
+#: Bits in one Mbit (energy efficiency is bit/J inside, shown in Mbit/J).
+BITS_PER_MBIT = 1e6
+#: Joules in one kilojoule (propulsion energy is J inside, per-episode totals shown in kJ).
+J_PER_KJ = 1e3
 
 
 def db_to_linear(value_db: ArrayLike) -> np.ndarray:

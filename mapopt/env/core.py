@@ -7,8 +7,9 @@ scenario in lockstep; each MAP is an agent. Per slot:
 2. the UEs move (group random waypoint), join or leave;
 3. the clustering targets are refreshed if the UEs can move (``reward.target_refresh``:
    warm-started Lloyd iterations, or a full re-clustering);
-4. demands and channel randomness are drawn, and the network is evaluated
-   (association, SINR, sum-rate R(t));
+4. demands and channel randomness are drawn (in ``link.shadowing_correlation='distance'``
+   the shadowing draws advance each link's AR(1) field, :class:`mapopt.network.ShadowingField`,
+   reset with the episode), and the network is evaluated (association, SINR, sum-rate R(t));
 5. each agent is rewarded per the paper's reward equation and Remark 1;
 6. each agent observes itself and its nearest UEs and MAPs (Section III-B).
 
@@ -31,7 +32,7 @@ import numpy as np
 
 from mapopt.config import ScenarioConfig
 from mapopt.kinematics import apply_moves, as_displacements, random_deployment
-from mapopt.network import NetworkModel, NetworkState, draw_channel
+from mapopt.network import NetworkModel, NetworkState, ShadowingField, draw_channel
 from mapopt.scenario import UEPopulation, deploy_ues, draw_demands, step_ues
 from mapopt.targets import assign_targets, cluster_ues, warm_targets
 from mapopt.validation import Boolean, InstanceOf, Integer, Optional, validate
@@ -87,6 +88,10 @@ class VectorEnv:
         self.n_agents = cfg.n_maps
         self.auto_reset = validate("auto_reset", auto_reset, Boolean())
         self.model = NetworkModel(cfg)
+        #: the links' shadowing field in ``link.shadowing_correlation='distance'``, else None
+        self.shadowing: ShadowingField | None = (
+            ShadowingField(cfg) if cfg.link.shadowing_correlation == "distance" else None
+        )
         self._rngs: dict[str, np.random.Generator] | None = None
         self._moving_ues = cfg.mobility.model != "static" or (
             cfg.mobility.join_probability > 0 or cfg.mobility.leave_probability > 0
@@ -146,6 +151,8 @@ class VectorEnv:
             ):
                 getattr(self.ues, name)[which] = getattr(fresh, name)
         self.t[which] = 0
+        if self.shadowing is not None:
+            self.shadowing.reset(which)
         ue_pos = fresh.positions_m(cfg.link.ue_height_m)
         self.targets_m = self.targets_m.copy()
         self.targets_m[which] = cluster_ues(ue_pos, fresh.active, cfg, self._rngs["clustering"])
@@ -210,6 +217,8 @@ class VectorEnv:
         k_max = ue_pos.shape[1]
         demand = draw_demands(self._rngs["traffic"], (self.num_envs, k_max), cfg)
         draws = draw_channel(self._rngs["channel"], self.num_envs, k_max, self.n_agents, cfg)
+        if self.shadowing is not None:  # spatially consistent: the same normals, an AR(1)
+            draws = self.shadowing.advance(draws, self.map_positions_m, ue_pos, mask & ~was_active)
         net = self.model.evaluate(self.map_positions_m, ue_pos, demand, mask, draws)
         rewards, delta, dist, assignment = self._rewards(net, mask)
         self.t = self.t + 1
