@@ -1,4 +1,5 @@
-"""CasADi as an array namespace: pass this module as ``xp`` to the laws of :mod:`mapopt.channel`.
+"""CasADi as an array namespace: pass this module as ``xp`` to the laws of :mod:`mapopt.channel`
+and :func:`mapopt.energy.slot_power_w`.
 
 The laws are written once over the numpy names they use; this module maps each
 name to its CasADi counterpart, so the same definition builds an SX expression
@@ -39,9 +40,26 @@ def degrees(x: Any) -> Any:
     return x * (180.0 / math.pi)
 
 
+def zeros_like(x: Any) -> Any:
+    """Zeros of the shape of ``x`` (0.0 for a Python number), as ``numpy.zeros_like``."""
+    # of x's own type: an SX zero inside an MX expression (Opti's) would not mix
+    return type(x).zeros(x.shape) if isinstance(x, (ca.SX, ca.MX, ca.DM)) else 0.0
+
+
 def where(condition: Any, x: Any, y: Any) -> Any:
     """Element-wise ``x`` where ``condition`` holds, else ``y`` (both branches are built)."""
     return ca.if_else(condition, x, y)
 
 
-__all__ = ["arctan2", "asarray", "degrees", "exp", "log10", "maximum", "minimum", "sqrt", "where"]
+__all__ = [
+    "arctan2",
+    "asarray",
+    "degrees",
+    "exp",
+    "log10",
+    "maximum",
+    "minimum",
+    "sqrt",
+    "where",
+    "zeros_like",
+]

@@ -45,6 +45,13 @@ the SR1 update. At the paper scale (K = 25) none of this applies.
 at (M, K) = (20, 1000) (docs/performance.md, "Scale"); the defaults stay those
 of the paper scale.
 
+``energy_weight_bits_per_j`` (0 by default) prices the MAPs' propulsion energy
+(:mod:`mapopt.energy`): the NLP then maximises the surrogate's bits minus that many
+bits per joule, on the one power law :func:`mapopt.energy.slot_power_w` built in
+CasADi (its climb kink smoothed, :data:`CLIMB_SMOOTHING_MPS`), and the candidates'
+exact scores are charged the exact energy of their moves, horizon and continuation
+alike (docs/model.md, section 19). With weight 0 neither term exists.
+
 >>> from mapopt import ScenarioConfig
 >>> from mapopt.planning import rollout
 >>> planner = RecedingHorizonPlanner(horizon=2)
@@ -68,8 +75,11 @@ import casadi as ca
 import cvxpy as cp
 import numpy as np
 
+from baselines import casadi_ops
 from baselines.surrogate import SurrogateModel, SurrogateSettings
+from mapopt import energy
 from mapopt.config import MobilityConfig, ObservationConfig, RewardConfig, ScenarioConfig
+from mapopt.energy import RotaryWingConfig
 from mapopt.network import ChannelDraws, NetworkModel, draw_channel
 from mapopt.planning import PlannerState, check_planner_state
 from mapopt.targets import assign_targets, cluster_ues
@@ -102,6 +112,14 @@ _OSQP_POLISH = {"polishing" if int(_version("osqp").split(".")[0]) >= 1 else "po
 #: Extra metres added to the separation inside the NLP, so IPOPT's constraint
 #: tolerance never lets a pair end below ``separation_m``.
 _SEPARATION_MARGIN_M = 1e-2
+#: Width w (m/s) of the NLP's smooth climb term: W max(v_z, 0) becomes W (v_z + sqrt(v_z^2 +
+#: w^2)) / 2, at most W w / 2 above it (0.5 W at v_z = 0 for W = 20 N, 0.3 % of the hover
+#: power; 0.01 W at a 1 m/s climb). The exact scores use the exact law.
+CLIMB_SMOOTHING_MPS = 0.05
+#: Floor (m^2) under the squared horizontal step of the NLP's energy term: V^3 = V^2 sqrt(V^2)
+#: has no second derivative at V = 0, and the hover start sits exactly there. It lowers the
+#: hover power by 1.4e-4 W (the slope of the induced power at V = 0, times 1e-4 m^2/s^2).
+_ENERGY_HORIZ_EPS_M2 = 1e-4
 #: Settings for (M, K) = (20, 1000) (``RecedingHorizonPlanner(**SCALE_OPTIONS)``): a
 #: horizon of 3, 32 UE groups and no random first-slot start cut IPOPT's work and the
 #: exact scoring, so every slot of 40 at that size was decided in under 0.5 s, slot 0
@@ -121,6 +139,16 @@ class HorizonNLP:
     separation bound per pair and step, and the surrogate settings. Constraint
     blocks are laid out step by step (C5, C4, separation), so the duals of one
     step are a contiguous block that :meth:`shift_duals` can move.
+
+    With an ``energy_model`` the objective also charges the propulsion energy of
+    every move: ``energy_weight`` (a parameter, bits/J) times the slot power of
+    :func:`mapopt.energy.slot_power_w` (W, summed over steps and MAPs), divided
+    by ``norm`` (bps) as the sum-rate is, i.e. ``weight x E / (norm x slot
+    duration)`` per step, E in J: the planner maximises delivered bits minus
+    ``weight`` x joules. The climb term is smoothed (:data:`CLIMB_SMOOTHING_MPS`)
+    and the squared horizontal step floored (``_ENERGY_HORIZ_EPS_M2``). Without
+    an ``energy_model`` (the planner's weight 0) no such term exists, so the NLP
+    is today's, bit for bit.
     """
 
     def __init__(
@@ -133,9 +161,11 @@ class HorizonNLP:
         move_weight: float,
         fading: bool = False,
         grouped: bool = False,
+        energy_model: RotaryWingConfig | None = None,
     ) -> None:
         self.config, self.m, self.k, self.h = config, n_maps, n_ues, horizon
         self.grouped = grouped
+        self.energy_model = energy_model
         self.surrogate = SurrogateModel(config, fading=fading)
         f = self.surrogate.casadi_function(n_maps, n_ues, grouped=grouped)
         m, k, H = n_maps, n_ues, horizon
@@ -152,6 +182,10 @@ class HorizonNLP:
         self.sep2 = opti.parameter(max(len(self.pairs), 1), H)
         self.settings = opti.parameter(3)
         self.norm = opti.parameter()
+        #: bits per joule of propulsion energy (None: built without the energy term)
+        self.energy_weight = None if energy_model is None else opti.parameter()
+        #: per step, the (1, M) smooth slot power (W) of each MAP's move (energy term only)
+        self.power_w: list[Any] = []
         lo, hi = np.asarray(config.zone_low_m), np.asarray(config.zone_high_m)
         lo_m, hi_m = np.tile(lo[:, None], m), np.tile(hi[:, None], m)
         step2 = config.step_m**2
@@ -172,6 +206,11 @@ class HorizonNLP:
             )
             move2 = ca.sum1((x - prev) ** 2)
             objective += move_weight * ca.sum2(move2) / step2
+            if energy_model is not None:
+                power = self.step_power_w(x - prev)
+                self.power_w.append(power)
+                # W x bits/J = bps, scaled by norm as the sum-rate: weight E / (norm dt)
+                objective += self.energy_weight * ca.sum2(power) / self.norm
             opti.subject_to(move2 <= step2)  # C5
             opti.subject_to(opti.bounded(lo_m, x, hi_m))  # C4
             for p, (i, j) in enumerate(self.pairs):
@@ -183,6 +222,25 @@ class HorizonNLP:
         self.opti = opti
         if opti.ng != H * self.block:  # the dual shift relies on this layout
             raise RuntimeError(f"unexpected constraint layout: {opti.ng} != {H} x {self.block}")
+
+    def step_power_w(self, step_m: Any) -> Any:
+        """(1, M) smooth propulsion power (W) of the moves ``step_m`` (3, M) made in one slot.
+
+        :func:`mapopt.energy.slot_power_w` built over :mod:`baselines.casadi_ops`, at the
+        squared horizontal speed plus ``_ENERGY_HORIZ_EPS_M2`` / dt^2 and with the climb
+        term smoothed by :data:`CLIMB_SMOOTHING_MPS` (needs an ``energy_model``).
+        """
+        if self.energy_model is None:
+            raise ValueError("energy_model=None: this NLP was built without an energy term")
+        dt = self.config.slot_duration_s
+        v2 = (step_m[0, :] ** 2 + step_m[1, :] ** 2 + _ENERGY_HORIZ_EPS_M2) / dt**2
+        return energy.slot_power_w(
+            v2,
+            step_m[2, :] / dt,
+            self.energy_model,
+            xp=casadi_ops,
+            climb_smoothing_mps=CLIMB_SMOOTHING_MPS,
+        )
 
     def set_parameters(
         self,
@@ -196,10 +254,13 @@ class HorizonNLP:
         sep_lb: np.ndarray,
         settings: SurrogateSettings,
         norm_bps: float | None = None,
+        energy_weight_bits_per_j: float = 0.0,
     ) -> None:
         """Load one slot: ``p0`` (M, 3), ``ue_pred`` (H, K, 3), ``active``/``demand`` (K,),
         ``snr``/``se`` (H, K), ``sep_lb`` (pairs, H) metres; ``norm_bps`` the objective's
-        scale (None: the total demand ``demand.sum()``; a grouped NLP passes the UEs')."""
+        scale (None: the total demand ``demand.sum()``; a grouped NLP passes the UEs');
+        ``energy_weight_bits_per_j`` the price of a joule in bits (nonzero only for an
+        NLP built with an ``energy_model``; a parameter: changing it rebuilds nothing)."""
         o = self.opti
         o.set_value(self.P0, p0.T)
         for h in range(self.h):
@@ -216,6 +277,13 @@ class HorizonNLP:
         o.set_value(self.settings, settings.as_vector())
         total = float(demand.sum()) if norm_bps is None else float(norm_bps)
         o.set_value(self.norm, max(total, 1.0))
+        if self.energy_weight is not None:
+            o.set_value(self.energy_weight, float(energy_weight_bits_per_j))
+        elif energy_weight_bits_per_j != 0:
+            raise ValueError(
+                f"energy_weight_bits_per_j={energy_weight_bits_per_j!r} is invalid: must be 0 "
+                "for an NLP built without an energy_model"
+            )
 
     def solve(
         self, x0: np.ndarray, lam0: np.ndarray | None
@@ -497,6 +565,17 @@ class RecedingHorizonSettings(Validated):
     """Fly the OSQP projection of the chosen waypoint; candidates are screened with
     the closed-form radial shrink and clip, which agrees with it to 1e-6 for the
     near-feasible waypoints IPOPT returns. False flies the screened move (no QP)."""
+    energy_weight_bits_per_j: float = 0.0
+    """Price of a joule of propulsion energy, in bits: the planner maximises the bits
+    delivered minus this times the joules its MAPs spend (``energy_model``). In the
+    NLP a term ``weight x E / (norm x slot_duration_s)`` per step and MAP (E in J, the
+    sum-rate being divided by ``norm`` too), with a smoothed climb term; in the exact
+    scores ``weight x E / slot_duration_s`` (bps) per slot of the horizon and of the
+    continuation, discounted as the rates. 0 (the default): no energy term at all,
+    today's planner bit for bit. docs/model.md, section 19, has the trade-off measured."""
+    energy_model: RotaryWingConfig = RotaryWingConfig()
+    """The propulsion model the energy term charges (the harness scores energy with
+    ``RotaryWingConfig()`` too); it enters the NLP only with a nonzero weight."""
 
     _parameter_constraints = {
         "horizon": Integer(1),
@@ -519,6 +598,8 @@ class RecedingHorizonSettings(Validated):
         "score_draws": Integer(0),
         "osqp_projection": Boolean(),
         "max_ue_groups": Optional(Integer(1)),
+        "energy_weight_bits_per_j": Real(0),
+        "energy_model": InstanceOf(RotaryWingConfig),
     }
 
     def _check(self) -> None:
@@ -637,6 +718,7 @@ class RecedingHorizonPlanner:
             self.settings.move_weight,
             fading=self.settings.fading_aware,
             grouped=grouped,
+            energy_model=self._energy_model(),
         )
         # at scale: build the solver now rather than in the first decision (not in the
         # cold reference, which rebuilds every slot: there it would only add a solve)
@@ -644,9 +726,18 @@ class RecedingHorizonPlanner:
         if grouped and self.settings.warm_start:
             self._nlp.warm_up(self.settings.surrogate)
             self._projector.warm_up()
-        self._nlp_key = _build_key(config, m, k, self.settings.max_ue_groups)
+        self._nlp_key = self._key(config, m, k)
         self.n_builds += 1
         self.stats["builds"] = self.n_builds
+
+    def _energy_model(self) -> RotaryWingConfig | None:
+        """The NLP's energy model: None with weight 0, so that NLP is today's exactly."""
+        return self.settings.energy_model if self.settings.energy_weight_bits_per_j > 0 else None
+
+    def _key(self, config: ScenarioConfig, m: int, k: int) -> tuple:
+        """The build key: :func:`_build_key` and whether (and with what model) the NLP
+        charges energy; the weight itself is a parameter, so it is not part of it."""
+        return (*_build_key(config, m, k, self.settings.max_ue_groups), self._energy_model())
 
     def _fresh_stats(self) -> dict[str, Any]:
         return {
@@ -671,7 +762,7 @@ class RecedingHorizonPlanner:
         self._config = cfg
         self._model = NetworkModel(cfg)
         self.stats = self._fresh_stats()
-        key = _build_key(cfg, m, k, self.settings.max_ue_groups)
+        key = self._key(cfg, m, k)
         if k > 0 and (self._nlp is None or self._nlp_key != key):
             self._build(cfg, m, k)
         self._slot = 0
@@ -786,6 +877,7 @@ class RecedingHorizonPlanner:
             self._separation_bounds(p0),
             self.settings.surrogate,
             norm_bps=float(demand.sum()) if nlp.grouped else None,
+            energy_weight_bits_per_j=self.settings.energy_weight_bits_per_j,
         )
         previous = self._shifted_previous(p0)
         goal = self._goal(p0, ue_pred[-1], mask)
@@ -832,6 +924,7 @@ class RecedingHorizonPlanner:
             ue_pred,
             mask,
             goal,
+            p0,
         )
         scores = np.where(feasible, scores, -np.inf)
         best = int(np.argmax(scores))  # first best: the optimizer wins ties
@@ -913,7 +1006,12 @@ class RecedingHorizonPlanner:
         return bool(np.all((d_new >= self.settings.separation_m) | (d_new >= d_old)))
 
     def _exact_scores(
-        self, plans: list[np.ndarray], ue_pred: np.ndarray, mask: np.ndarray, goal: np.ndarray
+        self,
+        plans: list[np.ndarray],
+        ue_pred: np.ndarray,
+        mask: np.ndarray,
+        goal: np.ndarray,
+        p0: np.ndarray | None = None,
     ) -> np.ndarray:
         """(N,) exact value of each plan (H, M, 3): horizon plus continuation.
 
@@ -930,12 +1028,20 @@ class RecedingHorizonPlanner:
         alone, so the straight flight is scored only up to the slot where every
         MAP has arrived; that slot's rate stands for the rest (the same value,
         computed once: at scale the scores are most of a slot's cost).
+
+        With ``energy_weight_bits_per_j`` > 0 each slot's rate is charged the exact
+        propulsion energy (:func:`mapopt.energy.slot_energy_j`) of that slot's moves,
+        from the current positions ``p0`` (M, 3) on, as ``weight x E / slot_duration_s``
+        (bps) with the same discount (:meth:`_energy_costs_bps`); each base policy of
+        the continuation pays its own (hover power, or the line's moves), so the better
+        one is chosen net of energy. With weight 0 the scores are the rates alone.
         """
         h, big_l = self.settings.scored_steps, self.settings.continuation_slots
         cfg = self._config
         gamma = self.settings.discount
         n = len(plans)
         horizon = np.stack([p[:h] for p in plans])  # (N, h, M, 3)
+        hover_v = line_v = np.zeros(n)
         if self.settings.score_draws:  # per-slot draws: every slot is its own placement
             value = self._rates(horizon, ue_pred[:h], mask) @ (gamma ** np.arange(h))
             if big_l:
@@ -945,8 +1051,7 @@ class RecedingHorizonPlanner:
                 hover_v = self._rates(ends[:, None], ue_end, mask)[:, 0] * w_c.sum()
                 lines = np.stack([_line(e, goal, cfg.step_m, big_l) for e in ends])
                 line_v = self._rates(lines, np.repeat(ue_end, big_l, axis=0), mask) @ w_c
-                value = value + np.maximum(hover_v, line_v)
-            return value
+            return self._net_of_energy(value, hover_v, line_v, horizon, goal, p0)
         # mean channel: one batch of the distinct placements, each at its UE positions
         maps = [horizon.reshape(n * h, *horizon.shape[2:])]
         ues = [np.broadcast_to(ue_pred[:h][None], (n, *ue_pred[:h].shape)).reshape(n * h, -1, 3)]
@@ -972,8 +1077,60 @@ class RecedingHorizonPlanner:
             for i, (row, distinct) in enumerate(line_rows):
                 r = rates[row : row + distinct]
                 line_v[i] = r[:-1] @ w_c[: distinct - 1] + r[-1] * w_c[distinct - 1 :].sum()
+        return self._net_of_energy(value, hover_v, line_v, horizon, goal, p0)
+
+    def _net_of_energy(
+        self,
+        value: np.ndarray,
+        hover_v: np.ndarray,
+        line_v: np.ndarray,
+        horizon: np.ndarray,
+        goal: np.ndarray,
+        p0: np.ndarray | None,
+    ) -> np.ndarray:
+        """(N,) horizon value plus the better continuation, each less its energy price.
+
+        ``value``, ``hover_v``, ``line_v`` (N,) discounted rates (bps) of the horizon and
+        of the two continuations (ignored without one); ``horizon`` (N, h, M, 3). With
+        weight 0 nothing is charged and the arithmetic is the rates' alone.
+        """
+        if self.settings.energy_weight_bits_per_j > 0:
+            if p0 is None:
+                raise ValueError("p0 is needed to charge the energy of the first move")
+            cost_h, cost_hover, cost_line = self._energy_costs_bps(horizon, goal, p0)
+            value, hover_v, line_v = value - cost_h, hover_v - cost_hover, line_v - cost_line
+        if self.settings.continuation_slots:
             value = value + np.maximum(hover_v, line_v)
         return value
+
+    def _energy_costs_bps(
+        self, horizon: np.ndarray, goal: np.ndarray, p0: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Discounted energy prices (bps, ``weight x E / slot_duration_s``) of N plans.
+
+        ``horizon`` (N, h, M, 3) the scored waypoints, flown from ``p0`` (M, 3); returns
+        three (N,) arrays: the horizon's moves, then over ``continuation_slots`` from the
+        last waypoint hovering (hover power every slot) and flying the straight line to
+        ``goal`` (M, 3) (each slot's move, hover power once arrived). Exact law
+        (:func:`mapopt.energy.slot_energy_j`, all MAPs summed).
+        """
+        s, cfg = self.settings, self._config
+        dt, model = cfg.slot_duration_s, s.energy_model
+        price = s.energy_weight_bits_per_j / dt  # bits/J over s: J per slot -> bps
+        n, h = horizon.shape[:2]
+        big_l, gamma = s.continuation_slots, s.discount
+        path = np.concatenate([np.broadcast_to(p0, (n, 1, *p0.shape)), horizon], axis=1)
+        cost_h = price * (energy.slot_energy_j(path, dt, model).sum(-1) @ gamma ** np.arange(h))
+        if not big_l:
+            return cost_h, np.zeros(n), np.zeros(n)
+        w_c = gamma ** np.arange(h, h + big_l)
+        ends = horizon[:, -1]  # (N, M, 3)
+        hover_j = energy.slot_energy_j(np.stack([ends, ends], axis=1), dt, model)[:, 0]
+        cost_hover = price * hover_j.sum(-1) * w_c.sum()
+        lines = np.stack([_line(e, goal, cfg.step_m, big_l) for e in ends])  # (N, L, M, 3)
+        line_j = energy.slot_energy_j(np.concatenate([ends[:, None], lines], axis=1), dt, model)
+        cost_line = price * (line_j.sum(-1) @ w_c)
+        return cost_h, cost_hover, cost_line
 
     def _rates_flat(self, maps: np.ndarray, ues: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """(N,) mean-channel sum-rate of N placements ``maps`` (N, M, 3), UEs ``ues`` (N, K, 3)."""
@@ -1105,6 +1262,7 @@ def _untangle(plan: np.ndarray) -> np.ndarray:
 
 
 __all__ = [
+    "CLIMB_SMOOTHING_MPS",
     "SCALE_OPTIONS",
     "HorizonNLP",
     "RecedingHorizonPlanner",

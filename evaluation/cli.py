@@ -6,7 +6,6 @@ Bad input ends with exit status 2 and one line on stderr, never a traceback.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import sys
@@ -871,6 +870,39 @@ def _float_list(text: str) -> tuple[float, ...]:
     return values
 
 
+def _size_arguments(p: argparse.ArgumentParser, *, fig4: bool) -> None:
+    """The sizes, seed and jobs of reproduce's sweeps (shared by reproduce and robustness)."""
+    p.add_argument(
+        "--runs", type=_positive_int, help="deployments per planner, figures 4-6 (50; quick 2)"
+    )
+    p.add_argument(
+        "--steps", type=_positive_int, help="slots of figures 5-6 and the table (1000; quick 60)"
+    )
+    if fig4:
+        p.add_argument(
+            "--fig4-steps", type=_positive_int, help="slots of figure 4 (min(300, --steps))"
+        )
+    p.add_argument(
+        "--grid-runs", type=_positive_int, help="deployments per grid cell (min(20, --runs))"
+    )
+    p.add_argument(
+        "--grid-steps", type=_positive_int, help="slots per grid run (min(300, --steps))"
+    )
+    p.add_argument("--grid-maps", type=_int_list, metavar="LIST", help="grid M values (2,4,6)")
+    p.add_argument("--grid-ues", type=_int_list, metavar="LIST", help="grid K values (10,50,100)")
+    p.add_argument(
+        "--grid-speeds", type=_float_list, metavar="LIST", help="grid UE speeds in m/s (0.8,3)"
+    )
+    p.add_argument("--seed", type=_nonnegative_int, default=0, help="seed of every sweep (0)")
+    p.add_argument(
+        "--jobs",
+        type=_jobs,
+        default=-1,
+        metavar="J",
+        help="runs at once (default -1: all cores; 1: in this process)",
+    )
+
+
 def _add_reproduce_parser(sub) -> None:
     p = sub.add_parser(
         "reproduce",
@@ -903,32 +935,7 @@ def _add_reproduce_parser(sub) -> None:
         metavar="DIR",
         help="output directory, also the resume state (default results/reproduce)",
     )
-    p.add_argument(
-        "--runs", type=_positive_int, help="deployments per planner, figures 4-6 (50; quick 2)"
-    )
-    p.add_argument(
-        "--steps", type=_positive_int, help="slots of figures 5-6 and the table (1000; quick 60)"
-    )
-    p.add_argument("--fig4-steps", type=_positive_int, help="slots of figure 4 (min(300, --steps))")
-    p.add_argument(
-        "--grid-runs", type=_positive_int, help="deployments per grid cell (min(20, --runs))"
-    )
-    p.add_argument(
-        "--grid-steps", type=_positive_int, help="slots per grid run (min(300, --steps))"
-    )
-    p.add_argument("--grid-maps", type=_int_list, metavar="LIST", help="grid M values (2,4,6)")
-    p.add_argument("--grid-ues", type=_int_list, metavar="LIST", help="grid K values (10,50,100)")
-    p.add_argument(
-        "--grid-speeds", type=_float_list, metavar="LIST", help="grid UE speeds in m/s (0.8,3)"
-    )
-    p.add_argument("--seed", type=_nonnegative_int, default=0, help="seed of every sweep (0)")
-    p.add_argument(
-        "--jobs",
-        type=_jobs,
-        default=-1,
-        metavar="J",
-        help="runs at once (default -1: all cores; 1: in this process)",
-    )
+    _size_arguments(p, fig4=True)
     p.add_argument(
         "--figures",
         default="3,4,5,6,extra,scale",
@@ -961,23 +968,24 @@ def _add_reproduce_parser(sub) -> None:
         "K = 1000)",
     )
     p.add_argument(
+        "--extra-policies",
+        metavar="LIST",
+        help="more policy strings for the table of every planner and the grid (e.g. "
+        "da-ppo-realistic:greedy=false)",
+    )
+    p.add_argument(
         "--estimate", action="store_true", help="print the plan and estimate, run nothing"
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_reproduce)
 
 
-def _reproduce_settings(args: argparse.Namespace):
-    from evaluation.reproduce import Settings, parse_figures, quick_settings
-
-    base = quick_settings() if args.quick else Settings()
+def _size_changes(args: argparse.Namespace, base) -> dict:
+    """Settings changes of :func:`_size_arguments`: the options given, and the figure 4 and
+    grid sizes capped by --runs and --steps where not given."""
     changes: dict = {"seed": args.seed, "jobs": args.jobs}
-    try:
-        changes["figures"] = parse_figures(args.figures)
-    except ValueError as err:
-        raise _UsageError(f"--figures: {err}") from None
     for name in ("runs", "steps", "fig4_steps", "grid_runs", "grid_steps"):
-        if getattr(args, name) is not None:
+        if getattr(args, name, None) is not None:
             changes[name] = getattr(args, name)
     runs, steps = changes.get("runs", base.runs), changes.get("steps", base.steps)
     changes.setdefault("fig4_steps", min(base.fig4_steps, steps))
@@ -986,19 +994,32 @@ def _reproduce_settings(args: argparse.Namespace):
     for name in ("grid_maps", "grid_ues", "grid_speeds"):
         if getattr(args, name) is not None:
             changes[name] = getattr(args, name)
+    return changes
+
+
+def _reproduce_settings(args: argparse.Namespace):
+    from evaluation.reproduce import Settings, parse_figures, quick_settings
+
+    base = quick_settings() if args.quick else Settings()
+    changes = _size_changes(args, base)
+    try:
+        changes["figures"] = parse_figures(args.figures)
+    except ValueError as err:
+        raise _UsageError(f"--figures: {err}") from None
     policies = ("da_policy", "sa_policy", "rh_policy", "scale_rh_policy")
     for name in (*policies, "da_metrics", "sa_metrics"):
         if getattr(args, name) is not None:
             changes[name] = getattr(args, name)
     if args.preset is not None:
-        _preset_config(args.preset)
-        if "preset" in {f.name for f in dataclasses.fields(Settings)}:
-            changes["preset"] = args.preset
-        elif args.preset != DEFAULT_PRESET:  # until reproduce's Settings has a preset
-            raise _UsageError(
-                f"--preset {args.preset}: mapopt reproduce runs the {DEFAULT_PRESET} preset "
-                f"only for now (known presets: {', '.join(PRESETS)})"
-            )
+        _preset_config(args.preset)  # an unknown name: the message every command gives
+        changes["preset"] = args.preset
+    if args.extra_policies is not None:
+        from evaluation.policies import PolicyError, split_policy_list
+
+        try:
+            changes["extra_policies"] = tuple(split_policy_list(args.extra_policies))
+        except PolicyError as err:
+            raise _UsageError(f"--extra-policies: {err}") from None
     try:
         return base.replace(**changes)
     except ValueError as err:
@@ -1045,6 +1066,133 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- mapopt robustness ---------------------------------------------------------------------
+
+
+def _add_robustness_parser(sub) -> None:
+    from evaluation.robustness import RETRAINED_POLICY
+
+    p = sub.add_parser(
+        "robustness",
+        help="the planner table and generalisation grid under the paper's and the realistic "
+        "model: rankings, flips and the paper's claims",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=textwrap.fill(
+            "Run the extra part of mapopt reproduce (the table of every planner on the long "
+            "moving experiment and the generalisation grid) under both presets, paper and "
+            "realistic, with the same seed and sizes (resumable, in DIR/paper and "
+            "DIR/realistic; --paper-dir reuses the sweeps of an existing paper reproduction), "
+            "the realistic side also with DA-PPO retrained on that model when its checkpoint "
+            "is shipped. Then compare them on paired per-deployment differences: both "
+            "rankings, the orderings that flip (95 % intervals of opposite signs under the "
+            "two presets), the claims of the paper's Section IV with a verdict each, and the "
+            "grid's DA-PPO / centralized ratios. Writes DIR/robustness.md, "
+            "DIR/robustness.json and DIR/figures/robustness_*.png (--doc: also "
+            "docs/robustness.md and docs/figures). The default sizes are the paper's and "
+            "take hours; --quick is a smoke test of a few minutes.",
+            width=79,
+        ),
+    )
+    p.add_argument("--quick", action="store_true", help="tiny sizes: 2 runs x 60 slots, tiny grid")
+    p.add_argument(
+        "--out",
+        default="results/robustness",
+        metavar="DIR",
+        help="output directory, also the resume state (default results/robustness)",
+    )
+    p.add_argument(
+        "--paper-dir",
+        metavar="DIR",
+        help="an existing mapopt reproduce output (paper preset, same sizes) whose sweeps the "
+        "paper side reuses",
+    )
+    _size_arguments(p, fig4=False)
+    p.add_argument(
+        "--retrained",
+        metavar="POLICY",
+        default=RETRAINED_POLICY,
+        help=f"DA-PPO retrained on the realistic model (default {RETRAINED_POLICY}; e.g. "
+        "da-ppo:checkpoint=runs/da-ppo-seed0/policy.pt,greedy=false); left out, and the "
+        "report says so, when it cannot be loaded",
+    )
+    p.add_argument(
+        "--doc", action="store_true", help="also write docs/robustness.md and docs/figures"
+    )
+    p.add_argument(
+        "--estimate", action="store_true", help="print the plan and estimate, run nothing"
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=_cmd_robustness)
+
+
+def _robustness_settings(args: argparse.Namespace):
+    from evaluation.reproduce import Settings, quick_settings
+    from evaluation.robustness import RobustnessSettings
+
+    base = quick_settings() if args.quick else Settings()
+    try:
+        base = base.replace(**_size_changes(args, base))
+        return RobustnessSettings(base=base, paper_dir=args.paper_dir, retrained=args.retrained)
+    except ValueError as err:  # a PolicyError too
+        raise _UsageError(" ".join(str(err).split())) from None
+
+
+def _cmd_robustness(args: argparse.Namespace) -> int:
+    from evaluation import reproduce as rep
+    from evaluation import robustness as rob
+
+    rs = _robustness_settings(args)
+    try:
+        rob.check_paper_dir(rs)
+        why = rob.retrained_status(rs)
+        for preset in rob.SIDES:
+            rep.check(rob.side_settings(rs, preset, why is None))
+        if args.estimate:
+            estimates = rob.estimate(rs, args.out)
+            dirs = rob.side_dirs(rs, args.out)
+            for preset in rob.SIDES:
+                s = rob.side_settings(rs, preset, why is None)
+                est = estimates[preset]
+                print(f"{preset} preset ({dirs[preset]}):")
+                for exp in rep.plan(s):
+                    cpu = est["per_experiment_cpu_s"][exp.name]
+                    print(
+                        f"  {exp.name:<22} {len(exp.policies):>2} planners x {exp.runs} runs x "
+                        f"{exp.steps} slots: {format_duration(cpu)} of CPU to go"
+                    )
+            if why is not None:
+                print(f"retrained DA-PPO pending: {why}")
+            pending = sum(e["runs_pending"] for e in estimates.values())
+            total = sum(e["runs_total"] for e in estimates.values())
+            cpu = sum(e["cpu_s"] for e in estimates.values())
+            wall = sum(e["wall_s"] for e in estimates.values())
+            parallel = estimates["paper"]["parallel"]
+            print(
+                f"{pending} of {total} runs to compute: about {format_duration(cpu)} of CPU, "
+                f"{format_duration(wall)} wall with {parallel} at once"
+            )
+            return 0
+        doc = rob.DOCS_DIR if args.doc else None
+        result = rob.robustness(rs, args.out, doc_dir=doc, progress=not args.no_progress)
+    except ValueError as err:  # a PolicyError too
+        raise _UsageError(" ".join(str(err).split())) from None
+    except OSError as err:
+        raise _UsageError(f"cannot write {args.out}: {err.strerror or err}") from None
+    except KeyboardInterrupt:
+        print(
+            f"mapopt: interrupted; finished runs are kept in {args.out}: "
+            "run the same command again to resume",
+            file=sys.stderr,
+        )
+        return 130
+    where = result.files["robustness_md"]
+    also = (
+        f" and {result.files['doc_robustness_md']}" if "doc_robustness_md" in result.files else ""
+    )
+    print(f"robustness in {result.wall_s.get('total', 0.0):.0f} s: {where}{also}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="mapopt", description="Multi-MAP trajectory planning: the mapopt tools.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -1061,6 +1209,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_snapshot_parser(sub)
     _add_train_parser(sub)
     _add_reproduce_parser(sub)
+    _add_robustness_parser(sub)
     return parser
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from evaluation.policies import parse_policy
+from evaluation.policies import LEARNED, parse_policy
 from mapopt.units import MS_PER_S
 
 
@@ -110,7 +110,7 @@ class CostModel:
             )
             slot_ms = self.rh_ms_per_slot_static if static else self.rh_ms_per_slot_moving
             seconds += self.rh_first_slot_s * scale + steps * (slot_ms * scale / every) / MS_PER_S
-        elif spec.name in ("da-ppo", "sa-ppo"):
+        elif spec.name in LEARNED:
             slot_ms = max(
                 self.learned_min_ms_per_slot,
                 self.learned_ms_per_map_slot * maps - self.learned_ms_offset,

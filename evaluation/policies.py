@@ -11,6 +11,7 @@ separated by commas::
     da-ppo                         # the shipped checkpoint learned/checkpoints/da-ppo.pt
     da-ppo:checkpoint=runs/x.pt,greedy=false
     sa-ppo
+    da-ppo-realistic:greedy=false  # DA-PPO retrained on the realistic preset (if shipped)
 
 Values are read as int, float, bool (``true``/``false``), ``none`` or, failing
 those, a string. :func:`parse_policy` is the one parser: it resolves the
@@ -83,6 +84,18 @@ def _learned(algo: str) -> Callable[..., Planner]:
     return load
 
 
+def _shipped(name: str) -> Callable[..., Planner]:
+    """Factory of a shipped policy that has no other checkpoint (``learned.policy.SHIPPED``);
+    a missing file makes it unavailable, not an error of the others."""
+
+    def load(greedy: bool = True) -> Planner:
+        from learned.policy import load_policy  # imports torch: only when asked for
+
+        return load_policy(name, greedy=greedy)
+
+    return load
+
+
 REGISTRY: dict[str, Callable[..., Planner]] = {
     "hover": LazyFactory("baselines.simple", "HoverPlanner"),
     "random": LazyFactory("baselines.simple", "RandomPlanner"),
@@ -90,6 +103,7 @@ REGISTRY: dict[str, Callable[..., Planner]] = {
     "receding-horizon": LazyFactory("baselines.receding_horizon", "RecedingHorizonPlanner"),
     "da-ppo": _learned("da-ppo"),
     "sa-ppo": _learned("sa-ppo"),
+    "da-ppo-realistic": _shipped("da-ppo-realistic"),
 }
 """Policy name -> factory called with the options as keywords."""
 
@@ -100,6 +114,7 @@ DESCRIPTIONS: dict[str, str] = {
     "receding-horizon": "receding-horizon optimisation over the next slots",
     "da-ppo": "dual-attention PPO agents",
     "sa-ppo": "single-attention PPO agents",
+    "da-ppo-realistic": "DA-PPO retrained on --preset realistic (when shipped)",
 }
 """One line per policy name, for ``mapopt compare --help``."""
 
@@ -116,6 +131,8 @@ DEFAULT_POLICIES: tuple[str, ...] = (
     "sa-ppo",
 )
 """What ``mapopt compare`` runs when no policy list is given (the available ones)."""
+LEARNED: tuple[str, ...] = ("da-ppo", "sa-ppo", "da-ppo-realistic")
+"""The policy names that play a learned checkpoint (the cost model's learned rows)."""
 
 _NAME = re.compile(r"^[a-z][a-z0-9-]*$")
 _KEY = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
@@ -365,6 +382,7 @@ __all__ = [
     "ALIASES",
     "DEFAULT_POLICIES",
     "DESCRIPTIONS",
+    "LEARNED",
     "REGISTRY",
     "LazyFactory",
     "PolicyError",

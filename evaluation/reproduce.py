@@ -33,6 +33,12 @@ diagrams), each a PNG with the CSV behind it in ``DIR/figures``:
 Beyond the paper, figures 4-6 also show the receding-horizon optimizer and the
 demand bound (the total demand of the active UEs, which no planner can exceed).
 
+Every experiment's config starts from ``ScenarioConfig.preset(Settings.preset)``
+(``paper``, the default, is ``ScenarioConfig()``: its sweeps, fingerprints and commands
+are those of before presets existed; another preset adds ``--preset`` to the printed
+``mapopt compare`` commands). :attr:`Settings.extra_policies` adds planners to the table
+and the grid (``mapopt robustness`` adds the DA-PPO retrained on the realistic model).
+
 ``DIR/results.md`` describes each figure, its CSV, the command and seed that
 produced it, and the table; its prose is ``report_template.md`` beside this
 module, filled from the results. ``DIR/reproduce.json`` holds the settings and
@@ -82,7 +88,7 @@ from evaluation.policies import (
     parse_policy,
     render_policy,
 )
-from mapopt.config import ScenarioConfig
+from mapopt.config import PRESETS, ScenarioConfig
 from mapopt.units import BPS_PER_GBPS, BPS_PER_MBPS
 from mapopt.validation import (
     REJECT,
@@ -114,6 +120,15 @@ its CI; the table has both modes, and ``docs/results.md`` the numbers."""
 DEFAULT_SA_POLICY = "sa-ppo:greedy=false"
 DEFAULT_RH_POLICY = "receding-horizon"
 DEFAULT_SCALE_RH_POLICY = render_policy("receding-horizon", SCALE_OPTIONS)
+DEFAULT_PRESET = "paper"
+"""The scenario preset of a reproduction without ``--preset``: ``ScenarioConfig()``."""
+PRESET_DESCRIPTIONS = {
+    "paper": "the paper's model (`ScenarioConfig()`)",
+    "realistic": "the paper's model with spatially consistent shadowing, the MBS band shared "
+    "among its UEs, the TR 36.777 UMi-AV air-to-ground model and MAPs at 25 m or higher "
+    "(docs/model.md, section 20)",
+}
+"""One line per preset of :data:`mapopt.config.PRESETS`, for the reports."""
 CHECKPOINT_DIR = Path(__file__).resolve().parents[1] / "learned" / "checkpoints"
 DEFAULT_DA_METRICS = CHECKPOINT_DIR / "da-ppo-metrics.csv"
 DEFAULT_SA_METRICS = CHECKPOINT_DIR / "sa-ppo-metrics.csv"
@@ -164,6 +179,12 @@ class Settings(Validated):
     scale_steps: int = 100
     """... its runs and slots: fewer than the paper's, as one run there costs minutes."""
     seed: int = 0
+    preset: str = DEFAULT_PRESET
+    """``ScenarioConfig.preset(preset)`` is every experiment's base config (the paper's:
+    ``ScenarioConfig()``)."""
+    extra_policies: tuple[str, ...] = ()
+    """More planners for the table of every planner and the generalisation grid (e.g. a
+    DA-PPO retrained on another preset, ``da-ppo-realistic:greedy=false``)."""
     jobs: int = -1
     """Runs at once (joblib processes; -1: all cores; 1: in this process)."""
     figures: tuple[str, ...] = FIGURE_KEYS
@@ -193,6 +214,8 @@ class Settings(Validated):
         "scale_runs": Integer(1),
         "scale_steps": Integer(1),
         "seed": Integer(0),
+        "preset": Options(PRESETS),
+        "extra_policies": Vector(None, _POLICY_STRING),
         "jobs": AnyOf(Integer(1), Options((-1,))),
         "da_policy": _POLICY_STRING,
         "sa_policy": _POLICY_STRING,
@@ -223,6 +246,11 @@ class Settings(Validated):
                 raise PolicyError(f"{name}: {err}") from None
             if given != kind:
                 raise invalid(name, value, f"a {kind} policy string")
+        for value in self.extra_policies:
+            try:
+                parse_policy(value)
+            except PolicyError as err:
+                raise PolicyError(f"extra_policies: {err}") from None
 
     def replace(self, **changes: Any) -> Settings:
         return dataclasses.replace(self, **changes)
@@ -324,12 +352,13 @@ def table_policies(s: Settings) -> tuple[str, ...]:
             _greedy_twin(s.da_policy),
             s.sa_policy,
             _greedy_twin(s.sa_policy),
+            *s.extra_policies,
         ]
     )
 
 
 def grid_policies(s: Settings) -> tuple[str, ...]:
-    return (s.da_policy, "hover", centralized_policy(1))
+    return _unique([s.da_policy, "hover", centralized_policy(1), *s.extra_policies])
 
 
 def scale_policies(s: Settings) -> tuple[str, ...]:
@@ -342,11 +371,16 @@ def label(policy: str) -> str:
 
     >>> label("centralized:tau=200"), label("da-ppo:greedy=false"), label("receding-horizon")
     ('Centralized Ben. (τc = 200)', 'DA-PPO (sampled)', 'Receding horizon')
+    >>> label("da-ppo-realistic:greedy=false")
+    'DA-PPO retrained, realistic (sampled)'
     """
     spec = parse_policy(policy)
     opts = spec.options
     if spec.name == "centralized":
         return f"Centralized Ben. (τc = {_tau_c(spec)})"
+    if spec.name == "da-ppo-realistic":
+        mode = "greedy" if opts.get("greedy", True) else "sampled"
+        return f"DA-PPO retrained, realistic ({mode})"
     if spec.name in ("da-ppo", "sa-ppo"):
         mode = "greedy" if opts.get("greedy", True) else "sampled"
         extra = ", own checkpoint" if "checkpoint" in opts else ""
@@ -364,11 +398,17 @@ DEMAND_LABEL = "Demand bound (total demand)"
 
 
 def scenario_config(
-    scenario: str, steps: int, maps: int = 3, ues: int = 25, speed_mps: float = 0.8
+    scenario: str,
+    steps: int,
+    maps: int = 3,
+    ues: int = 25,
+    speed_mps: float = 0.8,
+    preset: str = DEFAULT_PRESET,
 ) -> ScenarioConfig:
-    """The config ``mapopt compare --scenario S --maps M --ues K --ue-speed-mps V --steps T``
-    uses (area 200 m, full band), so that its sweeps and ours are interchangeable."""
-    return ScenarioConfig().replace(
+    """The config ``mapopt compare --preset P --scenario S --maps M --ues K --ue-speed-mps V
+    --steps T`` uses (area 200 m, full band on the MAP tier), so that its sweeps and ours
+    are interchangeable."""
+    return ScenarioConfig.preset(preset).replace(
         n_maps=maps,
         n_ues=ues,
         area_size_m=200.0,
@@ -396,14 +436,21 @@ class Experiment:
     runs: int
     steps: int
     seed: int
+    preset: str = DEFAULT_PRESET
+    """The ``ScenarioConfig.preset`` its config starts from."""
 
     @property
     def config(self) -> ScenarioConfig:
-        return scenario_config(self.scenario, self.steps, self.maps, self.ues, self.speed_mps)
+        return scenario_config(
+            self.scenario, self.steps, self.maps, self.ues, self.speed_mps, self.preset
+        )
 
     def compare_command(self, out_dir: str | os.PathLike) -> str:
         """The ``mapopt compare`` command that runs (and resumes) the same sweep."""
+        # the paper's commands stay as they were: --preset only where it changes the config
+        preset = {} if self.preset == DEFAULT_PRESET else {"--preset": self.preset}
         options = {
+            **preset,
             "--scenario": self.scenario,
             "--maps": self.maps,
             "--ues": self.ues,
@@ -441,7 +488,9 @@ def plan(s: Settings) -> list[Experiment]:
             scenario = name.removeprefix("fig4-")
             policies = fig4_policies(s)
             out.append(
-                Experiment(name, scenario, 3, 25, 0.8, policies, s.runs, s.fig4_steps, s.seed)
+                Experiment(
+                    name, scenario, 3, 25, 0.8, policies, s.runs, s.fig4_steps, s.seed, s.preset
+                )
             )
     long_policies: list[str] = []
     if "5" in s.figures:
@@ -454,7 +503,11 @@ def plan(s: Settings) -> list[Experiment]:
         # the table's order when it is drawn, else the figures'
         order = table_policies(s) if "extra" in s.figures else _unique(long_policies)
         policies = tuple(p for p in order if p in long_policies)
-        out.append(Experiment(LONG_SWEEP, "moving", 3, 25, 0.8, policies, s.runs, s.steps, s.seed))
+        out.append(
+            Experiment(
+                LONG_SWEEP, "moving", 3, 25, 0.8, policies, s.runs, s.steps, s.seed, s.preset
+            )
+        )
     if "extra" in s.figures:
         for speed in s.grid_speeds:
             for m in s.grid_maps:
@@ -470,6 +523,7 @@ def plan(s: Settings) -> list[Experiment]:
                             s.grid_runs,
                             s.grid_steps,
                             s.seed,
+                            s.preset,
                         )
                     )
     if "scale" in s.figures:
@@ -484,6 +538,7 @@ def plan(s: Settings) -> list[Experiment]:
                 s.scale_runs,
                 s.scale_steps,
                 s.seed,
+                s.preset,
             )
         )
     return out
@@ -1055,6 +1110,7 @@ def settings_argv(s: Settings, figures: Sequence[str] | None = None) -> list[str
         ("--grid-runs", "grid_runs"),
         ("--grid-steps", "grid_steps"),
         ("--seed", "seed"),
+        ("--preset", "preset"),
         ("--da-policy", "da_policy"),
         ("--sa-policy", "sa_policy"),
         ("--rh-policy", "rh_policy"),
@@ -1071,6 +1127,8 @@ def settings_argv(s: Settings, figures: Sequence[str] | None = None) -> list[str
             argv += [flag, ",".join(str(v) for v in getattr(s, name))]
     if s.grid_speeds != base.grid_speeds:
         argv += ["--grid-speeds", ",".join(f"{v:g}" for v in s.grid_speeds)]
+    if s.extra_policies:
+        argv += ["--extra-policies", ",".join(s.extra_policies)]
     chosen = s.figures if figures is None else tuple(figures)
     if tuple(chosen) != FIGURE_KEYS:
         argv += ["--figures", ",".join(chosen)]
@@ -1210,6 +1268,8 @@ def _report_markdown(result: Reproduction, cmd: str, commit: str | None) -> str:
         "grid_speeds": [float(v) for v in s.grid_speeds],
         "da_metrics": _pretty(s.da_metrics),
         "sa_metrics": _pretty(s.sa_metrics),
+        "preset_text": PRESET_DESCRIPTIONS.get(s.preset, "see `ScenarioConfig.preset`"),
+        "extra_policies": ", ".join(f"`{p}`" for p in s.extra_policies) or "none",
         "tau_values": list(TAU_VALUES),
         "window": SMOOTHING_WINDOW,
     }
@@ -1326,6 +1386,7 @@ def write_report(result: Reproduction, command: str | None) -> dict[str, Path]:
                 "ues": e.ues,
                 "speed_mps": e.speed_mps,
                 "scenario": e.scenario,
+                "preset": e.preset,
                 "dir": str(out / "sweeps" / e.name),
                 "done": e.name in result.summaries,
             }
@@ -1341,6 +1402,8 @@ def write_report(result: Reproduction, command: str | None) -> dict[str, Path]:
 __all__ = [
     "COST_MODEL",
     "DEFAULT_DA_POLICY",
+    "DEFAULT_PRESET",
+    "PRESET_DESCRIPTIONS",
     "FIGURE_KEYS",
     "TAU_VALUES",
     "CostModel",

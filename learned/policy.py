@@ -43,7 +43,21 @@ FORMAT = "mapopt.learned.checkpoint"
 FORMAT_VERSION = 2
 """Bumped when the layout of the dict changes incompatibly (2: ``tensors_sha256`` added)."""
 CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
-"""The shipped policies: ``da-ppo.pt`` and ``sa-ppo.pt``."""
+"""The shipped policies (:data:`SHIPPED`)."""
+SHIPPED: dict[str, str] = {
+    "da-ppo": "da-ppo.pt",
+    "sa-ppo": "sa-ppo.pt",
+    "da-ppo-realistic": "da-ppo-realistic.pt",
+}
+"""Name -> file in :data:`CHECKPOINT_DIR` of each shipped policy; its algorithm is the
+checkpoint's own ``algo``. ``da-ppo-realistic`` is DA-PPO trained on
+``ScenarioConfig.preset("realistic")`` (:data:`SHIPPED_COMMANDS`)."""
+SHIPPED_COMMANDS: dict[str, str] = {
+    "da-ppo-realistic": "mapopt train --algo da-ppo --preset realistic --runs 10000 "
+    "--num-envs 16 --seed 0 --threads 1",
+}
+"""How a shipped policy that may be missing from a checkout is made (then copy its
+``policy.pt`` to the file of :data:`SHIPPED`)."""
 _KINDS = ("policy", "training")
 _REQUIRED = (
     "format",
@@ -373,14 +387,37 @@ def policy_from_checkpoint(
     )
 
 
+def _shown(path: Path) -> str:
+    """``path`` relative to the repository when inside it (messages end up in documents)."""
+    try:
+        return path.resolve().relative_to(Path(__file__).resolve().parents[1]).as_posix()
+    except ValueError:
+        return str(path)
+
+
+def shipped_path(name: str) -> Path:
+    """The file of the shipped policy ``name`` (a key of :data:`SHIPPED`), present or not."""
+    validate("name", name, Options(tuple(SHIPPED)))
+    return CHECKPOINT_DIR / SHIPPED[name]  # read at the call: tests point it elsewhere
+
+
 def load_policy(name_or_path: str | os.PathLike = "da-ppo", *, greedy: bool = True):
-    """Load a shipped policy (``"da-ppo"``, ``"sa-ppo"``) or any checkpoint file.
+    """Load a shipped policy (a name of :data:`SHIPPED`) or any checkpoint file.
 
     >>> planner = load_policy("da-ppo")
     >>> planner.name, planner.metadata["algo"]
     ('da-ppo', 'da-ppo')
     """
     text = os.fspath(name_or_path)
-    path = CHECKPOINT_DIR / f"{text}.pt" if text in ALGORITHMS else Path(text)
+    if text in SHIPPED:
+        path = shipped_path(text)
+        if not path.is_file():
+            how = SHIPPED_COMMANDS.get(text)
+            made = f"; make it with `{how}` and copy its policy.pt there" if how else ""
+            raise FileNotFoundError(
+                f"the shipped policy {text!r} is missing ({_shown(path)}){made}"
+            )
+    else:
+        path = Path(text)
     ckpt, model = _read_checkpoint(path)  # read and build once
     return policy_from_checkpoint(ckpt, greedy=greedy, source=str(path), model=model)

@@ -1,4 +1,4 @@
-"""Propulsion energy of the rotary-wing MAPs (groundwork for issue 12, item 4).
+"""Propulsion energy of the rotary-wing MAPs (issue 12, item 4).
 
 Level flight follows Zeng, Xu, Zhang, "Energy minimization for wireless
 communication with rotary-wing UAV", IEEE TWC 2019, Eq. (12), with the
@@ -16,13 +16,19 @@ gravity term::
     >>> energy_per_map_kj(path, 1.0, cfg).round(4).tolist()
     [0.337]
 
-The module uses numpy only; nothing here is wired into the environment yet.
+The power of a slot is one law, :func:`slot_power_w`, written over an array
+namespace ``xp`` (numpy by default) like the laws of :mod:`mapopt.channel`: the
+harness's energy scores (``evaluation.harness.run_energy_j``) evaluate it with
+numpy, the receding-horizon optimizer's energy term (``baselines.receding_horizon``,
+``energy_weight_bits_per_j``) builds it in CasADi. The module itself imports numpy
+only.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from types import ModuleType
 from typing import Any
 
 import numpy as np
@@ -44,6 +50,7 @@ __all__ = [
     "energy_per_map_kj",
     "level_flight_power_w",
     "slot_energy_j",
+    "slot_power_w",
     "vertical_power_w",
 ]
 
@@ -53,6 +60,10 @@ __all__ = [
 VERTICAL_MODELS = ("climb_only", "signed", "none")
 
 _POSITIVE = Real(0, None, closed="neither")
+
+# ``xp`` is numpy or a module with the same names (``baselines.casadi_ops``), as in channel.py
+Namespace = ModuleType
+Array = Any
 
 
 @dataclass(frozen=True)
@@ -156,18 +167,23 @@ def _config(config: Any) -> RotaryWingConfig:
     return RotaryWingConfig() if config is None else validate("config", config, _CONFIG)
 
 
-def _level_power(v: np.ndarray, cfg: RotaryWingConfig) -> np.ndarray:
+def _level_power(v2: Array, cfg: RotaryWingConfig, xp: Namespace) -> Array:
+    """Eq. (12) at the squared horizontal speed ``v2`` (m^2/s^2), element-wise."""
     p0, pi, utip = cfg.blade_profile_power_w, cfg.induced_power_w, cfg.tip_speed_mps
     v0 = cfg.mean_induced_velocity_mps
-    v2 = v * v
     blade = p0 * (1.0 + 3.0 * v2 / utip**2)
     # sqrt(1 + x^2) - x with x = V^2 / (2 v0^2), written as 1 / (sqrt(1 + x^2) + x): the
     # same value without the cancellation at high speed
     x = v2 / (2.0 * v0**2)
-    induced = pi * np.sqrt(1.0 / (np.sqrt(1.0 + x * x) + x))
+    induced = pi * xp.sqrt(1.0 / (xp.sqrt(1.0 + x * x) + x))
+    # V^3 as V^2 sqrt(V^2): numpy gives the bits of V^2 V (sqrt(V * V) is V exactly in
+    # binary floating point), and the law needs V^2 only, which is smooth in the positions
     parasite = 0.5 * cfg.fuselage_drag_ratio * cfg.air_density_kg_m3
-    parasite *= cfg.rotor_solidity * cfg.rotor_disc_area_m2 * v2 * v
-    return blade + induced + parasite
+    return (
+        blade
+        + induced
+        + parasite * (cfg.rotor_solidity * cfg.rotor_disc_area_m2 * v2 * xp.sqrt(v2))
+    )
 
 
 def level_flight_power_w(speed_mps: Any, config: RotaryWingConfig | None = None) -> Any:
@@ -185,15 +201,21 @@ def level_flight_power_w(speed_mps: Any, config: RotaryWingConfig | None = None)
     v = as_float_array("speed_mps", speed_mps)
     if np.any(v < 0):
         raise ValueError("speed_mps must be non-negative")
-    power = _level_power(v, cfg)
+    power = _level_power(v * v, cfg, np)
     return float(power) if power.ndim == 0 else power
 
 
-def _vertical_power(vz: np.ndarray, cfg: RotaryWingConfig) -> np.ndarray:
+def _vertical_power(
+    vz: Array, cfg: RotaryWingConfig, xp: Namespace, climb_smoothing_mps: float = 0.0
+) -> Array:
+    """The gravity term of ``cfg.vertical_model`` at the vertical speed ``vz`` (m/s)."""
     if cfg.vertical_model == "none":
-        return np.zeros_like(vz)
+        return xp.zeros_like(vz)
     if cfg.vertical_model == "climb_only":
-        return cfg.weight_n * np.maximum(vz, 0.0)
+        if climb_smoothing_mps > 0:  # max(v, 0) < 0.5 (v + sqrt(v^2 + w^2)) <= max(v, 0) + w / 2
+            w2 = climb_smoothing_mps * climb_smoothing_mps
+            return cfg.weight_n * (0.5 * (vz + xp.sqrt(vz * vz + w2)))
+        return cfg.weight_n * xp.maximum(vz, 0.0)
     return cfg.weight_n * vz
 
 
@@ -210,8 +232,43 @@ def vertical_power_w(vertical_speed_mps: Any, config: RotaryWingConfig | None = 
     """
     cfg = _config(config)
     vz = as_float_array("vertical_speed_mps", vertical_speed_mps)
-    power = _vertical_power(vz, cfg)
+    power = _vertical_power(vz, cfg, np)
     return float(power) if power.ndim == 0 else power
+
+
+def slot_power_w(
+    horizontal_speed2_m2_s2: Array,
+    vertical_speed_mps: Array,
+    config: RotaryWingConfig,
+    *,
+    xp: Namespace = np,
+    climb_smoothing_mps: float = 0.0,
+) -> Array:
+    """Propulsion power (W) of a slot flown at constant velocity: the one law of the module.
+
+    Eq. (12) at the squared horizontal speed ``horizontal_speed2_m2_s2`` (V^2, m^2/s^2)
+    plus the gravity term of ``config.vertical_model`` at ``vertical_speed_mps`` (v_z,
+    positive climbing), floored at 0; element-wise, both arguments of one shape (or
+    broadcastable). Written over the array namespace ``xp`` (numpy, or the CasADi one of
+    ``baselines.casadi_ops``, as the laws of :mod:`mapopt.channel`), so the receding
+    horizon's NLP differentiates this very formula. Its argument is V^2, not V, because
+    V^2 is smooth in the positions where V is not (hover); the NLP adds a small floor
+    under V^2, since V^3 = V^2 sqrt(V^2) still has no second derivative at 0.
+    ``climb_smoothing_mps`` w > 0 replaces the kink of ``climb_only``, W max(v_z, 0), by
+    W (v_z + sqrt(v_z^2 + w^2)) / 2, above it by at most W w / 2 (at v_z = 0) and by
+    about W w^2 / (4 |v_z|) away from 0; 0 (the default) is the exact law. No input
+    checks (:func:`slot_energy_j` checks its positions).
+
+    >>> cfg = RotaryWingConfig()
+    >>> round(float(slot_power_w(100.0, 2.0, cfg)), 1)  # 10 m/s level, 2 m/s climb
+    166.0
+    >>> round(float(slot_power_w(0.0, 0.0, cfg, climb_smoothing_mps=0.1)), 2)  # hover + W w/2
+    169.48
+    """
+    v2 = xp.asarray(horizontal_speed2_m2_s2, dtype=float)
+    vz = xp.asarray(vertical_speed_mps, dtype=float)
+    power = _level_power(v2, config, xp) + _vertical_power(vz, config, xp, climb_smoothing_mps)
+    return xp.maximum(power, 0.0)
 
 
 def slot_energy_j(
@@ -245,8 +302,7 @@ def slot_energy_j(
     step = np.diff(pos, axis=-3)  # (..., T, M, 3)
     horizontal = np.hypot(step[..., 0], step[..., 1]) / duration
     vertical = step[..., 2] / duration
-    power = _level_power(horizontal, cfg) + _vertical_power(vertical, cfg)
-    return np.maximum(power, 0.0) * duration
+    return slot_power_w(horizontal * horizontal, vertical, cfg) * duration
 
 
 def energy_per_map_kj(

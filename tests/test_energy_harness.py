@@ -208,10 +208,7 @@ def test_reproduce_takes_the_preset():
     from evaluation.reproduce import Settings
 
     parser = cli.build_parser()
-    assert cli._reproduce_settings(parser.parse_args(["reproduce", "--preset", "paper"]))
+    paper = cli._reproduce_settings(parser.parse_args(["reproduce", "--preset", "paper"]))
+    assert paper == cli._reproduce_settings(parser.parse_args(["reproduce"])) == Settings()
     args = parser.parse_args(["reproduce", "--preset", "realistic"])
-    if hasattr(Settings(), "preset"):
-        assert cli._reproduce_settings(args).preset == "realistic"
-    else:
-        with pytest.raises(cli._UsageError, match="--preset"):
-            cli._reproduce_settings(args)
+    assert cli._reproduce_settings(args).preset == "realistic"
