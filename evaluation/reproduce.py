@@ -1168,13 +1168,19 @@ def _rel(path: Path, out: Path) -> str:
         return path.as_posix()
 
 
-@functools.cache
-def report_template() -> dict[str, string.Template]:
-    """The blocks of ``report_template.md``, by name (see the comment at its top)."""
-    text = importlib.resources.files("evaluation").joinpath("report_template.md").read_text()
+def template_blocks(filename: str) -> dict[str, string.Template]:
+    """The blocks of a report template of this package (``<!-- block: name -->`` lines
+    open each), by name."""
+    text = importlib.resources.files("evaluation").joinpath(filename).read_text()
     parts = re.split(r"^<!-- block: ([a-z0-9_]+) -->\n", text, flags=re.MULTILINE)
     names, bodies = parts[1::2], parts[2::2]
     return {n: string.Template(b.strip("\n")) for n, b in zip(names, bodies, strict=True)}
+
+
+@functools.cache
+def report_template() -> dict[str, string.Template]:
+    """The blocks of ``report_template.md``, by name (see the comment at its top)."""
+    return template_blocks("report_template.md")
 
 
 def _block(name: str, **fields: Any) -> str:

@@ -36,10 +36,8 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import functools
-import importlib.resources
 import math
 import os
-import re
 import shlex
 import shutil
 import string
@@ -797,10 +795,7 @@ def check_claims(
 @functools.cache
 def template() -> dict[str, string.Template]:
     """The blocks of ``robustness_template.md``, by name (as reproduce's report template)."""
-    text = importlib.resources.files("evaluation").joinpath("robustness_template.md").read_text()
-    parts = re.split(r"^<!-- block: ([a-z0-9_]+) -->\n", text, flags=re.MULTILINE)
-    names, bodies = parts[1::2], parts[2::2]
-    return {n: string.Template(b.strip("\n")) for n, b in zip(names, bodies, strict=True)}
+    return rep.template_blocks("robustness_template.md")
 
 
 def _block(name: str, **fields: Any) -> str:
