@@ -1099,10 +1099,26 @@ def _draw_ready(s: Settings, result: Reproduction, fig_dir: Path, say) -> None:
 # -- results.md ----------------------------------------------------------------------------
 
 
-def settings_argv(s: Settings, figures: Sequence[str] | None = None) -> list[str]:
-    """Arguments of ``mapopt reproduce`` that give ``s`` (``figures``: a subset instead)."""
+def changed_argv(s: Settings, pairs: Sequence[tuple[str, str]]) -> list[str]:
+    """``--quick``, then each ``(flag, field)`` of ``pairs`` whose value differs from the
+    defaults (``seed`` always), then the grid lists that differ: the part of a command
+    line that gives ``s``'s sizes (shared by reproduce and robustness)."""
     base = quick_settings() if s.quick else Settings()
     argv = ["--quick"] if s.quick else []
+    for flag, name in pairs:
+        value = getattr(s, name)
+        if name == "seed" or value != getattr(base, name):
+            argv += [flag, str(value)]
+    for flag, name in (("--grid-maps", "grid_maps"), ("--grid-ues", "grid_ues")):
+        if getattr(s, name) != getattr(base, name):
+            argv += [flag, ",".join(str(v) for v in getattr(s, name))]
+    if s.grid_speeds != base.grid_speeds:
+        argv += ["--grid-speeds", ",".join(f"{v:g}" for v in s.grid_speeds)]
+    return argv
+
+
+def settings_argv(s: Settings, figures: Sequence[str] | None = None) -> list[str]:
+    """Arguments of ``mapopt reproduce`` that give ``s`` (``figures``: a subset instead)."""
     pairs = [
         ("--runs", "runs"),
         ("--steps", "steps"),
@@ -1118,15 +1134,7 @@ def settings_argv(s: Settings, figures: Sequence[str] | None = None) -> list[str
         ("--da-metrics", "da_metrics"),
         ("--sa-metrics", "sa_metrics"),
     ]
-    for flag, name in pairs:
-        value = getattr(s, name)
-        if name == "seed" or value != getattr(base, name):
-            argv += [flag, str(value)]
-    for flag, name in (("--grid-maps", "grid_maps"), ("--grid-ues", "grid_ues")):
-        if getattr(s, name) != getattr(base, name):
-            argv += [flag, ",".join(str(v) for v in getattr(s, name))]
-    if s.grid_speeds != base.grid_speeds:
-        argv += ["--grid-speeds", ",".join(f"{v:g}" for v in s.grid_speeds)]
+    argv = changed_argv(s, pairs)
     if s.extra_policies:
         argv += ["--extra-policies", ",".join(s.extra_policies)]
     chosen = s.figures if figures is None else tuple(figures)

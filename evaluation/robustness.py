@@ -1269,24 +1269,14 @@ class Robustness:
 
 def robustness_argv(rs: RobustnessSettings) -> list[str]:
     """Arguments of ``mapopt robustness`` that give ``rs`` (as reproduce's settings_argv)."""
-    s = rs.base
-    base = rep.quick_settings() if s.quick else rep.Settings()
-    argv = ["--quick"] if s.quick else []
-    for flag, name in (
+    pairs = (
         ("--runs", "runs"),
         ("--steps", "steps"),
         ("--grid-runs", "grid_runs"),
         ("--grid-steps", "grid_steps"),
         ("--seed", "seed"),
-    ):
-        value = getattr(s, name)
-        if name == "seed" or value != getattr(base, name):
-            argv += [flag, str(value)]
-    for flag, name in (("--grid-maps", "grid_maps"), ("--grid-ues", "grid_ues")):
-        if getattr(s, name) != getattr(base, name):
-            argv += [flag, ",".join(str(v) for v in getattr(s, name))]
-    if s.grid_speeds != base.grid_speeds:
-        argv += ["--grid-speeds", ",".join(f"{v:g}" for v in s.grid_speeds)]
+    )
+    argv = rep.changed_argv(rs.base, pairs)
     if rs.paper_dir is not None:
         argv += ["--paper-dir", str(rs.paper_dir)]
     if rs.retrained != RETRAINED_POLICY:
