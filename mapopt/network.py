@@ -42,8 +42,6 @@ MBS = -1
 _LN10_OVER_10 = math.log(10.0) / 10.0
 #: Links per chunk of :meth:`NetworkModel._map_powers` (about 0.5 MB per float temporary).
 _CHUNK_LINKS = 1 << 16
-_ZERO = np.zeros(1, dtype=np.int64)
-_UINT16_MAX = 65535
 
 
 @dataclass(frozen=True)
@@ -390,8 +388,9 @@ class NetworkModel:
 
         UEs propose to their preferred allowed AP; each MAP keeps its best
         ``capacity_ues`` proposers by SNR and rejects the rest, who propose
-        again. Since both sides rank links by the same SNR, the result equals
-        greedy assignment in decreasing SNR order. A UE's equal SNRs to two MAPs
+        again (compiled by numba, :func:`mapopt._matching.deferred_acceptance`).
+        Since both sides rank links by the same SNR, the result equals greedy
+        assignment in decreasing SNR order. A UE's equal SNRs to two MAPs
         go to the lower MAP index. Equal SNRs of several UEs at a MAP's capacity
         cut go by ``tie_keys``, arrays broadcastable to (B, K) compared in order,
         larger first (:meth:`evaluate` passes the demand, then x, y, z, so that the
@@ -422,74 +421,20 @@ class NetworkModel:
             return serving
         if ue_mask is not None:
             allowed_map &= ue_mask[..., None]
-        neg_inf = -np.inf
         # UE rows (scenario, UE) flattened to one axis: row r = b * K + j
         allowed_rows = allowed_map.reshape(bsz * k, m)  # a view (allowed_map is C-ordered)
-        allowed_flat = allowed_rows.reshape(-1)
-        pref_rows = np.ascontiguousarray(pref_map).reshape(bsz * k, m)
-        snr_rows = np.ascontiguousarray(snr_map).reshape(bsz * k, m)
-        snr_flat = snr_rows.reshape(-1)
-        # Round 1: every UE proposes to its preferred allowed MAP (ties: lower MAP index).
-        choice = np.where(allowed_rows, pref_rows, neg_inf).argmax(axis=1)  # (B K,)
-        has_map = allowed_rows.any(axis=1)
-        env_of = np.repeat(np.arange(bsz), k)
-        env_bins = env_of * (m + 1)
-        small = bsz * m <= _UINT16_MAX
-        cut_snr = np.full((bsz, m), neg_inf)  # SNR of the last UE a full MAP holds
-        while True:
-            # proposers per MAP (one bincount; UEs without a MAP land in bin m)
-            bins = env_bins + np.where(has_map, choice, m)
-            over = np.bincount(bins, minlength=bsz * (m + 1)) > capacity
-            over[m :: m + 1] = False
-            # Only a MAP over capacity rejects anyone: it keeps its `capacity` best proposers
-            # by SNR (ties: lower UE index, or tie_keys) and rejects the rest. Its proposers
-            # are few, so they are listed and sorted by (scenario, MAP, -SNR, UE index).
-            rows = np.flatnonzero(over[bins])
-            if not rows.size:
-                break
-            maps = choice[rows]
-            group = env_of[rows] * m + maps
-            snr = snr_flat[rows * m + maps]
-            # stable sorts: equal SNRs stay in UE index order (a 16-bit key sorts by radix)
-            order = np.argsort(-snr, kind="stable")
-            key = group[order]
-            order = order[np.argsort(key.astype(np.uint16) if small else key, kind="stable")]
-            group, snr = group[order], snr[order]
-            bounds = np.flatnonzero(group[1:] != group[:-1]) + 1
-            starts = np.concatenate((_ZERO, bounds))
-            sizes = np.diff(np.concatenate((starts, [group.size])))
-            rank = np.arange(group.size) - np.repeat(starts, sizes)
-            # above the cut, then the tied ones in UE index order: the first `capacity`
-            reject = rank >= capacity
-            if tie_keys is not None:
-                cut = snr[starts + capacity] == snr[starts + capacity - 1]  # cut inside a tie
-                for g in np.flatnonzero(cut):
-                    lo, hi = starts[g], starts[g] + sizes[g]
-                    tied = snr[lo:hi] == snr[lo + capacity - 1]
-                    room = capacity - np.count_nonzero(snr[lo:hi] > snr[lo + capacity - 1])
-                    b_g, u_g = np.divmod(rows[order[lo:hi][tied]], k)  # u_g ascending
-                    keys = [np.broadcast_to(tk, (bsz, k))[b_g, u_g] for tk in tie_keys]
-                    # lexsort: last key primary, stable, so equal keys stay in UE index order
-                    pick = np.lexsort(tuple(-tk for tk in reversed(keys)))[:room]
-                    tied_reject = np.ones(u_g.size, bool)
-                    tied_reject[pick] = False
-                    reject[lo:hi][tied] = tied_reject
-            # A full MAP now holds `capacity` UEs at or above its cut: a later proposal
-            # strictly below the cut would be rejected without displacing anyone, so the
-            # rejected UEs skip those MAPs at once (the same matching, fewer rounds).
-            cut_snr.reshape(-1)[group[starts]] = snr[starts + capacity - 1]
-            out = order[reject]
-            rows, maps = rows[out], maps[out]
-            allowed_flat[rows * m + maps] = False
-            # Only the rejected UEs' allowed sets changed: they alone propose anew.
-            below = snr_rows.take(rows, axis=0) < cut_snr.take(env_of[rows], axis=0)
-            allowed_rej = allowed_rows.take(rows, axis=0) & ~below
-            allowed_rows[rows] = allowed_rej
-            pref_rej = pref_rows.take(rows, axis=0)
-            choice[rows] = np.where(allowed_rej, pref_rej, neg_inf).argmax(axis=1)
-            has_map[rows] = allowed_rej.any(axis=1)
-        choice, has_map = choice.reshape(bsz, k), has_map.reshape(bsz, k)
-        serving = np.where(has_map, choice, MBS)
+        pref_rows = np.ascontiguousarray(pref_map, dtype=float).reshape(bsz * k, m)
+        snr_rows = np.ascontiguousarray(snr_map, dtype=float).reshape(bsz * k, m)
+        if tie_keys is None:
+            keys = np.empty((0, bsz * k))
+        else:
+            keys = np.stack([np.broadcast_to(tk, (bsz, k)).reshape(-1) for tk in tie_keys])
+            keys = np.ascontiguousarray(keys, dtype=float)
+        choice = np.empty(bsz * k, dtype=np.int64)
+        from mapopt._matching import deferred_acceptance  # numba: compiled at first use
+
+        deferred_acceptance(allowed_rows, pref_rows, snr_rows, keys, k, capacity, choice)
+        serving = choice.reshape(bsz, k)  # MAP index, or MBS (-1) where no MAP kept the UE
         if ue_mask is not None:
             serving = np.where(ue_mask, serving, INACTIVE)
         return serving

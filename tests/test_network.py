@@ -936,13 +936,9 @@ def _deferred_acceptance(snr, pref, allowed, capacity, tie_keys):
             return [MBS if c is None else c for c in choice]
 
 
-@pytest.mark.parametrize("radix", [True, False])
+@pytest.mark.parametrize("with_keys", [True, False])
 @pytest.mark.parametrize("rule", ["coverage_max_snr", "max_snr", "max_rate"])
-def test_associate_is_deferred_acceptance_with_many_ties(rule, radix, monkeypatch):
-    if not radix:  # the int64 sort key of batches with B M > 65535, at a small size
-        import mapopt.network as network
-
-        monkeypatch.setattr(network, "_UINT16_MAX", 0)
+def test_associate_is_deferred_acceptance_with_many_ties(rule, with_keys):
     rng = np.random.default_rng(17)
     for trial in range(60):
         b, k, m = int(rng.integers(1, 4)), int(rng.integers(0, 40)), int(rng.integers(0, 6))
@@ -959,7 +955,9 @@ def test_associate_is_deferred_acceptance_with_many_ties(rule, radix, monkeypatc
         inside = rng.random((b, k, m)) < 0.7
         mask = rng.random((b, k)) < 0.9
         keys = (rng.integers(0, 3, (b, k)) * 1.0, rng.integers(0, 2, (b, k)) * 1.0)
-        got = model.associate(snr_map, snr_mbs, inside, mask, keys)
+        if not with_keys:  # every tie at a capacity cut to the lower UE index
+            keys = ()
+        got = model.associate(snr_map, snr_mbs, inside, mask, keys or None)
         for s in range(b):
             if rule == "coverage_max_snr":
                 allowed, pref = inside[s].copy(), snr_map[s]
