@@ -10,6 +10,7 @@ separated by commas::
     receding-horizon:horizon=5,replan_every=1
     da-ppo                         # the shipped checkpoint learned/checkpoints/da-ppo.pt
     da-ppo:checkpoint=runs/x.pt,greedy=false
+    da-ppo:separate_stacked=true   # greedy, stacked MAPs split by index (learned/README.md)
     sa-ppo
     da-ppo-realistic:greedy=false  # DA-PPO retrained on the realistic preset (if shipped)
 
@@ -76,10 +77,13 @@ class LazyFactory:
 def _learned(algo: str) -> Callable[..., Planner]:
     """Factory of a learned policy: the shipped checkpoint of ``algo``, or ``checkpoint``."""
 
-    def load(checkpoint: str | None = None, greedy: bool = True) -> Planner:
+    def load(
+        checkpoint: str | None = None, greedy: bool = True, separate_stacked: bool = False
+    ) -> Planner:
         from learned.policy import load_policy  # imports torch: only when asked for
 
-        return load_policy(algo if checkpoint is None else str(checkpoint), greedy=greedy)
+        name = algo if checkpoint is None else str(checkpoint)
+        return load_policy(name, greedy=greedy, separate_stacked=separate_stacked)
 
     return load
 
@@ -88,10 +92,10 @@ def _shipped(name: str) -> Callable[..., Planner]:
     """Factory of a shipped policy that has no other checkpoint (``learned.policy.SHIPPED``);
     a missing file makes it unavailable, not an error of the others."""
 
-    def load(greedy: bool = True) -> Planner:
+    def load(greedy: bool = True, separate_stacked: bool = False) -> Planner:
         from learned.policy import load_policy  # imports torch: only when asked for
 
-        return load_policy(name, greedy=greedy)
+        return load_policy(name, greedy=greedy, separate_stacked=separate_stacked)
 
     return load
 

@@ -287,6 +287,12 @@ class LearnedPlanner:
     Each MAP decides from its own observation (its position and the messages
     of its nearest UEs and, for DA-PPO, MAPs). With shared parameters any
     number of MAPs works.
+
+    ``separate_stacked`` (greedy only): a MAP within :data:`STACK_RADIUS_M` of a
+    MAP with a lower index takes its second-best move instead of the best. Two
+    MAPs at one point observe the same and, under argmax, would move as one for
+    ever (learned/README.md, "Diagnosis"); the rule needs only what a MAP senses
+    (the neighbour's position) and hears (its index).
     """
 
     def __init__(
@@ -297,6 +303,7 @@ class LearnedPlanner:
         *,
         greedy: bool = True,
         mask_infeasible_moves: bool = True,
+        separate_stacked: bool = False,
         metadata: dict[str, Any] | None = None,
     ) -> None:
         self.model = model.eval()
@@ -307,6 +314,12 @@ class LearnedPlanner:
         self.mask_infeasible_moves = validate(
             "mask_infeasible_moves", mask_infeasible_moves, Boolean()
         )
+        self.separate_stacked = validate("separate_stacked", separate_stacked, Boolean())
+        if self.separate_stacked and not self.greedy:
+            raise ValueError(
+                "separate_stacked=True is invalid with greedy=False: the rule acts on argmax "
+                "moves (sampling separates stacked MAPs by itself)"
+            )
         self.metadata = dict(metadata or {})
         self._rng = np.random.default_rng(0)
 
@@ -344,6 +357,8 @@ class LearnedPlanner:
                 logits = masked_logits(logits, torch.as_tensor(feas.reshape(b * m, -1)))
             if self.greedy:
                 moves = logits.argmax(dim=-1).numpy()
+                if self.separate_stacked:
+                    moves = _yield_when_stacked(moves, logits.numpy(), obs["position_m"])
             else:
                 probs = torch.softmax(logits.double(), dim=-1).numpy()
                 gen = self._rng if rng is None else rng
@@ -360,10 +375,34 @@ class LearnedPlanner:
             )
 
 
+#: Two MAPs closer than this are stacked (on the 5 m move lattice: at one point).
+STACK_RADIUS_M = 1.0
+
+
+def _yield_when_stacked(moves: np.ndarray, logits: np.ndarray, position_m: Any) -> np.ndarray:
+    """``moves`` (B M,) with each MAP that has a lower-index MAP within :data:`STACK_RADIUS_M`
+    moved to its second-best move by ``logits`` (B M, A), where it has a feasible one."""
+    pos = np.asarray(position_m, dtype=float)  # (B, M, 3)
+    b, m = pos.shape[:2]
+    gap = np.linalg.norm(pos[:, :, None, :] - pos[:, None, :, :], axis=-1)  # (B, M, M)
+    yields = np.tril(gap < STACK_RADIUS_M, k=-1).any(axis=2).reshape(b * m)
+    if not yields.any():
+        return moves
+    rows = np.flatnonzero(yields)
+    second = logits[rows].copy()
+    second[np.arange(rows.size), moves[rows]] = -np.inf
+    alternative = second.argmax(axis=1)
+    feasible = np.isfinite(second[np.arange(rows.size), alternative])
+    out = moves.copy()
+    out[rows[feasible]] = alternative[feasible]
+    return out
+
+
 def policy_from_checkpoint(
     ckpt: dict[str, Any],
     *,
     greedy: bool = True,
+    separate_stacked: bool = False,
     source: str = "checkpoint",
     model: ActorCritic | None = None,
 ) -> LearnedPlanner:
@@ -383,6 +422,7 @@ def policy_from_checkpoint(
         scenario,
         greedy=greedy,
         mask_infeasible_moves=mask,
+        separate_stacked=separate_stacked,
         metadata=meta,
     )
 
@@ -401,7 +441,12 @@ def shipped_path(name: str) -> Path:
     return CHECKPOINT_DIR / SHIPPED[name]  # read at the call: tests point it elsewhere
 
 
-def load_policy(name_or_path: str | os.PathLike = "da-ppo", *, greedy: bool = True):
+def load_policy(
+    name_or_path: str | os.PathLike = "da-ppo",
+    *,
+    greedy: bool = True,
+    separate_stacked: bool = False,
+):
     """Load a shipped policy (a name of :data:`SHIPPED`) or any checkpoint file.
 
     >>> planner = load_policy("da-ppo")
@@ -420,4 +465,6 @@ def load_policy(name_or_path: str | os.PathLike = "da-ppo", *, greedy: bool = Tr
     else:
         path = Path(text)
     ckpt, model = _read_checkpoint(path)  # read and build once
-    return policy_from_checkpoint(ckpt, greedy=greedy, source=str(path), model=model)
+    return policy_from_checkpoint(
+        ckpt, greedy=greedy, separate_stacked=separate_stacked, source=str(path), model=model
+    )

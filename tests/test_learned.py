@@ -802,6 +802,39 @@ def test_shipped_policies_load_and_plan(name):
     assert many.shape == (2, 20)
 
 
+def test_separate_stacked_moves_only_the_higher_index_of_a_stacked_pair():
+    env = VectorEnv(ScenarioConfig(), num_envs=4)
+    apart = env.reset(seed=2)
+    env.map_positions_m[:, 1] = env.map_positions_m[:, 0]  # MAPs 0 and 1 at one point
+    stacked = env.observe()
+    for key in stacked:  # identical observations
+        assert np.array_equal(stacked[key][:, 0], stacked[key][:, 1]), key
+    greedy = load_policy("da-ppo")
+    separating = load_policy("da-ppo", separate_stacked=True)
+    plain = greedy.act_batch(stacked)
+    assert np.array_equal(plain[:, 0], plain[:, 1])  # argmax: they would move as one
+    moves = separating.act_batch(stacked)
+    assert np.array_equal(moves[:, [0, 2]], plain[:, [0, 2]])
+    assert np.all(moves[:, 1] != plain[:, 1])
+    # the second-best move by the policy's own masked logits
+    from learned.model import masked_logits
+    from mapopt.kinematics import feasible_actions
+
+    flat, index, b, m = flatten_obs(stacked)
+    with torch.inference_mode():
+        logits, _ = greedy.model(flat, index)
+        feas = feasible_actions(np.asarray(stacked["position_m"]), ScenarioConfig())
+        logits = masked_logits(logits, torch.as_tensor(feas.reshape(b * m, -1))).numpy()
+    second = np.argsort(-logits.reshape(b, m, -1)[:, 1], axis=1, kind="stable")[:, 1]
+    assert np.array_equal(moves[:, 1], second)
+    # MAPs apart: the rule changes nothing
+    assert np.array_equal(separating.act_batch(apart), greedy.act_batch(apart))
+    with pytest.raises(ValueError, match="separate_stacked"):
+        load_policy("da-ppo", separate_stacked="yes")
+    with pytest.raises(ValueError, match="separate_stacked=True is invalid with greedy=False"):
+        load_policy("da-ppo", greedy=False, separate_stacked=True)
+
+
 # (the import boundaries of learned and mapopt are checked in tests/test_layering.py)
 
 
