@@ -992,10 +992,44 @@ def _colours() -> dict[str, Any]:
     return {"paper": tab(0), "realistic": tab(1), "retrained": tab(2)}
 
 
+#: Points closer than these shares of the x and y spans are crowded: their labels go apart.
+_LABEL_CROWD = (0.12, 0.05)
+#: Horizontal gap from a crowd to its column of labels, and the step between the labels,
+#: as shares of the x and y spans.
+_LABEL_COLUMN = (0.04, 0.035)
+
+
+def _label_spots(xs: Sequence[float], ys: Sequence[float]) -> list[tuple[float, float] | None]:
+    """Where to write each scatter point's label, in data coordinates, or None for beside
+    the point: the points of a crowd (chained by nearness) get a column of labels to its
+    right, top to bottom in the order of their y, so that the labels of near points do
+    not overprint (each joined to its point by a leader line)."""
+    x, y = np.asarray(xs, dtype=float), np.asarray(ys, dtype=float)
+    n = x.size
+    span_x = max(float(np.ptp(x)), 1e-12) if n else 1.0
+    span_y = max(float(np.ptp(y)), 1e-12) if n else 1.0
+    near = (np.abs(x[:, None] - x[None, :]) < _LABEL_CROWD[0] * span_x) & (
+        np.abs(y[:, None] - y[None, :]) < _LABEL_CROWD[1] * span_y
+    )
+    crowd = np.arange(n)
+    for _ in range(n):  # each point takes the smallest index it is chained to
+        crowd = np.where(near, crowd[None, :], n).min(axis=1)
+    spots: list[tuple[float, float] | None] = [None] * n
+    for c in np.unique(crowd):
+        members = np.flatnonzero(crowd == c)
+        if members.size < 2:
+            continue
+        column_x = float(x[members].max()) + _LABEL_COLUMN[0] * span_x
+        top = float(y[members].max())
+        for rank, i in enumerate(members[np.argsort(-y[members], kind="stable")]):
+            spots[i] = (column_x, top - rank * _LABEL_COLUMN[1] * span_y)
+    return spots
+
+
 def figure_planners(paper: Side, realistic: Side, fig_dir: Path) -> dict[str, Path]:
     """Per planner: the sum-rate under both presets (95 % CI), the share of UEs left to the
     MBS under both, and the realistic / paper ratio against that share."""
-    from evaluation.plots import new_figure, save_png
+    from evaluation.plots import legend_below, new_figure, save_png
 
     order = [*paper.planners, *(p for p in realistic.planners if p not in paper.planners)]
     colours = _colours()
@@ -1028,17 +1062,33 @@ def figure_planners(paper: Side, realistic: Side, fig_dir: Path) -> dict[str, Pa
     ax_r.set_xlim(left=0)  # a wide interval of a few runs would otherwise reach below 0
     ax_r.set_xlabel("time-averaged sum-rate R [Gbps], 95 % CI")
     ax_r.set_title("Sum-rate per planner")
-    ax_r.legend(loc="lower right", fontsize="small")
+    from matplotlib.patches import Patch
+
+    keys = [("paper", "paper"), ("realistic", "realistic")]
+    if any(p not in paper.planners for p in order):
+        keys.append(("retrained", "realistic, run under it only (DA-PPO retrained)"))
+    patches = [Patch(color=colours[key]) for key, _ in keys]
+    legend_below(fig, patches, [text for _, text in keys])
     ax_m.set_xlabel("UEs left to the MBS, 1 − MAP coverage [%]")
     ax_m.set_title("Where the UEs are served (proxy of the MBS share)")
     common = [p for p in order if p in paper.planners and p in realistic.planners]
     xs = [100.0 * float(realistic.planners[p].mbs_share.mean()) for p in common]
     ys = [_ratio(paper, realistic, p) for p in common]
     ax_s.scatter(xs, ys, color=colours["realistic"], zorder=3)
-    for p, xv, yv in zip(common, xs, ys, strict=True):
-        ax_s.annotate(
-            short(p), (xv, yv), fontsize="x-small", xytext=(3, 2), textcoords="offset points"
-        )
+    for p, xv, yv, spot in zip(common, xs, ys, _label_spots(xs, ys), strict=True):
+        if spot is None:
+            ax_s.annotate(
+                short(p), (xv, yv), fontsize="x-small", xytext=(4, 2), textcoords="offset points"
+            )
+        else:
+            ax_s.annotate(
+                short(p),
+                (xv, yv),
+                xytext=spot,
+                fontsize="x-small",
+                va="center",
+                arrowprops={"arrowstyle": "-", "color": "0.6", "lw": 0.5, "shrinkB": 3},
+            )
     ax_s.axhline(1.0, color="0.4", lw=0.8, ls="--")
     ax_s.set_xlabel("UEs left to the MBS under realistic [%]")
     ax_s.set_ylabel("sum-rate realistic / paper")

@@ -507,3 +507,17 @@ def test_report_of_synthetic_sides_says_the_retrained_policy_is_pending(tmp_path
     assert {o["first"] for o in meta["orderings"] if o["flipped"]} >= {"da-ppo:greedy=false"}
     for stem in rob.FIGURES:
         assert (tmp_path / "figures" / f"{stem}.png").stat().st_size > 0
+
+
+def test_crowded_scatter_labels_get_a_column_of_their_own():
+    xs = [1.0, 3.7, 7.0, 9.0, 40.0, 72.0]
+    ys = [0.99, 1.0, 1.0, 0.997, 0.9, 0.64]
+    spots = rob._label_spots(xs, ys)
+    assert spots[4] is None and spots[5] is None  # alone: beside the point
+    crowd = [spots[i] for i in range(4)]
+    assert all(spot is not None for spot in crowd)
+    assert len({spot[0] for spot in crowd}) == 1 and crowd[0][0] > max(xs[:4])  # one column
+    heights = sorted((spot[1] for spot in crowd), reverse=True)
+    assert all(a > b for a, b in zip(heights, heights[1:], strict=False))  # no two on one line
+    # top to bottom in the order of the points' y
+    assert min(spots[1][1], spots[2][1]) > spots[3][1] > spots[0][1]
