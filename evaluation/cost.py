@@ -48,15 +48,18 @@ class CostModel:
     times (tau_c / 10) ** :attr:`centralized_replan_exponent`, at most a far re-plan."""
     centralized_replan_exponent: float = 0.8
     rh_first_slot_s: float = 1.5
-    """Receding horizon: the NLP build and the multi-started first slot (M = 3, K = 25, H = 5)."""
+    """Receding horizon: the NLP build and the first slot with one random start beside the
+    two fixed ones (M = 3, K = 25, H = 5); each random start more or less adds a half."""
     rh_ms_per_slot_moving: float = 34.0
     """Receding horizon: a warm-started slot, moving UEs (M = 3, K = 25, H = 5)..."""
     rh_ms_per_slot_static: float = 15.0
-    """... and static UEs; both scale with (M / 3) ** 1.5 (K / 25) ** 0.5 H / 5."""
+    """... and static UEs; both scale with (M / 3) ** 1.5 (C / 25) ** 0.5 H / 5, C the NLP's
+    UE columns: K, or ``max_ue_groups`` where K exceeds it."""
     rh_reference_maps: int = 3
     rh_reference_ues: int = 25
     rh_reference_horizon: int = 5
-    """The measured size (also the planner's default horizon)."""
+    rh_reference_random_starts: int = 1
+    """The measured size and first-slot starts."""
     rh_maps_exponent: float = 1.5
     rh_ues_exponent: float = 0.5
     learned_load_s: float = 0.2
@@ -100,16 +103,24 @@ class CostModel:
                     later = min(far, self.centralized_replan_s_per_map_at_10 * growth)
                 seconds += maps * (far + (replans - 1) * later)
         elif spec.name == "receding-horizon":
-            horizon = int(spec.options.get("horizon", self.rh_reference_horizon))
-            every = max(1, int(spec.options.get("replan_every", 1)))
+            from baselines.receding_horizon import RecedingHorizonSettings as defaults
+
+            opts = spec.options
+            horizon = int(opts.get("horizon", defaults.horizon))
+            every = max(1, int(opts.get("replan_every", defaults.replan_every)))
+            groups = opts.get("max_ue_groups", defaults.max_ue_groups)
+            columns = ues if groups is None else min(ues, int(groups))
+            starts = int(opts.get("n_random_starts", defaults.n_random_starts))
             scale = (
                 (maps / self.rh_reference_maps) ** self.rh_maps_exponent
-                * (ues / self.rh_reference_ues) ** self.rh_ues_exponent
+                * (columns / self.rh_reference_ues) ** self.rh_ues_exponent
                 * horizon
                 / self.rh_reference_horizon
             )
+            first_s = self.rh_first_slot_s * scale * (2 + starts)
+            first_s /= 2 + self.rh_reference_random_starts
             slot_ms = self.rh_ms_per_slot_static if static else self.rh_ms_per_slot_moving
-            seconds += self.rh_first_slot_s * scale + steps * (slot_ms * scale / every) / MS_PER_S
+            seconds += first_s + steps * (slot_ms * scale / every) / MS_PER_S
         elif spec.name in LEARNED:
             slot_ms = max(
                 self.learned_min_ms_per_slot,

@@ -362,3 +362,22 @@ def test_settings_take_numpy_numbers_and_lists():
         rep.Settings(grid_ues=())
     with pytest.raises(ValueError, match="rh_policy"):
         rep.Settings(rh_policy="hover")
+
+
+def test_cost_model_counts_the_receding_horizons_ue_groups_and_starts():
+    model = rep.COST_MODEL
+    rh = "receding-horizon"
+    # at the paper's size the UEs fit in the groups: the cap changes nothing
+    assert model.run_cpu_s(f"{rh}:max_ue_groups=32", 3, 25, 100) == model.run_cpu_s(rh, 3, 25, 100)
+    # at K = 1000 the NLP has max_ue_groups columns, not K (none: every UE a column)
+    capped = model.run_cpu_s(f"{rh}:max_ue_groups=32", 20, 1000, 100)
+    assert (
+        capped
+        < model.run_cpu_s(rh, 20, 1000, 100)
+        < model.run_cpu_s(f"{rh}:max_ue_groups=none", 20, 1000, 100)
+    )
+    # fewer first-slot starts, less; the later slots are the same
+    one_slot = model.run_cpu_s(f"{rh}:n_random_starts=0", 3, 25, 1)
+    assert one_slot < model.run_cpu_s(rh, 3, 25, 1)
+    fewer = model.run_cpu_s(f"{rh}:n_random_starts=0", 3, 25, 101) - one_slot
+    assert fewer == pytest.approx(model.run_cpu_s(rh, 3, 25, 101) - model.run_cpu_s(rh, 3, 25, 1))
