@@ -48,8 +48,9 @@ class CostModel:
     times (tau_c / 10) ** :attr:`centralized_replan_exponent`, at most a far re-plan."""
     centralized_replan_exponent: float = 0.8
     rh_first_slot_s: float = 1.5
-    """Receding horizon: the NLP build and the first slot with one random start beside the
-    two fixed ones (M = 3, K = 25, H = 5); each random start more or less adds a half."""
+    """Receding horizon: the NLP build and the first slot (M = 3, K = 25, H = 5) with
+    :attr:`rh_reference_random_starts` random starts beside the fixed ones; it is taken as
+    proportional to the number of starts (each random one adds a third at the reference)."""
     rh_ms_per_slot_moving: float = 34.0
     """Receding horizon: a warm-started slot, moving UEs (M = 3, K = 25, H = 5)..."""
     rh_ms_per_slot_static: float = 15.0
@@ -59,7 +60,10 @@ class CostModel:
     rh_reference_ues: int = 25
     rh_reference_horizon: int = 5
     rh_reference_random_starts: int = 1
-    """The measured size and first-slot starts."""
+    """The measured size and first-slot random starts."""
+    rh_fixed_starts: int = 2
+    """First-slot starts the planner always makes: hovering and straight to the KMeans
+    targets."""
     rh_maps_exponent: float = 1.5
     rh_ues_exponent: float = 0.5
     learned_load_s: float = 0.2
@@ -117,8 +121,9 @@ class CostModel:
                 * horizon
                 / self.rh_reference_horizon
             )
-            first_s = self.rh_first_slot_s * scale * (2 + starts)
-            first_s /= 2 + self.rh_reference_random_starts
+            fixed = self.rh_fixed_starts
+            first_s = self.rh_first_slot_s * scale * (fixed + starts)
+            first_s /= fixed + self.rh_reference_random_starts
             slot_ms = self.rh_ms_per_slot_static if static else self.rh_ms_per_slot_moving
             seconds += first_s + steps * (slot_ms * scale / every) / MS_PER_S
         elif spec.name in LEARNED:

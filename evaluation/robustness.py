@@ -1029,6 +1029,8 @@ def _label_spots(xs: Sequence[float], ys: Sequence[float]) -> list[tuple[float, 
 def figure_planners(paper: Side, realistic: Side, fig_dir: Path) -> dict[str, Path]:
     """Per planner: the sum-rate under both presets (95 % CI), the share of UEs left to the
     MBS under both, and the realistic / paper ratio against that share."""
+    from matplotlib.patches import Patch
+
     from evaluation.plots import legend_below, new_figure, save_png
 
     order = [*paper.planners, *(p for p in realistic.planners if p not in paper.planners)]
@@ -1062,8 +1064,6 @@ def figure_planners(paper: Side, realistic: Side, fig_dir: Path) -> dict[str, Pa
     ax_r.set_xlim(left=0)  # a wide interval of a few runs would otherwise reach below 0
     ax_r.set_xlabel("time-averaged sum-rate R [Gbps], 95 % CI")
     ax_r.set_title("Sum-rate per planner")
-    from matplotlib.patches import Patch
-
     keys = [("paper", "paper"), ("realistic", "realistic")]
     if any(p not in paper.planners for p in order):
         keys.append(("retrained", "realistic, run under it only (DA-PPO retrained)"))

@@ -40,6 +40,7 @@ def deferred_acceptance(
     keys: np.ndarray,
     n_ues: int,
     capacity: int,
+    no_map: int,
     choice: np.ndarray,
 ) -> None:
     """UE-proposing deferred acceptance, one scenario (``n_ues`` consecutive rows) at a time.
@@ -47,7 +48,7 @@ def deferred_acceptance(
     ``allowed`` (R, M) bool, the MAPs each UE row may propose to; ``pref`` (R, M) the UEs'
     ranking of them (larger first, ties to the lower MAP index); ``snr`` (R, M) and
     ``keys`` (n_keys, R) the MAPs' ranking of UEs (:func:`_better`). Writes each row's
-    MAP into ``choice`` (R,), or -1 where every allowed MAP rejected it. The result, the
+    MAP into ``choice`` (R,), or ``no_map`` where every allowed MAP rejected it. The result, the
     UE-optimal stable matching, does not depend on the order of the proposals.
     """
     n_rows, m = snr.shape
@@ -82,7 +83,7 @@ def deferred_acceptance(
             u = free[top]
             j = u - first
             if next_pick[j] == n_ranked[j]:
-                choice[u] = -1
+                choice[u] = no_map
                 continue
             best = ranked[j, next_pick[j]]
             next_pick[j] += 1

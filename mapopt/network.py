@@ -433,8 +433,8 @@ class NetworkModel:
         choice = np.empty(bsz * k, dtype=np.int64)
         from mapopt._matching import deferred_acceptance  # numba: compiled at first use
 
-        deferred_acceptance(allowed_rows, pref_rows, snr_rows, keys, k, capacity, choice)
-        serving = choice.reshape(bsz, k)  # MAP index, or MBS (-1) where no MAP kept the UE
+        deferred_acceptance(allowed_rows, pref_rows, snr_rows, keys, k, capacity, MBS, choice)
+        serving = choice.reshape(bsz, k)  # MAP index, or MBS where no MAP kept the UE
         if ue_mask is not None:
             serving = np.where(ue_mask, serving, INACTIVE)
         return serving
