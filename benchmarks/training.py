@@ -28,8 +28,8 @@ import time
 import numpy as np
 import torch
 
-from learned.model import ActorCritic
-from learned.policy import CHECKPOINT_DIR, LearnedPlanner, load_policy
+from learned.model import ActorCritic, ModelConfig
+from learned.policy import SHIPPED, LearnedPlanner, load_policy, shipped_path
 from learned.ppo import PPOConfig
 from learned.train import TrainConfig, _derived_seed, collect_runs, ppo_update
 from mapopt import ScenarioConfig
@@ -74,18 +74,20 @@ def bench_training(cfg: TrainConfig, repeats: int) -> dict[str, float]:
     }
 
 
-def bench_latency(m: int, calls: int, threads: int) -> dict[str, float]:
-    """Per-slot decision time of DA-PPO (``act``: all M agents of one scenario)."""
+def bench_latency(m: int, calls: int, threads: int, name: str) -> dict[str, float]:
+    """Per-slot decision time of the shipped policy ``name`` (``act``: all M agents of one
+    scenario); untrained weights of the same architecture when the file is missing."""
     torch.set_num_threads(threads)
-    path = CHECKPOINT_DIR / "da-ppo.pt"
-    if path.exists():
-        planner = load_policy("da-ppo")
+    if shipped_path(name).exists():
+        planner = load_policy(name)
     else:  # same architecture, untrained weights: the latency is the same
         model = ActorCritic(TrainConfig().model, generator=torch.Generator().manual_seed(0))  # type: ignore[arg-type]
         planner = LearnedPlanner(model, "da-ppo", ScenarioConfig())
     cfg = ScenarioConfig(n_maps=m)
     env = VectorEnv(cfg, num_envs=1)
     obs = env.reset(seed=0)
+    for _ in range(3):  # a few slots, so that the link state holds an association
+        obs, *_ = env.step(np.full((1, m), 6))
     state = planner_state(env, 0, obs)
     planner.reset(state, np.random.default_rng(0))
     for _ in range(10):
@@ -108,6 +110,11 @@ def main() -> None:
     p.add_argument("--quick", action="store_true", help="100-slot episodes, one repeat")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     p.add_argument("--num-envs", type=int, default=16, help="runs per update (default 16)")
+    p.add_argument(
+        "--link-features",
+        action="store_true",
+        help="train a network that reads the link state (ModelConfig.link_features)",
+    )
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     print(
@@ -116,11 +123,13 @@ def main() -> None:
         f"load average {os.getloadavg()[0]:.2f}"
     )
     scen = ScenarioConfig(episode_length_slots=100) if args.quick else ScenarioConfig()
-    cfg = TrainConfig(num_envs=args.num_envs, scenario=scen, ppo=PPOConfig())
+    model = ModelConfig(link_features=args.link_features)
+    cfg = TrainConfig(num_envs=args.num_envs, scenario=scen, ppo=PPOConfig(), model=model)
     r = bench_training(cfg, repeats=1 if args.quick else 2)
     print(
         f"training, {cfg.num_envs} runs x {scen.episode_length_slots} slots x {scen.n_maps} "
-        f"MAPs = {r['agent_steps_per_update']} agent-steps per update, "
+        f"MAPs = {r['agent_steps_per_update']} agent-steps per update, link features "
+        f"{'on' if args.link_features else 'off'}, "
         f"{cfg.ppo.epochs} epochs, minibatch {cfg.ppo.minibatch_size}:"
     )
     print(f"  environment alone (random moves): {r['env_only_steps_per_s']:10.0f} agent-steps/s")
@@ -139,10 +148,10 @@ def main() -> None:
         f"  paper scale ({PAPER_RUNS} runs x 300 slots x 3 MAPs = {paper_steps / 1e6:.0f}M "
         f"agent-steps): about {hours:.1f} h at this rate"
     )
-    for m in (3, 20):
-        lat = bench_latency(m, calls=100 if args.quick else 500, threads=args.threads)
+    for name, m in ((n, m) for n in SHIPPED if n.startswith("da-ppo") for m in (3, 20)):
+        lat = bench_latency(m, calls=100 if args.quick else 500, threads=args.threads, name=name)
         print(
-            f"DA-PPO decision latency, M={m:2d} (all agents of one slot): median "
+            f"{name} decision latency, M={m:2d} (all agents of one slot): median "
             f"{lat['median_ms']:.2f} ms, p95 {lat['p95_ms']:.2f} ms "
             f"({lat['per_agent_us']:.0f} us per agent)"
         )

@@ -17,7 +17,7 @@ import numpy as np
 from evaluation._io import dumps_json
 from evaluation.cost import format_duration
 from mapopt import ScenarioConfig
-from mapopt.config import PRESETS
+from mapopt.config import MOBILITY_MODELS, PRESETS
 from mapopt.energy import VERTICAL_MODELS, RotaryWingConfig
 from mapopt.planning import rollout
 from mapopt.units import BPS_PER_MBPS
@@ -668,6 +668,8 @@ def _train_config_from(args: argparse.Namespace):
             "--team-reward": (args.team_reward, cfg.team_reward),
             "--rollout-block": (args.rollout_block, cfg.rollout_block),
             "--preset": (args.preset, _resumed_preset(args.preset, cfg)),
+            "--link-features": (args.link_features or None, cfg.model.link_features or None),
+            "--mobility": (args.mobility, cfg.scenario.mobility.model),
         }
         for flag, (given, saved) in kept.items():
             if given is not None and given != saved:
@@ -692,8 +694,13 @@ def _train_config_from(args: argparse.Namespace):
         scenario = _preset_config(_preset_name(args))
         if args.episode_slots is not None:
             scenario = scenario.replace(episode_length_slots=args.episode_slots)
+        if args.mobility is not None:
+            scenario = scenario.replace(**{"mobility.model": args.mobility})
+        from learned.model import ModelConfig
+
         return TrainConfig(
             algo=args.algo,
+            model=ModelConfig.for_algorithm(args.algo, link_features=args.link_features),
             runs=10_000 if args.runs is None else args.runs,
             num_envs=16 if args.num_envs is None else args.num_envs,
             seed=0 if args.seed is None else args.seed,
@@ -812,6 +819,19 @@ def _add_train_parser(sub) -> None:
     )
     t.add_argument(
         "--episode-slots", type=_positive_int, help="slots per training run T_e (default 300)"
+    )
+    t.add_argument(
+        "--mobility",
+        choices=MOBILITY_MODELS,
+        help="how the training UEs move: static (Algorithm 1, the default) or "
+        "group_random_waypoint (the test scenario's, at the preset's speed)",
+    )
+    t.add_argument(
+        "--link-features",
+        action="store_true",
+        help="the agents also read the link state: per UE message its aperture and serving "
+        "AP, per MAP message its load, and their own load (learned.model.ModelConfig."
+        "link_features; default: the paper's position messages)",
     )
     t.add_argument(
         "--checkpoint-every", type=_positive_int, help="updates between checkpoints (default 10)"

@@ -69,6 +69,10 @@ from mapopt.validation import (
 ALGORITHMS = ("da-ppo", "sa-ppo")
 ACTIVATIONS = ("tanh", "relu", "none")
 OBS_KEYS = ("position_m", "ue_relative_m", "ue_mask", "map_relative_m", "map_mask")
+#: The link-state observations (``VectorEnv.observe``) a ``link_features`` network reads.
+LINK_OBS_KEYS = ("ue_link", "map_load", "own_load")
+#: Features per UE message / per MAP message / of the agent itself in ``link_features``.
+UE_LINK_FEATURES, MAP_LINK_FEATURES, OWN_LINK_FEATURES = 4, 1, 1
 
 
 @dataclass(frozen=True)
@@ -112,6 +116,13 @@ class ModelConfig(Validated):
     """One network for every agent (any number of MAPs); False: one per agent."""
     n_agents: int | None = None
     """Number of agents when ``shared_parameters`` is False (ignored otherwise)."""
+    link_features: bool = False
+    """Also read the link state of ``VectorEnv.observe`` (not in the paper): each UE
+    message carries [inside my aperture, served by me, by another MAP, by the MBS],
+    each MAP message that MAP's load over its capacity, and the agent's own load
+    enters the queries and the actor-critic input. All of it a MAP knows or hears
+    from its neighbours, so execution stays decentralised (learned/README.md says
+    which deficit each field addresses). False: the paper's messages (positions)."""
 
     _parameter_constraints = {
         "use_map_attention": Boolean(),
@@ -125,7 +136,13 @@ class ModelConfig(Validated):
         "n_actions": Integer(1),
         "shared_parameters": Boolean(),
         "n_agents": Optional(Integer(1)),
+        "link_features": Boolean(),
     }
+
+    @property
+    def obs_keys(self) -> tuple[str, ...]:
+        """The observation keys this network reads."""
+        return OBS_KEYS + (LINK_OBS_KEYS if self.link_features else ())
 
     def _check(self) -> None:
         if not self.shared_parameters and self.n_agents is None:
@@ -195,18 +212,19 @@ def masked_attention(
 class MessageEncoder(nn.Module):
     """phi_i^(r): attention of the agent's own position over one neighbourhood."""
 
-    def __init__(self, cfg: ModelConfig) -> None:
+    def __init__(self, cfg: ModelConfig, message_features: int = 0, own_features: int = 0) -> None:
         super().__init__()
         n = cfg.embed_dim
-        sizes = [3] + [n] * cfg.encoder_layers
+        hidden = [n] * cfg.encoder_layers
         act = cfg.encoder_activation
-        self.query = _mlp(sizes, act, final_activation=True)
-        self.key = _mlp(sizes, act, final_activation=True)
-        self.value = _mlp(sizes, act, final_activation=True)
+        self.query = _mlp([3 + own_features, *hidden], act, final_activation=True)
+        self.key = _mlp([3 + message_features, *hidden], act, final_activation=True)
+        self.value = _mlp([3 + message_features, *hidden], act, final_activation=True)
 
-    def forward(self, own: torch.Tensor, relative: torch.Tensor, mask: torch.Tensor):
-        """``own`` (N, 3), ``relative`` (N, K, 3), ``mask`` (N, K) -> (N, n); scaled inputs."""
-        return masked_attention(self.query(own), self.key(relative), self.value(relative), mask)
+    def forward(self, own: torch.Tensor, messages: torch.Tensor, mask: torch.Tensor):
+        """``own`` (N, 3 + own features), ``messages`` (N, K, 3 + message features), ``mask``
+        (N, K) -> (N, n); scaled positions first in both."""
+        return masked_attention(self.query(own), self.key(messages), self.value(messages), mask)
 
 
 class AgentNetwork(nn.Module):
@@ -215,10 +233,17 @@ class AgentNetwork(nn.Module):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         self.cfg = cfg
-        self.ue_encoder = MessageEncoder(cfg)
-        self.map_encoder = MessageEncoder(cfg) if cfg.use_map_attention else None
+        link = cfg.link_features
+        own_extra = OWN_LINK_FEATURES if link else 0
+        self.ue_encoder = MessageEncoder(cfg, UE_LINK_FEATURES if link else 0, own_extra)
+        self.map_encoder = (
+            MessageEncoder(cfg, MAP_LINK_FEATURES if link else 0, own_extra)
+            if cfg.use_map_attention
+            else None
+        )
         width = cfg.embed_dim * (2 if cfg.use_map_attention else 1)
         width += 3 if cfg.include_own_position else 0
+        width += own_extra
         hidden = list(cfg.hidden_sizes)
         self.actor = _mlp([width, *hidden, cfg.n_actions], cfg.activation, final_activation=False)
         self.critic = _mlp([width, *hidden, 1], cfg.activation, final_activation=False)
@@ -227,11 +252,21 @@ class AgentNetwork(nn.Module):
         """The actor-critic input [phi^(UE), phi^(MAP), l_i / L] of flat agents (N, ...)."""
         scale = self.cfg.length_scale_m
         own = obs["position_m"] / scale
-        parts = [self.ue_encoder(own, obs["ue_relative_m"] / scale, obs["ue_mask"])]
+        ues = obs["ue_relative_m"] / scale
+        maps = obs["map_relative_m"] / scale
+        query = own
+        if self.cfg.link_features:
+            own_load = obs["own_load"].unsqueeze(-1)
+            query = torch.cat([own, own_load], dim=-1)
+            ues = torch.cat([ues, obs["ue_link"]], dim=-1)
+            maps = torch.cat([maps, obs["map_load"].unsqueeze(-1)], dim=-1)
+        parts = [self.ue_encoder(query, ues, obs["ue_mask"])]
         if self.map_encoder is not None:
-            parts.append(self.map_encoder(own, obs["map_relative_m"] / scale, obs["map_mask"]))
+            parts.append(self.map_encoder(query, maps, obs["map_mask"]))
         if self.cfg.include_own_position:
             parts.append(own)
+        if self.cfg.link_features:
+            parts.append(own_load)
         return torch.cat(parts, dim=-1)
 
     def forward(self, obs: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -297,21 +332,23 @@ def _init_linear(layer: nn.Linear, gain: float, generator: torch.Generator | Non
         layer.bias.zero_()
 
 
-def flatten_obs(obs: dict[str, Any]) -> tuple[dict[str, torch.Tensor], torch.Tensor, int, int]:
+def flatten_obs(
+    obs: dict[str, Any], keys: tuple[str, ...] = OBS_KEYS
+) -> tuple[dict[str, torch.Tensor], torch.Tensor, int, int]:
     """(B, M, ...) numpy or torch observations -> flat torch tensors (B*M, ...).
 
-    Returns ``(flat_obs, agent_index (B*M,), B, M)``; masks become bool,
-    positions float32.
+    ``keys``: the entries to keep (a network's ``cfg.obs_keys``). Returns
+    ``(flat_obs, agent_index (B*M,), B, M)``; masks become bool, the rest float32.
     """
-    missing = [k for k in OBS_KEYS if k not in obs]
+    missing = [k for k in keys if k not in obs]
     if missing:
-        raise ValueError(f"observation lacks {missing}; expected keys {list(OBS_KEYS)}")
+        raise ValueError(f"observation lacks {missing}; expected keys {list(keys)}")
     pos = torch.as_tensor(obs["position_m"])
     if pos.ndim != 3 or pos.shape[-1] != 3:
         raise ValueError(f"position_m must have shape (B, M, 3); got {tuple(pos.shape)}")
     b, m = pos.shape[:2]
     flat: dict[str, torch.Tensor] = {}
-    for k in OBS_KEYS:
+    for k in keys:
         x = torch.as_tensor(obs[k])
         x = x.to(torch.bool) if k.endswith("mask") else x.to(torch.float32)
         flat[k] = x.reshape(b * m, *x.shape[2:])

@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 import mapopt
-from learned.model import ALGORITHMS, OBS_KEYS, ActorCritic, ModelConfig, flatten_obs, masked_logits
+from learned.model import ALGORITHMS, ActorCritic, ModelConfig, flatten_obs, masked_logits
 from mapopt.config import ScenarioConfig
 from mapopt.kinematics import feasible_actions
 from mapopt.planning import PlannerState
@@ -330,7 +330,7 @@ class LearnedPlanner:
 
     def act(self, state: PlannerState) -> np.ndarray:
         """(M,) move indices of all MAPs from ``state.observation``."""
-        obs = {k: np.asarray(state.observation[k])[None] for k in OBS_KEYS}
+        obs = {k: np.asarray(state.observation[k])[None] for k in self.model.cfg.obs_keys}
         return self.act_batch(obs, config=state.config)[0]
 
     def act_batch(
@@ -345,7 +345,7 @@ class LearnedPlanner:
         scenario the policy was trained on); ``rng`` overrides the planner's
         generator when sampling.
         """
-        flat, index, b, m = flatten_obs(obs)
+        flat, index, b, m = flatten_obs(obs, self.model.cfg.obs_keys)
         self._check_agents(m)
         with torch.inference_mode():
             logits, _ = self.model(flat, index)

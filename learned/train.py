@@ -475,7 +475,7 @@ def _play(
     model.eval()
     with torch.no_grad():
         for _ in range(steps):
-            flat, index, _, _ = flatten_obs(obs)
+            flat, index, _, _ = flatten_obs(obs, model.cfg.obs_keys)
             feas = torch.as_tensor(feasible_actions(obs["position_m"], cfg).reshape(b * m, -1))
             logits, value = model(flat, index)
             logits = masked_logits(logits, feas if mask_infeasible else None)
@@ -497,7 +497,7 @@ def _play(
             rec["end"].append(term | trunc)
             if (term | trunc).any():
                 # auto_reset=False: obs is the last observation of the ended runs
-                f2, i2, _, _ = flatten_obs(obs)
+                f2, i2, _, _ = flatten_obs(obs, model.cfg.obs_keys)
                 next_obs_values.append(model(f2, i2)[1].view(b, m))
             else:
                 next_obs_values.append(None)

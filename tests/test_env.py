@@ -685,3 +685,47 @@ def test_chunked_observations_equal_one_chunk_and_the_brute_force(monkeypatch):
     for key in whole:
         np.testing.assert_array_equal(parts[key], whole[key])
     _check_against_brute(cfg, parts, env.ue_positions_m(), env.ues.active)
+
+
+# -- link state (the observations of ``link_features`` policies) --------------------------
+@pytest.mark.parametrize(
+    "changes", [{}, CHURN_ROOM, {"n_maps": 5, "observation.max_neighbour_ues": 40}]
+)
+def test_link_state_is_the_last_association_seen_from_each_map(changes):
+    cfg = ScenarioConfig().replace(**{"mobility.model": "group_random_waypoint", **changes})
+    env = VectorEnv(cfg, num_envs=3)
+    obs = env.reset(seed=2)
+    # before the first slot there is no association: serving flags and loads are zero
+    assert not obs["ue_link"][..., 1:].any()
+    assert not obs["own_load"].any() and not obs["map_load"].any()
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        moves = rng.integers(0, 7, (3, cfg.n_maps))
+        obs, _, _, _, info = env.step(moves)
+    net = info["network"]
+    ue_pos, ue_mask = env.ue_positions_m(), env.ues.active
+    nu, nm = cfg.observation.max_neighbour_ues, cfg.observation.max_neighbour_maps
+    capacity = cfg.map_radio.capacity_ues
+    served = (net.serving[:, :, None] == np.arange(cfg.n_maps)).sum(axis=1)
+    np.testing.assert_allclose(obs["own_load"], served / capacity)
+    assert obs["own_load"].max() <= 1.0
+    for b in range(3):
+        maps = obs["position_m"][b]
+        ue_near = _brute_nearest(maps, ue_pos[b], ue_mask[b], nu, False)
+        map_near = _brute_nearest(maps, maps, None, nm, True)
+        for i in range(cfg.n_maps):
+            want = np.zeros((nu, 4))
+            for r, (_, j, _) in enumerate(ue_near[i]):
+                s = net.serving[b, j]
+                want[r] = [net.in_aperture[b, j, i], s == i, s >= 0 and s != i, s == -1]
+            np.testing.assert_array_equal(obs["ue_link"][b, i], want)
+            want_load = np.zeros(nm)
+            for r, (_, j, _) in enumerate(map_near[i]):
+                want_load[r] = served[b, j] / capacity
+            np.testing.assert_allclose(obs["map_load"][b, i], want_load)
+    # an auto-reset episode starts again with no association
+    env2 = VectorEnv(ScenarioConfig(episode_length_slots=2), num_envs=2)
+    env2.reset(seed=0)
+    env2.step(np.full((2, 3), 6))
+    obs2, *_ = env2.step(np.full((2, 3), 6))
+    assert not obs2["ue_link"][..., 1:].any() and not obs2["own_load"].any()

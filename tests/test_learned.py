@@ -163,6 +163,108 @@ def test_independent_parameters_route_each_agent_to_its_network():
         model(flat)
 
 
+# -- link features (ModelConfig.link_features) ------------------------------------------------
+
+
+def _link_model(algo="da-ppo", seed=0):
+    cfg = ModelConfig.for_algorithm(algo, link_features=True, embed_dim=32)
+    return ActorCritic(cfg, generator=torch.Generator().manual_seed(seed))
+
+
+def _stepped_obs(b=3, steps=3, **changes):
+    """Observations after a few slots, so that the serving flags and loads are set."""
+    env = VectorEnv(ScenarioConfig().replace(**changes), num_envs=b)
+    obs = env.reset(seed=1)
+    for _ in range(steps):
+        obs, *_ = env.step(np.full((b, env.n_agents), 6))
+    assert obs["ue_link"][..., 1:].any() and obs["own_load"].any()
+    return obs
+
+
+def test_link_model_reads_the_link_state_and_the_paper_model_ignores_it():
+    model = _link_model()
+    keys = model.cfg.obs_keys
+    assert keys[-3:] == ("ue_link", "map_load", "own_load")
+    flat, index, _, _ = flatten_obs(_stepped_obs(), keys)
+    base, _ = model(flat, index)
+    for key in ("ue_link", "map_load", "own_load"):
+        changed = dict(flat)
+        changed[key] = 1.0 - flat[key]
+        assert not torch.allclose(model(changed, index)[0], base), key
+    with pytest.raises(ValueError, match="ue_link"):
+        flatten_obs({k: v for k, v in _obs_batch().items() if k != "ue_link"}, keys)
+    paper = ActorCritic(ModelConfig(), generator=torch.Generator().manual_seed(0))
+    assert paper.cfg.obs_keys == ModelConfig().obs_keys and "ue_link" not in paper.cfg.obs_keys
+    pflat, pindex, _, _ = flatten_obs(_stepped_obs())
+    assert set(pflat) == set(paper.cfg.obs_keys)
+
+
+@pytest.mark.parametrize("algo", ["da-ppo", "sa-ppo"])
+def test_link_model_is_invariant_to_neighbour_order_and_ignores_padded_rows(algo):
+    model = _link_model(algo)
+    obs = _stepped_obs(**{"observation.max_neighbour_ues": 30})  # K = 25: 5 padded rows
+    flat, index, _, _ = flatten_obs(obs, model.cfg.obs_keys)
+    assert not flat["ue_mask"].all()
+    base, base_v = model(flat, index)
+    g = torch.Generator().manual_seed(3)
+    perm_u = torch.randperm(flat["ue_mask"].shape[1], generator=g)
+    perm_m = torch.randperm(flat["map_mask"].shape[1], generator=g)
+    moved = dict(flat)
+    for key in ("ue_relative_m", "ue_mask", "ue_link"):
+        moved[key] = flat[key][:, perm_u]
+    for key in ("map_relative_m", "map_mask", "map_load"):
+        moved[key] = flat[key][:, perm_m]
+    logits, values = model(moved, index)
+    assert torch.allclose(logits, base, atol=1e-5) and torch.allclose(values, base_v, atol=1e-5)
+    padded = dict(flat)
+    pad = ~flat["ue_mask"]
+    padded["ue_link"] = torch.where(
+        pad[..., None], torch.rand(flat["ue_link"].shape, generator=g), flat["ue_link"]
+    )
+    assert torch.equal(model(padded, index)[0], base)
+
+
+def test_link_model_handles_empty_neighbourhoods_and_a_single_map():
+    obs = _obs_batch(**{"observation.max_neighbour_maps": 0, "observation.max_neighbour_ues": 0})
+    assert obs["ue_link"].shape[2:] == (0, 4) and obs["map_load"].shape[2] == 0
+    model = _link_model()
+    logits, values = model(*flatten_obs(obs, model.cfg.obs_keys)[:2])
+    assert torch.isfinite(logits).all() and torch.isfinite(values).all()
+    cfg = ScenarioConfig(n_maps=1, n_clusters=1)
+    run = rollout(LearnedPlanner(model, "da-ppo", cfg), cfg, seed=0, steps=3)
+    assert run.violations.sum() == 0
+
+
+def test_link_model_checkpoint_round_trip(tmp_path):
+    result = train(
+        _tiny(
+            tmp_path, "link", runs=2, model=ModelConfig.for_algorithm("da-ppo", link_features=True)
+        )
+    )
+    raw = torch.load(result.policy_path, weights_only=True)
+    assert raw["model_config"]["link_features"] is True
+    planner = load_policy(result.policy_path)
+    again = policy_from_checkpoint(load_checkpoint(result.checkpoint_path))
+    obs = _stepped_obs(b=4)
+    assert np.array_equal(planner.act_batch(obs), again.act_batch(obs))
+    env = VectorEnv(ScenarioConfig(), num_envs=2)
+    from mapopt.planning import planner_state
+
+    obs = env.reset(seed=3)
+    for _ in range(2):
+        obs, *_ = env.step(planner.act_batch(obs))
+    batch = planner.act_batch(obs)
+    for i in range(2):
+        assert np.array_equal(planner.act(planner_state(env, i, obs)), batch[i])
+    # a checkpoint without the link fields (the shipped paper agents) still loads as such
+    ckpt = torch.load(result.policy_path, weights_only=True)
+    del ckpt["model_config"]["link_features"]
+    path = tmp_path / "no_field.pt"
+    torch.save(ckpt, path)
+    with pytest.raises(ValueError, match="do not match the architecture"):
+        load_policy(path)
+
+
 def test_model_config_validation_names_the_field():
     with pytest.raises(ValueError, match="encoder_activation"):
         ModelConfig(encoder_activation="gelu")
@@ -173,6 +275,8 @@ def test_model_config_validation_names_the_field():
     assert ModelConfig.from_dict(ModelConfig().to_dict()) == ModelConfig()
     with pytest.raises(ValueError, match="embed_dim='16' is invalid: must be an integer"):
         ModelConfig(embed_dim="16")
+    with pytest.raises(ValueError, match="link_features"):
+        ModelConfig(link_features="yes")
     with pytest.raises(ValueError, match="hidden_sizes"):
         ModelConfig(hidden_sizes=(64, 0))
     cfg = ModelConfig(embed_dim=np.int64(16), hidden_sizes=[32, np.int32(8)])
@@ -299,8 +403,10 @@ def test_ppo_config_validation_names_the_field():
 
 
 @pytest.mark.slow
-def test_short_training_run_improves_the_reward(tmp_path):
+@pytest.mark.parametrize("link_features", [False, True])
+def test_short_training_run_improves_the_reward(tmp_path, link_features):
     cfg = TrainConfig(
+        model=ModelConfig(link_features=link_features),
         runs=200,
         num_envs=8,
         seed=0,
@@ -664,6 +770,7 @@ def test_damaged_checkpoint_raises_a_clear_value_error(tiny_run, tmp_path, damag
     "change, message",
     [
         ({"model_config": {"embed_dim": 64}}, "do not match the architecture"),
+        ({"model_config": {"link_features": True}}, "do not match the architecture"),
         ({"model_config": {"use_map_attention": False}}, "does not match algorithm"),
         ({"model_config": {"embed_dim": -1}}, "invalid configuration"),
         ({"algo": "dqn"}, "unknown algorithm"),

@@ -24,7 +24,16 @@ CHURN = {
     "mobility.max_ues": 40,
     "n_ues": 10,
 }
-OBS_KEYS = ("position_m", "ue_relative_m", "ue_mask", "map_relative_m", "map_mask")
+OBS_KEYS = (
+    "position_m",
+    "ue_relative_m",
+    "ue_mask",
+    "map_relative_m",
+    "map_mask",
+    "ue_link",
+    "map_load",
+    "own_load",
+)
 
 
 def _cfg(**changes) -> ScenarioConfig:
@@ -104,6 +113,9 @@ def _core_agent_obs(obs, i):
         "ue_mask": obs["ue_mask"][0, i].astype(np.int8),
         "map_relative_m": obs["map_relative_m"][0, i].astype(np.float32),
         "map_mask": obs["map_mask"][0, i].astype(np.int8),
+        "ue_link": obs["ue_link"][0, i].astype(np.float32),
+        "map_load": obs["map_load"][0, i].astype(np.float32),
+        "own_load": obs["own_load"][0, i].astype(np.float32),
     }
 
 

@@ -30,9 +30,10 @@ from typing import Any
 
 import numpy as np
 
+from mapopt.channel import elevation_deg, in_aperture
 from mapopt.config import ScenarioConfig
 from mapopt.kinematics import apply_moves, as_displacements, random_deployment
-from mapopt.network import NetworkModel, NetworkState, ShadowingField, draw_channel
+from mapopt.network import INACTIVE, MBS, NetworkModel, NetworkState, ShadowingField, draw_channel
 from mapopt.scenario import UEPopulation, deploy_ues, draw_demands, step_ues
 from mapopt.targets import assign_targets, cluster_ues, warm_targets
 from mapopt.validation import Boolean, InstanceOf, Integer, Optional, validate
@@ -59,7 +60,14 @@ class VectorEnv:
     * ``position_m`` (B, M, 3): the agent's own position l_i;
     * ``ue_relative_m`` (B, M, Nu, 3): l_i - l_j for its nearest UEs, nearest first;
     * ``ue_mask`` (B, M, Nu) bool: which of those rows hold a UE;
-    * ``map_relative_m`` (B, M, Nm, 3), ``map_mask`` (B, M, Nm): the same for other MAPs.
+    * ``map_relative_m`` (B, M, Nm, 3), ``map_mask`` (B, M, Nm): the same for other MAPs;
+    * link state, what a MAP knows of the last slot's association and hears from its
+      neighbours (not in the paper; used by policies with ``link_features``):
+      ``ue_link`` (B, M, Nu, 4) float, per listed UE ``[inside my aperture, served by
+      me, served by another MAP, served by the MBS]`` (zeros for padded rows; the
+      serving flags are zero before the first slot, when no association exists yet);
+      ``map_load`` (B, M, Nm) the listed MAPs' served UEs over their capacity C3;
+      ``own_load`` (B, M) the agent's own.
 
     ``step(actions)`` takes integer move indices (B, M) in ``range(7)`` (see
     :data:`mapopt.kinematics.ACTION_NAMES`) or finite displacements (B, M, 3)
@@ -105,6 +113,9 @@ class VectorEnv:
         self.ues: UEPopulation | None = None
         self.targets_m = np.zeros((self.num_envs, cfg.clusters, 3))
         self.t = np.zeros(self.num_envs, dtype=np.int64)
+        #: (B, K_max) the last slot's serving AP per UE slot (``NetworkState.serving``);
+        #: ``INACTIVE`` everywhere before the first slot of an episode
+        self.last_serving = np.zeros((self.num_envs, 0), dtype=np.int64)
         self._needs_reset = True
 
     # -- seeding and reset ---------------------------------------------------
@@ -151,6 +162,12 @@ class VectorEnv:
             ):
                 getattr(self.ues, name)[which] = getattr(fresh, name)
         self.t[which] = 0
+        k_max = fresh.active.shape[1]
+        if self.last_serving.shape != (self.num_envs, k_max):
+            self.last_serving = np.full((self.num_envs, k_max), INACTIVE, dtype=np.int64)
+        else:
+            self.last_serving = self.last_serving.copy()
+            self.last_serving[which] = INACTIVE
         if self.shadowing is not None:
             self.shadowing.reset(which)
         ue_pos = fresh.positions_m(cfg.link.ue_height_m)
@@ -169,7 +186,7 @@ class VectorEnv:
         obs_cfg = self.config.observation
         maps = self.map_positions_m
         ue_pos = self.ue_positions_m() if ue_positions_m is None else ue_positions_m
-        ue_rel, ue_mask = _nearest(
+        ue_rel, ue_mask, ue_index = _nearest(
             maps,
             ue_pos,
             self.ues.active,
@@ -177,16 +194,57 @@ class VectorEnv:
             obs_cfg.sensing_range_m,
             False,
         )
-        map_rel, map_mask = _nearest(
+        map_rel, map_mask, map_index = _nearest(
             maps, maps, None, obs_cfg.max_neighbour_maps, obs_cfg.sensing_range_m, True
         )
+        ue_link, map_load, own_load = self._link_state(ue_rel, ue_mask, ue_index, map_index)
         return {
             "position_m": maps.copy(),
             "ue_relative_m": ue_rel,
             "ue_mask": ue_mask,
             "map_relative_m": map_rel,
             "map_mask": map_mask,
+            "ue_link": ue_link,
+            "map_load": map_load,
+            "own_load": own_load,
         }
+
+    def _link_state(
+        self,
+        ue_rel: np.ndarray,
+        ue_mask: np.ndarray,
+        ue_index: np.ndarray,
+        map_index: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The link-state fields of :meth:`observe` (see the class docstring)."""
+        cfg = self.config
+        bsz, m, nu = ue_mask.shape
+        # the same arithmetic as NetworkModel.map_links, so the flag is its aperture mask
+        horiz = np.sqrt(ue_rel[..., 0] * ue_rel[..., 0] + ue_rel[..., 1] * ue_rel[..., 1])
+        # the MAP is at l_i, so l_i - l_j has the MAP's height above the UE in z
+        elev = elevation_deg(horiz, ue_rel[..., 2])
+        inside = in_aperture(elev, cfg.map_radio.aperture_deg) & ue_mask
+        serving = self.last_serving
+        rows = np.arange(bsz)[:, None, None]
+        if serving.shape[1]:
+            server = np.where(ue_mask, serving[rows, np.maximum(ue_index, 0)], INACTIVE)
+        else:  # no UE slot at all
+            server = np.full(ue_mask.shape, INACTIVE, dtype=np.int64)
+        me = np.arange(m)[None, :, None]
+        ue_link = np.stack(
+            [inside, server == me, (server >= 0) & (server != me), server == MBS], axis=-1
+        ).astype(float)
+        # served UEs per MAP from the last association (bincount over env-offset indices)
+        by_map = serving >= 0
+        flat = (serving + np.arange(bsz)[:, None] * m)[by_map]
+        counts = np.bincount(flat, minlength=bsz * m).reshape(bsz, m)
+        own_load = counts / cfg.map_radio.capacity_ues
+        map_load = np.where(
+            map_index >= 0,
+            own_load[np.arange(bsz)[:, None, None], np.maximum(map_index, 0)],
+            0.0,
+        )
+        return ue_link, map_load, own_load
 
     def global_state(self, ue_positions_m: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """What a centralized planner sees: every position, the mask and the targets."""
@@ -221,6 +279,7 @@ class VectorEnv:
             draws = self.shadowing.advance(draws, self.map_positions_m, ue_pos, mask & ~was_active)
         net = self.model.evaluate(self.map_positions_m, ue_pos, demand, mask, draws)
         rewards, delta, dist, assignment = self._rewards(net, mask)
+        self.last_serving = net.serving
         self.t = self.t + 1
         truncated = self.t >= cfg.episode_length_slots
         terminated = np.zeros(self.num_envs, bool)
@@ -311,8 +370,9 @@ def _nearest(
     """Relative positions (origin - other) of the ``count`` nearest others.
 
     ``origins`` (B, M, 3), ``others`` (B, N, 3), ``others_mask`` (B, N) ->
-    ``(rel (B, M, count, 3), mask (B, M, count))``, nearest first, padded
-    with zero rows and False where fewer exist. Ties go to the lower index.
+    ``(rel (B, M, count, 3), mask (B, M, count), index (B, M, count))``, nearest
+    first, padded with zero rows, False and index -1 where fewer exist. Ties go to
+    the lower index.
 
     Computed a few environments at a time where the (B, M, N) distances are large, so that
     their temporaries stay in cache (row by row, so the result is the same).
@@ -323,9 +383,10 @@ def _nearest(
         return _nearest_chunk(origins, others, others_mask, count, range_m, exclude_self)
     rel = np.empty((bsz, m, count, 3))
     sel_mask = np.empty((bsz, m, count), bool)
+    index = np.empty((bsz, m, count), np.int64)
     for lo in range(0, bsz, step):
         part = slice(lo, lo + step)
-        rel[part], sel_mask[part] = _nearest_chunk(
+        rel[part], sel_mask[part], index[part] = _nearest_chunk(
             origins[part],
             others[part],
             None if others_mask is None else others_mask[part],
@@ -333,7 +394,7 @@ def _nearest(
             range_m,
             exclude_self,
         )
-    return rel, sel_mask
+    return rel, sel_mask, index
 
 
 def _nearest_chunk(
@@ -343,7 +404,7 @@ def _nearest_chunk(
     count: int,
     range_m: float,
     exclude_self: bool,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`_nearest` of one chunk of environments."""
     bsz, m = origins.shape[:2]
     n = others.shape[1]
@@ -358,6 +419,7 @@ def _nearest_chunk(
     take = min(count, n)
     rel = np.zeros((bsz, m, count, 3))
     sel_mask = np.zeros((bsz, m, count), bool)
+    index = np.full((bsz, m, count), -1, np.int64)
     if take:
         dist = np.where(valid, dist, np.inf)
         order = _smallest_first(dist, take)
@@ -367,7 +429,8 @@ def _nearest_chunk(
         sel_mask[..., :take] = picked
         for a in range(3):
             rel[..., :take, a] = np.where(picked, diffs[a].ravel().take(flat), 0.0)
-    return rel, sel_mask
+        index[..., :take] = np.where(picked, order, -1)
+    return rel, sel_mask, index
 
 
 def _smallest_first(dist: np.ndarray, take: int) -> np.ndarray:

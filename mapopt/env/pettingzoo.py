@@ -151,6 +151,9 @@ class MAPParallelEnv(ParallelEnv):
                 "ue_mask": _mask_space(nu),
                 "map_relative_m": spaces.Box(-map_reach, map_reach, (nm, 3), np.float32),
                 "map_mask": _mask_space(nm),
+                "ue_link": spaces.Box(0.0, 1.0, (nu, 4), np.float32),
+                "map_load": spaces.Box(0.0, 1.0, (nm,), np.float32),
+                "own_load": spaces.Box(0.0, 1.0, (), np.float32),
             }
         )
 
@@ -249,6 +252,9 @@ class MAPParallelEnv(ParallelEnv):
         ue_mask = obs["ue_mask"][0].astype(np.int8)
         map_rel = obs["map_relative_m"][0].astype(np.float32)
         map_mask = obs["map_mask"][0].astype(np.int8)
+        ue_link = obs["ue_link"][0].astype(np.float32)
+        map_load = obs["map_load"][0].astype(np.float32)
+        own_load = obs["own_load"][0].astype(np.float32)
         return {
             agent: {
                 "position_m": pos[i],
@@ -256,6 +262,9 @@ class MAPParallelEnv(ParallelEnv):
                 "ue_mask": ue_mask[i],
                 "map_relative_m": map_rel[i],
                 "map_mask": map_mask[i],
+                "ue_link": ue_link[i],
+                "map_load": map_load[i],
+                "own_load": own_load[i],
             }
             for agent, i in self._index.items()
             if agent in self.agents
