@@ -4,7 +4,9 @@
     python3 benchmarks/learned_eval.py moving          # 10 moving deployments, 1000 slots
     python3 benchmarks/learned_eval.py general greedy  # M x K grid, no re-training
 
-Prints one line per planner and writes results/learned_eval_<mode>.json.
+Prints one line per planner and writes results/learned_eval_<mode>.json. The DA-PPO
+played is the shipped ``da-ppo``; set ``MAPOPT_DA_POLICY=da-ppo-paper`` for the
+paper-faithful agent (the numbers of learned/README.md that predate the link state).
 """
 
 from __future__ import annotations
@@ -23,8 +25,12 @@ from mapopt.planning import rollout
 _CACHE: dict = {}
 
 
+DA_POLICY = os.environ.get("MAPOPT_DA_POLICY", "da-ppo")
+
+
 def policy(name: str, greedy: bool = True):
     """One loaded policy per (name, mode): loading costs about a second."""
+    name = DA_POLICY if name == "da-ppo" else name
     if (name, greedy) not in _CACHE:
         _CACHE[name, greedy] = learned.load_policy(name, greedy=greedy)
     return _CACHE[name, greedy]

@@ -994,6 +994,13 @@ def _add_reproduce_parser(sub) -> None:
         "da-ppo-realistic:greedy=false)",
     )
     p.add_argument(
+        "--paper-policies",
+        metavar="LIST",
+        help="the paper-faithful agents in the table beside the shipped ones (default "
+        "da-ppo-paper:greedy=false,da-ppo-paper; "
+        "'none': leave them out)",
+    )
+    p.add_argument(
         "--estimate", action="store_true", help="print the plan and estimate, run nothing"
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -1040,6 +1047,16 @@ def _reproduce_settings(args: argparse.Namespace):
             changes["extra_policies"] = tuple(split_policy_list(args.extra_policies))
         except PolicyError as err:
             raise _UsageError(f"--extra-policies: {err}") from None
+    if args.paper_policies is not None:
+        from evaluation.policies import PolicyError, split_policy_list
+
+        try:
+            given = args.paper_policies.strip().lower()
+            changes["paper_policies"] = (
+                () if given == "none" else tuple(split_policy_list(args.paper_policies))
+            )
+        except PolicyError as err:
+            raise _UsageError(f"--paper-policies: {err}") from None
     try:
         return base.replace(**changes)
     except ValueError as err:

@@ -64,8 +64,8 @@ from mapopt.network import MBS
 from mapopt.units import BPS_PER_GBPS, BPS_PER_MBPS
 from mapopt.validation import Integer, validate
 
-GREEDY = "da-ppo"
-SAMPLED = "da-ppo:greedy=false"
+GREEDY = "da-ppo-paper"
+SAMPLED = "da-ppo-paper:greedy=false"
 REFERENCE = {"moving": "centralized", "static": "centralized:tau=200"}
 """The centralized benchmark of each scenario: tau_c = 1 when UEs move, tau_c = 200 (the
 paper's static benchmark, planned once) when they do not."""

@@ -55,7 +55,14 @@ def _colours(n: int) -> list[Any]:
     return [cmap(i % cmap.N) for i in range(n)]
 
 
-_FIXED_COLOUR = {"centralized": 0, "receding-horizon": 2, "da-ppo": 3, "sa-ppo": 4, "hover": 7}
+_FIXED_COLOUR = {
+    "centralized": 0,
+    "receding-horizon": 2,
+    "da-ppo": 3,
+    "sa-ppo": 4,
+    "hover": 7,
+    "da-ppo-paper": 9,
+}
 _FIXED_COLOUR["random"] = 5
 
 

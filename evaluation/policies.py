@@ -107,6 +107,7 @@ REGISTRY: dict[str, Callable[..., Planner]] = {
     "receding-horizon": LazyFactory("baselines.receding_horizon", "RecedingHorizonPlanner"),
     "da-ppo": _learned("da-ppo"),
     "sa-ppo": _learned("sa-ppo"),
+    "da-ppo-paper": _shipped("da-ppo-paper"),
     "da-ppo-realistic": _shipped("da-ppo-realistic"),
 }
 """Policy name -> factory called with the options as keywords."""
@@ -116,9 +117,10 @@ DESCRIPTIONS: dict[str, str] = {
     "random": "uniform feasible moves",
     "centralized": "KMeans + Hungarian + Dijkstra, re-planned every tau slots (tau=1)",
     "receding-horizon": "receding-horizon optimisation over the next slots",
-    "da-ppo": "dual-attention PPO agents",
-    "sa-ppo": "single-attention PPO agents",
-    "da-ppo-realistic": "DA-PPO retrained on --preset realistic (when shipped)",
+    "da-ppo": "dual-attention PPO agents (link-state messages)",
+    "sa-ppo": "single-attention PPO agents (as in the paper)",
+    "da-ppo-paper": "DA-PPO as in the paper (position messages, static training)",
+    "da-ppo-realistic": "paper DA-PPO retrained on --preset realistic (when shipped)",
 }
 """One line per policy name, for ``mapopt compare --help``."""
 
@@ -135,7 +137,7 @@ DEFAULT_POLICIES: tuple[str, ...] = (
     "sa-ppo",
 )
 """What ``mapopt compare`` runs when no policy list is given (the available ones)."""
-LEARNED: tuple[str, ...] = ("da-ppo", "sa-ppo", "da-ppo-realistic")
+LEARNED: tuple[str, ...] = ("da-ppo", "sa-ppo", "da-ppo-paper", "da-ppo-realistic")
 """The policy names that play a learned checkpoint (the cost model's learned rows)."""
 
 _NAME = re.compile(r"^[a-z][a-z0-9-]*$")

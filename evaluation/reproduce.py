@@ -118,6 +118,9 @@ trained). Argmax actions are as good in most deployments but stall in a few (two
 that mirror each other with nothing to break the tie), which lowers their mean and widens
 its CI; the table has both modes, and ``docs/results.md`` the numbers."""
 DEFAULT_SA_POLICY = "sa-ppo:greedy=false"
+DEFAULT_PAPER_POLICIES = ("da-ppo-paper:greedy=false", "da-ppo-paper")
+"""The paper-faithful DA-PPO (position messages only, trained on static UEs) in the table,
+both execution modes, so that the shipped agent's numbers stand beside the paper's."""
 DEFAULT_RH_POLICY = "receding-horizon"
 DEFAULT_SCALE_RH_POLICY = render_policy("receding-horizon", SCALE_OPTIONS)
 DEFAULT_PRESET = "paper"
@@ -185,6 +188,9 @@ class Settings(Validated):
     extra_policies: tuple[str, ...] = ()
     """More planners for the table of every planner and the generalisation grid (e.g. a
     DA-PPO retrained on another preset, ``da-ppo-realistic:greedy=false``)."""
+    paper_policies: tuple[str, ...] = DEFAULT_PAPER_POLICIES
+    """The paper-faithful learned agents, in the table of every planner beside the shipped
+    ones (``()``: leave them out)."""
     jobs: int = -1
     """Runs at once (joblib processes; -1: all cores; 1: in this process)."""
     figures: tuple[str, ...] = FIGURE_KEYS
@@ -216,6 +222,7 @@ class Settings(Validated):
         "seed": Integer(0),
         "preset": Options(PRESETS),
         "extra_policies": Vector(None, _POLICY_STRING),
+        "paper_policies": Vector(None, _POLICY_STRING),
         "jobs": AnyOf(Integer(1), Options((-1,))),
         "da_policy": _POLICY_STRING,
         "sa_policy": _POLICY_STRING,
@@ -226,13 +233,13 @@ class Settings(Validated):
         "quick": Boolean(),
         "figures": _FigureList(),
     }
-    _POLICY_KINDS: ClassVar[tuple[tuple[str, str], ...]] = (
-        ("da_policy", "da-ppo"),
-        ("sa_policy", "sa-ppo"),
-        ("rh_policy", "receding-horizon"),
-        ("scale_rh_policy", "receding-horizon"),
+    _POLICY_KINDS: ClassVar[tuple[tuple[str, tuple[str, ...]], ...]] = (
+        ("da_policy", ("da-ppo", "da-ppo-paper")),
+        ("sa_policy", ("sa-ppo",)),
+        ("rh_policy", ("receding-horizon",)),
+        ("scale_rh_policy", ("receding-horizon",)),
     )
-    """Which planner each policy setting must name."""
+    """Which planners each policy setting may name."""
 
     def _check(self) -> None:
         for name in ("grid_maps", "grid_ues", "grid_speeds"):
@@ -244,13 +251,14 @@ class Settings(Validated):
                 given = parse_policy(value).name
             except PolicyError as err:
                 raise PolicyError(f"{name}: {err}") from None
-            if given != kind:
-                raise invalid(name, value, f"a {kind} policy string")
-        for value in self.extra_policies:
-            try:
-                parse_policy(value)
-            except PolicyError as err:
-                raise PolicyError(f"extra_policies: {err}") from None
+            if given not in kind:
+                raise invalid(name, value, f"a {' or '.join(kind)} policy string")
+        for field_name in ("extra_policies", "paper_policies"):
+            for value in getattr(self, field_name):
+                try:
+                    parse_policy(value)
+                except PolicyError as err:
+                    raise PolicyError(f"{field_name}: {err}") from None
 
     def replace(self, **changes: Any) -> Settings:
         return dataclasses.replace(self, **changes)
@@ -313,7 +321,7 @@ def _greedy_twin(policy: str) -> str | None:
     ('da-ppo:greedy=false', 'sa-ppo', None)
     """
     spec = parse_policy(policy)
-    if spec.name not in ("da-ppo", "sa-ppo"):
+    if spec.name not in ("da-ppo", "sa-ppo", "da-ppo-paper"):
         return None
     options = dict(spec.options)
     if options.pop("greedy", True):
@@ -352,6 +360,7 @@ def table_policies(s: Settings) -> tuple[str, ...]:
             _greedy_twin(s.da_policy),
             s.sa_policy,
             _greedy_twin(s.sa_policy),
+            *s.paper_policies,
             *s.extra_policies,
         ]
     )
@@ -381,6 +390,9 @@ def label(policy: str) -> str:
     if spec.name == "da-ppo-realistic":
         mode = "greedy" if opts.get("greedy", True) else "sampled"
         return f"DA-PPO retrained, realistic ({mode})"
+    if spec.name == "da-ppo-paper":
+        mode = "greedy" if opts.get("greedy", True) else "sampled"
+        return f"DA-PPO paper ({mode})"
     if spec.name in ("da-ppo", "sa-ppo"):
         mode = "greedy" if opts.get("greedy", True) else "sampled"
         extra = ", own checkpoint" if "checkpoint" in opts else ""
@@ -1137,6 +1149,8 @@ def settings_argv(s: Settings, figures: Sequence[str] | None = None) -> list[str
     argv = changed_argv(s, pairs)
     if s.extra_policies:
         argv += ["--extra-policies", ",".join(s.extra_policies)]
+    if s.paper_policies != DEFAULT_PAPER_POLICIES:
+        argv += ["--paper-policies", ",".join(s.paper_policies) or "none"]
     chosen = s.figures if figures is None else tuple(figures)
     if tuple(chosen) != FIGURE_KEYS:
         argv += ["--figures", ",".join(chosen)]
@@ -1284,6 +1298,7 @@ def _report_markdown(result: Reproduction, cmd: str, commit: str | None) -> str:
         "sa_metrics": _pretty(s.sa_metrics),
         "preset_text": PRESET_DESCRIPTIONS.get(s.preset, "see `ScenarioConfig.preset`"),
         "extra_policies": ", ".join(f"`{p}`" for p in s.extra_policies) or "none",
+        "paper_policies": ", ".join(f"`{p}`" for p in s.paper_policies) or "none",
         "tau_values": list(TAU_VALUES),
         "window": SMOOTHING_WINDOW,
     }

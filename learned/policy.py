@@ -47,12 +47,21 @@ CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
 SHIPPED: dict[str, str] = {
     "da-ppo": "da-ppo.pt",
     "sa-ppo": "sa-ppo.pt",
+    "da-ppo-paper": "da-ppo-paper.pt",
     "da-ppo-realistic": "da-ppo-realistic.pt",
 }
 """Name -> file in :data:`CHECKPOINT_DIR` of each shipped policy; its algorithm is the
-checkpoint's own ``algo``. ``da-ppo-realistic`` is DA-PPO trained on
-``ScenarioConfig.preset("realistic")`` (:data:`SHIPPED_COMMANDS`)."""
+checkpoint's own ``algo``. ``da-ppo`` reads the link state
+(``ModelConfig.link_features``) and was trained with moving UEs; ``da-ppo-paper`` is the
+paper-faithful agent (position messages, static training UEs), as is ``sa-ppo`` (not yet
+retrained with the link state); ``da-ppo-realistic`` is the paper-faithful DA-PPO trained on
+``ScenarioConfig.preset("realistic")``. How each was made: :data:`SHIPPED_COMMANDS`."""
+_PAPER_SCALE = "--runs 10000 --num-envs 16 --seed 0 --threads 1"
 SHIPPED_COMMANDS: dict[str, str] = {
+    "da-ppo": f"mapopt train --algo da-ppo {_PAPER_SCALE} --link-features "
+    "--mobility group_random_waypoint",
+    "sa-ppo": f"mapopt train --algo sa-ppo {_PAPER_SCALE}",
+    "da-ppo-paper": f"mapopt train --algo da-ppo {_PAPER_SCALE}",
     "da-ppo-realistic": "mapopt train --algo da-ppo --preset realistic --runs 10000 "
     "--num-envs 16 --seed 0 --threads 1",
 }

@@ -889,35 +889,39 @@ def test_missing_checkpoint_is_a_file_not_found_error(tmp_path):
         load_policy(tmp_path / "nothing.pt")
 
 
-@pytest.mark.parametrize("name", ["da-ppo", "sa-ppo"])
+@pytest.mark.parametrize("name", ["da-ppo", "sa-ppo", "da-ppo-paper"])
 def test_shipped_policies_load_and_plan(name):
     path = CHECKPOINT_DIR / f"{name}.pt"
     assert path.is_file(), f"{path} is not shipped"
     raw = torch.load(path, weights_only=True)
-    assert raw["algo"] == name and raw["runs_done"] > 0
+    algo = name.removesuffix("-paper")
+    assert raw["algo"] == algo and raw["runs_done"] == 10_000 and raw["kind"] == "policy"
+    # the shipped da-ppo reads the link state; the paper-faithful agents do not
+    assert raw["model_config"].get("link_features", False) == (name == "da-ppo")
     assert path.stat().st_size < 2 * 1024 * 1024
     from learned.policy import FORMAT_VERSION, tensors_digest
 
     assert raw["format_version"] == FORMAT_VERSION
     assert raw["tensors_sha256"] == tensors_digest(raw)  # the shipped weights are intact
     planner = load_policy(name)
-    assert planner.name == name and isinstance(planner, Planner)
-    assert planner.model.cfg.use_map_attention == (name == "da-ppo")
+    assert planner.name == algo and isinstance(planner, Planner)
+    assert planner.model.cfg.use_map_attention == (algo == "da-ppo")
     run = rollout(planner, ScenarioConfig(), seed=0, steps=5)
     assert run.violations.sum() == 0
     many = planner.act_batch(_obs_batch(b=2, n_maps=20))
     assert many.shape == (2, 20)
 
 
-def test_separate_stacked_moves_only_the_higher_index_of_a_stacked_pair():
+@pytest.mark.parametrize("name", ["da-ppo", "da-ppo-paper"])
+def test_separate_stacked_moves_only_the_higher_index_of_a_stacked_pair(name):
     env = VectorEnv(ScenarioConfig(), num_envs=4)
     apart = env.reset(seed=2)
     env.map_positions_m[:, 1] = env.map_positions_m[:, 0]  # MAPs 0 and 1 at one point
     stacked = env.observe()
     for key in stacked:  # identical observations
         assert np.array_equal(stacked[key][:, 0], stacked[key][:, 1]), key
-    greedy = load_policy("da-ppo")
-    separating = load_policy("da-ppo", separate_stacked=True)
+    greedy = load_policy(name)
+    separating = load_policy(name, separate_stacked=True)
     plain = greedy.act_batch(stacked)
     assert np.array_equal(plain[:, 0], plain[:, 1])  # argmax: they would move as one
     moves = separating.act_batch(stacked)
@@ -927,7 +931,7 @@ def test_separate_stacked_moves_only_the_higher_index_of_a_stacked_pair():
     from learned.model import masked_logits
     from mapopt.kinematics import feasible_actions
 
-    flat, index, b, m = flatten_obs(stacked)
+    flat, index, b, m = flatten_obs(stacked, greedy.model.cfg.obs_keys)
     with torch.inference_mode():
         logits, _ = greedy.model(flat, index)
         feas = feasible_actions(np.asarray(stacked["position_m"]), ScenarioConfig())
