@@ -69,13 +69,13 @@ def tiny_checkpoint(path: Path, preset: str = "realistic") -> Path:
 
 @pytest.fixture
 def shipped_dir(tmp_path, monkeypatch):
-    """learned/checkpoints as it will be with the retrained policy shipped: the shipped two
-    and a tiny da-ppo-realistic.pt in a tmp directory that load_policy reads instead."""
+    """learned/checkpoints as it will be with the retrained policy shipped: the shipped
+    ones and a tiny da-ppo-realistic.pt in a tmp directory that load_policy reads instead."""
     import learned.policy
 
     where = tmp_path / "checkpoints"
     where.mkdir()
-    for name in ("da-ppo.pt", "sa-ppo.pt"):
+    for name in ("da-ppo.pt", "da-ppo-paper.pt", "sa-ppo.pt"):
         shutil.copyfile(learned.policy.CHECKPOINT_DIR / name, where / name)
     tiny_checkpoint(where / "da-ppo-realistic.pt")
     monkeypatch.setattr(learned.policy, "CHECKPOINT_DIR", where)
