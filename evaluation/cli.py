@@ -1040,23 +1040,20 @@ def _reproduce_settings(args: argparse.Namespace):
     if args.preset is not None:
         _preset_config(args.preset)  # an unknown name: the message every command gives
         changes["preset"] = args.preset
-    if args.extra_policies is not None:
-        from evaluation.policies import PolicyError, split_policy_list
+    from evaluation.policies import PolicyError, split_policy_list
 
+    for flag, name, none_allowed in (
+        ("--extra-policies", "extra_policies", False),
+        ("--paper-policies", "paper_policies", True),
+    ):
+        text = getattr(args, name)
+        if text is None:
+            continue
         try:
-            changes["extra_policies"] = tuple(split_policy_list(args.extra_policies))
+            none = none_allowed and text.strip().lower() == "none"
+            changes[name] = () if none else tuple(split_policy_list(text))
         except PolicyError as err:
-            raise _UsageError(f"--extra-policies: {err}") from None
-    if args.paper_policies is not None:
-        from evaluation.policies import PolicyError, split_policy_list
-
-        try:
-            given = args.paper_policies.strip().lower()
-            changes["paper_policies"] = (
-                () if given == "none" else tuple(split_policy_list(args.paper_policies))
-            )
-        except PolicyError as err:
-            raise _UsageError(f"--paper-policies: {err}") from None
+            raise _UsageError(f"{flag}: {err}") from None
     try:
         return base.replace(**changes)
     except ValueError as err:

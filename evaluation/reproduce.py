@@ -387,14 +387,12 @@ def label(policy: str) -> str:
     opts = spec.options
     if spec.name == "centralized":
         return f"Centralized Ben. (τc = {_tau_c(spec)})"
+    mode = "greedy" if opts.get("greedy", True) else "sampled"
     if spec.name == "da-ppo-realistic":
-        mode = "greedy" if opts.get("greedy", True) else "sampled"
         return f"DA-PPO retrained, realistic ({mode})"
     if spec.name == "da-ppo-paper":
-        mode = "greedy" if opts.get("greedy", True) else "sampled"
         return f"DA-PPO paper ({mode})"
     if spec.name in ("da-ppo", "sa-ppo"):
-        mode = "greedy" if opts.get("greedy", True) else "sampled"
         extra = ", own checkpoint" if "checkpoint" in opts else ""
         return f"{spec.name.upper()} ({mode}{extra})"
     if spec.name == "receding-horizon":

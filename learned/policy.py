@@ -62,8 +62,7 @@ SHIPPED_COMMANDS: dict[str, str] = {
     "--mobility group_random_waypoint",
     "sa-ppo": f"mapopt train --algo sa-ppo {_PAPER_SCALE}",
     "da-ppo-paper": f"mapopt train --algo da-ppo {_PAPER_SCALE}",
-    "da-ppo-realistic": "mapopt train --algo da-ppo --preset realistic --runs 10000 "
-    "--num-envs 16 --seed 0 --threads 1",
+    "da-ppo-realistic": f"mapopt train --algo da-ppo --preset realistic {_PAPER_SCALE}",
 }
 """How a shipped policy that may be missing from a checkout is made (then copy its
 ``policy.pt`` to the file of :data:`SHIPPED`)."""

@@ -194,9 +194,13 @@ def test_link_model_reads_the_link_state_and_the_paper_model_ignores_it():
     with pytest.raises(ValueError, match="ue_link"):
         flatten_obs({k: v for k, v in _obs_batch().items() if k != "ue_link"}, keys)
     paper = ActorCritic(ModelConfig(), generator=torch.Generator().manual_seed(0))
-    assert paper.cfg.obs_keys == ModelConfig().obs_keys and "ue_link" not in paper.cfg.obs_keys
+    assert "ue_link" not in paper.cfg.obs_keys
     pflat, pindex, _, _ = flatten_obs(_stepped_obs())
     assert set(pflat) == set(paper.cfg.obs_keys)
+    # handed the link state anyway, the paper network's outputs do not change
+    plain, _ = paper(pflat, pindex)
+    changed = {**flat, **{k: 1.0 - flat[k] for k in ("ue_link", "map_load", "own_load")}}
+    assert torch.equal(paper(changed, pindex)[0], plain)
 
 
 @pytest.mark.parametrize("algo", ["da-ppo", "sa-ppo"])

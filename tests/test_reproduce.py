@@ -381,3 +381,27 @@ def test_cost_model_counts_the_receding_horizons_ue_groups_and_starts():
     assert one_slot < model.run_cpu_s(rh, 3, 25, 1)
     fewer = model.run_cpu_s(f"{rh}:n_random_starts=0", 3, 25, 101) - one_slot
     assert fewer == pytest.approx(model.run_cpu_s(rh, 3, 25, 101) - model.run_cpu_s(rh, 3, 25, 1))
+
+
+def test_paper_policies_are_in_the_table_and_set_from_the_command_line(capsys, tmp_path):
+    table = rep.table_policies(rep.Settings())
+    assert {"da-ppo-paper:greedy=false", "da-ppo-paper"} <= set(table)
+    assert "da-ppo-paper" not in rep.table_policies(rep.Settings(paper_policies=()))
+    assert rep.Settings(da_policy="da-ppo-paper:greedy=false").da_policy.startswith("da-ppo-p")
+    with pytest.raises(ValueError, match="da_policy"):
+        rep.Settings(da_policy="sa-ppo")
+    base = ["reproduce", "--quick", "--estimate", "--out", str(tmp_path / "r")]
+    assert cli.main([*base, "--paper-policies", "none"]) == 0
+    assert "da-ppo-paper" not in capsys.readouterr().out
+    assert rep.settings_argv(rep.Settings(paper_policies=())) == [
+        "--seed",
+        "0",
+        "--paper-policies",
+        "none",
+    ]
+    assert cli.main([*base, "--paper-policies", "da-ppo-paper:bogus=1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "'da-ppo-paper:bogus=1': unknown option" in err[0], err
+    assert cli.main([*base, "--paper-policies", "da-ppo-paper:greedy"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("mapopt: error: paper_policies: policy"), err
