@@ -34,7 +34,7 @@ from learned.ppo import PPOConfig
 from learned.train import TrainConfig, _derived_seed, collect_runs, ppo_update
 from mapopt import ScenarioConfig
 from mapopt.env import VectorEnv
-from mapopt.planning import planner_state
+from mapopt.planning import planner_state, sensed_config
 
 PAPER_RUNS = 10_000
 
@@ -83,7 +83,7 @@ def bench_latency(m: int, calls: int, threads: int, name: str) -> dict[str, floa
     else:  # same architecture, untrained weights: the latency is the same
         model = ActorCritic(TrainConfig().model, generator=torch.Generator().manual_seed(0))  # type: ignore[arg-type]
         planner = LearnedPlanner(model, "da-ppo", ScenarioConfig())
-    cfg = ScenarioConfig(n_maps=m)
+    cfg = sensed_config(planner, ScenarioConfig(n_maps=m))  # the UEs it senses deployed
     env = VectorEnv(cfg, num_envs=1)
     obs = env.reset(seed=0)
     for _ in range(3):  # a few slots, so that the link state holds an association

@@ -972,11 +972,11 @@ def _add_reproduce_parser(sub) -> None:
     p.add_argument(
         "--da-policy",
         metavar="POLICY",
-        help="DA-PPO policy string drawn (default da-ppo:greedy=false; e.g. "
+        help="DA-PPO policy string drawn (default da-ppo; e.g. "
         "da-ppo:checkpoint=runs/da-ppo-seed0/policy.pt)",
     )
     p.add_argument(
-        "--sa-policy", metavar="POLICY", help="SA-PPO policy string (default sa-ppo:greedy=false)"
+        "--sa-policy", metavar="POLICY", help="SA-PPO policy string (default sa-ppo)"
     )
     p.add_argument(
         "--rh-policy", metavar="POLICY", help="receding-horizon policy string (receding-horizon)"
@@ -997,7 +997,7 @@ def _add_reproduce_parser(sub) -> None:
         "--paper-policies",
         metavar="LIST",
         help="the paper-faithful agents in the table beside the shipped ones (default "
-        "da-ppo-paper:greedy=false,da-ppo-paper; "
+        "da-ppo-paper:greedy=false,da-ppo-paper,sa-ppo-paper:greedy=false,sa-ppo-paper; "
         "'none': leave them out)",
     )
     p.add_argument(

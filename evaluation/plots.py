@@ -62,6 +62,7 @@ _FIXED_COLOUR = {
     "sa-ppo": 4,
     "hover": 7,
     "da-ppo-paper": 9,
+    "sa-ppo-paper": 8,
 }
 _FIXED_COLOUR["random"] = 5
 

@@ -11,6 +11,7 @@ separated by commas::
     da-ppo                         # the shipped checkpoint learned/checkpoints/da-ppo.pt
     da-ppo:checkpoint=runs/x.pt,greedy=false
     da-ppo:separate_stacked=true   # greedy, stacked MAPs split by index (learned/README.md)
+    da-ppo:neighbour_ues=15        # each MAP senses its 15 nearest UEs (shipped da-ppo: 18)
     sa-ppo
     da-ppo-realistic:greedy=false  # DA-PPO retrained on the realistic preset (if shipped)
 
@@ -78,12 +79,17 @@ def _learned(algo: str) -> Callable[..., Planner]:
     """Factory of a learned policy: the shipped checkpoint of ``algo``, or ``checkpoint``."""
 
     def load(
-        checkpoint: str | None = None, greedy: bool = True, separate_stacked: bool = False
+        checkpoint: str | None = None,
+        greedy: bool = True,
+        separate_stacked: bool = False,
+        neighbour_ues: int | None = None,
     ) -> Planner:
         from learned.policy import load_policy  # imports torch: only when asked for
 
         name = algo if checkpoint is None else str(checkpoint)
-        return load_policy(name, greedy=greedy, separate_stacked=separate_stacked)
+        return load_policy(
+            name, greedy=greedy, separate_stacked=separate_stacked, neighbour_ues=neighbour_ues
+        )
 
     return load
 
@@ -92,10 +98,14 @@ def _shipped(name: str) -> Callable[..., Planner]:
     """Factory of a shipped policy that has no other checkpoint (``learned.policy.SHIPPED``);
     a missing file makes it unavailable, not an error of the others."""
 
-    def load(greedy: bool = True, separate_stacked: bool = False) -> Planner:
+    def load(
+        greedy: bool = True, separate_stacked: bool = False, neighbour_ues: int | None = None
+    ) -> Planner:
         from learned.policy import load_policy  # imports torch: only when asked for
 
-        return load_policy(name, greedy=greedy, separate_stacked=separate_stacked)
+        return load_policy(
+            name, greedy=greedy, separate_stacked=separate_stacked, neighbour_ues=neighbour_ues
+        )
 
     return load
 
@@ -108,6 +118,7 @@ REGISTRY: dict[str, Callable[..., Planner]] = {
     "da-ppo": _learned("da-ppo"),
     "sa-ppo": _learned("sa-ppo"),
     "da-ppo-paper": _shipped("da-ppo-paper"),
+    "sa-ppo-paper": _shipped("sa-ppo-paper"),
     "da-ppo-realistic": _shipped("da-ppo-realistic"),
 }
 """Policy name -> factory called with the options as keywords."""
@@ -118,8 +129,9 @@ DESCRIPTIONS: dict[str, str] = {
     "centralized": "KMeans + Hungarian + Dijkstra, re-planned every tau slots (tau=1)",
     "receding-horizon": "receding-horizon optimisation over the next slots",
     "da-ppo": "dual-attention PPO agents (link-state messages)",
-    "sa-ppo": "single-attention PPO agents (as in the paper)",
+    "sa-ppo": "single-attention PPO agents (link-state messages)",
     "da-ppo-paper": "DA-PPO as in the paper (position messages, static training)",
+    "sa-ppo-paper": "SA-PPO as in the paper (position messages, static training)",
     "da-ppo-realistic": "paper DA-PPO retrained on --preset realistic (when shipped)",
 }
 """One line per policy name, for ``mapopt compare --help``."""
@@ -137,7 +149,13 @@ DEFAULT_POLICIES: tuple[str, ...] = (
     "sa-ppo",
 )
 """What ``mapopt compare`` runs when no policy list is given (the available ones)."""
-LEARNED: tuple[str, ...] = ("da-ppo", "sa-ppo", "da-ppo-paper", "da-ppo-realistic")
+LEARNED: tuple[str, ...] = (
+    "da-ppo",
+    "sa-ppo",
+    "da-ppo-paper",
+    "sa-ppo-paper",
+    "da-ppo-realistic",
+)
 """The policy names that play a learned checkpoint (the cost model's learned rows)."""
 
 _NAME = re.compile(r"^[a-z][a-z0-9-]*$")

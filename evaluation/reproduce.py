@@ -80,7 +80,7 @@ from baselines.receding_horizon import SCALE_OPTIONS
 from evaluation._io import atomic_write, dumps_json
 from evaluation.cost import COST_MODEL, CostModel
 from evaluation.cost import format_duration as _duration
-from evaluation.harness import Summary, _cores, load_run, run_paths, run_sweep
+from evaluation.harness import Summary, _cores, ci95_halfwidth, load_run, run_paths, run_sweep
 from evaluation.policies import (
     PolicyError,
     PolicySpec,
@@ -112,15 +112,23 @@ _FIGURES_ALLOWED = (
 )
 TAU_VALUES = (1, 10, 50, 200, 1000)
 """The clustering periods tau_c of figure 6 (and of the table)."""
-DEFAULT_DA_POLICY = "da-ppo:greedy=false"
-"""DA-PPO as drawn: the shipped checkpoint, sampling its stochastic policy (the policy PPO
-trained). Argmax actions are as good in most deployments but stall in a few (two MAPs
-that mirror each other with nothing to break the tie), which lowers their mean and widens
-its CI; the table has both modes, and ``docs/results.md`` the numbers."""
-DEFAULT_SA_POLICY = "sa-ppo:greedy=false"
-DEFAULT_PAPER_POLICIES = ("da-ppo-paper:greedy=false", "da-ppo-paper")
-"""The paper-faithful DA-PPO (position messages only, trained on static UEs) in the table,
-both execution modes, so that the shipped agent's numbers stand beside the paper's."""
+DEFAULT_DA_POLICY = "da-ppo"
+"""DA-PPO as drawn: the shipped checkpoint acting greedily (argmax, the paper's Algorithm 2).
+The paper-faithful agent was drawn sampled, because its argmax stalled in a few deployments
+(two MAPs mirroring each other); the shipped agent, which reads the link state, does not,
+and its argmax is as good as sampling or better (learned/README.md). The table has both
+modes, and ``docs/results.md`` the numbers."""
+DEFAULT_SA_POLICY = "sa-ppo"
+"""SA-PPO as drawn: greedy, as DA-PPO (the shipped recipe's argmax does not stall)."""
+DEFAULT_PAPER_POLICIES = (
+    "da-ppo-paper:greedy=false",
+    "da-ppo-paper",
+    "sa-ppo-paper:greedy=false",
+    "sa-ppo-paper",
+)
+"""The paper-faithful DA-PPO and SA-PPO (position messages only, trained on static UEs) in
+the table, both execution modes, so that the shipped agents' numbers stand beside the
+paper's."""
 DEFAULT_RH_POLICY = "receding-horizon"
 DEFAULT_SCALE_RH_POLICY = render_policy("receding-horizon", SCALE_OPTIONS)
 DEFAULT_PRESET = "paper"
@@ -235,7 +243,7 @@ class Settings(Validated):
     }
     _POLICY_KINDS: ClassVar[tuple[tuple[str, tuple[str, ...]], ...]] = (
         ("da_policy", ("da-ppo", "da-ppo-paper")),
-        ("sa_policy", ("sa-ppo",)),
+        ("sa_policy", ("sa-ppo", "sa-ppo-paper")),
         ("rh_policy", ("receding-horizon",)),
         ("scale_rh_policy", ("receding-horizon",)),
     )
@@ -321,7 +329,7 @@ def _greedy_twin(policy: str) -> str | None:
     ('da-ppo:greedy=false', 'sa-ppo', None)
     """
     spec = parse_policy(policy)
-    if spec.name not in ("da-ppo", "sa-ppo", "da-ppo-paper"):
+    if spec.name not in ("da-ppo", "sa-ppo", "da-ppo-paper", "sa-ppo-paper"):
         return None
     options = dict(spec.options)
     if options.pop("greedy", True):
@@ -339,6 +347,12 @@ def _unique(items: Iterable[str | None]) -> tuple[str, ...]:
 
 def fig4_policies(s: Settings) -> tuple[str, ...]:
     return (centralized_policy(200), s.da_policy, s.rh_policy)
+
+
+def fig4_sweep_policies(s: Settings) -> tuple[str, ...]:
+    """Figure 4's planners, and what :func:`learned_goals` needs beside them: the
+    centralized benchmark with tau_c = 1 and DA-PPO's other execution mode."""
+    return _unique([*fig4_policies(s), centralized_policy(1), _greedy_twin(s.da_policy)])
 
 
 def fig5_policies(s: Settings) -> tuple[str, ...]:
@@ -390,8 +404,8 @@ def label(policy: str) -> str:
     mode = "greedy" if opts.get("greedy", True) else "sampled"
     if spec.name == "da-ppo-realistic":
         return f"DA-PPO retrained, realistic ({mode})"
-    if spec.name == "da-ppo-paper":
-        return f"DA-PPO paper ({mode})"
+    if spec.name in ("da-ppo-paper", "sa-ppo-paper"):
+        return f"{spec.name.removesuffix('-paper').upper()} paper ({mode})"
     if spec.name in ("da-ppo", "sa-ppo"):
         extra = ", own checkpoint" if "checkpoint" in opts else ""
         return f"{spec.name.upper()} ({mode}{extra})"
@@ -496,7 +510,7 @@ def plan(s: Settings) -> list[Experiment]:
     if "4" in s.figures:
         for name in FIG4_SWEEPS:
             scenario = name.removeprefix("fig4-")
-            policies = fig4_policies(s)
+            policies = fig4_sweep_policies(s)
             out.append(
                 Experiment(
                     name, scenario, 3, 25, 0.8, policies, s.runs, s.fig4_steps, s.seed, s.preset
@@ -1261,6 +1275,132 @@ def _crossover(s: Settings, long: Summary) -> str:
     return _block("fig6_matches_some", matching=matching)
 
 
+GOAL_RH_RATIO = 0.97
+"""Learned planner's target against the receding horizon on moving UEs (ratio of means)."""
+GOAL_LOWEST_DEPLOYMENT = 0.9
+"""No deployment below this share of the centralized benchmark's rate on it."""
+GOAL_MODE_GAP = 0.01
+"""Greedy and sampled within this relative gap of each other."""
+GOAL_DRIFT = 0.01
+"""No drift: the second half of the long run at most this much below the first."""
+GOAL_SWEEPS = ("fig4-static", LONG_SWEEP)
+
+
+@dataclass(frozen=True)
+class Goal:
+    """One target of the learned planner, as measured (a row of :func:`goals_markdown`)."""
+
+    goal: str
+    sweep: str
+    measured: str
+    holds: bool
+
+
+def paired_ratio(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float]:
+    """``mean(a) / mean(b)`` of paired runs and its 95 % CI from the paired differences.
+
+    >>> [round(v, 3) for v in paired_ratio([11.0, 12.0, 13.0], [10.0, 11.0, 12.0])]
+    [1.091, 1.091, 1.091]
+    """
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    diff, ref = a - b, float(b.mean())
+    half = float(ci95_halfwidth(diff)) if diff.size > 1 else math.nan
+    mean = float(diff.mean())
+    return float(a.mean()) / ref, 1.0 + (mean - half) / ref, 1.0 + (mean + half) / ref
+
+
+def learned_goals(s: Settings, done: dict[str, Summary]) -> list[Goal]:
+    """The learned planner's targets on the finished sweeps: DA-PPO (both modes) against the
+    centralized benchmark with tau_c = 1 (ratio >= 1, static and moving) and the receding
+    horizon (>= :data:`GOAL_RH_RATIO`, moving), per deployment, between its modes, over time,
+    and in every cell of the generalisation grid."""
+    modes = [p for p in _unique([s.da_policy, _greedy_twin(s.da_policy)])]
+    central = centralized_policy(1)
+    goals: list[Goal] = []
+
+    def runs(summary: Summary, p: str) -> np.ndarray:
+        return np.asarray(summary.policies[p].per_run_sum_rate_mbps, dtype=float)
+
+    for name in (n for n in GOAL_SWEEPS if n in done):
+        summary = done[name]
+        have = [p for p in modes if p in summary.policies]
+        targets = [(central, 1.0)] + ([(s.rh_policy, GOAL_RH_RATIO)] if name == LONG_SWEEP else [])
+        for p in have:
+            for ref, target in (t for t in targets if t[0] in summary.policies):
+                ratio, low, high = paired_ratio(runs(summary, p), runs(summary, ref))
+                goals.append(
+                    Goal(
+                        f"{label(p)} >= {target:g} x {label(ref)}",
+                        name,
+                        f"{ratio:.3f} [{low:.3f}, {high:.3f}]",
+                        ratio >= target,
+                    )
+                )
+            if central in summary.policies:
+                share = runs(summary, p) / runs(summary, central)
+                below = int((share < GOAL_LOWEST_DEPLOYMENT).sum())
+                goals.append(
+                    Goal(
+                        f"{label(p)}: no deployment below {GOAL_LOWEST_DEPLOYMENT:g} x "
+                        f"{label(central)}",
+                        name,
+                        f"lowest {share.min():.3f}; {below} of {share.size} below",
+                        below == 0,
+                    )
+                )
+            if name == LONG_SWEEP:
+                rate = summary.per_slot[p]["sum_rate_mbps_mean"]
+                start, half = min(100, summary.steps // 3), summary.steps // 2
+                early, late = rate[start:half].mean(), rate[half:].mean()
+                change = late / early - 1.0
+                goals.append(
+                    Goal(
+                        f"{label(p)}: no drift (slots {half}-{summary.steps - 1} at most "
+                        f"{GOAL_DRIFT:.0%} below slots {start}-{half - 1})",
+                        name,
+                        f"{_gbps(early):.2f} then {_gbps(late):.2f} Gbps ({change:+.1%})",
+                        change >= -GOAL_DRIFT,
+                    )
+                )
+        if len(have) == 2:
+            a, b = (summary.policies[p].sum_rate_mbps for p in have)
+            gap = abs(a - b) / max(a, b)
+            goals.append(
+                Goal(
+                    f"{label(have[0])} and {label(have[1])} within {GOAL_MODE_GAP:.0%}",
+                    name,
+                    f"{gap:.2%} apart",
+                    gap <= GOAL_MODE_GAP,
+                )
+            )
+    cells = {
+        n: sm.policies[s.da_policy].sum_rate_mbps / sm.policies[central].sum_rate_mbps
+        for n, sm in done.items()
+        if n.startswith("grid-") and {s.da_policy, central} <= set(sm.policies)
+    }
+    if cells:
+        worst = min(cells, key=cells.__getitem__)
+        below = sum(v < 1.0 for v in cells.values())
+        goals.append(
+            Goal(
+                f"{label(s.da_policy)} >= {label(central)} in every grid cell",
+                "grid-*",
+                f"lowest {cells[worst]:.3f} ({worst}); {below} of {len(cells)} cells below",
+                below == 0,
+            )
+        )
+    return goals
+
+
+def goals_markdown(goals: Sequence[Goal]) -> str:
+    """The goals as a markdown table (ratios of mean sum-rates; CIs of paired differences)."""
+    lines = ["| goal | sweep | measured | verdict |", "|---|---|---|---|"]
+    for g in goals:
+        verdict = "holds" if g.holds else "**does not hold**"
+        lines.append(f"| {g.goal} | `{g.sweep}` | {g.measured} | {verdict} |")
+    return "\n".join(lines)
+
+
 def _learning_summary(csv_path: Path) -> str:
     """One line: mean reward and delta per algorithm over the last updates."""
     with Path(csv_path).open(newline="") as fh:
@@ -1378,6 +1518,9 @@ def _report_markdown(result: Reproduction, cmd: str, commit: str | None) -> str:
             blocks.append(_block("grid_done", table=Path(files["grid_md"]).read_text().strip()))
         example = sweeps([n for n in exps if n.startswith("grid-")][:1])
         blocks.append(_block("grid_command", figure_command=fig_cmd(["extra"]), sweeps=example))
+        goals = learned_goals(s, done)
+        if goals:
+            blocks.append(_block("goals", table=goals_markdown(goals)))
     if "scale" in s.figures:
         blocks.append(_block("scale", **common, sweeps=sweeps([scale_name(s)])))
         if "scale_md" in files:

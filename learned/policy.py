@@ -36,7 +36,7 @@ from learned.model import ALGORITHMS, ActorCritic, ModelConfig, flatten_obs, mas
 from mapopt.config import ScenarioConfig
 from mapopt.kinematics import feasible_actions
 from mapopt.planning import PlannerState
-from mapopt.validation import Boolean, Optional, Options, validate
+from mapopt.validation import Boolean, Integer, Optional, Options, validate
 
 FORMAT = "mapopt.learned.checkpoint"
 """Value of the ``format`` key of every checkpoint."""
@@ -48,24 +48,32 @@ SHIPPED: dict[str, str] = {
     "da-ppo": "da-ppo.pt",
     "sa-ppo": "sa-ppo.pt",
     "da-ppo-paper": "da-ppo-paper.pt",
+    "sa-ppo-paper": "sa-ppo-paper.pt",
     "da-ppo-realistic": "da-ppo-realistic.pt",
 }
 """Name -> file in :data:`CHECKPOINT_DIR` of each shipped policy; its algorithm is the
-checkpoint's own ``algo``. ``da-ppo`` reads the link state
-(``ModelConfig.link_features``) and was trained with moving UEs; ``da-ppo-paper`` is the
-paper-faithful agent (position messages, static training UEs), as is ``sa-ppo`` (not yet
-retrained with the link state); ``da-ppo-realistic`` is the paper-faithful DA-PPO trained on
+checkpoint's own ``algo``. ``da-ppo`` and ``sa-ppo`` read the link state
+(``ModelConfig.link_features``) and were trained with moving UEs; ``da-ppo-paper`` and
+``sa-ppo-paper`` are the paper-faithful agents (position messages, static training UEs);
+``da-ppo-realistic`` is the paper-faithful DA-PPO trained on
 ``ScenarioConfig.preset("realistic")``. How each was made: :data:`SHIPPED_COMMANDS`."""
 _PAPER_SCALE = "--runs 10000 --num-envs 16 --seed 0 --threads 1"
+_SHIPPED_RECIPE = "--link-features --mobility group_random_waypoint"
 SHIPPED_COMMANDS: dict[str, str] = {
-    "da-ppo": f"mapopt train --algo da-ppo {_PAPER_SCALE} --link-features "
-    "--mobility group_random_waypoint",
-    "sa-ppo": f"mapopt train --algo sa-ppo {_PAPER_SCALE}",
+    "da-ppo": f"mapopt train --algo da-ppo {_PAPER_SCALE} {_SHIPPED_RECIPE}",
+    "sa-ppo": f"mapopt train --algo sa-ppo {_PAPER_SCALE} {_SHIPPED_RECIPE}",
     "da-ppo-paper": f"mapopt train --algo da-ppo {_PAPER_SCALE}",
+    "sa-ppo-paper": f"mapopt train --algo sa-ppo {_PAPER_SCALE}",
     "da-ppo-realistic": f"mapopt train --algo da-ppo --preset realistic {_PAPER_SCALE}",
 }
 """How a shipped policy that may be missing from a checkout is made (then copy its
 ``policy.pt`` to the file of :data:`SHIPPED`)."""
+SHIPPED_NEIGHBOUR_UES: dict[str, int] = {"da-ppo": 18, "sa-ppo": 18}
+"""UEs each MAP of a shipped policy senses when deployed, where it is not the scenario's
+(the paper's 15, which every policy trains on): the shipped recipe's ``da-ppo`` and
+``sa-ppo`` sense their 18 nearest, the size chosen for ``da-ppo`` on validation
+deployments (seed 1) and then measured on the reported ones (learned/README.md, "Lever 5
+measured")."""
 _KINDS = ("policy", "training")
 _REQUIRED = (
     "format",
@@ -301,6 +309,11 @@ class LearnedPlanner:
     MAPs at one point observe the same and, under argmax, would move as one for
     ever (learned/README.md, "Diagnosis"); the rule needs only what a MAP senses
     (the neighbour's position) and hears (its index).
+
+    ``neighbour_ues``: how many nearest UEs each MAP senses when deployed (the
+    ``observation.max_neighbour_ues`` of :func:`mapopt.planning.rollout`, through
+    ``observation_overrides``); None keeps the scenario's. The attention reads a set,
+    so a network trained on one size runs on another.
     """
 
     def __init__(
@@ -312,6 +325,7 @@ class LearnedPlanner:
         greedy: bool = True,
         mask_infeasible_moves: bool = True,
         separate_stacked: bool = False,
+        neighbour_ues: int | None = None,
         metadata: dict[str, Any] | None = None,
     ) -> None:
         self.model = model.eval()
@@ -328,6 +342,10 @@ class LearnedPlanner:
                 "separate_stacked=True is invalid with greedy=False: the rule acts on argmax "
                 "moves (sampling separates stacked MAPs by itself)"
             )
+        self.neighbour_ues = validate("neighbour_ues", neighbour_ues, Optional(Integer(1)))
+        self.observation_overrides: dict[str, Any] = (
+            {} if self.neighbour_ues is None else {"max_neighbour_ues": self.neighbour_ues}
+        )
         self.metadata = dict(metadata or {})
         self._rng = np.random.default_rng(0)
 
@@ -411,6 +429,7 @@ def policy_from_checkpoint(
     *,
     greedy: bool = True,
     separate_stacked: bool = False,
+    neighbour_ues: int | None = None,
     source: str = "checkpoint",
     model: ActorCritic | None = None,
 ) -> LearnedPlanner:
@@ -431,6 +450,7 @@ def policy_from_checkpoint(
         greedy=greedy,
         mask_infeasible_moves=mask,
         separate_stacked=separate_stacked,
+        neighbour_ues=neighbour_ues,
         metadata=meta,
     )
 
@@ -454,12 +474,16 @@ def load_policy(
     *,
     greedy: bool = True,
     separate_stacked: bool = False,
+    neighbour_ues: int | None = None,
 ):
     """Load a shipped policy (a name of :data:`SHIPPED`) or any checkpoint file.
 
+    ``neighbour_ues`` (see :class:`LearnedPlanner`) defaults to the shipped policy's
+    :data:`SHIPPED_NEIGHBOUR_UES`, and for a file to the scenario's.
+
     >>> planner = load_policy("da-ppo")
-    >>> planner.name, planner.metadata["algo"]
-    ('da-ppo', 'da-ppo')
+    >>> planner.name, planner.metadata["algo"], planner.neighbour_ues
+    ('da-ppo', 'da-ppo', 18)
     """
     text = os.fspath(name_or_path)
     if text in SHIPPED:
@@ -470,9 +494,16 @@ def load_policy(
             raise FileNotFoundError(
                 f"the shipped policy {text!r} is missing ({_shown(path)}){made}"
             )
+        if neighbour_ues is None:
+            neighbour_ues = SHIPPED_NEIGHBOUR_UES.get(text)
     else:
         path = Path(text)
     ckpt, model = _read_checkpoint(path)  # read and build once
     return policy_from_checkpoint(
-        ckpt, greedy=greedy, separate_stacked=separate_stacked, source=str(path), model=model
+        ckpt,
+        greedy=greedy,
+        separate_stacked=separate_stacked,
+        neighbour_ues=neighbour_ues,
+        source=str(path),
+        model=model,
     )

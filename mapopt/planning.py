@@ -17,6 +17,13 @@ the loop that produces the published numbers.
 planner may use is its own business, but the comparisons are fair only if
 each family keeps to its information: centralized planners read the global
 fields, decentralised agents their ``observation``.
+
+A planner whose agents sense a different neighbourhood than the scenario's
+(``ScenarioConfig.observation``) says so in an optional attribute
+``observation_overrides``, a mapping of :class:`~mapopt.config.ObservationConfig`
+fields to values (e.g. ``{"max_neighbour_ues": 20}``); :func:`rollout` then builds
+the observations with them. They change what the agents see, never the network:
+the realisation of a seed stays the same (see :func:`sensed_config`).
 """
 
 from __future__ import annotations
@@ -134,6 +141,22 @@ class Rollout:
         return float(self.sum_rate_bps.mean())
 
 
+def sensed_config(planner: Any, config: ScenarioConfig) -> ScenarioConfig:
+    """``config`` with the planner's ``observation_overrides`` applied (none: ``config``).
+
+    >>> class Wide:
+    ...     observation_overrides = {"max_neighbour_ues": 20}
+    >>> sensed_config(Wide(), ScenarioConfig()).observation.max_neighbour_ues
+    20
+    """
+    overrides = getattr(planner, "observation_overrides", None)
+    if not overrides:
+        return config
+    if not isinstance(overrides, Mapping):
+        raise invalid("observation_overrides", overrides, "a mapping of ObservationConfig fields")
+    return config.replace(**{f"observation.{k}": v for k, v in overrides.items()})
+
+
 def planner_failures(planner: Any) -> int | None:
     """How often ``planner`` failed to solve, from its ``stats``; None if it keeps no count.
 
@@ -167,6 +190,7 @@ def rollout(
     The scenario (deployment, UEs, demands, channel) depends on ``seed``
     alone, so two planners given the same seed face identical realisations;
     the planner's generator is seeded by ``planner_seed`` (default ``seed``).
+    The observations use the planner's ``observation_overrides`` if it has any.
     Moves that break the move rule raise ``ValueError``
     (:func:`mapopt.kinematics.as_displacements`).
     """
@@ -174,6 +198,7 @@ def rollout(
     seed = validate("seed", seed, Integer(0))
     steps = validate("steps", steps, Integer(1))
     planner_seed = validate("planner_seed", planner_seed, Optional(Integer(0)))
+    config = sensed_config(planner, config)
     env = VectorEnv(config.replace(episode_length_slots=steps), num_envs=1, auto_reset=False)
     obs = env.reset(seed=seed)
     rng = np.random.default_rng(seed if planner_seed is None else planner_seed)

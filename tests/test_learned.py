@@ -893,15 +893,20 @@ def test_missing_checkpoint_is_a_file_not_found_error(tmp_path):
         load_policy(tmp_path / "nothing.pt")
 
 
-@pytest.mark.parametrize("name", ["da-ppo", "sa-ppo", "da-ppo-paper"])
+@pytest.mark.parametrize("name", ["da-ppo", "sa-ppo", "da-ppo-paper", "sa-ppo-paper"])
 def test_shipped_policies_load_and_plan(name):
     path = CHECKPOINT_DIR / f"{name}.pt"
     assert path.is_file(), f"{path} is not shipped"
     raw = torch.load(path, weights_only=True)
     algo = name.removesuffix("-paper")
     assert raw["algo"] == algo and raw["runs_done"] == 10_000 and raw["kind"] == "policy"
-    # the shipped da-ppo reads the link state; the paper-faithful agents do not
-    assert raw["model_config"].get("link_features", False) == (name == "da-ppo")
+    # the shipped recipe reads the link state on moving UEs; the paper-faithful agents do not
+    recipe = not name.endswith("-paper")
+    assert raw["model_config"].get("link_features", False) == recipe
+    mobility = raw["scenario_config"]["mobility"]["model"]
+    assert mobility == ("group_random_waypoint" if recipe else "static")
+    # the metadata names no directory of the machine it was trained on
+    assert not any(str(v).startswith("/") for v in raw["train_config"].values())
     assert path.stat().st_size < 2 * 1024 * 1024
     from learned.policy import FORMAT_VERSION, tensors_digest
 
@@ -948,6 +953,73 @@ def test_separate_stacked_moves_only_the_higher_index_of_a_stacked_pair(name):
         load_policy("da-ppo", separate_stacked="yes")
     with pytest.raises(ValueError, match="separate_stacked=True is invalid with greedy=False"):
         load_policy("da-ppo", greedy=False, separate_stacked=True)
+
+
+class _Recording:
+    """Hovers and records what it was shown; senses ``neighbour_ues`` UEs if given."""
+
+    name = "recording"
+
+    def __init__(self, neighbour_ues: int | None = None) -> None:
+        if neighbour_ues is not None:
+            self.observation_overrides = {"max_neighbour_ues": neighbour_ues}
+        self.shown: list[tuple[int, int]] = []
+
+    def reset(self, initial_state, rng) -> None:
+        pass
+
+    def act(self, state):
+        sensed = state.observation["ue_relative_m"].shape[1]
+        self.shown.append((sensed, state.config.observation.max_neighbour_ues))
+        return np.zeros(state.map_positions_m.shape[0], dtype=int)
+
+
+def test_observation_overrides_change_what_agents_see_not_the_network():
+    config = ScenarioConfig().replace(n_ues=40)
+    plain, wide = _Recording(), _Recording(neighbour_ues=30)
+    a = rollout(plain, config, seed=3, steps=4)
+    b = rollout(wide, config, seed=3, steps=4)
+    assert set(plain.shown) == {(15, 15)} and set(wide.shown) == {(30, 30)}
+    for field in ("sum_rate_bps", "total_demand_bps", "load", "coverage", "ue_xy_m"):
+        assert np.array_equal(getattr(a, field), getattr(b, field)), field
+    bad = _Recording()
+    bad.observation_overrides = {"max_neighbour_ues": -1}
+    with pytest.raises(ValueError, match="max_neighbour_ues"):
+        rollout(bad, config, seed=3, steps=1)
+    bad.observation_overrides = {"radius": 3}
+    with pytest.raises(ValueError, match="radius"):
+        rollout(bad, config, seed=3, steps=1)
+
+
+def test_neighbour_ues_of_a_learned_planner():
+    from evaluation.policies import parse_policy
+    from learned.policy import SHIPPED_NEIGHBOUR_UES
+
+    shipped = load_policy("da-ppo")
+    assert shipped.neighbour_ues == SHIPPED_NEIGHBOUR_UES["da-ppo"] == 18
+    assert shipped.observation_overrides == {"max_neighbour_ues": 18}
+    assert load_policy("da-ppo-paper").observation_overrides == {}
+    assert load_policy("sa-ppo").neighbour_ues == 18  # the same recipe
+    assert load_policy("sa-ppo-paper").neighbour_ues is None
+    assert load_policy(CHECKPOINT_DIR / "da-ppo.pt").neighbour_ues is None  # a file: scenario's
+    paper_size = parse_policy("da-ppo:neighbour_ues=15").make()
+    assert paper_size.observation_overrides == {"max_neighbour_ues": 15}
+    # the size reaches the network: a wider neighbourhood is read, and can change the moves
+    env = VectorEnv(ScenarioConfig().replace(**{"observation.max_neighbour_ues": 20}), 8)
+    obs = env.reset(seed=1)
+    narrow = {k: v for k, v in obs.items()}
+    for key in ("ue_relative_m", "ue_mask", "ue_link"):
+        narrow[key] = obs[key][:, :, :15]
+    assert shipped.act_batch(obs).shape == shipped.act_batch(narrow).shape == (8, 3)
+    flat, index, _, _ = flatten_obs(obs, shipped.model.cfg.obs_keys)
+    flat_narrow, _, _, _ = flatten_obs(narrow, shipped.model.cfg.obs_keys)
+    with torch.inference_mode():
+        assert not torch.equal(shipped.model(flat, index)[0], shipped.model(flat_narrow, index)[0])
+    run = rollout(shipped, ScenarioConfig(), seed=0, steps=3)
+    assert run.violations.sum() == 0
+    for bad in (0, -2, 1.5, "x"):
+        with pytest.raises(ValueError, match="neighbour_ues"):
+            load_policy("da-ppo", neighbour_ues=bad)
 
 
 # (the import boundaries of learned and mapopt are checked in tests/test_layering.py)

@@ -299,10 +299,60 @@ def test_phases_line_reads_the_curves():
     assert "mean MAP load 0.300 over slots 50-499" in line
 
 
+def test_learned_goals_read_each_target_from_the_runs():
+    from types import SimpleNamespace
+
+    s = rep.Settings()
+    greedy, sampled = s.da_policy, rep._greedy_twin(s.da_policy)
+    central, rh = rep.centralized_policy(1), s.rh_policy
+
+    def sweep(runs, steps=300, curves=None):
+        policies = {
+            p: SimpleNamespace(per_run_sum_rate_mbps=tuple(r), sum_rate_mbps=float(np.mean(r)))
+            for p, r in runs.items()
+        }
+        per_slot = {p: {"sum_rate_mbps_mean": c} for p, c in (curves or {}).items()}
+        return SimpleNamespace(policies=policies, per_slot=per_slot, steps=steps)
+
+    ten = np.full(10, 100.0)
+    static = sweep({central: ten, greedy: np.r_[np.full(9, 102.0), 80.0], sampled: ten + 1})
+    drifting = np.r_[np.full(500, 100.0), np.full(500, 98.0)]  # -2 % in the second half
+    long = sweep(
+        {central: ten, rh: ten + 4, greedy: ten + 2, sampled: ten + 1},
+        steps=1000,
+        curves={greedy: drifting, sampled: np.full(1000, 101.0)},
+    )
+    cell = lambda da: sweep({central: ten, greedy: ten * da})  # noqa: E731
+    done = {"fig4-static": static, rep.LONG_SWEEP: long, "grid-a": cell(1.05), "grid-b": cell(0.97)}
+    got = {(g.sweep, g.goal): g for g in rep.learned_goals(s, done)}
+    verdict = {k: g.holds for k, g in got.items()}
+    name = {p: rep.label(p) for p in (greedy, sampled, central, rh)}
+    # static: greedy 99.8 / 100 with one deployment at 0.8; sampled 1.01 everywhere
+    assert verdict[("fig4-static", f"{name[greedy]} >= 1 x {name[central]}")] is False
+    assert verdict[("fig4-static", f"{name[sampled]} >= 1 x {name[central]}")] is True
+    lowest = got[("fig4-static", f"{name[greedy]}: no deployment below 0.9 x {name[central]}")]
+    assert not lowest.holds and lowest.measured == "lowest 0.800; 1 of 10 below"
+    gap = got[("fig4-static", f"{name[greedy]} and {name[sampled]} within 1%")]
+    assert not gap.holds and gap.measured == "1.19% apart"
+    # moving: 102 / 104 = 0.981 of the receding horizon; 101 / 104 = 0.971; both >= 0.97
+    assert got[(rep.LONG_SWEEP, f"{name[greedy]} >= 0.97 x {name[rh]}")].measured.startswith(
+        "0.981 [0.981, 0.981]"
+    )
+    assert verdict[(rep.LONG_SWEEP, f"{name[sampled]} >= 0.97 x {name[rh]}")] is True
+    drift = [g for (w, k), g in got.items() if w == rep.LONG_SWEEP and "no drift" in k]
+    assert [g.holds for g in drift] == [False, True] and "(-2.0%)" in drift[0].measured
+    grid = got[("grid-*", f"{name[greedy]} >= {name[central]} in every grid cell")]
+    assert not grid.holds and grid.measured == "lowest 0.970 (grid-b); 1 of 2 cells below"
+    md = rep.goals_markdown(list(got.values()))
+    assert md.count("\n") == len(got) + 1 and md.count("**does not hold**") == 5
+    assert rep.learned_goals(s, {}) == []  # nothing finished: no rows
+
+
 def test_report_prose_comes_from_the_template(done, monkeypatch):
     _, result = done
     md = rep._report_markdown(result, "mapopt reproduce", None)  # results.md of the fixture
     assert "$" not in md and "<!--" not in md  # every field filled, no marker left
+    assert "## The learned planner against the model-based ones" in md
     headings = [line for line in md.splitlines() if line.startswith("## Figure")]
     assert [h.split(":")[0] for h in headings] == [f"## Figure {n}" for n in (3, 4, 5, 6)]
     blocks = dict(rep.report_template())

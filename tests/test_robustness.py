@@ -18,6 +18,8 @@ from evaluation._io import loads_json
 from evaluation.policies import available, parse_policy, split_policy_list
 from mapopt.config import ScenarioConfig
 
+DA = rep.DEFAULT_DA_POLICY  # the DA-PPO the sides draw
+
 # Smaller than --quick: the long sweep and one grid cell, a few slots each.
 TINY = rep.quick_settings(
     runs=2,
@@ -75,7 +77,7 @@ def shipped_dir(tmp_path, monkeypatch):
 
     where = tmp_path / "checkpoints"
     where.mkdir()
-    for name in ("da-ppo.pt", "da-ppo-paper.pt", "sa-ppo.pt"):
+    for name in ("da-ppo.pt", "da-ppo-paper.pt", "sa-ppo.pt", "sa-ppo-paper.pt"):
         shutil.copyfile(learned.policy.CHECKPOINT_DIR / name, where / name)
     tiny_checkpoint(where / "da-ppo-realistic.pt")
     monkeypatch.setattr(learned.policy, "CHECKPOINT_DIR", where)
@@ -177,7 +179,7 @@ def test_reproduce_settings_validate_the_preset_and_extra_policies():
     with pytest.raises(ValueError, match="extra_policies"):
         rep.Settings(extra_policies=("nonsense",))
     assert rep.Settings(extra_policies=["hover"]).extra_policies == ("hover",)
-    assert rep.grid_policies(rep.Settings()) == ("da-ppo:greedy=false", "hover", "centralized")
+    assert rep.grid_policies(rep.Settings()) == ("da-ppo", "hover", "centralized")
 
 
 # -- paired statistics, the flip rule and the claims on synthetic runs ---------------------
@@ -278,15 +280,15 @@ def _claims_side(preset: str, sa_mean: float, c10_mean: float, da_late: float) -
         "centralized:tau=50": flat(160.0, 4),
         "centralized:tau=200": c200,
         "centralized:tau=1000": flat(100.0, 5),
-        "da-ppo:greedy=false": da,
-        "sa-ppo:greedy=false": flat(sa_mean, 6),
+        DA: da,
+        rep.DEFAULT_SA_POLICY: flat(sa_mean, 6),
         "hover": flat(90.0, 8),
     }
     slow = planners["centralized"]
     planners["centralized"] = rob.PerRun(slow.rate_mbps, slow.load, slow.coverage, np.full(n, 9.0))
     grid = {
         (2, 10, 3.0): {
-            "da-ppo:greedy=false": deployment + 95.0,
+            DA: deployment + 95.0,
             "hover": deployment + 50.0,
             "centralized": deployment + 100.0,
         }
@@ -316,7 +318,7 @@ def test_claims_verdicts_on_synthetic_inputs():
     # the table names each claim, its source and the deciding test
     md = rob.claims_markdown(results, cols)
     assert md.count("\n| `") == len(rob.CLAIMS) and "Fig. hist" in md
-    assert "**does not hold**; DA-PPO (sampled) − SA-PPO (sampled): -60" in md
+    assert "**does not hold**; DA-PPO (greedy) − SA-PPO (greedy): -60" in md
     # why lines name the planners of each changed claim with their MBS share
     why = rob.why_lines(results, [], paper, real)
     assert len(why) == 2 and all("of the UEs to the MBS" in line for line in why)
@@ -327,8 +329,8 @@ def test_retrained_column_checks_only_claims_on_da_ppo():
     paper = _claims_side("paper", 150.0, 205.0, 199.0)
     real = _claims_side("realistic", 150.0, 205.0, 199.0)
     retrained = rob.RETRAINED_POLICY
-    real.planners[retrained] = real.planners["da-ppo:greedy=false"]
-    real.grid[(2, 10, 3.0)][retrained] = real.grid[(2, 10, 3.0)]["da-ppo:greedy=false"]
+    real.planners[retrained] = real.planners[DA]
+    real.grid[(2, 10, 3.0)][retrained] = real.grid[(2, 10, 3.0)][DA]
     cols = rob.columns(s, retrained)
     assert [c.key for c in cols] == ["paper", "realistic", "retrained"]
     results = rob.check_claims({"paper": paper, "realistic": real}, cols)
@@ -504,7 +506,7 @@ def test_report_of_synthetic_sides_says_the_retrained_policy_is_pending(tmp_path
     meta = loads_json(files["robustness_json"].read_text())
     assert meta["retrained"] == {"policy": rob.RETRAINED_POLICY, "run": False, "why_not": why}
     assert meta["claims"]["sa_below_da"]["realistic"]["verdict"] == rob.FAILS
-    assert {o["first"] for o in meta["orderings"] if o["flipped"]} >= {"da-ppo:greedy=false"}
+    assert {o["first"] for o in meta["orderings"] if o["flipped"]} >= {DA}
     for stem in rob.FIGURES:
         assert (tmp_path / "figures" / f"{stem}.png").stat().st_size > 0
 
