@@ -974,7 +974,7 @@ def grid(s: Settings, summaries: dict[tuple[int, int, float], Summary], fig_dir:
                 ax.set_ylabel("time-averaged R [Gbps]")
     legend_below(fig, *axes[0, 0].get_legend_handles_labels())
     fig.suptitle(
-        "Generalisation without re-training\n(DA-PPO trained with M = 3, K = 25, static UEs)",
+        "Generalisation without re-training\n(DA-PPO trained with M = 3, K = 25 only)",
         fontsize="medium",
     )
     png = save_png(fig, fig_dir / "grid_generalisation.png")

@@ -11,9 +11,9 @@ decentralised greedy execution (Algorithm 2).
 * :mod:`learned.policy`: checkpoints and ``LearnedPlanner`` (the Planner protocol);
 * :mod:`learned.plots`: the training-reward figure.
 
-``load_policy("da-ppo")`` (the shipped DA-PPO, which reads the link state),
-``load_policy("da-ppo-paper")`` (the paper-faithful one), ``load_policy("sa-ppo")`` (and
-``"da-ppo-realistic"``) load a shipped policy from ``learned/checkpoints/``
+``load_policy("da-ppo")`` and ``load_policy("sa-ppo")`` (the shipped agents, which read
+the link state), ``load_policy("da-ppo-paper")`` and ``"sa-ppo-paper"`` (the
+paper-faithful ones) and ``"da-ppo-realistic"`` load a shipped policy from ``learned/checkpoints/``
 (``learned.policy.SHIPPED``). This package imports torch; ``mapopt`` does not.
 """
 
