@@ -975,9 +975,7 @@ def _add_reproduce_parser(sub) -> None:
         help="DA-PPO policy string drawn (default da-ppo; e.g. "
         "da-ppo:checkpoint=runs/da-ppo-seed0/policy.pt)",
     )
-    p.add_argument(
-        "--sa-policy", metavar="POLICY", help="SA-PPO policy string (default sa-ppo)"
-    )
+    p.add_argument("--sa-policy", metavar="POLICY", help="SA-PPO policy string (default sa-ppo)")
     p.add_argument(
         "--rh-policy", metavar="POLICY", help="receding-horizon policy string (receding-horizon)"
     )
