@@ -288,7 +288,15 @@ def test_units_of_the_readme_are_those_of_the_cli():
     # the README's table of results is in the CLI table's unit (figures state theirs on axes)
     readme = (ROOT / "README.md").read_text()
     assert "R [Gbps]" not in readme and "| R [Mbps] |" in readme
-    assert "23720 +/- 60" in readme  # 23.72 Gbps, the receding horizon's row
+    # its rows are those of the generated table docs/results.md shows, in Mbps
+    import csv
+
+    with (ROOT / "docs" / "figures" / "table_planners.csv").open(newline="") as fh:
+        rows = {r["policy"]: r for r in csv.DictReader(fh)}
+    for policy in ("receding-horizon", "da-ppo", "centralized", "sa-ppo"):
+        r = rows[policy]
+        cells = f"`{policy}` | {float(r['sum_rate_mbps']):.0f} +/- {float(r['ci95_mbps']):.0f} |"
+        assert cells in readme, cells
 
 
 def test_compare_prints_the_conditions_of_the_decision_times(capsys, tmp_path):
