@@ -82,6 +82,7 @@ from evaluation.cost import COST_MODEL, CostModel
 from evaluation.cost import format_duration as _duration
 from evaluation.harness import Summary, _cores, ci95_halfwidth, load_run, run_paths, run_sweep
 from evaluation.policies import (
+    LEARNED,
     PolicyError,
     PolicySpec,
     parse_policies,
@@ -329,7 +330,7 @@ def _greedy_twin(policy: str) -> str | None:
     ('da-ppo:greedy=false', 'sa-ppo', None)
     """
     spec = parse_policy(policy)
-    if spec.name not in ("da-ppo", "sa-ppo", "da-ppo-paper", "sa-ppo-paper"):
+    if spec.name not in LEARNED:
         return None
     options = dict(spec.options)
     if options.pop("greedy", True):
@@ -1314,7 +1315,7 @@ def learned_goals(s: Settings, done: dict[str, Summary]) -> list[Goal]:
     centralized benchmark with tau_c = 1 (ratio >= 1, static and moving) and the receding
     horizon (>= :data:`GOAL_RH_RATIO`, moving), per deployment, between its modes, over time,
     and in every cell of the generalisation grid."""
-    modes = [p for p in _unique([s.da_policy, _greedy_twin(s.da_policy)])]
+    modes = _unique([s.da_policy, _greedy_twin(s.da_policy)])
     central = centralized_policy(1)
     goals: list[Goal] = []
 

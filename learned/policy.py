@@ -343,11 +343,13 @@ class LearnedPlanner:
                 "moves (sampling separates stacked MAPs by itself)"
             )
         self.neighbour_ues = validate("neighbour_ues", neighbour_ues, Optional(Integer(1)))
-        self.observation_overrides: dict[str, Any] = (
-            {} if self.neighbour_ues is None else {"max_neighbour_ues": self.neighbour_ues}
-        )
         self.metadata = dict(metadata or {})
         self._rng = np.random.default_rng(0)
+
+    @property
+    def observation_overrides(self) -> dict[str, Any]:
+        """What the MAPs sense beyond the scenario's observation (read by ``rollout``)."""
+        return {} if self.neighbour_ues is None else {"max_neighbour_ues": self.neighbour_ues}
 
     def reset(self, initial_state: PlannerState, rng: np.random.Generator) -> None:
         """Start an episode; ``rng`` drives the sampling when ``greedy`` is False."""
