@@ -989,7 +989,7 @@ def _add_reproduce_parser(sub) -> None:
         "--extra-policies",
         metavar="LIST",
         help="more policy strings for the table of every planner and the grid (e.g. "
-        "da-ppo-realistic:greedy=false)",
+        "da-ppo-realistic)",
     )
     p.add_argument(
         "--paper-policies",

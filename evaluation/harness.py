@@ -18,8 +18,14 @@ to a directory (the lock ``DIR/.lock``). A sweep that is interrupted and started
 arguments computes only the missing runs, and its final numbers equal those of
 an uninterrupted sweep. The summary is always computed from the files. Runs
 are keyed on the config, the seed, the slot count and the policy string (a
-directory that holds another config's runs is refused); after changing a
-planner's code or weights, use a fresh directory.
+directory that holds another config's runs is refused). A planner may also name
+what decides its moves beyond its policy string (an ``identity`` attribute: a
+learned planner's weight checksum and options in effect, see
+:attr:`learned.policy.LearnedPlanner.identity`); each record stores it, and a
+stored run whose identity differs from the planner's now (a retrained checkpoint
+under the same name) is named on stderr and played again. Records written before
+identities were stored, and planners without one, are not checked: after
+changing such a planner's code, use a fresh directory.
 
 Runs execute in this process (``jobs=1``), in joblib's loky worker processes
 (``jobs > 1``, or ``-1`` for all cores), or as Ray tasks (``backend="ray"``,
@@ -183,6 +189,12 @@ def _planner(policy: str, sweep: str) -> Planner:
     return planners[key]
 
 
+def planner_identity(planner: Planner) -> Any:
+    """The planner's ``identity`` as stored in a run record (JSON values; None: it has none)."""
+    identity = getattr(planner, "identity", None)
+    return None if identity is None else loads_json(dumps_json(identity, default=_json_default))
+
+
 def _task(
     config: ScenarioConfig,
     policy: str,
@@ -224,6 +236,7 @@ def _task(
         "decision_ms_mean": float(out.decision_s.mean()) * MS_PER_S,
         "wall_s": wall,
         "planner": str(getattr(planner, "name", policy)),
+        "planner_identity": planner_identity(planner),
     }
     return record, arrays
 
@@ -591,18 +604,53 @@ def _is_done(
     fingerprint: str,
     config: ScenarioConfig | None = None,
     steps: int | None = None,
+    identity: Any = None,
 ) -> bool:
-    """Whether a valid run is stored; a stored one that fails validation is reported
-    on stderr (``FILE: reason; recomputing``) and counts as not done."""
+    """Whether a valid run of this planner is stored; a stored one that fails validation,
+    or was played by a planner of another ``identity`` (:func:`planner_identity`), is
+    reported on stderr (``FILE: reason; recomputing``) and counts as not done."""
     npz, js = run_paths(out_dir, policy, run)
     if not (npz.is_file() and js.is_file()):
         return False  # not written yet, or torn before its record: nothing to report
     try:
-        _read_run(out_dir, policy, run, fingerprint=fingerprint, config=config, steps=steps)
+        record, _ = _read_run(
+            out_dir, policy, run, fingerprint=fingerprint, config=config, steps=steps
+        )
     except StoredRunError as err:
         print(f"{err}; recomputing", file=sys.stderr, flush=True)
         return False
+    stored = record.get("planner_identity")
+    if "planner_identity" in record and stored != identity:
+        print(
+            f"{js}: played by another {policy!r} ({_identity_change(stored, identity)}); "
+            "recomputing",
+            file=sys.stderr,
+            flush=True,
+        )
+        return False
     return True
+
+
+def run_is_stored(out_dir: str | os.PathLike, policy: str, run: int, identity: Any) -> bool:
+    """Whether (policy, run) has a record in ``out_dir`` written by a planner of this
+    ``identity`` (or by one before identities were stored): a cheap look at the record,
+    without the validation that :func:`run_sweep` does before reusing it."""
+    _, js = run_paths(out_dir, policy, run)
+    try:
+        record = loads_json(js.read_text())
+    except (OSError, ValueError):
+        return False
+    if not isinstance(record, dict):
+        return False
+    return "planner_identity" not in record or record["planner_identity"] == identity
+
+
+def _identity_change(stored: Any, now: Any) -> str:
+    """The fields in which two planner identities differ, as ``key: old -> new``."""
+    if not (isinstance(stored, dict) and isinstance(now, dict)):
+        return f"identity {stored!r} -> {now!r}"
+    keys = [k for k in {**stored, **now} if stored.get(k) != now.get(k)]
+    return ", ".join(f"{k}: {stored.get(k)!r} -> {now.get(k)!r}" for k in keys)
 
 
 def sweep_fingerprint(config: ScenarioConfig, seed: int, steps: int) -> str:
@@ -1244,8 +1292,8 @@ def run_sweep(
     names = [s.text for s in parse_policies(policies)]
     check_fits(estimate_sweep(config, names, runs, steps, jobs, backend))
     sweep = uuid.uuid4().hex
-    for name in names:  # fail fast, before any run; in this process the runs reuse them
-        _planner(name, sweep)
+    # fail fast, before any run; in this process the runs reuse them
+    identities = {name: planner_identity(_planner(name, sweep)) for name in names}
     out = Path(out_dir)
     with DirectoryLock(out):  # one writer per directory, from here on
         fingerprint = sweep_fingerprint(config, seed, steps)
@@ -1276,7 +1324,7 @@ def run_sweep(
         pending = [
             (config, p, r, seed, steps, fingerprint, sweep)
             for r, p in all_tasks
-            if not _is_done(out, p, r, fingerprint, config, steps)
+            if not _is_done(out, p, r, fingerprint, config, steps, identities[p])
         ]
         from tqdm.auto import tqdm
 
@@ -1322,10 +1370,12 @@ __all__ = [
     "energy_model_to_json",
     "load_record",
     "load_run",
+    "planner_identity",
     "planner_seed",
     "policy_slug",
     "run_energy_j",
     "run_episode",
+    "run_is_stored",
     "run_paths",
     "run_sweep",
     "scenario_seed",

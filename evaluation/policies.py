@@ -13,7 +13,7 @@ separated by commas::
     da-ppo:separate_stacked=true   # greedy, stacked MAPs split by index (learned/README.md)
     da-ppo:neighbour_ues=15        # each MAP senses its 15 nearest UEs (shipped da-ppo: 18)
     sa-ppo
-    da-ppo-realistic:greedy=false  # DA-PPO retrained on the realistic preset (if shipped)
+    da-ppo-realistic               # DA-PPO retrained on the realistic preset (if shipped)
 
 Values are read as int, float, bool (``true``/``false``), ``none`` or, failing
 those, a string. :func:`parse_policy` is the one parser: it resolves the
@@ -132,7 +132,7 @@ DESCRIPTIONS: dict[str, str] = {
     "sa-ppo": "single-attention PPO agents (link-state messages)",
     "da-ppo-paper": "DA-PPO as in the paper (position messages, static training)",
     "sa-ppo-paper": "SA-PPO as in the paper (position messages, static training)",
-    "da-ppo-realistic": "paper DA-PPO retrained on --preset realistic (when shipped)",
+    "da-ppo-realistic": "DA-PPO by da-ppo's recipe, trained on --preset realistic",
 }
 """One line per policy name, for ``mapopt compare --help``."""
 

@@ -80,7 +80,15 @@ from baselines.receding_horizon import SCALE_OPTIONS
 from evaluation._io import atomic_write, dumps_json
 from evaluation.cost import COST_MODEL, CostModel
 from evaluation.cost import format_duration as _duration
-from evaluation.harness import Summary, _cores, ci95_halfwidth, load_run, run_paths, run_sweep
+from evaluation.harness import (
+    Summary,
+    _cores,
+    ci95_halfwidth,
+    load_run,
+    planner_identity,
+    run_is_stored,
+    run_sweep,
+)
 from evaluation.policies import (
     LEARNED,
     PolicyError,
@@ -196,7 +204,7 @@ class Settings(Validated):
     ``ScenarioConfig()``)."""
     extra_policies: tuple[str, ...] = ()
     """More planners for the table of every planner and the generalisation grid (e.g. a
-    DA-PPO retrained on another preset, ``da-ppo-realistic:greedy=false``)."""
+    DA-PPO retrained on another preset, ``da-ppo-realistic``)."""
     paper_policies: tuple[str, ...] = DEFAULT_PAPER_POLICIES
     """The paper-faithful learned agents, in the table of every planner beside the shipped
     ones (``()``: leave them out)."""
@@ -572,6 +580,17 @@ def plan(s: Settings) -> list[Experiment]:
 # -- cost estimate -------------------------------------------------------------------------
 
 
+def _identity(policy: str, known: dict[str, Any]) -> Any:
+    """The planner identity of ``policy`` (built once per estimate; None if it cannot be
+    built: the sweep reports that)."""
+    if policy not in known:
+        try:
+            known[policy] = planner_identity(parse_policy(policy).make())
+        except PolicyError:
+            known[policy] = None
+    return known[policy]
+
+
 def estimate(
     experiments: Sequence[Experiment],
     out_dir: str | os.PathLike,
@@ -582,6 +601,7 @@ def estimate(
     out = Path(out_dir)
     per_exp: dict[str, float] = {}
     pending_per_exp: dict[str, int] = {}
+    identities: dict[str, Any] = {}
     total = 0
     for exp in experiments:
         cpu = 0.0
@@ -589,9 +609,10 @@ def estimate(
         static = exp.scenario == "static"
         for policy in exp.policies:
             cost = model.run_cpu_s(policy, exp.maps, exp.ues, exp.steps, exp.speed_mps, static)
+            identity = _identity(policy, identities)
             for r in range(exp.runs):
                 total += 1
-                if not run_paths(out / "sweeps" / exp.name, policy, r)[1].is_file():
+                if not run_is_stored(out / "sweeps" / exp.name, policy, r, identity):
                     pending += 1
                     cpu += cost
         per_exp[exp.name], pending_per_exp[exp.name] = cpu, pending

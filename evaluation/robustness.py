@@ -61,10 +61,10 @@ from mapopt.validation import Constraint, InstanceOf, Optional, Validated, inval
 
 SIDES = ("paper", "realistic")
 """The two presets compared, the paper's first."""
-RETRAINED_POLICY = "da-ppo-realistic:greedy=false"
-"""DA-PPO retrained on the realistic preset by the paper's recipe, drawn sampled as the
-paper-faithful agents are (their argmax stalls in a few deployments, see
-:data:`evaluation.reproduce.DEFAULT_DA_POLICY`)."""
+RETRAINED_POLICY = "da-ppo-realistic"
+"""DA-PPO retrained on the realistic preset by the shipped ``da-ppo``'s recipe (link state,
+moving training UEs, 18 sensed UEs: ``learned.policy.SHIPPED_COMMANDS``), drawn greedy as
+the shipped ``da-ppo`` is (:data:`evaluation.reproduce.DEFAULT_DA_POLICY`)."""
 MATCH_TOLERANCE = 0.02
 """Two sum-rates "match" (the paper's Fig. hist wording) within this fraction of the
 reference; also the largest drop called "no drop" (Fig. moving_1000). Ours: the paper gives

@@ -55,7 +55,7 @@ SHIPPED: dict[str, str] = {
 checkpoint's own ``algo``. ``da-ppo`` and ``sa-ppo`` read the link state
 (``ModelConfig.link_features``) and were trained with moving UEs; ``da-ppo-paper`` and
 ``sa-ppo-paper`` are the paper-faithful agents (position messages, static training UEs);
-``da-ppo-realistic`` is the paper-faithful DA-PPO trained on
+``da-ppo-realistic`` is DA-PPO trained by ``da-ppo``'s recipe on
 ``ScenarioConfig.preset("realistic")``. How each was made: :data:`SHIPPED_COMMANDS`."""
 _PAPER_SCALE = "--runs 10000 --num-envs 16 --seed 0 --threads 1"
 _SHIPPED_RECIPE = "--link-features --mobility group_random_waypoint"
@@ -64,16 +64,21 @@ SHIPPED_COMMANDS: dict[str, str] = {
     "sa-ppo": f"mapopt train --algo sa-ppo {_PAPER_SCALE} {_SHIPPED_RECIPE}",
     "da-ppo-paper": f"mapopt train --algo da-ppo {_PAPER_SCALE}",
     "sa-ppo-paper": f"mapopt train --algo sa-ppo {_PAPER_SCALE}",
-    "da-ppo-realistic": f"mapopt train --algo da-ppo --preset realistic {_PAPER_SCALE}",
+    # two torch threads: the same recipe in 27 min instead of about 50 (not bit-identical
+    # to a one-thread run: the summation order differs)
+    "da-ppo-realistic": (
+        "mapopt train --algo da-ppo --preset realistic "
+        f"{_PAPER_SCALE.replace('--threads 1', '--threads 2')} {_SHIPPED_RECIPE}"
+    ),
 }
 """How a shipped policy that may be missing from a checkout is made (then copy its
 ``policy.pt`` to the file of :data:`SHIPPED`)."""
-SHIPPED_NEIGHBOUR_UES: dict[str, int] = {"da-ppo": 18, "sa-ppo": 18}
+SHIPPED_NEIGHBOUR_UES: dict[str, int] = {"da-ppo": 18, "sa-ppo": 18, "da-ppo-realistic": 18}
 """UEs each MAP of a shipped policy senses when deployed, where it is not the scenario's
-(the paper's 15, which every policy trains on): the shipped recipe's ``da-ppo`` and
-``sa-ppo`` sense their 18 nearest, the size chosen for ``da-ppo`` on validation
-deployments (seed 1) and then measured on the reported ones (learned/README.md, "Lever 5
-measured")."""
+(the paper's 15, which every policy trains on): the shipped recipe's ``da-ppo``,
+``sa-ppo`` and ``da-ppo-realistic`` sense their 18 nearest, the size chosen for ``da-ppo``
+on validation deployments (seed 1) and then measured on the reported ones
+(learned/README.md, "Lever 5 measured"); kept, not chosen again, for the realistic one."""
 _KINDS = ("policy", "training")
 _REQUIRED = (
     "format",
@@ -345,6 +350,19 @@ class LearnedPlanner:
         self.neighbour_ues = validate("neighbour_ues", neighbour_ues, Optional(Integer(1)))
         self.metadata = dict(metadata or {})
         self._rng = np.random.default_rng(0)
+
+    @property
+    def identity(self) -> dict[str, Any]:
+        """What decides the moves besides the scenario: the weights' checksum and the options
+        in effect. The harness stores it with each run and plays a stored run again when it
+        differs (a retrained checkpoint, a changed default such as ``neighbour_ues``)."""
+        return {
+            "tensors_sha256": self.metadata.get("tensors_sha256"),
+            "greedy": self.greedy,
+            "separate_stacked": self.separate_stacked,
+            "neighbour_ues": self.neighbour_ues,
+            "mask_infeasible_moves": self.mask_infeasible_moves,
+        }
 
     @property
     def observation_overrides(self) -> dict[str, Any]:

@@ -834,3 +834,66 @@ def test_the_lock_dies_with_its_holder(tmp_path):
     with DirectoryLock(tmp_path):
         with pytest.raises(DirectoryBusy):
             DirectoryLock(tmp_path).acquire()  # one writer even within a process
+
+
+# -- planner identity --------------------------------------------------------------------
+
+
+class _Versioned:
+    """The random planner under a name whose ``identity`` (a weights version) can change."""
+
+    name = "versioned"
+    version = {"weights": "v1"}
+    played: list[str] = []
+
+    def __init__(self):
+        self._inner = REGISTRY["random"]()
+
+    @property
+    def identity(self):
+        return dict(_Versioned.version)
+
+    def reset(self, initial_state, rng):
+        _Versioned.played.append(_Versioned.version["weights"])
+        self._inner.reset(initial_state, rng)
+
+    def act(self, state):
+        return self._inner.act(state)
+
+
+def test_a_stored_run_of_another_planner_identity_is_named_and_played_again(
+    monkeypatch, tmp_path, capsys
+):
+    monkeypatch.setitem(REGISTRY, "versioned", _Versioned)
+    monkeypatch.setattr(_Versioned, "version", {"weights": "v1"})
+    monkeypatch.setattr(_Versioned, "played", [])
+    _sweep(tmp_path, ["versioned", "hover"], runs=2, steps=4)
+    assert load_record(tmp_path, "versioned", 1)["planner_identity"] == {"weights": "v1"}
+    assert load_record(tmp_path, "hover", 1)["planner_identity"] is None
+    assert harness.run_is_stored(tmp_path, "versioned", 1, {"weights": "v1"})
+    _sweep(tmp_path, ["versioned", "hover"], runs=2, steps=4)  # same identity: nothing played
+    assert _Versioned.played == ["v1", "v1"]
+    capsys.readouterr()
+
+    _Versioned.version = {"weights": "v2"}  # retrained under the same policy string
+    assert not harness.run_is_stored(tmp_path, "versioned", 1, {"weights": "v2"})
+    _sweep(tmp_path, ["versioned", "hover"], runs=2, steps=4)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert _Versioned.played == ["v1", "v1", "v2", "v2"]  # hover's runs were kept
+    assert len(err) == 2 and all(
+        line.endswith("played by another 'versioned' (weights: 'v1' -> 'v2'); recomputing")
+        for line in err
+    ), err
+    assert load_record(tmp_path, "versioned", 0)["planner_identity"] == {"weights": "v2"}
+
+
+def test_a_record_from_before_identities_is_reused(monkeypatch, tmp_path):
+    monkeypatch.setitem(REGISTRY, "versioned", _Versioned)
+    monkeypatch.setattr(_Versioned, "version", {"weights": "v1"})
+    monkeypatch.setattr(_Versioned, "played", [])
+    _sweep(tmp_path, ["versioned"], runs=1, steps=4)
+    _edit_record(run_paths(tmp_path, "versioned", 0)[1], planner_identity=None)  # drops it
+    _Versioned.version = {"weights": "v2"}
+    assert harness.run_is_stored(tmp_path, "versioned", 0, {"weights": "v2"})
+    _sweep(tmp_path, ["versioned"], runs=1, steps=4)
+    assert _Versioned.played == ["v1"]  # cannot tell: kept (the module docstring says so)

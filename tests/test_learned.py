@@ -1022,6 +1022,19 @@ def test_neighbour_ues_of_a_learned_planner():
             load_policy("da-ppo", neighbour_ues=bad)
 
 
+def test_a_learned_planners_identity_names_its_weights_and_the_options_in_effect():
+    shipped, paper = load_policy("da-ppo"), load_policy("da-ppo-paper")
+    assert shipped.identity["tensors_sha256"] == shipped.metadata["tensors_sha256"]
+    assert paper.identity["tensors_sha256"] != shipped.identity["tensors_sha256"]
+    assert shipped.identity["neighbour_ues"] == 18  # the shipped default, not the string's
+    other = load_policy("da-ppo", greedy=False, neighbour_ues=15)
+    assert {k for k in shipped.identity if shipped.identity[k] != other.identity[k]} == {
+        "greedy",
+        "neighbour_ues",
+    }
+    assert load_policy("da-ppo").identity == shipped.identity  # same file, same identity
+
+
 # (the import boundaries of learned and mapopt are checked in tests/test_layering.py)
 
 

@@ -455,3 +455,19 @@ def test_paper_policies_are_in_the_table_and_set_from_the_command_line(capsys, t
     assert cli.main([*base, "--paper-policies", "da-ppo-paper:greedy"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("mapopt: error: paper_policies: policy"), err
+
+
+def test_the_estimate_counts_a_run_of_another_planner_identity_as_pending(tmp_path):
+    import json
+
+    from evaluation.harness import run_paths, run_sweep
+
+    exp = rep.Experiment("tiny", "static", 2, 5, 0.8, ("hover", "da-ppo"), 2, 3, 0)
+    run_sweep(exp.config, list(exp.policies), 2, 3, 0, tmp_path / "sweeps" / "tiny",
+              progress=False, plots=False)  # fmt: skip
+    assert rep.estimate([exp], tmp_path, jobs=1)["runs_pending"] == 0
+    js = run_paths(tmp_path / "sweeps" / "tiny", "da-ppo", 1)[1]
+    record = json.loads(js.read_text())
+    record["planner_identity"]["tensors_sha256"] = "0" * 64  # played by other weights
+    js.write_text(json.dumps(record))
+    assert rep.estimate([exp], tmp_path, jobs=1)["runs_pending"] == 1

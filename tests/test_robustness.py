@@ -443,7 +443,7 @@ def test_end_to_end_with_the_retrained_policy_and_a_paper_dir(
     table = md[md.index("| planner | policy string | paper R [Mbps]") :].split("\n\n")[0]
     policies = rep.table_policies(TINY)
     assert table.count("\n| ") == len(policies) + 2  # + the retrained row + demand
-    assert "`da-ppo-realistic:greedy=false` | not run |" in table
+    assert f"`{rob.RETRAINED_POLICY}` | not run |" in table
     # (b)-(e)
     assert "Orderings that flip" in md and "Kendall's tau" in md
     assert md.count("\n| `") >= len(rob.CLAIMS) and "realistic, DA-PPO retrained" in md
@@ -496,7 +496,7 @@ def test_report_of_synthetic_sides_says_the_retrained_policy_is_pending(tmp_path
     }
     settings = {p: rob.side_settings(rs, p, False) for p in rob.SIDES}
     estimates = {p: {"runs_pending": 0, "runs_total": 10} for p in rob.SIDES}
-    why = "policy 'da-ppo-realistic:greedy=false' is not available: not shipped yet"
+    why = f"policy {rob.RETRAINED_POLICY!r} is not available: not shipped yet"
     result = rob.Robustness(tmp_path, rs, settings, why, sides, estimates=estimates)
     files = rob.write_outputs(result, "mapopt robustness --out results/robustness")
     md = (tmp_path / "robustness.md").read_text()
