@@ -670,6 +670,10 @@ def _train_config_from(args: argparse.Namespace):
             "--preset": (args.preset, _resumed_preset(args.preset, cfg)),
             "--link-features": (args.link_features or None, cfg.model.link_features or None),
             "--mobility": (args.mobility, cfg.scenario.mobility.model),
+            "--neighbour-ues": (
+                args.neighbour_ues,
+                cfg.scenario.observation.max_neighbour_ues,
+            ),
         }
         for flag, (given, saved) in kept.items():
             if given is not None and given != saved:
@@ -696,6 +700,8 @@ def _train_config_from(args: argparse.Namespace):
             scenario = scenario.replace(episode_length_slots=args.episode_slots)
         if args.mobility is not None:
             scenario = scenario.replace(**{"mobility.model": args.mobility})
+        if args.neighbour_ues is not None:
+            scenario = scenario.replace(**{"observation.max_neighbour_ues": args.neighbour_ues})
         from learned.model import ModelConfig
 
         return TrainConfig(
@@ -825,6 +831,13 @@ def _add_train_parser(sub) -> None:
         choices=MOBILITY_MODELS,
         help="how the training UEs move: static (Algorithm 1, the default) or "
         "group_random_waypoint (the test scenario's, at the preset's speed)",
+    )
+    t.add_argument(
+        "--neighbour-ues",
+        type=_positive_int,
+        metavar="N",
+        help="UEs each training MAP senses, its N nearest (default: the preset's, the "
+        "paper's 15; the shipped da-ppo senses 18 when deployed)",
     )
     t.add_argument(
         "--link-features",
