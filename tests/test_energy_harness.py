@@ -197,6 +197,9 @@ def test_train_takes_the_preset_into_its_scenario():
     cfg = cli._train_config_from(args)
     assert cfg.scenario == ScenarioConfig(episode_length_slots=7)
     assert cfg.scenario_preset == "paper"
+    args = parser.parse_args(["train", "--algo", "da-ppo", "--neighbour-ues", "18"])
+    cfg = cli._train_config_from(args)
+    assert cfg.scenario == ScenarioConfig().replace(**{"observation.max_neighbour_ues": 18})
     # a resumed run: its recorded preset, or (older checkpoints) the one its scenario is
     old = SimpleNamespace(scenario_preset=None, scenario=ScenarioConfig(episode_length_slots=7))
     assert cli._resumed_preset("paper", old) == "paper"

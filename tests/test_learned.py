@@ -921,6 +921,24 @@ def test_shipped_policies_load_and_plan(name):
     assert many.shape == (2, 20)
 
 
+def test_the_realistic_policy_is_the_shipped_recipe_on_the_realistic_preset():
+    from learned.policy import SHIPPED_NEIGHBOUR_UES, tensors_digest
+
+    raw = torch.load(CHECKPOINT_DIR / "da-ppo-realistic.pt", weights_only=True)
+    assert raw["algo"] == "da-ppo" and raw["runs_done"] == 10_000 and raw["kind"] == "policy"
+    assert raw["model_config"]["link_features"] is True
+    assert raw["train_config"]["scenario_preset"] == "realistic"
+    trained_on = ScenarioConfig.from_dict(raw["scenario_config"])
+    realistic = ScenarioConfig.preset("realistic")
+    assert trained_on.map_radio == realistic.map_radio and trained_on.mbs == realistic.mbs
+    assert trained_on.mobility.model == "group_random_waypoint"
+    assert not any(str(v).startswith("/") for v in raw["train_config"].values())
+    assert raw["tensors_sha256"] == tensors_digest(raw)
+    planner = load_policy("da-ppo-realistic")
+    assert planner.neighbour_ues == SHIPPED_NEIGHBOUR_UES["da-ppo-realistic"] == 18
+    assert rollout(planner, realistic, seed=0, steps=5).violations.sum() == 0
+
+
 @pytest.mark.parametrize("name", ["da-ppo", "da-ppo-paper"])
 def test_separate_stacked_moves_only_the_higher_index_of_a_stacked_pair(name):
     env = VectorEnv(ScenarioConfig(), num_envs=4)
@@ -1080,6 +1098,8 @@ def test_cli_train_and_resume(tmp_path, capsys):
         ["train", "--algo", "da-ppo", "--runs", "0"],
         ["train", "--algo", "xx"],
         ["train", "--algo", "da-ppo", "--lr", "-1"],
+        ["train", "--algo", "da-ppo", "--neighbour-ues", "0"],
+        ["train", "--resume", str(ckpt), "--neighbour-ues", "18"],
         ["train", "--resume", str(tmp_path / "none.pt")],
         ["train", "--resume", str(ckpt), "--seed", "5"],
         ["train", "--algo", "sa-ppo", "--seed", "2", "--out", str(tmp_path)] + common,
