@@ -679,6 +679,42 @@ def ci95_halfwidth(samples: np.ndarray, axis: int = 0) -> np.ndarray | float:
     return float(half) if np.ndim(half) == 0 else half
 
 
+@dataclass(frozen=True)
+class Interval:
+    """A mean over runs and the half-width of its 95 % t interval (NaN with fewer than 2)."""
+
+    mean: float
+    ci95: float
+    n: int
+
+    @property
+    def lo(self) -> float:
+        return self.mean - self.ci95
+
+    @property
+    def hi(self) -> float:
+        return self.mean + self.ci95
+
+    @property
+    def sign(self) -> int:
+        """+1 when the interval lies above 0, -1 below, 0 when it holds 0 (or is unknown)."""
+        return 1 if self.lo > 0 else -1 if self.hi < 0 else 0
+
+
+def interval(x: Any) -> Interval:
+    """The mean of ``x`` over runs with its 95 % t interval."""
+    x = np.asarray(x, dtype=float)
+    return Interval(float(x.mean()), float(ci95_halfwidth(x)), int(x.size))
+
+
+def paired(a: Any, b: Any) -> Interval:
+    """The mean per-run difference a - b with its 95 % interval (runs paired by seed)."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if a.shape != b.shape:
+        raise ValueError(f"paired runs need equal shapes, got {a.shape} and {b.shape}")
+    return interval(a - b)
+
+
 def _finite_or_none(value: float) -> float | None:
     return None if value is None or not math.isfinite(value) else float(value)
 
@@ -1356,6 +1392,7 @@ def run_sweep(
 
 __all__ = [
     "BACKENDS",
+    "Interval",
     "PER_SLOT_COLUMNS",
     "SUMMARY_KEYS",
     "PlannerRunError",
@@ -1368,8 +1405,10 @@ __all__ = [
     "config_from_json",
     "config_to_json",
     "energy_model_to_json",
+    "interval",
     "load_record",
     "load_run",
+    "paired",
     "planner_identity",
     "planner_seed",
     "policy_slug",

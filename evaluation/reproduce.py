@@ -83,8 +83,8 @@ from evaluation.cost import format_duration as _duration
 from evaluation.harness import (
     Summary,
     _cores,
-    ci95_halfwidth,
     load_run,
+    paired,
     planner_identity,
     run_is_stored,
     run_sweep,
@@ -1254,6 +1254,19 @@ def _scores_line(summary: Summary, policies: Sequence[str]) -> str:
     return "; ".join(parts) + f"; demand {demand:.2f} Gbps"
 
 
+SETTLED_FROM_SLOT = 100
+"""Where the settled phase of a run starts (for runs shorter than 300 slots: a third in)."""
+
+
+def settled_start(steps: int) -> int:
+    """The first slot of the settled phase of a run of ``steps`` slots.
+
+    >>> settled_start(1000), settled_start(60)
+    (100, 20)
+    """
+    return min(SETTLED_FROM_SLOT, steps // 3)
+
+
 def _phases_line(summary: Summary, policies: Sequence[str]) -> str:
     """Per policy: the settled sum-rate over slot windows, when it is first reached (95 %),
     the early peak and the settled load; the numbers the verdicts of ``docs/results.md`` cite.
@@ -1262,7 +1275,7 @@ def _phases_line(summary: Summary, policies: Sequence[str]) -> str:
     slots or more are split in two halves to show a drift.
     """
     steps = summary.steps
-    start = min(100, steps // 3)
+    start = settled_start(steps)
     windows = [(start, steps // 2), (steps // 2, steps)] if steps >= 400 else [(start, steps)]
     load_from = min(50, steps // 3)
     parts = []
@@ -1324,11 +1337,8 @@ def paired_ratio(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, 
     >>> [round(v, 3) for v in paired_ratio([11.0, 12.0, 13.0], [10.0, 11.0, 12.0])]
     [1.091, 1.091, 1.091]
     """
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    diff, ref = a - b, float(b.mean())
-    half = float(ci95_halfwidth(diff)) if diff.size > 1 else math.nan
-    mean = float(diff.mean())
-    return float(a.mean()) / ref, 1.0 + (mean - half) / ref, 1.0 + (mean + half) / ref
+    diff, ref = paired(a, b), float(np.mean(b))
+    return float(np.mean(a)) / ref, 1.0 + diff.lo / ref, 1.0 + diff.hi / ref
 
 
 def learned_goals(s: Settings, done: dict[str, Summary]) -> list[Goal]:
@@ -1372,7 +1382,7 @@ def learned_goals(s: Settings, done: dict[str, Summary]) -> list[Goal]:
                 )
             if name == LONG_SWEEP:
                 rate = summary.per_slot[p]["sum_rate_mbps_mean"]
-                start, half = min(100, summary.steps // 3), summary.steps // 2
+                start, half = settled_start(summary.steps), summary.steps // 2
                 early, late = rate[start:half].mean(), rate[half:].mean()
                 change = late / early - 1.0
                 goals.append(

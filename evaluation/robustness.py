@@ -53,7 +53,7 @@ import numpy as np
 from evaluation import reproduce as rep
 from evaluation._io import dumps_json, loads_json
 from evaluation.cost import format_duration
-from evaluation.harness import _cores, ci95_halfwidth, config_to_json, load_run
+from evaluation.harness import Interval, _cores, config_to_json, interval, load_run, paired
 from evaluation.harness import sweep_fingerprint as _fingerprint
 from evaluation.policies import PolicyError, available, parse_policy
 from mapopt.units import BPS_PER_MBPS, MS_PER_S
@@ -269,42 +269,7 @@ def side_from(result: rep.Reproduction) -> Side:
     )
 
 
-# -- paired statistics ---------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Interval:
-    """A mean over runs and the half-width of its 95 % t interval (NaN with fewer than 2)."""
-
-    mean: float
-    ci95: float
-    n: int
-
-    @property
-    def lo(self) -> float:
-        return self.mean - self.ci95
-
-    @property
-    def hi(self) -> float:
-        return self.mean + self.ci95
-
-    @property
-    def sign(self) -> int:
-        """+1 when the interval lies above 0, -1 below, 0 when it holds 0 (or is unknown)."""
-        return 1 if self.lo > 0 else -1 if self.hi < 0 else 0
-
-
-def interval(x: Any) -> Interval:
-    x = np.asarray(x, dtype=float)
-    return Interval(float(x.mean()), float(ci95_halfwidth(x)), int(x.size))
-
-
-def paired(a: Any, b: Any) -> Interval:
-    """The mean per-run difference a - b with its 95 % interval (runs paired by seed)."""
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    if a.shape != b.shape:
-        raise ValueError(f"paired runs need equal shapes, got {a.shape} and {b.shape}")
-    return interval(a - b)
+# -- paired statistics: Interval, interval and paired (evaluation.harness) ----------------
 
 
 def ranking(side: Side) -> list[str]:
@@ -488,7 +453,7 @@ def _windows(steps: int) -> dict[str, tuple[int, int]]:
     """Slot windows of the time claims, as in reproduce's phase lines: the settled phase
     from slot 100 (a third of shorter runs), split at the middle; slots 20-39 (the paper's
     "after about 30 slots", scaled down for short runs); the load from slot 50."""
-    start = min(100, steps // 3)
+    start = rep.settled_start(steps)
     mid = max(start + 1, steps // 2)
     early = (min(20, steps // 6), max(min(40, steps // 3), min(20, steps // 6) + 1))
     return {

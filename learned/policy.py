@@ -57,18 +57,18 @@ checkpoint's own ``algo``. ``da-ppo`` and ``sa-ppo`` read the link state
 ``sa-ppo-paper`` are the paper-faithful agents (position messages, static training UEs);
 ``da-ppo-realistic`` is DA-PPO trained by ``da-ppo``'s recipe on
 ``ScenarioConfig.preset("realistic")``. How each was made: :data:`SHIPPED_COMMANDS`."""
-_PAPER_SCALE = "--runs 10000 --num-envs 16 --seed 0 --threads 1"
+_PAPER_SCALE = "--runs 10000 --num-envs 16 --seed 0"
 _SHIPPED_RECIPE = "--link-features --mobility group_random_waypoint"
 SHIPPED_COMMANDS: dict[str, str] = {
-    "da-ppo": f"mapopt train --algo da-ppo {_PAPER_SCALE} {_SHIPPED_RECIPE}",
-    "sa-ppo": f"mapopt train --algo sa-ppo {_PAPER_SCALE} {_SHIPPED_RECIPE}",
-    "da-ppo-paper": f"mapopt train --algo da-ppo {_PAPER_SCALE}",
-    "sa-ppo-paper": f"mapopt train --algo sa-ppo {_PAPER_SCALE}",
+    "da-ppo": f"mapopt train --algo da-ppo {_PAPER_SCALE} --threads 1 {_SHIPPED_RECIPE}",
+    "sa-ppo": f"mapopt train --algo sa-ppo {_PAPER_SCALE} --threads 1 {_SHIPPED_RECIPE}",
+    "da-ppo-paper": f"mapopt train --algo da-ppo {_PAPER_SCALE} --threads 1",
+    "sa-ppo-paper": f"mapopt train --algo sa-ppo {_PAPER_SCALE} --threads 1",
     # two torch threads: the same recipe in 27 min instead of about 50 (not bit-identical
     # to a one-thread run: the summation order differs)
     "da-ppo-realistic": (
-        "mapopt train --algo da-ppo --preset realistic "
-        f"{_PAPER_SCALE.replace('--threads 1', '--threads 2')} {_SHIPPED_RECIPE}"
+        f"mapopt train --algo da-ppo --preset realistic {_PAPER_SCALE} --threads 2 "
+        f"{_SHIPPED_RECIPE}"
     ),
 }
 """How a shipped policy that may be missing from a checkout is made (then copy its
