@@ -17,7 +17,7 @@ import numpy as np
 from evaluation._io import dumps_json
 from evaluation.cost import format_duration
 from mapopt import ScenarioConfig
-from mapopt.config import MOBILITY_MODELS, PRESETS
+from mapopt.config import DELTA_MODES, MOBILITY_MODELS, PRESETS
 from mapopt.energy import VERTICAL_MODELS, RotaryWingConfig
 from mapopt.planning import rollout
 from mapopt.units import BPS_PER_MBPS
@@ -674,6 +674,8 @@ def _train_config_from(args: argparse.Namespace):
                 args.neighbour_ues,
                 cfg.scenario.observation.max_neighbour_ues,
             ),
+            "--delta-mode": (args.delta_mode, cfg.scenario.reward.delta_mode),
+            "--init-from": (args.init_from, cfg.init_from),
         }
         for flag, (given, saved) in kept.items():
             if given is not None and given != saved:
@@ -702,6 +704,8 @@ def _train_config_from(args: argparse.Namespace):
             scenario = scenario.replace(**{"mobility.model": args.mobility})
         if args.neighbour_ues is not None:
             scenario = scenario.replace(**{"observation.max_neighbour_ues": args.neighbour_ues})
+        if args.delta_mode is not None:
+            scenario = scenario.replace(**{"reward.delta_mode": args.delta_mode})
         from learned.model import ModelConfig
 
         return TrainConfig(
@@ -722,6 +726,7 @@ def _train_config_from(args: argparse.Namespace):
             backend="local" if args.backend is None else args.backend,
             address=args.address,
             rollout_workers=2 if args.workers is None else args.workers,
+            init_from=args.init_from,
         )
     except ValueError as err:
         raise _UsageError(str(err)) from None
@@ -838,6 +843,18 @@ def _add_train_parser(sub) -> None:
         metavar="N",
         help="UEs each training MAP senses, its N nearest (default: the preset's, the "
         "paper's 15; the shipped da-ppo senses 18 when deployed)",
+    )
+    t.add_argument(
+        "--delta-mode",
+        choices=DELTA_MODES,
+        help="the reward's distance shaping delta_i (default gompertz, Remark 1; step: Eq. 9's "
+        "indicator; none: the sum-rate alone, no pull towards the clustering targets)",
+    )
+    t.add_argument(
+        "--init-from",
+        metavar="CKPT",
+        help="start the network from this policy or training checkpoint's weights (fine-"
+        "tuning; same architecture); optimizer, schedule and curve start afresh",
     )
     t.add_argument(
         "--link-features",

@@ -53,26 +53,43 @@ SHIPPED: dict[str, str] = {
 }
 """Name -> file in :data:`CHECKPOINT_DIR` of each shipped policy; its algorithm is the
 checkpoint's own ``algo``. ``da-ppo`` and ``sa-ppo`` read the link state
-(``ModelConfig.link_features``) and were trained with moving UEs; ``da-ppo-paper`` and
-``sa-ppo-paper`` are the paper-faithful agents (position messages, static training UEs);
-``da-ppo-realistic`` is DA-PPO trained by ``da-ppo``'s recipe on
-``ScenarioConfig.preset("realistic")``. How each was made: :data:`SHIPPED_COMMANDS`."""
+(``ModelConfig.link_features``), were trained with moving UEs on the paper's reward and
+then fine-tuned on the sum-rate alone (``reward.delta_mode="none"``, learned/README.md,
+"Lever 7"); ``da-ppo-paper`` and ``sa-ppo-paper`` are the paper-faithful agents (position
+messages, static training UEs, the paper's reward); ``da-ppo-realistic`` is DA-PPO made by
+``da-ppo``'s recipe on ``ScenarioConfig.preset("realistic")``. How each was made:
+:data:`SHIPPED_COMMANDS`."""
 _PAPER_SCALE = "--runs 10000 --num-envs 16 --seed 0"
 _SHIPPED_RECIPE = "--link-features --mobility group_random_waypoint"
+# the fine-tuning stage: 3 200 runs from the first stage's weights, a fresh optimizer and
+# schedule, rewarded with the sum-rate alone; two torch threads (not bit-identical to one)
+_TUNE = (
+    f"--runs 3200 --num-envs 16 --seed 0 --threads 2 {_SHIPPED_RECIPE} --delta-mode none --lr 3e-4"
+)
+
+
+def _tuned(algo: str, base_out: str, tuned_out: str, preset: str = "") -> str:
+    first = f"mapopt train --algo {algo}{preset} {_PAPER_SCALE}"
+    then = f"mapopt train --algo {algo}{preset} {_TUNE}"
+    threads = "2" if preset else "1"
+    return (
+        f"{first} --threads {threads} {_SHIPPED_RECIPE} --out {base_out} && {then} "
+        f"--init-from {base_out}/{algo}-seed0/policy.pt --out {tuned_out}"
+    )
+
+
 SHIPPED_COMMANDS: dict[str, str] = {
-    "da-ppo": f"mapopt train --algo da-ppo {_PAPER_SCALE} --threads 1 {_SHIPPED_RECIPE}",
-    "sa-ppo": f"mapopt train --algo sa-ppo {_PAPER_SCALE} --threads 1 {_SHIPPED_RECIPE}",
+    "da-ppo": _tuned("da-ppo", "runs", "runs/tuned"),
+    "sa-ppo": _tuned("sa-ppo", "runs", "runs/tuned"),
     "da-ppo-paper": f"mapopt train --algo da-ppo {_PAPER_SCALE} --threads 1",
     "sa-ppo-paper": f"mapopt train --algo sa-ppo {_PAPER_SCALE} --threads 1",
-    # two torch threads: the same recipe in 27 min instead of about 50 (not bit-identical
-    # to a one-thread run: the summation order differs)
-    "da-ppo-realistic": (
-        f"mapopt train --algo da-ppo --preset realistic {_PAPER_SCALE} --threads 2 "
-        f"{_SHIPPED_RECIPE}"
+    # two torch threads for the first stage too: 27 min instead of about 50
+    "da-ppo-realistic": _tuned(
+        "da-ppo", "runs/realistic", "runs/realistic-tuned", " --preset realistic"
     ),
 }
-"""How a shipped policy that may be missing from a checkout is made (then copy its
-``policy.pt`` to the file of :data:`SHIPPED`)."""
+"""How a shipped policy that may be missing from a checkout is made (then copy the last
+command's ``policy.pt`` to the file of :data:`SHIPPED`)."""
 SHIPPED_NEIGHBOUR_UES: dict[str, int] = {"da-ppo": 18, "sa-ppo": 18, "da-ppo-realistic": 18}
 """UEs each MAP of a shipped policy senses when deployed, where it is not the scenario's
 (the paper's 15, which every policy trains on): the shipped recipe's ``da-ppo``,
@@ -510,7 +527,7 @@ def load_policy(
         path = shipped_path(text)
         if not path.is_file():
             how = SHIPPED_COMMANDS.get(text)
-            made = f"; make it with `{how}` and copy its policy.pt there" if how else ""
+            made = f"; make it with `{how}` and copy the last run's policy.pt there" if how else ""
             raise FileNotFoundError(
                 f"the shipped policy {text!r} is missing ({_shown(path)}){made}"
             )

@@ -205,6 +205,13 @@ class TrainConfig(Validated):
     """Write the training checkpoint every this many updates (and at the end)."""
     resume_from: str | None = None
     """Training checkpoint to continue from (see :func:`resume_config`)."""
+    init_from: str | None = None
+    """Policy or training checkpoint whose network weights start this run (fine-tuning):
+    its ``model_config`` must equal ``model``; the optimizer, the learning-rate schedule,
+    the counters and the curve start afresh. None: the seeded initialisation."""
+    init_tensors_sha256: str | None = None
+    """Set by :func:`train` from the ``init_from`` file (its weights' checksum), so a
+    checkpoint names the weights it started from; leave None."""
     progress: bool = True
     """Show a tqdm progress bar (reward, sum-rate, coverage) on stderr."""
     rollout_block: int | None = None
@@ -243,6 +250,8 @@ class TrainConfig(Validated):
         "run_name": Optional(InstanceOf(str, "a plain directory name")),
         "checkpoint_every": Integer(1),
         "resume_from": Optional(_Path()),
+        "init_from": Optional(_Path()),
+        "init_tensors_sha256": Optional(InstanceOf(str, "None or a hex checksum")),
         "progress": Boolean(),
         "rollout_block": Optional(Integer(1)),
         "backend": Options(BACKENDS),
@@ -771,6 +780,20 @@ def _snapshot(model, optimizer, generator) -> dict[str, Any]:
     }
 
 
+def _initialise_from(model: ActorCritic, config: TrainConfig) -> TrainConfig:
+    """Load ``config.init_from``'s weights into ``model``; the config with their checksum."""
+    assert config.init_from is not None
+    ckpt = load_checkpoint(config.init_from)
+    theirs = ckpt["model_config"]
+    if theirs != config.model.to_dict():  # type: ignore[union-attr]
+        raise ValueError(
+            f"init_from={config.init_from!r}: its model_config differs from this run's "
+            "(fine-tuning keeps the architecture)"
+        )
+    model.load_state_dict(ckpt["model_state"])
+    return dataclasses.replace(config, init_tensors_sha256=ckpt["tensors_sha256"])
+
+
 def train(config: TrainConfig) -> TrainResult:
     """Train per Algorithm 1 (see the module docstring); returns where everything went."""
     torch.set_num_threads(config.threads)
@@ -778,6 +801,8 @@ def train(config: TrainConfig) -> TrainResult:
     init_gen = torch.Generator().manual_seed(_derived_seed(config.seed, _STREAM_INIT))
     gen = torch.Generator().manual_seed(_derived_seed(config.seed, _STREAM_SAMPLING))
     model = ActorCritic(config.model, generator=init_gen)  # type: ignore[arg-type]
+    if config.init_from is not None and config.resume_from is None:
+        config = _initialise_from(model, config)
     optimizer = torch.optim.Adam(model.parameters(), lr=ppo.learning_rate, eps=ppo.adam_eps)
     updates_done = runs_done = agent_steps = 0
     wall_before = 0.0

@@ -61,7 +61,7 @@ G2G_LOS_MODELS = ("3gpp_umi", "los", "nlos")
 MOBILITY_MODELS = ("static", "group_random_waypoint")
 CLUSTER_SPLITS = ("even", "random")
 DEMAND_DISTRIBUTIONS = ("poisson", "constant")
-DELTA_MODES = ("gompertz", "step")
+DELTA_MODES = ("gompertz", "step", "none")
 RATE_NORMALISATIONS = ("total_demand", "fixed")
 TARGET_REFRESHES = ("warm", "full")
 SHADOWING_CORRELATIONS = ("independent", "distance")
@@ -405,7 +405,9 @@ class RewardConfig(_Section):
     d0_m: float = 10.0
     """Reference distance d_0 to the assigned centroid (not in the paper; two steps)."""
     delta_mode: str = "gompertz"
-    """``gompertz`` (Remark 1) or ``step`` (delta = 1(d <= d_0), Eq. reward)."""
+    """``gompertz`` (Remark 1), ``step`` (delta = 1(d <= d_0), Eq. reward) or ``none``: no
+    distance shaping, delta = 1 and no d_0 term, so r_i = R(t) / R_scale, the P1 objective
+    alone (not in the paper; the shaping ties a MAP to its clustering target)."""
     gompertz_drop: float = 0.9
     """c in delta = 1 - c exp(-exp(-s (d - d_0))) (Remark 1: 0.9)."""
     gompertz_slope_per_m: float = 0.06

@@ -200,6 +200,12 @@ def test_train_takes_the_preset_into_its_scenario():
     args = parser.parse_args(["train", "--algo", "da-ppo", "--neighbour-ues", "18"])
     cfg = cli._train_config_from(args)
     assert cfg.scenario == ScenarioConfig().replace(**{"observation.max_neighbour_ues": 18})
+    args = parser.parse_args(["train", "--algo", "da-ppo", "--delta-mode", "none"])
+    cfg = cli._train_config_from(args)
+    assert cfg.scenario == ScenarioConfig().replace(**{"reward.delta_mode": "none"})
+    assert cfg.init_from is None
+    args = parser.parse_args(["train", "--algo", "da-ppo", "--init-from", "runs/a/policy.pt"])
+    assert cli._train_config_from(args).init_from == "runs/a/policy.pt"
     # a resumed run: its recorded preset, or (older checkpoints) the one its scenario is
     old = SimpleNamespace(scenario_preset=None, scenario=ScenarioConfig(episode_length_slots=7))
     assert cli._resumed_preset("paper", old) == "paper"

@@ -443,6 +443,19 @@ def test_gompertz_delta_values():
     assert got[0] > got[1] > got[2] > got[3] >= 0.1 - 1e-12
 
 
+def test_reward_without_distance_shaping_is_the_normalised_sum_rate():
+    cfg = _cfg(**{"reward.delta_mode": "none"})
+    env = VectorEnv(cfg, 2)
+    env.reset(seed=8)
+    for t in range(6):
+        _, rew, _, _, info = env.step(np.full((2, cfg.n_maps), t % 7))
+        assert np.all(info["delta"] == 1.0)
+        rate = info["sum_rate_bps"] / (cfg.n_ues * cfg.traffic.demand_mean_bps)
+        # every agent gets R / R_scale, wherever its target is (no d_0 offset either)
+        np.testing.assert_allclose(rew, np.repeat(rate[:, None], cfg.n_maps, 1), rtol=1e-12)
+        assert np.ptp(info["target_distance_m"]) > 0
+
+
 def test_reward_with_step_delta():
     cfg = _cfg(**{"reward.delta_mode": "step", "reward.d0_m": 30.0})
     env = VectorEnv(cfg, 2)

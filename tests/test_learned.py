@@ -526,6 +526,38 @@ def test_resume_rejects_a_changed_setting(tmp_path):
         resume_config(part.policy_path)
 
 
+def test_init_from_starts_from_the_weights_and_records_them(tmp_path):
+    base = train(_tiny(tmp_path, "base"))
+    base_ckpt = load_checkpoint(base.policy_path)
+    still = PPOConfig(learning_rate=1e-9)  # Adam moves each weight by about lr per step
+    cfg = _tiny(tmp_path, "tuned", init_from=str(base.policy_path), ppo=still)
+    tuned = train(cfg)
+    ckpt = load_checkpoint(tuned.policy_path)
+    fresh = load_checkpoint(train(_tiny(tmp_path, "fresh", ppo=still)).policy_path)
+
+    def close(a, b):
+        return all(torch.allclose(a[k], b[k], rtol=0, atol=1e-6) for k in a)
+
+    # the run started from the loaded weights, not from the seeded initialisation
+    assert close(ckpt["model_state"], base_ckpt["model_state"])
+    assert not close(fresh["model_state"], base_ckpt["model_state"])
+    assert ckpt["train_config"]["init_from"] == str(base.policy_path)
+    assert ckpt["train_config"]["init_tensors_sha256"] == base_ckpt["tensors_sha256"]
+    # a fresh run: its own counters and curve, not the base run's
+    assert ckpt["updates_done"] == len(_rows(tuned.metrics_path)) == cfg.updates
+    # resuming the fine-tuned run continues its own checkpoint
+    resumed = train(resume_config(tuned.checkpoint_path, runs=cfg.runs + 2, progress=False))
+    assert resumed.updates_done == cfg.updates + 1
+
+
+def test_init_from_refuses_another_architecture(tmp_path):
+    sa = train(_tiny(tmp_path, "sa", algo="sa-ppo"))
+    with pytest.raises(ValueError, match="init_from.*model_config differs"):
+        train(_tiny(tmp_path, "da", init_from=str(sa.policy_path)))
+    with pytest.raises(FileNotFoundError):
+        train(_tiny(tmp_path, "none", init_from=str(tmp_path / "missing.pt")))
+
+
 def test_keyboard_interrupt_checkpoints_the_last_finished_update(tmp_path, monkeypatch):
     import importlib
 
@@ -899,12 +931,18 @@ def test_shipped_policies_load_and_plan(name):
     assert path.is_file(), f"{path} is not shipped"
     raw = torch.load(path, weights_only=True)
     algo = name.removesuffix("-paper")
-    assert raw["algo"] == algo and raw["runs_done"] == 10_000 and raw["kind"] == "policy"
-    # the shipped recipe reads the link state on moving UEs; the paper-faithful agents do not
+    # the shipped recipe reads the link state on moving UEs and is fine-tuned on the
+    # sum-rate alone from a first stage's weights; the paper-faithful agents are neither
     recipe = not name.endswith("-paper")
+    runs = 3_200 if recipe else 10_000
+    assert raw["algo"] == algo and raw["runs_done"] == runs and raw["kind"] == "policy"
     assert raw["model_config"].get("link_features", False) == recipe
     mobility = raw["scenario_config"]["mobility"]["model"]
     assert mobility == ("group_random_waypoint" if recipe else "static")
+    delta_mode = raw["scenario_config"]["reward"]["delta_mode"]
+    assert delta_mode == ("none" if recipe else "gompertz")
+    started = raw["train_config"].get("init_tensors_sha256")
+    assert (started is not None and started != raw["tensors_sha256"]) == recipe
     # the metadata names no directory of the machine it was trained on
     assert not any(str(v).startswith("/") for v in raw["train_config"].values())
     assert path.stat().st_size < 2 * 1024 * 1024
@@ -925,8 +963,9 @@ def test_the_realistic_policy_is_the_shipped_recipe_on_the_realistic_preset():
     from learned.policy import SHIPPED_NEIGHBOUR_UES, tensors_digest
 
     raw = torch.load(CHECKPOINT_DIR / "da-ppo-realistic.pt", weights_only=True)
-    assert raw["algo"] == "da-ppo" and raw["runs_done"] == 10_000 and raw["kind"] == "policy"
+    assert raw["algo"] == "da-ppo" and raw["runs_done"] == 3_200 and raw["kind"] == "policy"
     assert raw["model_config"]["link_features"] is True
+    assert raw["scenario_config"]["reward"]["delta_mode"] == "none"
     assert raw["train_config"]["scenario_preset"] == "realistic"
     trained_on = ScenarioConfig.from_dict(raw["scenario_config"])
     realistic = ScenarioConfig.preset("realistic")
@@ -937,6 +976,29 @@ def test_the_realistic_policy_is_the_shipped_recipe_on_the_realistic_preset():
     planner = load_policy("da-ppo-realistic")
     assert planner.neighbour_ues == SHIPPED_NEIGHBOUR_UES["da-ppo-realistic"] == 18
     assert rollout(planner, realistic, seed=0, steps=5).violations.sum() == 0
+
+
+@pytest.mark.parametrize("name", ["da-ppo", "sa-ppo", "da-ppo-realistic"])
+def test_shipped_commands_make_the_shipped_configs(name):
+    """Each stage of SHIPPED_COMMANDS parses, and the last one is the config the shipped
+    file records (its tuning stage; the first stage's file is where --init-from points)."""
+    from evaluation.cli import _train_config_from, build_parser
+    from learned.policy import SHIPPED_COMMANDS
+
+    stages = [c.split()[2:] for c in SHIPPED_COMMANDS[name].split(" && ")]
+    assert len(stages) == 2 and all(
+        c.startswith("mapopt train ") for c in SHIPPED_COMMANDS[name].split(" && ")
+    )
+    first, last = (_train_config_from(build_parser().parse_args(["train", *s])) for s in stages)
+    assert last.init_from == str(first.run_dir / "policy.pt")
+    assert first.scenario.reward.delta_mode == "gompertz" and first.runs == 10_000
+    raw = torch.load(CHECKPOINT_DIR / f"{name}.pt", weights_only=True)
+    saved = raw["train_config"]
+    for key in ("algo", "runs", "num_envs", "seed", "team_reward", "threads", "out_dir"):
+        assert saved[key] == getattr(last, key), key
+    assert saved["init_from"] == last.init_from
+    assert ScenarioConfig.from_dict(saved["scenario"]) == last.scenario
+    assert saved["model"] == last.model.to_dict() and saved["ppo"] == last.ppo.to_dict()
 
 
 @pytest.mark.parametrize("name", ["da-ppo", "da-ppo-paper"])
@@ -1100,6 +1162,21 @@ def test_cli_train_and_resume(tmp_path, capsys):
         ["train", "--algo", "da-ppo", "--lr", "-1"],
         ["train", "--algo", "da-ppo", "--neighbour-ues", "0"],
         ["train", "--resume", str(ckpt), "--neighbour-ues", "18"],
+        ["train", "--algo", "da-ppo", "--delta-mode", "linear"],
+        ["train", "--resume", str(ckpt), "--delta-mode", "none"],
+        ["train", "--resume", str(ckpt), "--init-from", str(ckpt)],
+        [
+            "train",
+            "--algo",
+            "da-ppo",
+            "--init-from",
+            str(tmp_path / "none.pt"),
+            "--out",
+            str(tmp_path),
+        ]
+        + common,
+        # an sa-ppo network cannot start a da-ppo run
+        ["train", "--algo", "da-ppo", "--init-from", str(ckpt), "--out", str(tmp_path)] + common,
         ["train", "--resume", str(tmp_path / "none.pt")],
         ["train", "--resume", str(ckpt), "--seed", "5"],
         ["train", "--algo", "sa-ppo", "--seed", "2", "--out", str(tmp_path)] + common,

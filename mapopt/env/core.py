@@ -346,15 +346,17 @@ class VectorEnv:
         dist = np.linalg.norm(self.map_positions_m - target, axis=-1)
         if rcfg.delta_mode == "gompertz":
             delta = gompertz_delta(dist, rcfg.d0_m, rcfg.gompertz_drop, rcfg.gompertz_slope_per_m)
-        else:
+        elif rcfg.delta_mode == "step":
             delta = (dist <= rcfg.d0_m).astype(float)
+        else:  # "none": the sum-rate alone, no pull towards the targets
+            delta = np.ones_like(dist)
         if rcfg.rate_normalisation == "total_demand":
             scale = np.maximum(mask.sum(axis=1), 1) * self.config.traffic.demand_mean_bps
         else:
             scale = np.full(self.num_envs, rcfg.rate_scale_bps)
         rate = (net.sum_rate_bps / scale)[:, None]
         d_norm = dist / self._d_max
-        d0_norm = rcfg.d0_m / self._d_max
+        d0_norm = 0.0 if rcfg.delta_mode == "none" else rcfg.d0_m / self._d_max
         rewards = (delta - 1.0) * d_norm + delta * (rate - d0_norm)
         return rewards, delta, dist, assignment
 
