@@ -63,7 +63,8 @@ SIDES = ("paper", "realistic")
 """The two presets compared, the paper's first."""
 RETRAINED_POLICY = "da-ppo-realistic"
 """DA-PPO retrained on the realistic preset by the shipped ``da-ppo``'s recipe (link state,
-moving training UEs, 18 sensed UEs: ``learned.policy.SHIPPED_COMMANDS``), drawn greedy as
+moving training UEs, fine-tuned on the sum-rate alone, 18 sensed UEs:
+``learned.policy.SHIPPED_COMMANDS``), drawn greedy as
 the shipped ``da-ppo`` is (:data:`evaluation.reproduce.DEFAULT_DA_POLICY`)."""
 MATCH_TOLERANCE = 0.02
 """Two sum-rates "match" (the paper's Fig. hist wording) within this fraction of the

@@ -33,6 +33,12 @@ continues exactly the curve an uninterrupted run would have produced (same
 rows in ``metrics.csv`` except the timing columns); rows the CSV holds beyond
 the checkpoint (written after it, before a crash) are dropped first.
 
+**Fine-tuning.** ``init_from`` starts a new run from another checkpoint's weights
+(same architecture) instead of the seeded initialisation: a fresh optimizer, schedule,
+counters and curve, the source's checksum kept in ``init_tensors_sha256``. The shipped
+recipe uses it for its second stage, on the sum-rate reward (``reward.delta_mode =
+"none"``; learned/README.md, "Lever 7").
+
 **Rollout blocks and Ray.** With ``rollout_block`` = G the runs of an update are
 played as blocks of G envs, each block with its own ``VectorEnv`` seeded from
 ``(seed, update, block)``, its own action generator seeded likewise and its own
