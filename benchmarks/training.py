@@ -12,7 +12,8 @@ slots per update, 3 MAPs, PPO defaults):
   alone (random moves) and with the policy (sampling, feasibility masks);
 * update throughput (agent-steps of experience per second) of one PPO update
   (GAE, ``epochs`` passes of minibatch Adam steps);
-* the projected wall time of the paper's 10 000 runs at these rates;
+* the projected wall time of the paper's 10 000 runs at these rates, and of the shipped
+  recipe's two stages (10 000 runs, then 3 200 fine-tuning runs: ``TUNE_RUNS``);
 * the decision latency of DA-PPO for all agents of one slot (``act`` on one
   PlannerState, as in Algorithm 2) for M = 3 and M = 20.
 """
@@ -37,6 +38,7 @@ from mapopt.env import VectorEnv
 from mapopt.planning import planner_state, sensed_config
 
 PAPER_RUNS = 10_000
+TUNE_RUNS = 3_200  # the shipped recipe's second stage (learned.policy.SHIPPED_COMMANDS)
 
 
 def bench_training(cfg: TrainConfig, repeats: int) -> dict[str, float]:
@@ -147,6 +149,10 @@ def main() -> None:
     print(
         f"  paper scale ({PAPER_RUNS} runs x 300 slots x 3 MAPs = {paper_steps / 1e6:.0f}M "
         f"agent-steps): about {hours:.1f} h at this rate"
+    )
+    print(
+        f"  shipped recipe ({PAPER_RUNS} + {TUNE_RUNS} runs): about "
+        f"{hours * (PAPER_RUNS + TUNE_RUNS) / PAPER_RUNS:.1f} h at this rate"
     )
     for name, m in ((n, m) for n in SHIPPED if n.startswith("da-ppo") for m in (3, 20)):
         lat = bench_latency(m, calls=100 if args.quick else 500, threads=args.threads, name=name)
