@@ -68,24 +68,28 @@ _TUNE = (
 )
 
 
-def _tuned(algo: str, base_out: str, tuned_out: str, preset: str = "") -> str:
-    first = f"mapopt train --algo {algo}{preset} {_PAPER_SCALE}"
+def _tuned(algo: str, base_out: str, tuned_out: str, first_threads: int, preset: str = "") -> str:
+    """The shipped recipe's two stages: the shaped run, then the tuning run from its weights."""
+    first = f"mapopt train --algo {algo}{preset} {_PAPER_SCALE} --threads {first_threads}"
     then = f"mapopt train --algo {algo}{preset} {_TUNE}"
-    threads = "2" if preset else "1"
     return (
-        f"{first} --threads {threads} {_SHIPPED_RECIPE} --out {base_out} && {then} "
+        f"{first} {_SHIPPED_RECIPE} --out {base_out} && {then} "
         f"--init-from {base_out}/{algo}-seed0/policy.pt --out {tuned_out}"
     )
 
 
 SHIPPED_COMMANDS: dict[str, str] = {
-    "da-ppo": _tuned("da-ppo", "runs", "runs/tuned"),
-    "sa-ppo": _tuned("sa-ppo", "runs", "runs/tuned"),
+    "da-ppo": _tuned("da-ppo", "runs", "runs/tuned", first_threads=1),
+    "sa-ppo": _tuned("sa-ppo", "runs", "runs/tuned", first_threads=1),
     "da-ppo-paper": f"mapopt train --algo da-ppo {_PAPER_SCALE} --threads 1",
     "sa-ppo-paper": f"mapopt train --algo sa-ppo {_PAPER_SCALE} --threads 1",
     # two torch threads for the first stage too: 27 min instead of about 50
     "da-ppo-realistic": _tuned(
-        "da-ppo", "runs/realistic", "runs/realistic-tuned", " --preset realistic"
+        "da-ppo",
+        "runs/realistic",
+        "runs/realistic-tuned",
+        first_threads=2,
+        preset=" --preset realistic",
     ),
 }
 """How a shipped policy that may be missing from a checkout is made (then copy the last

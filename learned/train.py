@@ -280,6 +280,8 @@ class TrainConfig(Validated):
             raise invalid(
                 "model.n_agents", model.n_agents, f"scenario.n_maps={self.scenario.n_maps}"
             )
+        if self.init_tensors_sha256 is not None and self.init_from is None:
+            raise invalid("init_tensors_sha256", self.init_tensors_sha256, "None without init_from")
         name = self.run_name
         if name is not None and (not name or "/" in name or name in (".", "..")):
             raise invalid("run_name", name, "None or a plain directory name")

@@ -556,6 +556,8 @@ def test_init_from_refuses_another_architecture(tmp_path):
         train(_tiny(tmp_path, "da", init_from=str(sa.policy_path)))
     with pytest.raises(FileNotFoundError):
         train(_tiny(tmp_path, "none", init_from=str(tmp_path / "missing.pt")))
+    with pytest.raises(ValueError, match="init_tensors_sha256"):
+        _tiny(tmp_path, "x", init_tensors_sha256="ab" * 32)  # names weights it never loaded
 
 
 def test_keyboard_interrupt_checkpoints_the_last_finished_update(tmp_path, monkeypatch):
