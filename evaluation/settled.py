@@ -27,7 +27,7 @@ from evaluation.diagnose import pair_distances
 from evaluation.harness import load_record, load_run
 from evaluation.policies import parse_policies
 from evaluation.reproduce import paired_ratio, settled_start
-from mapopt.units import BPS_PER_MBPS
+from mapopt.units import BPS_PER_GBPS, BPS_PER_MBPS
 
 
 @dataclass(frozen=True)
@@ -65,7 +65,7 @@ def settled(out_dir: str | os.PathLike, policy: str, reference: str, runs: int) 
         gaps = pair_distances(pos[..., :2])
         per_run.append(
             (
-                a["sum_rate_bps"][start:].mean() / 1e9,
+                a["sum_rate_bps"][start:].mean() / BPS_PER_GBPS,
                 pos[..., 2].mean(),
                 a["coverage"][start:].mean(),
                 gaps.min(axis=1).mean() if gaps.size else np.nan,
@@ -76,7 +76,7 @@ def settled(out_dir: str | os.PathLike, policy: str, reference: str, runs: int) 
     return Settled(
         policy,
         runs,
-        float(rate.mean()) * BPS_PER_MBPS / 1e9,
+        float(rate.mean()) * BPS_PER_MBPS / BPS_PER_GBPS,
         paired_ratio(rate, ref),
         float(np.min(rate / ref)),
         *(float(m) for m in means),
