@@ -18,6 +18,7 @@ graph search: at M = 20, K = 1000 a slot's decision is the KMeans alone
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from functools import lru_cache
@@ -26,11 +27,21 @@ from typing import Any, Literal
 import networkx as nx
 import numpy as np
 
+from baselines._checks import MAX_KMEANS_INIT, Episode, check_act, check_reset
 from mapopt.config import ScenarioConfig
 from mapopt.kinematics import HOVER, lattice_axes, unit_moves
-from mapopt.planning import PlannerState, check_planner_state
+from mapopt.planning import PlannerState
 from mapopt.targets import assign_targets, centroid_targets, kmeans_batched, kmeans_sklearn
-from mapopt.validation import Integer, Options, Validated, invalid
+from mapopt.validation import (
+    InstanceOf,
+    Integer,
+    Options,
+    Validated,
+    Vector,
+    as_float_array,
+    invalid,
+    validate,
+)
 
 KMEANS_BACKENDS = ("sklearn", "batched")
 SEARCHES = ("dijkstra", "astar")
@@ -51,6 +62,16 @@ def _step_code_table() -> np.ndarray:
 _STEP_CODE_TO_ACTION = _step_code_table()
 # |position - node| below this fraction of step_m counts as "on the node"
 _ON_NODE_TOLERANCE = 1e-6
+#: Radial factor on a snapping move that would be longer than ``step_m``: C5 holds despite
+#: rounding (as the receding horizon's ``STEP_SAFETY``).
+_SNAP_SAFETY = 1.0 - 1e-9
+#: Largest lattice ``search="astar"`` builds a networkx graph of: about 1.3 kB and 65 us of
+#: build per node (measured at the default 41 x 41 x 23), so 10**6 nodes is over a gigabyte
+#: and a minute; the default ``"dijkstra"`` builds no graph and has no such bound.
+MAX_ASTAR_NODES = 10**6
+#: Largest M x (n_x + n_y + n_z) of a zone's lattice: the int64 paths of all MAPs, each up
+#: to that many nodes long, take 24 bytes a node (2.4 GB here; 306 nodes by default).
+MAX_PATH_NODES = 10**8
 
 
 @lru_cache(maxsize=1)
@@ -59,13 +80,21 @@ def _warm_sklearn() -> None:
     kmeans_sklearn(np.arange(4.0).reshape(2, 2), 1, seed=0, n_init=1)
 
 
+_CONFIG = InstanceOf(ScenarioConfig)
+
+
 def lattice_shape(config: ScenarioConfig) -> tuple[int, int, int]:
     """Number of lattice nodes along x, y and z of the zone (41 x 41 x 23 by default)."""
+    validate("config", config, _CONFIG)
     xs, ys, zs = lattice_axes(config)
     return xs.size, ys.size, zs.size
 
 
-@lru_cache(maxsize=8)
+def _check_shape(shape: Any) -> tuple[int, int, int]:
+    """``shape`` as a tuple of 3 ints >= 1, or a ValueError naming ``shape``."""
+    return validate("shape", shape, Vector(3, Integer(1)))
+
+
 def lattice_graph(shape: tuple[int, int, int]) -> nx.Graph:
     """The zone's lattice as an undirected graph, cached per lattice shape.
 
@@ -73,7 +102,22 @@ def lattice_graph(shape: tuple[int, int, int]) -> nx.Graph:
     join nodes one step apart along one axis, with ``weight`` 1 (one slot).
     All edges weigh the same, so the graph depends on the shape alone and one
     cached copy serves every zone of that shape. Do not mutate the result.
+    ``shape`` is 3 ints >= 1 with at most ``MAX_ASTAR_NODES`` nodes in all.
     """
+    shape = _check_shape(shape)
+    nodes = math.prod(shape)
+    if nodes > MAX_ASTAR_NODES:
+        raise invalid(
+            "shape",
+            shape,
+            f"a lattice of at most MAX_ASTAR_NODES={MAX_ASTAR_NODES:g} nodes (this one has "
+            f"{nodes:.3g}: about {nodes * 1.3e3 / 1e9:.3g} GB as a networkx graph)",
+        )
+    return _lattice_graph(shape)
+
+
+@lru_cache(maxsize=8)
+def _lattice_graph(shape: tuple[int, int, int]) -> nx.Graph:
     idx = np.arange(int(np.prod(shape))).reshape(shape)
     graph = nx.Graph()
     graph.add_nodes_from(range(idx.size))
@@ -84,18 +128,45 @@ def lattice_graph(shape: tuple[int, int, int]) -> nx.Graph:
     return graph
 
 
+# the cache is the checked function's: clear and inspect it through lattice_graph
+lattice_graph.cache_clear = _lattice_graph.cache_clear  # type: ignore[attr-defined]
+lattice_graph.cache_info = _lattice_graph.cache_info  # type: ignore[attr-defined]
+
+
 def snap_to_lattice(points_m: np.ndarray, config: ScenarioConfig) -> np.ndarray:
-    """(..., 3) int indices of the lattice node nearest to each point (clipped to the zone)."""
-    lo = np.asarray(config.zone_low_m)
+    """(..., 3) int indices of the lattice node nearest to each point (clipped to the zone).
+
+    ``points_m`` (..., 3) finite; any finite point, however far, gets its nearest node.
+    """
     shape = np.asarray(lattice_shape(config))
-    idx = np.rint((np.asarray(points_m, dtype=float) - lo) / config.step_m).astype(np.int64)
-    return np.clip(idx, 0, shape - 1)
+    points = as_float_array("points_m", points_m, shape_tail=(3,))
+    lo = np.asarray(config.zone_low_m)
+    # clip before the cast: a far point's index may not fit an int64 (same ints otherwise)
+    idx = np.clip(np.rint((points - lo) / config.step_m), 0, shape - 1)
+    return idx.astype(np.int64)
 
 
 def lattice_positions(indices: np.ndarray, config: ScenarioConfig) -> np.ndarray:
     """(..., 3) positions in metres of lattice nodes given by int indices (..., 3)."""
+    shape = lattice_shape(config)
     axes = lattice_axes(config)
-    indices = np.asarray(indices, dtype=np.int64)
+    arr = np.asarray(indices)
+    if (
+        arr.dtype.kind not in "iu"
+        or arr.ndim < 1
+        or arr.shape[-1] != 3
+        or np.any(arr < 0)
+        or np.any(arr >= np.asarray(shape))
+    ):
+        shown = arr.tolist() if arr.size <= 6 else f"<array of shape {arr.shape}>"
+        nx_, ny_, nz_ = shape
+        raise invalid(
+            "indices",
+            shown,
+            f"an integer array (..., 3) of nodes i, j, k with 0 <= i < {nx_}, 0 <= j < {ny_}, "
+            f"0 <= k < {nz_}",
+        )
+    indices = arr.astype(np.int64, copy=False)
     return np.stack([axes[a][indices[..., a]] for a in range(3)], axis=-1)
 
 
@@ -173,13 +244,14 @@ def lattice_path(
     >>> lattice_path(np.array([0, 0, 0]), np.array([1, 0, 2]), (3, 3, 3)).tolist()
     [[0, 0, 0], [1, 0, 0], [1, 0, 1], [1, 0, 2]]
     """
+    shape = _check_shape(shape)
     start = _lattice_node("start_index", start_index, shape)
     goal = _lattice_node("goal_index", goal_index, shape)
     if search == "dijkstra":
         return _x_then_y_then_z(start, goal)
     if search == "astar":
         s, g = (int(np.ravel_multi_index(tuple(n.tolist()), shape)) for n in (start, goal))
-        graph = lattice_graph(shape)
+        graph = lattice_graph(shape)  # refuses a lattice beyond MAX_ASTAR_NODES
         nodes = nx.astar_path(graph, s, g, heuristic=_l1_heuristic(shape), weight="weight")
         return np.stack(np.unravel_index(np.asarray(nodes, dtype=np.int64), shape), axis=-1)
     raise invalid("search", search, Options(SEARCHES).describe())
@@ -194,7 +266,11 @@ def path_actions(path_indices: np.ndarray) -> np.ndarray:
     >>> path_actions(np.array([[0, 0, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1]])).tolist()
     [2, 0, 4]
     """
-    steps = np.diff(np.asarray(path_indices, dtype=np.int64), axis=-2)
+    arr = np.asarray(path_indices)
+    if arr.dtype.kind not in "iu" or arr.ndim < 2 or arr.shape[-1] != 3 or arr.shape[-2] < 1:
+        shown = arr.tolist() if arr.size <= 6 else f"<array of shape {arr.shape}>"
+        raise invalid("path_indices", shown, "an integer array (..., P + 1, 3) of lattice nodes")
+    steps = np.diff(arr.astype(np.int64, copy=False), axis=-2)
     code = np.full(steps.shape[:-1], -1, dtype=np.int64)
     if np.all(np.abs(steps) <= 1):
         code = _STEP_CODE_TO_ACTION[(steps + 1) @ _STEP_WEIGHTS]
@@ -222,7 +298,7 @@ class CentralizedSettings(Validated):
     """``"sklearn"`` (scikit-learn's KMeans) or ``"batched"`` (the numpy KMeans of
     :mod:`mapopt.targets`: k-means++ and Lloyd)."""
     n_init: int = 10
-    """KMeans restarts per re-clustering."""
+    """KMeans restarts per re-clustering (at most ``MAX_KMEANS_INIT``, 1000)."""
     search: Literal["dijkstra", "astar"] = "dijkstra"
     """Shortest paths on the lattice: ``"dijkstra"``, the paper's (networkx
     Dijkstra's path, node for node, in closed form: :func:`lattice_path`), or
@@ -232,7 +308,7 @@ class CentralizedSettings(Validated):
     _parameter_constraints = {
         "tau_c": Integer(1),
         "kmeans_backend": Options(KMEANS_BACKENDS),
-        "n_init": Integer(1),
+        "n_init": Integer(1, MAX_KMEANS_INIT),
         "search": Options(SEARCHES),
     }
 
@@ -253,10 +329,21 @@ class CentralizedPlanner:
 
     A MAP off the lattice (after float moves of another planner) first moves
     straight to its nearest node; that displacement is at most
-    ``step_m * sqrt(3) / 2`` long (C5) and ends inside the zone (C4). Only
-    then, and only if every MAP sits exactly on a node, the moves are ints
-    (M,); otherwise that slot's moves are displacements (M, 3). On the env's
-    lattice deployment the moves are always ints.
+    ``step_m * sqrt(3) / 2`` long (C5) and ends inside the zone (C4) when the
+    zone's sides are multiples of ``step_m``. Where one is not, the nearest node
+    to a MAP near its upper face may lie up to a step away per axis; a move
+    longer than ``step_m`` is then shortened to just under it (C5) along the same
+    line, and the MAP snaps on a later slot. Only once every MAP sits exactly on
+    a node the moves are ints (M,); otherwise that slot's moves are
+    displacements (M, 3). On the env's lattice deployment the moves are always
+    ints. So every move is at most one step long and ends in the zone.
+
+    The states it plans for are those :mod:`baselines._checks` accepts, as every
+    planner of :mod:`baselines`: every MAP in the zone (no move can meet C4 and C5
+    for a MAP farther out; the environment never produces one), the M and the
+    config of the state ``reset`` was given, and ``reset`` before ``act``.
+    ``reset`` also refuses a lattice too large to plan on (``MAX_PATH_NODES``;
+    ``MAX_ASTAR_NODES`` for ``"astar"``).
 
     ``stats`` records ``decision_s`` (wall time of each ``act``, re-planning
     included), ``replans`` (KMeans + paths runs) and ``repaths`` (paths
@@ -286,6 +373,7 @@ class CentralizedPlanner:
         search: Literal["dijkstra", "astar"] = "dijkstra",
     ) -> None:
         self.settings = CentralizedSettings(tau_c, kmeans_backend, n_init, search)
+        self._episode: Episode | None = None
         self.name = f"centralized:tau={self.settings.tau_c}"
         self.stats: dict[str, Any] = {"decision_s": [], "replans": 0, "repaths": 0}
         self.targets_m: np.ndarray | None = None
@@ -294,10 +382,13 @@ class CentralizedPlanner:
     # -- episode -----------------------------------------------------------------
     def reset(self, initial_state: PlannerState, rng: np.random.Generator) -> None:
         """Start an episode: forget the plan; the first ``act`` re-plans."""
-        check_planner_state(initial_state)
+        episode = check_reset(initial_state, rng)
+        shape = lattice_shape(initial_state.config)
+        _check_lattice_size(initial_state.config, shape, episode.n_maps, self.settings.search)
+        self._episode = episode
         self._rng = rng
         self._config = initial_state.config
-        self._shape = lattice_shape(self._config)
+        self._shape = shape
         # one-off set-up outside the timed slots, not decision time: the graph
         # of the networkx search, and scikit-learn's first KMeans (imports and
         # thread-pool discovery, about a second), run on dummy points with a
@@ -321,7 +412,7 @@ class CentralizedPlanner:
     def act(self, state: PlannerState) -> np.ndarray:
         """Moves of all MAPs: ints (M,), or displacements (M, 3) while snapping to the lattice."""
         t0 = time.perf_counter()
-        check_planner_state(state)
+        check_act(state, self._episode)
         cfg = self._config
         pos = np.asarray(state.map_positions_m, dtype=float)
         node = snap_to_lattice(pos, cfg)
@@ -352,6 +443,11 @@ class CentralizedPlanner:
                 moves[moving] = path_actions(pairs)[:, 0]
         else:  # snap off-lattice MAPs onto their node, the others step along their paths
             moves = lattice_positions(nxt, cfg) - pos
+            # a node beyond a step (near an upper face off the lattice): go part way (C5)
+            length = np.linalg.norm(moves, axis=1)
+            far = length > cfg.step_m
+            if far.any():
+                moves[far] *= (cfg.step_m * _SNAP_SAFETY / length[far])[:, None]
         self.stats["decision_s"].append(time.perf_counter() - t0)
         return moves
 
@@ -388,7 +484,34 @@ class CentralizedPlanner:
         self.stats["replans"] += 1
 
 
+def _check_lattice_size(
+    config: ScenarioConfig, shape: tuple[int, int, int], n_maps: int, search: str
+) -> None:
+    """Refuse a zone whose lattice paths (or A* graph) would take absurd memory."""
+    nodes = int(np.prod(shape))
+    if search == "astar" and nodes > MAX_ASTAR_NODES:
+        raise invalid(
+            "search",
+            search,
+            f"'dijkstra' on a lattice of {shape[0]} x {shape[1]} x {shape[2]} = {nodes:.3g} "
+            f"nodes: 'astar' builds a graph of at most MAX_ASTAR_NODES={MAX_ASTAR_NODES:g} "
+            f"(this one would take about {nodes * 1.3e3 / 1e9:.3g} GB)",
+        )
+    path_nodes = n_maps * sum(shape)
+    if path_nodes > MAX_PATH_NODES:
+        raise invalid(
+            "config.step_m",
+            config.step_m,
+            f"large enough that the lattice paths fit: a {shape[0]} x {shape[1]} x {shape[2]} "
+            f"lattice and M={n_maps} give M x (n_x + n_y + n_z) = {path_nodes:.3g} path nodes, "
+            f"beyond MAX_PATH_NODES={MAX_PATH_NODES:g} (24 bytes a node: "
+            f"{path_nodes * 24 / 1e9:.3g} GB); or a smaller zone, or fewer MAPs",
+        )
+
+
 __all__ = [
+    "MAX_ASTAR_NODES",
+    "MAX_PATH_NODES",
     "CentralizedPlanner",
     "CentralizedSettings",
     "lattice_graph",

@@ -76,12 +76,20 @@ import cvxpy as cp
 import numpy as np
 
 from baselines import casadi_ops
+from baselines._checks import (
+    MAX_NLP_TERMS,
+    MAX_RANDOM_STARTS,
+    MAX_SCORE_ELEMENTS,
+    Episode,
+    check_act,
+    check_reset,
+)
 from baselines.surrogate import SurrogateModel, SurrogateSettings
 from mapopt import energy
 from mapopt.config import MobilityConfig, ObservationConfig, RewardConfig, ScenarioConfig
 from mapopt.energy import RotaryWingConfig
 from mapopt.network import ChannelDraws, NetworkModel, draw_channel
-from mapopt.planning import PlannerState, check_planner_state
+from mapopt.planning import PlannerState
 from mapopt.targets import assign_targets, cluster_ues
 from mapopt.validation import (
     REJECT,
@@ -93,9 +101,12 @@ from mapopt.validation import (
     Options,
     Real,
     Validated,
+    as_positions,
     invalid,
     validate,
 )
+
+_CONFIG = InstanceOf(ScenarioConfig)
 
 #: Radial safety factor on the executed step: C5 is then met despite rounding.
 STEP_SAFETY = 1.0 - 1e-9
@@ -128,6 +139,25 @@ _ENERGY_HORIZ_EPS_M2 = 1e-4
 SCALE_OPTIONS: Mapping[str, Any] = MappingProxyType(
     {"horizon": 3, "max_ue_groups": 32, "n_random_starts": 0}
 )
+#: Largest ``horizon``: the NLP is built step by step (about 45 us of CasADi graph per MAP,
+#: UE column and step, measured at H = 40), and 1000 steps already outlast any episode the
+#: experiments run (300 slots by default).
+MAX_HORIZON = 1000
+#: Largest ``continuation_slots``: beyond 10**5 slots the continuation's rates weigh
+#: nothing under any discount below 1 - 1e-4, and its waypoints are held in memory.
+MAX_CONTINUATION_SLOTS = 10**5
+#: Largest ``score_draws``: common channel draws per scored slot, each one more exact
+#: evaluation of every candidate.
+MAX_SCORE_DRAWS = 10**4
+#: IPOPT's iteration counter is a 32-bit int: a larger ``max_iter`` wrapped to a negative
+#: value that IPOPT refused, and every solve fell back silently.
+MAX_IPOPT_ITER = 2**31 - 1
+#: Largest ``move_weight`` (per step_m^2): the normalised sum-rate is O(1), so beyond 10**6
+#: the penalty is all IPOPT sees; at 1e308 the objective overflowed and every solve failed.
+MAX_MOVE_WEIGHT = 1e6
+#: Largest ``energy_weight_bits_per_j``: 10**7 times the bits per joule the MAPs deliver
+#: (about 10**8); at 1e308 every energy price was inf and no plan could be scored.
+MAX_ENERGY_WEIGHT_BITS_PER_J = 1e15
 
 
 # -- the NLP ----------------------------------------------------------------------------
@@ -163,6 +193,17 @@ class HorizonNLP:
         grouped: bool = False,
         energy_model: RotaryWingConfig | None = None,
     ) -> None:
+        validate("config", config, _CONFIG)
+        n_maps = validate("n_maps", n_maps, Integer(1))
+        n_ues = validate("n_ues", n_ues, Integer(1))
+        horizon = validate("horizon", horizon, Integer(1, MAX_HORIZON))
+        if horizon * n_maps * n_ues > MAX_NLP_TERMS:
+            raise invalid(
+                "horizon",
+                horizon,
+                f"small enough that H x M x K = {horizon * n_maps * n_ues:.3g} surrogate terms "
+                f"fit MAX_NLP_TERMS={MAX_NLP_TERMS:g} (M={n_maps}, K={n_ues})",
+            )
         self.config, self.m, self.k, self.h = config, n_maps, n_ues, horizon
         self.grouped = grouped
         self.energy_model = energy_model
@@ -386,6 +427,9 @@ class StepProjector:
     """
 
     def __init__(self, config: ScenarioConfig, n_maps: int, n_cuts: int = 4) -> None:
+        validate("config", config, _CONFIG)
+        n_maps = validate("n_maps", n_maps, Integer(1, MAX_NLP_TERMS))
+        n_cuts = validate("n_cuts", n_cuts, Integer(1, 100))
         self.config, self.m, self.n_cuts = config, n_maps, n_cuts
         self.step = config.step_m
         self.lo, self.hi = np.asarray(config.zone_low_m), np.asarray(config.zone_high_m)
@@ -412,6 +456,8 @@ class StepProjector:
         constraint tolerance) skips the QP: the radial shrink and clip of
         :func:`safe_displacement` are then the projection to that accuracy.
         """
+        p0 = _moves("p0", p0, self.m)
+        target = _moves("target", target, self.m)
         norm_t = np.linalg.norm(target, axis=1)
         end = p0 + target
         slack = 1e-6 * max(1.0, float(np.max(np.abs(self.hi))))
@@ -456,7 +502,17 @@ def safe_displacement(p0: np.ndarray, d: np.ndarray, config: ScenarioConfig) -> 
 
     After this, ``apply_moves(p0, d)`` leaves the move unchanged: the norm is
     below ``step_m`` and ``p0 + d`` is inside the zone in floating point too.
+    ``p0`` (M, 3) finite; a non-finite entry of ``d`` (an IPOPT iterate gone astray)
+    counts as 0, a hover along that axis.
     """
+    validate("config", config, _CONFIG)
+    p0 = _moves("p0", p0)
+    raw = np.asarray(d)
+    if raw.shape != p0.shape or raw.dtype.kind not in "iuf":
+        raise ValueError(
+            f"d must be a numeric array of shape {p0.shape}, got {raw.dtype} {raw.shape}"
+        )
+    d = raw.astype(float)
     lo, hi = np.asarray(config.zone_low_m), np.asarray(config.zone_high_m)
     d = np.where(np.isfinite(d), d, 0.0)
     norm = np.linalg.norm(d, axis=1, keepdims=True)
@@ -471,6 +527,14 @@ def safe_displacement(p0: np.ndarray, d: np.ndarray, config: ScenarioConfig) -> 
             break
         d = np.where(bad, np.nextafter(d, 0.0), d)
     return d
+
+
+def _moves(name: str, value: Any, m: int | None = None) -> np.ndarray:
+    """(M, 3) finite positions or displacements within +-MAX_COORDINATE_M (M fixed if given)."""
+    arr = as_positions(name, value)
+    if m is not None and arr.shape[0] != m:
+        raise ValueError(f"{name} must have shape ({m}, 3), got {arr.shape}")
+    return arr
 
 
 # -- the planner ------------------------------------------------------------------------------
@@ -578,27 +642,27 @@ class RecedingHorizonSettings(Validated):
     ``RotaryWingConfig()`` too); it enters the NLP only with a nonzero weight."""
 
     _parameter_constraints = {
-        "horizon": Integer(1),
+        "horizon": Integer(1, MAX_HORIZON),
         "replan_every": Integer(1),
         "separation_m": Real(0),
         "surrogate": InstanceOf(SurrogateSettings),
         "fading_aware": Boolean(),
-        "n_random_starts": Integer(0),
-        "max_iter": Integer(0),
+        "n_random_starts": Integer(0, MAX_RANDOM_STARTS),
+        "max_iter": Integer(0, MAX_IPOPT_ITER),
         "max_cpu_time_s": Real(0, closed="right"),
         "tol": Real(0, closed="right"),
         "hessian": Options(HESSIANS),
         "ipopt_options": _IpoptOptions(),
         "warm_start": Boolean(),
-        "move_weight": Real(0),
+        "move_weight": Real(0, MAX_MOVE_WEIGHT),
         "score_steps": Optional(Integer(1)),
-        "continuation_slots": Integer(0),
+        "continuation_slots": Integer(0, MAX_CONTINUATION_SLOTS),
         "discount": Real(0, 1, closed="right"),
         "target_candidate": Boolean(),
-        "score_draws": Integer(0),
+        "score_draws": Integer(0, MAX_SCORE_DRAWS),
         "osqp_projection": Boolean(),
         "max_ue_groups": Optional(Integer(1)),
-        "energy_weight_bits_per_j": Real(0),
+        "energy_weight_bits_per_j": Real(0, MAX_ENERGY_WEIGHT_BITS_PER_J),
         "energy_model": InstanceOf(RotaryWingConfig),
     }
 
@@ -608,11 +672,38 @@ class RecedingHorizonSettings(Validated):
             raise invalid(
                 "score_steps", self.score_steps, f"{allowed} (at most horizon={self.horizon})"
             )
+        if self.ipopt_options:
+            _probe_ipopt_options(self.ipopt_options)
 
     @property
     def scored_steps(self) -> int:
         """``score_steps``, None resolved to ``horizon``."""
         return self.horizon if self.score_steps is None else self.score_steps
+
+
+def _probe_ipopt_options(extra: tuple[tuple[str, Any], ...]) -> None:
+    """Refuse IPOPT options that IPOPT or CasADi reject, by one trivial solve with them.
+
+    Without it an unknown option, a value of the wrong type or an unavailable linear solver
+    failed every solve of the episode, each falling back silently (counted in ``failures``).
+    """
+    x = ca.SX.sym("x")
+    opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes", "error_on_fail": False}
+    opts.update(extra)
+    try:
+        solver = ca.nlpsol("probe", "ipopt", {"x": x, "f": (x - 1.0) ** 2}, opts)
+        solver(x0=0.0)
+        status = str(solver.stats().get("return_status", ""))
+    except Exception as err:  # noqa: BLE001 - CasADi raises RuntimeError for any bad option
+        lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+        why = lines[-1][:200] if lines else type(err).__name__
+        raise invalid(
+            "ipopt_options", dict(extra), f"options CasADi and IPOPT accept ({why})"
+        ) from None
+    if status == "Invalid_Option":
+        raise invalid(
+            "ipopt_options", dict(extra), "options IPOPT accepts (it answered Invalid_Option)"
+        )
 
 
 _SETTINGS = Optional(
@@ -637,12 +728,18 @@ class RecedingHorizonPlanner:
     flown candidate: ``plan``, ``previous``, ``target`` or ``hover``); and
     ``failures``, ``builds``, ``decision_s``.
 
+    Every move is at most ``step_m`` long and ends in the zone (C4, C5). The states it
+    plans for are those :mod:`baselines._checks` accepts, as every planner of
+    :mod:`baselines`: every MAP in the zone (the NLP keeps its waypoints there, so no plan
+    exists from farther out; the environment never produces such a state), the M, the K
+    UE slots and the config of the state ``reset`` was given, and ``reset`` before ``act``.
+
     >>> RecedingHorizonPlanner(horizon=3, score_draws=2).settings.score_draws
     2
     >>> RecedingHorizonPlanner(horizon=0)
     Traceback (most recent call last):
     ...
-    ValueError: horizon=0 is invalid: must be an integer in [1, inf]
+    ValueError: horizon=0 is invalid: must be an integer in [1, 1000]
     """
 
     name = "receding-horizon"
@@ -661,6 +758,7 @@ class RecedingHorizonPlanner:
         self._nlp: HorizonNLP | None = None
         self._nlp_key: tuple | None = None
         self._projector: StepProjector | None = None
+        self._episode: Episode | None = None
         self.stats: dict[str, Any] = self._fresh_stats()
 
     # -- options and building -------------------------------------------------------------
@@ -739,6 +837,33 @@ class RecedingHorizonPlanner:
         charges energy; the weight itself is a parameter, so it is not part of it."""
         return (*_build_key(config, m, k, self.settings.max_ue_groups), self._energy_model())
 
+    def _check_size(self, m: int, k: int) -> None:
+        """Refuse an NLP or an exact scoring too large for M MAPs and K UE slots."""
+        s = self.settings
+        cols, _ = self._nlp_columns(k)
+        terms = s.horizon * m * cols
+        if terms > MAX_NLP_TERMS:
+            raise invalid(
+                "horizon",
+                s.horizon,
+                f"small enough for M={m}, K={k}: H x M x UE columns = {s.horizon} x {m} x "
+                f"{cols} = {terms:.3g} surrogate terms, beyond MAX_NLP_TERMS={MAX_NLP_TERMS:g} "
+                f"(about {terms * 45e-6:.3g} s to build); lower horizon or max_ue_groups",
+            )
+        cands = s.n_random_starts + 5  # the starts' plans, previous, target, hover
+        slots = s.scored_steps + s.continuation_slots
+        elements = cands * slots * max(s.score_draws, 1) * k * m
+        if elements > MAX_SCORE_ELEMENTS:
+            raise invalid(
+                "continuation_slots" if s.score_draws == 0 else "score_draws",
+                s.continuation_slots if s.score_draws == 0 else s.score_draws,
+                f"small enough for M={m}, K={k}: candidates x slots x draws x K x M = {cands} x "
+                f"{slots} x {max(s.score_draws, 1)} x {k} x {m} = {elements:.3g} link values "
+                f"scored at once, beyond MAX_SCORE_ELEMENTS={MAX_SCORE_ELEMENTS:g} (8 bytes each: "
+                f"{elements * 8 / 1e9:.3g} GB a copy); lower score_draws, continuation_slots, "
+                "score_steps or n_random_starts",
+            )
+
     def _fresh_stats(self) -> dict[str, Any]:
         return {
             "slot": [],
@@ -753,11 +878,16 @@ class RecedingHorizonPlanner:
 
     # -- episode ------------------------------------------------------------------------
     def reset(self, initial_state: PlannerState, rng: np.random.Generator) -> None:
-        """Start an episode; (re)build the NLP only if the config or the shapes changed."""
-        check_planner_state(initial_state)
+        """Start an episode; (re)build the NLP only if the config or the shapes changed.
+
+        Refuses (``ValueError``) an NLP or an exact scoring whose size would be absurd for
+        this M and K (``MAX_NLP_TERMS``, ``MAX_SCORE_ELEMENTS``), with the estimate.
+        """
+        episode = check_reset(initial_state, rng)
         cfg = initial_state.config
-        m = initial_state.map_positions_m.shape[0]
-        k = initial_state.ue_positions_m.shape[0]
+        m, k = episode.n_maps, episode.n_ue_slots
+        self._check_size(m, k)
+        self._episode = episode
         self._rng = rng
         self._config = cfg
         self._model = NetworkModel(cfg)
@@ -776,9 +906,7 @@ class RecedingHorizonPlanner:
     def act(self, state: PlannerState) -> np.ndarray:
         """Displacements (M, 3) for this slot; they satisfy C4, C5 and the separation."""
         t_start = time.perf_counter()
-        check_planner_state(state)
-        if not hasattr(self, "_slot"):
-            raise RuntimeError("call reset() before act()")
+        check_act(state, self._episode, same_ue_slots=True)
         p0 = np.asarray(state.map_positions_m, float)
         ue_pred = self._predict(state)
         if self._slot % self.settings.replan_every == 0 or self._plan is None:

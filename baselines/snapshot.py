@@ -28,6 +28,7 @@ True
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from functools import lru_cache
 from typing import Any
@@ -35,6 +36,13 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from baselines._checks import (
+    MAX_NLP_TERMS,
+    MAX_RANDOM_STARTS,
+    MAX_SCORE_ELEMENTS,
+    MAX_SEED,
+    check_seed,
+)
 from baselines.surrogate import SurrogateModel, SurrogateSettings
 from mapopt.config import ScenarioConfig
 from mapopt.network import NetworkModel
@@ -77,6 +85,14 @@ _IPOPT_OPTIONS: dict[str, Any] = {
 }
 _DEFAULT_GRID_ALTITUDES_M = (12.0, 20.0, 27.0, 35.0, 45.0, 60.0, 80.0)
 _GRID_CHUNK = 8192
+#: Largest lattice :func:`grid_points` lays (24 bytes a point: 240 MB); 847 by default.
+MAX_GRID_POINTS = 10**7
+#: Largest grid search: placements x K UEs scored (about 150 ns each, measured: 1e10 is
+#: about 25 min); the default, M = 2 and K = 25, scores 359 128 x 25 = 9e6. The placements
+#: themselves are held as index pairs (16 bytes each) and the lattice's link budgets as a
+#: table of points x K (9 bytes each), so each is also bounded by MAX_SCORE_ELEMENTS.
+MAX_GRID_WORK = 10**10
+_GRID_NS_PER_EVALUATION = 150.0
 
 
 class _NonEmptyVector(Vector):
@@ -98,11 +114,34 @@ SOLVE_CONSTRAINTS: dict[str, Constraint] = {
     "config": Optional(InstanceOf(ScenarioConfig)),
     "n_maps": Optional(Integer(1)),
     "method": Options(METHODS),
-    "seed": Integer(0),
-    "n_random_starts": Integer(0),
+    "seed": Integer(0, MAX_SEED),
+    "n_random_starts": Integer(0, MAX_RANDOM_STARTS),
     "grid_spacing_m": Real(0, closed="right"),
     "grid_altitudes_m": Optional(_NonEmptyVector(Real())),
 }
+
+
+_CONFIG = InstanceOf(ScenarioConfig)
+
+
+def _check_nlp_size(m: int, k: int, n_random: int) -> None:
+    """Refuse an NLP (M x K surrogate terms) or a candidate scoring beyond the bounds."""
+    if m * k > MAX_NLP_TERMS:
+        raise invalid(
+            "n_maps",
+            m,
+            f"small enough for method='nlp' with K={k} UEs: M x K = {m * k:.3g} surrogate "
+            f"terms, beyond MAX_NLP_TERMS={MAX_NLP_TERMS:g} (about {m * k * 45e-6:.3g} s to "
+            "build); use method='kmeans' or fewer UEs",
+        )
+    cands = (n_random + 4) * (1 + len(CONTINUATION))  # every start and each stage's optimum
+    if cands * m * k > MAX_SCORE_ELEMENTS:
+        raise invalid(
+            "n_random_starts",
+            n_random,
+            f"small enough for M={m}, K={k}: {cands} candidates x M x K = {cands * m * k:.3g} "
+            f"link values scored at once, beyond MAX_SCORE_ELEMENTS={MAX_SCORE_ELEMENTS:g}",
+        )
 
 
 def solve_snapshot(
@@ -123,10 +162,15 @@ def solve_snapshot(
     coordinate within +-:data:`mapopt.validation.MAX_COORDINATE_M` and every UE below the MAPs'
     ``min_altitude_m``; ``demands_bps`` (K,) non-negative; ``n_maps`` defaults
     to ``config.n_maps``; ``method`` one of ``"kmeans"``, ``"nlp"``, ``"grid"``
-    (M <= 2 only); ``seed`` drives KMeans and the random starts.
-    ``n_random_starts`` (nlp) adds uniformly drawn starts to the structured
-    ones; ``grid_spacing_m`` and ``grid_altitudes_m`` (None: a fixed set from
-    12 m to 80 m, clipped to the zone) define the grid lattice. With no UE
+    (M <= 2 only); ``seed`` (an int in [0, 2**32 - 1], scikit-learn's range)
+    drives KMeans and the random starts.
+    ``n_random_starts`` (nlp, at most ``MAX_RANDOM_STARTS`` = 1000) adds uniformly
+    drawn starts to the structured ones; ``grid_spacing_m`` and ``grid_altitudes_m``
+    (None: a fixed set from 12 m to 80 m, clipped to the zone) define the grid
+    lattice. Sizes whose memory or time would be absurd are refused up front with
+    the estimate: the NLP's M x K (``MAX_NLP_TERMS``), the exact scoring of M x K per
+    placement (``MAX_SCORE_ELEMENTS``), the grid's points (``MAX_GRID_POINTS``) and
+    its placements x K (``MAX_GRID_WORK``). With no UE
     (K = 0), ``"kmeans"`` and ``"nlp"`` park the MAPs at the zone's centre, lowest
     altitude.
     Returns ``(positions, result)``, ``result`` being
@@ -156,9 +200,21 @@ def solve_snapshot(
         )
     if method == "grid" and m > 2:
         raise invalid("n_maps", m, "1 or 2 for method='grid'")
+    k = ues.shape[0]
+    if m * max(k, 1) > MAX_SCORE_ELEMENTS:
+        raise invalid(
+            "n_maps",
+            m,
+            f"small enough that M x K = {m} x {k} = {m * max(k, 1):.3g} link values fit "
+            f"MAX_SCORE_ELEMENTS={MAX_SCORE_ELEMENTS:g} (8 bytes each, several copies)",
+        )
+    if method == "nlp":
+        _check_nlp_size(m, k, args["n_random_starts"])
+    elif method == "grid":
+        _check_grid_size(cfg, m, k, args["grid_spacing_m"], args["grid_altitudes_m"])
 
     if method == "kmeans":
-        pos = kmeans_placement(ues, m, cfg, seed)
+        pos = _kmeans_placement(ues, m, cfg, seed)
     elif method == "grid":
         pos = _grid_search(ues, demand, m, cfg, args["grid_spacing_m"], args["grid_altitudes_m"])
     else:
@@ -167,7 +223,22 @@ def solve_snapshot(
 
 
 def kmeans_placement(ues: np.ndarray, n_maps: int, config: ScenarioConfig, seed: int = 0):
-    """(M, 3) KMeans centroids of the UEs' xy at their covering altitude, in the zone."""
+    """(M, 3) KMeans centroids of the UEs' xy at their covering altitude, in the zone.
+
+    ``ues`` (K, 3) positions; ``seed`` an int in [0, 2**32 - 1].
+    """
+    validate("config", config, _CONFIG)
+    ues = as_positions("ues", ues)
+    n_maps = validate("n_maps", n_maps, Integer(1))
+    seed = check_seed("seed", seed)
+    if n_maps * max(ues.shape[0], 1) > MAX_SCORE_ELEMENTS:
+        raise invalid(
+            "n_maps", n_maps, f"at most MAX_SCORE_ELEMENTS={MAX_SCORE_ELEMENTS:g} / max(K, 1)"
+        )
+    return _kmeans_placement(ues, n_maps, config, seed)
+
+
+def _kmeans_placement(ues: np.ndarray, n_maps: int, config: ScenarioConfig, seed: int):
     lo, hi = np.asarray(config.zone_low_m), np.asarray(config.zone_high_m)
     if ues.shape[0] == 0:  # nothing to serve: park at the zone's centre, lowest altitude
         return np.tile([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]], (n_maps, 1))
@@ -186,6 +257,10 @@ class SnapshotNLP:
     """
 
     def __init__(self, config: ScenarioConfig, n_maps: int, n_ues: int) -> None:
+        validate("config", config, _CONFIG)
+        n_maps = validate("n_maps", n_maps, Integer(1))
+        n_ues = validate("n_ues", n_ues, Integer(1))
+        _check_nlp_size(n_maps, n_ues, 0)
         self.config, self.m, self.k = config, n_maps, n_ues
         self.surrogate = SurrogateModel(config)
         f = self.surrogate.casadi_function(n_maps, n_ues)
@@ -239,24 +314,34 @@ class SnapshotNLP:
         return out if np.all(np.isfinite(out)) else start.copy()
 
 
-@lru_cache(maxsize=16)
 def snapshot_nlp(config: ScenarioConfig, n_maps: int, n_ues: int) -> SnapshotNLP:
     """The cached :class:`SnapshotNLP` of a (config, M, K): built once per shape."""
+    validate("config", config, _CONFIG)
+    return _snapshot_nlp(
+        config, validate("n_maps", n_maps, Integer(1)), validate("n_ues", n_ues, Integer(1))
+    )
+
+
+@lru_cache(maxsize=16)
+def _snapshot_nlp(config: ScenarioConfig, n_maps: int, n_ues: int) -> SnapshotNLP:
     return SnapshotNLP(config, n_maps, n_ues)
+
+
+snapshot_nlp.cache_clear = _snapshot_nlp.cache_clear  # type: ignore[attr-defined]
 
 
 def _starts(ues: np.ndarray, m: int, cfg: ScenarioConfig, seed: int, n_random: int):
     """Structured starts (kmeans, its altitude variants, sub-clusterings) and random ones."""
     lo, hi = np.asarray(cfg.zone_low_m), np.asarray(cfg.zone_high_m)
     rng = np.random.default_rng(seed)
-    base = kmeans_placement(ues, m, cfg, seed)
+    base = _kmeans_placement(ues, m, cfg, seed)
     starts = [base]
     for scale in (0.7, 1.4):  # lower (less loss) and higher (more coverage)
         alt = base.copy()
         alt[:, 2] = cfg.link.ue_height_m + scale * (base[:, 2] - cfg.link.ue_height_m)
         starts.append(np.clip(alt, lo, hi))
     if ues.shape[0] >= m + 1:  # finer clusterings: the M largest of M + 1 clusters
-        fine = kmeans_placement(ues, m + 1, cfg, seed)
+        fine = _kmeans_placement(ues, m + 1, cfg, seed)
         xy = ues[:, :2]
         near = np.linalg.norm(xy[:, None] - fine[None, :, :2], axis=-1).argmin(axis=1)
         biggest = np.argsort(-np.bincount(near, minlength=m + 1), kind="stable")[:m]
@@ -268,10 +353,17 @@ def _starts(ues: np.ndarray, m: int, cfg: ScenarioConfig, seed: int, n_random: i
     return starts
 
 
-@lru_cache(maxsize=16)
 def network_model(config: ScenarioConfig) -> NetworkModel:
     """One :class:`NetworkModel` per (frozen, hashable) config."""
+    return _network_model(validate("config", config, _CONFIG))
+
+
+@lru_cache(maxsize=16)
+def _network_model(config: ScenarioConfig) -> NetworkModel:
     return NetworkModel(config)
+
+
+network_model.cache_clear = _network_model.cache_clear  # type: ignore[attr-defined]
 
 
 def _exact_rates(cfg: ScenarioConfig, cands: np.ndarray, ues: np.ndarray, demand: np.ndarray):
@@ -286,7 +378,7 @@ def _exact_rates(cfg: ScenarioConfig, cands: np.ndarray, ues: np.ndarray, demand
 
 def _nlp(ues, demand, m, cfg, seed, n_random) -> np.ndarray:
     if ues.shape[0] == 0:  # nothing to serve: the kmeans answer (parked), no random starts
-        return kmeans_placement(ues, m, cfg, seed)
+        return _kmeans_placement(ues, m, cfg, seed)
     starts = _starts(ues, m, cfg, seed, n_random)
     nlp = snapshot_nlp(cfg, m, ues.shape[0])
     nlp.set_snapshot(ues, demand)
@@ -303,19 +395,84 @@ def _nlp(ues, demand, m, cfg, seed, n_random) -> np.ndarray:
 
 
 # -- grid ---------------------------------------------------------------------------
-def grid_points(
-    config: ScenarioConfig, spacing_m: float = 20.0, altitudes_m: Sequence[float] | None = None
-) -> np.ndarray:
-    """(N, 3) lattice of the grid search: xy every ``spacing_m``, the given altitudes."""
+def _grid_axes(
+    config: Any, spacing_m: Any, altitudes_m: Any
+) -> tuple[float, np.ndarray, int, int, np.ndarray]:
+    """Checked ``(spacing, lo, n_x, n_y, altitudes)`` of the grid, the lattice not laid."""
+    validate("config", config, _CONFIG)
     spacing_m = validate("grid_spacing_m", spacing_m, SOLVE_CONSTRAINTS["grid_spacing_m"])
     altitudes_m = validate("grid_altitudes_m", altitudes_m, SOLVE_CONSTRAINTS["grid_altitudes_m"])
     lo, hi = np.asarray(config.zone_low_m), np.asarray(config.zone_high_m)
     alts = np.asarray(altitudes_m or _DEFAULT_GRID_ALTITUDES_M, float)
     alts = np.unique(np.clip(alts, lo[2], hi[2]))
+    # len(np.arange(lo, hi + 1e-9, spacing)), numpy's own formula, without laying it (capped
+    # at 1e100 a side, so that the products below stay floats)
+    nx_, ny_ = (math.ceil(min((hi[a] + 1e-9 - lo[a]) / spacing_m, 1e100)) for a in (0, 1))
+    return spacing_m, lo, nx_, ny_, alts
+
+
+def grid_points_count(
+    config: ScenarioConfig, spacing_m: float = 20.0, altitudes_m: Sequence[float] | None = None
+) -> int:
+    """len(:func:`grid_points`) of these arguments, without laying the lattice."""
+    _, _, nx_, ny_, alts = _grid_axes(config, spacing_m, altitudes_m)
+    return nx_ * ny_ * alts.size
+
+
+def grid_points(
+    config: ScenarioConfig, spacing_m: float = 20.0, altitudes_m: Sequence[float] | None = None
+) -> np.ndarray:
+    """(N, 3) lattice of the grid search: xy every ``spacing_m``, the given altitudes.
+
+    At most ``MAX_GRID_POINTS`` points: a finer lattice is refused before it is laid.
+    """
+    spacing_m, lo, nx_, ny_, alts = _grid_axes(config, spacing_m, altitudes_m)
+    _refuse_grid_points(spacing_m, nx_, ny_, alts.size)
+    hi = np.asarray(config.zone_high_m)
     xs = np.arange(lo[0], hi[0] + 1e-9, spacing_m)
     ys = np.arange(lo[1], hi[1] + 1e-9, spacing_m)
     gx, gy, gz = np.meshgrid(xs, ys, alts, indexing="ij")
     return np.stack([gx.ravel(), gy.ravel(), gz.ravel()], axis=1)
+
+
+def _refuse_grid_points(spacing_m: float, nx_: int, ny_: int, n_alts: int) -> None:
+    n = nx_ * ny_ * n_alts
+    if n > MAX_GRID_POINTS:
+        raise invalid(
+            "grid_spacing_m",
+            spacing_m,
+            f"coarse enough for at most MAX_GRID_POINTS={MAX_GRID_POINTS:g} grid points: this "
+            f"one gives {nx_:.3g} x {ny_:.3g} x {n_alts} altitudes = {n:.3g} points "
+            f"({n * 24 / 1e9:.3g} GB)",
+        )
+
+
+def _check_grid_size(
+    cfg: ScenarioConfig, m: int, k: int, spacing_m: float, altitudes_m: Any
+) -> None:
+    """Refuse a grid search whose lattice, placements, link table or work would be absurd."""
+    _, _, nx_, ny_, alts = _grid_axes(cfg, spacing_m, altitudes_m)
+    _refuse_grid_points(spacing_m, nx_, ny_, alts.size)
+    n = nx_ * ny_ * alts.size
+    placements = n if m == 1 else n * (n + 1) // 2
+    work = placements * max(k, 1)
+    why = None
+    if n * max(k, 1) > MAX_SCORE_ELEMENTS:
+        why = f"{n} points x {k} UEs = {n * max(k, 1):.3g} link budgets to tabulate"
+    elif placements * 2 > MAX_SCORE_ELEMENTS:
+        why = f"{placements:.3g} placements of M={m} MAPs to hold as index pairs"
+    elif work > MAX_GRID_WORK:
+        why = f"{placements:.3g} placements x {k} UEs = {work:.3g} evaluations"
+    if why is not None:
+        minutes = work * _GRID_NS_PER_EVALUATION * 1e-9 / 60.0
+        raise invalid(
+            "grid_spacing_m",
+            spacing_m,
+            f"coarse enough for the grid search: its {n} points give {why} (the search would "
+            f"take about {minutes:.3g} min at {_GRID_NS_PER_EVALUATION:g} ns per placement and "
+            f"UE); the bounds are MAX_GRID_WORK={MAX_GRID_WORK:g} evaluations and "
+            f"MAX_SCORE_ELEMENTS={MAX_SCORE_ELEMENTS:g} values held at once",
+        )
 
 
 class _TabulatedLinks(NetworkModel):
@@ -375,7 +532,10 @@ __all__ = [
     "MAX_COORDINATE_M",
     "METHODS",
     "SnapshotNLP",
+    "MAX_GRID_POINTS",
+    "MAX_GRID_WORK",
     "grid_points",
+    "grid_points_count",
     "kmeans_placement",
     "solve_snapshot",
 ]

@@ -71,15 +71,28 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from baselines import casadi_ops
+from baselines._checks import MAX_NLP_TERMS
 from mapopt import channel
 from mapopt.config import ScenarioConfig
 from mapopt.network import NetworkModel
 from mapopt.units import thermal_noise_dbm
+from mapopt.validation import (
+    MAX_COORDINATE_M,
+    MAX_DEMAND_BPS,
+    InstanceOf,
+    Integer,
+    Optional,
+    Real,
+    Validated,
+    as_float_array,
+    validate,
+)
 
 #: Smoothing floor (m^2) under the horizontal distance, so its gradient exists right above a UE.
 _HORIZ_EPS_M2 = 1e-4
@@ -93,8 +106,10 @@ _GL_X, _GL_W = (tuple(float(v) for v in a) for a in np.polynomial.legendre.legga
 
 
 @dataclass(frozen=True)
-class SurrogateSettings:
+class SurrogateSettings(Validated):
     """Smoothing scales of the surrogate; smaller tracks the exact model closer.
+
+    Each a finite number > 0 (checked when built, as every settings section).
 
     >>> SurrogateSettings().as_vector().tolist()
     [1.5, 1.0, 0.05]
@@ -107,15 +122,18 @@ class SurrogateSettings:
     min_scale: float = 0.05
     """Scale of the smooth ``min(D, R)``, as a fraction of the mean demand."""
 
-    def __post_init__(self) -> None:
-        for name in ("aperture_width_deg", "snr_temperature_db", "min_scale"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{name}={value!r} is invalid: must be a finite number > 0")
+    _parameter_constraints = {
+        "aperture_width_deg": Real(0, closed="neither"),
+        "snr_temperature_db": Real(0, closed="neither"),
+        "min_scale": Real(0, closed="neither"),
+    }
 
     def as_vector(self) -> np.ndarray:
         """(3,) ``[aperture_width_deg, snr_temperature_db, min_scale]`` (the CasADi input)."""
         return np.array([self.aperture_width_deg, self.snr_temperature_db, self.min_scale])
+
+
+_SETTINGS = Optional(InstanceOf(SurrogateSettings))
 
 
 def _log2_ca(x):
@@ -125,6 +143,17 @@ def _log2_ca(x):
 def _softplus_ca(x):
     # overflow-free log(1 + e^x); the kinks of fmax/fabs cancel (the sum is smooth)
     return ca.fmax(x, 0) + ca.log1p(ca.exp(-ca.fabs(x)))
+
+
+def _batch_positions(name: str, value: Any, batch: int | None = None) -> np.ndarray:
+    """(B, N, 3) finite positions within +-MAX_COORDINATE_M (B fixed when ``batch`` is given)."""
+    arr = as_float_array(name, value, shape_tail=(3,))
+    if arr.ndim != 3 or (batch is not None and arr.shape[0] != batch):
+        b = "B" if batch is None else str(batch)
+        raise ValueError(f"{name} must have shape ({b}, N, 3), got {arr.shape}")
+    if np.any(np.abs(arr) > MAX_COORDINATE_M):
+        raise ValueError(f"{name} must lie within +-{MAX_COORDINATE_M:g} m (MAX_COORDINATE_M)")
+    return arr
 
 
 class SurrogateModel:
@@ -224,13 +253,33 @@ class SurrogateModel:
         ``ue_mask`` (B, K) bool or None (all active); shapes as in
         :meth:`NetworkModel.evaluate`. The function of each (M, K) is built once.
         """
-        s = SurrogateSettings() if settings is None else settings
-        map_pos = np.asarray(map_pos, float)
-        ue_pos = np.asarray(ue_pos, float)
-        demand = np.asarray(demand_bps, float)
+        s = validate("settings", settings, _SETTINGS)
+        s = SurrogateSettings() if s is None else s
+        map_pos = _batch_positions("map_pos", map_pos)
         bsz, m = map_pos.shape[:2]
+        ue_pos = _batch_positions("ue_pos", ue_pos, bsz)
         k = ue_pos.shape[1]
-        active = np.ones(demand.shape) if ue_mask is None else np.asarray(ue_mask, float)
+        if m < 1:
+            raise ValueError(f"map_pos must have shape (B, M, 3) with M >= 1, got {map_pos.shape}")
+        demand = as_float_array("demand_bps", demand_bps)
+        if demand.shape != (bsz, k):
+            raise ValueError(f"demand_bps must have shape ({bsz}, {k}), got {demand.shape}")
+        if np.any(demand < 0) or np.any(demand > MAX_DEMAND_BPS):
+            raise ValueError(f"demand_bps must lie in [0, {MAX_DEMAND_BPS:g}] (MAX_DEMAND_BPS)")
+        if ue_mask is None:
+            active = np.ones(demand.shape)
+        else:
+            mask = np.asarray(ue_mask)
+            ok = mask.shape == (bsz, k) and (
+                mask.dtype == bool
+                or (mask.dtype.kind in "iuf" and bool(np.all((mask == 0) | (mask == 1))))
+            )
+            if not ok:
+                raise ValueError(
+                    f"ue_mask must be None or a bool (or 0/1) array of shape ({bsz}, {k}), got "
+                    f"{mask.dtype} {mask.shape}"
+                )
+            active = np.asarray(mask, float)
         snr_mbs_db, se_mbs, served_mbs = self.mbs_terms(ue_pos, demand)
         if (m, k) not in self._functions:
             self._functions[(m, k)] = self.casadi_function(m, k)
@@ -280,7 +329,14 @@ class SurrogateModel:
         """
         if not isinstance(grouped, bool):
             raise ValueError(f"grouped={grouped!r} is invalid: must be True or False")
-        m, k = int(n_maps), int(n_ues)
+        m = validate("n_maps", n_maps, Integer(1))
+        k = validate("n_ues", n_ues, Integer(0))
+        if m * k > MAX_NLP_TERMS:
+            raise ValueError(
+                f"n_maps={m}, n_ues={k} is invalid: must have M x K <= MAX_NLP_TERMS="
+                f"{MAX_NLP_TERMS:g} surrogate terms (this is {m * k:.3g}, about "
+                f"{m * k * 45e-6:.3g} s of CasADi build)"
+            )
         sx = ca.SX
         P = sx.sym("P", 3, m)
         U = sx.sym("U", 3, k)

@@ -1,43 +1,27 @@
-"""File helpers shared by the harness and the figures: atomic writes, strict JSON, a lock."""
+"""File helpers shared by the harness and the figures: strict JSON and a lock.
+
+Writes go through :mod:`mapopt.storage` (``atomic_write`` and ``file_mode`` are
+re-exported here), which refuses links planted below the output directory.
+"""
 
 from __future__ import annotations
 
 import json
 import os
-import tempfile
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from mapopt.storage import UnsafePathError, atomic_write, file_mode, open_lock_file
 
-def file_mode() -> int:
-    """0o666 less the umask: the mode ``open`` would give (``mkstemp`` makes 0o600)."""
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return 0o666 & ~mask
-
-
-def atomic_write(path: Path, write: Callable[[Any], None], binary: bool = True) -> None:
-    """Write ``path`` through ``write(file)`` into a temporary file, then ``os.replace`` it.
-
-    A reader (or a resumed sweep) sees the old file or the whole new one, never a part.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        os.chmod(tmp, file_mode())
-        with os.fdopen(fd, "wb" if binary else "w", **({} if binary else {"newline": ""})) as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+__all__ = [
+    "DirectoryBusy",
+    "DirectoryLock",
+    "UnsafePathError",
+    "atomic_write",
+    "dumps_json",
+    "file_mode",
+    "loads_json",
+]
 
 
 def dumps_json(data: Any, **kwargs: Any) -> str:
@@ -70,7 +54,9 @@ class DirectoryLock:
     It is released by :meth:`release` (or leaving the ``with`` block) and by
     the operating system when the holding process ends, however it ends
     (``kill -9`` included), so a stale ``.lock`` file never blocks anyone.
-    The file descriptor is not inherited by child processes.
+    The file descriptor is not inherited by child processes. ``DIR/.lock`` must be a
+    regular file with one link (:func:`mapopt.storage.open_lock_file`): anything else
+    raises :class:`~mapopt.storage.UnsafePathError` (a ``ValueError``) and is left as it is.
     """
 
     NAME = ".lock"
@@ -86,8 +72,8 @@ class DirectoryLock:
 
         if self._fd is not None:
             raise RuntimeError(f"{self.path} is already held by this lock")
-        self.directory.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, file_mode())
+        # a link (dangling or not) or a hard link at DIR/.lock is refused, not truncated
+        fd = open_lock_file(self.path, root=self.directory)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 import textwrap
 from collections.abc import Sequence
@@ -32,28 +33,56 @@ class _Parser(argparse.ArgumentParser):
         raise _UsageError(message)
 
 
+# plain ASCII decimal only: int() and float() also take "1_000", " 3", unicode digits
+_INTEGER_TEXT = re.compile(r"[+-]?[0-9]+")
+_DECIMAL_TEXT = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
+_NON_FINITE_TEXT = re.compile(r"[+-]?(?:nan|inf|infinity)", re.IGNORECASE)
+
+
+def _parse_number(text: str, cast: type) -> int | float:
+    """``cast(text)`` of a plain decimal number (``cast`` int or float); ``ValueError`` for
+    anything else. A float may also be nan or inf (for the caller's bound to refuse)."""
+    if cast is int:
+        if not _INTEGER_TEXT.fullmatch(text):
+            raise ValueError(f"{text!r} is not an integer")
+        try:
+            return int(text)
+        except ValueError:  # beyond Python's limit on the digits of int()
+            raise ValueError(f"{text[:20]!r}... has too many digits") from None
+    if not (_DECIMAL_TEXT.fullmatch(text) or _NON_FINITE_TEXT.fullmatch(text)):
+        raise ValueError(f"{text!r} is not a number")
+    return float(text)
+
+
 def _bounded(
     cast: type, low: float, *, strict: bool = False, also: tuple = (), also_text: str = ""
 ):
-    """An argparse ``type``: ``cast`` of the text, finite, and >= ``low`` (> if ``strict``),
-    or one of ``also`` (described by ``also_text``); anything else is one clear message
-    (exit status 2)."""
-    noun = "an integer" if cast is int else "a number"
+    """An argparse ``type``: ``cast`` of the text (plain decimal), finite, and >= ``low``
+    (> if ``strict``), or one of ``also`` (described by ``also_text``); anything else is one
+    clear message (exit status 2)."""
     bound = f"{'>' if strict else '>='} {low:g}" + (f", or {also_text}" if also_text else "")
 
     def parse(text: str):
         try:
-            value = cast(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not {noun}") from None
+            value = _parse_number(text, cast)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(str(err)) from None
         if value in also:
             return value
-        if not np.isfinite(value) or value < low or (strict and value == low):
+        if not math.isfinite(value) or value < low or (strict and value == low):
             finite = "a finite number " if cast is float else ""
             raise argparse.ArgumentTypeError(f"{text!r} must be {finite}{bound}")
         return value
 
     return parse
+
+
+def _path(text: str) -> str:
+    """An argparse ``type`` of a file or directory: not empty (an empty --out would write
+    into the current directory)."""
+    if not text:
+        raise argparse.ArgumentTypeError("an empty path names no file or directory")
+    return text
 
 
 _positive_int = _bounded(int, 1)
@@ -159,17 +188,18 @@ def _config_from(args: argparse.Namespace) -> ScenarioConfig:
     )
 
 
-def simulate(config: ScenarioConfig, steps: int, seed: int) -> dict[str, float]:
-    """One seeded episode with every MAP hovering at its start position."""
+def simulate(config: ScenarioConfig, steps: int, seed: int) -> dict[str, float | None]:
+    """One seeded episode with every MAP hovering at its start position (served fraction
+    None when nothing was demanded)."""
     from baselines.simple import HoverPlanner  # baselines imports the optimizers: only here
 
     run = rollout(HoverPlanner(), config, seed, steps)
+    demand = np.sum(run.total_demand_bps)
     return {
         "sum_rate_mbps": float(np.mean(run.sum_rate_bps)) / BPS_PER_MBPS,
         "total_demand_mbps": float(np.mean(run.total_demand_bps)) / BPS_PER_MBPS,
-        "served_fraction": float(
-            np.sum(run.sum_rate_bps) / max(np.sum(run.total_demand_bps), 1e-300)
-        ),
+        # no demand: no fraction of it was served (None, as compare's summary has it)
+        "served_fraction": float(np.sum(run.sum_rate_bps) / demand) if demand > 0 else None,
         "map_coverage": float(np.mean(run.coverage)),
         "steps": steps,
         "seed": seed,
@@ -183,18 +213,37 @@ def _finite_or_none(value: object) -> object:
     return value
 
 
+def _check_size(
+    cfg: ScenarioConfig, policies: list[str], runs: int, steps: int, jobs: int, backend: str
+) -> None:
+    """Refuse a sweep that would not fit in memory, with its estimate (before any array
+    is allocated), and print the estimate of a long one first."""
+    from evaluation.harness import check_fits, estimate_sweep
+
+    estimate = estimate_sweep(cfg, policies, runs, steps, jobs, backend)
+    check_fits(estimate)
+    if estimate.wall_s > LARGE_SWEEP_S or estimate.memory_bytes > LARGE_SWEEP_BYTES:
+        print(f"mapopt: estimate: {estimate.describe()}", file=sys.stderr, flush=True)
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     cfg = _config_from(args)
-    result = {**simulate(cfg, args.steps, args.seed), "preset": _preset_name(args)}
+    try:
+        _check_size(cfg, ["hover"], 1, args.steps, 1, "local")
+        result = {**simulate(cfg, args.steps, args.seed), "preset": _preset_name(args)}
+    except ValueError as err:
+        raise _UsageError(" ".join(str(err).split())) from None
     if args.json:
         print(dumps_json(result))
     else:
+        served = result["served_fraction"]
         print(
             f"hover, preset {result['preset']}, M={cfg.n_maps}, K={cfg.n_ues}, "
             f"{args.scenario} UEs, {args.steps} slots, "
             f"seed {args.seed}: time-averaged sum-rate {result['sum_rate_mbps']:.1f} Mbps "
             f"(demand {result['total_demand_mbps']:.1f} Mbps, served fraction "
-            f"{result['served_fraction']:.3f}, MAP coverage {result['map_coverage']:.3f})"
+            f"{'n/a' if served is None else f'{served:.3f}'}, "
+            f"MAP coverage {result['map_coverage']:.3f})"
         )
     return 0
 
@@ -315,6 +364,7 @@ def _add_compare_parser(sub) -> None:
     )
     p.add_argument(
         "--out",
+        type=_path,
         default=None,
         metavar="DIR",
         help="output directory, also the resume state (default results/compare-HASH, HASH "
@@ -355,7 +405,7 @@ def _add_compare_parser(sub) -> None:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from evaluation.harness import check_fits, estimate_sweep, run_sweep
+    from evaluation.harness import run_sweep
     from evaluation.policies import DEFAULT_POLICIES, available, parse_policies
 
     if args.address is not None and args.backend != "ray":
@@ -373,7 +423,10 @@ def _cmd_compare(args: argparse.Namespace) -> int:
                     f"mapopt: skipping unavailable policies: {', '.join(skipped)}", file=sys.stderr
                 )
         else:
-            policies = [s.text for s in parse_policies(args.policies)]
+            specs = parse_policies(args.policies)
+            for spec in specs:  # values by their declared type, before the estimate reads them
+                spec.check_options()
+            policies = [s.text for s in specs]
         if args.backend == "ray":
             import importlib.util
 
@@ -381,10 +434,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
                 raise _UsageError("--backend ray needs the ray package (pip install ray)")
         if args.out is None:
             args.out = default_compare_out(cfg, args.seed, args.steps, policies)
-        estimate = estimate_sweep(cfg, policies, args.runs, args.steps, args.jobs, args.backend)
-        check_fits(estimate)
-        if estimate.wall_s > LARGE_SWEEP_S or estimate.memory_bytes > LARGE_SWEEP_BYTES:
-            print(f"mapopt: estimate: {estimate.describe()}", file=sys.stderr, flush=True)
+        _check_size(cfg, policies, args.runs, args.steps, args.jobs, args.backend)
         load_before = _load_average()
         summary = run_sweep(
             cfg,
@@ -435,14 +485,30 @@ _SNAPSHOT_COLUMNS = ("x", "y", "z", "demand_bps")
 
 
 def _number(value: object, where: str) -> float:
-    if isinstance(value, bool):
-        raise _UsageError(f"{where}: {value!r} is not a number")
+    """A JSON number (int or float, not a bool or a string) as a finite float."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        what = "is a string, not" if isinstance(value, str) else "is not"
+        raise _UsageError(f"{where}: {value!r} {what} a JSON number")
     try:
-        out = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise _UsageError(f"{where}: {value!r} is not a number") from None
-    if not np.isfinite(out):
+        out = float(value)
+    except OverflowError:  # an integer beyond the float range
+        raise _UsageError(f"{where}: {str(value)[:20]}... is not a finite number") from None
+    if not math.isfinite(out):
         raise _UsageError(f"{where}: {value!r} is not a finite number")
+    return out
+
+
+def _field(text: str, where: str, column: str) -> float:
+    """A CSV field: a plain decimal number (blanks around it allowed), finite."""
+    value = text.strip(" \t")
+    if not (_DECIMAL_TEXT.fullmatch(value) or _NON_FINITE_TEXT.fullmatch(value)):
+        raise _UsageError(
+            f"{where}, column {column}: {value!r} is not a plain decimal number "
+            "(digits 0-9, optional sign, point and exponent)"
+        )
+    out = float(value)
+    if not math.isfinite(out):
+        raise _UsageError(f"{where}, column {column}: {value!r} is not a finite number")
     return out
 
 
@@ -480,7 +546,7 @@ def _ues_from_csv(text: str, name: str) -> tuple[np.ndarray, np.ndarray | None, 
         where = f"{name} line {line}"
         if len(row) != len(cols):
             raise _UsageError(f"{where}: {len(row)} fields, expected {len(cols)}")
-        values.append([_number(v.strip(), where) for v in row])
+        values.append([_field(v, where, c) for v, c in zip(row, cols, strict=True)])
         if "demand_bps" in cols:
             _demand(values[-1][cols.index("demand_bps")], where)
         wheres.append(where)
@@ -577,7 +643,9 @@ def _add_snapshot_parser(sub) -> None:
         "area [0, W] x [0, W], W = --area-m: one outside is refused, naming its line. "
         "Example: mapopt snapshot examples/ues.csv",
     )
-    p.add_argument("file", metavar="FILE", help="CSV or JSON file of UE positions, or -")
+    p.add_argument(
+        "file", type=_path, metavar="FILE", help="CSV or JSON file of UE positions, or -"
+    )
     _network_arguments(p, ues=False)
     p.add_argument(
         "--method",
@@ -809,8 +877,12 @@ def _add_train_parser(sub) -> None:
         "--num-envs", type=_positive_int, help="runs played in parallel per update (default 16)"
     )
     t.add_argument("--seed", type=_nonnegative_int, help="random seed (default 0)")
-    t.add_argument("--out", metavar="DIR", help="parent of the run directory (default runs)")
-    t.add_argument("--resume", metavar="CKPT", help="continue from this training checkpoint")
+    t.add_argument(
+        "--out", type=_path, metavar="DIR", help="parent of the run directory (default runs)"
+    )
+    t.add_argument(
+        "--resume", type=_path, metavar="CKPT", help="continue from this training checkpoint"
+    )
     t.add_argument("--threads", type=_positive_int, default=1, help="torch threads (default 1)")
     t.add_argument(
         "--clip-reading",
@@ -852,6 +924,7 @@ def _add_train_parser(sub) -> None:
     )
     t.add_argument(
         "--init-from",
+        type=_path,
         metavar="CKPT",
         help="start the network from this policy or training checkpoint's weights (fine-"
         "tuning; same architecture); optimizer, schedule and curve start afresh",
@@ -898,7 +971,7 @@ def _add_train_parser(sub) -> None:
 
 def _int_list(text: str) -> tuple[int, ...]:
     try:
-        values = tuple(int(v) for v in text.split(","))
+        values = tuple(_parse_number(v.strip(" "), int) for v in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(
             f"{text!r} is not a comma-separated list of integers"
@@ -910,7 +983,7 @@ def _int_list(text: str) -> tuple[int, ...]:
 
 def _float_list(text: str) -> tuple[float, ...]:
     try:
-        values = tuple(float(v) for v in text.split(","))
+        values = tuple(float(_parse_number(v.strip(" "), float)) for v in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(
             f"{text!r} is not a comma-separated list of numbers"
@@ -981,6 +1054,7 @@ def _add_reproduce_parser(sub) -> None:
     _preset_argument(p)
     p.add_argument(
         "--out",
+        type=_path,
         default="results/reproduce",
         metavar="DIR",
         help="output directory, also the resume state (default results/reproduce)",
@@ -994,10 +1068,16 @@ def _add_reproduce_parser(sub) -> None:
         "then the tables beyond it; default all)",
     )
     p.add_argument(
-        "--da-metrics", metavar="CSV", help="DA-PPO training metrics.csv (default: shipped)"
+        "--da-metrics",
+        type=_path,
+        metavar="CSV",
+        help="DA-PPO training metrics.csv (default: shipped)",
     )
     p.add_argument(
-        "--sa-metrics", metavar="CSV", help="SA-PPO training metrics.csv (default: shipped)"
+        "--sa-metrics",
+        type=_path,
+        metavar="CSV",
+        help="SA-PPO training metrics.csv (default: shipped)",
     )
     p.add_argument(
         "--da-policy",
@@ -1158,12 +1238,14 @@ def _add_robustness_parser(sub) -> None:
     p.add_argument("--quick", action="store_true", help="tiny sizes: 2 runs x 60 slots, tiny grid")
     p.add_argument(
         "--out",
+        type=_path,
         default="results/robustness",
         metavar="DIR",
         help="output directory, also the resume state (default results/robustness)",
     )
     p.add_argument(
         "--paper-dir",
+        type=_path,
         metavar="DIR",
         help="an existing mapopt reproduce output (paper preset, same sizes) whose sweeps the "
         "paper side reuses",

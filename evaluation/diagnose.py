@@ -54,13 +54,13 @@ from typing import Any
 
 import numpy as np
 
-from evaluation._io import atomic_write
 from evaluation.harness import ci95_halfwidth, load_run, policy_slug, run_sweep, scenario_seed
 from evaluation.plots import legend_below, legend_right, new_figure, save_png
 from mapopt.config import ScenarioConfig
 from mapopt.env.core import VectorEnv
 from mapopt.kinematics import ACTION_NAMES, HOVER, unit_moves
 from mapopt.network import MBS
+from mapopt.storage import atomic_write
 from mapopt.units import BPS_PER_GBPS, BPS_PER_MBPS
 from mapopt.validation import Integer, validate
 
@@ -222,8 +222,7 @@ def replayed_run(cache: Path, scenario: str, policy: str, run: int, seed: int) -
         raise ValueError(f"the replay of {policy} run {run} does not reproduce its sum-rate")
     out.update(map_positions_m=positions, ue_xy_m=arrays["ue_xy_m"], ue_mask=arrays["ue_mask"])
     out["version"] = np.array(REPLAY_VERSION)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write(path, lambda fh: np.savez_compressed(fh, **out))
+    atomic_write(path, lambda fh: np.savez_compressed(fh, **out), root=cache)  # no link below
     return out
 
 
@@ -1095,7 +1094,7 @@ def diagnose(
     static_steps = validate("static_steps", static_steps, Integer(20))
     seed = validate("seed", seed, Integer(0))
     out, cache = Path(out), Path(cache)
-    out.mkdir(parents=True, exist_ok=True)
+    out.mkdir(parents=True, exist_ok=True)  # the root: opened as given
     data = measure(cache, runs, steps, static_steps, seed, jobs, progress)
     window = max(1, steps // 20)
     result = summary(data, window)
@@ -1110,12 +1109,12 @@ def diagnose(
         "diagnosis_static.png": static_figure(data),
     }
     for name, fig in figures.items():
-        save_png(fig, out / name)
+        save_png(fig, out / name, root=out)
     text = deployments_csv(data)
-    atomic_write(out / "diagnosis_deployments.csv", lambda f: f.write(text.encode()))
+    atomic_write(out / "diagnosis_deployments.csv", lambda f: f.write(text.encode()), root=out)
     result = _finite(result)
     blob = json.dumps(result, indent=1, allow_nan=False) + "\n"
-    atomic_write(out / "diagnosis_summary.json", lambda f: f.write(blob.encode()))
+    atomic_write(out / "diagnosis_summary.json", lambda f: f.write(blob.encode()), root=out)
     return result
 
 

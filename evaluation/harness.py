@@ -7,25 +7,28 @@ the UE trajectories, the demands and the channel draws depend on that seed
 alone, see :class:`mapopt.env.VectorEnv`), and the planner's generator is
 seeded separately by :func:`planner_seed` ``(seed, r)``.
 
-Each finished (policy, run) is written at once, atomically (temporary file,
-then :func:`os.replace`), to ``DIR/runs/<policy-slug>/run_NNNNN.npz`` with
-its record ``run_NNNNN.json`` beside it; the record is written last and marks
-the run done. The record carries the layout's schema version and the sha256
-of the arrays, and every stored run is validated when it is read (checksum,
-shapes, finite and physically possible values, see :func:`load_run`): a run
-that fails is named on stderr and computed again. One sweep at a time writes
-to a directory (the lock ``DIR/.lock``). A sweep that is interrupted and started again with the same
-arguments computes only the missing runs, and its final numbers equal those of
-an uninterrupted sweep. The summary is always computed from the files. Runs
-are keyed on the config, the seed, the slot count and the policy string (a
-directory that holds another config's runs is refused). A planner may also name
-what decides its moves beyond its policy string (an ``identity`` attribute: a
-learned planner's weight checksum and options in effect, see
-:attr:`learned.policy.LearnedPlanner.identity`); each record stores it, and a
-stored run whose identity differs from the planner's now (a retrained checkpoint
-under the same name) is named on stderr and played again. Records written before
-identities were stored, and planners without one, are not checked: after
-changing such a planner's code, use a fresh directory.
+Each finished (policy, run) is written at once, atomically (temporary file, then
+:func:`os.replace`), to ``DIR/runs/<policy-slug>/run_NNNNN.npz`` with its record
+``run_NNNNN.json`` beside it; the record is written last and marks the run done. The
+record carries the layout's schema version, the sha256 of the arrays and the sha256 of
+every other field of the record (``record_sha256``), and every stored run is validated
+when it is read (both checksums, shapes, finite and physically possible values, see
+:func:`load_run`): a run that fails (another policy's run copied into this one's
+directory included) is named on stderr and computed again. One sweep at a time writes
+to a directory (the lock ``DIR/.lock``). Every file and directory below ``DIR`` is
+written through :mod:`mapopt.storage`: a link planted there (at a directory, a file or
+the lock) is refused (:class:`~mapopt.storage.UnsafePathError`, a ``ValueError``) or
+replaced, never followed, so nothing outside ``DIR`` is opened for writing. A sweep
+that is interrupted and started again with the same arguments computes only the
+missing runs, and its final numbers equal those of an uninterrupted sweep. The summary
+is always computed from the files. Runs are keyed on the config, the seed, the slot
+count and the policy string (a directory that holds another config's runs is refused).
+A planner may also name what decides its moves beyond its policy string (an
+``identity`` attribute: a learned planner's weight checksum and options in effect, see
+:attr:`learned.policy.LearnedPlanner.identity`); each record stores it, and a stored
+run whose identity differs from the planner's now (a retrained checkpoint under the
+same name) is named on stderr and played again. Planners without an identity are not
+checked: after changing such a planner's code, use a fresh directory.
 
 Runs execute in this process (``jobs=1``), in joblib's loky worker processes
 (``jobs > 1``, or ``-1`` for all cores), or as Ray tasks (``backend="ray"``,
@@ -70,12 +73,13 @@ from typing import Any
 
 import numpy as np
 
-from evaluation._io import DirectoryLock, atomic_write, dumps_json, loads_json
+from evaluation._io import DirectoryLock, dumps_json, loads_json
 from evaluation.cost import COST_MODEL, format_duration
 from evaluation.policies import PolicyError, parse_policies, parse_policy
 from mapopt.config import ScenarioConfig
 from mapopt.energy import RotaryWingConfig, slot_energy_j
 from mapopt.planning import Planner, Rollout, rollout
+from mapopt.storage import atomic_write, make_directory
 from mapopt.units import BITS_PER_MBIT, BPS_PER_MBPS, J_PER_KJ, MS_PER_S
 from mapopt.validation import (
     AnyOf,
@@ -269,9 +273,9 @@ def run_paths(out_dir: str | os.PathLike, policy: str, run: int) -> tuple[Path, 
     return base.with_suffix(".npz"), base.with_suffix(".json")
 
 
-def _write_json(path: Path, data: Any) -> None:
+def _write_json(path: Path, data: Any, root: str | os.PathLike | None = None) -> None:
     text = dumps_json(data, indent=2, default=_json_default)  # strict: no NaN
-    atomic_write(path, lambda f: f.write(text + "\n"), binary=False)
+    atomic_write(path, lambda f: f.write(text + "\n"), binary=False, root=root)
 
 
 def _json_default(value: Any) -> Any:
@@ -326,8 +330,10 @@ def config_from_json(data: dict[str, Any]) -> ScenarioConfig:
 
 RUN_SCHEMA = "mapopt.run"
 """Value of the ``schema`` key of every run record."""
-RUN_SCHEMA_VERSION = 1
-"""Version of the run files' layout; records without it (older mapopt) are recomputed."""
+RUN_SCHEMA_VERSION = 2
+"""Version of the run files' layout; records of another version (or none: older mapopt)
+are recomputed. 2: ``record_sha256`` covers the record, ``fingerprint`` and
+``planner_identity`` are required."""
 _TOLERANCE = 1e-9  # relative slack of the physical bounds (rounding only)
 
 
@@ -350,6 +356,16 @@ def arrays_digest(arrays: dict[str, np.ndarray]) -> str:
     return h.hexdigest()
 
 
+def record_digest(record: dict[str, Any]) -> str:
+    """sha256 of a run record's canonical JSON (keys sorted, no spaces) without its
+    ``record_sha256``: every field that a score or a decision reads is covered."""
+    body = {key: value for key, value in record.items() if key != "record_sha256"}
+    text = json.dumps(
+        body, sort_keys=True, separators=(",", ":"), allow_nan=False, default=_json_default
+    )
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
 def _save_run(out_dir: Path, record: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
     npz, js = run_paths(out_dir, record["policy"], record["run"])
     arrays = {key: np.asarray(arrays[key]) for key in _ARRAY_KEYS}
@@ -361,8 +377,10 @@ def _save_run(out_dir: Path, record: dict[str, Any], arrays: dict[str, np.ndarra
         "k_max": int(arrays["ue_mask"].shape[1]),
         "arrays_sha256": arrays_digest(arrays),
     }
-    atomic_write(npz, lambda f: np.savez_compressed(f, **arrays))
-    _write_json(js, record)  # last: its presence marks the run done
+    record = loads_json(dumps_json(record, default=_json_default))  # as it will be read back
+    record["record_sha256"] = record_digest(record)
+    atomic_write(npz, lambda f: np.savez_compressed(f, **arrays), root=out_dir)
+    _write_json(js, record, root=out_dir)  # last: its presence marks the run done
 
 
 def _read_run(
@@ -376,11 +394,12 @@ def _read_run(
 ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """(record, arrays) of one stored run, validated; :class:`StoredRunError` if they fail.
 
-    Checked: the record parses as strict JSON, has this schema version and
-    belongs to this sweep (``fingerprint``: another sweep's run raises a plain
-    ``ValueError``); the arrays load, match the record's checksum, have the
-    shapes of ``steps`` slots, M MAPs and K UE slots (the record's, and
-    ``config``'s when given), are finite and physically possible (rates
+    Checked: the record parses as strict JSON, has this schema version, matches its
+    ``record_sha256``, belongs to this sweep (``fingerprint``: an intact run of another
+    sweep raises a plain ``ValueError``) and to this policy and run (another policy's
+    run of this sweep is a :class:`StoredRunError`: recomputed); the arrays load,
+    match the record's checksum, have the shapes of ``steps`` slots, M MAPs and K UE
+    slots (the record's, and ``config``'s when given), are finite and physically possible (rates
     between 0 and the demand, load and coverage in [0, 1], no negative counts
     or times, positions inside the zone); the record's scores are those of
     the arrays.
@@ -394,9 +413,15 @@ def _read_run(
         raise StoredRunError(js, f"unreadable record ({_one_line(err)})") from None
     if not isinstance(record, dict):
         raise StoredRunError(js, "the record is not a JSON object")
-    if fingerprint is not None and "fingerprint" in record:
-        if record["fingerprint"] != fingerprint or record.get("policy") != policy:
-            raise ValueError(f"{js} belongs to another sweep; use a fresh output directory")
+    current = (
+        record.get("schema") == RUN_SCHEMA and record.get("schema_version") == RUN_SCHEMA_VERSION
+    )
+    if current:  # older layouts have no record checksum: the version check below names them
+        _check_record_digest(js, record)
+    if fingerprint is not None and record.get("fingerprint", fingerprint) != fingerprint:
+        raise ValueError(f"{js} belongs to another sweep; use a fresh output directory")
+    if record.get("policy") != policy:  # e.g. another policy's run copied here: play it again
+        raise StoredRunError(js, f"a run of policy {record.get('policy')!r}, not {policy!r}")
     if "schema_version" not in record:
         raise StoredRunError(js, "no schema version (written by an older mapopt)")
     if record.get("schema") != RUN_SCHEMA or record["schema_version"] != RUN_SCHEMA_VERSION:
@@ -426,6 +451,20 @@ def _read_run(
         raise StoredRunError(npz, "checksum mismatch")
     _check_scores(js, record, arrays)
     return record, arrays
+
+
+def _check_record_digest(js: Path, record: dict[str, Any]) -> None:
+    digest = record.get("record_sha256")
+    if not (isinstance(digest, str) and re.fullmatch(r"[0-9a-f]{64}", digest)):
+        raise StoredRunError(
+            js, f"record_sha256={digest!r} is invalid: must be a sha256 hex digest"
+        )
+    try:
+        actual = record_digest(record)
+    except (TypeError, ValueError) as err:  # a number beyond float range (1e400 reads as inf)
+        raise StoredRunError(js, f"unreadable record ({_one_line(err)})") from None
+    if actual != digest:
+        raise StoredRunError(js, "record checksum mismatch (a field was edited or damaged)")
 
 
 def _one_line(err: BaseException) -> str:
@@ -477,6 +516,11 @@ def _check_record(
         fail("violations", "an integer >= 0")
     if record.get("failures", "absent") is not None and not _is_int(record.get("failures")):
         fail("failures", "None or an integer >= 0")
+    fingerprint = record.get("fingerprint")
+    if not (isinstance(fingerprint, str) and re.fullmatch(r"[0-9a-f]{64}", fingerprint)):
+        fail("fingerprint", "a sweep fingerprint (a sha256 hex digest)")
+    if "planner_identity" not in record:
+        fail("planner_identity", "present (None for a planner without an identity)")
     if not (_is_real(record.get("decision_ms_mean")) and record["decision_ms_mean"] >= 0):
         fail("decision_ms_mean", "a finite number >= 0")
 
@@ -619,8 +663,8 @@ def _is_done(
     except StoredRunError as err:
         print(f"{err}; recomputing", file=sys.stderr, flush=True)
         return False
-    stored = record.get("planner_identity")
-    if "planner_identity" in record and stored != identity:
+    stored = record["planner_identity"]  # required: _read_run checked it is there
+    if stored != identity:
         print(
             f"{js}: played by another {policy!r} ({_identity_change(stored, identity)}); "
             "recomputing",
@@ -632,17 +676,18 @@ def _is_done(
 
 
 def run_is_stored(out_dir: str | os.PathLike, policy: str, run: int, identity: Any) -> bool:
-    """Whether (policy, run) has a record in ``out_dir`` written by a planner of this
-    ``identity`` (or by one before identities were stored): a cheap look at the record,
-    without the validation that :func:`run_sweep` does before reusing it."""
+    """Whether (policy, run) has an intact record (this layout, its checksum) in
+    ``out_dir`` written by a planner of this ``identity``: a cheap look at the record,
+    without the arrays' validation that :func:`run_sweep` does before reusing it."""
     _, js = run_paths(out_dir, policy, run)
     try:
         record = loads_json(js.read_text())
-    except (OSError, ValueError):
+        if not isinstance(record, dict) or record.get("schema_version") != RUN_SCHEMA_VERSION:
+            return False
+        _check_record_digest(js, record)
+    except (OSError, ValueError):  # StoredRunError too
         return False
-    if not isinstance(record, dict):
-        return False
-    return "planner_identity" not in record or record["planner_identity"] == identity
+    return "planner_identity" in record and record["planner_identity"] == identity
 
 
 def _identity_change(stored: Any, now: Any) -> str:
@@ -925,10 +970,13 @@ def summarise(
 
 
 def write_outputs(summary: Summary, plots: bool = True) -> dict[str, Path]:
-    """Write ``summary.json``, ``per_slot.csv`` and (``plots``) the figures; return the paths."""
+    """Write ``summary.json``, ``per_slot.csv`` and (``plots``) the figures; return the paths.
+
+    Written through :mod:`mapopt.storage` with ``summary.out_dir`` as the root: a link
+    planted at one of these names is replaced, not followed."""
     out = summary.out_dir
     files = {"summary": out / "summary.json", "per_slot": out / "per_slot.csv"}
-    _write_json(files["summary"], summary.to_dict())
+    _write_json(files["summary"], summary.to_dict(), root=out)
     buf = io.StringIO()
     writer = csv.writer(buf)
     writer.writerow(PER_SLOT_COLUMNS)
@@ -936,7 +984,7 @@ def write_outputs(summary: Summary, plots: bool = True) -> dict[str, Path]:
         for t in range(summary.steps):
             writer.writerow([policy, t] + [repr(float(cols[c][t])) for c in PER_SLOT_COLUMNS[2:]])
     text = buf.getvalue()
-    atomic_write(files["per_slot"], lambda f: f.write(text), binary=False)
+    atomic_write(files["per_slot"], lambda f: f.write(text), binary=False, root=out)
     if plots:
         from evaluation import plots as figures
 
@@ -1221,6 +1269,133 @@ def _cores() -> int:
         return os.cpu_count() or 1
 
 
+RAY_WATCH_POLL_S = 0.5
+"""How often the Ray watchdog notes the processes of the local Ray instance a sweep started."""
+
+_RAY_WATCHDOG = r"""
+import os, select, signal, sys, time
+
+me, poll = os.getpid(), float(sys.argv[1])
+roots = {int(p): s for p, s in (a.split(":") for a in sys.argv[2:])}
+
+
+def table():
+    # pid -> (parent pid, start time, state) from /proc/PID/stat (the name may hold spaces)
+    out = {}
+    for name in os.listdir("/proc"):
+        if name.isdigit():
+            try:
+                with open(f"/proc/{name}/stat", "rb") as f:
+                    rest = f.read().rsplit(b")", 1)[1].split()
+            except (OSError, IndexError):
+                continue
+            out[int(name)] = (int(rest[1]), rest[19].decode(), rest[0].decode())
+    return out
+
+
+def tree(procs, known):
+    # the known processes still alive (same start time: not a reused pid), and their children
+    alive = {p: s for p, s in known.items() if p in procs and procs[p][1] == s}
+    children = {}
+    for pid, (ppid, _, _) in procs.items():
+        children.setdefault(ppid, []).append(pid)
+    stack = list(alive)
+    while stack:
+        for child in children.get(stack.pop(), ()):
+            if child not in alive and child != me:
+                alive[child] = procs[child][1]
+                stack.append(child)
+    return alive
+
+
+signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's: it shuts Ray down
+known = dict(roots)
+while True:
+    ready, _, _ = select.select([0], [], [], poll)
+    if ready and not os.read(0, 4096):
+        break  # the driver closed its end or died (kill -9 included)
+    known = {**known, **tree(table(), known)}
+for _ in range(3):  # what it started, and what those started meanwhile
+    procs = table()
+    left = {p: s for p, s in tree(procs, known).items() if procs[p][2] != "Z"}
+    if not left:
+        break
+    for pid in left:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except OSError:
+            pass
+    known = {**known, **left}
+    time.sleep(0.2)
+"""
+"""Source of the Ray watchdog process (see :func:`_watch_ray`)."""
+
+
+def _child_processes(parent: int) -> dict[int, str]:
+    """pid -> start time of the running children of ``parent`` ({} where /proc is absent)."""
+    out: dict[int, str] = {}
+    try:
+        names = os.listdir("/proc")
+    except OSError:
+        return out
+    for name in names:
+        if not name.isdigit():
+            continue
+        try:
+            with open(f"/proc/{name}/stat", "rb") as f:
+                rest = f.read().rsplit(b")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        if int(rest[1]) == parent and rest[0] != b"Z":
+            out[int(name)] = rest[19].decode()
+    return out
+
+
+def _watch_ray(before: dict[int, str]) -> Any:
+    """Start the watchdog of the local Ray instance this process just started (Linux).
+
+    Ray's node processes are children of the driver, and its dashboard and runtime-env
+    agents and workers are children of the raylet; after a ``kill -9`` of the driver the
+    agents live on for a minute or two. The watchdog (a process of its own session, so
+    that a signal to the terminal's group reaches it no earlier than the driver) holds the
+    read end of a pipe: when the driver closes it or dies, it kills, by pid and start time,
+    the driver's children that ``ray.init`` started (those not in ``before``) and every
+    process below them it has seen. Returns the process (its stdin is the pipe), or None
+    where there is no /proc.
+    """
+    import subprocess
+
+    roots = {p: t for p, t in _child_processes(os.getpid()).items() if p not in before}
+    if not roots or not os.path.isdir("/proc"):
+        return None
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            _RAY_WATCHDOG,
+            str(RAY_WATCH_POLL_S),
+            *(f"{p}:{t}" for p, t in roots.items()),
+        ],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+
+
+def _stop_watch(watchdog: Any) -> None:
+    """Let the watchdog finish (it kills what ``ray.shutdown`` left) and reap it."""
+    if watchdog is None:
+        return
+    import subprocess
+
+    watchdog.stdin.close()
+    try:
+        watchdog.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        watchdog.kill()
+        watchdog.wait()
+
+
 def _execute_ray(
     tasks: list[tuple],
     jobs: int,
@@ -1231,19 +1406,22 @@ def _execute_ray(
         import ray
     except ImportError:
         raise ValueError("backend 'ray' needs the ray package (pip install ray)") from None
-    started = False
+    started, watchdog = False, None
     if not ray.is_initialized():
         kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
         if address is not None:
             kwargs["address"] = address
         elif jobs >= 1:
             kwargs["num_cpus"] = jobs
+        before = _child_processes(os.getpid())
         try:
             ray.init(**kwargs)
         except Exception as err:  # unreachable cluster, bad address, ...
             text = " ".join(str(err).split())
             raise ValueError(f"cannot start or reach Ray ({type(err).__name__}: {text})") from None
         started = True
+        if address is None:  # a local instance: its processes end with this one
+            watchdog = _watch_ray(before)
     remote = ray.remote(num_cpus=1, max_retries=0)(_task_in)
     cwd = os.getcwd()
     limit = len(tasks) if jobs < 1 else jobs
@@ -1263,10 +1441,15 @@ def _execute_ray(
                 raise PlannerRunError(f"a Ray task failed: {type(err).__name__}: {text}") from None
             on_result(result)
     finally:
-        for ref in in_flight:
-            ray.cancel(ref, force=True)
-        if started:
-            ray.shutdown()
+        try:
+            for ref in in_flight:
+                ray.cancel(ref, force=True)
+        finally:
+            if started:
+                try:
+                    ray.shutdown()
+                finally:
+                    _stop_watch(watchdog)
 
 
 def _ray_cause(err: BaseException) -> str:
@@ -1344,7 +1527,8 @@ def run_sweep(
                     f"{out} holds a sweep with another config, seed or steps; "
                     "use a fresh output directory"
                 )
-        out.mkdir(parents=True, exist_ok=True)
+        for name in names:  # a link planted at runs/ or runs/<slug> is refused before any run
+            make_directory(out / "runs" / policy_slug(name), root=out)
         _write_json(
             manifest,
             {
@@ -1354,6 +1538,7 @@ def run_sweep(
                 "seed": seed,
                 "steps": steps,
             },
+            root=out,
         )
         # run-major order: an interrupted sweep holds every policy for its first runs
         all_tasks = [(r, p) for r in range(runs) for p in names]
@@ -1402,6 +1587,7 @@ __all__ = [
     "Summary",
     "arrays_digest",
     "ci95_halfwidth",
+    "record_digest",
     "config_from_json",
     "config_to_json",
     "energy_model_to_json",

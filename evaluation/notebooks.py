@@ -17,6 +17,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from mapopt.storage import atomic_write
+
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOK_DIR = ROOT / "notebooks"
 FIGURE_DPI = 80
@@ -82,7 +84,10 @@ def main(argv: list[str] | None = None) -> int:
     for path in paths:
         with tempfile.TemporaryDirectory() as cwd:
             nb = execute(path, args.quick, cwd)
-        nbformat.write(nb, path)
+        text = nbformat.writes(nb)
+        text += "" if text.endswith("\n") else "\n"  # as nbformat.write(nb, path) does
+        # through mapopt.storage: a link planted at the notebook's name is replaced, not followed
+        atomic_write(path, lambda f, text=text: f.write(text.encode("utf-8")), root=ROOT)
         print(f"{path.relative_to(ROOT)}: {path.stat().st_size / 1024:.0f} KiB")
     return 0
 

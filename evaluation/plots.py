@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from evaluation._io import atomic_write
+from mapopt.storage import atomic_write
 
 MAX_OVERLAID = 4
 """Up to this many policies share one axes; more get one panel each."""
@@ -42,9 +42,16 @@ def new_figure(width: float, height: float):
     return fig
 
 
-def save_png(fig: Any, path: Path, dpi: int = DPI) -> Path:
-    """Write ``fig`` to ``path`` as a PNG at ``dpi``, atomically; returns ``path``."""
-    atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=dpi))
+def save_png(
+    fig: Any, path: Path, dpi: int = DPI, *, root: str | os.PathLike | None = None
+) -> Path:
+    """Write ``fig`` to ``path`` as a PNG at ``dpi``, atomically; returns ``path``.
+
+    Matplotlib writes into the file object :func:`mapopt.storage.atomic_write` opened
+    (``savefig(path)`` would open the path itself and follow a link planted there);
+    ``root``: the directory the write must stay in (links below it are refused).
+    """
+    atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=dpi), root=root)
     return path
 
 
@@ -373,11 +380,15 @@ def write_figures(
 ) -> dict[str, Path]:
     """All figures of a :class:`~evaluation.harness.Summary`; ``tracks``: run 0 per policy."""
     out = Path(out_dir)
-    cfg = summary.config
-    return {
-        "sum_rate_png": plot_sum_rate(summary.per_slot, out / "sum_rate.png", summary.runs, cfg),
-        "load_png": plot_load(summary.per_slot, out / "load.png", summary.runs, cfg),
-        "trajectories_png": plot_trajectories(tracks, cfg, out / "trajectories.png"),
+    cfg, per_slot, runs = summary.config, summary.per_slot, summary.runs
+    return {  # root=out: nothing is written through a link planted in the sweep's directory
+        "sum_rate_png": save_png(
+            sum_rate_figure(per_slot, runs, cfg), out / "sum_rate.png", root=out
+        ),
+        "load_png": save_png(load_figure(per_slot, runs, cfg), out / "load.png", root=out),
+        "trajectories_png": save_png(
+            trajectories_figure(tracks, cfg), out / "trajectories.png", root=out
+        ),
     }
 
 

@@ -16,9 +16,16 @@ separated by commas::
     da-ppo-realistic               # DA-PPO retrained on the realistic preset (if shipped)
 
 Values are read as int, float, bool (``true``/``false``), ``none`` or, failing
-those, a string. :func:`parse_policy` is the one parser: it resolves the
+those, a string; a number is plain ASCII decimal (``1_000``, ``0x10``, unicode
+digits and a literal beyond the float range stay strings, which no number option
+takes; so ``checkpoint=5`` is refused rather than read as a file ``5``: write
+``./5``). :func:`parse_policy` is the one parser: it resolves the
 aliases of :data:`ALIASES`, so a :class:`PolicySpec` holds the factory's own
-keyword names, and :func:`render_policy` writes a spec back as a string.
+keyword names, and :func:`render_policy` writes a spec back as a string. Each
+option's value is checked against the planner's declared constraint (its
+settings' table, :mod:`mapopt.validation`) before anything runs:
+:meth:`PolicySpec.check_options` refuses ``centralized:tau=abc`` with
+``tau=abc is invalid: must be an integer in [1, inf]``.
 
 :data:`REGISTRY` maps each name to a factory that takes the options as
 keywords. A factory imports its planner's module only when called, so naming
@@ -39,6 +46,7 @@ from __future__ import annotations
 
 import importlib
 import inspect
+import math
 import numbers
 import re
 from collections.abc import Callable, Mapping
@@ -46,6 +54,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from mapopt.planning import Planner
+from mapopt.validation import REJECT, Boolean, Constraint, InstanceOf, Integer, Optional
 
 
 class PolicyError(ValueError):
@@ -58,10 +67,15 @@ class PolicyUnavailable(PolicyError):
 
 @dataclass(frozen=True)
 class LazyFactory:
-    """``module.attribute(**options)``, the module imported at the first call."""
+    """``module.attribute(**options)``, the module imported at the first call.
+
+    ``settings``: the :class:`~mapopt.validation.Validated` class of that module whose
+    constraint table checks the options (their names are its fields), or None.
+    """
 
     module: str
     attribute: str
+    settings: str | None = None
 
     def target(self) -> Callable[..., Planner]:
         """The class or function that builds the planner (imports its module)."""
@@ -71,12 +85,43 @@ class LazyFactory:
             raise PolicyUnavailable(f"{self.module} has no {self.attribute}")
         return target
 
+    def option_constraints(self) -> Mapping[str, Constraint]:
+        """The constraint of each option the settings class declares (imports its module)."""
+        if self.settings is None:
+            return {}
+        cls = getattr(importlib.import_module(self.module), self.settings, None)
+        if cls is None:
+            raise PolicyUnavailable(f"{self.module} has no {self.settings}")
+        return dict(getattr(cls, "_parameter_constraints", {}))
+
     def __call__(self, **options: Any) -> Planner:
         return self.target()(**options)
 
 
+# a path that reads as a number, bool or none ("5", "true") is not taken for another name
+_PATH = InstanceOf(
+    str, "a checkpoint path (one that reads as a number or bool: write ./ before it)"
+)
+_LEARNED_OPTIONS: dict[str, Constraint] = {
+    "checkpoint": Optional(_PATH),
+    "greedy": Boolean(),
+    "separate_stacked": Boolean(),
+    "neighbour_ues": Optional(Integer(1)),
+}
+"""The options of a learned policy and what each may be (``learned.policy.load_policy``'s)."""
+
+
+def _option_constraints(factory: Callable[..., Any]) -> Mapping[str, Constraint]:
+    """Option name -> constraint of ``factory`` (a :class:`LazyFactory` imports its module)."""
+    if isinstance(factory, LazyFactory):
+        return factory.option_constraints()
+    return getattr(factory, "option_constraints", {})
+
+
 def _learned(algo: str) -> Callable[..., Planner]:
-    """Factory of a learned policy: the shipped checkpoint of ``algo``, or ``checkpoint``."""
+    """Factory of a learned policy: the shipped checkpoint of ``algo``, or ``checkpoint``
+    (which must be an ``algo`` checkpoint: another algorithm's is refused, not played
+    under this name)."""
 
     def load(
         checkpoint: str | None = None,
@@ -88,15 +133,20 @@ def _learned(algo: str) -> Callable[..., Planner]:
 
         name = algo if checkpoint is None else str(checkpoint)
         return load_policy(
-            name, greedy=greedy, separate_stacked=separate_stacked, neighbour_ues=neighbour_ues
+            name,
+            greedy=greedy,
+            separate_stacked=separate_stacked,
+            neighbour_ues=neighbour_ues,
+            algo=algo,
         )
 
+    load.option_constraints = _LEARNED_OPTIONS  # type: ignore[attr-defined]
     return load
 
 
-def _shipped(name: str) -> Callable[..., Planner]:
-    """Factory of a shipped policy that has no other checkpoint (``learned.policy.SHIPPED``);
-    a missing file makes it unavailable, not an error of the others."""
+def _shipped(name: str, algo: str) -> Callable[..., Planner]:
+    """Factory of a shipped policy that has no other checkpoint (``learned.policy.SHIPPED``),
+    an ``algo`` checkpoint; a missing file makes it unavailable, not an error of the others."""
 
     def load(
         greedy: bool = True, separate_stacked: bool = False, neighbour_ues: int | None = None
@@ -104,22 +154,33 @@ def _shipped(name: str) -> Callable[..., Planner]:
         from learned.policy import load_policy  # imports torch: only when asked for
 
         return load_policy(
-            name, greedy=greedy, separate_stacked=separate_stacked, neighbour_ues=neighbour_ues
+            name,
+            greedy=greedy,
+            separate_stacked=separate_stacked,
+            neighbour_ues=neighbour_ues,
+            algo=algo,
         )
 
+    load.option_constraints = {  # type: ignore[attr-defined]
+        k: c for k, c in _LEARNED_OPTIONS.items() if k != "checkpoint"
+    }
     return load
 
 
 REGISTRY: dict[str, Callable[..., Planner]] = {
     "hover": LazyFactory("baselines.simple", "HoverPlanner"),
     "random": LazyFactory("baselines.simple", "RandomPlanner"),
-    "centralized": LazyFactory("baselines.centralized", "CentralizedPlanner"),
-    "receding-horizon": LazyFactory("baselines.receding_horizon", "RecedingHorizonPlanner"),
+    "centralized": LazyFactory(
+        "baselines.centralized", "CentralizedPlanner", settings="CentralizedSettings"
+    ),
+    "receding-horizon": LazyFactory(
+        "baselines.receding_horizon", "RecedingHorizonPlanner", settings="RecedingHorizonSettings"
+    ),
     "da-ppo": _learned("da-ppo"),
     "sa-ppo": _learned("sa-ppo"),
-    "da-ppo-paper": _shipped("da-ppo-paper"),
-    "sa-ppo-paper": _shipped("sa-ppo-paper"),
-    "da-ppo-realistic": _shipped("da-ppo-realistic"),
+    "da-ppo-paper": _shipped("da-ppo-paper", "da-ppo"),
+    "sa-ppo-paper": _shipped("sa-ppo-paper", "sa-ppo"),
+    "da-ppo-realistic": _shipped("da-ppo-realistic", "da-ppo"),
 }
 """Policy name -> factory called with the options as keywords."""
 
@@ -160,26 +221,44 @@ LEARNED: tuple[str, ...] = (
 
 _NAME = re.compile(r"^[a-z][a-z0-9-]*$")
 _KEY = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
-_INT = re.compile(r"^[+-]?\d+$")
+# plain ASCII decimal only: int() and float() also take "1_000", unicode digits and spaces
+_INT = re.compile(r"[+-]?[0-9]+")
+_FLOAT = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
+_NON_FINITE = re.compile(r"[+-]?(?:nan|inf|infinity)", re.IGNORECASE)
+_MANTISSA_DIGITS = re.compile(r"[1-9]")
 
 
 def parse_value(text: str) -> Any:
     """An option value: int, float, bool, None or str.
 
+    A number is plain ASCII decimal (``nan`` and ``inf`` are floats too, for the planner's
+    constraint to judge); anything else, ``1_000``, ``0x10``, unicode digits, or a literal
+    that a float cannot hold (``1e999``, ``1e-999``), stays the string it is.
+
     >>> [parse_value(v) for v in ("5", "-2", "0.5", "1e3", "True", "no", "none", "sklearn")]
     [5, -2, 0.5, 1000.0, True, 'no', None, 'sklearn']
+    >>> [parse_value(v) for v in ("1_000", "٣", "1e999")]
+    ['1_000', '٣', '1e999']
     """
     low = text.lower()
     if low in ("true", "false"):
         return low == "true"
     if low in ("none", "null"):
         return None
-    if _INT.match(text):
-        return int(text)
-    try:
+    if _INT.fullmatch(text):
+        try:
+            return int(text)
+        except ValueError:  # beyond Python's digit limit of int(): not a number option's
+            return text
+    if _NON_FINITE.fullmatch(text):
         return float(text)
-    except ValueError:
-        return text
+    if _FLOAT.fullmatch(text):
+        value = float(text)
+        mantissa = text.lower().partition("e")[0]
+        if math.isinf(value) or (value == 0.0 and _MANTISSA_DIGITS.search(mantissa)):
+            return text  # overflows to inf or underflows to 0: not the number written
+        return value
+    return text
 
 
 def _render_value(name: str, key: str, value: Any) -> str:
@@ -265,19 +344,31 @@ class PolicySpec:
 
     def _check_options(self, factory: Callable[..., Any]) -> None:
         accepted = _keywords(factory)
-        if accepted is None:
-            return
-        short = {key: alias for alias, key in ALIASES.get(self.name, {}).items()}
-        for key in self.options:
-            if key not in accepted:
-                names = ", ".join(f"{a} (or {short[a]})" if a in short else a for a in accepted)
-                raise PolicyError(
-                    f"policy {self.text!r}: unknown option {key!r} (options of {self.name}: "
-                    f"{names or 'none'})"
-                )
+        if accepted is not None:
+            short = {key: alias for alias, key in ALIASES.get(self.name, {}).items()}
+            for key in self.options:
+                if key not in accepted:
+                    names = ", ".join(f"{a} (or {short[a]})" if a in short else a for a in accepted)
+                    raise PolicyError(
+                        f"policy {self.text!r}: unknown option {key!r} (options of "
+                        f"{self.name}: {names or 'none'})"
+                    )
+        # each value by the type the planner declares, before anything (an estimate, a
+        # sweep) reads it: "tau=abc is invalid", not int()'s message or a crash later
+        constraints = _option_constraints(factory)
+        given = _as_given(self)
+        for key, value in self.options.items():
+            constraint = constraints.get(key)
+            if constraint is None or constraint.convert(value) is not REJECT:
+                continue
+            shown, text = given.get(key, (key, repr(value)))
+            raise PolicyError(
+                f"policy {self.text!r}: {shown}={text} is invalid: must be {constraint.describe()}"
+            )
 
     def check_options(self) -> None:
-        """Refuse options the planner does not take, without building it (imports its module)."""
+        """Refuse options the planner does not take, and values their declared constraint
+        refuses, without building it (imports its module)."""
         try:
             self._check_options(REGISTRY[self.name])
         except PolicyUnavailable as err:
@@ -339,21 +430,41 @@ def parse_policy(text: str) -> PolicySpec:
         raise PolicyError(f"empty policy name in {text!r}")
     if not _NAME.match(name) or name not in REGISTRY:
         raise PolicyError(f"unknown policy {name!r} (known: {', '.join(REGISTRY)})")
-    options: dict[str, Any] = {}
-    if sep:
-        if not rest.strip():
-            raise PolicyError(f"policy {text!r}: no options after ':'")
-        for item in rest.split(","):
-            key, eq, value = item.partition("=")
-            key, value = key.strip(), value.strip()
-            if not eq or not key or not value:
-                raise PolicyError(f"policy {text!r}: option {item.strip()!r} is not key=value")
-            if not _KEY.match(key):
-                raise PolicyError(f"policy {text!r}: option name {key!r} is invalid")
-            if key in options:
-                raise PolicyError(f"policy {text!r}: option {key!r} given twice")
-            options[key] = parse_value(value)
-    return PolicySpec(text=text, name=name, options=_resolve(name, options, text))
+    raw = _resolve(name, _items(text, rest) if sep else {}, text)
+    options = {key: parse_value(value) for key, value in raw.items()}
+    return PolicySpec(text=text, name=name, options=options)
+
+
+def _items(text: str, rest: str) -> dict[str, str]:
+    """The options after the colon of policy string ``text``: given name -> text of value."""
+    if not rest.strip():
+        raise PolicyError(f"policy {text!r}: no options after ':'")
+    options: dict[str, str] = {}
+    for item in rest.split(","):
+        key, eq, value = item.partition("=")
+        key, value = key.strip(), value.strip()
+        if not eq or not key or not value:
+            raise PolicyError(f"policy {text!r}: option {item.strip()!r} is not key=value")
+        if not _KEY.match(key):
+            raise PolicyError(f"policy {text!r}: option name {key!r} is invalid")
+        if key in options:
+            raise PolicyError(f"policy {text!r}: option {key!r} given twice")
+        options[key] = value
+    return options
+
+
+def _as_given(spec: PolicySpec) -> dict[str, tuple[str, str]]:
+    """Option (factory keyword) -> (name, value text) as ``spec.text`` gives it, for messages;
+    empty where the text is not the spec's (a spec built by hand)."""
+    name, sep, rest = spec.text.strip().partition(":")
+    if name.strip() != spec.name or not sep:
+        return {}
+    try:
+        items = _items(spec.text, rest)
+    except PolicyError:
+        return {}
+    aliases = ALIASES.get(spec.name, {})
+    return {aliases.get(given, given): (given, value) for given, value in items.items()}
 
 
 def split_policy_list(text: str) -> list[str]:

@@ -77,7 +77,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from baselines.receding_horizon import SCALE_OPTIONS
-from evaluation._io import atomic_write, dumps_json
+from evaluation._io import dumps_json
 from evaluation.cost import COST_MODEL, CostModel
 from evaluation.cost import format_duration as _duration
 from evaluation.harness import (
@@ -98,6 +98,7 @@ from evaluation.policies import (
     render_policy,
 )
 from mapopt.config import PRESETS, ScenarioConfig
+from mapopt.storage import atomic_write, make_directory
 from mapopt.units import BPS_PER_GBPS, BPS_PER_MBPS
 from mapopt.validation import (
     REJECT,
@@ -643,19 +644,28 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
-def _write_csv(path: Path, header: Sequence[str], rows: Iterable[Sequence[Any]]) -> Path:
+def _write_csv(
+    path: Path,
+    header: Sequence[str],
+    rows: Iterable[Sequence[Any]],
+    *,
+    root: str | os.PathLike | None = None,
+) -> Path:
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(header)
     for row in rows:
         writer.writerow([_fmt(v) for v in row])
     text = buf.getvalue()
-    atomic_write(path, lambda f: f.write(text), binary=False)
+    atomic_write(path, lambda f: f.write(text), binary=False, root=root)
     return path
 
 
-def _write_text(path: Path, text: str) -> Path:
-    atomic_write(path, lambda f: f.write(text), binary=False)
+def _write_text(path: Path, text: str, *, root: str | os.PathLike | None = None) -> Path:
+    """``text`` written atomically to ``path`` through :mod:`mapopt.storage` (``root``: the
+    directory the write must stay in; default ``path``'s own: a link at the name is
+    replaced, not followed)."""
+    atomic_write(path, lambda f: f.write(text), binary=False, root=root)
     return path
 
 
@@ -1069,7 +1079,7 @@ def reproduce(
     check(s)
     out = Path(out_dir)
     fig_dir = out / "figures"
-    fig_dir.mkdir(parents=True, exist_ok=True)
+    make_directory(fig_dir, root=out)  # a link planted at figures/ is refused, not followed
     experiments = plan(s)
     result = Reproduction(out, s)
     result.estimate = estimate(experiments, out, s.jobs)
@@ -1570,7 +1580,7 @@ def write_report(result: Reproduction, command: str | None) -> dict[str, Path]:
     s, out, files = result.settings, result.out_dir, result.files
     commit = git_commit()
     cmd = command or shlex.join(["mapopt", "reproduce", *settings_argv(s), "--out", str(out)])
-    md = _write_text(out / "results.md", _report_markdown(result, cmd, commit))
+    md = _write_text(out / "results.md", _report_markdown(result, cmd, commit), root=out)
     meta = {
         "command": cmd,
         "settings": dataclasses.asdict(s),
@@ -1596,7 +1606,9 @@ def write_report(result: Reproduction, command: str | None) -> dict[str, Path]:
         },
         "files": {k: _rel(v, out) for k, v in files.items()},
     }
-    js = _write_text(out / "reproduce.json", dumps_json(meta, indent=2, default=str) + "\n")
+    js = _write_text(
+        out / "reproduce.json", dumps_json(meta, indent=2, default=str) + "\n", root=out
+    )
     files["results_md"], files["reproduce_json"] = md, js
     return {"results_md": md, "reproduce_json": js}
 

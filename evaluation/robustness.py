@@ -39,7 +39,6 @@ import functools
 import math
 import os
 import shlex
-import shutil
 import string
 import sys
 import time
@@ -56,6 +55,7 @@ from evaluation.cost import format_duration
 from evaluation.harness import Interval, _cores, config_to_json, interval, load_run, paired
 from evaluation.harness import sweep_fingerprint as _fingerprint
 from evaluation.policies import PolicyError, available, parse_policy
+from mapopt.storage import atomic_write, make_directory
 from mapopt.units import BPS_PER_MBPS, MS_PER_S
 from mapopt.validation import Constraint, InstanceOf, Optional, Validated, invalid
 
@@ -187,7 +187,7 @@ def _link_paper_sweeps(paper_dir: Path, side_dir: Path) -> None:
             f"{link} exists and is not a link to {paper_dir / 'sweeps'}: "
             "use another --out, or drop --paper-dir"
         )
-    side_dir.mkdir(parents=True, exist_ok=True)
+    make_directory(side_dir, root=side_dir.parent)  # out/paper itself: not a planted link
     link.symlink_to(os.path.relpath(target, side_dir.resolve()), target_is_directory=True)
 
 
@@ -1340,6 +1340,7 @@ def robustness(
     reproductions = {}
     for preset in SIDES:
         t0 = time.perf_counter()
+        make_directory(out / preset, root=out)  # a link planted at a side is refused
         say(f"mapopt robustness: the {preset} preset, in {out / preset}")
         reproductions[preset] = rep.reproduce(
             settings[preset], out / preset, progress=progress, log=say
@@ -1372,7 +1373,7 @@ def write_outputs(result: Robustness, command: str) -> dict[str, Path]:
     out, sides = result.out_dir, result.sides
     paper, realistic = sides["paper"], sides["realistic"]
     fig_dir = out / "figures"
-    fig_dir.mkdir(parents=True, exist_ok=True)
+    make_directory(fig_dir, root=out)  # a link planted at figures/ is refused, not followed
     cols = columns(
         result.settings.base, None if result.retrained_why else result.settings.retrained
     )
@@ -1385,7 +1386,7 @@ def write_outputs(result: Robustness, command: str) -> dict[str, Path]:
     files.update(figure_grid(rows, cols, fig_dir))
     commit = git_commit()
     md = markdown(result, command, commit, claims, cols, orders, rows)
-    files["robustness_md"] = rep._write_text(out / "robustness.md", md)
+    files["robustness_md"] = rep._write_text(out / "robustness.md", md, root=out)
     meta = {
         "command": command,
         "commit": commit,
@@ -1459,7 +1460,7 @@ def write_outputs(result: Robustness, command: str) -> dict[str, Path]:
         "files": {k: rep._rel(Path(v), out) for k, v in files.items()},
     }
     files["robustness_json"] = rep._write_text(
-        out / "robustness.json", dumps_json(meta, indent=2) + "\n"
+        out / "robustness.json", dumps_json(meta, indent=2) + "\n", root=out
     )
     return files
 
@@ -1468,13 +1469,18 @@ def copy_to_docs(result: Robustness, doc_dir: Path) -> dict[str, Path]:
     """``doc_dir/robustness.md`` and ``doc_dir/figures/robustness_*`` (the page links
     ``figures/...`` only, so it reads the same there)."""
     out: dict[str, Path] = {}
-    (doc_dir / "figures").mkdir(parents=True, exist_ok=True)
+    make_directory(doc_dir / "figures", root=doc_dir)
+
+    def copy(source: Path, target: Path) -> None:  # never through a link planted in doc_dir
+        data = Path(source).read_bytes()
+        atomic_write(target, lambda f: f.write(data), root=doc_dir)
+
     for name, path in list(result.files.items()):
         path = Path(path)
         if path.parent == result.out_dir / "figures" and path.stem in FIGURES:
-            shutil.copyfile(path, doc_dir / "figures" / path.name)
+            copy(path, doc_dir / "figures" / path.name)
             out[f"doc_{name}"] = doc_dir / "figures" / path.name
-    shutil.copyfile(result.files["robustness_md"], doc_dir / "robustness.md")
+    copy(result.files["robustness_md"], doc_dir / "robustness.md")
     out["doc_robustness_md"] = doc_dir / "robustness.md"
     return out
 

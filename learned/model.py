@@ -48,14 +48,19 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
+from mapopt.kinematics import N_ACTIONS
 from mapopt.validation import (
+    MAX_COORDINATE_M,
     Boolean,
+    InstanceOf,
     Integer,
     Optional,
     Options,
@@ -73,6 +78,12 @@ OBS_KEYS = ("position_m", "ue_relative_m", "ue_mask", "map_relative_m", "map_mas
 LINK_OBS_KEYS = ("ue_link", "map_load", "own_load")
 #: Features per UE message / per MAP message / of the agent itself in ``link_features``.
 UE_LINK_FEATURES, MAP_LINK_FEATURES, OWN_LINK_FEATURES = 4, 1, 1
+
+
+#: Most weights a :class:`ModelConfig` may have: 1e9 float32 parameters take 16 GB to
+#: train (weights, gradients, Adam's two moments), 7 000 times the default's 1.4e5; beyond,
+#: building the network would exhaust memory rather than fail with a message.
+MAX_PARAMETERS = 10**9
 
 
 @dataclass(frozen=True)
@@ -132,8 +143,9 @@ class ModelConfig(Validated):
         "hidden_sizes": Vector(None, Integer(1)),
         "activation": Options(ACTIVATIONS),
         "include_own_position": Boolean(),
-        "length_scale_m": Real(0, closed="right"),
-        "n_actions": Integer(1),
+        # below a millimetre a 1000 km coordinate overflows float32 inside the network
+        "length_scale_m": Real(1e-3, 1e9),
+        "n_actions": Integer(N_ACTIONS, N_ACTIONS),  # the environment's move set
         "shared_parameters": Boolean(),
         "n_agents": Optional(Integer(1)),
         "link_features": Boolean(),
@@ -144,9 +156,52 @@ class ModelConfig(Validated):
         """The observation keys this network reads."""
         return OBS_KEYS + (LINK_OBS_KEYS if self.link_features else ())
 
+    @property
+    def parameter_count(self) -> int:
+        """Weights and biases of the whole network (every agent's when not shared)."""
+        n, layers = self.embed_dim, self.encoder_layers
+        own = OWN_LINK_FEATURES if self.link_features else 0
+
+        def encoder(inputs: int) -> int:  # Linear(inputs, n), then layers - 1 Linear(n, n)
+            return inputs * n + n + (layers - 1) * (n * n + n)
+
+        def mlp(sizes: list[int]) -> int:
+            return sum(a * b + b for a, b in zip(sizes[:-1], sizes[1:], strict=True))
+
+        ue = UE_LINK_FEATURES if self.link_features else 0
+        count = encoder(3 + own) + 2 * encoder(3 + ue)
+        if self.use_map_attention:
+            mp = MAP_LINK_FEATURES if self.link_features else 0
+            count += encoder(3 + own) + 2 * encoder(3 + mp)
+        width = n * (2 if self.use_map_attention else 1)
+        width += (3 if self.include_own_position else 0) + own
+        hidden = list(self.hidden_sizes)
+        count += mlp([width, *hidden, self.n_actions]) + mlp([width, *hidden, 1])
+        return count * (1 if self.shared_parameters else int(self.n_agents or 1))
+
     def _check(self) -> None:
         if not self.shared_parameters and self.n_agents is None:
             raise invalid("n_agents", None, "an integer in [1, inf] when shared_parameters=False")
+        count = self.parameter_count
+        if count > MAX_PARAMETERS:
+            agents = 1 if self.shared_parameters else int(self.n_agents or 1)
+            hidden_part = sum(self.hidden_sizes) * max(self.hidden_sizes)
+            if count // agents <= MAX_PARAMETERS:
+                name = "n_agents"
+            elif hidden_part > self.embed_dim**2 * self.encoder_layers:
+                name = "hidden_sizes"
+            elif self.encoder_layers > self.embed_dim:
+                name = "encoder_layers"
+            else:
+                name = "embed_dim"
+            # float32 weights, their gradients and Adam's two moments: 16 bytes each
+            raise invalid(
+                name,
+                getattr(self, name),
+                f"small enough for at most {MAX_PARAMETERS:.0e} parameters (MAX_PARAMETERS); "
+                f"this architecture has {count:.3g} (about {count * 16 / 2**30:.3g} GiB to "
+                "train)",
+            )
 
     @classmethod
     def for_algorithm(cls, algo: str, **changes: Any) -> ModelConfig:
@@ -198,6 +253,54 @@ def masked_attention(
     >>> masked_attention(q, k, v, torch.zeros(1, 3, dtype=torch.bool)).tolist()
     [[0.0, 0.0]]
     """
+    _check_attention(query, keys, values, mask)
+    return _masked_attention(query, keys, values, mask)
+
+
+def _check_attention(
+    query: torch.Tensor, keys: torch.Tensor, values: torch.Tensor, mask: torch.Tensor
+) -> None:
+    """The argument checks of :func:`masked_attention` (left out of the network's forward
+    pass, whose inputs :func:`flatten_obs` has checked)."""
+    for name, x in (("query", query), ("keys", keys), ("values", values)):
+        _float_tensor(name, x)
+    if not isinstance(mask, torch.Tensor) or mask.dtype != torch.bool:
+        what = f"a tensor of {mask.dtype}" if isinstance(mask, torch.Tensor) else type(mask)
+        raise TypeError(f"mask must be a bool torch.Tensor, got {what}")
+    if query.ndim < 1 or keys.ndim < 2:
+        raise ValueError(
+            f"query must have shape (..., n) and keys (..., N, n), got {tuple(query.shape)} "
+            f"and {tuple(keys.shape)}"
+        )
+    n = query.shape[-1]
+    if keys.shape[-1] != n:
+        raise ValueError(f"keys must end in n={n} (query's last axis), got {tuple(keys.shape)}")
+    try:  # the leading axes broadcast, as the arithmetic does
+        torch.broadcast_shapes(query.shape[:-1], keys.shape[:-2])
+    except RuntimeError:
+        raise ValueError(
+            f"keys' leading axes {tuple(keys.shape[:-2])} do not broadcast with query's "
+            f"{tuple(query.shape[:-1])}"
+        ) from None
+    if tuple(values.shape) != tuple(keys.shape):
+        raise ValueError(f"values must have keys' shape {tuple(keys.shape)}, got {values.shape}")
+    if tuple(mask.shape) != tuple(keys.shape[:-1]):
+        raise ValueError(f"mask must have shape {tuple(keys.shape[:-1])}, got {tuple(mask.shape)}")
+
+
+def _float_tensor(name: str, x: Any) -> None:
+    """A floating-point tensor of finite values, or an error naming ``name``."""
+    if not isinstance(x, torch.Tensor) or not x.is_floating_point():
+        what = f"a tensor of {x.dtype}" if isinstance(x, torch.Tensor) else type(x).__name__
+        raise TypeError(f"{name} must be a floating-point torch.Tensor, got {what}")
+    if not bool(torch.isfinite(x).all()):
+        raise ValueError(f"{name} contains NaN or infinite values")
+
+
+def _masked_attention(
+    query: torch.Tensor, keys: torch.Tensor, values: torch.Tensor, mask: torch.Tensor
+) -> torch.Tensor:
+    """:func:`masked_attention` without the argument checks."""
     n = query.shape[-1]
     # broadcast-multiply-sum: on CPU about twice as fast as einsum's batched matmul here
     logits = (query.unsqueeze(-2) * keys).sum(-1) / math.sqrt(n)
@@ -214,6 +317,10 @@ class MessageEncoder(nn.Module):
 
     def __init__(self, cfg: ModelConfig, message_features: int = 0, own_features: int = 0) -> None:
         super().__init__()
+        validate("cfg", cfg, InstanceOf(ModelConfig))
+        # the link-state features are a handful; 1024 keeps the first layer's size sane
+        message_features = validate("message_features", message_features, Integer(0, 1024))
+        own_features = validate("own_features", own_features, Integer(0, 1024))
         n = cfg.embed_dim
         hidden = [n] * cfg.encoder_layers
         act = cfg.encoder_activation
@@ -224,7 +331,7 @@ class MessageEncoder(nn.Module):
     def forward(self, own: torch.Tensor, messages: torch.Tensor, mask: torch.Tensor):
         """``own`` (N, 3 + own features), ``messages`` (N, K, 3 + message features), ``mask``
         (N, K) -> (N, n); scaled positions first in both."""
-        return masked_attention(self.query(own), self.key(messages), self.value(messages), mask)
+        return _masked_attention(self.query(own), self.key(messages), self.value(messages), mask)
 
 
 class AgentNetwork(nn.Module):
@@ -232,7 +339,7 @@ class AgentNetwork(nn.Module):
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
-        self.cfg = cfg
+        self.cfg = validate("cfg", cfg, InstanceOf(ModelConfig))
         link = cfg.link_features
         own_extra = OWN_LINK_FEATURES if link else 0
         self.ue_encoder = MessageEncoder(cfg, UE_LINK_FEATURES if link else 0, own_extra)
@@ -285,7 +392,8 @@ class ActorCritic(nn.Module):
 
     def __init__(self, cfg: ModelConfig, generator: torch.Generator | None = None) -> None:
         super().__init__()
-        self.cfg = cfg
+        self.cfg = validate("cfg", cfg, InstanceOf(ModelConfig))
+        validate("generator", generator, Optional(InstanceOf(torch.Generator)))
         count = 1 if cfg.shared_parameters else int(cfg.n_agents)  # type: ignore[arg-type]
         # nn.Linear draws a default init from the global RNG; fork it so that building a
         # network leaves the global state as it was (the weights come from ``generator``)
@@ -332,6 +440,89 @@ def _init_linear(layer: nn.Linear, gain: float, generator: torch.Generator | Non
         layer.bias.zero_()
 
 
+#: Trailing shape of each observation after (B, M): a letter is a neighbourhood size that
+#: the entries sharing it must agree on (K: UEs sensed, J: other MAPs sensed).
+OBS_SHAPES: dict[str, tuple[int | str, ...]] = {
+    "position_m": (3,),
+    "ue_relative_m": ("K", 3),
+    "ue_mask": ("K",),
+    "map_relative_m": ("J", 3),
+    "map_mask": ("J",),
+    "ue_link": ("K", UE_LINK_FEATURES),
+    "map_load": ("J",),
+    "own_load": (),
+}
+#: Largest |value| of an observation entry the network is given: positions within
+#: ``MAX_COORDINATE_M`` (1000 km), relative positions within twice that, link and load
+#: features (shares and flags, O(1)) within 1e6. Beyond, float32 inputs divided by a
+#: 200 m ``length_scale_m`` stay far inside the float32 range, so the scores stay finite.
+OBS_LIMITS: dict[str, float] = {
+    "position_m": MAX_COORDINATE_M,
+    "ue_relative_m": 2 * MAX_COORDINATE_M,
+    "map_relative_m": 2 * MAX_COORDINATE_M,
+    "ue_link": 1e6,
+    "map_load": 1e6,
+    "own_load": 1e6,
+}
+
+
+def _as_obs_tensor(key: str, value: Any) -> torch.Tensor:
+    """One observation entry as a tensor of a numeric or bool dtype, or a ValueError."""
+    if isinstance(value, torch.Tensor):
+        x = value.detach()
+        if x.is_complex() or not (x.is_floating_point() or x.dtype == torch.bool or _int(x)):
+            raise ValueError(f"{key} must be a numeric array, got a tensor of {x.dtype}")
+        return x
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError):  # e.g. ragged nested lists
+        raise ValueError(f"{key} must be a numeric array, got {type(value).__name__}") from None
+    if arr.dtype.kind not in "biuf":
+        raise ValueError(
+            f"{key} must be a numeric array (bools, integers or reals), got an array of "
+            f"{arr.dtype.type.__name__}"
+        )
+    return torch.as_tensor(arr)
+
+
+def _int(x: torch.Tensor) -> bool:
+    return not x.is_floating_point() and not x.is_complex() and x.dtype != torch.bool
+
+
+def _check_obs(key: str, x: torch.Tensor, b: int, m: int, sizes: dict[str, int]) -> None:
+    """Shape (B, M, ...) as :data:`OBS_SHAPES` says, finite values within :data:`OBS_LIMITS`,
+    masks of 0/1 only."""
+    tail = OBS_SHAPES.get(key)
+    if tail is not None:
+        want: list[int | str] = []
+        ok = x.ndim == 2 + len(tail) and tuple(x.shape[:2]) == (b, m)
+        for i, dim in enumerate(tail):
+            if isinstance(dim, str):
+                if ok and dim not in sizes:
+                    sizes[dim] = int(x.shape[2 + i])
+                size = sizes.get(dim)
+                want.append(dim if size is None else size)
+                ok = ok and size == x.shape[2 + i]
+            else:
+                want.append(dim)
+                ok = ok and x.shape[2 + i] == dim
+        if not ok:
+            shape = ", ".join(str(d) for d in (b, m, *want))
+            raise ValueError(
+                f"{key} must have shape ({shape}) (B={b}, M={m} from position_m), "
+                f"got {tuple(x.shape)}"
+            )
+    if key.endswith("mask"):
+        if x.dtype != torch.bool and not bool(((x == 0) | (x == 1)).all()):
+            raise ValueError(f"{key} must hold only True/False (or 0/1)")
+        return
+    if x.is_floating_point() and not bool(torch.isfinite(x).all()):
+        raise ValueError(f"{key} contains NaN or infinite values")
+    limit = OBS_LIMITS.get(key)
+    if limit is not None and x.numel() and float(x.abs().max()) > limit:
+        raise ValueError(f"{key} has a value beyond +-{limit:g} (the largest accepted)")
+
+
 def flatten_obs(
     obs: dict[str, Any], keys: tuple[str, ...] = OBS_KEYS
 ) -> tuple[dict[str, torch.Tensor], torch.Tensor, int, int]:
@@ -339,17 +530,28 @@ def flatten_obs(
 
     ``keys``: the entries to keep (a network's ``cfg.obs_keys``). Returns
     ``(flat_obs, agent_index (B*M,), B, M)``; masks become bool, the rest float32.
+    Each entry must have the shape of :data:`OBS_SHAPES` (the neighbourhood sizes
+    agreeing across entries) and finite values within :data:`OBS_LIMITS`; otherwise a
+    ``ValueError`` names the entry.
     """
+    if not isinstance(obs, Mapping):
+        raise TypeError(f"obs is a {type(obs).__name__}; a dict of observation arrays is needed")
+    if not isinstance(keys, tuple | list) or not all(isinstance(k, str) for k in keys):
+        raise TypeError(f"keys={keys!r:.80} is invalid: must be a tuple of observation names")
     missing = [k for k in keys if k not in obs]
     if missing:
         raise ValueError(f"observation lacks {missing}; expected keys {list(keys)}")
-    pos = torch.as_tensor(obs["position_m"])
+    if "position_m" not in keys:
+        raise ValueError(f"keys must include position_m, got {list(keys)}")
+    pos = _as_obs_tensor("position_m", obs["position_m"])
     if pos.ndim != 3 or pos.shape[-1] != 3:
         raise ValueError(f"position_m must have shape (B, M, 3); got {tuple(pos.shape)}")
     b, m = pos.shape[:2]
+    sizes: dict[str, int] = {}
     flat: dict[str, torch.Tensor] = {}
     for k in keys:
-        x = torch.as_tensor(obs[k])
+        x = pos if k == "position_m" else _as_obs_tensor(k, obs[k])
+        _check_obs(k, x, b, m, sizes)
         x = x.to(torch.bool) if k.endswith("mask") else x.to(torch.float32)
         flat[k] = x.reshape(b * m, *x.shape[2:])
     index = torch.arange(m).repeat(b)
@@ -357,7 +559,21 @@ def flatten_obs(
 
 
 def masked_logits(logits: torch.Tensor, feasible: torch.Tensor | None) -> torch.Tensor:
-    """Logits with infeasible moves (``feasible`` False) set to a large negative number."""
+    """Logits with infeasible moves (``feasible`` False) set to a large negative number.
+
+    ``logits`` (N, A) finite; ``feasible`` None or a bool tensor of the same shape."""
+    _float_tensor("logits", logits)
     if feasible is None:
         return logits
+    if not isinstance(feasible, torch.Tensor) or feasible.dtype != torch.bool:
+        what = (
+            f"a tensor of {feasible.dtype}"
+            if isinstance(feasible, torch.Tensor)
+            else type(feasible).__name__
+        )
+        raise TypeError(f"feasible must be None or a bool torch.Tensor, got {what}")
+    if feasible.shape != logits.shape:
+        raise ValueError(
+            f"feasible must have logits' shape {tuple(logits.shape)}, got {tuple(feasible.shape)}"
+        )
     return logits.masked_fill(~feasible, -1e8)

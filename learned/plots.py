@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mapopt.storage import atomic_write
 from mapopt.validation import Integer, validate
 
 
@@ -96,8 +97,16 @@ def plot_training_rewards(
     fig.suptitle(f"Training rewards (moving average over {window} updates)")
     fig.tight_layout()
     out = Path(out_path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
+    # the format savefig would infer from the name; written through mapopt.storage, so a
+    # link planted at the file (or its temporary) is replaced, never written through
+    fmt = out.suffix[1:].lower() or "png"
+    supported = fig.canvas.get_supported_filetypes()
+    if fmt not in supported:
+        raise ValueError(
+            f"out_path={str(out)!r} is invalid: must end in one of "
+            f"{', '.join('.' + k for k in sorted(supported))}"
+        )
+    atomic_write(out, lambda f: fig.savefig(f, format=fmt, dpi=120), binary=True)
     return out
 
 

@@ -3,13 +3,20 @@
 A checkpoint is one ``torch.save`` of a plain dict: tensors (the network
 weights; for training checkpoints also the Adam state and the torch generator
 state) and plain metadata (configs as dicts, seed, counts, training time,
-final metrics, code version and git commit, format version) and the sha256
-of its tensors (``tensors_sha256``, see :func:`tensors_digest`). It loads with
+final metrics, code version and git commit, format version), the sha256
+of its tensors (``tensors_sha256``, see :func:`tensors_digest`) and the sha256
+of everything else too (``checkpoint_sha256``, see :func:`checkpoint_digest`):
+every byte that can change a number is covered. It loads with
 ``torch.load(path, weights_only=True)``; :func:`load_checkpoint` adds the
-checks (format version, metadata, the tensors' checksum, finite weights that
-fit the architecture), so a damaged file raises ``ValueError`` naming it.
-The checksum matters: torch reads the tensor data of the zip without checking
-its CRC, so flipped bytes there would otherwise load silently.
+checks (format version, both checksums, metadata, finite weights that fit the
+architecture), so a damaged or hand-edited file raises ``ValueError`` naming it.
+The checksums matter: torch reads the tensor data of the zip without checking
+its CRC, and a flipped bit in the pickled metadata (``length_scale_m``, say)
+would otherwise load silently and change every move.
+
+Checkpoints are written with :func:`mapopt.storage.atomic_write` (a random
+temporary created with ``O_EXCL | O_NOFOLLOW``, then renamed into place), so a
+link planted at the file or its temporary is replaced, never written through.
 
 :func:`load_policy` returns a :class:`LearnedPlanner`, which implements the
 :class:`mapopt.planning.Planner` protocol and, for fast evaluation, a batched
@@ -23,8 +30,12 @@ from __future__ import annotations
 
 import datetime
 import hashlib
+import json
+import math
+import numbers
 import os
 import subprocess
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -35,13 +46,25 @@ import mapopt
 from learned.model import ALGORITHMS, ActorCritic, ModelConfig, flatten_obs, masked_logits
 from mapopt.config import ScenarioConfig
 from mapopt.kinematics import feasible_actions
-from mapopt.planning import PlannerState
-from mapopt.validation import Boolean, Integer, Optional, Options, validate
+from mapopt.planning import PlannerState, check_planner_state
+from mapopt.storage import atomic_write
+from mapopt.validation import (
+    Boolean,
+    InstanceOf,
+    Integer,
+    Optional,
+    Options,
+    Real,
+    invalid,
+    validate,
+)
 
 FORMAT = "mapopt.learned.checkpoint"
 """Value of the ``format`` key of every checkpoint."""
-FORMAT_VERSION = 2
-"""Bumped when the layout of the dict changes incompatibly (2: ``tensors_sha256`` added)."""
+FORMAT_VERSION = 3
+"""Bumped when the layout of the dict changes incompatibly (2: ``tensors_sha256`` added;
+3: ``checkpoint_sha256`` over every field added). A version-2 file is refused; once its
+metadata are known to be right, :func:`upgrade_checkpoint` re-saves it as version 3."""
 CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
 """The shipped policies (:data:`SHIPPED`)."""
 SHIPPED: dict[str, str] = {
@@ -119,6 +142,7 @@ _REQUIRED = (
     "code_version",
     "git_commit",
     "tensors_sha256",
+    "checkpoint_sha256",
 )
 _TRAINING_ONLY = ("optimizer_state", "torch_rng_state")
 
@@ -148,6 +172,8 @@ def tensors_digest(ckpt: dict[str, Any]) -> str:
     """sha256 over every tensor of a checkpoint dict (weights; for training checkpoints
     also the Adam state and the generator state): each one's path in the dict, dtype,
     shape and bytes, in a fixed order. Other values are not hashed."""
+    if not isinstance(ckpt, Mapping):
+        raise TypeError(f"ckpt is a {type(ckpt).__name__}; a checkpoint dict is needed")
     h = hashlib.sha256()
 
     def walk(path: str, value: Any) -> None:
@@ -168,6 +194,64 @@ def tensors_digest(ckpt: dict[str, Any]) -> str:
     return h.hexdigest()
 
 
+def _canonical(value: Any, path: str) -> str:
+    """``value`` as canonical JSON text: dict keys sorted by their own encoding (so int and
+    str keys never collide), floats by their exact ``repr`` (NaN and inf included), ints
+    apart from floats and bools, each tensor as its dtype, shape and the sha256 of its bytes.
+    A type the checkpoint format does not use raises ``TypeError`` naming where it is."""
+    if value is None or isinstance(value, bool | str):
+        return json.dumps(value)
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        # repr round-trips exactly; NaN (a constant value's explained variance) and inf too
+        return repr(value) if math.isfinite(value) else json.dumps(repr(value))
+    if isinstance(value, torch.Tensor):
+        t = value.detach().cpu().contiguous()
+        data = hashlib.sha256(t.reshape(-1).view(torch.uint8).numpy().tobytes()).hexdigest()
+        return json.dumps(["<tensor>", str(t.dtype), list(t.shape), data])
+    if isinstance(value, list | tuple):
+        return "[" + ",".join(_canonical(v, f"{path}[{i}]") for i, v in enumerate(value)) + "]"
+    if isinstance(value, dict):
+        items = sorted(
+            (json.dumps(_canonical(k, f"{path} key")), _canonical(v, f"{path}[{k!r}]"))
+            for k, v in value.items()
+        )
+        return "{" + ",".join(f"{k}:{v}" for k, v in items) + "}"
+    raise TypeError(
+        f"{path} is a {type(value).__name__}; a checkpoint holds only None, bools, ints, "
+        "floats, strings, lists, tuples, dicts and tensors"
+    )
+
+
+def checkpoint_digest(ckpt: Mapping[str, Any]) -> str:
+    """sha256 over every field of a checkpoint dict but ``checkpoint_sha256`` itself: the
+    metadata byte for byte (configs, counts, metrics, versions) and every tensor (see
+    :func:`_canonical`), so no edit of a stored value goes unnoticed."""
+    if not isinstance(ckpt, Mapping):
+        raise TypeError(f"ckpt is a {type(ckpt).__name__}; a checkpoint dict is needed")
+    body = {k: v for k, v in ckpt.items() if k != "checkpoint_sha256"}
+    text = _canonical(body, "checkpoint")
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _check_digests(ckpt: Mapping[str, Any], source: str) -> None:
+    """Refuse a checkpoint dict whose stored checksums do not match its contents."""
+    if tensors_digest(dict(ckpt)) != ckpt.get("tensors_sha256"):
+        raise ValueError(
+            f"{source} is damaged: its tensors do not match their stored checksum (tensors_sha256)"
+        )
+    try:
+        digest = checkpoint_digest(ckpt)
+    except TypeError as err:
+        raise ValueError(f"{source} is not a checkpoint of this format ({err})") from None
+    if digest != ckpt.get("checkpoint_sha256"):
+        raise ValueError(
+            f"{source} is damaged or was edited: its contents do not match their stored "
+            "checksum (checkpoint_sha256)"
+        )
+
+
 def make_checkpoint(
     *,
     kind: str,
@@ -186,8 +270,32 @@ def make_checkpoint(
     torch_rng_state: torch.Tensor | None = None,
     model_state: dict[str, torch.Tensor] | None = None,
 ) -> dict[str, Any]:
-    """The checkpoint dict (see the module docstring); training ones carry optimizer and RNG."""
+    """The checkpoint dict (see the module docstring); training ones carry optimizer and RNG.
+
+    ``final_metrics`` maps names to real numbers (NaN allowed: a metric such as the
+    explained variance of constant returns has no value)."""
     validate("kind", kind, Options(_KINDS))
+    validate("model", model, InstanceOf(ActorCritic))
+    algo = validate("algo", algo, Options(ALGORITHMS))
+    validate("scenario_config", scenario_config, InstanceOf(ScenarioConfig))
+    validate("train_config", train_config, InstanceOf(dict, "a dict"))
+    seed = validate("seed", seed, Integer(0))
+    updates_done = validate("updates_done", updates_done, Integer(0))
+    runs_done = validate("runs_done", runs_done, Integer(0))
+    agent_steps = validate("agent_steps", agent_steps, Integer(0))
+    training_wall_s = validate("training_wall_s", training_wall_s, Real(0))
+    validate("final_metrics", final_metrics, InstanceOf(Mapping, "a mapping of names to numbers"))
+    for key, value in final_metrics.items():
+        if not isinstance(key, str) or not (
+            isinstance(value, numbers.Real) and not isinstance(value, bool | np.bool_)
+        ):
+            raise invalid(f"final_metrics[{key!r}]", value, "a real number under a str name")
+    validate("commit", commit, Optional(InstanceOf(str, "None or a str")))
+    if model_state is not None and not (
+        isinstance(model_state, Mapping)
+        and all(isinstance(v, torch.Tensor) for v in model_state.values())
+    ):
+        raise invalid("model_state", model_state, "None or a mapping of names to tensors")
     state = model.state_dict() if model_state is None else model_state
     ckpt: dict[str, Any] = {
         "format": FORMAT,
@@ -214,40 +322,87 @@ def make_checkpoint(
         ckpt["optimizer_state"] = optimizer_state
         ckpt["torch_rng_state"] = torch_rng_state
     ckpt["tensors_sha256"] = tensors_digest(ckpt)
+    ckpt["checkpoint_sha256"] = checkpoint_digest(ckpt)
     return ckpt
 
 
-def save_checkpoint(ckpt: dict[str, Any], path: str | os.PathLike) -> Path:
-    """Write atomically (temporary file, then rename) and return the path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        torch.save(ckpt, f)
-        f.flush()
-        os.fsync(f.fileno())  # on disk before the rename: a crash leaves old or new
-    os.replace(tmp, path)
+class CheckpointNotFoundError(FileNotFoundError, ValueError):
+    """No checkpoint at the path given: a ``FileNotFoundError`` (as documented) that is a
+    ``ValueError`` too, like every other refused argument."""
+
+
+def _missing(name: str, path: Path) -> CheckpointNotFoundError:
+    return CheckpointNotFoundError(f"{name}={str(path)!r} is invalid: no checkpoint at {path}")
+
+
+def _as_path(name: str, value: Any) -> Path:
+    """``value`` as a Path: a non-empty str or os.PathLike (TypeError for another type)."""
+    if not isinstance(value, str | os.PathLike):
+        raise TypeError(f"{name}={value!r} is invalid: must be a path (str or os.PathLike)")
+    text = os.fspath(value)
+    if not isinstance(text, str):
+        raise TypeError(f"{name}={value!r} is invalid: must be a path (str or os.PathLike)")
+    if not text:
+        raise ValueError(f"{name}='' is invalid: must be a non-empty path")
+    return Path(text)
+
+
+def save_checkpoint(
+    ckpt: dict[str, Any], path: str | os.PathLike, *, root: str | os.PathLike | None = None
+) -> Path:
+    """Write atomically (a new temporary file beside it, then a rename) and return the path.
+
+    ``root``: the directory the write must stay in (default: the file's own directory; a
+    training run passes its ``out_dir``); a link below it raises
+    :class:`mapopt.storage.UnsafePathError` (a ``ValueError``), and a link or hard link at
+    ``path`` is replaced, not written through. A dict whose checksums do not match its
+    contents (made other than by :func:`make_checkpoint`, or edited since) is refused:
+    it could not be loaded.
+    """
+    if not isinstance(ckpt, dict):
+        raise TypeError(f"ckpt is a {type(ckpt).__name__}; a checkpoint dict is needed")
+    path = _as_path("path", path)
+    if root is not None:
+        base = _as_path("root", root)
+        if base not in path.parents:
+            raise ValueError(f"root={os.fspath(root)!r} is invalid: must contain path={path}")
+    _check_digests(ckpt, "ckpt")
+    atomic_write(path, lambda f: torch.save(ckpt, f), binary=True, root=root)
     return path
 
 
-def load_checkpoint(path: str | os.PathLike, kind: str | None = None) -> dict[str, Any]:
-    """Read and check a checkpoint; ``kind`` ``"training"`` demands optimizer and RNG state.
+def upgrade_checkpoint(path: str | os.PathLike, out: str | os.PathLike) -> Path:
+    """Re-save a format-version-2 checkpoint as version 3 (``checkpoint_sha256`` added) at
+    ``out`` (``path`` itself to upgrade in place; no default, so nothing is rewritten by
+    accident) and return ``out``.
 
-    Raises ``FileNotFoundError`` for a missing file and ``ValueError`` for a
-    file that is not a readable checkpoint of this format, or whose weights do
-    not match its architecture.
+    Version 2 covered only the tensors, so the new checksum seals the metadata as they
+    are now: check them first (or train again). The tensors are checked against their
+    stored checksum and stay bit-identical.
     """
-    return _read_checkpoint(path, kind)[0]
-
-
-def _read_checkpoint(
-    path: str | os.PathLike, kind: str | None = None
-) -> tuple[dict[str, Any], ActorCritic]:
-    """:func:`load_checkpoint`, and the network it checked the weights with."""
-    validate("kind", kind, Optional(Options(_KINDS)))
-    path = Path(path)
+    path = _as_path("path", path)
+    out = _as_path("out", out)
     if not path.is_file():
-        raise FileNotFoundError(f"no checkpoint at {path}")
+        raise _missing("path", path)
+    ckpt = _torch_load(path)
+    if ckpt.get("format_version") != 2:
+        raise ValueError(
+            f"{path} has checkpoint format version {ckpt.get('format_version')!r}; "
+            "only version 2 is upgraded"
+        )
+    if tensors_digest(ckpt) != ckpt.get("tensors_sha256"):
+        raise ValueError(
+            f"{path} is damaged: its tensors do not match their stored checksum (tensors_sha256)"
+        )
+    ckpt["format_version"] = FORMAT_VERSION
+    ckpt.pop("checkpoint_sha256", None)
+    ckpt["checkpoint_sha256"] = checkpoint_digest(ckpt)
+    _validated(ckpt, str(path))  # the result must load
+    return save_checkpoint(ckpt, out)
+
+
+def _torch_load(path: Path) -> dict[str, Any]:
+    """``torch.load`` (weights only) of a file that must hold a mapopt checkpoint dict."""
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises several types for damaged files
@@ -255,32 +410,72 @@ def _read_checkpoint(
         raise ValueError(f"{path} is not a readable checkpoint ({first[:200]})") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         raise ValueError(f"{path} is not a mapopt learned-agent checkpoint")
-    if ckpt.get("format_version") != FORMAT_VERSION:
+    return ckpt
+
+
+def load_checkpoint(path: str | os.PathLike, kind: str | None = None) -> dict[str, Any]:
+    """Read and check a checkpoint; ``kind`` ``"training"`` demands optimizer and RNG state.
+
+    Raises ``FileNotFoundError`` for a missing file (:class:`CheckpointNotFoundError`,
+    also a ``ValueError``) and ``ValueError`` for a file that is not a readable
+    checkpoint of this format, whose checksums do not match, or whose weights do not
+    match its architecture.
+    """
+    return _read_checkpoint(path, kind)[0]
+
+
+def _read_checkpoint(
+    path: str | os.PathLike, kind: str | None = None, name: str = "path"
+) -> tuple[dict[str, Any], ActorCritic]:
+    """:func:`load_checkpoint`, and the network it checked the weights with."""
+    validate("kind", kind, Optional(Options(_KINDS)))
+    path = _as_path(name, path)
+    if not path.is_file():
+        raise _missing(name, path)
+    ckpt = _torch_load(path)
+    version = ckpt.get("format_version")
+    if version != FORMAT_VERSION:
+        how = (
+            "; its metadata are covered by no checksum: re-save it with "
+            "learned.policy.upgrade_checkpoint(path, out) once they are checked, or train it "
+            "again"
+            if version == 2
+            else " (train it again)"
+        )
         raise ValueError(
-            f"{path} has checkpoint format version {ckpt.get('format_version')!r}; "
-            f"this code reads version {FORMAT_VERSION} (train it again, or re-save it)"
+            f"{path} has checkpoint format version {version!r}; "
+            f"this code reads version {FORMAT_VERSION}{how}"
         )
     if ckpt.get("kind") not in _KINDS:
         raise ValueError(f"{path} has unknown checkpoint kind {ckpt.get('kind')!r}")
     if kind is not None and ckpt["kind"] != kind:
         raise ValueError(f"{path} is a {ckpt['kind']} checkpoint; a {kind} checkpoint is needed")
+    model = _validated(ckpt, str(path))
+    return ckpt, model
+
+
+def _validated(ckpt: dict[str, Any], source: str) -> ActorCritic:
+    """Check a checkpoint dict's fields, checksums, algorithm and weights; its network."""
     missing = [k for k in _REQUIRED if k not in ckpt]
-    if ckpt["kind"] == "training":
+    if ckpt.get("kind") == "training":
         missing += [k for k in _TRAINING_ONLY if k not in ckpt]
     if missing:
-        raise ValueError(f"{path} lacks checkpoint field(s) {missing}")
-    if tensors_digest(ckpt) != ckpt["tensors_sha256"]:
-        raise ValueError(
-            f"{path} is damaged: its tensors do not match their stored checksum (tensors_sha256)"
-        )
+        raise ValueError(f"{source} lacks checkpoint field(s) {missing}")
+    _check_digests(ckpt, source)
     if ckpt["algo"] not in ALGORITHMS:
-        raise ValueError(f"{path} has unknown algorithm {ckpt['algo']!r}")
-    model = build_model(ckpt, source=str(path))  # architecture and weights must agree
-    return ckpt, model
+        raise ValueError(f"{source} has unknown algorithm {ckpt['algo']!r}")
+    return build_model(ckpt, source=source)  # architecture and weights must agree
 
 
 def build_model(ckpt: dict[str, Any], source: str = "checkpoint") -> ActorCritic:
     """The network of a checkpoint dict with its weights loaded (eval mode)."""
+    if not isinstance(ckpt, Mapping):
+        raise TypeError(f"ckpt is a {type(ckpt).__name__}; a checkpoint dict is needed")
+    missing = [
+        k for k in ("algo", "model_config", "scenario_config", "model_state") if k not in ckpt
+    ]
+    if missing:
+        raise ValueError(f"{source} lacks checkpoint field(s) {missing}")
     try:
         cfg = ModelConfig.from_dict(ckpt["model_config"])
         ScenarioConfig.from_dict(ckpt["scenario_config"])
@@ -354,10 +549,18 @@ class LearnedPlanner:
         neighbour_ues: int | None = None,
         metadata: dict[str, Any] | None = None,
     ) -> None:
-        self.model = model.eval()
-        self.algo = algo
+        self.model = validate("model", model, InstanceOf(ActorCritic)).eval()
+        self.algo = validate("algo", algo, Options(ALGORITHMS))
+        if model.cfg.use_map_attention != (algo == "da-ppo"):
+            raise ValueError(
+                f"algo={algo!r} is invalid: the network has use_map_attention="
+                f"{model.cfg.use_map_attention}, the architecture of "
+                f"{'da-ppo' if model.cfg.use_map_attention else 'sa-ppo'}"
+            )
         self.name = algo
-        self.config = scenario_config
+        self.config = validate(
+            "scenario_config", scenario_config, Optional(InstanceOf(ScenarioConfig))
+        )
         self.greedy = validate("greedy", greedy, Boolean())
         self.mask_infeasible_moves = validate(
             "mask_infeasible_moves", mask_infeasible_moves, Boolean()
@@ -369,16 +572,21 @@ class LearnedPlanner:
                 "moves (sampling separates stacked MAPs by itself)"
             )
         self.neighbour_ues = validate("neighbour_ues", neighbour_ues, Optional(Integer(1)))
+        metadata = validate("metadata", metadata, Optional(InstanceOf(Mapping, "a mapping")))
         self.metadata = dict(metadata or {})
-        self._rng = np.random.default_rng(0)
+        # set by reset: sampling before it would silently draw from a fixed seed
+        self._rng: np.random.Generator | None = None
 
     @property
     def identity(self) -> dict[str, Any]:
-        """What decides the moves besides the scenario: the weights' checksum and the options
-        in effect. The harness stores it with each run and plays a stored run again when it
-        differs (a retrained checkpoint, a changed default such as ``neighbour_ues``)."""
+        """What decides the moves besides the scenario: the checkpoint's checksums (the
+        weights', and that of every field, since the metadata change moves too: the
+        architecture's ``length_scale_m``, the masking) and the options in effect. The
+        harness stores it with each run and plays a stored run again when it differs (a
+        retrained or re-saved checkpoint, a changed default such as ``neighbour_ues``)."""
         return {
             "tensors_sha256": self.metadata.get("tensors_sha256"),
+            "checkpoint_sha256": self.metadata.get("checkpoint_sha256"),
             "greedy": self.greedy,
             "separate_stacked": self.separate_stacked,
             "neighbour_ues": self.neighbour_ues,
@@ -392,12 +600,26 @@ class LearnedPlanner:
 
     def reset(self, initial_state: PlannerState, rng: np.random.Generator) -> None:
         """Start an episode; ``rng`` drives the sampling when ``greedy`` is False."""
-        self._rng = rng
+        _check_state("initial_state", initial_state)
+        self._rng = validate("rng", rng, InstanceOf(np.random.Generator, "a numpy Generator"))
         self._check_agents(initial_state.map_positions_m.shape[0])
 
     def act(self, state: PlannerState) -> np.ndarray:
-        """(M,) move indices of all MAPs from ``state.observation``."""
-        obs = {k: np.asarray(state.observation[k])[None] for k in self.model.cfg.obs_keys}
+        """(M,) move indices of all MAPs from ``state.observation`` (after :meth:`reset`)."""
+        _check_state("state", state)
+        if self._rng is None:
+            raise ValueError("act before reset: call reset(initial_state, rng) first")
+        observation = state.observation
+        if not isinstance(observation, Mapping):
+            raise TypeError(
+                f"state.observation is a {type(observation).__name__}; a dict of arrays "
+                "with a leading M axis is needed"
+            )
+        keys = self.model.cfg.obs_keys
+        missing = [k for k in keys if k not in observation]
+        if missing:
+            raise ValueError(f"state.observation lacks {missing}; this policy reads {list(keys)}")
+        obs = {k: _batched(k, observation[k]) for k in keys}
         return self.act_batch(obs, config=state.config)[0]
 
     def act_batch(
@@ -410,12 +632,25 @@ class LearnedPlanner:
 
         ``config`` gives the operating zone for masking moves (default: the
         scenario the policy was trained on); ``rng`` overrides the planner's
-        generator when sampling.
+        generator when sampling (without it, sampling needs :meth:`reset` first).
+        Observations are checked by :func:`learned.model.flatten_obs` (keys, shapes,
+        finite values within range).
         """
+        if not isinstance(obs, Mapping):
+            raise TypeError(f"obs={obs!r:.80} is invalid: must be a dict of observation arrays")
+        config = validate("config", config, Optional(InstanceOf(ScenarioConfig)))
+        rng = validate("rng", rng, Optional(InstanceOf(np.random.Generator, "a numpy Generator")))
+        if not self.greedy and rng is None and self._rng is None:
+            raise ValueError("sampling (greedy=False) needs rng= or a reset(initial_state, rng)")
         flat, index, b, m = flatten_obs(obs, self.model.cfg.obs_keys)
         self._check_agents(m)
         with torch.inference_mode():
             logits, _ = self.model(flat, index)
+            if not bool(torch.isfinite(logits).all()):
+                raise ValueError(
+                    "the network's move scores are not finite for this observation (values "
+                    "too large for its length_scale_m?)"
+                )
             if self.mask_infeasible_moves:
                 cfg = config if config is not None else self.config
                 if cfg is None:
@@ -429,6 +664,7 @@ class LearnedPlanner:
             else:
                 probs = torch.softmax(logits.double(), dim=-1).numpy()
                 gen = self._rng if rng is None else rng
+                assert gen is not None
                 u = gen.random((b * m, 1))
                 moves = (probs.cumsum(axis=1) < u).sum(axis=1)
                 moves = np.minimum(moves, probs.shape[1] - 1)
@@ -440,6 +676,27 @@ class LearnedPlanner:
             raise ValueError(
                 f"this policy has independent parameters for {cfg.n_agents} agents; got {m} MAPs"
             )
+
+
+def _check_state(name: str, state: Any) -> None:
+    """A :class:`PlannerState` (TypeError otherwise) whose fields are sound."""
+    if not isinstance(state, PlannerState):
+        raise TypeError(f"{name}={state!r:.80} is invalid: must be a PlannerState")
+    try:
+        check_planner_state(state)
+    except ValueError as err:
+        raise ValueError(f"{name}: {err}") from None
+
+
+def _batched(key: str, value: Any) -> np.ndarray:
+    """One observation array of a :class:`PlannerState` with a batch axis of one in front."""
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError):  # e.g. ragged nested lists
+        raise ValueError(f"{key} must be a numeric array, got {type(value).__name__}") from None
+    if arr.ndim == 0:
+        raise ValueError(f"{key} must have a leading M axis (one row per MAP), got a scalar")
+    return arr[None]
 
 
 #: Two MAPs closer than this are stacked (on the 5 m move lattice: at one point).
@@ -473,15 +730,33 @@ def policy_from_checkpoint(
     neighbour_ues: int | None = None,
     source: str = "checkpoint",
     model: ActorCritic | None = None,
+    algo: str | None = None,
 ) -> LearnedPlanner:
-    """A :class:`LearnedPlanner` from a loaded checkpoint dict.
+    """A :class:`LearnedPlanner` from a loaded checkpoint dict (its fields and checksums are
+    checked again, so an edited dict is refused as an edited file is).
 
     ``model``: the checkpoint's network when the caller has already built it
-    (as :func:`load_policy` has), so it is not built twice.
+    (as :func:`load_policy` has), so it is not built twice. ``algo``: the algorithm
+    the caller plays it as; a checkpoint of another one is refused.
     """
-    model = build_model(ckpt, source) if model is None else model
+    if not isinstance(ckpt, dict):
+        raise TypeError(f"ckpt is a {type(ckpt).__name__}; a checkpoint dict is needed")
+    algo = validate("algo", algo, Optional(Options(ALGORITHMS)))
+    if model is None:
+        model = _validated(ckpt, source)
+    else:  # built from this dict by the caller: the contents must still be the sealed ones
+        _check_digests(ckpt, source)
+    _check_algo(ckpt, source, algo)
     scenario = ScenarioConfig.from_dict(ckpt["scenario_config"])
-    mask = bool(ckpt["train_config"].get("mask_infeasible_moves", True))
+    train_config = ckpt["train_config"]
+    if not isinstance(train_config, dict):
+        raise ValueError(f"{source}: train_config is not a dict")
+    mask = train_config.get("mask_infeasible_moves", True)
+    if not isinstance(mask, bool):
+        raise ValueError(
+            f"{source}: train_config.mask_infeasible_moves={mask!r} is invalid: must be True "
+            "or False"
+        )
     meta = {k: v for k, v in ckpt.items() if k not in ("model_state", "optimizer_state")}
     meta.pop("torch_rng_state", None)
     return LearnedPlanner(
@@ -494,6 +769,19 @@ def policy_from_checkpoint(
         neighbour_ues=neighbour_ues,
         metadata=meta,
     )
+
+
+def _check_algo(ckpt: dict[str, Any], source: str, algo: str | None) -> None:
+    """Refuse to play a checkpoint under another algorithm's name."""
+    if algo is not None and ckpt["algo"] != algo:
+        raise ValueError(
+            f"{source} is {_article(ckpt['algo'])} {ckpt['algo']} checkpoint; policy {algo!r} "
+            f"needs {_article(algo)} {algo} checkpoint"
+        )
+
+
+def _article(algo: str) -> str:
+    return "an" if algo.startswith("s") else "a"  # "an sa-ppo" (ess-ay), "a da-ppo"
 
 
 def _shown(path: Path) -> str:
@@ -516,17 +804,37 @@ def load_policy(
     greedy: bool = True,
     separate_stacked: bool = False,
     neighbour_ues: int | None = None,
-):
+    algo: str | None = None,
+) -> LearnedPlanner:
     """Load a shipped policy (a name of :data:`SHIPPED`) or any checkpoint file.
 
     ``neighbour_ues`` (see :class:`LearnedPlanner`) defaults to the shipped policy's
-    :data:`SHIPPED_NEIGHBOUR_UES`, and for a file to the scenario's.
+    :data:`SHIPPED_NEIGHBOUR_UES`, and for a file to the scenario's. ``algo``
+    (``da-ppo`` or ``sa-ppo``): the algorithm the caller plays it as; a checkpoint
+    of another algorithm raises ``ValueError`` naming the file and both (so
+    ``sa-ppo.pt`` never plays under the DA-PPO label).
 
     >>> planner = load_policy("da-ppo")
     >>> planner.name, planner.metadata["algo"], planner.neighbour_ues
     ('da-ppo', 'da-ppo', 18)
+    >>> load_policy("sa-ppo", algo="da-ppo")
+    Traceback (most recent call last):
+    ...
+    ValueError: learned/checkpoints/sa-ppo.pt is an sa-ppo checkpoint; policy 'da-ppo' needs ...
     """
+    if not isinstance(name_or_path, str | os.PathLike) or not isinstance(
+        os.fspath(name_or_path), str
+    ):
+        raise TypeError(
+            f"name_or_path={name_or_path!r:.80} is invalid: must be a shipped policy name "
+            f"({', '.join(SHIPPED)}) or a checkpoint path (str or os.PathLike)"
+        )
+    algo = validate("algo", algo, Optional(Options(ALGORITHMS)))
     text = os.fspath(name_or_path)
+    if not text:
+        raise ValueError(
+            "name_or_path='' is invalid: must be a shipped policy name or a checkpoint path"
+        )
     if text in SHIPPED:
         path = shipped_path(text)
         if not path.is_file():
@@ -539,12 +847,14 @@ def load_policy(
             neighbour_ues = SHIPPED_NEIGHBOUR_UES.get(text)
     else:
         path = Path(text)
-    ckpt, model = _read_checkpoint(path)  # read and build once
+    ckpt, model = _read_checkpoint(path, name="name_or_path")  # read and build once
+    source = _shown(path) if text in SHIPPED else str(path)
     return policy_from_checkpoint(
         ckpt,
         greedy=greedy,
         separate_stacked=separate_stacked,
         neighbour_ues=neighbour_ues,
-        source=str(path),
+        source=source,
         model=model,
+        algo=algo,
     )

@@ -32,7 +32,16 @@ from typing import Any
 
 import torch
 
-from mapopt.validation import Boolean, Integer, Optional, Options, Real, Validated, validate
+from mapopt.validation import (
+    Boolean,
+    InstanceOf,
+    Integer,
+    Optional,
+    Options,
+    Real,
+    Validated,
+    validate,
+)
 
 CLIP_READINGS: dict[str, dict[str, Any]] = {
     "asymmetric": {"clip_low": 0.01, "clip_high": 0.5, "dual_clip": None, "value_clip": None},
@@ -133,6 +142,37 @@ class PPOConfig(Validated):
         return cls(**data)
 
 
+def _check_tensors(named: dict[str, torch.Tensor], episode_end: torch.Tensor | None = None) -> None:
+    """Real tensors of one shape with finite values (``episode_end``: bools of that shape)."""
+    shape = None
+    for name, x in named.items():
+        if not isinstance(x, torch.Tensor) or not x.is_floating_point():
+            what = f"a tensor of {x.dtype}" if isinstance(x, torch.Tensor) else type(x).__name__
+            raise TypeError(f"{name} must be a floating-point torch.Tensor, got {what}")
+        if shape is None:
+            shape = x.shape
+        elif x.shape != shape:
+            first = next(iter(named))
+            raise ValueError(
+                f"{name} has shape {tuple(x.shape)}; it must match {first}'s {tuple(shape)}"
+            )
+        if not bool(torch.isfinite(x).all()):
+            raise ValueError(f"{name} contains NaN or infinite values")
+    if episode_end is not None:
+        if not isinstance(episode_end, torch.Tensor) or episode_end.dtype != torch.bool:
+            what = (
+                f"a tensor of {episode_end.dtype}"
+                if isinstance(episode_end, torch.Tensor)
+                else type(episode_end).__name__
+            )
+            raise TypeError(f"episode_end must be a bool torch.Tensor, got {what}")
+        if episode_end.shape != shape:
+            raise ValueError(
+                f"episode_end has shape {tuple(episode_end.shape)}; it must match rewards' "
+                f"{tuple(shape)}"
+            )
+
+
 def gae(
     rewards: torch.Tensor,
     values: torch.Tensor,
@@ -152,6 +192,11 @@ def gae(
     >>> gae(r, z, z, torch.tensor([False, True]), 0.5, 1.0)[0].tolist()
     [1.5, 1.0]
     """
+    _check_tensors({"rewards": rewards, "values": values, "next_values": next_values}, episode_end)
+    if rewards.ndim < 1:
+        raise ValueError("rewards must have a leading time axis (T, ...), got a scalar")
+    gamma = validate("gamma", gamma, Real(0, 1))
+    lam = validate("lam", lam, Real(0, 1))
     adv = torch.zeros_like(rewards)
     carry = torch.zeros_like(rewards[0])
     for t in range(rewards.shape[0] - 1, -1, -1):
@@ -179,6 +224,18 @@ def ppo_loss(
     E[(rho - 1) - log rho]) and ``clip_frac`` (share of ratios outside the clip
     range).
     """
+    _check_tensors(
+        {
+            "new_logp": new_logp,
+            "old_logp": old_logp,
+            "advantages": advantages,
+            "new_values": new_values,
+            "old_values": old_values,
+            "returns": returns,
+            "entropy": entropy,
+        }
+    )
+    validate("cfg", cfg, InstanceOf(PPOConfig))
     log_ratio = new_logp - old_logp
     ratio = log_ratio.exp()
     surr = ratio * advantages

@@ -72,6 +72,7 @@ from tqdm import tqdm
 
 from learned.model import ALGORITHMS, ActorCritic, ModelConfig, flatten_obs, masked_logits
 from learned.policy import (
+    CheckpointNotFoundError,
     git_commit,
     load_checkpoint,
     make_checkpoint,
@@ -81,6 +82,7 @@ from learned.ppo import PPOConfig, gae, ppo_loss
 from mapopt.config import PRESETS, ScenarioConfig
 from mapopt.env import VectorEnv
 from mapopt.kinematics import feasible_actions
+from mapopt.storage import atomic_write, make_directory, open_lock_file
 from mapopt.units import BPS_PER_MBPS
 from mapopt.validation import (
     REJECT,
@@ -93,6 +95,7 @@ from mapopt.validation import (
     Real,
     Validated,
     invalid,
+    validate,
 )
 
 METRIC_COLUMNS = (
@@ -131,6 +134,80 @@ slots. Losses are means over the update's minibatches.
 
 _STREAM_INIT, _STREAM_SAMPLING, _STREAM_ENV = 1, 2, 3
 _STREAM_BLOCK_ENV, _STREAM_BLOCK_SAMPLING = 4, 5
+
+MAX_THREADS = 1024
+"""Most torch threads a run may ask for: far beyond any machine's cores (torch would try to
+start every one of them)."""
+SECONDS_PER_AGENT_STEP = 5.2e-5
+"""Single-core seconds of one agent-step of the rollout, and again of one agent-step of
+each PPO epoch, at the default architecture: the shipped ``da-ppo-paper`` run's
+``rollout_s`` (0.75 s) and ``update_s`` (3.0 s, 4 epochs) per 14 400 agent-steps
+(``learned/checkpoints/da-ppo-paper-metrics.csv``). Only the up-front refusal reads it."""
+MAX_TRAINING_CPU_S = 100 * 365.25 * 86_400.0
+"""A run estimated (:func:`training_cpu_s`) to take longer on one core than this (100
+years) is refused at construction rather than started."""
+_YEAR_S = 365.25 * 86_400.0
+
+
+def training_cpu_s(config: TrainConfig) -> float:
+    """Estimated single-core seconds of ``config``'s whole run (rollouts and PPO epochs)."""
+    validate("config", config, InstanceOf(TrainConfig))
+    scen = config.scenario
+    agent_steps = config.runs * scen.episode_length_slots * scen.n_maps
+    try:
+        return float(agent_steps) * SECONDS_PER_AGENT_STEP * (1 + config.ppo.epochs)
+    except OverflowError:  # an int beyond the float range
+        return math.inf
+
+
+def rollout_memory_bytes(config: TrainConfig) -> int:
+    """Estimated peak memory of one update's rollout and PPO pass: per agent-step the
+    float32 observations (kept twice while they are stacked), the feasibility, actions,
+    log-probabilities, values and rewards, plus the network's activations over a forward
+    pass (the batch's agents while playing, a minibatch with gradients while learning)."""
+    validate("config", config, InstanceOf(TrainConfig))
+    scen, model = config.scenario, config.model
+    assert model is not None
+    k = scen.observation.max_neighbour_ues
+    j = scen.observation.max_neighbour_maps
+    floats = 3 + 3 * k + 3 * j + (4 * k + j + 1 if model.link_features else 0)
+    per_step = 2 * (4 * floats + k + j) + 200
+    batch = min(config.num_envs, config.runs)
+    steps = scen.episode_length_slots * batch * scen.n_maps
+    rows = max(batch * scen.n_maps, min(config.ppo.minibatch_size, steps))
+    hidden = max((*model.hidden_sizes, 1))
+    activations = rows * ((k + j + 1) * model.embed_dim * 3 * model.encoder_layers + hidden) * 4
+    return steps * per_step + 4 * activations  # activations: forward, gradients, temporaries
+
+
+def _available_memory_bytes() -> int | None:
+    """MemAvailable of /proc/meminfo (Linux), else free pages; None where neither exists."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_fits(config: TrainConfig) -> None:
+    """Refuse (``ValueError``, with the estimate) a run whose update would not fit in the
+    memory available now (:func:`rollout_memory_bytes`)."""
+    need = rollout_memory_bytes(config)  # checks config
+    have = _available_memory_bytes()
+    if have is not None and need > have:
+        raise invalid(
+            "num_envs",
+            config.num_envs,
+            f"small enough for one update to fit in memory: estimated {need / 2**30:.3g} GiB, "
+            f"{have / 2**30:.3g} GiB available (fewer envs, slots, MAPs or sensed UEs)",
+        )
+
 
 BACKENDS = ("local", "ray")
 """Where the rollouts of :func:`train` run: in the process, or on Ray actors."""
@@ -251,7 +328,7 @@ class TrainConfig(Validated):
         "ppo": InstanceOf(PPOConfig),
         "mask_infeasible_moves": Boolean(),
         "team_reward": Real(0, 1),
-        "threads": Integer(1),
+        "threads": Integer(1, MAX_THREADS),
         "out_dir": _Path(),
         "run_name": Optional(InstanceOf(str, "a plain directory name")),
         "checkpoint_every": Integer(1),
@@ -292,6 +369,16 @@ class TrainConfig(Validated):
                 raise invalid("address", self.address, "None with backend='local'")
             if not self.address.strip():
                 raise invalid("address", self.address, "None or a non-empty Ray address")
+        cpu_s = training_cpu_s(self)
+        if cpu_s > MAX_TRAINING_CPU_S:
+            raise invalid(
+                "runs",
+                self.runs,
+                f"small enough to train in at most {MAX_TRAINING_CPU_S / _YEAR_S:.0f} CPU-years "
+                f"(MAX_TRAINING_CPU_S); estimated {cpu_s / _YEAR_S:.3g} CPU-years for "
+                f"{self.runs} runs of {self.scenario.episode_length_slots} slots and "
+                f"{self.scenario.n_maps} MAPs with {self.ppo.epochs} epochs",
+            )
 
     @property
     def name(self) -> str:
@@ -306,7 +393,7 @@ class TrainConfig(Validated):
     @property
     def updates(self) -> int:
         """PPO updates for ``runs`` runs in batches of ``num_envs``."""
-        return math.ceil(self.runs / self.num_envs)
+        return -(-self.runs // self.num_envs)  # exact for any size (a float ceil overflows)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (for checkpoints; JSON-serialisable)."""
@@ -363,7 +450,7 @@ def resume_config(checkpoint: str | Path, **changes: Any) -> TrainConfig:
     bad = sorted(set(changes) - allowed)
     if bad:
         raise ValueError(f"cannot change {bad} when resuming; allowed: {sorted(allowed)}")
-    path = Path(checkpoint)
+    path = _as_checkpoint_path("checkpoint", checkpoint)
     ckpt = load_checkpoint(path, kind="training")
     data = dict(ckpt["train_config"])
     if changes.get("backend") == "local" and "address" not in changes:
@@ -373,6 +460,18 @@ def resume_config(checkpoint: str | Path, **changes: Any) -> TrainConfig:
     data["run_name"] = path.resolve().parent.name
     data["resume_from"] = str(path)
     return TrainConfig.from_dict(data)
+
+
+def _as_checkpoint_path(name: str, value: Any) -> Path:
+    """An existing file's path, or an error naming ``name`` (TypeError for another type)."""
+    if not isinstance(value, str | os.PathLike) or not isinstance(os.fspath(value), str):
+        raise TypeError(f"{name}={value!r:.80} is invalid: must be a path (str or os.PathLike)")
+    path = Path(os.fspath(value))
+    if not os.fspath(value) or not path.is_file():
+        raise CheckpointNotFoundError(
+            f"{name}={os.fspath(value)!r} is invalid: no checkpoint at {path}"
+        )
+    return path
 
 
 @dataclass
@@ -402,9 +501,22 @@ class TrainResult:
 
 
 class _MetricsWriter:
-    """Appends rows to the CSV and flushes each one."""
+    """Appends rows to the CSV and flushes each one.
 
-    def __init__(self, path: Path, columns: list[str], keep_until_update: int | None) -> None:
+    The file is opened below ``root`` without following links (:mod:`mapopt.storage`): a
+    symbolic link planted at it (dangling or not) or a second hard link is refused, and the
+    rows a resume keeps are rewritten into a new file renamed into place, so no write ever
+    reaches a file outside ``root``.
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        columns: list[str],
+        keep_until_update: int | None,
+        *,
+        root: Path | None = None,
+    ) -> None:
         self.path = path
         self.columns = columns
         if keep_until_update is not None and path.exists():
@@ -413,17 +525,25 @@ class _MetricsWriter:
             if rows and list(rows[0]) != columns:
                 raise ValueError(f"{path} has other columns than this run writes")
             rows = [r for r in rows if int(r["update"]) <= keep_until_update]
-            with path.open("w", newline="") as fh:
+
+            def rewrite(fh: Any) -> None:
                 w = csv.DictWriter(fh, fieldnames=columns)
                 w.writeheader()
                 w.writerows(rows)
+
+            atomic_write(path, rewrite, binary=False, root=root)
         elif path.exists() and path.stat().st_size > 0:
             raise ValueError(
                 f"{path} exists: resume from its checkpoint or choose another run name/out dir"
             )
-        self._fh = path.open("a", newline="")
+        fd = open_lock_file(path, root=root)  # a regular file with one link, or refused
+        try:
+            self._fh = os.fdopen(fd, "a", newline="")  # appends from the end
+        except BaseException:
+            os.close(fd)
+            raise
         self._writer = csv.DictWriter(self._fh, fieldnames=columns)
-        if path.stat().st_size == 0:
+        if os.fstat(fd).st_size == 0:
             self._writer.writeheader()
             self._fh.flush()
 
@@ -435,8 +555,13 @@ class _MetricsWriter:
         self._fh.close()
 
 
+MAX_METRIC_AGENTS = 10**6
+"""Most MAPs the metrics CSV names a column pair for (two million columns)."""
+
+
 def metric_columns(n_agents: int) -> list[str]:
-    """The CSV header for ``n_agents`` MAPs."""
+    """The CSV header for ``n_agents`` MAPs (at most ``MAX_METRIC_AGENTS``)."""
+    n_agents = validate("n_agents", n_agents, Integer(1, MAX_METRIC_AGENTS))
     cols: list[str] = []
     for c in METRIC_COLUMNS:
         cols.append(c)
@@ -597,8 +722,24 @@ def _assemble(
     return rollout, metrics
 
 
+MAX_BLOCKS = 10**6
+"""Most rollout blocks one update is split into (a million VectorEnvs is already far beyond
+any memory)."""
+
+
 def block_sizes(batch: int, rollout_block: int) -> list[int]:
-    """Envs of each rollout block of a batch: blocks of ``rollout_block``, the last smaller."""
+    """Envs of each rollout block of a batch: blocks of ``rollout_block``, the last smaller.
+
+    At most :data:`MAX_BLOCKS` blocks (a batch is ``num_envs`` runs, each block a
+    ``VectorEnv``)."""
+    batch = validate("batch", batch, Integer(0))
+    rollout_block = validate("rollout_block", rollout_block, Integer(1))
+    if batch // rollout_block > MAX_BLOCKS:
+        raise invalid(
+            "batch",
+            batch,
+            f"at most {MAX_BLOCKS} blocks of rollout_block={rollout_block} envs (MAX_BLOCKS)",
+        )
     full, rest = divmod(batch, rollout_block)
     return [rollout_block] * full + ([rest] if rest else [])
 
@@ -831,13 +972,19 @@ def train(config: TrainConfig) -> TrainResult:
         updates_done, runs_done = ckpt["updates_done"], ckpt["runs_done"]
         agent_steps, wall_before = ckpt["agent_steps"], ckpt["training_wall_s"]
         last_row = dict(ckpt["final_metrics"])
+    check_fits(config)
+    # every file goes below out_dir without following a link planted there (mapopt.storage)
+    root = Path(config.out_dir)
     # Ray first: a run that cannot start its workers leaves no metrics file behind
     remote = _RayRollouts(config) if config.backend == "ray" else None
     try:
-        run_dir.mkdir(parents=True, exist_ok=True)
+        make_directory(run_dir, root=root)
         columns = metric_columns(scen.n_maps)
         writer = _MetricsWriter(
-            run_dir / "metrics.csv", columns, updates_done if config.resume_from else None
+            run_dir / "metrics.csv",
+            columns,
+            updates_done if config.resume_from else None,
+            root=root,
         )
     except BaseException:
         if remote is not None:
@@ -869,8 +1016,9 @@ def train(config: TrainConfig) -> TrainResult:
                 kind="training", optimizer_state=s["optimizer"], torch_rng_state=s["rng"], **common
             ),
             ckpt_path,
+            root=root,
         )
-        save_checkpoint(make_checkpoint(kind="policy", **common), policy_path)
+        save_checkpoint(make_checkpoint(kind="policy", **common), policy_path, root=root)
 
     pbar = tqdm(
         total=config.updates,

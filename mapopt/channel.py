@@ -20,8 +20,9 @@ from typing import Any
 import numpy as np
 from scipy.optimize import brentq
 
-from mapopt.config import ENVIRONMENT_PRESETS
+from mapopt.config import CARRIER_RANGE_HZ, ENVIRONMENT_PRESETS
 from mapopt.units import SPEED_OF_LIGHT_MPS
+from mapopt.validation import Real, validate
 
 #: TR 38.901 Table 7.4.2-1, UMi street canyon: LoS for sure up to this 2D distance (d1).
 UMI_LOS_BREAKPOINT_M = 18.0
@@ -362,8 +363,11 @@ def optimal_altitude_m(
 
     Solves the mean air-to-ground loss at the optimal elevation for the
     distance that spends the whole budget ``max_path_loss_db`` (Al-Hourani 2014).
-    Returns ``(altitude_m, radius_m)``.
+    Returns ``(altitude_m, radius_m)``. ``max_path_loss_db`` lies in [-1000, 1000] dB
+    (beyond, the distance overflows) and ``carrier_hz`` in ``config.CARRIER_RANGE_HZ``.
     """
+    max_path_loss_db = validate("max_path_loss_db", max_path_loss_db, Real(-1000, 1000))
+    carrier_hz = validate("carrier_hz", carrier_hz, Real(*CARRIER_RANGE_HZ))
     env = _environment(environment)
     theta = optimal_elevation_deg(environment)
     p = float(los_probability(theta, env["los_a"], env["los_b"]))

@@ -83,9 +83,35 @@ MAX_LATTICE_STEPS = 10**6
 # bound numpy computes; scenario.draw_demands calls it with demand_mean_bps / demand_unit_bps.
 _C_LONG_MAX = float(np.iinfo("l").max)
 POISSON_LAM_MAX = float(_C_LONG_MAX - np.sqrt(_C_LONG_MAX) * 10)
+#: Largest count of things a scenario holds (MAPs, UEs, clusters, capacity, neighbours,
+#: k-means restarts and iterations): a million drones, or users in one cell, is far beyond
+#: any deployment, and every array stays far inside numpy's index range (a count of 10**30
+#: reached numpy's "maximum allowed dimension exceeded"); whether the arrays of a count
+#: below it fit in memory is checked where they are made (VectorEnv, rollout).
+MAX_COUNT = 10**6
+#: Largest count of slots (episode length, pauses, refresh periods): 10**12 slots of 1 s
+#: are 31 700 years; slot counters are int64 and the count stays exact in a float (a
+#: Python int beyond int64 made numpy's slot arithmetic raise OverflowError).
+MAX_SLOTS = 10**12
+#: Carrier frequencies, Hz: 1 MHz to 1 THz, every radio band. The laws are fitted between
+#: 0.5 and 100 GHz; outside this range the free-space term goes so negative (1e-150 Hz:
+#: -3000 dB) that received powers overflow and the sum-rate becomes NaN.
+CARRIER_RANGE_HZ = (1e6, 1e12)
+#: Bandwidths, Hz: 1 Hz to 1 THz. Beyond, the noise power is so large (or so small) that
+#: log2(1 + SNR) rounds to 0 (1e30 Hz gave a sum-rate of 0 where ~1.8e11 bit/s is right)
+#: or the SNR overflows.
+BANDWIDTH_RANGE_HZ = (1.0, 1e12)
+#: Slot durations, s: 1 ms to about 11.6 days. Speeds are displacement / duration; at the
+#: shortest slot any displacement inside the coordinate bound stays below
+#: ``mapopt.energy.MAX_SPEED_MPS``, so a scenario's propulsion energy is finite.
+SLOT_DURATION_RANGE_S = (1e-3, 1e6)
 
 _POSITIVE = Real(0, None, closed="neither")
 _NON_NEGATIVE = Real(0, None)
+_COUNT = Integer(1, MAX_COUNT)
+_SLOTS = Integer(1, MAX_SLOTS)
+_CARRIER = Real(*CARRIER_RANGE_HZ)
+_BANDWIDTH = Real(*BANDWIDTH_RANGE_HZ)
 # A length or coordinate of the geometry: within the API's bound on positions, so that
 # every position a scenario makes is one that evaluate_snapshot and the planners accept.
 _COORDINATE = Real(-MAX_COORDINATE_M, MAX_COORDINATE_M)
@@ -146,8 +172,8 @@ class MBSConfig(_Section):
     ``link.bandwidth_mode`` (the paper's single choice for both tiers)."""
 
     _parameter_constraints = {
-        "carrier_hz": _POSITIVE,
-        "bandwidth_hz": _POSITIVE,
+        "carrier_hz": _CARRIER,
+        "bandwidth_hz": _BANDWIDTH,
         "tx_power_dbm": Real(-50, 90),
         "antenna_gain_dbi": Real(-50, 60),
         "height_m": Real(0, 1000),
@@ -223,15 +249,19 @@ class MAPRadioConfig(_Section):
     canyon, SF correlation distance, LoS (the MAP links are mostly LoS)."""
 
     _parameter_constraints = {
-        "carrier_hz": _POSITIVE,
-        "bandwidth_hz": _POSITIVE,
+        "carrier_hz": _CARRIER,
+        "bandwidth_hz": _BANDWIDTH,
         "tx_power_dbm": Real(-50, 90),
-        "aperture_deg": Real(0, 180, closed="neither"),
+        # a cone narrower than 0.1 deg is no antenna (its ideal gain, 67 dBi, is beyond
+        # any); at 1e-12 deg the gain's 1 - cos(aperture / 2) is 0 (ZeroDivisionError)
+        "aperture_deg": Real(0.1, 180, closed="left"),
         "mainlobe_gain_dbi": Optional(Real(-50, 60)),
         "sidelobe_gain_dbi": Real(-100, 60),
         "environment": Options(tuple(ENVIRONMENT_PRESETS)),
-        "los_a": Optional(_POSITIVE),
-        "los_b": Optional(_POSITIVE),
+        # Al-Hourani's fits have a in 4.9..27.2 and b in 0.08..0.43 per degree; beyond
+        # a = 100 or b = 2 exp(-b (theta - a)) overflows inside the elevation range
+        "los_a": Optional(Real(0, 100, closed="right")),
+        "los_b": Optional(Real(0, 2, closed="right")),
         "eta_los_db": Optional(Real(0, 100)),
         "eta_nlos_db": Optional(Real(0, 100)),
         "shadowing_mode": Options(SHADOWING_MODES),
@@ -240,7 +270,7 @@ class MAPRadioConfig(_Section):
         "shadow_nlos_alpha_db": Real(0, 60),
         "shadow_nlos_beta_per_deg": Real(0, 10),
         "constant_shadowing_std_db": Real(0, 60),
-        "capacity_ues": Integer(1, None),
+        "capacity_ues": _COUNT,
         "shadowing_decorrelation_m": Real(0, MAX_COORDINATE_M, closed="right"),
         "air_to_ground_model": Options(AIR_TO_GROUND_MODELS),
     }
@@ -372,11 +402,11 @@ class MobilityConfig(_Section):
     _parameter_constraints = {
         "model": Options(MOBILITY_MODELS),
         "ue_speed_mps": Real(0, 100),
-        "pause_slots": Integer(0, None),
+        "pause_slots": Integer(0, MAX_SLOTS),
         "cluster_split": Options(CLUSTER_SPLITS),
         "join_probability": Real(0, 1),
         "leave_probability": Real(0, 1),
-        "max_ues": Optional(Integer(1, None)),
+        "max_ues": Optional(_COUNT),
     }
 
 
@@ -392,8 +422,8 @@ class ObservationConfig(_Section):
     """Neighbours farther than this are masked out (the paper sets no range)."""
 
     _parameter_constraints = {
-        "max_neighbour_ues": Integer(0, None),
-        "max_neighbour_maps": Integer(0, None),
+        "max_neighbour_ues": Integer(0, MAX_COUNT),
+        "max_neighbour_maps": Integer(0, MAX_COUNT),
         "sensing_range_m": Real(0, None, closed="neither", allow_inf=True),
     }
 
@@ -440,19 +470,22 @@ class RewardConfig(_Section):
     leave a local optimum of Lloyd (clusters that crossed); None: only when needed."""
 
     _parameter_constraints = {
-        "d0_m": _NON_NEGATIVE,
+        "d0_m": Real(0, MAX_COORDINATE_M),
         "delta_mode": Options(DELTA_MODES),
         "gompertz_drop": Real(0, 1),
         "gompertz_slope_per_m": _POSITIVE,
-        "max_distance_m": Optional(_POSITIVE),
+        # normalisers: distances are at most a few MAX_COORDINATE_M and rates at most
+        # MAX_COUNT * MAX_DEMAND_BPS, so the normalised values stay finite (a normaliser
+        # of 5e-324 gave an infinite reward)
+        "max_distance_m": Optional(Real(1e-3, 10 * MAX_COORDINATE_M)),
         "rate_normalisation": Options(RATE_NORMALISATIONS),
-        "rate_scale_bps": _POSITIVE,
-        "target_update_period_slots": Integer(1, None),
-        "kmeans_restarts": Integer(1, None),
-        "kmeans_restart_budget_pairs": Optional(Integer(1, None)),
+        "rate_scale_bps": Real(1.0, None),
+        "target_update_period_slots": _SLOTS,
+        "kmeans_restarts": _COUNT,
+        "kmeans_restart_budget_pairs": Optional(Integer(1, MAX_COUNT**2)),
         "target_refresh": Options(TARGET_REFRESHES),
-        "target_warm_iterations": Integer(1, None),
-        "target_full_refresh_period_slots": Optional(Integer(1, None)),
+        "target_warm_iterations": _COUNT,
+        "target_full_refresh_period_slots": Optional(_SLOTS),
     }
 
 
@@ -482,7 +515,7 @@ class ScenarioConfig(_Section):
     >>> ScenarioConfig(n_maps=0)
     Traceback (most recent call last):
     ...
-    ValueError: n_maps=0 is invalid: must be an integer in [1, inf]
+    ValueError: n_maps=0 is invalid: must be an integer in [1, 1000000]
     """
 
     n_maps: int = 3
@@ -524,16 +557,16 @@ class ScenarioConfig(_Section):
     _parameter_constraints = {
         # the sections first: the checks across fields below read them
         **{name: InstanceOf(cls) for name, cls in _SECTIONS.items()},
-        "n_maps": Integer(1, None),
-        "n_ues": Integer(0, None),
-        "n_clusters": Optional(Integer(1, None)),
+        "n_maps": _COUNT,
+        "n_ues": Integer(0, MAX_COUNT),
+        "n_clusters": Optional(_COUNT),
         "cluster_radius_m": _NON_NEGATIVE,
         "area_size_m": Real(0, MAX_COORDINATE_M, closed="right"),
         "min_altitude_m": Real(0, MAX_COORDINATE_M),
         "max_altitude_m": Real(0, MAX_COORDINATE_M),
-        "step_m": _POSITIVE,
-        "slot_duration_s": _POSITIVE,
-        "episode_length_slots": Integer(1, None),
+        "step_m": Real(0, MAX_COORDINATE_M, closed="right"),
+        "slot_duration_s": Real(*SLOT_DURATION_RANGE_S),
+        "episode_length_slots": _SLOTS,
     }
 
     def _check(self) -> None:

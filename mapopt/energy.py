@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from mapopt.config import SLOT_DURATION_RANGE_S
 from mapopt.validation import (
     MAX_COORDINATE_M,
     InstanceOf,
@@ -45,6 +46,8 @@ from mapopt.validation import (
 )
 
 __all__ = [
+    "MAX_SPEED_MPS",
+    "SLOT_DURATION_RANGE_S",
     "VERTICAL_MODELS",
     "RotaryWingConfig",
     "energy_per_map_kj",
@@ -59,7 +62,23 @@ __all__ = [
 #: potential energy, total power floored at 0); ``none`` ignores vertical motion.
 VERTICAL_MODELS = ("climb_only", "signed", "none")
 
-_POSITIVE = Real(0, None, closed="neither")
+#: Largest speed, m/s, horizontal or vertical, at which a power is computed: above every
+#: speed a scenario makes (a move within the coordinate bound over the shortest slot of
+#: ``SLOT_DURATION_RANGE_S`` is below 3.5e9 m/s), and with every parameter of
+#: :class:`RotaryWingConfig` inside its bounds Eq. (12) stays below about 1e60 W up to it
+#: (1e200 m/s overflowed V^3 to inf).
+MAX_SPEED_MPS = 1e10
+
+_SLOT_DURATION = Real(*SLOT_DURATION_RANGE_S)
+
+
+def _between(lo: float, hi: float) -> Real:
+    return Real(lo, hi)
+
+
+def _up_to(hi: float) -> Real:
+    return Real(0, hi, closed="right")
+
 
 # ``xp`` is numpy or a module with the same names (``baselines.casadi_ops``), as in channel.py
 Namespace = ModuleType
@@ -76,7 +95,16 @@ class RotaryWingConfig(Validated):
     >>> RotaryWingConfig(weight_n=0)
     Traceback (most recent call last):
     ...
-    ValueError: weight_n=0 is invalid: must be a finite number in (0, inf)
+    ValueError: weight_n=0 is invalid: must be a finite number in [1e-06, 10000000.0]
+
+    Each parameter lies in a range that holds every rotorcraft from a gram-scale drone to
+    a heavy-lift helicopter with a wide margin (Table I's values sit well inside), chosen
+    so that the derived powers, and Eq. (12) up to :data:`MAX_SPEED_MPS`, stay finite:
+    a parameter at 1e308 overflowed them to inf, or raised OverflowError (``weight_n``).
+    Every factor of a derived power has a positive lower bound, so that neither a
+    division by it nor their product (P0) reaches 0; the induced-power correction ``k``
+    and the fuselage drag ratio ``d0`` enter as ``1 + k`` and a term of their own, and
+    may be as small as any positive number.
     """
 
     profile_drag_coefficient: float = 0.012
@@ -103,15 +131,15 @@ class RotaryWingConfig(Validated):
     gravity, see docs/model.md section 19)."""
 
     _parameter_constraints = {
-        "profile_drag_coefficient": _POSITIVE,
-        "air_density_kg_m3": _POSITIVE,
-        "rotor_solidity": _POSITIVE,
-        "rotor_disc_area_m2": _POSITIVE,
-        "blade_angular_velocity_rad_s": _POSITIVE,
-        "rotor_radius_m": _POSITIVE,
-        "induced_power_correction": _POSITIVE,
-        "weight_n": _POSITIVE,
-        "fuselage_drag_ratio": _POSITIVE,
+        "profile_drag_coefficient": _between(1e-6, 1.0),
+        "air_density_kg_m3": _between(1e-6, 1e3),
+        "rotor_solidity": _between(1e-6, 1.0),
+        "rotor_disc_area_m2": _between(1e-6, 1e4),
+        "blade_angular_velocity_rad_s": _between(1e-3, 1e5),
+        "rotor_radius_m": _between(1e-3, 1e2),
+        "induced_power_correction": _up_to(10.0),
+        "weight_n": _between(1e-6, 1e7),
+        "fuselage_drag_ratio": _up_to(100.0),
         "vertical_model": Options(VERTICAL_MODELS),
     }
 
@@ -167,6 +195,19 @@ def _config(config: Any) -> RotaryWingConfig:
     return RotaryWingConfig() if config is None else validate("config", config, _CONFIG)
 
 
+def _check_speeds(name: str, speed_mps: np.ndarray, cause: str = "") -> None:
+    """Refuse the first speed beyond :data:`MAX_SPEED_MPS` in magnitude, naming it."""
+    fast = np.flatnonzero(np.abs(speed_mps).ravel() > MAX_SPEED_MPS)
+    if fast.size:
+        i = int(fast[0])
+        where = f"{name}[{i}]" if speed_mps.ndim else name
+        raise invalid(
+            where,
+            float(speed_mps.ravel()[i]),
+            f"at most {MAX_SPEED_MPS:g} m/s in magnitude (MAX_SPEED_MPS){cause}",
+        )
+
+
 def _level_power(v2: Array, cfg: RotaryWingConfig, xp: Namespace) -> Array:
     """Eq. (12) at the squared horizontal speed ``v2`` (m^2/s^2), element-wise."""
     p0, pi, utip = cfg.blade_profile_power_w, cfg.induced_power_w, cfg.tip_speed_mps
@@ -201,6 +242,7 @@ def level_flight_power_w(speed_mps: Any, config: RotaryWingConfig | None = None)
     v = as_float_array("speed_mps", speed_mps)
     if np.any(v < 0):
         raise ValueError("speed_mps must be non-negative")
+    _check_speeds("speed_mps", v)
     power = _level_power(v * v, cfg, np)
     return float(power) if power.ndim == 0 else power
 
@@ -232,6 +274,7 @@ def vertical_power_w(vertical_speed_mps: Any, config: RotaryWingConfig | None = 
     """
     cfg = _config(config)
     vz = as_float_array("vertical_speed_mps", vertical_speed_mps)
+    _check_speeds("vertical_speed_mps", vz)
     power = _vertical_power(vz, cfg, np)
     return float(power) if power.ndim == 0 else power
 
@@ -287,7 +330,7 @@ def slot_energy_j(
     [[126.0], [208.5]]
     """
     cfg = _config(config)
-    duration = validate("slot_duration_s", slot_duration_s, _POSITIVE)
+    duration = validate("slot_duration_s", slot_duration_s, _SLOT_DURATION)
     pos = as_float_array("positions_m", positions_m, shape_tail=(3,))
     if pos.ndim not in (3, 4):
         raise ValueError(

@@ -84,8 +84,14 @@ def as_displacements(
     received the action, except that a wrong shape names the shape expected
     there.
     """
-    arr = np.asarray(actions)
     lead = (*batch_shape, n_maps)
+    try:
+        arr = np.asarray(actions)
+    except (TypeError, ValueError):  # ragged nested lists: no array at all
+        raise ValueError(
+            f"actions must be {ACTIONS_RULE}: of shape {lead} or {(*lead, 3)}; got a ragged "
+            f"{type(actions).__name__} (rows of different lengths)"
+        ) from None
     if arr.shape == lead:
         return action_displacements(check_move_indices(arr), step_m)
     if arr.shape == (*lead, 3) and arr.dtype.kind in "iuf":

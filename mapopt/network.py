@@ -40,8 +40,28 @@ INACTIVE = -2
 MBS = -1
 
 _LN10_OVER_10 = math.log(10.0) / 10.0
+_LN2 = math.log(2.0)
+#: Below this SINR ``log2(1 + x)`` loses digits (1 + x rounds: at 1e-17 it is 0) and the
+#: rate is ``log1p(x) / ln 2`` instead; at and above it the two agree to 1e-13 relative,
+#: and the rate keeps the bits of ``log2(1 + x)`` that the published numbers were made with.
+_LOG1P_BELOW = 2.0**-10
 #: Links per chunk of :meth:`NetworkModel._map_powers` (about 0.5 MB per float temporary).
 _CHUNK_LINKS = 1 << 16
+
+
+def spectral_efficiency(sinr: np.ndarray) -> np.ndarray:
+    """Shannon's ``log2(1 + SINR)`` in bit/s/Hz, element-wise, accurate down to the
+    smallest SINR (``log1p`` below :data:`_LOG1P_BELOW`, where ``1 + x`` would round).
+
+    >>> se = spectral_efficiency(np.array([1.0, 1e-20]))  # log2(1 + 1e-20) would be 0
+    >>> float(se[0]), round(float(se[1]) / 1e-20, 12)
+    (1.0, 1.442695040889)
+    """
+    out = np.log2(1.0 + sinr)
+    small = sinr < _LOG1P_BELOW
+    if small.any():
+        out[small] = np.log1p(sinr[small]) / _LN2
+    return out
 
 
 @dataclass(frozen=True)
@@ -175,16 +195,22 @@ class ShadowingField:
             # exp(-(du + dm) / d) = exp(-du / d) exp(-dm / d): the exponentials of the ends'
             # moves, (B, K) and (B, M), then one product per link
             du = _norm3(ue_pos - self._ue_pos)  # (B, K)
-            if draws.shadow_map is not None:
-                dm = _norm3(map_pos - self._map_pos)  # (B, M)
-                rho = np.exp(-du / self._d_map)[:, :, None] * np.exp(-dm / self._d_map)[:, None, :]
-                changes["shadow_map"] = self.map_state = _ar1(
-                    self.map_state, draws.shadow_map, rho, restart[:, :, None]
-                )
-            if draws.shadow_mbs is not None:
-                changes["shadow_mbs"] = self.mbs_state = _ar1(
-                    self.mbs_state, draws.shadow_mbs, np.exp(-du / self._d_mbs), restart
-                )
+            # a move much longer than d_corr (a d_corr of 1e-300 m) overflows delta_d / d_corr
+            # to inf, and rho is its limit, exactly 0: no fault to warn about
+            with np.errstate(over="ignore"):
+                if draws.shadow_map is not None:
+                    dm = _norm3(map_pos - self._map_pos)  # (B, M)
+                    rho = (
+                        np.exp(-du / self._d_map)[:, :, None]
+                        * np.exp(-dm / self._d_map)[:, None, :]
+                    )
+                    changes["shadow_map"] = self.map_state = _ar1(
+                        self.map_state, draws.shadow_map, rho, restart[:, :, None]
+                    )
+                if draws.shadow_mbs is not None:
+                    changes["shadow_mbs"] = self.mbs_state = _ar1(
+                        self.mbs_state, draws.shadow_mbs, np.exp(-du / self._d_mbs), restart
+                    )
         self._map_pos, self._ue_pos = map_pos.copy(), ue_pos.copy()
         self._fresh = np.zeros(bsz, bool)
         return dataclasses.replace(draws, **changes)
@@ -409,11 +435,12 @@ class NetworkModel:
             pref_map, pref_mbs = snr_map, snr_mbs[..., None]
         else:  # max_rate: full-band Shannon rate of each candidate
             allowed_map = np.ones((bsz, k, m), dtype=bool)
-            pref_map = self.config.map_radio.bandwidth_hz * np.log2(1.0 + snr_map)
-            pref_mbs = (self.config.mbs.bandwidth_hz * np.log2(1.0 + snr_mbs))[..., None]
+            pref_map = self.config.map_radio.bandwidth_hz * spectral_efficiency(snr_map)
+            pref_mbs = (self.config.mbs.bandwidth_hz * spectral_efficiency(snr_mbs))[..., None]
         # a MAP is worth proposing to only if it beats the MBS for that UE
         allowed_map &= pref_map > pref_mbs
-        capacity = self._capacity
+        # a capacity of K or more never binds: the kernel's (M, capacity) table needs no more
+        capacity = min(self._capacity, k)
         if m == 0 or k == 0:
             serving = np.full((bsz, k), MBS, dtype=np.int64)
             if ue_mask is not None:
@@ -545,14 +572,14 @@ class NetworkModel:
             shared = by_map if map_mode == "shared" else ~by_map
             intra = np.where(shared, 0.0, xi * np.maximum(own_count - 1, 0) * signal)
             sinr = signal / (inter + intra + noise)
-            rate = band / np.where(shared, np.maximum(own_count, 1), 1) * np.log2(1.0 + sinr)
+            rate = band / np.where(shared, np.maximum(own_count, 1), 1) * spectral_efficiency(sinr)
         elif map_mode == "full":
             intra = xi * np.maximum(own_count - 1, 0) * signal
             sinr = signal / (inter + intra + noise)
-            rate = band * np.log2(1.0 + sinr)
+            rate = band * spectral_efficiency(sinr)
         else:
             sinr = signal / (inter + noise)
-            rate = band / np.maximum(own_count, 1) * np.log2(1.0 + sinr)
+            rate = band / np.maximum(own_count, 1) * spectral_efficiency(sinr)
         active = serving != INACTIVE
         rate = np.where(active, rate, 0.0)
         with np.errstate(divide="ignore"):
@@ -566,7 +593,9 @@ class NetworkModel:
             sinr_db=sinr_db,
             rate_bps=rate,
             served_bps=served,
-            sum_rate_bps=served.sum(axis=1),
+            # summed in increasing order: a sum in UE order differs in its last bits when
+            # tied UEs trade places, although the set of served rates is the same
+            sum_rate_bps=np.sort(served, axis=1).sum(axis=1),
             n_served=n_served,
             load=load,
             in_aperture=inside,

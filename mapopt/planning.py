@@ -29,16 +29,26 @@ the realisation of a seed stays the same (see :func:`sensed_config`).
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from mapopt.config import ScenarioConfig
-from mapopt.env.core import VectorEnv
+from mapopt.config import MAX_SLOTS, ScenarioConfig
+from mapopt.env.core import VectorEnv, env_bytes
 from mapopt.kinematics import as_displacements
-from mapopt.validation import InstanceOf, Integer, Optional, as_positions, invalid, validate
+from mapopt.validation import (
+    InstanceOf,
+    Integer,
+    Optional,
+    as_float_array,
+    as_positions,
+    check_memory,
+    invalid,
+    invalid_type,
+    validate,
+)
 
 
 @dataclass(frozen=True)
@@ -59,10 +69,14 @@ class PlannerState:
     """The scenario's configuration (zone, step, radio model)."""
 
 
-def check_planner_state(state: Any) -> None:
+def check_planner_state(state: Any, observation_keys: Iterable[str] = ()) -> None:
     """Refuse a state a planner cannot act on, naming the offending field.
 
     Positions of inactive UE rows are placeholders: only the active ones must be finite.
+    ``observation`` must be a mapping; each of ``observation_keys`` (the fields a planner
+    reads, e.g. ``("position_m", "ue_relative_m")``) must be in it, as a numeric array
+    with a leading M axis (one row per MAP) and finite values (a missing field, an all-NaN
+    observation or a ragged one is refused here, naming ``observation[key]``).
 
     >>> check_planner_state(None)
     Traceback (most recent call last):
@@ -81,6 +95,25 @@ def check_planner_state(state: Any) -> None:
         raise ValueError(f"ue_mask must have shape ({ues.shape[0]},), got {mask.shape}")
     as_positions("ue_positions_m", ues[mask])
     validate("config", state.config, InstanceOf(ScenarioConfig))
+    observation = state.observation
+    if not isinstance(observation, Mapping):
+        raise invalid("observation", observation, "a mapping of field names to arrays")
+    for key in observation_keys:
+        name = f"observation[{key!r}]"
+        if key not in observation:
+            raise ValueError(
+                f"{name} is missing: the planner reads it; the observation has "
+                f"{sorted(map(str, observation))}"
+            )
+        raw = observation[key]
+        if isinstance(raw, np.ndarray) and raw.dtype == bool:  # the masks
+            raw = raw.view(np.uint8)
+        arr = as_float_array(name, raw)  # numeric and finite
+        if arr.ndim == 0 or arr.shape[0] != maps.shape[0]:
+            raise ValueError(
+                f"{name} must have a leading M axis of {maps.shape[0]} rows (one per MAP), "
+                f"got shape {arr.shape}"
+            )
 
 
 @runtime_checkable
@@ -94,6 +127,40 @@ class Planner(Protocol):
 
     def act(self, state: PlannerState) -> np.ndarray:
         """Moves of all MAPs for this slot: ints (M,) or displacements (M, 3)."""
+
+
+_PLANNER_RULE = (
+    "a Planner: an object with methods reset(initial_state, rng) and act(state) "
+    "(mapopt.planning.Planner)"
+)
+
+
+def check_planner(planner: Any) -> None:
+    """Refuse (``TypeError`` naming ``planner``) an object that is no :class:`Planner`.
+
+    >>> check_planner(None)
+    Traceback (most recent call last):
+    ...
+    TypeError: planner=None is invalid: must be a Planner: an object with methods ...
+    """
+    if isinstance(planner, type):  # the class, not a planner: its methods want a self
+        raise invalid_type("planner", planner, _PLANNER_RULE + ", an instance, not a class")
+    for method in ("reset", "act"):
+        if not callable(getattr(planner, method, None)):
+            raise invalid_type("planner", planner, _PLANNER_RULE)
+
+
+def rollout_bytes(config: ScenarioConfig, steps: int) -> int:
+    """Estimated memory (bytes) of :func:`rollout`: its environment
+    (:func:`mapopt.env.core.env_bytes`) and the :class:`Rollout` arrays of ``steps`` slots.
+
+    >>> rollout_bytes(ScenarioConfig(), 10**13) > 2**50  # 10^13 slots: petabytes
+    True
+    """
+    m, k = config.n_maps, config.ue_capacity
+    per_slot = 8 * 5 + 8 * 2 * m  # the (T,) series, load and rewards (T, M)
+    per_position = 8 * 3 * m + (4 * 2 + 1) * k  # MAP positions, UE xy (float32), UE mask
+    return env_bytes(config, 1) + steps * per_slot + (steps + 1) * per_position
 
 
 def planner_state(env: VectorEnv, index: int, observation: dict[str, np.ndarray]) -> PlannerState:
@@ -192,12 +259,21 @@ def rollout(
     the planner's generator is seeded by ``planner_seed`` (default ``seed``).
     The observations use the planner's ``observation_overrides`` if it has any.
     Moves that break the move rule raise ``ValueError``
-    (:func:`mapopt.kinematics.as_displacements`).
+    (:func:`mapopt.kinematics.as_displacements`); an object without ``reset`` and ``act``
+    raises ``TypeError`` naming ``planner``; ``steps`` whose arrays would not fit in the
+    memory available are refused up front (``ValueError`` with the estimate).
     """
+    check_planner(planner)
     validate("config", config, InstanceOf(ScenarioConfig))
     seed = validate("seed", seed, Integer(0))
     steps = validate("steps", steps, Integer(1))
     planner_seed = validate("planner_seed", planner_seed, Optional(Integer(0)))
+    check_memory(
+        f"rollout(steps={steps}) with n_maps={config.n_maps}, UE slots={config.ue_capacity}",
+        rollout_bytes(config, steps),
+        "use fewer steps (the record keeps every slot's positions), UEs or MAPs",
+    )
+    steps = validate("steps", steps, Integer(1, MAX_SLOTS))  # where memory cannot be read
     config = sensed_config(planner, config)
     env = VectorEnv(config.replace(episode_length_slots=steps), num_envs=1, auto_reset=False)
     obs = env.reset(seed=seed)

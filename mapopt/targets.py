@@ -19,9 +19,13 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from mapopt.channel import covering_altitude_m
-from mapopt.config import ScenarioConfig
+from mapopt.config import MAX_COUNT, ScenarioConfig
+from mapopt.validation import Integer, as_float_array, invalid, validate
 
 _MAX_LLOYD_ITERATIONS = 100
+#: Largest seed of :func:`kmeans_sklearn`: scikit-learn's ``random_state`` is an int in
+#: [0, 2**32 - 1] (a larger one reached its own message, naming ``random_state``).
+MAX_SKLEARN_SEED = 2**32 - 1
 _CHUNK_ELEMENTS = 1 << 16
 """Largest (rows x K x C) distance block computed at once (512 KiB of float64: cache-sized)."""
 
@@ -178,7 +182,22 @@ def kmeans_batched(
 
 
 def kmeans_sklearn(points: np.ndarray, n_clusters: int, seed: int = 0, n_init: int = 10):
-    """scikit-learn KMeans of one point set (K, D) -> (centroids (C, D), labels (K,))."""
+    """scikit-learn KMeans of one point set (K, D) -> (centroids (C, D), labels (K,)).
+
+    ``seed`` is an int in [0, :data:`MAX_SKLEARN_SEED`] (scikit-learn's range), ``points``
+    a finite (K, D) array with D >= 1; anything else raises ``ValueError`` naming it.
+    """
+    points = as_float_array("points", points)
+    if points.ndim != 2 or points.shape[1] < 1:
+        raise invalid("points", points.shape, "the shape (K, D) of K points, D >= 1")
+    n_clusters = validate("n_clusters", n_clusters, Integer(1, MAX_COUNT))
+    seed = validate("seed", seed, Integer(0, MAX_SKLEARN_SEED))
+    n_init = validate("n_init", n_init, Integer(1, MAX_COUNT))
+    return _kmeans_sklearn(points, n_clusters, seed, n_init)
+
+
+def _kmeans_sklearn(points: np.ndarray, n_clusters: int, seed: int, n_init: int):
+    """:func:`kmeans_sklearn` of checked arguments."""
     from sklearn.cluster import KMeans
 
     k = points.shape[0]
@@ -186,7 +205,7 @@ def kmeans_sklearn(points: np.ndarray, n_clusters: int, seed: int = 0, n_init: i
         return np.zeros((n_clusters, points.shape[1])), np.zeros(0, dtype=np.int64)
     if k < n_clusters:  # sklearn needs K >= C: pad by repeating points
         reps = points[np.arange(n_clusters - k) % k]
-        cent, lab = kmeans_sklearn(np.concatenate([points, reps]), n_clusters, seed, n_init)
+        cent, lab = _kmeans_sklearn(np.concatenate([points, reps]), n_clusters, seed, n_init)
         return cent, lab[:k]
     # One thread: a few hundred points gain nothing from OpenMP, whose spinning
     # threads slow each call ~10x when the cores are shared (parallel sweeps).

@@ -38,13 +38,20 @@ The rules: numpy scalars (and 0-d arrays) are numbers, ``bool`` is not;
 strings and complex numbers are not numbers; NaN is never a number; vectors may
 be lists, tuples or 1-d arrays and are stored as tuples. A ``Real`` keeps an
 ``int`` as ``int`` (``np.int64(3)`` becomes ``3``, ``np.float32(2)`` becomes
-``2.0``), so configurations written with ints serialise as before.
+``2.0``), so configurations written with ints serialise as before; an int beyond
++-2**53 (:data:`MAX_EXACT_INT`) becomes a float, since numpy cannot compute with an int
+beyond int64.
+
+Sizes: :func:`check_memory` refuses, before anything is allocated, a request whose
+estimated working memory exceeds what the machine has available, with the estimate in
+the message (as the command line does before a sweep).
 """
 
 from __future__ import annotations
 
 import math
 import numbers
+import os
 from collections.abc import Mapping
 from typing import Any, ClassVar, Literal
 
@@ -58,6 +65,7 @@ __all__ = [
     "Integer",
     "MAX_COORDINATE_M",
     "MAX_DEMAND_BPS",
+    "MAX_EXACT_INT",
     "Optional",
     "Options",
     "REJECT",
@@ -68,8 +76,11 @@ __all__ = [
     "as_float_array",
     "as_generator",
     "as_positions",
+    "available_memory_bytes",
     "check_int",
+    "check_memory",
     "invalid",
+    "invalid_type",
     "validate",
     "validate_fields",
 ]
@@ -94,6 +105,16 @@ def invalid(name: str, value: Any, allowed: str) -> ValueError:
     ValueError('n_maps=0 is invalid: must be an integer in [1, inf]')
     """
     return ValueError(f"{name}={value!r} is invalid: must be {allowed}")
+
+
+def invalid_type(name: str, value: Any, allowed: str) -> TypeError:
+    """:func:`invalid`'s message as a ``TypeError``: for an object of the wrong kind
+    (a planner without ``act``), where no value of that kind could be right.
+
+    >>> invalid_type("planner", None, "a Planner")
+    TypeError('planner=None is invalid: must be a Planner')
+    """
+    return TypeError(f"{name}={value!r} is invalid: must be {allowed}")
 
 
 def _scalar(value: Any) -> Any:
@@ -151,12 +172,18 @@ class Integer(Constraint):
         return f"an integer in [{_bound_text(self.lo, '-')}, {_bound_text(self.hi, '')}]"
 
 
+#: Largest magnitude of an int that a :class:`Real` keeps as an int (2**53: every int up to
+#: it is exact in a float); a larger one is stored as a float, because numpy refuses to
+#: compute with a Python int beyond int64 (OverflowError) or loops over it as an object.
+MAX_EXACT_INT = 2**53
+
+
 class Real(Constraint):
     """A real number (int, float, numpy, not bool) between lo and hi; None is an open end.
 
     ``closed`` says which ends belong to the interval; ``allow_inf`` admits
-    infinities that lie inside it. An ``int`` stays an ``int``; any other
-    number becomes a ``float``.
+    infinities that lie inside it. An ``int`` stays an ``int`` (beyond
+    +-:data:`MAX_EXACT_INT` it becomes a ``float``); any other number becomes a ``float``.
 
     >>> Real(0, None, closed="neither").describe()
     'a finite number in (0, inf)'
@@ -185,6 +212,8 @@ class Real(Constraint):
         number: int | float = int(value) if isinstance(value, numbers.Integral) else float(value)
         try:
             finite = math.isfinite(number)
+            if isinstance(number, int) and abs(number) > MAX_EXACT_INT:
+                number = float(number)
         except OverflowError:  # an int beyond the float range
             return REJECT
         if math.isnan(number) or (not finite and not self.allow_inf):
@@ -499,3 +528,42 @@ def as_generator(name: str, rng: Any) -> np.random.Generator | None:
 def check_int(name: str, value: Any, lo: int, hi: int | None = None) -> int:
     """An int in [lo, hi] (numpy integers included, bools refused): ``Integer(lo, hi)``."""
     return validate(name, value, Integer(lo, hi))
+
+
+# -- sizes -------------------------------------------------------------------------------
+_GIB = 2.0**30
+
+
+def available_memory_bytes() -> int | None:
+    """Memory the system has available now: MemAvailable of /proc/meminfo (Linux), else
+    the free pages; None where neither can be read."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_memory(what: str, needed_bytes: float, hint: str) -> None:
+    """Refuse (``ValueError``) a request whose working memory, estimated at ``needed_bytes``,
+    exceeds the memory available now; ``what`` names the request (its arguments), ``hint``
+    says what to make smaller. Where the available memory cannot be read nothing is refused.
+
+    >>> check_memory("VectorEnv(num_envs=10**15)", 2.0**70, "use fewer environments")
+    Traceback (most recent call last):
+    ...
+    ValueError: VectorEnv(num_envs=10**15) needs about 1099511627776.0 GiB of memory ...
+    """
+    have = available_memory_bytes()
+    if have is None or needed_bytes <= have:
+        return
+    raise ValueError(
+        f"{what} needs about {needed_bytes / _GIB:.1f} GiB of memory "
+        f"({have / _GIB:.1f} GiB available): {hint}"
+    )

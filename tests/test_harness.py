@@ -5,10 +5,13 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import os
 import re
+import signal
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import numpy as np
@@ -541,6 +544,84 @@ def test_ray_agrees_with_local(tmp_path):
     _same_runs(tmp_path / "local", tmp_path / "ray", policies, 3)
 
 
+_RAY_SWEEP = """
+import json, sys
+from evaluation.harness import run_sweep
+from mapopt import ScenarioConfig
+cfg = ScenarioConfig.from_dict(json.loads(sys.argv[2]))
+run_sweep(cfg, ["hover"], runs=500, steps=40, seed=7, out_dir=sys.argv[1], backend="ray",
+          jobs=1, progress=False, plots=False)
+"""
+
+
+def _process_tree(root):
+    """pid -> start time of ``root``'s living descendants (zombies excluded), from /proc."""
+    procs = {}
+    for name in os.listdir("/proc"):
+        if name.isdigit():
+            try:
+                rest = Path(f"/proc/{name}/stat").read_bytes().rsplit(b")", 1)[1].split()
+            except (OSError, IndexError):
+                continue
+            procs[int(name)] = (int(rest[1]), rest[19], rest[0])
+    found, stack = {}, [root]
+    while stack:
+        parent = stack.pop()
+        for pid, (ppid, start, state) in procs.items():
+            if ppid == parent and pid not in found:
+                found[pid] = (start, state)
+                stack.append(pid)
+    return {p: start for p, (start, state) in found.items() if state != b"Z"}
+
+
+def _alive(pid, start):
+    try:
+        rest = Path(f"/proc/{pid}/stat").read_bytes().rsplit(b")", 1)[1].split()
+    except (OSError, IndexError):
+        return False
+    return rest[19] == start and rest[0] != b"Z"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads the process table from /proc")
+def test_ray_processes_end_with_a_killed_sweep(tmp_path):
+    """kill -9 of a sweep on a local Ray instance: its node processes, agents, workers and
+    watchdog are all gone within seconds (the agents used to outlive it a minute or two)."""
+
+    out, started = tmp_path / "out", {}
+    driver = subprocess.Popen(
+        [sys.executable, "-c", _RAY_SWEEP, str(out), json.dumps(CFG.to_dict())],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.monotonic() + 180
+        while not run_paths(out, "hover", 0)[1].exists():  # Ray and a worker are up
+            assert driver.poll() is None and time.monotonic() < deadline, "no run was stored"
+            time.sleep(0.2)
+        time.sleep(2 * harness.RAY_WATCH_POLL_S + 0.5)  # the watchdog has seen the worker
+        started = _process_tree(driver.pid)
+        names = {p: Path(f"/proc/{p}/cmdline").read_bytes()[:300] for p in started}
+        assert any(b"raylet" in n for n in names.values()), names
+        assert len(started) >= 5, names  # gcs, raylet, agents, a worker, the watchdog
+        driver.send_signal(signal.SIGKILL)
+        driver.wait(timeout=30)
+        deadline = time.monotonic() + 20
+        left = started
+        while left and time.monotonic() < deadline:
+            time.sleep(0.5)
+            left = {p: t for p, t in left.items() if _alive(p, t)}
+        assert not left, {p: names[p] for p in left}
+    finally:
+        if driver.poll() is None:
+            driver.kill()
+            driver.wait(timeout=30)
+        for pid, start in started.items():  # what a failure left behind: only those
+            if _alive(pid, start):
+                os.kill(pid, signal.SIGKILL)
+
+
 def test_learned_policy_from_a_checkpoint(tmp_path):
     """An untrained DA-PPO network through the harness: feasible moves, CRN, same in workers."""
     import learned
@@ -591,16 +672,21 @@ def _rewrite_npz(npz, js, change, fix_checksum):
     if fix_checksum:  # a consistent file: only the content checks can catch it
         record = json.loads(js.read_text())
         record["arrays_sha256"] = harness.arrays_digest(arrays)
+        record["record_sha256"] = harness.record_digest(record)
         js.write_text(json.dumps(record))
 
 
-def _edit_record(js, **changes):
+def _edit_record(js, resign=True, **changes):
+    """Edit (None: delete) fields of a run record; ``resign``: with a matching
+    ``record_sha256``, so that only the content checks can catch it."""
     record = json.loads(js.read_text())
     for key, value in changes.items():
         if value is None:
             record.pop(key)
         else:
             record[key] = value
+    if resign:
+        record["record_sha256"] = harness.record_digest(record)
     js.write_text(json.dumps(record))
 
 
@@ -647,6 +733,10 @@ DAMAGE = {  # name -> (damage(npz, js), the reason named on stderr)
         r"unreadable \(not an .npz archive\)",
     ),
     "served 7.5": (lambda npz, js: _edit_record(js, served_fraction=7.5), "served_fraction=7.5"),
+    "edited record": (
+        lambda npz, js: _edit_record(js, resign=False, failures=3),
+        r"record checksum mismatch",
+    ),
     "served inconsistent": (
         lambda npz, js: _edit_record(js, served_fraction=0.01),
         "served_fraction=0.01 is not that of the arrays",
@@ -701,7 +791,8 @@ def test_a_damaged_run_is_named_and_recomputed(damage, tmp_path, capsys):
     capsys.readouterr()
     again = _sweep(tmp_path, ["hover"], runs=2, steps=6)
     err = capsys.readouterr().err.strip().splitlines()
-    bad = js if damage in ("served 7.5", "served inconsistent", "old layout", "bad record") else npz
+    on_record = ("served 7.5", "edited record", "served inconsistent", "old layout", "bad record")
+    bad = js if damage in on_record else npz
     assert len(err) == 1, err  # one line, naming the file and why
     assert err[0].startswith(f"{bad}: ") and err[0].endswith("; recomputing"), err
     assert re.search(reason, err[0]), err
@@ -887,13 +978,21 @@ def test_a_stored_run_of_another_planner_identity_is_named_and_played_again(
     assert load_record(tmp_path, "versioned", 0)["planner_identity"] == {"weights": "v2"}
 
 
-def test_a_record_from_before_identities_is_reused(monkeypatch, tmp_path):
+def test_a_record_without_an_identity_is_played_again(monkeypatch, tmp_path, capsys):
+    # schema 2 requires planner_identity: a record without one (older layouts are
+    # recomputed by their version) cannot tell which weights played it
     monkeypatch.setitem(REGISTRY, "versioned", _Versioned)
     monkeypatch.setattr(_Versioned, "version", {"weights": "v1"})
     monkeypatch.setattr(_Versioned, "played", [])
     _sweep(tmp_path, ["versioned"], runs=1, steps=4)
-    _edit_record(run_paths(tmp_path, "versioned", 0)[1], planner_identity=None)  # drops it
+    js = run_paths(tmp_path, "versioned", 0)[1]
+    _edit_record(js, planner_identity=None)  # drops it, checksum made to match
     _Versioned.version = {"weights": "v2"}
-    assert harness.run_is_stored(tmp_path, "versioned", 0, {"weights": "v2"})
+    assert not harness.run_is_stored(tmp_path, "versioned", 0, {"weights": "v2"})
+    capsys.readouterr()
     _sweep(tmp_path, ["versioned"], runs=1, steps=4)
-    assert _Versioned.played == ["v1"]  # cannot tell: kept (the module docstring says so)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"{js}: planner_identity=None is invalid: must be present (None for a "
+                   "planner without an identity); recomputing"], err  # fmt: skip
+    assert _Versioned.played == ["v1", "v2"]
+    assert load_record(tmp_path, "versioned", 0)["planner_identity"] == {"weights": "v2"}

@@ -50,6 +50,16 @@ def _tiny(tmp_path, name="run", **kw) -> TrainConfig:
     return TrainConfig(**base)
 
 
+def _resealed(ckpt):
+    """``ckpt`` with both checksums recomputed, so that a test edit reaches the checks
+    behind them (an edit alone is refused by the checksum first)."""
+    from learned.policy import checkpoint_digest, tensors_digest
+
+    ckpt["tensors_sha256"] = tensors_digest(ckpt)
+    ckpt["checkpoint_sha256"] = checkpoint_digest(ckpt)
+    return ckpt
+
+
 def _obs_batch(seed=0, b=3, **changes):
     env = VectorEnv(ScenarioConfig().replace(**changes), num_envs=b)
     return env.reset(seed=seed)
@@ -259,12 +269,13 @@ def test_link_model_checkpoint_round_trip(tmp_path):
         obs, *_ = env.step(planner.act_batch(obs))
     batch = planner.act_batch(obs)
     for i in range(2):
+        planner.reset(planner_state(env, i, obs), np.random.default_rng(0))
         assert np.array_equal(planner.act(planner_state(env, i, obs)), batch[i])
     # a checkpoint without the link fields (the shipped paper agents) still loads as such
     ckpt = torch.load(result.policy_path, weights_only=True)
     del ckpt["model_config"]["link_features"]
     path = tmp_path / "no_field.pt"
-    torch.save(ckpt, path)
+    torch.save(_resealed(ckpt), path)
     with pytest.raises(ValueError, match="do not match the architecture"):
         load_policy(path)
 
@@ -767,6 +778,7 @@ def test_act_matches_act_batch_and_rollout_has_no_violations(tiny_run):
 
     batch = planner.act_batch(obs)
     for i in range(2):
+        planner.reset(planner_state(env, i, obs), np.random.default_rng(0))
         assert np.array_equal(planner.act(planner_state(env, i, obs)), batch[i])
     run = rollout(planner, ScenarioConfig(), seed=0, steps=20)
     assert run.violations.sum() == 0
@@ -822,7 +834,7 @@ def test_mismatched_checkpoint_raises_a_clear_value_error(tiny_run, tmp_path, ch
         else:
             ckpt[key] = value
     path = tmp_path / "mismatch.pt"
-    torch.save(ckpt, path)
+    torch.save(_resealed(ckpt), path)
     with pytest.raises(ValueError, match=message):
         load_policy(path)
 
@@ -865,7 +877,7 @@ def test_checkpoint_checksum_covers_every_tensor(tiny_run):
     from learned.policy import tensors_digest
 
     raw = torch.load(tiny_run.checkpoint_path, weights_only=True)
-    assert raw["format_version"] == 2 and raw["tensors_sha256"] == tensors_digest(raw)
+    assert raw["format_version"] == 3 and raw["tensors_sha256"] == tensors_digest(raw)
     for key in ("model_state", "optimizer_state", "torch_rng_state"):
         changed = dict(raw)
         if key == "torch_rng_state":
@@ -894,7 +906,8 @@ def test_non_finite_or_unchecked_checkpoints_are_refused(tiny_run, tmp_path, dam
         weights = ckpt["model_state"][name].clone()
         weights.view(-1)[0] = float(damage)
         ckpt["model_state"] = {**ckpt["model_state"], name: weights}
-        ckpt["tensors_sha256"] = tensors_digest(ckpt)  # consistent: the value check catches it
+        _resealed(ckpt)  # consistent checksums: the value check catches it
+        assert ckpt["tensors_sha256"] == tensors_digest(ckpt)
         message = "weights contain NaN or infinite values"
     elif damage == "no_checksum":
         del ckpt["tensors_sha256"]
@@ -902,7 +915,7 @@ def test_non_finite_or_unchecked_checkpoints_are_refused(tiny_run, tmp_path, dam
     else:  # written before checksums existed
         del ckpt["tensors_sha256"]
         ckpt["format_version"] = 1
-        message = "format version 1; this code reads version 2"
+        message = "format version 1; this code reads version 3"
     path = tmp_path / f"{damage}.pt"
     torch.save(ckpt, path)
     with pytest.raises(ValueError, match=f"{damage}.pt.*{message}"):

@@ -315,7 +315,7 @@ def test_numpy_scalars_are_numbers_in_scenario_config():
 
 def test_bools_and_strings_are_not_numbers_in_scenario_config():
     with pytest.raises(
-        ValueError, match=r"^n_maps=True is invalid: must be an integer in \[1, inf\]$"
+        ValueError, match=r"^n_maps=True is invalid: must be an integer in \[1, 1000000\]$"
     ):
         ScenarioConfig(n_maps=True)
     with pytest.raises(ValueError, match=r"^area_size_m='50' is invalid: must be a finite number"):

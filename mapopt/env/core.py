@@ -26,17 +26,18 @@ simulators), so a caller can step without limit.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 
 from mapopt.channel import elevation_deg, in_aperture
-from mapopt.config import ScenarioConfig
+from mapopt.config import MAX_COUNT, ScenarioConfig
 from mapopt.kinematics import apply_moves, as_displacements, random_deployment
 from mapopt.network import INACTIVE, MBS, NetworkModel, NetworkState, ShadowingField, draw_channel
 from mapopt.scenario import UEPopulation, deploy_ues, draw_demands, step_ues
-from mapopt.targets import assign_targets, cluster_ues, warm_targets
-from mapopt.validation import Boolean, InstanceOf, Integer, Optional, validate
+from mapopt.targets import assign_targets, cluster_ues, restarts_for, warm_targets
+from mapopt.validation import Boolean, InstanceOf, Integer, Optional, check_memory, validate
 
 _STREAMS = ("deployment", "ues", "traffic", "channel", "clustering")
 #: (agent, other) pairs per chunk of :func:`_nearest` (about 0.5 MB per float temporary).
@@ -48,7 +49,53 @@ _PARTITION_MIN = 1 << 14
 
 def gompertz_delta(distance_m: np.ndarray, d0_m: float, drop: float, slope_per_m: float):
     """Smooth coverage indicator of Remark 1: ``1 - c exp(-exp(-s (d - d0)))``."""
-    return 1.0 - drop * np.exp(-np.exp(-slope_per_m * (distance_m - d0_m)))
+    # far inside d0 (s (d0 - d) > 709) exp overflows to inf and the indicator is its limit,
+    # exactly 1: not a fault to warn about
+    with np.errstate(over="ignore"):
+        return 1.0 - drop * np.exp(-np.exp(-slope_per_m * (distance_m - d0_m)))
+
+
+# Working memory of VectorEnv, counted from the arrays it makes (float64 unless said): per
+# link (UE slot, access point) the network's (B, K, M + 1) arrays (link budget, powers,
+# SNRs, draws, the shadowing field and their temporaries); per UE slot its (B, K) arrays
+# (population, demands, rates, serving); per listed neighbour (agent, UE or MAP row) the
+# observation rows (relative positions, link state, masks, indices, the previous
+# observation); per (restart, UE) of a full clustering the repeated points and k-means++
+# arrays; per (MAP, target) the assignment's distances. Measured peaks (tracemalloc, reset
+# and steps, the interpreter's own memory left out) lie between 0.35 and 0.8 of it.
+_ENV_BYTES_PER_LINK = 20 * 8
+_ENV_BYTES_PER_UE = 40 * 8
+_ENV_BYTES_PER_NEIGHBOUR = 20 * 8
+_ENV_BYTES_PER_RESTART_UE = 12 * 8
+_ENV_BYTES_PER_MAP_TARGET = 6 * 8
+_ENV_BYTES_FIXED = 1 << 20  # a few cache-sized chunks (_CHUNK_PAIRS, _CHUNK_LINKS)
+
+
+def env_bytes(config: ScenarioConfig, num_envs: int) -> int:
+    """Estimated peak working memory (bytes) of ``VectorEnv(config, num_envs)``: the arrays
+    of a reset and a step, which grow as ``num_envs (K (M + 1) + ...)``.
+
+    >>> env_bytes(ScenarioConfig(), 1) < 2 * 2**20
+    True
+    """
+    validate("config", config, InstanceOf(ScenarioConfig))
+    b = validate("num_envs", num_envs, Integer(1))
+    k, m, c = config.ue_capacity, config.n_maps, config.clusters
+    obs = config.observation
+    neighbours = m * (obs.max_neighbour_ues + obs.max_neighbour_maps)
+    restarts = restarts_for(config, k, c)
+    # the assignment enumerates the M! permutations of a small square problem
+    perms = math.factorial(m) * (m + 1) if m == c and m <= 7 else 0
+    per_env = (
+        _ENV_BYTES_PER_LINK * k * (m + 1)
+        + _ENV_BYTES_PER_UE * k
+        + _ENV_BYTES_PER_NEIGHBOUR * neighbours
+        + _ENV_BYTES_PER_RESTART_UE * restarts * (k + c)
+        + _ENV_BYTES_PER_MAP_TARGET * m * c
+        + 8 * perms
+        + 8 * 3 * m * m  # the MAP-to-MAP distances of the observation
+    )
+    return int(b * per_env + _ENV_BYTES_FIXED)
 
 
 class VectorEnv:
@@ -92,7 +139,14 @@ class VectorEnv:
             "config", ScenarioConfig() if config is None else config, InstanceOf(ScenarioConfig)
         )
         self.config = cfg
-        self.num_envs = validate("num_envs", num_envs, Integer(1))
+        num_envs = validate("num_envs", num_envs, Integer(1))
+        check_memory(
+            f"VectorEnv(num_envs={num_envs}) with n_maps={cfg.n_maps}, UE slots={cfg.ue_capacity}",
+            env_bytes(cfg, num_envs),
+            "use fewer environments, UEs, MAPs or observed neighbours",
+        )
+        # where the memory cannot be read, still no count beyond the config's bound
+        self.num_envs = validate("num_envs", num_envs, Integer(1, MAX_COUNT))
         self.n_agents = cfg.n_maps
         self.auto_reset = validate("auto_reset", auto_reset, Boolean())
         self.model = NetworkModel(cfg)

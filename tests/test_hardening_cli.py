@@ -1,0 +1,415 @@
+"""Issue 22, the command line and the policy-string parser: every number read as plain
+decimal, every policy option by its declared type, a checkpoint only under its own
+algorithm, and bad input as exit status 2 with one line on stderr."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from evaluation import cli
+from evaluation.policies import (
+    REGISTRY,
+    LazyFactory,
+    PolicyError,
+    _keywords,
+    _option_constraints,
+    parse_policy,
+    parse_value,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+CHECKPOINTS = ROOT / "learned" / "checkpoints"
+TINY = ["--runs", "1", "--steps", "2", "--no-progress", "--no-plots", "--jobs", "1"]
+
+
+def _fails_cleanly(capsys, argv: list[str]) -> str:
+    rc = cli.main(argv)
+    out, err = capsys.readouterr()
+    assert rc == 2, (argv, out, err)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, (argv, err)
+    assert lines[0].startswith("mapopt: error: ")
+    assert "Traceback" not in err + out
+    return lines[0]
+
+
+# -- 1. no demand: no served fraction, in simulate as in compare ------------------------------
+
+
+def test_simulate_without_demand_gives_a_null_served_fraction(capsys, tmp_path):
+    assert cli.main(["simulate", "--ues", "0", "--steps", "2", "--json"]) == 0
+    simulated = json.loads(capsys.readouterr().out)
+    assert simulated["served_fraction"] is None and simulated["total_demand_mbps"] == 0.0
+    argv = ["compare", "--ues", "0", "--policies", "hover", *TINY, "--json"]
+    assert cli.main([*argv, "--out", str(tmp_path / "o")]) == 0
+    compared = json.loads(capsys.readouterr().out)
+    assert compared["policies"]["hover"]["served_fraction"] is None
+
+
+def test_simulate_without_demand_prints_n_a(capsys):
+    assert cli.main(["simulate", "--ues", "0", "--steps", "2"]) == 0
+    assert "served fraction n/a" in capsys.readouterr().out
+
+
+def test_simulate_served_fraction_with_demand_is_unchanged():
+    from baselines.simple import HoverPlanner
+    from mapopt import ScenarioConfig
+    from mapopt.planning import rollout
+
+    cfg = ScenarioConfig().replace(episode_length_slots=3)
+    run = rollout(HoverPlanner(), cfg, 4, 3)
+    before = float(np.sum(run.sum_rate_bps) / max(np.sum(run.total_demand_bps), 1e-300))
+    assert cli.simulate(cfg, 3, 4)["served_fraction"] == before  # bit for bit
+
+
+def test_simulate_refuses_a_run_that_does_not_fit_in_memory(capsys, monkeypatch):
+    from evaluation import harness
+
+    monkeypatch.setattr(harness, "_available_memory_bytes", lambda: 2**20)
+    line = _fails_cleanly(capsys, ["simulate", "--steps", "2"])
+    assert "does not fit in memory" in line and "GiB" in line
+
+
+# -- 2. numbers in files and flags: plain decimal only ----------------------------------------
+
+
+@pytest.mark.parametrize(
+    "field",
+    [
+        "1_000",
+        "٤0",
+        "0x10",
+        "4 0",
+        "40\u00a0",
+        "1e999",
+        "nan",
+        "inf",
+        "1e",
+        ".",
+        "",
+        "--1",
+        "1e3.5",
+    ],
+)
+def test_csv_field_that_is_not_plain_decimal_names_file_line_and_column(capsys, tmp_path, field):
+    path = tmp_path / "ues.csv"
+    path.write_text(f"x,y\n40,40\n{field},40\n", encoding="utf-8")
+    line = _fails_cleanly(capsys, ["snapshot", str(path), "--method", "kmeans"])
+    assert f"{path} line 3, column x:" in line and repr(field.strip(" ")) in line
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("+40", 40.0), (".5e1", 5.0), ("4e1", 40.0), ("40.", 40.0), (" 40 ", 40.0), ("\t4.5", 4.5)],
+)
+def test_csv_plain_decimal_fields_read_as_float_does(tmp_path, field, value):
+    path = tmp_path / "ues.csv"
+    path.write_text(f"x,y\n{field},40\n", encoding="utf-8")
+    positions, demand = cli.read_ue_file(str(path))
+    assert positions.tolist() == [[value, 40.0]] and demand is None
+
+
+@pytest.mark.parametrize(
+    ("content", "shown"),
+    [
+        ('[["40", 40]]', "'40' is a string, not a JSON number"),
+        ('[{"x": 40, "y": 40, "demand_bps": "1_0"}]', "'1_0' is a string, not a JSON number"),
+        ("[[true, 40]]", "True is not a JSON number"),
+        ("[[null, 40]]", "None is not a JSON number"),
+        ("[[" + "1" * 400 + ", 40]]", "is not a finite number"),
+        ("[[1e999, 40]]", "inf is not a finite number"),
+        ("[[NaN, 40]]", "nan is not a finite number"),
+    ],
+)
+def test_json_values_must_be_finite_json_numbers(capsys, tmp_path, content, shown):
+    path = tmp_path / "ues.json"
+    path.write_text(content)
+    line = _fails_cleanly(capsys, ["snapshot", str(path), "--method", "kmeans"])
+    assert f"{path} item 0: " in line and shown in line
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["simulate", "--maps", "1_0"],
+        ["simulate", "--maps", " 3"],
+        ["simulate", "--maps", "3 "],
+        ["simulate", "--maps", "٣"],
+        ["simulate", "--maps", "0x3"],
+        ["simulate", "--ues", "2_5"],
+        ["simulate", "--steps", "1e1"],
+        ["simulate", "--seed", "1_0"],
+        ["simulate", "--area-m", "1_000"],
+        ["simulate", "--area-m", "0x10"],
+        ["simulate", "--area-m", "١٠٠"],
+        ["simulate", "--ue-speed-mps", " 0.5"],
+        ["simulate", "--ue-speed-mps", "1e999"],
+        ["compare", "--runs", "1_0"],
+        ["compare", "--jobs", "1_0"],
+        ["train", "--algo", "da-ppo", "--lr", "1_0e-4"],
+        ["train", "--algo", "da-ppo", "--team-reward", " 0.5"],
+        ["train", "--algo", "da-ppo", "--num-envs", "1_6"],
+        ["reproduce", "--estimate", "--quick", "--runs", "٢"],
+        ["reproduce", "--estimate", "--quick", "--grid-maps", "1_0"],
+        ["reproduce", "--estimate", "--quick", "--grid-ues", "١٠"],
+        ["reproduce", "--estimate", "--quick", "--grid-speeds", "1_0"],
+        ["robustness", "--estimate", "--quick", "--grid-ues", "1_0"],
+    ],
+)
+def test_flag_numbers_must_be_plain_decimal(capsys, argv):
+    line = _fails_cleanly(capsys, argv)
+    assert f"argument {argv[-2]}: " in line and repr(argv[-1]) in line
+
+
+def test_flag_numbers_in_plain_decimal_read_as_before():
+    assert [cli._positive_int(t) for t in ("3", "+3", "007")] == [3, 3, 7]
+    assert [cli._nonnegative_float(t) for t in ("0.5", ".5", "5.", "1e2", "+2E-1")] == [
+        0.5,
+        0.5,
+        5.0,
+        100.0,
+        0.2,
+    ]
+    assert cli._int_list("2, 4,6") == (2, 4, 6) and cli._float_list("0.8, 3") == (0.8, 3.0)
+
+
+def test_a_huge_integer_flag_is_refused_by_the_config_not_as_a_parse_error(capsys):
+    line = _fails_cleanly(capsys, ["simulate", "--maps", "1" + "0" * 30, "--steps", "2"])
+    assert "n_maps=1000000000000000000000000000000 is invalid" in line
+
+
+def test_an_integer_beyond_the_digit_limit_is_refused(capsys):
+    line = _fails_cleanly(capsys, ["simulate", "--seed", "9" * 5000])
+    assert "argument --seed: " in line and "too many digits" in line
+
+
+@pytest.mark.parametrize(
+    ("text", "value"),
+    [
+        ("5", 5),
+        ("-2", -2),
+        ("0.5", 0.5),
+        ("1e3", 1000.0),
+        ("1_000", "1_000"),
+        ("٣", "٣"),
+        ("0x10", "0x10"),
+        ("1e999", "1e999"),
+        ("1e-999", "1e-999"),
+        ("0e-999", 0.0),
+        ("9" * 5000, "9" * 5000),
+    ],
+)
+def test_parse_value_reads_plain_decimal_numbers_only(text, value):
+    got = parse_value(text)
+    assert got == value and type(got) is type(value)
+
+
+# -- 3. every policy option by its declared type ---------------------------------------------
+
+
+def test_every_option_of_every_policy_declares_its_type():
+    for name, factory in REGISTRY.items():
+        keywords = set(_keywords(factory) or ())
+        declared = set(_option_constraints(factory))
+        # receding-horizon's `settings` is a whole RecedingHorizonSettings, checked by it
+        assert keywords - {"settings"} <= declared, (name, keywords - declared)
+
+
+@pytest.mark.parametrize(
+    ("policy", "shown", "allowed"),
+    [
+        ("centralized:tau=abc", "tau=abc", "an integer in [1, inf]"),
+        ("centralized:tau=1_0", "tau=1_0", "an integer in [1, inf]"),
+        ("centralized:tau=1e999", "tau=1e999", "an integer in [1, inf]"),
+        ("centralized:tau=inf", "tau=inf", "an integer in [1, inf]"),
+        ("centralized:tau=nan", "tau=nan", "an integer in [1, inf]"),
+        ("centralized:tau=٣", "tau=٣", "an integer in [1, inf]"),
+        ("centralized:tau=0x10", "tau=0x10", "an integer in [1, inf]"),
+        ("centralized:tau=1.5", "tau=1.5", "an integer in [1, inf]"),
+        ("centralized:tau=true", "tau=true", "an integer in [1, inf]"),
+        ("centralized:tau_c=x", "tau_c=x", "an integer in [1, inf]"),
+        ("centralized:n_init=x", "n_init=x", "an integer"),
+        ("centralized:kmeans_backend=5", "kmeans_backend=5", "one of sklearn, batched"),
+        ("centralized:search=bfs", "search=bfs", "one of dijkstra, astar"),
+        ("receding-horizon:horizon=abc", "horizon=abc", "an integer"),
+        ("receding-horizon:replan_every=x", "replan_every=x", "an integer in [1, inf]"),
+        ("receding-horizon:max_ue_groups=x", "max_ue_groups=x", "None or an integer"),
+        ("receding-horizon:n_random_starts=x", "n_random_starts=x", "an integer"),
+        ("receding-horizon:tol=1e-999", "tol=1e-999", "a finite number in (0, inf)"),
+        ("receding-horizon:max_cpu_time_s=1e999", "max_cpu_time_s=1e999", "a finite number"),
+        ("receding-horizon:fading_aware=maybe", "fading_aware=maybe", "True or False"),
+        ("receding-horizon:hessian=bogus", "hessian=bogus", "one of auto"),
+        ("da-ppo:greedy=maybe", "greedy=maybe", "True or False"),
+        ("da-ppo:greedy=1", "greedy=1", "True or False"),
+        ("da-ppo:separate_stacked=2", "separate_stacked=2", "True or False"),
+        ("da-ppo:neighbour_ues=abc", "neighbour_ues=abc", "None or an integer in [1, inf]"),
+        ("da-ppo:neighbour_ues=1e30", "neighbour_ues=1e30", "None or an integer in [1, inf]"),
+        ("da-ppo:checkpoint=5", "checkpoint=5", "None or a checkpoint path"),
+        ("da-ppo:checkpoint=true", "checkpoint=true", "None or a checkpoint path"),
+        ("sa-ppo:neighbour_ues=0", "neighbour_ues=0", "None or an integer in [1, inf]"),
+        ("da-ppo-paper:greedy=maybe", "greedy=maybe", "True or False"),
+        ("sa-ppo-paper:separate_stacked=yes", "separate_stacked=yes", "True or False"),
+        ("da-ppo-realistic:neighbour_ues=-1", "neighbour_ues=-1", "None or an integer"),
+    ],
+)
+def test_a_bad_option_value_is_refused_by_its_declared_type(
+    capsys, tmp_path, policy, shown, allowed
+):
+    out = tmp_path / "o"
+    line = _fails_cleanly(capsys, ["compare", "--policies", policy, *TINY, "--out", str(out)])
+    assert f"policy {policy!r}: {shown} is invalid: must be {allowed}" in line
+    assert not out.exists()  # refused before anything ran or was written
+
+
+@pytest.mark.parametrize(
+    ("policy", "options", "canonical"),
+    [
+        ("centralized:tau=200", {"tau_c": 200}, "centralized:tau_c=200"),
+        ("receding-horizon:separation_m=10", {"separation_m": 10}, None),
+        (
+            "receding-horizon:tol=1e-06,max_ue_groups=none",
+            {"tol": 1e-06, "max_ue_groups": None},
+            None,
+        ),
+        (
+            "da-ppo:greedy=false,checkpoint=runs/x.pt",
+            {"greedy": False, "checkpoint": "runs/x.pt"},
+            None,
+        ),
+    ],
+)
+def test_valid_policy_strings_parse_and_render_as_before(policy, options, canonical):
+    spec = parse_policy(policy)
+    spec.check_options()
+    assert spec.options == options
+    assert [type(v) for v in spec.options.values()] == [type(v) for v in options.values()]
+    assert spec.canonical == (canonical or policy)
+
+
+def test_a_spec_built_by_hand_is_checked_too():
+    from evaluation.policies import PolicySpec
+
+    with pytest.raises(PolicyError, match=r"tau_c='x' is invalid: must be an integer"):
+        PolicySpec(text="mine", name="centralized", options={"tau_c": "x"}).check_options()
+
+
+@pytest.mark.parametrize(
+    ("flag", "policy", "shown"),
+    [
+        ("--rh-policy", "receding-horizon:horizon=abc", "horizon=abc"),
+        ("--extra-policies", "centralized:tau=1e999", "tau=1e999"),
+    ],
+)
+def test_reproduce_refuses_a_bad_option_value_before_its_estimate(capsys, flag, policy, shown):
+    line = _fails_cleanly(capsys, ["reproduce", "--estimate", "--quick", flag, policy])
+    assert f"{shown} is invalid: must be " in line
+
+
+def test_robustness_refuses_a_bad_option_of_the_retrained_policy(capsys):
+    argv = ["robustness", "--estimate", "--quick", "--retrained", "da-ppo:greedy=maybe"]
+    assert "greedy=maybe is invalid: must be True or False" in _fails_cleanly(capsys, argv)
+
+
+# -- 4. a checkpoint plays only under its own algorithm ---------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("policy", "file", "actual", "wanted"),
+    [
+        ("da-ppo", "sa-ppo.pt", "an sa-ppo", "a da-ppo"),
+        ("sa-ppo", "da-ppo.pt", "a da-ppo", "an sa-ppo"),
+    ],
+)
+def test_a_checkpoint_of_another_algorithm_is_refused(
+    capsys, tmp_path, policy, file, actual, wanted
+):
+    path = CHECKPOINTS / file
+    argv = ["compare", "--policies", f"{policy}:checkpoint={path}", *TINY]
+    line = _fails_cleanly(capsys, [*argv, "--out", str(tmp_path / "o")])
+    assert f"{path} is {actual} checkpoint; policy {policy!r} needs {wanted} checkpoint" in line
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize(
+    ("name", "algo"),
+    [
+        ("da-ppo", "da-ppo"),
+        ("sa-ppo", "sa-ppo"),
+        ("da-ppo-paper", "da-ppo"),
+        ("sa-ppo-paper", "sa-ppo"),
+        ("da-ppo-realistic", "da-ppo"),
+    ],
+)
+def test_learned_factories_name_the_algorithm_they_play(monkeypatch, name, algo):
+    import learned.policy
+
+    seen = {}
+
+    def fake_load(name_or_path, **kwargs):
+        seen.update(kwargs, name=name_or_path)
+        raise ValueError("stop here")
+
+    monkeypatch.setattr(learned.policy, "load_policy", fake_load)
+    with pytest.raises(PolicyError, match="stop here"):
+        parse_policy(name).make()
+    assert seen["algo"] == algo and seen["name"] == name
+
+
+# -- 5. paths and sizes ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["compare", "--policies", "hover", *TINY, "--out", ""],
+        ["reproduce", "--estimate", "--quick", "--out", ""],
+        ["reproduce", "--estimate", "--quick", "--da-metrics", ""],
+        ["robustness", "--estimate", "--quick", "--out", ""],
+        ["robustness", "--estimate", "--quick", "--paper-dir", ""],
+        ["train", "--algo", "da-ppo", "--out", ""],
+        ["train", "--resume", ""],
+        ["train", "--algo", "da-ppo", "--init-from", ""],
+        ["snapshot", ""],
+    ],
+)
+def test_an_empty_path_is_refused_and_nothing_is_written(capsys, tmp_path, monkeypatch, argv):
+    monkeypatch.chdir(tmp_path)  # an empty --out used to write into the current directory
+    line = _fails_cleanly(capsys, argv)
+    assert "an empty path names no file or directory" in line
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["simulate", "--steps", "10000000000000"],
+        ["simulate", "--maps", "100000", "--steps", "2"],
+        ["simulate", "--ues", "1000000000", "--steps", "2"],
+        ["compare", "--policies", "hover", "--runs", "10000000000000", "--steps", "2"],
+        ["compare", "--policies", "hover,hover"],
+        ["compare", "--policies", "hover:"],
+        ["compare", "--policies", "receding-horizon:horizon=1000000000"],
+        ["compare", "--policies", "centralized:n_init=100000000000"],
+        ["compare", "--jobs", "-2"],
+        ["snapshot", "missing.csv"],
+        ["train", "--algo", "da-ppo", "--episode-slots", "10000000000000"],
+        ["train", "--algo", "da-ppo", "--runs", "1" + "0" * 26],
+        ["train", "--algo", "da-ppo", "--lr", "nan"],
+        ["reproduce", "--estimate", "--quick", "--figures", "7"],
+        ["reproduce", "--estimate", "--quick", "--grid-speeds", "nan"],
+        ["robustness", "--estimate", "--quick", "--paper-dir", "missing"],
+    ],
+)
+def test_hostile_values_end_in_one_line(capsys, tmp_path, monkeypatch, argv):
+    monkeypatch.chdir(tmp_path)
+    _fails_cleanly(capsys, argv)
+
+
+def test_lazy_factories_name_a_settings_class_that_exists():
+    for name, factory in REGISTRY.items():
+        if isinstance(factory, LazyFactory) and factory.settings is not None:
+            assert factory.option_constraints(), name
