@@ -27,7 +27,7 @@ from typing import Any, Literal
 import networkx as nx
 import numpy as np
 
-from baselines._checks import MAX_KMEANS_INIT, Episode, check_act, check_reset
+from baselines.checks import MAX_KMEANS_INIT, Episode, check_act, check_reset
 from mapopt.config import ScenarioConfig
 from mapopt.kinematics import HOVER, lattice_axes, unit_moves
 from mapopt.planning import PlannerState
@@ -150,7 +150,7 @@ def lattice_positions(indices: np.ndarray, config: ScenarioConfig) -> np.ndarray
     """(..., 3) positions in metres of lattice nodes given by int indices (..., 3)."""
     shape = lattice_shape(config)
     axes = lattice_axes(config)
-    arr = np.asarray(indices)
+    arr = _int_array("indices", indices, "an integer array (..., 3) of lattice nodes")
     if (
         arr.dtype.kind not in "iu"
         or arr.ndim < 1
@@ -158,11 +158,10 @@ def lattice_positions(indices: np.ndarray, config: ScenarioConfig) -> np.ndarray
         or np.any(arr < 0)
         or np.any(arr >= np.asarray(shape))
     ):
-        shown = arr.tolist() if arr.size <= 6 else f"<array of shape {arr.shape}>"
         nx_, ny_, nz_ = shape
         raise invalid(
             "indices",
-            shown,
+            _shown(arr),
             f"an integer array (..., 3) of nodes i, j, k with 0 <= i < {nx_}, 0 <= j < {ny_}, "
             f"0 <= k < {nz_}",
         )
@@ -184,7 +183,7 @@ def _l1_heuristic(shape: tuple[int, int, int]):
 
 def _lattice_node(name: str, index: Any, shape: tuple[int, int, int]) -> np.ndarray:
     """``index`` as (3,) int64 node indices inside ``shape``, or ValueError naming ``name``."""
-    node = np.asarray(index)
+    node = _int_array(name, index, "3 integers i, j, k of a lattice node")
     if (
         node.shape != (3,)
         or node.dtype.kind not in "iu"
@@ -266,18 +265,37 @@ def path_actions(path_indices: np.ndarray) -> np.ndarray:
     >>> path_actions(np.array([[0, 0, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1]])).tolist()
     [2, 0, 4]
     """
-    arr = np.asarray(path_indices)
+    allowed = "an integer array (..., P + 1, 3) of lattice nodes"
+    arr = _int_array("path_indices", path_indices, allowed)
     if arr.dtype.kind not in "iu" or arr.ndim < 2 or arr.shape[-1] != 3 or arr.shape[-2] < 1:
-        shown = arr.tolist() if arr.size <= 6 else f"<array of shape {arr.shape}>"
-        raise invalid("path_indices", shown, "an integer array (..., P + 1, 3) of lattice nodes")
+        raise invalid("path_indices", _shown(arr), allowed)
     steps = np.diff(arr.astype(np.int64, copy=False), axis=-2)
     code = np.full(steps.shape[:-1], -1, dtype=np.int64)
     if np.all(np.abs(steps) <= 1):
         code = _STEP_CODE_TO_ACTION[(steps + 1) @ _STEP_WEIGHTS]
     if np.any(code < 0):
         bad = steps[code < 0][0].tolist()
-        raise ValueError(f"path has a step {bad} that is not one axis move")
+        raise invalid(
+            "path_indices",
+            _shown(arr),
+            f"a lattice path whose consecutive nodes are one axis move apart (it has a step "
+            f"{bad} that is not one axis move)",
+        )
     return code
+
+
+def _shown(arr: np.ndarray) -> Any:
+    """``arr`` as a message shows it: its values when short, else its shape."""
+    return arr.tolist() if arr.size <= 6 else f"<array of shape {arr.shape}>"
+
+
+def _int_array(name: str, value: Any, allowed: str) -> np.ndarray:
+    """``np.asarray(value)``, or a ValueError naming ``name`` where numpy cannot make an
+    array of it (ragged nested lists); the dtype and shape are the caller's to check."""
+    try:
+        return np.asarray(value)
+    except (TypeError, ValueError, OverflowError):
+        raise invalid(name, value, allowed) from None
 
 
 @dataclass(frozen=True)
@@ -338,7 +356,7 @@ class CentralizedPlanner:
     displacements (M, 3). On the env's lattice deployment the moves are always
     ints. So every move is at most one step long and ends in the zone.
 
-    The states it plans for are those :mod:`baselines._checks` accepts, as every
+    The states it plans for are those :mod:`baselines.checks` accepts, as every
     planner of :mod:`baselines`: every MAP in the zone (no move can meet C4 and C5
     for a MAP farther out; the environment never produces one), the M and the
     config of the state ``reset`` was given, and ``reset`` before ``act``.

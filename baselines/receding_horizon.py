@@ -76,7 +76,7 @@ import cvxpy as cp
 import numpy as np
 
 from baselines import casadi_ops
-from baselines._checks import (
+from baselines.checks import (
     MAX_NLP_TERMS,
     MAX_RANDOM_STARTS,
     MAX_SCORE_ELEMENTS,
@@ -103,10 +103,12 @@ from mapopt.validation import (
     Validated,
     as_positions,
     invalid,
+    invalid_type,
     validate,
 )
 
 _CONFIG = InstanceOf(ScenarioConfig)
+_ENERGY_MODEL = Optional(InstanceOf(RotaryWingConfig))
 
 #: Radial safety factor on the executed step: C5 is then met despite rounding.
 STEP_SAFETY = 1.0 - 1e-9
@@ -197,13 +199,22 @@ class HorizonNLP:
         n_maps = validate("n_maps", n_maps, Integer(1))
         n_ues = validate("n_ues", n_ues, Integer(1))
         horizon = validate("horizon", horizon, Integer(1, MAX_HORIZON))
-        if horizon * n_maps * n_ues > MAX_NLP_TERMS:
+        sizes = {"horizon": horizon, "n_maps": n_maps, "n_ues": n_ues}
+        terms = horizon * n_maps * n_ues
+        if terms > MAX_NLP_TERMS:
+            name = max(sizes, key=sizes.__getitem__)  # the largest factor made it so
             raise invalid(
-                "horizon",
-                horizon,
-                f"small enough that H x M x K = {horizon * n_maps * n_ues:.3g} surrogate terms "
-                f"fit MAX_NLP_TERMS={MAX_NLP_TERMS:g} (M={n_maps}, K={n_ues})",
+                name,
+                sizes[name],
+                f"small enough that horizon x n_maps x n_ues = {horizon} x {n_maps} x {n_ues} "
+                f"= {terms:.3g} surrogate terms fit MAX_NLP_TERMS={MAX_NLP_TERMS:g} (about "
+                f"{terms * 45e-6:.3g} s to build)",
             )
+        ipopt_options = _nlp_ipopt_options(ipopt_options)
+        move_weight = validate("move_weight", move_weight, Real(0, MAX_MOVE_WEIGHT))
+        fading = validate("fading", fading, Boolean())
+        grouped = validate("grouped", grouped, Boolean())
+        energy_model = validate("energy_model", energy_model, _ENERGY_MODEL)
         self.config, self.m, self.k, self.h = config, n_maps, n_ues, horizon
         self.grouped = grouped
         self.energy_model = energy_model
@@ -259,7 +270,7 @@ class HorizonNLP:
             prev = x
         self.block = m + 3 * m + len(self.pairs)  # constraints per step
         opti.minimize(objective / H)
-        opti.solver("ipopt", dict(ipopt_options))
+        opti.solver("ipopt", ipopt_options)
         self.opti = opti
         if opti.ng != H * self.block:  # the dual shift relies on this layout
             raise RuntimeError(f"unexpected constraint layout: {opti.ng} != {H} x {self.block}")
@@ -393,6 +404,16 @@ class HorizonNLP:
         return np.concatenate([blocks[1:], blocks[-1:]]).ravel()
 
 
+def _nlp_ipopt_options(value: Any) -> dict[str, Any]:
+    """``value`` as a dict of CasADi/IPOPT solver options (str names), or a TypeError naming
+    ``ipopt_options``; whether IPOPT accepts them is known at the first solve."""
+    if not isinstance(value, Mapping) or not all(isinstance(k, str) for k in value):
+        raise invalid_type(
+            "ipopt_options", value, "a mapping of CasADi/IPOPT option names (str) to values"
+        )
+    return dict(value)
+
+
 def _status(opti: ca.Opti, err: Exception) -> str:
     try:
         return str(opti.stats()["return_status"])
@@ -507,17 +528,26 @@ def safe_displacement(p0: np.ndarray, d: np.ndarray, config: ScenarioConfig) -> 
     """
     validate("config", config, _CONFIG)
     p0 = _moves("p0", p0)
-    raw = np.asarray(d)
+    allowed = f"a numeric (integer or real) array of p0's shape {p0.shape}"
+    try:
+        raw = np.asarray(d)
+    except (TypeError, ValueError, OverflowError):  # e.g. ragged nested lists
+        raise invalid("d", d, allowed) from None
     if raw.shape != p0.shape or raw.dtype.kind not in "iuf":
-        raise ValueError(
-            f"d must be a numeric array of shape {p0.shape}, got {raw.dtype} {raw.shape}"
-        )
+        shown = raw.tolist() if raw.size <= 6 else f"<array of shape {raw.shape}>"
+        raise invalid("d", shown, f"{allowed} (this one is {raw.dtype} {raw.shape})")
     d = raw.astype(float)
     lo, hi = np.asarray(config.zone_low_m), np.asarray(config.zone_high_m)
     d = np.where(np.isfinite(d), d, 0.0)
-    norm = np.linalg.norm(d, axis=1, keepdims=True)
+    with np.errstate(over="ignore"):
+        norm = np.linalg.norm(d, axis=1, keepdims=True)
+    huge = ~np.isfinite(norm)
+    if huge.any():  # |d_i|^2 overflowed (|d_i| ~ 1e154 or more): shrink d_i / max|d_i| instead,
+        rows = huge[:, 0]  # the same direction
+        d[rows] = d[rows] / np.max(np.abs(d[rows]), axis=1, keepdims=True)
+        norm[rows] = np.linalg.norm(d[rows], axis=1, keepdims=True)
     limit = config.step_m * STEP_SAFETY
-    d = d * np.where(norm > limit, limit / np.maximum(norm, 1e-300), 1.0)
+    d = d * np.where((norm > limit) | huge, limit / np.maximum(norm, 1e-300), 1.0)
     p0c = np.clip(p0, lo, hi)
     d = np.clip(p0 + d, lo, hi) - p0 if np.array_equal(p0c, p0) else d
     for _ in range(8):  # p0 + d may round across a face: step toward zero by ulps
@@ -729,7 +759,7 @@ class RecedingHorizonPlanner:
     ``failures``, ``builds``, ``decision_s``.
 
     Every move is at most ``step_m`` long and ends in the zone (C4, C5). The states it
-    plans for are those :mod:`baselines._checks` accepts, as every planner of
+    plans for are those :mod:`baselines.checks` accepts, as every planner of
     :mod:`baselines`: every MAP in the zone (the NLP keeps its waypoints there, so no plan
     exists from farther out; the environment never produces such a state), the M, the K
     UE slots and the config of the state ``reset`` was given, and ``reset`` before ``act``.

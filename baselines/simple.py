@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from baselines._checks import Episode, check_act, check_reset
+from baselines.checks import Episode, check_act, check_reset
 from mapopt.kinematics import HOVER, feasible_actions
 from mapopt.planning import PlannerState
 
@@ -13,7 +13,7 @@ class HoverPlanner:
     """Every MAP stays at its start position.
 
     ``reset`` and ``act`` check their arguments as every planner of :mod:`baselines` does
-    (:mod:`baselines._checks`): a state with a MAP outside the zone, or of another M than
+    (:mod:`baselines.checks`): a state with a MAP outside the zone, or of another M than
     at ``reset``, is refused, and ``act`` before ``reset`` is a ``RuntimeError``.
 
     >>> import numpy as np

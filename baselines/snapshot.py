@@ -36,12 +36,11 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from baselines._checks import (
+from baselines.checks import (
     MAX_NLP_TERMS,
     MAX_RANDOM_STARTS,
     MAX_SCORE_ELEMENTS,
     MAX_SEED,
-    check_seed,
 )
 from baselines.surrogate import SurrogateModel, SurrogateSettings
 from mapopt.config import ScenarioConfig
@@ -225,12 +224,14 @@ def solve_snapshot(
 def kmeans_placement(ues: np.ndarray, n_maps: int, config: ScenarioConfig, seed: int = 0):
     """(M, 3) KMeans centroids of the UEs' xy at their covering altitude, in the zone.
 
-    ``ues`` (K, 3) positions; ``seed`` an int in [0, 2**32 - 1].
+    ``ues`` (K, 3) positions, or (K, 2) at the config's UE height (as
+    :func:`solve_snapshot` takes them); ``seed`` an int in [0, 2**32 - 1]. The same
+    placement as ``solve_snapshot(..., method="kmeans")``, without its evaluation.
     """
     validate("config", config, _CONFIG)
-    ues = as_positions("ues", ues)
+    ues = as_positions("ues", ues, default_height_m=config.link.ue_height_m)
     n_maps = validate("n_maps", n_maps, Integer(1))
-    seed = check_seed("seed", seed)
+    seed = validate("seed", seed, SOLVE_CONSTRAINTS["seed"])
     if n_maps * max(ues.shape[0], 1) > MAX_SCORE_ELEMENTS:
         raise invalid(
             "n_maps", n_maps, f"at most MAX_SCORE_ELEMENTS={MAX_SCORE_ELEMENTS:g} / max(K, 1)"
@@ -260,7 +261,16 @@ class SnapshotNLP:
         validate("config", config, _CONFIG)
         n_maps = validate("n_maps", n_maps, Integer(1))
         n_ues = validate("n_ues", n_ues, Integer(1))
-        _check_nlp_size(n_maps, n_ues, 0)
+        if n_maps * n_ues > MAX_NLP_TERMS:
+            sizes = {"n_maps": n_maps, "n_ues": n_ues}
+            name = max(sizes, key=sizes.__getitem__)  # the larger factor made it so
+            raise invalid(
+                name,
+                sizes[name],
+                f"small enough that n_maps x n_ues = {n_maps} x {n_ues} = {n_maps * n_ues:.3g} "
+                f"surrogate terms fit MAX_NLP_TERMS={MAX_NLP_TERMS:g} (about "
+                f"{n_maps * n_ues * 45e-6:.3g} s to build)",
+            )
         self.config, self.m, self.k = config, n_maps, n_ues
         self.surrogate = SurrogateModel(config)
         f = self.surrogate.casadi_function(n_maps, n_ues)

@@ -77,7 +77,7 @@ import casadi as ca
 import numpy as np
 
 from baselines import casadi_ops
-from baselines._checks import MAX_NLP_TERMS
+from baselines.checks import MAX_NLP_TERMS
 from mapopt import channel
 from mapopt.config import ScenarioConfig
 from mapopt.network import NetworkModel

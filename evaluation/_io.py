@@ -1,7 +1,7 @@
 """File helpers shared by the harness and the figures: strict JSON and a lock.
 
-Writes go through :mod:`mapopt.storage` (``atomic_write`` and ``file_mode`` are
-re-exported here), which refuses links planted below the output directory.
+Writes go through :mod:`mapopt.storage` (``as_path``, ``atomic_write`` and ``file_mode``
+are re-exported here), which refuses links planted below the output directory.
 """
 
 from __future__ import annotations
@@ -11,12 +11,13 @@ import os
 from pathlib import Path
 from typing import Any
 
-from mapopt.storage import UnsafePathError, atomic_write, file_mode, open_lock_file
+from mapopt.storage import UnsafePathError, as_path, atomic_write, file_mode, open_lock_file
 
 __all__ = [
     "DirectoryBusy",
     "DirectoryLock",
     "UnsafePathError",
+    "as_path",
     "atomic_write",
     "dumps_json",
     "file_mode",
@@ -61,9 +62,11 @@ class DirectoryLock:
 
     NAME = ".lock"
 
-    def __init__(self, directory: str | os.PathLike) -> None:
+    def __init__(self, directory: str | os.PathLike, root: str | os.PathLike | None = None) -> None:
         self.directory = Path(directory)
         self.path = self.directory / self.NAME
+        # the walk to the lock starts here: no link below it is followed
+        self.root = self.directory if root is None else Path(root)
         self._fd: int | None = None
 
     def acquire(self) -> DirectoryLock:
@@ -73,7 +76,7 @@ class DirectoryLock:
         if self._fd is not None:
             raise RuntimeError(f"{self.path} is already held by this lock")
         # a link (dangling or not) or a hard link at DIR/.lock is refused, not truncated
-        fd = open_lock_file(self.path, root=self.directory)
+        fd = open_lock_file(self.path, root=self.root)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:

@@ -280,6 +280,13 @@ def default_compare_out(cfg: ScenarioConfig, seed: int, steps: int, policies: li
 
     from evaluation.harness import sweep_fingerprint
 
+    if not isinstance(cfg, ScenarioConfig):
+        raise TypeError(f"cfg={cfg!r:.80} is invalid: must be a ScenarioConfig")
+    if not isinstance(policies, list | tuple) or not all(isinstance(p, str) for p in policies):
+        raise TypeError(
+            f"policies={policies!r:.80} is invalid: must be a list or tuple of policy strings"
+        )
+
     key = sweep_fingerprint(cfg, seed, steps) + "\n" + "\n".join(policies)
     return f"results/compare-{hashlib.sha1(key.encode()).hexdigest()[:8]}"
 
@@ -602,9 +609,19 @@ def read_ue_file(path: str) -> tuple[np.ndarray, np.ndarray | None]:
     """UE positions (K, 2 or 3) and demands (K,) or None from a CSV or JSON file ('-': stdin).
 
     CSV needs a header with columns ``x,y`` and optionally ``z`` and ``demand_bps``;
-    JSON is a list of ``[x, y]``, ``[x, y, z]`` or objects with those keys.
+    JSON is a list of ``[x, y]``, ``[x, y, z]`` or objects with those keys. Numbers are
+    plain decimal (CSV: ``1_000`` or unicode digits are refused, blanks around a field
+    allowed) or JSON numbers (not strings); a bad file raises ``ValueError`` naming it,
+    the line (CSV) or item (JSON) and the column.
     """
-    positions, demand, _ = _read_ues(path)
+    import os
+
+    if not isinstance(path, str | os.PathLike):
+        raise TypeError(f"path={path!r:.80} is invalid: must be a file path (str) or '-'")
+    try:
+        positions, demand, _ = _read_ues(os.fspath(path))
+    except _UsageError as err:
+        raise ValueError(f"path={os.fspath(path)!r} is invalid: {err}") from None
     return positions, demand
 
 

@@ -8,13 +8,26 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 from evaluation.policies import LEARNED, parse_policy
 from mapopt.units import MS_PER_S
+from mapopt.validation import Constraint, Integer, Real, Validated, invalid, validate
+
+MAX_COST_S = 1e6
+"""Largest time coefficient of :class:`CostModel` (s or ms per unit, about 11 days): far
+above any fit, and small enough that an estimate at any accepted size stays finite."""
+MAX_COST_EXPONENT = 4.0
+"""Largest exponent of :class:`CostModel`'s power laws (the fits are 0.5 to 1.5)."""
+MAX_COST_SIZE = 10**6
+"""Largest reference size (MAPs, UEs, horizon, starts, tau_c) of :class:`CostModel`."""
+
+_TIME = Real(0, MAX_COST_S)
+_SIZE = Integer(1, MAX_COST_SIZE)
 
 
 @dataclass(frozen=True)
-class CostModel:
+class CostModel(Validated):
     """CPU seconds of the runs of a reproduction: what the estimate printed first is made of.
 
     A hand fit to single runs measured one at a time, single-threaded, with
@@ -76,6 +89,44 @@ class CostModel:
     """Wall seconds of a reproduction outside its runs: imports and figure 3..."""
     sweep_s: float = 2.0
     """... and per sweep: starting workers, the summary and the figures."""
+
+    _parameter_constraints: ClassVar[dict[str, Constraint]] = {
+        "run_setup_s": _TIME,
+        "env_ms_per_slot": _TIME,
+        "env_ms_per_link_slot": _TIME,
+        "centralized_first_flight_s_per_map": _TIME,
+        "centralized_ms_per_map_slot": _TIME,
+        "centralized_slowdown_per_mps": Real(0, MAX_COST_S),
+        "reference_speed_mps": Real(0, MAX_COST_S),
+        "centralized_far_replan_s_per_map": _TIME,
+        "centralized_far_tau_c": _SIZE,
+        "centralized_replan_s_per_map_at_10": _TIME,
+        "centralized_replan_exponent": Real(0, MAX_COST_EXPONENT),
+        "rh_first_slot_s": _TIME,
+        "rh_ms_per_slot_moving": _TIME,
+        "rh_ms_per_slot_static": _TIME,
+        "rh_reference_maps": _SIZE,
+        "rh_reference_ues": _SIZE,
+        "rh_reference_horizon": _SIZE,
+        "rh_reference_random_starts": Integer(0, MAX_COST_SIZE),
+        "rh_fixed_starts": Integer(0, MAX_COST_SIZE),
+        "rh_maps_exponent": Real(0, MAX_COST_EXPONENT),
+        "rh_ues_exponent": Real(0, MAX_COST_EXPONENT),
+        "learned_load_s": _TIME,
+        "learned_ms_per_map_slot": _TIME,
+        "learned_ms_offset": _TIME,
+        "learned_min_ms_per_slot": _TIME,
+        "reproduce_start_s": _TIME,
+        "sweep_s": _TIME,
+    }
+
+    def _check(self) -> None:
+        if self.rh_fixed_starts + self.rh_reference_random_starts < 1:
+            raise invalid(
+                "rh_fixed_starts",
+                self.rh_fixed_starts,
+                "at least 1 together with rh_reference_random_starts (the first slot's starts)",
+            )
 
     def run_cpu_s(
         self,
@@ -144,6 +195,7 @@ def format_duration(seconds: float) -> str:
     >>> format_duration(42), format_duration(600), format_duration(7200)
     ('42 s', '10 min', '2.0 h')
     """
+    seconds = validate("seconds", seconds, Real(0, None, allow_inf=True))
     if seconds < 90:
         return f"{seconds:.0f} s"
     if seconds < 5400:
@@ -151,4 +203,11 @@ def format_duration(seconds: float) -> str:
     return f"{seconds / 3600:.1f} h"
 
 
-__all__ = ["COST_MODEL", "CostModel", "format_duration"]
+__all__ = [
+    "COST_MODEL",
+    "CostModel",
+    "MAX_COST_EXPONENT",
+    "MAX_COST_S",
+    "MAX_COST_SIZE",
+    "format_duration",
+]

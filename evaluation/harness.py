@@ -73,21 +73,26 @@ from typing import Any
 
 import numpy as np
 
-from evaluation._io import DirectoryLock, dumps_json, loads_json
+from evaluation._io import DirectoryLock, as_path, dumps_json, loads_json
 from evaluation.cost import COST_MODEL, format_duration
 from evaluation.policies import PolicyError, parse_policies, parse_policy
 from mapopt.config import ScenarioConfig
 from mapopt.energy import RotaryWingConfig, slot_energy_j
+from mapopt.env.core import env_bytes
 from mapopt.planning import Planner, Rollout, rollout
 from mapopt.storage import atomic_write, make_directory
 from mapopt.units import BITS_PER_MBIT, BPS_PER_MBPS, J_PER_KJ, MS_PER_S
 from mapopt.validation import (
     AnyOf,
+    Boolean,
     InstanceOf,
     Integer,
     Optional,
     Options,
+    as_float_array,
+    available_memory_bytes,
     invalid,
+    invalid_type,
     validate,
 )
 
@@ -127,6 +132,8 @@ class PlannerRunError(PolicyError):
 
 
 # -- seeds -------------------------------------------------------------------------------
+_SEED = Integer(0)  # a SeedSequence entropy or spawn key: any integer >= 0
+_POLICY = InstanceOf(str, "a policy string")
 
 
 def scenario_seed(seed: int, run: int) -> int:
@@ -135,13 +142,15 @@ def scenario_seed(seed: int, run: int) -> int:
     >>> scenario_seed(0, 3) == scenario_seed(0, 3) != scenario_seed(0, 4)
     True
     """
-    ss = np.random.SeedSequence(int(seed), spawn_key=(int(run), 0))
+    seed, run = validate("seed", seed, _SEED), validate("run", run, _SEED)
+    ss = np.random.SeedSequence(seed, spawn_key=(run, 0))
     return int(ss.generate_state(1, np.uint64)[0])
 
 
 def planner_seed(seed: int, run: int) -> int:
     """Seed of the planner's generator in run ``run``: independent of the scenario's."""
-    ss = np.random.SeedSequence(int(seed), spawn_key=(int(run), 1))
+    seed, run = validate("seed", seed, _SEED), validate("run", run, _SEED)
+    ss = np.random.SeedSequence(seed, spawn_key=(run, 1))
     return int(ss.generate_state(1, np.uint64)[0])
 
 
@@ -156,7 +165,9 @@ def run_episode(
     steps: int,
 ) -> Rollout:
     """One seeded episode of the sweep: :func:`mapopt.planning.rollout` with both seeds."""
-    return rollout(planner, config, int(scenario_seed), steps, planner_seed=int(planner_seed))
+    scenario_seed = validate("scenario_seed", scenario_seed, _SEED)
+    planner_seed = validate("planner_seed", planner_seed, _SEED)
+    return rollout(planner, config, scenario_seed, steps, planner_seed=planner_seed)
 
 
 # -- one task: (policy, run) ---------------------------------------------------------------
@@ -262,6 +273,7 @@ def policy_slug(policy: str) -> str:
     >>> policy_slug("centralized:tau=10")
     'centralized_tau-10-...'
     """
+    policy = validate("policy", policy, _POLICY)
     readable = re.sub(r"[^A-Za-z0-9.-]+", "_", policy.replace("=", "-")).strip("_") or "policy"
     digest = hashlib.sha1(policy.encode()).hexdigest()[:8]
     return f"{readable[:60]}-{digest}"
@@ -269,7 +281,8 @@ def policy_slug(policy: str) -> str:
 
 def run_paths(out_dir: str | os.PathLike, policy: str, run: int) -> tuple[Path, Path]:
     """(npz, json) paths of one (policy, run) of the sweep in ``out_dir``."""
-    base = Path(out_dir) / "runs" / policy_slug(policy) / f"run_{run:05d}"
+    out, run = as_path("out_dir", out_dir), validate("run", run, _SEED)
+    base = out / "runs" / policy_slug(policy) / f"run_{run:05d}"
     return base.with_suffix(".npz"), base.with_suffix(".json")
 
 
@@ -295,6 +308,7 @@ def config_to_json(config: ScenarioConfig) -> dict[str, Any]:
     >>> config_to_json(ScenarioConfig())["observation"]["sensing_range_m"]
     'inf'
     """
+    validate("config", config, InstanceOf(ScenarioConfig))
 
     def safe(value: Any) -> Any:
         if isinstance(value, dict):
@@ -348,6 +362,7 @@ class StoredRunError(ValueError):
 
 def arrays_digest(arrays: dict[str, np.ndarray]) -> str:
     """sha256 of a run's arrays: each key's name, dtype, shape and bytes, keys sorted."""
+    validate("arrays", arrays, InstanceOf(dict, "a dict of arrays (a run's)"))
     h = hashlib.sha256()
     for key in sorted(arrays):
         a = np.ascontiguousarray(arrays[key])
@@ -359,6 +374,7 @@ def arrays_digest(arrays: dict[str, np.ndarray]) -> str:
 def record_digest(record: dict[str, Any]) -> str:
     """sha256 of a run record's canonical JSON (keys sorted, no spaces) without its
     ``record_sha256``: every field that a score or a decision reads is covered."""
+    validate("record", record, InstanceOf(dict, "a run record (a dict)"))
     body = {key: value for key, value in record.items() if key != "record_sha256"}
     text = json.dumps(
         body, sort_keys=True, separators=(",", ":"), allow_nan=False, default=_json_default
@@ -366,7 +382,9 @@ def record_digest(record: dict[str, Any]) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def _save_run(out_dir: Path, record: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+def _save_run(
+    out_dir: Path, record: dict[str, Any], arrays: dict[str, np.ndarray], root: Path
+) -> None:
     npz, js = run_paths(out_dir, record["policy"], record["run"])
     arrays = {key: np.asarray(arrays[key]) for key in _ARRAY_KEYS}
     record = {
@@ -379,8 +397,8 @@ def _save_run(out_dir: Path, record: dict[str, Any], arrays: dict[str, np.ndarra
     }
     record = loads_json(dumps_json(record, default=_json_default))  # as it will be read back
     record["record_sha256"] = record_digest(record)
-    atomic_write(npz, lambda f: np.savez_compressed(f, **arrays), root=out_dir)
-    _write_json(js, record, root=out_dir)  # last: its presence marks the run done
+    atomic_write(npz, lambda f: np.savez_compressed(f, **arrays), root=root)
+    _write_json(js, record, root=root)  # last: its presence marks the run done
 
 
 def _read_run(
@@ -607,12 +625,25 @@ def load_run(
     """The per-slot arrays of one finished (policy, run), named as the fields of
     :class:`~mapopt.planning.Rollout`; validated (``config``: also against its
     sizes and zone), :class:`StoredRunError` (a ``ValueError``) naming the file if not."""
-    return _read_run(out_dir, policy, run, config=config)[1]
+    validate("config", config, Optional(InstanceOf(ScenarioConfig)))
+    return _read_run(*_stored_run(out_dir, policy, run), config=config)[1]
 
 
 def load_record(out_dir: str | os.PathLike, policy: str, run: int) -> dict[str, Any]:
     """The JSON record of one finished (policy, run), validated with its arrays."""
-    return _read_run(out_dir, policy, run)[0]
+    return _read_run(*_stored_run(out_dir, policy, run))[0]
+
+
+def _stored_run(out_dir: Any, policy: Any, run: Any) -> tuple[Path, str, int]:
+    """The checked arguments of a reader of one stored run: ``out_dir`` an existing
+    directory, and a run of ``policy`` stored there (a ``ValueError`` naming which not)."""
+    out = as_path("out_dir", out_dir)
+    _, js = run_paths(out, policy, run)
+    if not out.is_dir():
+        raise invalid("out_dir", out_dir, "an existing sweep directory")
+    if not js.is_file():
+        raise StoredRunError(js, f"missing: no run {run} of policy {policy!r} is stored there")
+    return out, policy, int(run)
 
 
 def run_energy_j(
@@ -628,6 +659,10 @@ def run_energy_j(
     config's ``slot_duration_s`` and ``energy`` (default ``RotaryWingConfig()``). A
     hovering MAP uses P0 + Pi (about 168 W) times the slot duration.
     """
+    validate("config", config, InstanceOf(ScenarioConfig))
+    validate("energy", energy, Optional(InstanceOf(RotaryWingConfig)))
+    if not (isinstance(arrays, dict) and "map_positions_m" in arrays):
+        raise invalid_type("arrays", arrays, "a run's arrays (a dict with map_positions_m)")
     return slot_energy_j(arrays["map_positions_m"], config.slot_duration_s, energy)
 
 
@@ -638,6 +673,7 @@ def energy_model_to_json(energy: RotaryWingConfig) -> dict[str, Any]:
     >>> RotaryWingConfig(**energy_model_to_json(RotaryWingConfig())) == RotaryWingConfig()
     True
     """
+    validate("energy", energy, InstanceOf(RotaryWingConfig))
     return {f.name: getattr(energy, f.name) for f in fields(energy)}
 
 
@@ -700,8 +736,10 @@ def _identity_change(stored: Any, now: Any) -> str:
 
 def sweep_fingerprint(config: ScenarioConfig, seed: int, steps: int) -> str:
     """What makes two sweeps' runs interchangeable: the config, the seed and the slot count."""
+    validate("config", config, InstanceOf(ScenarioConfig))
+    seed, steps = validate("seed", seed, _SEED), validate("steps", steps, Integer(1))
     text = json.dumps(
-        {"config": config.to_dict(), "seed": int(seed), "steps": int(steps)},
+        {"config": config.to_dict(), "seed": seed, "steps": steps},
         sort_keys=True,
         default=_json_default,
     )
@@ -711,16 +749,41 @@ def sweep_fingerprint(config: ScenarioConfig, seed: int, steps: int) -> str:
 # -- scores --------------------------------------------------------------------------------
 
 
+def _samples(name: str, value: Any, max_ndim: int) -> np.ndarray:
+    """A finite float array of 1 to ``max_ndim`` dimensions with at least one sample."""
+    try:
+        x = as_float_array(name, value)
+    except ValueError as err:  # "x contains NaN": said as "x is invalid" (a one-letter name)
+        raise ValueError(f"{name} is invalid: must be finite numeric samples ({err})") from None
+    if not 1 <= x.ndim <= max_ndim or x.shape[0] == 0:
+        shape = "(N,)" if max_ndim == 1 else "(N,) or (N, T)"
+        raise invalid(name, f"an array of shape {x.shape}", f"an array of shape {shape}, N >= 1")
+    return x
+
+
 def ci95_halfwidth(samples: np.ndarray, axis: int = 0) -> np.ndarray | float:
-    """Half-width of the 95 % t confidence interval of the mean (NaN with fewer than 2)."""
+    """Half-width of the 95 % t confidence interval of the mean along ``axis`` (NaN with
+    fewer than 2 samples: no interval exists; callers store it as None).
+
+    ``samples``: finite, (N,) or (N, T) as the harness passes them.
+    """
     from scipy import stats
 
-    x = np.asarray(samples, dtype=float)
+    x = _samples("samples", samples, 2)
+    axis = validate("axis", axis, Integer(-x.ndim, x.ndim - 1))
     n = x.shape[axis]
     if n < 2:
         shape = np.delete(np.asarray(x.shape), axis)
         return float("nan") if shape.size == 0 else np.full(tuple(shape), np.nan)
-    half = stats.t.ppf(0.975, n - 1) * x.std(axis=axis, ddof=1) / math.sqrt(n)
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflow is redone below
+        std = x.std(axis=axis, ddof=1)
+    if not np.all(np.isfinite(std)):  # squares beyond the float range: the same std, scaled
+        scale = np.max(np.abs(x), axis=axis, keepdims=True)
+        std = (x / scale).std(axis=axis, ddof=1) * np.squeeze(scale, axis=axis)
+    with np.errstate(over="ignore"):  # refused below
+        half = stats.t.ppf(0.975, n - 1) * std / math.sqrt(n)
+    if not np.all(np.isfinite(half)):
+        raise invalid("samples", "an array", "values whose 95 % interval is finite (too spread)")
     return float(half) if np.ndim(half) == 0 else half
 
 
@@ -747,17 +810,29 @@ class Interval:
 
 
 def interval(x: Any) -> Interval:
-    """The mean of ``x`` over runs with its 95 % t interval."""
-    x = np.asarray(x, dtype=float)
-    return Interval(float(x.mean()), float(ci95_halfwidth(x)), int(x.size))
+    """The mean of ``x`` (finite, (N,), N >= 1) over runs with its 95 % t interval."""
+    x = _samples("x", x, 1)
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflow is redone below
+        mean = float(x.mean())
+    if not math.isfinite(mean):  # a sum beyond the float range: the same mean, scaled
+        scale = float(np.max(np.abs(x)))
+        mean = float((x / scale).mean()) * scale
+    return Interval(mean, float(ci95_halfwidth(x)), int(x.size))
 
 
 def paired(a: Any, b: Any) -> Interval:
     """The mean per-run difference a - b with its 95 % interval (runs paired by seed)."""
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    a, b = _samples("a", a, 1), _samples("b", b, 1)
     if a.shape != b.shape:
-        raise ValueError(f"paired runs need equal shapes, got {a.shape} and {b.shape}")
-    return interval(a - b)
+        raise ValueError(
+            f"a={a.shape} and b={b.shape} (shapes) are invalid: must be equal "
+            "(paired runs need equal shapes)"
+        )
+    with np.errstate(over="ignore", invalid="ignore"):  # refused below
+        diff = a - b
+    if not np.all(np.isfinite(diff)):
+        raise invalid("a", "an array", "values whose differences from b are finite")
+    return interval(diff)
 
 
 def _finite_or_none(value: float) -> float | None:
@@ -952,9 +1027,29 @@ def summarise(
     energy scores use ``energy_model`` (default ``RotaryWingConfig()``); ``preset`` is
     recorded as given.
     """
+    out = as_path("out_dir", out_dir)
+    validate("config", config, InstanceOf(ScenarioConfig))
+    validate("energy_model", energy_model, Optional(InstanceOf(RotaryWingConfig)))
+    validate("preset", preset, Optional(InstanceOf(str, "None or a preset name")))
+    runs = validate("runs", runs, Integer(1))
+    steps = validate("steps", steps, Integer(1))
+    seed = validate("seed", seed, _SEED)
+    if isinstance(policies, str) or not isinstance(policies, Iterable):
+        raise invalid_type("policies", policies, "a list of policy strings")
+    policies = list(policies)
+    for i, policy in enumerate(policies):
+        validate(f"policies[{i}]", policy, _POLICY)
+    if not out.is_dir():
+        raise invalid("out_dir", out_dir, "an existing sweep directory")
     energy_model = RotaryWingConfig() if energy_model is None else energy_model
-    out = Path(out_dir)
     fingerprint = sweep_fingerprint(config, seed, steps)
+    _check_manifest(out, config, seed, steps, fingerprint)
+    for policy in policies:  # every run there before any is read (the first missing named)
+        for r in range(runs):
+            if not run_paths(out, policy, r)[1].is_file():
+                raise invalid(
+                    "runs", runs, f"at most the runs stored in {out} (no run {r} of {policy!r})"
+                )
     scores: dict[str, Scores] = {}
     slots: dict[str, dict[str, np.ndarray]] = {}
     for policy in policies:
@@ -969,14 +1064,55 @@ def summarise(
     )
 
 
-def write_outputs(summary: Summary, plots: bool = True) -> dict[str, Path]:
+def _check_manifest(
+    out: Path, config: ScenarioConfig, seed: int, steps: int, fingerprint: str
+) -> None:
+    """Refuse, naming the fields that differ, a config, seed or slot count other than those
+    of the sweep whose ``sweep.json`` is in ``out`` (no manifest, or an unreadable one: the
+    runs' own fingerprints decide)."""
+    try:
+        stored = loads_json((out / "sweep.json").read_text())
+        if not isinstance(stored, dict) or stored.get("fingerprint") in (None, fingerprint):
+            return
+        # the config's fields by their own (dotted) names, as ScenarioConfig.replace takes them
+        now = {**config_to_json(config), "seed": seed, "steps": steps}
+        old = {
+            **(stored.get("config") or {}),
+            "seed": stored.get("seed"),
+            "steps": stored.get("steps"),
+        }
+    except (OSError, ValueError, TypeError):
+        return
+    changes = [f"{k}={a!r} (stored: {b!r})" for k, a, b in _differences(now, old)]
+    raise ValueError(
+        f"{out} holds a sweep with another config, seed or steps: "
+        + ("; ".join(changes[:5]) or "its fingerprint differs")
+    )
+
+
+def _differences(now: Any, old: Any, prefix: str = "") -> Iterable[tuple[str, Any, Any]]:
+    """(dotted key, value now, value stored) of every leaf where two JSON trees differ."""
+    if isinstance(now, dict) and isinstance(old, dict):
+        for key in now:
+            yield from _differences(now[key], old.get(key), f"{prefix}{key}.")
+    elif now != old:
+        yield prefix.rstrip("."), now, old
+
+
+def write_outputs(
+    summary: Summary, plots: bool = True, root: str | os.PathLike | None = None
+) -> dict[str, Path]:
     """Write ``summary.json``, ``per_slot.csv`` and (``plots``) the figures; return the paths.
 
-    Written through :mod:`mapopt.storage` with ``summary.out_dir`` as the root: a link
-    planted at one of these names is replaced, not followed."""
+    Written through :mod:`mapopt.storage` with ``root`` (default ``summary.out_dir``) as
+    the root: a link planted below it is refused, one at these names replaced, never
+    followed."""
+    validate("summary", summary, InstanceOf(Summary))
+    plots = validate("plots", plots, Boolean())
     out = summary.out_dir
+    root = out if root is None else as_path("root", root)
     files = {"summary": out / "summary.json", "per_slot": out / "per_slot.csv"}
-    _write_json(files["summary"], summary.to_dict(), root=out)
+    _write_json(files["summary"], summary.to_dict(), root=root)
     buf = io.StringIO()
     writer = csv.writer(buf)
     writer.writerow(PER_SLOT_COLUMNS)
@@ -984,12 +1120,12 @@ def write_outputs(summary: Summary, plots: bool = True) -> dict[str, Path]:
         for t in range(summary.steps):
             writer.writerow([policy, t] + [repr(float(cols[c][t])) for c in PER_SLOT_COLUMNS[2:]])
     text = buf.getvalue()
-    atomic_write(files["per_slot"], lambda f: f.write(text), binary=False, root=out)
+    atomic_write(files["per_slot"], lambda f: f.write(text), binary=False, root=root)
     if plots:
         from evaluation import plots as figures
 
         tracks = {p: load_run(out, p, 0, config=summary.config) for p in summary.policies}
-        files.update(figures.write_figures(summary, tracks, out))
+        files.update(figures.write_figures(summary, tracks, out, root=root))
     summary.files = files
     return files
 
@@ -1178,7 +1314,10 @@ def estimate_sweep(
     tasks = runs * len(policies)
     in_process = jobs == 1 and backend == "local"
     parallel = 1 if in_process else max(1, min(tasks, _cores() if jobs == -1 else jobs))
-    episode = ENV_BYTES_PER_LINK * (config.n_maps + 1) * k + 2 * stored
+    # the environment's own estimate where it exceeds the per-link one: its M x M arrays
+    # dominate at many MAPs (100 000 MAPs: 671 GiB, refused here, not inside run 0)
+    links = ENV_BYTES_PER_LINK * (config.n_maps + 1) * k
+    episode = max(links, env_bytes(config, 1)) + 2 * stored
     episode += sum(planner_bytes(p, config) for p in policies)
     driver = PROCESS_BYTES + (runs + len(policies)) * stored
     workers = episode if in_process else parallel * (PROCESS_BYTES + episode)
@@ -1195,26 +1334,16 @@ def estimate_sweep(
     )
 
 
-def _available_memory_bytes() -> int | None:
-    """MemAvailable of /proc/meminfo (Linux), else free pages; None where neither exists."""
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    try:
-        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
-        return None
+# mapopt's reading of the available memory, under a name of this module so that a test can
+# make the sweep's memory check see a small machine without touching mapopt's other checks
+_available_memory_bytes = available_memory_bytes
 
 
 def check_fits(estimate: SweepEstimate) -> None:
     """Refuse (``ValueError``) a sweep whose estimated memory exceeds what is available."""
     if not estimate.fits:
         raise ValueError(
-            f"this sweep does not fit in memory: {estimate.describe()}; use fewer UEs, "
+            f"this sweep does not fit in memory: {estimate.describe()}; use fewer MAPs, UEs, "
             "slots, runs or policies (the receding horizon's NLP grows with K), or fewer jobs"
         )
 
@@ -1473,6 +1602,7 @@ def run_sweep(
     plots: bool = True,
     energy_model: RotaryWingConfig | None = None,
     preset: str | None = None,
+    write_root: str | os.PathLike | None = None,
 ) -> Summary:
     """Run every policy on ``runs`` common seeded realisations of ``steps`` slots; score them.
 
@@ -1485,7 +1615,9 @@ def run_sweep(
     ``energy_model`` (default ``RotaryWingConfig()``) scores the propulsion energy;
     ``preset``, the name of the ``ScenarioConfig.preset`` that ``config`` was built
     from, is recorded in ``sweep.json`` and ``summary.json`` (metadata: the runs are
-    keyed on ``config`` alone).
+    keyed on ``config`` alone). ``write_root`` (default ``out_dir``): a directory holding
+    ``out_dir`` from which every write (the lock included) walks without following a link,
+    so a link planted at or below ``out_dir`` while the sweep runs is refused, not followed.
 
     One sweep at a time writes to ``out_dir``: it holds the lock
     ``out_dir/.lock`` until it returns (the system drops it if the process
@@ -1513,8 +1645,10 @@ def run_sweep(
     sweep = uuid.uuid4().hex
     # fail fast, before any run; in this process the runs reuse them
     identities = {name: planner_identity(_planner(name, sweep)) for name in names}
-    out = Path(out_dir)
-    with DirectoryLock(out):  # one writer per directory, from here on
+    out = as_path("out_dir", out_dir)
+    root = out if write_root is None else as_path("write_root", write_root)
+    make_directory(out, root=root)  # out_dir below write_root, no link between them
+    with DirectoryLock(out, root=root):  # one writer per directory, from here on
         fingerprint = sweep_fingerprint(config, seed, steps)
         manifest = out / "sweep.json"
         if manifest.is_file():
@@ -1528,7 +1662,7 @@ def run_sweep(
                     "use a fresh output directory"
                 )
         for name in names:  # a link planted at runs/ or runs/<slug> is refused before any run
-            make_directory(out / "runs" / policy_slug(name), root=out)
+            make_directory(out / "runs" / policy_slug(name), root=root)
         _write_json(
             manifest,
             {
@@ -1538,7 +1672,7 @@ def run_sweep(
                 "seed": seed,
                 "steps": steps,
             },
-            root=out,
+            root=root,
         )
         # run-major order: an interrupted sweep holds every policy for its first runs
         all_tasks = [(r, p) for r in range(runs) for p in names]
@@ -1562,7 +1696,7 @@ def run_sweep(
 
             def done(result: tuple[dict[str, Any], dict[str, np.ndarray]]) -> None:
                 record, arrays = result
-                _save_run(out, record, arrays)
+                _save_run(out, record, arrays, root)
                 bar.set_postfix_str(f"{record['policy']} #{record['run']}", refresh=False)
                 bar.update(1)
 
@@ -1571,7 +1705,7 @@ def run_sweep(
             bar.close()
             _built["sweep"], _built["planners"] = None, {}  # free this process's planners
         summary = summarise(out, config, names, runs, steps, seed, energy_model, preset)
-        write_outputs(summary, plots=plots)
+        write_outputs(summary, plots=plots, root=root)
         return summary
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from mapopt.storage import atomic_write
+from mapopt.validation import InstanceOf, invalid_type, validate
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOK_DIR = ROOT / "notebooks"
@@ -27,6 +28,11 @@ FIGURE_DPI = 80
 
 def notebook_paths(names: list[str] | None = None) -> list[Path]:
     """The notebooks of ``notebooks/`` (all, or those whose stem is in ``names``)."""
+    if names is not None:
+        if isinstance(names, str) or not isinstance(names, list | tuple):
+            raise invalid_type("names", names, "None or a list of notebook names")
+        for i, name in enumerate(names):
+            validate(f"names[{i}]", name, InstanceOf(str, "a notebook name"))
     paths = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
     if names:
         unknown = sorted(set(names) - {p.stem for p in paths})

@@ -25,17 +25,25 @@ from typing import Any
 import numpy as np
 
 from mapopt.storage import atomic_write
+from mapopt.validation import InstanceOf, Real, invalid_type, validate
 
 MAX_OVERLAID = 4
 """Up to this many policies share one axes; more get one panel each."""
 DPI = 120
 DEMAND_LABEL = "demand bound (total demand)"
+MAX_FIGURE_INCHES = 500.0
+"""Largest width or height of a figure, inches: at :data:`DPI` that is 60 000 pixels, inside
+the 2**16 pixels per side that the Agg canvas can draw."""
+_INCHES = Real(0, MAX_FIGURE_INCHES, closed="neither")
 
 
 def new_figure(width: float, height: float):
-    """A figure of ``width`` x ``height`` inches on its own Agg canvas (constrained layout)."""
+    """A figure of ``width`` x ``height`` inches on its own Agg canvas (constrained layout);
+    each in (0, :data:`MAX_FIGURE_INCHES`]."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+
+    width, height = validate("width", width, _INCHES), validate("height", height, _INCHES)
 
     fig = Figure(figsize=(width, height), layout="constrained")
     FigureCanvasAgg(fig)
@@ -80,6 +88,10 @@ def policy_colours(policies: Sequence[str]) -> dict[str, Any]:
     Centralized benchmarks with several tau_c get shades of blue (darker: larger tau_c
     in the order given); two policies of another planner get distinct tab10 colours.
     """
+    if isinstance(policies, str) or not isinstance(policies, Sequence):
+        raise invalid_type("policies", policies, "a list of policy strings")
+    for i, policy in enumerate(policies):
+        validate(f"policies[{i}]", policy, InstanceOf(str, "a policy string"))
     from matplotlib import colormaps
 
     from evaluation.policies import parse_policy
@@ -376,24 +388,32 @@ def plot_trajectories(
 
 
 def write_figures(
-    summary: Any, tracks: dict[str, dict[str, np.ndarray]], out_dir: str | os.PathLike
+    summary: Any,
+    tracks: dict[str, dict[str, np.ndarray]],
+    out_dir: str | os.PathLike,
+    root: str | os.PathLike | None = None,
 ) -> dict[str, Path]:
-    """All figures of a :class:`~evaluation.harness.Summary`; ``tracks``: run 0 per policy."""
+    """All figures of a :class:`~evaluation.harness.Summary`; ``tracks``: run 0 per policy.
+
+    ``root`` (default ``out_dir``): the directory each write walks from without following
+    links, so nothing is written through a link planted below it."""
     out = Path(out_dir)
+    root = out if root is None else root
     cfg, per_slot, runs = summary.config, summary.per_slot, summary.runs
-    return {  # root=out: nothing is written through a link planted in the sweep's directory
+    return {
         "sum_rate_png": save_png(
-            sum_rate_figure(per_slot, runs, cfg), out / "sum_rate.png", root=out
+            sum_rate_figure(per_slot, runs, cfg), out / "sum_rate.png", root=root
         ),
-        "load_png": save_png(load_figure(per_slot, runs, cfg), out / "load.png", root=out),
+        "load_png": save_png(load_figure(per_slot, runs, cfg), out / "load.png", root=root),
         "trajectories_png": save_png(
-            trajectories_figure(tracks, cfg), out / "trajectories.png", root=out
+            trajectories_figure(tracks, cfg), out / "trajectories.png", root=root
         ),
     }
 
 
 __all__ = [
     "DEMAND_LABEL",
+    "MAX_FIGURE_INCHES",
     "MAX_OVERLAID",
     "draw_band",
     "legend_below",

@@ -25,7 +25,7 @@ keyword names, and :func:`render_policy` writes a spec back as a string. Each
 option's value is checked against the planner's declared constraint (its
 settings' table, :mod:`mapopt.validation`) before anything runs:
 :meth:`PolicySpec.check_options` refuses ``centralized:tau=abc`` with
-``tau=abc is invalid: must be an integer in [1, inf]``.
+``tau_c=abc is invalid: must be an integer in [1, inf]``.
 
 :data:`REGISTRY` maps each name to a factory that takes the options as
 keywords. A factory imports its planner's module only when called, so naming
@@ -240,6 +240,8 @@ def parse_value(text: str) -> Any:
     >>> [parse_value(v) for v in ("1_000", "٣", "1e999")]
     ['1_000', '٣', '1e999']
     """
+    if not isinstance(text, str):
+        raise TypeError(f"text={text!r:.80} is invalid: must be a str (an option's value)")
     low = text.lower()
     if low in ("true", "false"):
         return low == "true"
@@ -300,6 +302,13 @@ def render_policy(name: str, options: Mapping[str, Any] | None = None) -> str:
     >>> render_policy("centralized", {"tau": 200}) == parse_policy("centralized:tau=200").canonical
     True
     """
+    if not isinstance(name, str):
+        raise TypeError(f"name={name!r:.80} is invalid: must be a policy name (str)")
+    if options is not None and not isinstance(options, Mapping):
+        raise TypeError(
+            f"options={options!r:.80} is invalid: must be None or a mapping of option names "
+            "to values"
+        )
     resolved = _resolve(name, options or {}, name)
     items = [f"{key}={_render_value(name, key, value)}" for key, value in resolved.items()]
     return name + (":" + ",".join(items) if items else "")
@@ -361,9 +370,11 @@ class PolicySpec:
             constraint = constraints.get(key)
             if constraint is None or constraint.convert(value) is not REJECT:
                 continue
-            shown, text = given.get(key, (key, repr(value)))
+            # the keyword's own name (tau_c: the policy string quoted shows the alias tau) and
+            # the value as written (1e999, not the inf it reads as)
+            text = given.get(key, repr(value))
             raise PolicyError(
-                f"policy {self.text!r}: {shown}={text} is invalid: must be {constraint.describe()}"
+                f"policy {self.text!r}: {key}={text} is invalid: must be {constraint.describe()}"
             )
 
     def check_options(self) -> None:
@@ -412,8 +423,9 @@ class PolicySpec:
         return planner
 
 
-def parse_policy(text: str) -> PolicySpec:
-    """Parse one policy string; unknown names and malformed options raise :class:`PolicyError`.
+def parse_policy(policy: str) -> PolicySpec:
+    """Parse one policy string; unknown names and malformed options raise :class:`PolicyError`
+    (every message names the policy).
 
     >>> parse_policy("receding-horizon:horizon=5,replan_every=1").options
     {'horizon': 5, 'replan_every': 1}
@@ -422,6 +434,7 @@ def parse_policy(text: str) -> PolicySpec:
     ...
     evaluation.policies.PolicyError: unknown policy 'greedy' (known: hover, random, ...)
     """
+    text = policy
     if not isinstance(text, str):
         raise PolicyError(f"a policy must be a string, got {type(text).__name__}")
     name, sep, rest = text.strip().partition(":")
@@ -453,8 +466,8 @@ def _items(text: str, rest: str) -> dict[str, str]:
     return options
 
 
-def _as_given(spec: PolicySpec) -> dict[str, tuple[str, str]]:
-    """Option (factory keyword) -> (name, value text) as ``spec.text`` gives it, for messages;
+def _as_given(spec: PolicySpec) -> dict[str, str]:
+    """Option (factory keyword) -> its value's text as ``spec.text`` writes it, for messages;
     empty where the text is not the spec's (a spec built by hand)."""
     name, sep, rest = spec.text.strip().partition(":")
     if name.strip() != spec.name or not sep:
@@ -464,7 +477,7 @@ def _as_given(spec: PolicySpec) -> dict[str, tuple[str, str]]:
     except PolicyError:
         return {}
     aliases = ALIASES.get(spec.name, {})
-    return {aliases.get(given, given): (given, value) for given, value in items.items()}
+    return {aliases.get(given, given): value for given, value in items.items()}
 
 
 def split_policy_list(text: str) -> list[str]:
@@ -473,14 +486,20 @@ def split_policy_list(text: str) -> list[str]:
     >>> split_policy_list("hover, centralized:tau=10 ,random")
     ['hover', 'centralized:tau=10', 'random']
     """
+    if not isinstance(text, str):
+        raise TypeError(
+            f"text={text!r:.80} is invalid: must be a str of policy strings separated by commas"
+        )
     out: list[str] = []
     for item in text.split(","):
         item = item.strip()
         if not item:
-            raise PolicyError(f"empty item in policy list {text!r}")
+            raise PolicyError(f"empty item in policy list text={text!r}")
         if "=" in item and ":" not in item:
             if not out or ":" not in out[-1]:
-                raise PolicyError(f"option {item!r} in {text!r} follows no policy with options")
+                raise PolicyError(
+                    f"option {item!r} in policy list text={text!r} follows no policy with options"
+                )
             out[-1] = f"{out[-1]},{item}"
         else:
             out.append(item)
@@ -488,21 +507,34 @@ def split_policy_list(text: str) -> list[str]:
 
 
 def parse_policies(policies: str | list[str] | tuple[str, ...]) -> list[PolicySpec]:
-    """Parse a list of policy strings (or one comma-separated string); duplicates are refused."""
-    items = split_policy_list(policies) if isinstance(policies, str) else list(policies)
-    if not items:
-        raise PolicyError("no policy given")
-    specs = [parse_policy(p) for p in items]
+    """Parse a list of policy strings (or one comma-separated string); duplicates are refused.
+    A refused item's message starts ``policies: `` (the argument at fault)."""
+    if not isinstance(policies, str | list | tuple):
+        raise TypeError(
+            f"policies={policies!r:.80} is invalid: must be a list or tuple of policy strings, "
+            "or one comma-separated str"
+        )
+    try:
+        items = split_policy_list(policies) if isinstance(policies, str) else list(policies)
+        if not items:
+            raise PolicyError("no policy given")
+        specs = [parse_policy(p) for p in items]
+    except PolicyError as err:
+        raise type(err)(f"policies: {err}") from None
     seen: set[str] = set()
     for s in specs:
         if s.text in seen:
-            raise PolicyError(f"policy {s.text!r} given twice")
+            raise PolicyError(f"policies: policy {s.text!r} given twice")
         seen.add(s.text)
     return specs
 
 
 def available(policies: list[str] | tuple[str, ...] = DEFAULT_POLICIES) -> dict[str, str | None]:
     """For each policy string: None if a planner can be built now, else why not."""
+    if not isinstance(policies, list | tuple):  # a str would be read letter by letter
+        raise TypeError(
+            f"policies={policies!r:.80} is invalid: must be a list or tuple of policy strings"
+        )
     out: dict[str, str | None] = {}
     for text in policies:
         try:

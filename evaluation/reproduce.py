@@ -77,7 +77,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from baselines.receding_horizon import SCALE_OPTIONS
-from evaluation._io import dumps_json
+from evaluation._io import as_path, dumps_json
 from evaluation.cost import COST_MODEL, CostModel
 from evaluation.cost import format_duration as _duration
 from evaluation.harness import (
@@ -87,6 +87,7 @@ from evaluation.harness import (
     paired,
     planner_identity,
     run_is_stored,
+    run_paths,
     run_sweep,
 )
 from evaluation.policies import (
@@ -97,7 +98,7 @@ from evaluation.policies import (
     parse_policy,
     render_policy,
 )
-from mapopt.config import PRESETS, ScenarioConfig
+from mapopt.config import MAX_COUNT, MAX_SLOTS, PRESETS, MobilityConfig, ScenarioConfig
 from mapopt.storage import atomic_write, make_directory
 from mapopt.units import BPS_PER_GBPS, BPS_PER_MBPS
 from mapopt.validation import (
@@ -108,10 +109,11 @@ from mapopt.validation import (
     InstanceOf,
     Integer,
     Options,
-    Real,
     Validated,
     Vector,
     invalid,
+    invalid_type,
+    validate,
 )
 
 FIGURE_KEYS = ("3", "4", "5", "6", "extra", "scale")
@@ -120,6 +122,9 @@ _FIGURES_ALLOWED = (
     f"a comma-separated list of {', '.join(FIGURE_KEYS)} (the paper's figure numbers: "
     "its Figs. 1-2 are diagrams), each once"
 )
+_UE_SPEED = MobilityConfig._parameter_constraints["ue_speed_mps"]
+SCENARIOS = ("static", "moving")
+"""The UE scenarios of :func:`scenario_config` (``mapopt compare --scenario``)."""
 TAU_VALUES = (1, 10, 50, 200, 1000)
 """The clustering periods tau_c of figure 6 (and of the table)."""
 DEFAULT_DA_POLICY = "da-ppo"
@@ -225,18 +230,20 @@ class Settings(Validated):
     """Marks a smoke-test run (the sizes are then those of :func:`quick_settings`)."""
 
     _parameter_constraints: ClassVar[dict[str, Constraint]] = {
-        "runs": Integer(1),
-        "steps": Integer(1),
-        "fig4_steps": Integer(1),
-        "grid_runs": Integer(1),
-        "grid_steps": Integer(1),
-        "grid_maps": Vector(None, Integer(1)),
-        "grid_ues": Vector(None, Integer(1)),
-        "grid_speeds": Vector(None, Real(0)),
-        "scale_maps": Integer(1),
-        "scale_ues": Integer(1),
-        "scale_runs": Integer(1),
-        "scale_steps": Integer(1),
+        # the bounds of ScenarioConfig's own fields (docs/model.md section 2.1): an
+        # absurd size is refused here, before an estimate or a sweep is attempted
+        "runs": Integer(1, MAX_COUNT),
+        "steps": Integer(1, MAX_SLOTS),
+        "fig4_steps": Integer(1, MAX_SLOTS),
+        "grid_runs": Integer(1, MAX_COUNT),
+        "grid_steps": Integer(1, MAX_SLOTS),
+        "grid_maps": Vector(None, Integer(1, MAX_COUNT)),
+        "grid_ues": Vector(None, Integer(1, MAX_COUNT)),
+        "grid_speeds": Vector(None, _UE_SPEED),
+        "scale_maps": Integer(1, MAX_COUNT),
+        "scale_ues": Integer(1, MAX_COUNT),
+        "scale_runs": Integer(1, MAX_COUNT),
+        "scale_steps": Integer(1, MAX_SLOTS),
         "seed": Integer(0),
         "preset": Options(PRESETS),
         "extra_policies": Vector(None, _POLICY_STRING),
@@ -282,6 +289,9 @@ class Settings(Validated):
         return dataclasses.replace(self, **changes)
 
 
+_SETTINGS = InstanceOf(Settings, "a reproduce Settings")
+
+
 def quick_settings(**changes: Any) -> Settings:
     """The ``--quick`` sizes: a smoke test of every figure, a few short runs each."""
     base = Settings(
@@ -312,7 +322,12 @@ def parse_figures(figures: str | Iterable[str]) -> tuple[str, ...]:
     ...
     ValueError: figures='7' is invalid: must be a comma-separated list of 3, 4, 5, 6, ...scale ...
     """
-    items = figures.split(",") if isinstance(figures, str) else list(figures)
+    if isinstance(figures, str):
+        items = figures.split(",")
+    elif isinstance(figures, Iterable):
+        items = list(figures)
+    else:
+        raise invalid_type("figures", figures, _FIGURES_ALLOWED)
     keys = [str(item).strip().lower() for item in items]
     if not keys or any(k not in FIGURE_KEYS for k in keys) or len(set(keys)) != len(keys):
         raise invalid("figures", figures, _FIGURES_ALLOWED)
@@ -396,6 +411,7 @@ def grid_policies(s: Settings) -> tuple[str, ...]:
 
 def scale_policies(s: Settings) -> tuple[str, ...]:
     """The planners of the table at scale: those whose runs there fit in time."""
+    validate("s", s, _SETTINGS)
     return ("hover", centralized_policy(1), s.da_policy, s.scale_rh_policy)
 
 
@@ -442,6 +458,10 @@ def scenario_config(
     """The config ``mapopt compare --preset P --scenario S --maps M --ues K --ue-speed-mps V
     --steps T`` uses (area 200 m, full band on the MAP tier), so that its sweeps and ours
     are interchangeable."""
+    scenario = validate("scenario", scenario, Options(SCENARIOS))
+    steps = validate("steps", steps, Integer(1, MAX_SLOTS))
+    # MobilityConfig's own constraint, named here by this function's argument
+    speed_mps = validate("speed_mps", speed_mps, _UE_SPEED)
     return ScenarioConfig.preset(preset).replace(
         n_maps=maps,
         n_ues=ues,
@@ -516,6 +536,7 @@ def scale_name(s: Settings) -> str:
 
 def plan(s: Settings) -> list[Experiment]:
     """The experiments (sweeps) the selected figures need, in the order they run."""
+    validate("s", s, _SETTINGS)
     out: list[Experiment] = []
     if "4" in s.figures:
         for name in FIG4_SWEEPS:
@@ -599,7 +620,14 @@ def estimate(
     model: CostModel = COST_MODEL,
 ) -> dict[str, Any]:
     """Runs still to compute, their CPU seconds, and the wall seconds with ``jobs`` at once."""
-    out = Path(out_dir)
+    out = as_path("out_dir", out_dir)
+    if isinstance(experiments, str) or not isinstance(experiments, Iterable):
+        raise invalid_type("experiments", experiments, "a list of Experiment (plan's)")
+    experiments = list(experiments)
+    for i, exp in enumerate(experiments):
+        validate(f"experiments[{i}]", exp, InstanceOf(Experiment))
+    jobs = validate("jobs", jobs, AnyOf(Integer(1), Options((-1,))))
+    validate("model", model, InstanceOf(CostModel))
     per_exp: dict[str, float] = {}
     pending_per_exp: dict[str, int] = {}
     identities: dict[str, Any] = {}
@@ -611,11 +639,22 @@ def estimate(
         for policy in exp.policies:
             cost = model.run_cpu_s(policy, exp.maps, exp.ues, exp.steps, exp.speed_mps, static)
             identity = _identity(policy, identities)
-            for r in range(exp.runs):
-                total += 1
-                if not run_is_stored(out / "sweeps" / exp.name, policy, r, identity):
-                    pending += 1
-                    cpu += cost
+            sweep = out / "sweeps" / exp.name
+            # look only at the records there are: a sweep of a million runs not yet started
+            # costs no million look-ups
+            runs_dir = run_paths(sweep, policy, 0)[1].parent
+            names = {p.name for p in runs_dir.glob("run_*.json")} if runs_dir.is_dir() else set()
+            runs = [int(n[4:-5]) for n in names if n[4:-5].isdigit()]
+            stored = sum(
+                1
+                for r in runs
+                if r < exp.runs
+                and run_paths(sweep, policy, r)[1].name in names
+                and run_is_stored(sweep, policy, r, identity)
+            )
+            total += exp.runs
+            pending += exp.runs - stored
+            cpu += cost * (exp.runs - stored)
         per_exp[exp.name], pending_per_exp[exp.name] = cpu, pending
     parallel = _cores() if jobs == -1 else min(jobs, _cores())
     wall = model.reproduce_start_s
@@ -649,8 +688,10 @@ def _write_csv(
     header: Sequence[str],
     rows: Iterable[Sequence[Any]],
     *,
-    root: str | os.PathLike | None = None,
+    root: str | os.PathLike,
 ) -> Path:
+    """A CSV written atomically to ``path`` through :mod:`mapopt.storage`, every directory
+    from ``root`` (the output directory) down walked without following a link."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(header)
@@ -661,10 +702,10 @@ def _write_csv(
     return path
 
 
-def _write_text(path: Path, text: str, *, root: str | os.PathLike | None = None) -> Path:
+def _write_text(path: Path, text: str, *, root: str | os.PathLike) -> Path:
     """``text`` written atomically to ``path`` through :mod:`mapopt.storage` (``root``: the
-    directory the write must stay in; default ``path``'s own: a link at the name is
-    replaced, not followed)."""
+    output directory the write must stay in: every directory from it down is walked without
+    following a link, and a link at the name is replaced, not followed)."""
     atomic_write(path, lambda f: f.write(text), binary=False, root=root)
     return path
 
@@ -769,7 +810,11 @@ def figure3(s: Settings, fig_dir: Path) -> dict[str, Path]:
     r = ScenarioConfig().reward
     ref = float(gompertz_delta(np.array(r.d0_m), r.d0_m, r.gompertz_drop, r.gompertz_slope_per_m))
     png = plot_training_rewards(
-        sources, fig_dir / "fig3_learning.png", window=SMOOTHING_WINDOW, d0_delta=ref
+        sources,
+        fig_dir / "fig3_learning.png",
+        window=SMOOTHING_WINDOW,
+        d0_delta=ref,
+        root=fig_dir.parent,
     )
     csv_path = _write_csv(
         fig_dir / "fig3_learning.csv",
@@ -784,6 +829,7 @@ def figure3(s: Settings, fig_dir: Path) -> dict[str, Path]:
             f"delta_smoothed_{SMOOTHING_WINDOW}",
         ),
         rows,
+        root=fig_dir.parent,
     )
     return {"fig3_png": Path(png), "fig3_csv": csv_path}
 
@@ -807,13 +853,16 @@ def figure4(s: Settings, static: Summary, moving: Summary, fig_dir: Path) -> dic
         _draw_rate(ax, summary, policies, colours)
         ax.set_title(f"{name} UEs: mean of {summary.runs} deployments, 95 % CI")
     legend_below(fig, *axes[0].get_legend_handles_labels())
-    png = save_png(fig, fig_dir / "fig4_sum_rate_static_moving.png")
+    png = save_png(fig, fig_dir / "fig4_sum_rate_static_moving.png", root=fig_dir.parent)
     rows = [
         *_per_slot_rows(static, policies, ("static",)),
         *_per_slot_rows(moving, policies, ("moving",)),
     ]
     csv_path = _write_csv(
-        fig_dir / "fig4_sum_rate_static_moving.csv", ("scenario", *_PER_SLOT_HEADER), rows
+        fig_dir / "fig4_sum_rate_static_moving.csv",
+        ("scenario", *_PER_SLOT_HEADER),
+        rows,
+        root=fig_dir.parent,
     )
     return {"fig4_png": png, "fig4_csv": csv_path}
 
@@ -838,9 +887,12 @@ def figure5(s: Settings, long: Summary, fig_dir: Path) -> dict[str, Path]:
     ax_l.set_xlabel(time_label(long.config))
     ax_l.set_ylim(bottom=0)
     ax_l.grid(alpha=0.3)
-    png = save_png(fig, fig_dir / "fig5_sum_rate_long.png")
+    png = save_png(fig, fig_dir / "fig5_sum_rate_long.png", root=fig_dir.parent)
     csv_path = _write_csv(
-        fig_dir / "fig5_sum_rate_long.csv", _PER_SLOT_HEADER, _per_slot_rows(long, policies)
+        fig_dir / "fig5_sum_rate_long.csv",
+        _PER_SLOT_HEADER,
+        _per_slot_rows(long, policies),
+        root=fig_dir.parent,
     )
     return {"fig5_png": png, "fig5_csv": csv_path}
 
@@ -881,7 +933,7 @@ def figure6(s: Settings, long: Summary, fig_dir: Path) -> dict[str, Path]:
     ax.set_ylim(0, _gbps(demand_mbps) * 1.08)
     ax.grid(alpha=0.3, axis="y", zorder=0)
     legend_right(ax)
-    png = save_png(fig, fig_dir / "fig6_sum_rate_vs_tau.png")
+    png = save_png(fig, fig_dir / "fig6_sum_rate_vs_tau.png", root=fig_dir.parent)
     rows = []
     for p in [*cent, s.da_policy, s.rh_policy]:
         spec = parse_policy(p)
@@ -893,6 +945,7 @@ def figure6(s: Settings, long: Summary, fig_dir: Path) -> dict[str, Path]:
         fig_dir / "fig6_sum_rate_vs_tau.csv",
         ("policy", "planner", "tau_c", "sum_rate_mbps", "ci95_mbps", "runs"),
         rows,
+        root=fig_dir.parent,
     )
     return {"fig6_png": png, "fig6_csv": csv_path}
 
@@ -924,8 +977,10 @@ def _planner_table(summary: Summary, policies: Sequence[str], stem: Path) -> tup
         row = {"planner": label(p), "policy": p, "worst_run_sum_rate_mbps": worst_mbps}
         row["steps"] = summary.steps
         rows.append([row[c] if c in row else getattr(sc, c) for c in TABLE_HEADER])
-    csv_path = _write_csv(stem.with_suffix(".csv"), TABLE_HEADER, rows)
-    md_path = _write_text(stem.with_suffix(".md"), table_markdown(summary, policies) + "\n")
+    csv_path = _write_csv(stem.with_suffix(".csv"), TABLE_HEADER, rows, root=stem.parent.parent)
+    md_path = _write_text(
+        stem.with_suffix(".md"), table_markdown(summary, policies) + "\n", root=stem.parent.parent
+    )
     return csv_path, md_path
 
 
@@ -971,7 +1026,9 @@ def grid(s: Settings, summaries: dict[tuple[int, int, float], Summary], fig_dir:
             row = {"maps": m, "ues": k, "speed_mps": v, "planner": label(p), "policy": p}
             row.update(ratio_to_centralized=ratio, steps=summary.steps)
             rows.append([row[c] if c in row else getattr(sc, c) for c in GRID_HEADER])
-    csv_path = _write_csv(fig_dir / "grid_generalisation.csv", GRID_HEADER, rows)
+    csv_path = _write_csv(
+        fig_dir / "grid_generalisation.csv", GRID_HEADER, rows, root=fig_dir.parent
+    )
     colours = _colour_map(policies)
     speeds, maps_, ues = s.grid_speeds, s.grid_maps, s.grid_ues
     fig = new_figure(3.6 * len(maps_) + 0.6, 3.2 * len(speeds) + 0.6)
@@ -1009,9 +1066,9 @@ def grid(s: Settings, summaries: dict[tuple[int, int, float], Summary], fig_dir:
         "Generalisation without re-training\n(DA-PPO trained with M = 3, K = 25 only)",
         fontsize="medium",
     )
-    png = save_png(fig, fig_dir / "grid_generalisation.png")
+    png = save_png(fig, fig_dir / "grid_generalisation.png", root=fig_dir.parent)
     md = grid_markdown(s, summaries)
-    md_path = _write_text(fig_dir / "grid_generalisation.md", md + "\n")
+    md_path = _write_text(fig_dir / "grid_generalisation.md", md + "\n", root=fig_dir.parent)
     return {"grid_png": png, "grid_csv": csv_path, "grid_md": md_path}
 
 
@@ -1050,11 +1107,18 @@ class Reproduction:
     summaries: dict[str, Summary] = field(default_factory=dict)
     wall_s: dict[str, float] = field(default_factory=dict)
     estimate: dict[str, Any] = field(default_factory=dict)
+    sweeps_root: Path | None = None
+    """The directory whose ``sweeps/`` holds the experiments (None: :attr:`out_dir`)."""
+
+    def sweep_dir(self, name: str) -> Path:
+        """Where the experiment ``name``'s sweep is: ``<sweeps root>/sweeps/<name>``."""
+        return (self.out_dir if self.sweeps_root is None else self.sweeps_root) / "sweeps" / name
 
 
 def check(s: Settings) -> None:
     """Fail before any run on what cannot work: missing metrics files, unknown planners or
     options. Builds no planner: each sweep builds its own before its first run."""
+    validate("s", s, _SETTINGS)
     if "3" in s.figures:
         for flag, path in (("--da-metrics", s.da_metrics), ("--sa-metrics", s.sa_metrics)):
             if not Path(path).is_file():
@@ -1071,18 +1135,30 @@ def reproduce(
     progress: bool = True,
     command: str | None = None,
     log: Callable[[str], None] | None = None,
+    sweeps_root: str | os.PathLike | None = None,
 ) -> Reproduction:
     """Run the experiments of ``s.figures`` (resuming finished runs) and draw them into
-    ``out_dir``; returns what was written. ``command``: the command line, for results.md."""
+    ``out_dir``; returns what was written. ``command``: the command line, for results.md.
+
+    ``sweeps_root``: the directory whose ``sweeps/<name>`` holds each experiment's sweep
+    (default ``out_dir``; ``mapopt robustness --paper-dir`` names an existing paper
+    reproduction, so that its sweeps are resumed there). It is the write root of the
+    sweeps: a link planted at ``sweeps`` or ``sweeps/<name>`` below it is refused
+    (:class:`~mapopt.storage.UnsafePathError`), never followed.
+    """
+    validate("s", s, _SETTINGS)
     say = log if log is not None else (lambda text: print(text, file=sys.stderr, flush=True))
     started = time.perf_counter()
     check(s)
-    out = Path(out_dir)
+    out = as_path("out_dir", out_dir)
+    root = out if sweeps_root is None else as_path("sweeps_root", sweeps_root)
     fig_dir = out / "figures"
     make_directory(fig_dir, root=out)  # a link planted at figures/ is refused, not followed
     experiments = plan(s)
-    result = Reproduction(out, s)
-    result.estimate = estimate(experiments, out, s.jobs)
+    result = Reproduction(out, s, sweeps_root=None if sweeps_root is None else root)
+    for exp in experiments:  # a link planted at sweeps/ or sweeps/<name>: refused up front
+        make_directory(result.sweep_dir(exp.name), root=root)
+    result.estimate = estimate(experiments, root, s.jobs)
     est = result.estimate
     say(
         f"mapopt reproduce: {len(experiments)} sweeps, {est['runs_pending']} of "
@@ -1106,16 +1182,19 @@ def reproduce(
             f"{exp.steps} slots (M={exp.maps}, K={exp.ues}, {exp.scenario}, "
             f"{exp.speed_mps:g} m/s)"
         )
+        # checked again just before the sweep opens it (a link planted meanwhile is refused)
+        sweep_dir = make_directory(result.sweep_dir(exp.name), root=root)
         result.summaries[exp.name] = run_sweep(
             exp.config,
             list(exp.policies),
             runs=exp.runs,
             steps=exp.steps,
             seed=exp.seed,
-            out_dir=out / "sweeps" / exp.name,
+            out_dir=sweep_dir,
             jobs=s.jobs,
             progress=progress,
             plots=False,
+            write_root=root,  # every write walks from here: a link planted later is refused
         )
         result.wall_s[exp.name] = time.perf_counter() - t0
         _draw_ready(s, result, fig_dir, say)
@@ -1175,6 +1254,9 @@ def changed_argv(s: Settings, pairs: Sequence[tuple[str, str]]) -> list[str]:
 
 def settings_argv(s: Settings, figures: Sequence[str] | None = None) -> list[str]:
     """Arguments of ``mapopt reproduce`` that give ``s`` (``figures``: a subset instead)."""
+    validate("s", s, _SETTINGS)
+    if figures is not None:
+        parse_figures(figures)  # refuses what is not a figure selection, naming it
     pairs = [
         ("--runs", "runs"),
         ("--steps", "steps"),
@@ -1491,7 +1573,8 @@ def _report_markdown(result: Reproduction, cmd: str, commit: str | None) -> str:
         for n in names:
             wall = result.wall_s.get(n)
             took = "" if wall is None else f" ({_duration(wall)} wall)"
-            where, command = _rel(out / "sweeps" / n, out), exps[n].compare_command(out)
+            where = _rel(result.sweep_dir(n), out)
+            command = exps[n].compare_command(result.sweep_dir(n).parent.parent)
             lines.append(_block("sweep", dir=where, took=took, command=command))
         return "\n".join(lines)
 
@@ -1599,7 +1682,7 @@ def write_report(result: Reproduction, command: str | None) -> dict[str, Path]:
                 "speed_mps": e.speed_mps,
                 "scenario": e.scenario,
                 "preset": e.preset,
-                "dir": str(out / "sweeps" / e.name),
+                "dir": str(result.sweep_dir(e.name)),
                 "done": e.name in result.summaries,
             }
             for e in plan(s)

@@ -4,7 +4,9 @@ The ``extra`` part of :mod:`evaluation.reproduce` (the table of every planner on
 moving experiment and the generalisation grid) runs under both presets of
 :data:`mapopt.config.PRESETS`, ``paper`` and ``realistic``, with the same seed, sizes and
 planners: each side is one resumable :func:`evaluation.reproduce.reproduce` in
-``OUT/<preset>`` (``paper_dir`` reuses the sweeps of an existing paper reproduction). The
+``OUT/<preset>`` (``paper_dir`` reuses the sweeps of an existing paper reproduction: they
+are resumed where they are, ``paper_dir/sweeps``, with ``paper_dir`` as their write root, and
+no link is made). The
 realistic side also runs DA-PPO retrained on that model (:data:`RETRAINED_POLICY`) when its
 checkpoint is there; the shipped DA-PPO was trained on the paper's model only.
 
@@ -50,14 +52,24 @@ from typing import Any, ClassVar
 import numpy as np
 
 from evaluation import reproduce as rep
-from evaluation._io import dumps_json, loads_json
+from evaluation._io import as_path, dumps_json, loads_json
 from evaluation.cost import format_duration
 from evaluation.harness import Interval, _cores, config_to_json, interval, load_run, paired
 from evaluation.harness import sweep_fingerprint as _fingerprint
 from evaluation.policies import PolicyError, available, parse_policy
 from mapopt.storage import atomic_write, make_directory
 from mapopt.units import BPS_PER_MBPS, MS_PER_S
-from mapopt.validation import Constraint, InstanceOf, Optional, Validated, invalid
+from mapopt.validation import (
+    Boolean,
+    Constraint,
+    InstanceOf,
+    Optional,
+    Options,
+    Validated,
+    Vector,
+    invalid,
+    validate,
+)
 
 SIDES = ("paper", "realistic")
 """The two presets compared, the paper's first."""
@@ -121,6 +133,9 @@ class RobustnessSettings(Validated):
 def side_settings(rs: RobustnessSettings, preset: str, retrained: bool) -> rep.Settings:
     """Reproduce's settings of one side: the ``extra`` part under ``preset``; the realistic
     side also runs the retrained DA-PPO when ``retrained`` (it is available)."""
+    validate("rs", rs, InstanceOf(RobustnessSettings))
+    validate("preset", preset, Options(SIDES))
+    retrained = validate("retrained", retrained, Boolean())
     extra = (rs.retrained,) if preset == "realistic" and retrained else ()
     return rs.base.replace(preset=preset, figures=("extra",), extra_policies=extra)
 
@@ -173,22 +188,6 @@ def check_paper_dir(rs: RobustnessSettings) -> None:
                 f"{flag}: sweeps/{exp.name} holds another config, seed or slot count than "
                 f"{exp.steps} slots with seed {exp.seed} (give the sizes it was run with)"
             )
-
-
-def _link_paper_sweeps(paper_dir: Path, side_dir: Path) -> None:
-    """``side_dir/sweeps`` -> ``paper_dir/sweeps`` (a relative link: the output moves with its
-    source), so that reproduce resumes in the given sweeps and writes its report here."""
-    link, target = side_dir / "sweeps", (paper_dir / "sweeps").resolve()
-    target.mkdir(parents=True, exist_ok=True)
-    if link.is_symlink() and link.resolve() == target:
-        return
-    if link.exists() or link.is_symlink():
-        raise ValueError(
-            f"{link} exists and is not a link to {paper_dir / 'sweeps'}: "
-            "use another --out, or drop --paper-dir"
-        )
-    make_directory(side_dir, root=side_dir.parent)  # out/paper itself: not a planted link
-    link.symlink_to(os.path.relpath(target, side_dir.resolve()), target_is_directory=True)
 
 
 # -- per-run data --------------------------------------------------------------------------
@@ -698,8 +697,12 @@ def _nan_last(x: float) -> float:
     return x if math.isfinite(x) else -math.inf
 
 
+_VERDICTS = Vector(None, Options((HOLDS, FAILS, UNSEPARATED, NOT_APPLICABLE)))
+
+
 def combine(verdicts: Sequence[str]) -> str:
     """A claim's verdict from its tests': one failure fails it, all must hold for it to hold."""
+    verdicts = validate("verdicts", verdicts, _VERDICTS)
     if not verdicts:
         return NOT_APPLICABLE
     if FAILS in verdicts:
@@ -1067,11 +1070,12 @@ def figure_planners(paper: Side, realistic: Side, fig_dir: Path) -> dict[str, Pa
         " deployments each, common random numbers)",
         fontsize="medium",
     )
-    png = save_png(fig, fig_dir / f"{FIGURES[0]}.png")
+    png = save_png(fig, fig_dir / f"{FIGURES[0]}.png", root=fig_dir.parent)
     csv_path = rep._write_csv(
         fig_dir / f"{FIGURES[0]}.csv",
         ("preset", "policy", "planner", "sum_rate_mbps", "ci95_mbps", "mbs_share"),
         rows,
+        root=fig_dir.parent,
     )
     return {"planners_png": png, "planners_csv": csv_path}
 
@@ -1133,7 +1137,7 @@ def figure_claims(
     )
     ax.grid(alpha=0.3, axis="x")
     legend_below(fig, *ax.get_legend_handles_labels())
-    png = save_png(fig, fig_dir / f"{FIGURES[1]}.png")
+    png = save_png(fig, fig_dir / f"{FIGURES[1]}.png", root=fig_dir.parent)
     csv_path = rep._write_csv(
         fig_dir / f"{FIGURES[1]}.csv",
         (
@@ -1146,6 +1150,7 @@ def figure_claims(
             "margin_high_pct",
         ),
         rows,
+        root=fig_dir.parent,
     )
     return {"claims_png": png, "claims_csv": csv_path}
 
@@ -1195,7 +1200,7 @@ def figure_grid(rows: Sequence[dict[str, Any]], cols: Sequence[Column], fig_dir:
     )
     ax.grid(alpha=0.3, axis="y")
     legend_below(fig, *ax.get_legend_handles_labels())
-    png = save_png(fig, fig_dir / f"{FIGURES[2]}.png")
+    png = save_png(fig, fig_dir / f"{FIGURES[2]}.png", root=fig_dir.parent)
     header = (
         "maps",
         "ues",
@@ -1207,7 +1212,10 @@ def figure_grid(rows: Sequence[dict[str, Any]], cols: Sequence[Column], fig_dir:
         "runs",
     )
     csv_path = rep._write_csv(
-        fig_dir / f"{FIGURES[2]}.csv", header, ([r[h] for h in header] for r in rows)
+        fig_dir / f"{FIGURES[2]}.csv",
+        header,
+        ([r[h] for h in header] for r in rows),
+        root=fig_dir.parent,
     )
     return {"grid_png": png, "grid_csv": csv_path}
 
@@ -1304,6 +1312,8 @@ def robustness_argv(rs: RobustnessSettings) -> list[str]:
 
 def estimate(rs: RobustnessSettings, out_dir: str | os.PathLike) -> dict[str, dict[str, Any]]:
     """Reproduce's estimate of each side (the paper's against ``paper_dir``'s sweeps)."""
+    validate("rs", rs, InstanceOf(RobustnessSettings))
+    as_path("out_dir", out_dir)
     retrained = retrained_status(rs) is None
     dirs = side_dirs(rs, out_dir)
     out = {}
@@ -1324,6 +1334,8 @@ def robustness(
 ) -> Robustness:
     """Run (resuming) both sides, compare them, write ``out_dir/robustness.md`` and
     ``robustness.json`` and the figures (and into ``doc_dir`` when given)."""
+    validate("rs", rs, InstanceOf(RobustnessSettings))
+    as_path("out_dir", out_dir)
     say = log if log is not None else (lambda text: print(text, file=sys.stderr, flush=True))
     started = time.perf_counter()
     check_paper_dir(rs)
@@ -1335,15 +1347,20 @@ def robustness(
     result = Robustness(out, rs, settings, why, estimates=estimate(rs, out))
     if why is not None:
         say(f"mapopt robustness: the retrained DA-PPO is pending ({why})")
-    if rs.paper_dir is not None and Path(rs.paper_dir).resolve() != (out / "paper").resolve():
-        _link_paper_sweeps(Path(rs.paper_dir), out / "paper")
+    # the paper side resumes the sweeps of paper_dir where they are (paper_dir is their
+    # write root: a link planted below it is refused) and writes its report in out/paper
+    sweeps_roots = side_dirs(rs, out)
     reproductions = {}
     for preset in SIDES:
         t0 = time.perf_counter()
         make_directory(out / preset, root=out)  # a link planted at a side is refused
         say(f"mapopt robustness: the {preset} preset, in {out / preset}")
         reproductions[preset] = rep.reproduce(
-            settings[preset], out / preset, progress=progress, log=say
+            settings[preset],
+            out / preset,
+            progress=progress,
+            log=say,
+            sweeps_root=sweeps_roots[preset],
         )
         result.wall_s[preset] = time.perf_counter() - t0
         result.sides[preset] = side_from(reproductions[preset])
@@ -1518,9 +1535,7 @@ def markdown(
     computed = sum(e["runs_pending"] for e in estimates.values())
     total = sum(e["runs_total"] for e in estimates.values())
     paper_source = (
-        f"`paper/sweeps` links to `{rs.paper_dir}/sweeps`"
-        if rs.paper_dir is not None
-        else "`paper/sweeps`"
+        f"`{rs.paper_dir}/sweeps` (`--paper-dir`)" if rs.paper_dir is not None else "`paper/sweeps`"
     )
     blocks = [_block("title")]
     if s.quick:

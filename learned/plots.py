@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import argparse
 import csv
+import os
+import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -26,14 +28,46 @@ import numpy as np
 from mapopt.storage import atomic_write
 from mapopt.validation import Integer, validate
 
+#: A cell of ``metrics.csv`` as :mod:`learned.train` writes it: a decimal number, or
+#: ``nan``/``inf`` (``explained_variance`` is NaN when the returns do not vary). Python's
+#: ``float`` alone would also read ``1_000``, `` 1 `` or ``infinity``.
+_CELL = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|[+-]?(?:nan|inf)")
 
-def read_metrics(path: str | Path) -> dict[str, np.ndarray]:
-    """The columns of a training ``metrics.csv`` as float arrays."""
-    with Path(path).open(newline="") as fh:
-        rows = list(csv.DictReader(fh))
-    if not rows:
-        raise ValueError(f"{path} has no metrics rows")
-    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+
+def read_metrics(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """The columns of a training ``metrics.csv`` as float arrays.
+
+    ``path`` a str or os.PathLike naming a regular file (``TypeError`` for another type,
+    ``ValueError`` naming ``path`` for a missing file, a directory, no header or no row,
+    a row with a missing or an extra cell, or a cell that is not a number).
+    """
+    if not isinstance(path, str | os.PathLike) or not isinstance(os.fspath(path), str):
+        raise TypeError(f"path={path!r} is invalid: must be a path (str or os.PathLike)")
+    file = Path(path)
+    if not os.fspath(path) or not file.is_file():
+        why = "empty" if not os.fspath(path) else "a directory" if file.is_dir() else "no file"
+        raise ValueError(f"path={str(path)!r} is invalid: must be a metrics.csv file ({why})")
+    with file.open(newline="") as fh:
+        reader = csv.reader(fh)
+        header = next(reader, None)
+        rows = list(reader)
+    if not header or not rows:
+        raise ValueError(f"path={str(path)!r} is invalid: must hold a header and metrics rows")
+    if len(set(header)) != len(header):
+        raise ValueError(f"path={str(path)!r} is invalid: its header repeats a column")
+    for line, row in enumerate(rows, start=2):
+        if len(row) != len(header):
+            raise ValueError(
+                f"path={str(path)!r} is invalid: line {line} has {len(row)} cells, the header "
+                f"{len(header)} (a missing or an extra column)"
+            )
+        for column, cell in zip(header, row, strict=True):
+            if not _CELL.fullmatch(cell):
+                raise ValueError(
+                    f"path={str(path)!r} is invalid: line {line}, column {column!r} holds "
+                    f"{cell!r}, not a number"
+                )
+    return {k: np.array([float(r[i]) for r in rows]) for i, k in enumerate(header)}
 
 
 def _smooth(y: np.ndarray, window: int) -> np.ndarray:
@@ -54,8 +88,12 @@ def plot_training_rewards(
     *,
     window: int = 5,
     d0_delta: float | None = None,
+    root: str | Path | None = None,
 ) -> Path:
     """Draw the figure for ``runs`` (label -> metrics.csv) and save it to ``out_path``.
+
+    ``root`` (default ``out_path``'s directory): the directory the write walks from without
+    following a link (:func:`mapopt.storage.atomic_write`).
 
     Labels are free (e.g. ``{"DA-PPO": ..., "SA-PPO": ...}``); the first run is
     drawn solid, the next dashed, then dotted. ``d0_delta`` draws a reference
@@ -106,7 +144,7 @@ def plot_training_rewards(
             f"out_path={str(out)!r} is invalid: must end in one of "
             f"{', '.join('.' + k for k in sorted(supported))}"
         )
-    atomic_write(out, lambda f: fig.savefig(f, format=fmt, dpi=120), binary=True)
+    atomic_write(out, lambda f: fig.savefig(f, format=fmt, dpi=120), binary=True, root=root)
     return out
 
 

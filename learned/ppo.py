@@ -192,6 +192,8 @@ def gae(
     >>> gae(r, z, z, torch.tensor([False, True]), 0.5, 1.0)[0].tolist()
     [1.5, 1.0]
     """
+    if episode_end is None:  # _check_tensors reads None as "no mask"; gae needs one
+        raise TypeError("episode_end=None is invalid: must be a bool torch.Tensor")
     _check_tensors({"rewards": rewards, "values": values, "next_values": next_values}, episode_end)
     if rewards.ndim < 1:
         raise ValueError("rewards must have a leading time axis (T, ...), got a scalar")

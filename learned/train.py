@@ -94,6 +94,7 @@ from mapopt.validation import (
     Options,
     Real,
     Validated,
+    available_memory_bytes,
     invalid,
     validate,
 )
@@ -180,26 +181,11 @@ def rollout_memory_bytes(config: TrainConfig) -> int:
     return steps * per_step + 4 * activations  # activations: forward, gradients, temporaries
 
 
-def _available_memory_bytes() -> int | None:
-    """MemAvailable of /proc/meminfo (Linux), else free pages; None where neither exists."""
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    try:
-        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
-        return None
-
-
 def check_fits(config: TrainConfig) -> None:
     """Refuse (``ValueError``, with the estimate) a run whose update would not fit in the
     memory available now (:func:`rollout_memory_bytes`)."""
     need = rollout_memory_bytes(config)  # checks config
-    have = _available_memory_bytes()
+    have = available_memory_bytes()
     if have is not None and need > have:
         raise invalid(
             "num_envs",

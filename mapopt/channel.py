@@ -9,6 +9,16 @@ uses (``asarray``, ``exp``, ``log10``, ``sqrt``, ``arctan2``, ``degrees``,
 that builds symbolic expressions. Distances in metres, frequencies in hertz,
 angles in degrees, losses and gains in dB. The formulas and their sources are
 listed in ``docs/model.md``.
+
+The element-wise laws are hot-path kernels: they are evaluated over numpy arrays and
+CasADi symbols alike, so they cannot check values. They are public (the environment,
+:class:`mapopt.network.NetworkModel` and ``baselines.surrogate`` call them) but left out
+of ``__all__``; their inputs are validated where they enter the library
+(:class:`~mapopt.config.ScenarioConfig` for every model constant and carrier,
+:func:`mapopt.snapshot.evaluate_snapshot` and :class:`~mapopt.env.VectorEnv` for
+positions). ``tests/test_kernels.py`` checks that they map finite in-range inputs (the
+bounds of ``docs/model.md`` section 2.1) to finite outputs. ``__all__`` lists the
+validated, user-facing names.
 """
 
 from __future__ import annotations
@@ -22,7 +32,19 @@ from scipy.optimize import brentq
 
 from mapopt.config import CARRIER_RANGE_HZ, ENVIRONMENT_PRESETS
 from mapopt.units import SPEED_OF_LIGHT_MPS
-from mapopt.validation import Real, validate
+from mapopt.validation import Real, as_float_array, validate
+
+__all__ = [
+    "APERTURE_EDGE_TOLERANCE_DEG",
+    "APERTURE_RANGE_DEG",
+    "UMI_LOS_BREAKPOINT_M",
+    "UMI_LOS_DECAY_M",
+    "aperture_min_elevation_deg",
+    "coverage_radius_m",
+    "covering_altitude_m",
+    "optimal_altitude_m",
+    "optimal_elevation_deg",
+]
 
 #: TR 38.901 Table 7.4.2-1, UMi street canyon: LoS for sure up to this 2D distance (d1).
 UMI_LOS_BREAKPOINT_M = 18.0
@@ -32,6 +54,12 @@ UMI_LOS_DECAY_M = 36.0
 _UMI_MIN_DISTANCE_M = 1e-9
 #: Slack of the aperture test: a UE exactly on the cone's edge is inside despite rounding.
 APERTURE_EDGE_TOLERANCE_DEG = 1e-9
+#: Aperture angles the cone helpers accept, as ``MAPRadioConfig.aperture_deg`` (a 0 deg cone
+#: covers nothing, beyond 180 deg it is no longer a downward cone).
+APERTURE_RANGE_DEG = (0.1, 180.0)
+_APERTURE = Real(*APERTURE_RANGE_DEG)
+#: Heights and radii (m) of the cone helpers: the coordinate bound of the validation idiom.
+_LENGTH = Real(0, 1e7)
 
 # ``xp`` is numpy or a module with the same names (duck-typed: CasADi has no array API).
 Namespace = ModuleType
@@ -278,13 +306,33 @@ def covering_altitude_m(radius_m: Array, aperture_deg: float, ue_height_m: float
     >>> round(float(covering_altitude_m(25.0, 90.0, 1.5)), 6)
     26.5
     """
+    aperture_deg = validate("aperture_deg", aperture_deg, _APERTURE)
+    ue_height_m = validate("ue_height_m", ue_height_m, Real(-1e7, 1e7))
+    radius = _lengths("radius_m", radius_m)
     half = math.radians(aperture_deg / 2.0)
-    return np.asarray(radius_m, dtype=float) / math.tan(half) + ue_height_m
+    return radius / math.tan(half) + ue_height_m
 
 
 def coverage_radius_m(height_above_ue_m: Array, aperture_deg: float) -> np.ndarray:
-    """Radius of the disc inside the aperture of a MAP at this height above the UEs."""
-    return np.asarray(height_above_ue_m, dtype=float) * math.tan(math.radians(aperture_deg / 2.0))
+    """Radius of the disc inside the aperture of a MAP at this height above the UEs.
+
+    ``aperture_deg`` in :data:`APERTURE_RANGE_DEG` (at 180 deg the cone is the half-space: an
+    infinite radius for a positive height, the model's own).
+    """
+    aperture_deg = validate("aperture_deg", aperture_deg, _APERTURE)
+    height = _lengths("height_above_ue_m", height_above_ue_m)
+    return height * math.tan(math.radians(aperture_deg / 2.0))
+
+
+def _lengths(name: str, value: Array) -> np.ndarray:
+    """A finite float array of lengths in [0, 1e7] m, or a ValueError naming ``name``."""
+    arr = as_float_array(name, value)
+    bad = np.flatnonzero((arr < _LENGTH.lo) | (arr > _LENGTH.hi))
+    if bad.size:
+        raise ValueError(
+            f"{name}={float(arr.ravel()[bad[0]])!r} is invalid: must be {_LENGTH.describe()} m"
+        )
+    return arr
 
 
 def aperture_min_elevation_deg(aperture_deg: float) -> float:
@@ -293,6 +341,7 @@ def aperture_min_elevation_deg(aperture_deg: float) -> float:
     >>> aperture_min_elevation_deg(90.0)
     45.0
     """
+    aperture_deg = validate("aperture_deg", aperture_deg, _APERTURE)
     return 90.0 - aperture_deg / 2.0
 
 

@@ -53,7 +53,6 @@ __all__ = [
     "energy_per_map_kj",
     "level_flight_power_w",
     "slot_energy_j",
-    "slot_power_w",
     "vertical_power_w",
 ]
 
@@ -300,7 +299,10 @@ def slot_power_w(
     ``climb_smoothing_mps`` w > 0 replaces the kink of ``climb_only``, W max(v_z, 0), by
     W (v_z + sqrt(v_z^2 + w^2)) / 2, above it by at most W w / 2 (at v_z = 0) and by
     about W w^2 / (4 |v_z|) away from 0; 0 (the default) is the exact law. No input
-    checks (:func:`slot_energy_j` checks its positions).
+    checks: it is a kernel evaluated over numpy and CasADi symbols, public but out of
+    ``__all__``; its validated entry points are :func:`slot_energy_j` (which checks its
+    positions and duration) and ``baselines.receding_horizon`` (validated settings);
+    ``tests/test_kernels.py`` checks finite in-range inputs give a finite power.
 
     >>> cfg = RotaryWingConfig()
     >>> round(float(slot_power_w(100.0, 2.0, cfg)), 1)  # 10 m/s level, 2 m/s climb

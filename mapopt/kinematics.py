@@ -3,6 +3,15 @@
 :func:`apply_moves` is the one place where C4 and C5 are enforced; every
 planner and the environment go through it. Positions are (B, M, 3) arrays in
 metres, x and y in [0, W], z in [min_altitude_m, max_altitude_m].
+
+:func:`as_displacements` and :func:`check_move_indices` (the move rule) validate what a
+planner or a user hands in. The per-step helpers (:func:`apply_moves`,
+:func:`action_displacements`, :func:`feasible_actions`, :func:`in_zone`,
+:func:`zone_bounds`, :func:`lattice_axes`, :func:`random_deployment`) are hot-path kernels:
+:class:`mapopt.env.VectorEnv` and the planners call them every slot with arrays that
+:func:`as_displacements` and :class:`~mapopt.config.ScenarioConfig` already validated, so
+they do not check again; they stay public but out of ``__all__``, and
+``tests/test_kernels.py`` checks that they map finite in-zone inputs to finite outputs.
 """
 
 from __future__ import annotations
@@ -11,7 +20,18 @@ from typing import Any
 
 import numpy as np
 
-from mapopt.config import ScenarioConfig
+from mapopt.config import MAX_COUNT, ScenarioConfig
+from mapopt.validation import MAX_COORDINATE_M, Integer, Real, Vector, validate
+
+__all__ = [
+    "ACTIONS_RULE",
+    "ACTION_NAMES",
+    "HOVER",
+    "N_ACTIONS",
+    "as_displacements",
+    "check_move_indices",
+    "unit_moves",
+]
 
 #: The paper's action set A, in its order (Section III). Axis conventions:
 #: forward/backward = +x/-x, up/down = +z/-z, left/right = +y/-y.
@@ -59,7 +79,13 @@ def check_move_indices(actions: np.ndarray) -> np.ndarray:
     ...
     ValueError: actions must be integer move indices in 0..6 ...; got float64 0.7
     """
-    arr = np.asarray(actions)
+    try:
+        arr = np.asarray(actions)
+    except (TypeError, ValueError):  # ragged nested lists: no array at all
+        raise ValueError(
+            f"actions must be {ACTIONS_RULE}; got a ragged {type(actions).__name__} "
+            "(rows of different lengths)"
+        ) from None
     if arr.dtype.kind not in "iu":
         flat = arr.ravel()
         if arr.dtype.kind == "f":  # name a fractional or non-finite entry when there is one
@@ -84,6 +110,9 @@ def as_displacements(
     received the action, except that a wrong shape names the shape expected
     there.
     """
+    n_maps = validate("n_maps", n_maps, Integer(1, MAX_COUNT))
+    step_m = validate("step_m", step_m, Real(0, MAX_COORDINATE_M, closed="right"))
+    batch_shape = validate("batch_shape", batch_shape, Vector(None, Integer(0, MAX_COUNT)))
     lead = (*batch_shape, n_maps)
     try:
         arr = np.asarray(actions)

@@ -19,6 +19,11 @@ in ``mapopt.channel`` changes what the simulator computes.
 Random quantities come in as :class:`ChannelDraws`, standard variates whose
 shapes do not depend on the geometry, so that two planners given the same
 generator state see the same shadowing and fading (common random numbers).
+
+:func:`draw_channel` and :func:`spectral_efficiency` are hot-path kernels, called by
+:class:`NetworkModel` and :class:`mapopt.env.VectorEnv` every slot with their validated
+config and sizes; they stay public but out of ``__all__`` (``tests/test_kernels.py`` checks
+that they give finite values for valid inputs).
 """
 
 from __future__ import annotations
@@ -33,6 +38,16 @@ import numpy as np
 from mapopt import channel
 from mapopt.config import ScenarioConfig
 from mapopt.units import thermal_noise_dbm
+from mapopt.validation import InstanceOf, validate
+
+__all__ = [
+    "INACTIVE",
+    "MBS",
+    "ChannelDraws",
+    "NetworkModel",
+    "NetworkState",
+    "ShadowingField",
+]
 
 #: ``serving`` value of a UE slot that holds no active UE.
 INACTIVE = -2
@@ -151,6 +166,7 @@ class ShadowingField:
     """
 
     def __init__(self, config: ScenarioConfig) -> None:
+        validate("config", config, InstanceOf(ScenarioConfig))
         self.config = config
         self._d_map = config.map_radio.shadowing_decorrelation_m
         self._d_mbs = config.mbs.shadowing_decorrelation_m

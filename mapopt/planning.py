@@ -29,7 +29,7 @@ the realisation of a seed stays the same (see :func:`sensed_config`).
 from __future__ import annotations
 
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
@@ -84,6 +84,11 @@ def check_planner_state(state: Any, observation_keys: Iterable[str] = ()) -> Non
     ValueError: state=None is invalid: must be a PlannerState
     """
     validate("state", state, InstanceOf(PlannerState))
+    if isinstance(observation_keys, (str, bytes)) or not isinstance(observation_keys, Iterable):
+        raise invalid_type(
+            "observation_keys", observation_keys, "an iterable of observation field names"
+        )
+    observation_keys = tuple(observation_keys)
     maps = as_positions("map_positions_m", state.map_positions_m)
     if maps.shape[0] < 1:
         raise invalid("map_positions_m", maps, "an (M, 3) array with M >= 1")
@@ -157,6 +162,8 @@ def rollout_bytes(config: ScenarioConfig, steps: int) -> int:
     >>> rollout_bytes(ScenarioConfig(), 10**13) > 2**50  # 10^13 slots: petabytes
     True
     """
+    validate("config", config, InstanceOf(ScenarioConfig))
+    steps = validate("steps", steps, Integer(1))
     m, k = config.n_maps, config.ue_capacity
     per_slot = 8 * 5 + 8 * 2 * m  # the (T,) series, load and rewards (T, M)
     per_position = 8 * 3 * m + (4 * 2 + 1) * k  # MAP positions, UE xy (float32), UE mask
@@ -164,7 +171,15 @@ def rollout_bytes(config: ScenarioConfig, steps: int) -> int:
 
 
 def planner_state(env: VectorEnv, index: int, observation: dict[str, np.ndarray]) -> PlannerState:
-    """The :class:`PlannerState` of scenario ``index`` of a :class:`~mapopt.env.VectorEnv`."""
+    """The :class:`PlannerState` of scenario ``index`` of a :class:`~mapopt.env.VectorEnv`.
+
+    ``observation`` is the mapping ``env.reset``/``env.step`` returned (arrays with a
+    leading batch axis).
+    """
+    validate("env", env, InstanceOf(VectorEnv))
+    index = validate("index", index, Integer(0, env.num_envs - 1))
+    if not isinstance(observation, Mapping):
+        raise invalid("observation", observation, "a mapping of field names to arrays")
     return PlannerState(
         t=int(env.t[index]),
         map_positions_m=env.map_positions_m[index].copy(),
@@ -251,6 +266,8 @@ def rollout(
     seed: int,
     steps: int,
     planner_seed: int | None = None,
+    *,
+    on_step: Callable[[int, VectorEnv, dict[str, Any]], None] | None = None,
 ) -> Rollout:
     """Drive ``planner`` through one seeded episode of ``steps`` slots.
 
@@ -262,8 +279,21 @@ def rollout(
     (:func:`mapopt.kinematics.as_displacements`); an object without ``reset`` and ``act``
     raises ``TypeError`` naming ``planner``; ``steps`` whose arrays would not fit in the
     memory available are refused up front (``ValueError`` with the estimate).
+
+    ``actions`` may be move indices (M,) or displacements (M, 3) of any length: a step
+    longer than ``step_m`` (or one leaving the zone) is shortened by the environment and
+    counted in ``violations``, so stored paths can be replayed through this loop.
+
+    ``on_step(t, env, info)``, when given, is called after the step of every slot ``t``
+    with the single-episode :class:`~mapopt.env.VectorEnv` (already advanced: its
+    ``map_positions_m``, ``targets_m``, ``ues`` are those after the step) and the
+    ``info`` dict that ``env.step`` returned (``"network"``, ``"state"``,
+    ``"sum_rate_bps"``, ...); it lets a diagnosis read per-slot details without its own
+    episode loop. It must not change ``env``.
     """
     check_planner(planner)
+    if on_step is not None and not callable(on_step):
+        raise invalid_type("on_step", on_step, "a callable on_step(t, env, info) or None")
     validate("config", config, InstanceOf(ScenarioConfig))
     seed = validate("seed", seed, Integer(0))
     steps = validate("steps", steps, Integer(1))
@@ -309,6 +339,8 @@ def rollout(
         maps[t + 1] = env.map_positions_m[0]
         ue_xy[t + 1] = info["state"]["ue_positions_m"][0, :, :2]
         ue_mask[t + 1] = info["state"]["ue_mask"][0]
+        if on_step is not None:
+            on_step(t, env, info)
     return Rollout(
         sum_rate_bps=rate,
         total_demand_bps=demand,

@@ -8,6 +8,12 @@ offsets (reference-point group mobility), so no UE ever leaves the area.
 
 Arrays are batched: (B, K_max, ...) with a mask of active UEs, K_max the
 config's ``ue_capacity``; K(t) is the mask's row sum.
+
+:func:`deploy_ues`, :func:`step_ues` and :func:`draw_demands` are the environment's
+per-reset and per-step kernels: :class:`mapopt.env.VectorEnv` calls them with its
+validated config, batch size and generator, so they do not check again. They stay public
+but out of ``__all__``; ``tests/test_kernels.py`` checks their outputs are finite and in
+the area for valid configs.
 """
 
 from __future__ import annotations
@@ -17,6 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from mapopt.config import ScenarioConfig
+
+__all__ = ["UEPopulation"]
 
 
 @dataclass

@@ -36,8 +36,11 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
 
+from mapopt.validation import invalid, invalid_type
+
 __all__ = [
     "UnsafePathError",
+    "as_path",
     "atomic_write",
     "file_mode",
     "make_directory",
@@ -64,10 +67,10 @@ def _parts(root: Path, directory: Path) -> tuple[str, ...]:
     try:
         rel = directory.relative_to(root)
     except ValueError:
-        raise UnsafePathError(f"{directory} is not inside {root}") from None
+        raise UnsafePathError(f"path {directory} is not inside root {root}") from None
     parts = rel.parts
     if any(p in ("..", "") for p in parts):
-        raise UnsafePathError(f"{directory} leaves {root} ('..' in the path)")
+        raise UnsafePathError(f"path {directory} leaves root {root} ('..' in the path)")
     return tuple(p for p in parts if p != ".")
 
 
@@ -96,12 +99,14 @@ def _directory_fd(root: Path, parts: tuple[str, ...], create: bool = True) -> It
                 try:
                     info = os.stat(part, dir_fd=fd, follow_symlinks=False)
                 except OSError:  # gone again (a race) or unreadable
-                    raise UnsafePathError(f"{here} cannot be opened ({err.strerror})") from None
+                    raise UnsafePathError(
+                        f"path {here} cannot be opened ({err.strerror})"
+                    ) from None
                 if stat.S_ISLNK(info.st_mode):
                     raise UnsafePathError(
-                        f"{here} is a symbolic link; refusing to write through it"
+                        f"path {here} is a symbolic link; refusing to write through it"
                     ) from None
-                raise UnsafePathError(f"{here} is not a directory ({err.strerror})") from None
+                raise UnsafePathError(f"path {here} is not a directory ({err.strerror})") from None
             os.close(fd)
             fd = child
         yield fd
@@ -109,19 +114,45 @@ def _directory_fd(root: Path, parts: tuple[str, ...], create: bool = True) -> It
         os.close(fd)
 
 
-def _split(path: Path, root: str | os.PathLike | None) -> tuple[Path, tuple[str, ...]]:
-    path = Path(path)
+def as_path(name: str, value: Any) -> Path:
+    """``value`` (a ``str`` or ``os.PathLike``, not empty) as a :class:`~pathlib.Path`; a
+    ``TypeError`` naming ``name`` for another type, a ``ValueError`` for an empty path
+    (``Path("")`` would silently mean the working directory).
+
+    >>> as_path("out_dir", "runs")
+    PosixPath('runs')
+    >>> as_path("out_dir", 1.5)
+    Traceback (most recent call last):
+    ...
+    TypeError: out_dir=1.5 is invalid: must be a path (a str or os.PathLike)
+    """
+    if not isinstance(name, str) or not name:
+        raise invalid_type("name", name, "the argument's name (a non-empty str)")
+    if not isinstance(value, str | os.PathLike):
+        raise invalid_type(name, value, "a path (a str or os.PathLike)")
+    text = os.fspath(value)
+    if not isinstance(text, str):  # a bytes path
+        raise invalid_type(name, value, "a path (a str or os.PathLike of str)")
+    if text == "" or "\x00" in text:
+        raise invalid(name, value, "a non-empty path without NUL characters")
+    return Path(text)
+
+
+def _split(path: Any, root: Any) -> tuple[Path, Path, tuple[str, ...]]:
+    """(path, base, parts): the checked path, the directory the walk starts from (``root``,
+    default the path's own directory) and the components between them."""
+    path = as_path("path", path)
     if path.name in ("", ".", ".."):
-        raise UnsafePathError(f"{path} does not name a file")
-    base = path.parent if root is None else Path(root)
-    return base, _parts(base, path.parent)
+        raise UnsafePathError(f"path {path} does not name a file")
+    base = path.parent if root is None else as_path("root", root)
+    return path, base, _parts(base, path.parent)
 
 
 def make_directory(path: str | os.PathLike, root: str | os.PathLike | None = None) -> Path:
     """Create the directory ``path`` (and those between ``root`` and it), refusing links
     below ``root`` (default: only ``path``'s last component is checked)."""
-    path = Path(path)
-    base = path.parent if root is None else Path(root)
+    path = as_path("path", path)
+    base = path.parent if root is None else as_path("root", root)
     parts = _parts(base, path)
     with _directory_fd(base, parts):
         pass
@@ -142,8 +173,11 @@ def atomic_write(
     the directories between it and ``path`` are created, and a link among them, or at
     the temporary's name, raises :class:`UnsafePathError`.
     """
-    path = Path(path)
-    base, parts = _split(path, root)
+    if not callable(write):
+        raise TypeError(f"write={write!r} is invalid: must be a callable taking the open file")
+    if not isinstance(binary, bool):
+        raise TypeError(f"binary={binary!r} is invalid: must be True or False")
+    path, base, parts = _split(path, root)
     with _directory_fd(base, parts) as dir_fd:
         tmp, fd = _new_temporary(path, dir_fd)
         try:
@@ -156,7 +190,7 @@ def atomic_write(
                 os.replace(tmp, path.name, src_dir_fd=dir_fd, dst_dir_fd=dir_fd)
             except (IsADirectoryError, NotADirectoryError) as err:
                 # a directory planted at the final name cannot be replaced by a file
-                raise UnsafePathError(f"{path} cannot be replaced ({err.strerror})") from None
+                raise UnsafePathError(f"path {path} cannot be replaced ({err.strerror})") from None
         except BaseException:
             try:
                 os.unlink(tmp, dir_fd=dir_fd)
@@ -180,7 +214,8 @@ def _new_temporary(path: Path, dir_fd: int) -> tuple[str, int]:
         except FileExistsError:
             continue
     raise UnsafePathError(
-        f"no free temporary name beside {path} after {TEMPORARY_TRIES} tries; refusing to write"
+        f"no free temporary name beside path {path} after {TEMPORARY_TRIES} tries; "
+        "refusing to write"
     )
 
 
@@ -188,8 +223,7 @@ def open_lock_file(path: str | os.PathLike, root: str | os.PathLike | None = Non
     """A read-write descriptor of ``path`` (created if missing, not inherited by children),
     refused unless it is a regular file with one link: a symbolic link (dangling or not)
     or a second hard link would let a write to the lock reach another file."""
-    path = Path(path)
-    base, parts = _split(path, root)
+    path, base, parts = _split(path, root)
     with _directory_fd(base, parts) as dir_fd:
         # O_NONBLOCK: a FIFO planted there must not hang the open (refused below)
         flags = os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC | os.O_NONBLOCK
@@ -199,15 +233,15 @@ def open_lock_file(path: str | os.PathLike, root: str | os.PathLike | None = Non
             try:
                 info = os.stat(path.name, dir_fd=dir_fd, follow_symlinks=False)
             except OSError:
-                raise UnsafePathError(f"{path} cannot be opened ({err.strerror})") from None
+                raise UnsafePathError(f"path {path} cannot be opened ({err.strerror})") from None
             if stat.S_ISLNK(info.st_mode):
                 raise UnsafePathError(
-                    f"{path} is a symbolic link; refusing to write through it"
+                    f"path {path} is a symbolic link; refusing to write through it"
                 ) from None
-            raise UnsafePathError(f"{path} cannot be opened ({err.strerror})") from None
+            raise UnsafePathError(f"path {path} cannot be opened ({err.strerror})") from None
     info = os.fstat(fd)
     if not stat.S_ISREG(info.st_mode) or info.st_nlink != 1:
         os.close(fd)
         what = "not a regular file" if not stat.S_ISREG(info.st_mode) else "a hard link"
-        raise UnsafePathError(f"{path} is {what}; refusing to write through it")
+        raise UnsafePathError(f"path {path} is {what}; refusing to write through it")
     return fd

@@ -8,11 +8,23 @@ for single snapshots, and a batched numpy Lloyd with k-means++ seeding for the
 environment's hot path (many scenarios at once, no Python loop over them).
 When UEs move, :func:`warm_targets` follows the previous slot's centroids with
 a few Lloyd iterations instead of re-clustering from scratch.
+
+The batched functions (:func:`kmeans_batched`, :func:`lloyd`, :func:`inertia`,
+:func:`cluster_counts`, :func:`centroid_targets`, :func:`cluster_ues`,
+:func:`warm_targets`, :func:`restarts_for`, :func:`assign_targets`) are hot-path kernels:
+the environment (:class:`mapopt.env.VectorEnv`, whose config and positions are validated
+on entry) and the planners of ``baselines`` call them on arrays already checked, every
+slot, so they do not check again. They stay public but out of ``__all__``;
+``tests/test_kernels.py`` checks that finite in-range inputs give finite targets.
+:func:`kmeans_sklearn`, the single-snapshot back-end, validates its arguments.
 """
 
 from __future__ import annotations
 
+import contextlib
 import itertools
+import math
+import warnings
 from functools import lru_cache
 
 import numpy as np
@@ -20,7 +32,9 @@ from scipy.optimize import linear_sum_assignment
 
 from mapopt.channel import covering_altitude_m
 from mapopt.config import MAX_COUNT, ScenarioConfig
-from mapopt.validation import Integer, as_float_array, invalid, validate
+from mapopt.validation import MAX_COORDINATE_M, Integer, as_float_array, invalid, validate
+
+__all__ = ["MAX_KMEANS_WORK", "MAX_SKLEARN_SEED", "kmeans_sklearn"]
 
 _MAX_LLOYD_ITERATIONS = 100
 #: Largest seed of :func:`kmeans_sklearn`: scikit-learn's ``random_state`` is an int in
@@ -28,6 +42,11 @@ _MAX_LLOYD_ITERATIONS = 100
 MAX_SKLEARN_SEED = 2**32 - 1
 _CHUNK_ELEMENTS = 1 << 16
 """Largest (rows x K x C) distance block computed at once (512 KiB of float64: cache-sized)."""
+#: Below this largest |coordinate| :func:`kmeans_sklearn` rescales the points by a power of
+#: two before clustering: squared distances of points this small (1e-300 m) underflow to 0,
+#: so that scikit-learn would see one point. 2**-300 (about 5e-91) keeps squares far above
+#: the smallest normal float; a power of two scales exactly, and no valid zone is this small.
+_TINY_SCALE = 2.0**-300
 
 
 def _sq_dist(px: np.ndarray, py: np.ndarray, cent: np.ndarray) -> np.ndarray:
@@ -181,24 +200,60 @@ def kmeans_batched(
     return cent, lab
 
 
+MAX_KMEANS_WORK = 10**8
+"""Largest ``n_init x max(K, C) x C`` of :func:`kmeans_sklearn` (about 15 s of CPU)."""
+
+
 def kmeans_sklearn(points: np.ndarray, n_clusters: int, seed: int = 0, n_init: int = 10):
     """scikit-learn KMeans of one point set (K, D) -> (centroids (C, D), labels (K,)).
 
     ``seed`` is an int in [0, :data:`MAX_SKLEARN_SEED`] (scikit-learn's range), ``points``
-    a finite (K, D) array with D >= 1; anything else raises ``ValueError`` naming it.
+    a finite (K, D) array with D >= 1 whose coordinates lie within
+    +-:data:`~mapopt.validation.MAX_COORDINATE_M` (beyond, squared distances overflow);
+    anything else raises ``ValueError`` naming it.
+
+    With fewer distinct points than clusters some centroids coincide (each point lies on
+    its own centroid); points at a tiny scale (1e-300 m) are clustered as if magnified,
+    so that their squared distances do not underflow to 0.
     """
     points = as_float_array("points", points)
     if points.ndim != 2 or points.shape[1] < 1:
         raise invalid("points", points.shape, "the shape (K, D) of K points, D >= 1")
+    magnitude = np.abs(points)
+    scale = float(np.max(magnitude, initial=0.0))
+    if scale > MAX_COORDINATE_M:
+        i = int(np.flatnonzero(np.any(magnitude > MAX_COORDINATE_M, axis=1))[0])
+        raise invalid(
+            f"points[{i}]",
+            tuple(points[i].tolist()),
+            f"within +-{MAX_COORDINATE_M:g} m on every axis (MAX_COORDINATE_M)",
+        )
     n_clusters = validate("n_clusters", n_clusters, Integer(1, MAX_COUNT))
     seed = validate("seed", seed, Integer(0, MAX_SKLEARN_SEED))
     n_init = validate("n_init", n_init, Integer(1, MAX_COUNT))
+    work = n_init * max(points.shape[0], n_clusters) * n_clusters
+    if work > MAX_KMEANS_WORK:
+        # each restart's Lloyd iterations cost max(K, C) x C distances (K is padded to C):
+        # 3000 clusters of 6 points at n_init = 10 (9e7) already took about 15 s
+        raise invalid(
+            "n_clusters",
+            n_clusters,
+            f"small enough that n_init x max(K, C) x C = {n_init} x "
+            f"{max(points.shape[0], n_clusters)} x {n_clusters} = {work:.3g} fits "
+            f"MAX_KMEANS_WORK = {MAX_KMEANS_WORK:.0e} (fewer clusters, points or restarts)",
+        )
+    if 0.0 < scale < _TINY_SCALE:
+        # magnify by 2**-e (exact), cluster, shrink the centroids back by the same power
+        exponent = math.frexp(scale)[1]
+        cent, lab = _kmeans_sklearn(np.ldexp(points, -exponent), n_clusters, seed, n_init)
+        return np.ldexp(cent, exponent), lab
     return _kmeans_sklearn(points, n_clusters, seed, n_init)
 
 
 def _kmeans_sklearn(points: np.ndarray, n_clusters: int, seed: int, n_init: int):
     """:func:`kmeans_sklearn` of checked arguments."""
     from sklearn.cluster import KMeans
+    from sklearn.exceptions import ConvergenceWarning
 
     k = points.shape[0]
     if k == 0:
@@ -209,9 +264,30 @@ def _kmeans_sklearn(points: np.ndarray, n_clusters: int, seed: int, n_init: int)
         return cent, lab[:k]
     # One thread: a few hundred points gain nothing from OpenMP, whose spinning
     # threads slow each call ~10x when the cores are shared (parallel sweeps).
-    with _threadpools().limit(limits=1):
+    # Fewer distinct points than clusters (duplicated UEs, or the padding above): scikit-
+    # learn warns that some clusters coincide, and its result is still right (every point
+    # lies on its centroid, inertia 0), so the warning is silenced for that case only.
+    # (catch_warnings is entered only then: it swaps the process-wide filters)
+    few_distinct = _fewer_distinct(points, n_clusters)
+    silenced = warnings.catch_warnings() if few_distinct else contextlib.nullcontext()
+    with _threadpools().limit(limits=1), silenced:
+        if few_distinct:
+            warnings.filterwarnings(
+                "ignore", "Number of distinct clusters", category=ConvergenceWarning
+            )
         km = KMeans(n_clusters=n_clusters, n_init=n_init, random_state=seed).fit(points)
     return km.cluster_centers_, km.labels_.astype(np.int64)
+
+
+def _fewer_distinct(points: np.ndarray, n_clusters: int) -> bool:
+    """Whether ``points`` (K, D) has fewer distinct rows than ``n_clusters``.
+
+    The distinct values of the first coordinate bound the distinct rows from below: enough
+    of them settle it (the usual case) without sorting whole rows.
+    """
+    if n_clusters <= 1 or np.unique(points[:, 0]).size >= n_clusters:
+        return False
+    return np.unique(points, axis=0).shape[0] < n_clusters
 
 
 @lru_cache(maxsize=1)

@@ -42,6 +42,12 @@ be lists, tuples or 1-d arrays and are stored as tuples. A ``Real`` keeps an
 +-2**53 (:data:`MAX_EXACT_INT`) becomes a float, since numpy cannot compute with an int
 beyond int64.
 
+The constraints and helpers check their own arguments too (a bound that is not a
+number, a class that is not a class, a table that is not a mapping): a TypeError or
+ValueError naming that argument, at construction, so that a mistake in a table shows up
+when its module is imported, not as an AttributeError from deep inside a later check.
+These checks are a few ``isinstance`` tests each: configurations are built often.
+
 Sizes: :func:`check_memory` refuses, before anything is allocated, a request whose
 estimated working memory exceeds what the machine has available, with the estimate in
 the message (as the command line does before a sweep).
@@ -128,6 +134,40 @@ def _is_bool(value: Any) -> bool:
     return isinstance(value, (bool, np.bool_))
 
 
+def _int_bound(name: str, bound: Any) -> int | None:
+    """``bound`` of an :class:`Integer` (or :func:`check_int`): None or an integer."""
+    if bound is None:
+        return None
+    bound = _scalar(bound)
+    if _is_bool(bound) or not isinstance(bound, numbers.Integral):
+        raise invalid_type(name, bound, "None (no bound) or an integer")
+    return int(bound)
+
+
+def _real_bound(name: str, bound: Any) -> Any:
+    """``bound`` of a :class:`Real`: None or a finite number, kept as given (so that
+    :meth:`Real.describe` prints it as written)."""
+    if bound is None:
+        return None
+    bound = _scalar(bound)
+    if _is_bool(bound) or not isinstance(bound, numbers.Real):
+        raise invalid_type(name, bound, "None (no bound) or a finite number")
+    # an int is finite (float() of one beyond the float range would overflow)
+    if not isinstance(bound, numbers.Integral) and not math.isfinite(float(bound)):
+        raise invalid(name, bound, "None (no bound) or a finite number")
+    return bound
+
+
+def _check_order(lo: Any, hi: Any) -> None:
+    if lo is not None and hi is not None and lo > hi:
+        raise invalid("hi", hi, f"None or >= lo={lo!r}")
+
+
+def _check_constraint(name: str, value: Any) -> None:
+    if not isinstance(value, Constraint):
+        raise invalid_type(name, value, "a Constraint (Integer, Real, Options, ...)")
+
+
 class Constraint:
     """What a value may be: :meth:`convert` normalises or refuses, :meth:`describe` says."""
 
@@ -155,6 +195,8 @@ class Integer(Constraint):
     """
 
     def __init__(self, lo: int | None = None, hi: int | None = None) -> None:
+        lo, hi = _int_bound("lo", lo), _int_bound("hi", hi)
+        _check_order(lo, hi)
         self.lo, self.hi = lo, hi
 
     def convert(self, value: Any) -> Any:
@@ -201,9 +243,13 @@ class Real(Constraint):
         closed: Literal["both", "left", "right", "neither"] = "both",
         allow_inf: bool = False,
     ) -> None:
-        if closed not in ("both", "left", "right", "neither"):
+        if not isinstance(closed, str) or closed not in ("both", "left", "right", "neither"):
             raise invalid("closed", closed, "one of both, left, right, neither")
-        self.lo, self.hi, self.closed, self.allow_inf = lo, hi, closed, allow_inf
+        if not _is_bool(allow_inf):
+            raise invalid_type("allow_inf", allow_inf, "True or False")
+        lo, hi = _real_bound("lo", lo), _real_bound("hi", hi)
+        _check_order(lo, hi)
+        self.lo, self.hi, self.closed, self.allow_inf = lo, hi, closed, bool(allow_inf)
 
     def convert(self, value: Any) -> Any:
         value = _scalar(value)
@@ -260,7 +306,12 @@ class Options(Constraint):
     """
 
     def __init__(self, options: tuple[Any, ...]) -> None:
+        # a string is iterable, but Options("full") would offer "f", "u", "l"
+        if isinstance(options, (str, bytes)) or not hasattr(options, "__iter__"):
+            raise invalid_type("options", options, "a tuple (or other iterable) of options")
         self.options = tuple(options)
+        if not self.options:
+            raise invalid("options", options, "a non-empty tuple of options")
 
     def convert(self, value: Any) -> Any:
         for option in self.options:
@@ -284,9 +335,13 @@ class InstanceOf(Constraint):
     """An instance of ``cls`` (or of one of a tuple of classes), kept as it is."""
 
     def __init__(self, cls: type | tuple[type, ...], description: str | None = None) -> None:
+        classes = cls if isinstance(cls, tuple) else (cls,)
+        if not classes or not all(isinstance(c, type) for c in classes):
+            raise invalid_type("cls", cls, "a class or a non-empty tuple of classes")
+        if description is not None and not isinstance(description, str):
+            raise invalid_type("description", description, "None or a string")
         self.cls = cls
         if description is None:
-            classes = cls if isinstance(cls, tuple) else (cls,)
             description = " or ".join(f"a {c.__name__}" for c in classes)
         self.description = description
 
@@ -301,6 +356,7 @@ class Optional(Constraint):
     """None, or a value that ``inner`` accepts."""
 
     def __init__(self, inner: Constraint) -> None:
+        _check_constraint("inner", inner)
         self.inner = inner
 
     def convert(self, value: Any) -> Any:
@@ -314,6 +370,8 @@ class AnyOf(Constraint):
     """A value that one of ``constraints`` accepts; the first that does normalises it."""
 
     def __init__(self, *constraints: Constraint) -> None:
+        for i, constraint in enumerate(constraints):
+            _check_constraint(f"constraints[{i}]", constraint)
         self.constraints = constraints
 
     def convert(self, value: Any) -> Any:
@@ -337,7 +395,11 @@ class Vector(Constraint):
     """
 
     def __init__(self, length: int | None, item: Constraint | None = None) -> None:
-        self.length = length
+        self.length = _int_bound("length", length)
+        if self.length is not None and self.length < 0:
+            raise invalid("length", length, "None (any length) or an integer >= 0")
+        if item is not None:
+            _check_constraint("item", item)
         self.item = Real() if item is None else item
 
     def convert(self, value: Any) -> Any:
@@ -376,6 +438,11 @@ def validate(name: str, value: Any, constraint: Constraint) -> Any:
     ...
     ValueError: mode='bogus' is invalid: must be one of full, shared
     """
+    # inline checks, no helper call: validate runs for every field of every config
+    if not isinstance(constraint, Constraint):
+        raise invalid_type("constraint", constraint, "a Constraint (Integer, Real, Options, ...)")
+    if not isinstance(name, str):
+        raise invalid_type("name", name, "a string (the argument's name)")
     out = constraint.convert(value)
     if out is REJECT:
         raise invalid(name, value, constraint.describe())
@@ -389,9 +456,24 @@ def validate_fields(obj: Any, table: Mapping[str, Constraint], prefix: str = "")
     ``object.__setattr__``). ``prefix`` (for example ``"link."``) is put before
     each field name in messages.
     """
+    if not isinstance(prefix, str):
+        raise invalid_type("prefix", prefix, "a string (put before each field name)")
+    if type(table) is not dict and not isinstance(table, Mapping):  # dict: skip the ABC check
+        raise invalid_type("table", table, "a mapping {field name: Constraint}")
     for field_name, constraint in table.items():
-        value = getattr(obj, field_name)
-        out = validate(prefix + field_name, value, constraint)
+        if not isinstance(constraint, Constraint):
+            raise invalid_type(f"table[{field_name!r}]", constraint, "a Constraint")
+        try:
+            value = getattr(obj, field_name)
+        except (AttributeError, TypeError):  # TypeError: a field name that is not a str
+            if not isinstance(field_name, str):
+                raise invalid_type("table", table, "a mapping with str keys") from None
+            raise invalid_type(
+                "obj", obj, f"an object with the field {field_name!r} named in table"
+            ) from None
+        out = constraint.convert(value)
+        if out is REJECT:
+            raise invalid(prefix + field_name, value, constraint.describe())
         if out is not value:
             object.__setattr__(obj, field_name, out)
 
@@ -446,6 +528,8 @@ def as_float_array(name: str, value: Any, *, shape_tail: tuple[int, ...] = ()) -
     ...
     ValueError: x must be a numeric array (integers or reals), got an array of str_
     """
+    if type(shape_tail) is not tuple or shape_tail:
+        _check_shape_tail(shape_tail)
     try:
         raw = np.asarray(value)
     except (TypeError, ValueError):  # e.g. ragged nested lists
@@ -473,6 +557,15 @@ def as_float_array(name: str, value: Any, *, shape_tail: tuple[int, ...] = ()) -
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} contains NaN or infinite values")
     return arr
+
+
+def _check_shape_tail(shape_tail: Any) -> None:
+    if not isinstance(shape_tail, tuple) or not all(
+        isinstance(n, numbers.Integral) and not _is_bool(n) for n in shape_tail
+    ):
+        raise invalid_type("shape_tail", shape_tail, "a tuple of integers (trailing dimensions)")
+    if any(n < 0 for n in shape_tail):
+        raise invalid("shape_tail", shape_tail, "a tuple of integers >= 0")
 
 
 def as_positions(name: str, value: Any, *, default_height_m: float | None = None) -> np.ndarray:
@@ -526,7 +619,10 @@ def as_generator(name: str, rng: Any) -> np.random.Generator | None:
 
 
 def check_int(name: str, value: Any, lo: int, hi: int | None = None) -> int:
-    """An int in [lo, hi] (numpy integers included, bools refused): ``Integer(lo, hi)``."""
+    """An int in [lo, hi] (numpy integers included, bools refused): ``Integer(lo, hi)``.
+
+    ``lo`` and ``hi`` are None (no bound) or integers; anything else is refused naming them.
+    """
     return validate(name, value, Integer(lo, hi))
 
 
@@ -559,11 +655,27 @@ def check_memory(what: str, needed_bytes: float, hint: str) -> None:
     Traceback (most recent call last):
     ...
     ValueError: VectorEnv(num_envs=10**15) needs about 1099511627776.0 GiB of memory ...
+
+    ``needed_bytes`` is a number >= 0 (inf included: it is refused); ``what`` and ``hint``
+    are strings. Anything else is refused naming the argument.
     """
+    if not isinstance(what, str):
+        raise invalid_type("what", what, "a string naming the request")
+    if not isinstance(hint, str):
+        raise invalid_type("hint", hint, "a string saying what to make smaller")
+    needed_bytes = _scalar(needed_bytes)
+    if _is_bool(needed_bytes) or not isinstance(needed_bytes, numbers.Real):
+        raise invalid_type("needed_bytes", needed_bytes, "a number of bytes >= 0")
+    if needed_bytes != needed_bytes or needed_bytes < 0:  # NaN, or negative
+        raise invalid("needed_bytes", needed_bytes, "a number of bytes >= 0")
     have = available_memory_bytes()
     if have is None or needed_bytes <= have:
         return
+    try:
+        needed_gib = float(needed_bytes) / _GIB
+    except OverflowError:  # an int beyond the float range
+        needed_gib = math.inf
     raise ValueError(
-        f"{what} needs about {needed_bytes / _GIB:.1f} GiB of memory "
+        f"{what} needs about {needed_gib:.1f} GiB of memory "
         f"({have / _GIB:.1f} GiB available): {hint}"
     )

@@ -78,7 +78,7 @@ _ENTRY = "command-line entry point (argv); studies/hostile.py and test_cli run t
 _FIGURE = "draws a matplotlib figure from stored per-slot arrays (checked by load_run)"
 _SYMBOLIC = "CasADi shim for the surrogate's symbolic graph, not a numeric entry point"
 _TRAINING = "needs a live optimizer/rollout of a training run; train() is the entry point"
-_STORED = "needs a diagnose cache or reproduce result directory that only a long run writes"
+_STORED = "needs a reproduce or robustness result directory that only a long run writes"
 
 NOT_SWEPT: dict[str, str] = {
     "mapopt.snapshot.SnapshotResult": _RECORD,
@@ -99,8 +99,11 @@ NOT_SWEPT: dict[str, str] = {
     "evaluation.robustness.Robustness": _RECORD,
     "evaluation.robustness.Side": _RECORD,
     "evaluation.robustness.Test": _RECORD,
-    "evaluation.settled.Settled": _RECORD,
     "evaluation.policies.PolicySpec": _RECORD,
+    "baselines.checks.check_act": "episode=None is the Planner protocol's act before reset "
+    "(a RuntimeError, tested per planner in test_hardening_baselines)",
+    # built by every slot of rollout; check_planner_state is its validator (swept)
+    "mapopt.planning.PlannerState": _RECORD,
     "evaluation.policies.LazyFactory": "registry plumbing: imports a module named in REGISTRY",
     "learned.train.train": _LONG,
     "evaluation.harness.run_sweep": _LONG,
@@ -110,27 +113,9 @@ NOT_SWEPT: dict[str, str] = {
     "evaluation.robustness.check_claim": _STORED,
     "evaluation.robustness.check_claims": _STORED,
     "evaluation.robustness.orderings": _STORED,
-    "evaluation.diagnose.diagnose": _LONG,
-    "evaluation.diagnose.measure": _LONG,
-    "evaluation.diagnose.replayed_run": _STORED,
-    "evaluation.diagnose.deployment_measures": _STORED,
-    "evaluation.diagnose.worst_and_typical": _STORED,
-    "evaluation.diagnose.summary": _STORED,
-    "evaluation.diagnose.failure_mode": _STORED,
-    "evaluation.diagnose.ratio_figure": _STORED,
-    "evaluation.diagnose.drift_figure": _STORED,
-    "evaluation.diagnose.move_mix": _STORED,
-    "evaluation.diagnose.view_window": _STORED,
-    "evaluation.diagnose.trajectories_figure": _STORED,
-    "evaluation.diagnose.limits_figure": _STORED,
-    "evaluation.diagnose.worst_static_runs": _STORED,
-    "evaluation.diagnose.static_figure": _STORED,
-    "evaluation.diagnose.deployments_csv": _STORED,
     "evaluation.notebooks.execute": _LONG,
     "evaluation.notebooks.main": _ENTRY,
     "evaluation.cli.main": _ENTRY,
-    "evaluation.diagnose.main": _ENTRY,
-    "evaluation.settled.main": _ENTRY,
     "learned.plots.main": _ENTRY,
     "learned.plots.plot_training_rewards": _FIGURE,
     "evaluation.plots.draw_band": _FIGURE,
@@ -163,6 +148,7 @@ FIXED_PARAMETERS = {"xp", "log"}
 NAMED_BY_ARGUMENT = {
     "mapopt.validation": "sample_name",  # the ``name`` argument
     "mapopt.validation.check_memory": "f(n=3)",  # the ``what`` argument
+    "mapopt.storage.as_path": "out_dir",  # the ``name`` argument
 }
 
 
@@ -604,23 +590,22 @@ MODULE_SAMPLES: dict[str, dict[str, Callable[[], Any]]] = {
     "mapopt.channel": {"elevation_deg_": _array([10.0, 45.0])},
     "mapopt.storage": {"path": lambda: str(Path(_out_dir()) / "new")},
     "learned.ppo": {"cfg": _ppo_config, "values": _tensor(4, 2)},
-    "evaluation.diagnose": {
-        "scenario": _const("static"),
-        "positions_m": _trajectory,
-        "targets_m": _trajectory,
-    },
     "evaluation.reproduce": {"scenario": _const("static")},
     "evaluation.harness": {"x": _array([1.0, 2.0, 4.0])},
     "evaluation.policies": {"name": _const("hover")},
     "evaluation.cli": {"path": _ue_file, "cfg": _small_config},
     "learned.plots": {"path": _metrics_csv},
-    "evaluation.settled": {"runs": _const(2)},
     "learned.train": {"checkpoint": _checkpoint_path, "batch": _const(4)},
 }
 
 #: Whole calls where the per-name samples do not fit (qualified name -> {param: factory}).
 CALL_SAMPLES: dict[str, dict[str, Callable[[], Any]]] = {
     "mapopt.validation.as_demands": {"value": lambda: np.full(6, 1e8)},
+    # gae's gamma is a discount in [0, 1], not the ABG model's exponent of SAMPLES
+    "learned.ppo.gae": {"gamma": _const(0.6), "lam": _const(0.95)},
+    "mapopt.storage.as_path": {"name": _const("out_dir"), "value": _const("runs")},
+    "baselines.checks.Episode": {"n_ue_slots": _const(6)},
+    "baselines.checks.check_reset": {"initial_state": _planner_state},
     "mapopt.validation.as_generator": {"rng": _rng},
     "mapopt.validation.check_int": {"value": _const(3)},
     "mapopt.validation.invalid": {"value": _const(3)},
@@ -631,12 +616,6 @@ CALL_SAMPLES: dict[str, dict[str, Callable[[], Any]]] = {
     "mapopt.targets.assign_targets": {},
     "mapopt.targets.lloyd": {},
     "mapopt.targets.cluster_counts": {},
-    "mapopt.planning.PlannerState": {
-        "t": _const(0),
-        "map_positions_m": _positions,
-        "ue_positions_m": lambda: _ues(dims=3),
-        "ue_mask": lambda: np.ones(6, bool),
-    },
     "evaluation.harness.run_energy_j": {"arrays": lambda: _record_arrays()},
     "evaluation.harness.arrays_digest": {"arrays": lambda: _record_arrays()},
     "evaluation.harness.config_from_json": {"data": _side_json},
@@ -647,12 +626,6 @@ CALL_SAMPLES: dict[str, dict[str, Callable[[], Any]]] = {
     "evaluation.robustness.paired": {"a": _array([1.0, 2.0, 3.0]), "b": _array([1.5, 2.5, 2.0])},
     "evaluation.harness.summarise": {"policies": _const(["hover"])},
     "evaluation.cli.simulate": {},
-    "evaluation.diagnose.replay": {
-        "positions_m": lambda: _record_arrays()["map_positions_m"],
-        "seed": lambda: importlib.import_module("evaluation.harness").scenario_seed(0, 0),
-    },
-    "evaluation.diagnose.moves_from_positions": {},
-    "evaluation.settled.table": {"rows": _const([])},
     "evaluation.reproduce.label": {"policy": _const("da-ppo")},
     "evaluation.reproduce.side_settings": {},
     "evaluation.robustness.side_settings": {},
@@ -1062,7 +1035,8 @@ def names_in(message: str, names: tuple[str, ...]) -> bool:
             continue
         if len(name) < 3:
             # a one-letter name is a word of any sentence: it must read as a name
-            pattern = rf"(?<![\w.]){re.escape(name)}(?=[=\[']|\s+is\b)|'{re.escape(name)}'"
+            word = re.escape(name)
+            pattern = rf"(?<![\w.]){word}(?=[=\[']|\s+(?:is|must|contains)\b)|'{word}'"
         else:
             # ``n_ues`` names ``ues`` (reproduce.scenario_config's ``ues`` is the config's n_ues)
             pattern = rf"(?<![\w.])(?:[a-z]+_)?{re.escape(name)}(?!\w)"
@@ -1319,6 +1293,7 @@ def test_names_in_reads_a_name_as_a_word():
     assert names_in("n_ues='abc' is invalid: must be an integer", ("ues",))
     assert not names_in("gamma=2.1 is invalid: must be a finite number in [0, 1]", ("lam",))
     assert names_in("a=nan is invalid: must be a finite number", ("a",))
+    assert names_in("p0 must be a numeric array (integers or reals)", ("p0",))
 
 
 @pytest.mark.parametrize("target", sorted(_CASES))

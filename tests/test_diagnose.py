@@ -1,18 +1,27 @@
-"""``evaluation.diagnose``: the replay reproduces an episode, and the quick mode's outputs
-exist with finite, sane numbers."""
+"""``studies/diagnose.py``: the replay reproduces an episode through ``rollout``, and the
+quick mode's outputs exist with finite, sane numbers."""
 
 from __future__ import annotations
 
+import ast
 import csv
+import doctest
 import json
 import math
+import sys
+import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from evaluation import diagnose
 from evaluation.policies import parse_policy
 from mapopt.planning import rollout
+
+STUDIES = Path(__file__).resolve().parents[1] / "studies"
+if str(STUDIES) not in sys.path:  # the studies are scripts beside each other, not a package
+    sys.path.insert(0, str(STUDIES))
+import diagnose  # noqa: E402
 
 
 def test_moves_are_read_back_from_a_path():
@@ -22,7 +31,7 @@ def test_moves_are_read_back_from_a_path():
 
 def test_reversals_flag_a_move_that_undoes_the_previous_one():
     moves = np.array([[0], [1], [6], [6], [2], [3], [4]])
-    assert diagnose._reversals(moves)[:, 0].tolist() == [0, 1, 0, 0, 0, 1, 0]
+    assert diagnose.reversals(moves)[:, 0].tolist() == [0, 1, 0, 0, 0, 1, 0]
 
 
 def test_replay_reproduces_the_episode_and_splits_the_loss_exactly():
@@ -36,6 +45,75 @@ def test_replay_reproduces_the_episode_and_splits_the_loss_exactly():
     np.testing.assert_allclose(parts, lost, rtol=1e-9, atol=1.0)
     assert (d["loss_interference_bps"] <= d["loss_link_bps"] + 1e-6).all()
     assert (d["n_served"].sum(axis=1) == d["n_active"]).all()
+
+
+def test_replay_is_driven_by_the_one_episode_loop(monkeypatch):
+    calls = []
+
+    def counting(*args, **kwargs):
+        calls.append(kwargs.get("on_step"))
+        return rollout(*args, **kwargs)
+
+    monkeypatch.setattr(diagnose, "rollout", counting)
+    cfg = diagnose.scenario_config("static")
+    run = rollout(parse_policy("hover").make(), cfg, seed=3, steps=4)
+    d = diagnose.replay(cfg, 3, run.map_positions_m)
+    assert len(calls) == 1 and callable(calls[0])
+    np.testing.assert_array_equal(d["sum_rate_bps"], run.sum_rate_bps)
+    assert "VectorEnv(" not in (STUDIES / "diagnose.py").read_text()  # no second loop
+
+
+def test_replay_flies_displacements_where_a_step_is_no_single_move():
+    class Wander:
+        name = "wander"
+
+        def reset(self, state, rng):
+            self.rng = rng
+
+        def act(self, state):
+            m = state.map_positions_m.shape[0]
+            if state.t % 3 == 0:
+                return self.rng.integers(0, 7, m)
+            return self.rng.uniform(-2.0, 2.0, (m, 3))
+
+    cfg = diagnose.scenario_config("moving")
+    run = rollout(Wander(), cfg, seed=5, steps=12)
+    d = diagnose.replay(cfg, 5, run.map_positions_m)
+    assert (d["moves"] < 0).any() and (d["moves"] >= 0).all(axis=1).any()
+    np.testing.assert_array_equal(d["sum_rate_bps"], run.sum_rate_bps)
+
+
+def test_replay_refuses_a_path_it_cannot_fly():
+    cfg = diagnose.scenario_config("static")
+    run = rollout(parse_policy("hover").make(), cfg, seed=3, steps=6)
+    path = run.map_positions_m.copy()
+    path[3:, 0, 0] += 30.0  # one step of 30 m: the environment shortens it to 5 m
+    with pytest.raises(ValueError, match="left the stored path"):
+        diagnose.replay(cfg, 3, path)
+
+
+def test_docstring_examples_hold():
+    # pytest's --doctest-modules covers the packages only; the studies are outside them
+    result = doctest.testmod(diagnose, optionflags=doctest.ELLIPSIS)
+    assert result.attempted >= 1 and result.failed == 0
+
+
+@pytest.mark.parametrize("name", ["diagnose.py", "settled.py"])
+def test_studies_import_no_private_name_and_are_not_installed(name):
+    tree = ast.parse((STUDIES / name).read_text())
+    private = [
+        f"{node.module}.{alias.name}"
+        for node in ast.walk(tree)
+        if isinstance(node, ast.ImportFrom)
+        for alias in node.names
+        if alias.name.startswith("_")
+    ]
+    assert not private
+    # scripts run by hand, not a package that pip installs
+    assert not (STUDIES / "__init__.py").exists()
+    pyproject = tomllib.loads((STUDIES.parent / "pyproject.toml").read_text())
+    include = pyproject["tool"]["setuptools"]["packages"]["find"]["include"]
+    assert not [pattern for pattern in include if pattern.startswith("studies")]
 
 
 def test_replay_refuses_a_path_from_another_deployment():
@@ -60,7 +138,7 @@ def test_quick_mode_writes_its_figures_and_sane_numbers(tmp_path, capsys):
     ):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
     summary = json.loads((out / "diagnosis_summary.json").read_text())
-    assert summary["command"] == "python3 -m evaluation.diagnose --out OUT --quick"
+    assert summary["command"] == "python3 studies/diagnose.py --out OUT --quick"
     for scenario in ("moving", "static"):
         block = summary[scenario]
         assert block["runs"] == diagnose.QUICK["runs"]

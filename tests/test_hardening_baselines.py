@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
+import warnings
 
 import numpy as np
 import pytest
@@ -24,17 +25,20 @@ from baselines import (
 from baselines.centralized import (
     CentralizedSettings,
     lattice_graph,
+    lattice_path,
     lattice_positions,
     lattice_shape,
     path_actions,
     snap_to_lattice,
 )
+from baselines.checks import Episode, check_act
 from baselines.receding_horizon import (
+    HorizonNLP,
     RecedingHorizonSettings,
     StepProjector,
     safe_displacement,
 )
-from baselines.snapshot import grid_points, kmeans_placement
+from baselines.snapshot import SnapshotNLP, grid_points, kmeans_placement
 from baselines.surrogate import SurrogateModel, SurrogateSettings
 from mapopt import ScenarioConfig
 from mapopt.env.core import VectorEnv
@@ -332,3 +336,98 @@ def test_step_projector_refuses_a_wrong_shape():
     proj = StepProjector(ScenarioConfig(), 2)
     with pytest.raises(ValueError, match=r"target must have shape \(2, 3\)"):
         proj.project(np.full((2, 3), 50.0), np.zeros((3, 3)))
+
+
+# -- wave 2: the sweep's cases of baselines ---------------------------------------------------
+@pytest.mark.parametrize("name", ["start_index", "goal_index"])
+def test_lattice_path_refuses_a_ragged_node_naming_it(name):
+    args = {"start_index": np.array([0, 0, 0]), "goal_index": np.array([1, 0, 0])}
+    args[name] = [[1, 2], [3]]
+    with pytest.raises(ValueError, match=rf"{name}=\[\[1, 2\], \[3\]\] is invalid"):
+        lattice_path(args["start_index"], args["goal_index"], (3, 3, 3))
+
+
+def test_lattice_positions_refuses_a_ragged_array_naming_indices():
+    with pytest.raises(ValueError, match=r"indices=\[\[1, 2\], \[3\]\] is invalid"):
+        lattice_positions([[1, 2], [3]], ScenarioConfig())
+
+
+@pytest.mark.parametrize(
+    "path", [[[1, 2], [3]], np.full((3, 3), 2**62, dtype=np.int64), np.full((3, 3), -7)]
+)
+def test_path_actions_names_path_indices(path):
+    with pytest.raises(ValueError, match=r"path_indices=.* is invalid: must be"):
+        path_actions(path)
+
+
+@pytest.mark.parametrize(
+    ("sizes", "name"),
+    [((2, 10**12, 6), "n_maps"), ((2, 2, 10**12), "n_ues"), ((1000, 40, 40), "horizon")],
+)
+def test_horizon_nlp_names_the_size_that_makes_it_absurd(sizes, name):
+    horizon, m, k = sizes
+    with pytest.raises(ValueError, match=rf"^{name}=\d+ is invalid: .*horizon x n_maps x n_ues"):
+        HorizonNLP(ScenarioConfig(), m, k, horizon, {}, 0.0)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "error"),
+    [
+        ("ipopt_options", None, TypeError),
+        ("ipopt_options", "abc", TypeError),
+        ("move_weight", None, ValueError),
+        ("move_weight", 1 + 1j, ValueError),
+        ("move_weight", 1e308, ValueError),
+        ("energy_model", "abc", (TypeError, ValueError)),
+        ("fading", 2, ValueError),
+    ],
+)
+def test_horizon_nlp_checks_its_arguments(field, value, error):
+    args = {"ipopt_options": {}, "move_weight": 0.0, "fading": False, "energy_model": None}
+    args[field] = value
+    with pytest.raises(error, match=rf"{field}=.* is invalid"):
+        HorizonNLP(ScenarioConfig(), 2, 3, 2, **args)
+
+
+def test_snapshot_nlp_names_n_ues_when_it_is_absurd():
+    with pytest.raises(ValueError, match=r"^n_ues=1000000000000 is invalid: .*n_maps x n_ues"):
+        SnapshotNLP(ScenarioConfig(), 2, 10**12)
+
+
+def test_safe_displacement_shrinks_a_huge_move_along_its_direction():
+    p0 = np.array([[100.0, 100.0, 50.0], [60.0, 60.0, 30.0]])
+    d = np.array([[1e300, 0.0, 0.0], [1.7e308, 1.7e308, 0.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = safe_displacement(p0, d, ScenarioConfig())
+    step = ScenarioConfig().step_m
+    assert np.all(np.isfinite(out)) and np.all(np.linalg.norm(out, axis=1) <= step)
+    np.testing.assert_allclose(out[0], [step, 0.0, 0.0], rtol=1e-8)
+    np.testing.assert_allclose(out[1], [step / 2**0.5, step / 2**0.5, 0.0], rtol=1e-8)
+
+
+@pytest.mark.parametrize(
+    ("p0", "d"),
+    [(np.full((2, 3), 50.0), [[1.0, 2.0], [3.0]]), (np.zeros((0, 3)), np.zeros((2, 3)))],
+)
+def test_safe_displacement_refuses_a_bad_d_naming_it_and_p0s_shape(p0, d):
+    with pytest.raises(ValueError, match=r"^d=.* is invalid: must be .* of p0's shape"):
+        safe_displacement(p0, d, ScenarioConfig())
+
+
+def test_kmeans_placement_takes_xy_at_the_ue_height_as_solve_snapshot():
+    cfg = ScenarioConfig()
+    xy = UES[:, :2]
+    got = kmeans_placement(xy, 2, cfg, 0)
+    pos, _ = solve_snapshot(xy, np.full(xy.shape[0], 1e9), cfg, n_maps=2, method="kmeans")
+    np.testing.assert_array_equal(got, pos)
+
+
+def test_check_act_refuses_a_non_episode_naming_it():
+    with pytest.raises(TypeError, match="episode='abc' is invalid: must be an Episode"):
+        check_act(_state(), "abc")
+
+
+def test_episode_checks_its_fields():
+    with pytest.raises(ValueError, match="n_maps=nan is invalid"):
+        Episode(float("nan"), 6, ScenarioConfig())

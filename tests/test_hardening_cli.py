@@ -24,6 +24,9 @@ from evaluation.policies import (
 ROOT = Path(__file__).resolve().parents[1]
 CHECKPOINTS = ROOT / "learned" / "checkpoints"
 TINY = ["--runs", "1", "--steps", "2", "--no-progress", "--no-plots", "--jobs", "1"]
+# sizes that keep a command cheap should a refusal below ever regress into a run
+TRAIN = ["train", "--algo", "da-ppo", "--runs", "1", "--num-envs", "1", "--episode-slots", "2"]
+COMPARE = ["compare", "--policies", "hover", "--steps", "2", "--no-progress", "--no-plots"]
 
 
 def _fails_cleanly(capsys, argv: list[str]) -> str:
@@ -120,7 +123,7 @@ def test_csv_plain_decimal_fields_read_as_float_does(tmp_path, field, value):
         ('[{"x": 40, "y": 40, "demand_bps": "1_0"}]', "'1_0' is a string, not a JSON number"),
         ("[[true, 40]]", "True is not a JSON number"),
         ("[[null, 40]]", "None is not a JSON number"),
-        ("[[" + "1" * 400 + ", 40]]", "is not a finite number"),
+        pytest.param("[[" + "1" * 400 + ", 40]]", "is not a finite number", id="400-digits"),
         ("[[1e999, 40]]", "inf is not a finite number"),
         ("[[NaN, 40]]", "nan is not a finite number"),
     ],
@@ -135,24 +138,24 @@ def test_json_values_must_be_finite_json_numbers(capsys, tmp_path, content, show
 @pytest.mark.parametrize(
     "argv",
     [
-        ["simulate", "--maps", "1_0"],
-        ["simulate", "--maps", " 3"],
-        ["simulate", "--maps", "3 "],
-        ["simulate", "--maps", "٣"],
-        ["simulate", "--maps", "0x3"],
-        ["simulate", "--ues", "2_5"],
+        ["simulate", "--steps", "2", "--maps", "1_0"],
+        ["simulate", "--steps", "2", "--maps", " 3"],
+        ["simulate", "--steps", "2", "--maps", "3 "],
+        ["simulate", "--steps", "2", "--maps", "٣"],
+        ["simulate", "--steps", "2", "--maps", "0x3"],
+        ["simulate", "--steps", "2", "--ues", "2_5"],
         ["simulate", "--steps", "1e1"],
-        ["simulate", "--seed", "1_0"],
-        ["simulate", "--area-m", "1_000"],
-        ["simulate", "--area-m", "0x10"],
-        ["simulate", "--area-m", "١٠٠"],
-        ["simulate", "--ue-speed-mps", " 0.5"],
-        ["simulate", "--ue-speed-mps", "1e999"],
-        ["compare", "--runs", "1_0"],
-        ["compare", "--jobs", "1_0"],
-        ["train", "--algo", "da-ppo", "--lr", "1_0e-4"],
-        ["train", "--algo", "da-ppo", "--team-reward", " 0.5"],
-        ["train", "--algo", "da-ppo", "--num-envs", "1_6"],
+        ["simulate", "--steps", "2", "--seed", "1_0"],
+        ["simulate", "--steps", "2", "--area-m", "1_000"],
+        ["simulate", "--steps", "2", "--area-m", "0x10"],
+        ["simulate", "--steps", "2", "--area-m", "١٠٠"],
+        ["simulate", "--steps", "2", "--ue-speed-mps", " 0.5"],
+        ["simulate", "--steps", "2", "--ue-speed-mps", "1e999"],
+        [*COMPARE, "--runs", "1_0"],
+        [*COMPARE, "--runs", "1", "--jobs", "1_0"],
+        [*TRAIN, "--no-progress", "--lr", "1_0e-4"],
+        [*TRAIN, "--no-progress", "--team-reward", " 0.5"],
+        [*TRAIN, "--no-progress", "--num-envs", "1_6"],
         ["reproduce", "--estimate", "--quick", "--runs", "٢"],
         ["reproduce", "--estimate", "--quick", "--grid-maps", "1_0"],
         ["reproduce", "--estimate", "--quick", "--grid-ues", "١٠"],
@@ -160,7 +163,8 @@ def test_json_values_must_be_finite_json_numbers(capsys, tmp_path, content, show
         ["robustness", "--estimate", "--quick", "--grid-ues", "1_0"],
     ],
 )
-def test_flag_numbers_must_be_plain_decimal(capsys, argv):
+def test_flag_numbers_must_be_plain_decimal(capsys, tmp_path, monkeypatch, argv):
+    monkeypatch.chdir(tmp_path)
     line = _fails_cleanly(capsys, argv)
     assert f"argument {argv[-2]}: " in line and repr(argv[-1]) in line
 
@@ -200,7 +204,7 @@ def test_an_integer_beyond_the_digit_limit_is_refused(capsys):
         ("1e999", "1e999"),
         ("1e-999", "1e-999"),
         ("0e-999", 0.0),
-        ("9" * 5000, "9" * 5000),
+        pytest.param("9" * 5000, "9" * 5000, id="5000-digits"),
     ],
 )
 def test_parse_value_reads_plain_decimal_numbers_only(text, value):
@@ -222,15 +226,15 @@ def test_every_option_of_every_policy_declares_its_type():
 @pytest.mark.parametrize(
     ("policy", "shown", "allowed"),
     [
-        ("centralized:tau=abc", "tau=abc", "an integer in [1, inf]"),
-        ("centralized:tau=1_0", "tau=1_0", "an integer in [1, inf]"),
-        ("centralized:tau=1e999", "tau=1e999", "an integer in [1, inf]"),
-        ("centralized:tau=inf", "tau=inf", "an integer in [1, inf]"),
-        ("centralized:tau=nan", "tau=nan", "an integer in [1, inf]"),
-        ("centralized:tau=٣", "tau=٣", "an integer in [1, inf]"),
-        ("centralized:tau=0x10", "tau=0x10", "an integer in [1, inf]"),
-        ("centralized:tau=1.5", "tau=1.5", "an integer in [1, inf]"),
-        ("centralized:tau=true", "tau=true", "an integer in [1, inf]"),
+        ("centralized:tau=abc", "tau_c=abc", "an integer in [1, inf]"),
+        ("centralized:tau=1_0", "tau_c=1_0", "an integer in [1, inf]"),
+        ("centralized:tau=1e999", "tau_c=1e999", "an integer in [1, inf]"),
+        ("centralized:tau=inf", "tau_c=inf", "an integer in [1, inf]"),
+        ("centralized:tau=nan", "tau_c=nan", "an integer in [1, inf]"),
+        ("centralized:tau=٣", "tau_c=٣", "an integer in [1, inf]"),
+        ("centralized:tau=0x10", "tau_c=0x10", "an integer in [1, inf]"),
+        ("centralized:tau=1.5", "tau_c=1.5", "an integer in [1, inf]"),
+        ("centralized:tau=true", "tau_c=true", "an integer in [1, inf]"),
         ("centralized:tau_c=x", "tau_c=x", "an integer in [1, inf]"),
         ("centralized:n_init=x", "n_init=x", "an integer"),
         ("centralized:kmeans_backend=5", "kmeans_backend=5", "one of sklearn, batched"),
@@ -301,7 +305,7 @@ def test_a_spec_built_by_hand_is_checked_too():
     ("flag", "policy", "shown"),
     [
         ("--rh-policy", "receding-horizon:horizon=abc", "horizon=abc"),
-        ("--extra-policies", "centralized:tau=1e999", "tau=1e999"),
+        ("--extra-policies", "centralized:tau=1e999", "tau_c=1e999"),
     ],
 )
 def test_reproduce_refuses_a_bad_option_value_before_its_estimate(capsys, flag, policy, shown):
@@ -370,9 +374,9 @@ def test_learned_factories_name_the_algorithm_they_play(monkeypatch, name, algo)
         ["reproduce", "--estimate", "--quick", "--da-metrics", ""],
         ["robustness", "--estimate", "--quick", "--out", ""],
         ["robustness", "--estimate", "--quick", "--paper-dir", ""],
-        ["train", "--algo", "da-ppo", "--out", ""],
+        [*TRAIN, "--no-progress", "--out", ""],
         ["train", "--resume", ""],
-        ["train", "--algo", "da-ppo", "--init-from", ""],
+        [*TRAIN, "--no-progress", "--init-from", ""],
         ["snapshot", ""],
     ],
 )
@@ -389,16 +393,16 @@ def test_an_empty_path_is_refused_and_nothing_is_written(capsys, tmp_path, monke
         ["simulate", "--steps", "10000000000000"],
         ["simulate", "--maps", "100000", "--steps", "2"],
         ["simulate", "--ues", "1000000000", "--steps", "2"],
-        ["compare", "--policies", "hover", "--runs", "10000000000000", "--steps", "2"],
-        ["compare", "--policies", "hover,hover"],
-        ["compare", "--policies", "hover:"],
-        ["compare", "--policies", "receding-horizon:horizon=1000000000"],
-        ["compare", "--policies", "centralized:n_init=100000000000"],
-        ["compare", "--jobs", "-2"],
+        [*COMPARE, "--runs", "10000000000000"],
+        ["compare", *TINY, "--policies", "hover,hover"],
+        ["compare", *TINY, "--policies", "hover:"],
+        ["compare", *TINY, "--policies", "receding-horizon:horizon=1000000000"],
+        ["compare", *TINY, "--policies", "centralized:n_init=100000000000"],
+        [*COMPARE, "--jobs", "-2"],
         ["snapshot", "missing.csv"],
-        ["train", "--algo", "da-ppo", "--episode-slots", "10000000000000"],
-        ["train", "--algo", "da-ppo", "--runs", "1" + "0" * 26],
-        ["train", "--algo", "da-ppo", "--lr", "nan"],
+        [*TRAIN, "--episode-slots", "10000000000000"],
+        [*TRAIN, "--runs", "1" + "0" * 26],
+        [*TRAIN, "--lr", "nan"],
         ["reproduce", "--estimate", "--quick", "--figures", "7"],
         ["reproduce", "--estimate", "--quick", "--grid-speeds", "nan"],
         ["robustness", "--estimate", "--quick", "--paper-dir", "missing"],
@@ -413,3 +417,31 @@ def test_lazy_factories_name_a_settings_class_that_exists():
     for name, factory in REGISTRY.items():
         if isinstance(factory, LazyFactory) and factory.settings is not None:
             assert factory.option_constraints(), name
+
+
+# -- the public functions of the two modules: a ValueError/TypeError naming the argument ----
+
+
+def test_read_ue_file_raises_a_value_error_naming_the_path(tmp_path):
+    path = tmp_path / "ues.csv"
+    path.write_text("x,y\n1_000,40\n")
+    with pytest.raises(ValueError, match=r"^path='.*ues\.csv' is invalid: .* line 2, column x"):
+        cli.read_ue_file(str(path))
+    with pytest.raises(TypeError, match=r"^path=None is invalid"):
+        cli.read_ue_file(None)
+
+
+def test_available_refuses_a_string_rather_than_reading_its_letters():
+    from evaluation.policies import available
+
+    with pytest.raises(TypeError, match=r"^policies='hover' is invalid"):
+        available("hover")
+
+
+def test_parse_policies_names_the_argument_at_fault():
+    from evaluation.policies import parse_policies
+
+    with pytest.raises(PolicyError, match=r"^policies: unknown policy 'greedy'"):
+        parse_policies(["hover", "greedy"])
+    with pytest.raises(PolicyError, match=r"^policies: policy 'hover' given twice"):
+        parse_policies("hover,hover")

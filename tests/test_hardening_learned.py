@@ -5,6 +5,7 @@ learned planner's (and trainer's) inputs refused with a message naming them."""
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import struct
 import zipfile
@@ -14,6 +15,7 @@ import pytest
 import torch
 
 from learned.model import ActorCritic, ModelConfig, flatten_obs
+from learned.plots import read_metrics
 from learned.policy import (
     CHECKPOINT_DIR,
     FORMAT_VERSION,
@@ -846,3 +848,52 @@ def test_block_sizes_and_metric_columns_refuse_absurd_sizes():
         block_sizes(10**12, 1)
     with pytest.raises(ValueError, match="n_agents=1000000000000 is invalid"):
         metric_columns(10**12)
+
+
+# -- wave 2: read_metrics and gae's mask --------------------------------------------------------
+@pytest.mark.parametrize("path", [None, 1.5, object()])
+def test_read_metrics_refuses_a_non_path_naming_it(path):
+    with pytest.raises(TypeError, match=r"^path=.* is invalid: must be a path"):
+        read_metrics(path)
+
+
+@pytest.mark.parametrize(("which", "why"), [("", "empty"), ("missing", "no file"), (".", "dir")])
+def test_read_metrics_refuses_a_missing_or_non_regular_file_naming_path(tmp_path, which, why):
+    path = "" if which == "" else str(tmp_path / "missing.csv") if which == "missing" else tmp_path
+    with pytest.raises(ValueError, match=rf"^path=.* is invalid: must be a metrics.csv .*{why}"):
+        read_metrics(path)
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("a,b\n1,2\n3\n", "line 3 has 1 cells"),
+        ("a,b\n1,2,3\n", "line 2 has 3 cells"),
+        ("a,b\n1,x\n", "line 2, column 'b' holds 'x'"),
+        ("a,b\n1,1_000\n", "holds '1_000'"),
+        ("a,b\n1,\n", "holds ''"),
+        ("a,a\n1,2\n", "repeats a column"),
+        ("a,b\n", "header and metrics rows"),
+        ("", "header and metrics rows"),
+    ],
+)
+def test_read_metrics_refuses_a_bad_cell_or_column_naming_path(tmp_path, text, match):
+    path = tmp_path / "metrics.csv"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=rf"^path=.* is invalid: .*{re.escape(match)}"):
+        read_metrics(path)
+
+
+def test_read_metrics_reads_what_training_writes(tmp_path):
+    path = tmp_path / "metrics.csv"
+    path.write_text("update,explained_variance,x\n1,nan,-1.5e-3\n2,0.25,inf\n")
+    m = read_metrics(path)
+    assert list(m) == ["update", "explained_variance", "x"]
+    assert m["update"].tolist() == [1.0, 2.0] and np.isnan(m["explained_variance"][0])
+    assert m["x"].tolist() == [-1.5e-3, np.inf]
+
+
+def test_gae_refuses_a_missing_episode_end():
+    r = torch.ones(4, 2)
+    with pytest.raises(TypeError, match="episode_end=None is invalid"):
+        gae(r, r, r, None, 0.9, 0.95)

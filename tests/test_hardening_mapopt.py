@@ -40,7 +40,22 @@ from mapopt.network import MBS, spectral_efficiency
 from mapopt.planning import check_planner_state, planner_state, rollout
 from mapopt.targets import MAX_SKLEARN_SEED, kmeans_sklearn
 from mapopt.units import db_to_linear, dbm_to_watt, linear_to_db, thermal_noise_dbm, watt_to_dbm
-from mapopt.validation import MAX_EXACT_INT, Real, validate
+from mapopt.validation import (
+    MAX_COORDINATE_M,
+    MAX_EXACT_INT,
+    AnyOf,
+    InstanceOf,
+    Integer,
+    Optional,
+    Options,
+    Real,
+    Vector,
+    as_float_array,
+    check_int,
+    check_memory,
+    validate,
+    validate_fields,
+)
 
 MAP = [[50.0, 50.0, 30.0]]
 UES = [[50.0, 50.0], [55.0, 45.0], [180.0, 20.0]]
@@ -496,3 +511,310 @@ def test_every_field_at_an_absurd_value_is_refused_or_gives_finite_numbers(name,
     assert np.all(np.isfinite(info["sum_rate_bps"])) and np.all(info["sum_rate_bps"] >= 0)
     assert np.all(np.isfinite(rewards))
     assert all(np.all(np.isfinite(v)) for v in obs.values() if v.dtype.kind == "f")
+
+
+def test_rollout_on_step_hook_sees_every_slot():
+    """The hook gets t, the advanced env and the step's info; its rates are the Rollout's."""
+    config = ScenarioConfig(n_ues=6, n_maps=2)
+    seen: list[int] = []
+    rates: list[float] = []
+    positions: list[np.ndarray] = []
+
+    def on_step(t, env, info):
+        seen.append(t)
+        rates.append(float(info["sum_rate_bps"][0]))
+        positions.append(env.map_positions_m[0].copy())
+        assert "network" in info and "state" in info and "demand_bps" in info
+
+    plain = rollout(_Hover(), config, seed=3, steps=5)
+    hooked = rollout(_Hover(), config, seed=3, steps=5, on_step=on_step)
+    assert seen == list(range(5))
+    np.testing.assert_array_equal(np.array(rates), hooked.sum_rate_bps)
+    np.testing.assert_array_equal(hooked.sum_rate_bps, plain.sum_rate_bps)
+    np.testing.assert_array_equal(np.array(positions), hooked.map_positions_m[1:])
+
+
+def test_rollout_refuses_a_non_callable_on_step():
+    with pytest.raises(TypeError, match="on_step"):
+        rollout(_Hover(), ScenarioConfig(n_ues=4), seed=0, steps=2, on_step=3)
+
+
+class _Displacer:
+    """Returns displacements (M, 3), one of them longer than a step (a replayed path)."""
+
+    name = "displacer"
+
+    def reset(self, initial_state, rng):
+        self.n = initial_state.map_positions_m.shape[0]
+
+    def act(self, state):
+        disp = np.zeros((self.n, 3))
+        disp[0, 0] = 0.5 * state.config.step_m
+        disp[-1, 1] = 3.0 * state.config.step_m  # shortened by the env, counted as a violation
+        return disp
+
+
+def test_rollout_drives_a_planner_returning_displacements():
+    config = ScenarioConfig(n_ues=4, n_maps=2)
+    out = rollout(_Displacer(), config, seed=1, steps=3)
+    assert np.all(np.isfinite(out.sum_rate_bps))
+    steps = np.linalg.norm(np.diff(out.map_positions_m, axis=0), axis=-1)
+    assert np.all(steps <= config.step_m * (1 + 1e-9))
+    assert out.violations.sum() >= 1
+
+
+# -- 7. the validation helpers check their own arguments ----------------------------------------
+_NAN, _INF = float("nan"), float("inf")
+
+
+def _rotor_table():
+    return type(RotaryWingConfig())._parameter_constraints
+
+
+_BAD_HELPER_ARGUMENTS = {
+    "InstanceOf(cls=None)": (lambda: InstanceOf(None), TypeError, "cls"),
+    "InstanceOf(cls='abc')": (lambda: InstanceOf("abc"), TypeError, "cls"),
+    "InstanceOf(cls=object())": (lambda: InstanceOf(object()), TypeError, "cls"),
+    "InstanceOf(cls=())": (lambda: InstanceOf(()), TypeError, "cls"),
+    "InstanceOf(cls=(int, 3))": (lambda: InstanceOf((int, 3)), TypeError, "cls"),
+    "InstanceOf(description=3)": (lambda: InstanceOf(int, 3), TypeError, "description"),
+    "Options(None)": (lambda: Options(None), TypeError, "options"),
+    "Options(object())": (lambda: Options(object()), TypeError, "options"),
+    "Options('full')": (lambda: Options("full"), TypeError, "options"),
+    "Options(())": (lambda: Options(()), ValueError, "options"),
+    "Real(allow_inf=nan)": (lambda: Real(allow_inf=_NAN), TypeError, "allow_inf"),
+    "Real(allow_inf=1)": (lambda: Real(allow_inf=1), TypeError, "allow_inf"),
+    "Real(allow_inf='yes')": (lambda: Real(allow_inf="yes"), TypeError, "allow_inf"),
+    "Real(lo='abc')": (lambda: Real("abc"), TypeError, "lo"),
+    "Real(lo=True)": (lambda: Real(True), TypeError, "lo"),
+    "Real(lo=nan)": (lambda: Real(_NAN), ValueError, "lo"),
+    "Real(hi=inf)": (lambda: Real(0, _INF), ValueError, "hi"),
+    "Real(hi=np.nan)": (lambda: Real(0, np.float64("nan")), ValueError, "hi"),
+    "Real(lo > hi)": (lambda: Real(1, 0), ValueError, "hi"),
+    "Real(closed=array)": (lambda: Real(closed=np.array(["both"])), ValueError, "closed"),
+    "Integer(lo=2.5)": (lambda: Integer(2.5), TypeError, "lo"),
+    "Integer(lo='abc')": (lambda: Integer("abc"), TypeError, "lo"),
+    "Integer(hi=nan)": (lambda: Integer(0, _NAN), TypeError, "hi"),
+    "Integer(lo > hi)": (lambda: Integer(5, 1), ValueError, "hi"),
+    "Vector(length=nan)": (lambda: Vector(_NAN), TypeError, "length"),
+    "Vector(length=inf)": (lambda: Vector(_INF), TypeError, "length"),
+    "Vector(length=2.5)": (lambda: Vector(2.5), TypeError, "length"),
+    "Vector(length=-1)": (lambda: Vector(-1), ValueError, "length"),
+    "Vector(item='x')": (lambda: Vector(2, "x"), TypeError, "item"),
+    "Optional(inner=None)": (lambda: Optional(None), TypeError, "inner"),
+    "AnyOf(Real(), None)": (lambda: AnyOf(Real(), None), TypeError, r"constraints\[1\]"),
+    "as_float_array(shape_tail=object())": (
+        lambda: as_float_array("x", [1.0], shape_tail=object()),
+        TypeError,
+        "shape_tail",
+    ),
+    "as_float_array(shape_tail=None)": (
+        lambda: as_float_array("x", [1.0], shape_tail=None),
+        TypeError,
+        "shape_tail",
+    ),
+    "as_float_array(shape_tail=[3])": (
+        lambda: as_float_array("x", [[1.0, 2.0, 3.0]], shape_tail=[3]),
+        TypeError,
+        "shape_tail",
+    ),
+    "as_float_array(shape_tail=(-1,))": (
+        lambda: as_float_array("x", [1.0], shape_tail=(-1,)),
+        ValueError,
+        "shape_tail",
+    ),
+    "check_int(lo='abc')": (lambda: check_int("n", 3, "abc"), TypeError, "lo"),
+    "check_int(lo=object())": (lambda: check_int("n", 3, object()), TypeError, "lo"),
+    "check_int(hi='abc')": (lambda: check_int("n", 3, 0, "abc"), TypeError, "hi"),
+    "check_int(hi=object())": (lambda: check_int("n", 3, 0, object()), TypeError, "hi"),
+    "check_memory(needed_bytes=None)": (
+        lambda: check_memory("f(n=3)", None, "use less"),
+        TypeError,
+        "needed_bytes",
+    ),
+    "check_memory(needed_bytes='abc')": (
+        lambda: check_memory("f(n=3)", "abc", "use less"),
+        TypeError,
+        "needed_bytes",
+    ),
+    "check_memory(needed_bytes=object())": (
+        lambda: check_memory("f(n=3)", object(), "use less"),
+        TypeError,
+        "needed_bytes",
+    ),
+    "check_memory(needed_bytes=1+1j)": (
+        lambda: check_memory("f(n=3)", 1 + 1j, "use less"),
+        TypeError,
+        "needed_bytes",
+    ),
+    "check_memory(needed_bytes=nan)": (
+        lambda: check_memory("f(n=3)", _NAN, "use less"),
+        ValueError,
+        "needed_bytes",
+    ),
+    "check_memory(needed_bytes=-1)": (
+        lambda: check_memory("f(n=3)", -1.0, "use less"),
+        ValueError,
+        "needed_bytes",
+    ),
+    "check_memory(what=None)": (lambda: check_memory(None, 1.0, "use less"), TypeError, "what"),
+    "check_memory(hint=1.5)": (lambda: check_memory("f(n=3)", 1.0, 1.5), TypeError, "hint"),
+    "validate(constraint=None)": (lambda: validate("x", 0.5, None), TypeError, "constraint"),
+    "validate(constraint='abc')": (lambda: validate("x", 0.5, "abc"), TypeError, "constraint"),
+    "validate(constraint=object())": (
+        lambda: validate("x", 0.5, object()),
+        TypeError,
+        "constraint",
+    ),
+    "validate(name=None)": (lambda: validate(None, 0.5, Real()), TypeError, "name"),
+    "validate_fields(obj=None)": (lambda: validate_fields(None, _rotor_table()), TypeError, "obj"),
+    "validate_fields(obj='abc')": (
+        lambda: validate_fields("abc", _rotor_table()),
+        TypeError,
+        "obj",
+    ),
+    "validate_fields(table=None)": (
+        lambda: validate_fields(RotaryWingConfig(), None),
+        TypeError,
+        "table",
+    ),
+    "validate_fields(table='abc')": (
+        lambda: validate_fields(RotaryWingConfig(), "abc"),
+        TypeError,
+        "table",
+    ),
+    "validate_fields(table={'weight_n': None})": (
+        lambda: validate_fields(RotaryWingConfig(), {"weight_n": None}),
+        TypeError,
+        r"table\['weight_n'\]",
+    ),
+    "validate_fields(prefix=None)": (
+        lambda: validate_fields(RotaryWingConfig(), _rotor_table(), None),
+        TypeError,
+        "prefix",
+    ),
+    "validate_fields(prefix=1.5)": (
+        lambda: validate_fields(RotaryWingConfig(), _rotor_table(), 1.5),
+        TypeError,
+        "prefix",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(_BAD_HELPER_ARGUMENTS))
+def test_validation_helpers_refuse_their_own_bad_arguments_by_name(case):
+    call, error, name = _BAD_HELPER_ARGUMENTS[case]
+    with pytest.raises(error, match=rf"^{name}=.* is invalid: must be "):
+        call()
+
+
+def test_validation_helpers_keep_their_valid_behaviour():
+    # bounds are stored as written (descriptions unchanged), numpy bounds accepted
+    assert Real(0, 1e6, closed="right").describe() == "a finite number in (0, 1000000.0]"
+    assert Real(np.float64(0.5), 2).convert(1) == 1
+    assert Integer(np.int64(1), 10**30).describe() == (
+        "an integer in [1, 1000000000000000000000000000000]"
+    )
+    assert Vector(np.int64(2)).convert([1, 2.5]) == (1, 2.5)
+    assert Options(["a", "b"]).convert("b") == "b"
+    assert Options((-1,)).convert(-1) == -1
+    assert InstanceOf((int, float)).describe() == "a int or a float"
+    assert AnyOf().convert(1) is validation_module.REJECT
+    assert check_int("n", np.int64(3), 0, None) == 3
+    assert as_float_array("x", [[1.0, 2.0, 3.0]], shape_tail=(3,)).shape == (1, 3)
+    check_memory("f(n=3)", np.float64(1e3), "use less")
+    check_memory("f(n=3)", 0, "use less")
+    rotor = RotaryWingConfig()
+    validate_fields(rotor, _rotor_table(), "rotor.")
+    assert rotor == RotaryWingConfig()
+
+
+def test_check_memory_reports_an_int_beyond_the_float_range(monkeypatch):
+    monkeypatch.setattr(validation_module, "available_memory_bytes", lambda: 2**30)
+    with pytest.raises(ValueError, match=r"^f\(n=3\) needs about inf GiB of memory"):
+        check_memory("f(n=3)", 10**400, "use less")
+
+
+# -- 8. kmeans_sklearn: huge, tiny and duplicated points ----------------------------------
+_SIX_UES = np.array([[50, 50], [60, 55], [70, 40], [150, 130], [140, 120], [130, 140]], float)
+
+
+@pytest.mark.parametrize("value", [1e300, -1e300, 2 * MAX_COORDINATE_M, 1e308])
+def test_kmeans_refuses_coordinates_beyond_the_bound_by_name(value):
+    points = _SIX_UES.copy()
+    points[-1, -1] = value
+    with pytest.raises(ValueError, match=r"^points\[5\]=.* is invalid: must be within \+-1e\+06"):
+        kmeans_sklearn(points, 2)
+
+
+def test_kmeans_accepts_coordinates_at_the_bound():
+    points = _SIX_UES.copy()
+    points[-1] = [MAX_COORDINATE_M, -MAX_COORDINATE_M]
+    cent, labels = kmeans_sklearn(points, 2)
+    assert np.all(np.isfinite(cent)) and labels.shape == (6,)
+
+
+@pytest.mark.parametrize("exponent", [-1000, -1060, -300])
+def test_kmeans_of_tiny_points_is_the_magnified_clustering_shrunk_exactly(exponent):
+    # a power of two scales exactly: centroids bit-identical to the unscaled ones, scaled
+    cent, labels = kmeans_sklearn(_SIX_UES, 2, seed=3)
+    tiny_cent, tiny_labels = kmeans_sklearn(np.ldexp(_SIX_UES, exponent), 2, seed=3)
+    np.testing.assert_array_equal(tiny_labels, labels)
+    np.testing.assert_array_equal(tiny_cent, np.ldexp(cent, exponent))
+
+
+def test_kmeans_of_points_at_1e_300_m_separates_the_two_groups():
+    cent, labels = kmeans_sklearn(_SIX_UES * 1e-300, 2)
+    ref_cent, ref_labels = kmeans_sklearn(_SIX_UES, 2)
+    np.testing.assert_array_equal(labels, ref_labels)
+    np.testing.assert_allclose(cent, ref_cent * 1e-300, rtol=1e-12)
+
+
+def _raw_sklearn(points, n_clusters, seed=0, n_init=10):
+    from sklearn.cluster import KMeans
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        km = KMeans(n_clusters=n_clusters, n_init=n_init, random_state=seed).fit(points)
+    return km.cluster_centers_, km.labels_
+
+
+@pytest.mark.parametrize(
+    ("points", "n_clusters"),
+    [
+        ([[0.0, 0.0], [0.0, 0.0], [1.0, 1.0]], 3),
+        ([[0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [1.0, 1.0], [1.0, 1.0]], 4),
+        ([[5.0, 5.0]] * 4, 2),
+        ([[0.0, 0.0]] * 6, 3),
+        ([[5.0, 5.0]], 2),  # fewer points than clusters: padded by repeating
+        ([[1.0, 2.0], [3.0, 4.0]], 5),
+    ],
+)
+def test_kmeans_with_fewer_distinct_points_than_clusters_puts_each_on_a_centroid(
+    points, n_clusters
+):
+    points = np.array(points)
+    cent, labels = kmeans_sklearn(points, n_clusters)  # warnings are errors here
+    assert cent.shape == (n_clusters, 2) and labels.shape == (points.shape[0],)
+    assert np.all((labels >= 0) & (labels < n_clusters))
+    np.testing.assert_array_equal(cent[labels], points)
+    if points.shape[0] >= n_clusters:  # scikit-learn's own result, only its warning silenced
+        ref_cent, ref_labels = _raw_sklearn(points, n_clusters)
+        np.testing.assert_array_equal(cent, ref_cent)
+        np.testing.assert_array_equal(labels, ref_labels)
+
+
+def test_kmeans_of_distinct_points_is_scikit_learns_result_bit_for_bit():
+    points = np.random.default_rng(7).uniform(0, 500, (40, 2))
+    cent, labels = kmeans_sklearn(points, 4, seed=11, n_init=3)
+    ref_cent, ref_labels = _raw_sklearn(points, 4, seed=11, n_init=3)
+    np.testing.assert_array_equal(cent, ref_cent)
+    np.testing.assert_array_equal(labels, ref_labels)
+
+
+def test_kmeans_refuses_a_clustering_whose_work_would_take_minutes():
+    # 100 000 clusters of two points: the padded Lloyd steps would run for hours
+    with pytest.raises(ValueError, match=r"^n_clusters=100000 is invalid: .*MAX_KMEANS_WORK"):
+        kmeans_sklearn(np.array([[40.0, 40.0], [60.0, 60.0]]), 100_000)
+    cent, labels = kmeans_sklearn(np.array([[40.0, 40.0], [60.0, 60.0]]), 2)
+    assert sorted(map(tuple, cent.tolist())) == [(40.0, 40.0), (60.0, 60.0)]

@@ -263,6 +263,86 @@ def test_reproduce_refuses_a_linked_figures_directory(tmp_path):
     assert list(elsewhere.iterdir()) == []
 
 
+@pytest.mark.parametrize("where", ["sweeps", "sweeps/name"])
+def test_reproduce_refuses_a_linked_sweeps_directory(where, tmp_path):
+    """A link planted at ``out/sweeps`` or ``out/sweeps/<name>`` is refused before any run."""
+    from evaluation import reproduce as rep
+
+    s = rep.quick_settings(figures=("extra",))
+    name = rep.plan(s)[0].name
+    out, elsewhere = tmp_path / "out", tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    link = out / where.replace("name", name)
+    link.parent.mkdir(parents=True)
+    link.symlink_to(elsewhere, target_is_directory=True)
+    with pytest.raises(UnsafePathError, match=re.escape(f"{link} is a symbolic link")):
+        rep.reproduce(s, out, progress=False, log=lambda text: None)
+    assert list(elsewhere.iterdir()) == []
+
+
+def test_reproduce_refuses_a_link_below_its_sweeps_root(tmp_path):
+    """``sweeps_root`` (robustness's --paper-dir) is the write root of the sweeps."""
+    from evaluation import reproduce as rep
+
+    s = rep.quick_settings(figures=("extra",))
+    paper, elsewhere = tmp_path / "paper", tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    paper.mkdir()
+    (paper / "sweeps").symlink_to(elsewhere, target_is_directory=True)
+    with pytest.raises(UnsafePathError, match=re.escape(f"{paper / 'sweeps'} is a symbolic")):
+        rep.reproduce(s, tmp_path / "out", progress=False, log=lambda t: None, sweeps_root=paper)
+    assert list(elsewhere.iterdir()) == []
+
+
+@pytest.mark.parametrize("kind", ["symlink", "dangling"])  # a directory has no hard link
+def test_the_figure_writers_walk_from_the_output_directory(kind, tmp_path, victim, monkeypatch):
+    """Every figure, CSV and table of reproduce and robustness is written with the output
+    directory as its root: ``figures/`` swapped for a link after the first check is refused."""
+    from evaluation import reproduce as rep
+    from evaluation import robustness as rob
+
+    roots = []
+    real = storage.atomic_write
+
+    def spy(path, write, binary=True, *, root=None):
+        roots.append((path, root))
+        return real(path, write, binary, root=root)
+
+    monkeypatch.setattr(rep, "atomic_write", spy)
+    monkeypatch.setattr("evaluation.plots.atomic_write", spy)
+    out = tmp_path / "out"
+    fig_dir = out / "figures"
+    fig_dir.mkdir(parents=True)
+    rep._planner_table(_tiny_summary(tmp_path), ["hover"], fig_dir / "table_planners")
+    rob_side = _synthetic_side()
+    rob.figure_planners(rob_side, rob_side, fig_dir)
+    assert roots and all(root == out for _, root in roots), roots
+    # the walk from the root refuses figures/ once it is a link (of any kind of target)
+    fig_dir.rename(out / "old")
+    dangling = _plant(kind, fig_dir, victim.parent)
+    with pytest.raises(UnsafePathError, match="is a symbolic link"):
+        rep._planner_table(_tiny_summary(tmp_path), ["hover"], fig_dir / "table_planners")
+    _untouched(victim, dangling)
+    assert sorted(p.name for p in victim.parent.iterdir()) == ["victim.txt"]
+
+
+def _tiny_summary(tmp_path):
+    sweep = tmp_path / "sweep"
+    if not (sweep / "summary.json").exists():
+        _sweep(sweep)
+    return harness.summarise(sweep, CFG, ["hover"], 1, 2, 3)
+
+
+def _synthetic_side():
+    import numpy as np
+
+    from evaluation import robustness as rob
+
+    rate = np.linspace(100.0, 120.0, 12).reshape(3, 4)
+    planner = rob.PerRun(rate, np.full((3, 4), 0.5), np.full((3, 4), 0.8), np.ones(3))
+    return rob.Side("paper", {"hover": planner}, {}, 200.0, {})
+
+
 # -- mapopt.storage itself ---------------------------------------------------------------
 
 
@@ -311,3 +391,42 @@ def test_the_lock_file_is_a_private_descriptor(tmp_path):
     finally:
         os.close(fd)
     assert harness.DirectoryLock is DirectoryLock
+
+
+@pytest.mark.parametrize("planted", ["sweeps", "sweeps/a"])
+def test_a_sweep_below_a_write_root_refuses_a_link_between_them(tmp_path, planted):
+    """``run_sweep(write_root=...)`` walks every write (the lock included) from the root, so
+    a directory swapped for a link after its caller checked it is refused, not followed."""
+    root, elsewhere = tmp_path / "out", tmp_path / "outside"
+    elsewhere.mkdir()
+    (root / planted).parent.mkdir(parents=True, exist_ok=True)
+    (root / planted).symlink_to(elsewhere, target_is_directory=True)
+    out = root / "sweeps" / "a"
+    with pytest.raises(UnsafePathError, match="is a symbolic link"):
+        run_sweep(
+            CFG, ["hover"], 1, 2, 3, out_dir=out, progress=False, plots=False, write_root=root
+        )
+    assert list(elsewhere.iterdir()) == []
+
+
+def test_a_sweep_below_a_write_root_gives_the_same_scores(tmp_path, clean):
+    out = tmp_path / "out" / "sweeps" / "a"
+    summary = run_sweep(
+        CFG, ["hover"], 1, 2, 3, out_dir=out, progress=False, plots=True, write_root=out.parents[1]
+    )
+    assert _scores(summary) == clean
+    assert (out / "sum_rate.png").is_file() and (out / ".lock").is_file()
+
+
+def test_a_sweep_outside_its_write_root_is_refused(tmp_path):
+    with pytest.raises(UnsafePathError, match="is not inside root"):
+        run_sweep(
+            CFG,
+            ["hover"],
+            1,
+            2,
+            3,
+            out_dir=tmp_path / "a",
+            progress=False,
+            write_root=tmp_path / "b",
+        )

@@ -467,8 +467,9 @@ def test_end_to_end_with_the_retrained_policy_and_a_paper_dir(
         assert f"scenario preset | `{preset}`" in (out / preset / "results.md").read_text()
     assert meta["retrained"]["run"] and any("min_altitude_m" in c for c in meta["config_changes"])
     # the paper side reused the given sweeps (through a relative link) and computed nothing
-    assert (out / "paper" / "sweeps").is_symlink()
-    assert not Path((out / "paper" / "sweeps").readlink()).is_absolute()
+    # the paper sweeps are resumed where they are (no link planted in the output)
+    assert not (out / "paper" / "sweeps").exists()
+    assert str(paper_reproduction / "sweeps") in (out / "paper" / "reproduce.json").read_text()
     assert meta["sides"]["paper"]["estimate"]["runs_pending"] == 0
     assert meta["sides"]["realistic"]["estimate"]["runs_pending"] > 0
     # the realistic side's compare commands carry the preset, the paper's do not

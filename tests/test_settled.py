@@ -1,11 +1,19 @@
-"""evaluation.settled: paired ratios and settled flight read back from stored runs."""
+"""``studies/settled.py``: paired ratios and settled flight read back from stored runs."""
+
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from evaluation import settled as st
 from evaluation.harness import load_record, load_run, run_sweep
 from mapopt import ScenarioConfig
+
+STUDIES = Path(__file__).resolve().parents[1] / "studies"
+if str(STUDIES) not in sys.path:  # the studies are scripts beside each other, not a package
+    sys.path.insert(0, str(STUDIES))
+import settled as st  # noqa: E402
 
 CFG = ScenarioConfig(n_ues=10).replace(**{"mobility.model": "group_random_waypoint"})
 
@@ -45,6 +53,19 @@ def test_cli_prints_a_table_and_refuses_missing_runs(sweep, capsys):
     assert len(out) == 4 and out[2].startswith("| `hover` | 3 |") and "`random`" in out[3]
     assert st.main([str(sweep), "--runs", "5", "--reference", "hover", "--policies", "random"]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and err.startswith("evaluation.settled: error:")
+    assert err.count("\n") == 1 and err.startswith("settled.py: error:")
     with pytest.raises(ValueError, match="runs=1"):
         st.settled(sweep, "random", "hover", runs=1)
+
+
+def test_runs_as_a_script_from_the_repository_root(sweep):
+    args = [str(sweep), "--runs", "3", "--reference", "hover", "--policies", "random"]
+    proc = subprocess.run(
+        [sys.executable, "studies/settled.py", *args],
+        cwd=STUDIES.parent,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.splitlines()[3].startswith("| `random` | 3 |")

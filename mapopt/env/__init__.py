@@ -1,8 +1,10 @@
 """The multi-agent environment: a batched core and a PettingZoo adapter."""
 
-from mapopt.env.core import VectorEnv, gompertz_delta
+from mapopt.env.core import VectorEnv, gompertz_delta  # noqa: F401 (kept importable)
 
-__all__ = ["VectorEnv", "gompertz_delta", "parallel_env"]
+# gompertz_delta is importable from here but is a reward kernel, not in __all__ (see
+# mapopt.env.core).
+__all__ = ["VectorEnv", "parallel_env"]
 
 
 def parallel_env(config=None, render_mode=None):

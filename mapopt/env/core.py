@@ -39,6 +39,11 @@ from mapopt.scenario import UEPopulation, deploy_ues, draw_demands, step_ues
 from mapopt.targets import assign_targets, cluster_ues, restarts_for, warm_targets
 from mapopt.validation import Boolean, InstanceOf, Integer, Optional, check_memory, validate
 
+# gompertz_delta is the reward's element-wise kernel, evaluated every slot by
+# VectorEnv._rewards with the validated RewardConfig: public, but out of __all__
+# (tests/test_kernels.py checks it maps finite in-range inputs to finite outputs).
+__all__ = ["VectorEnv", "env_bytes"]
+
 _STREAMS = ("deployment", "ues", "traffic", "channel", "clustering")
 #: (agent, other) pairs per chunk of :func:`_nearest` (about 0.5 MB per float temporary).
 _CHUNK_PAIRS = 1 << 16

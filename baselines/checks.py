@@ -13,6 +13,10 @@ One rule for all of them, so a bad call fails alike whichever planner received i
 * ``act`` on a state of another scenario than the one ``reset`` was given (another M,
   another config, for the receding horizon another K) is a ``ValueError`` naming it:
   the plan, the lattice and the NLP were made for that scenario.
+
+It also holds the bounds on the planners' size parameters (``MAX_*``, listed in
+docs/model.md, section 2.2). Every name here is public: the planners of :mod:`baselines`
+import them from this module.
 """
 
 from __future__ import annotations
@@ -24,7 +28,18 @@ import numpy as np
 
 from mapopt.config import ScenarioConfig
 from mapopt.planning import PlannerState, check_planner_state
-from mapopt.validation import Integer, invalid, validate
+from mapopt.validation import InstanceOf, Integer, invalid, validate_fields
+
+__all__ = [
+    "MAX_KMEANS_INIT",
+    "MAX_NLP_TERMS",
+    "MAX_SCORE_ELEMENTS",
+    "MAX_RANDOM_STARTS",
+    "MAX_SEED",
+    "Episode",
+    "check_act",
+    "check_reset",
+]
 
 #: Largest count of random starts (``solve_snapshot``, ``RecedingHorizonSettings``): each is
 #: one to three IPOPT solves of up to seconds of CPU each (their ``max_cpu_time``), so 1000
@@ -49,12 +64,7 @@ MAX_SEED = 2**32 - 1
 _ZONE_TOLERANCE = 1e-9
 
 
-def check_seed(name: str, value: Any) -> int:
-    """An int seed in [0, 2**32 - 1] (scikit-learn's range), or a ValueError naming ``name``."""
-    return validate(name, value, Integer(0, MAX_SEED))
-
-
-def check_state(state: Any, name: str = "state") -> PlannerState:
+def _check_state(state: Any, name: str = "state") -> PlannerState:
     """``state`` itself if it is a valid :class:`PlannerState` with every MAP in the zone."""
     if not isinstance(state, PlannerState):
         raise TypeError(f"{name}={state!r} is invalid: must be a PlannerState")
@@ -75,7 +85,7 @@ def check_state(state: Any, name: str = "state") -> PlannerState:
     return state
 
 
-def check_rng(rng: Any) -> np.random.Generator:
+def _check_rng(rng: Any) -> np.random.Generator:
     """``rng`` itself if it is a numpy Generator (the planner's only source of randomness)."""
     if not isinstance(rng, np.random.Generator):
         raise TypeError(
@@ -90,8 +100,22 @@ class Episode:
     """What ``reset`` fixed for the episode: the scenario every later ``act`` must match."""
 
     n_maps: int
+    """M, the MAPs of the state ``reset`` was given."""
     n_ue_slots: int
+    """K, its UE slots (active or not)."""
     config: ScenarioConfig
+    """Its scenario."""
+
+    def __post_init__(self) -> None:
+        # the table of a Validated class, without its default-constructible contract
+        validate_fields(self, _EPISODE_FIELDS)
+
+
+_EPISODE_FIELDS = {
+    "n_maps": Integer(1),
+    "n_ue_slots": Integer(0),
+    "config": InstanceOf(ScenarioConfig),
+}
 
 
 def _first_difference(a: Any, b: Any, prefix: str = "") -> tuple[str, Any, Any]:
@@ -108,8 +132,8 @@ def _first_difference(a: Any, b: Any, prefix: str = "") -> tuple[str, Any, Any]:
 
 def check_reset(initial_state: Any, rng: Any) -> Episode:
     """Check ``reset``'s arguments; the :class:`Episode` that ``act`` will hold states to."""
-    state = check_state(initial_state, "initial_state")
-    check_rng(rng)
+    state = _check_state(initial_state, "initial_state")
+    _check_rng(rng)
     return Episode(
         np.shape(state.map_positions_m)[0], np.shape(state.ue_positions_m)[0], state.config
     )
@@ -125,7 +149,9 @@ def check_act(state: Any, episode: Episode | None, *, same_ue_slots: bool = Fals
         raise TypeError(f"state={state!r} is invalid: must be a PlannerState")
     if episode is None:
         raise RuntimeError("call reset() before act()")
-    check_state(state)
+    if not isinstance(episode, Episode):
+        raise TypeError(f"episode={episode!r} is invalid: must be an Episode (check_reset's)")
+    _check_state(state)
     m = np.shape(state.map_positions_m)[0]
     if m != episode.n_maps:
         raise invalid(
@@ -151,18 +177,3 @@ def check_act(state: Any, episode: Episode | None, *, same_ue_slots: bool = Fals
             "another scenario)",
         )
     return state
-
-
-__all__ = [
-    "MAX_KMEANS_INIT",
-    "MAX_NLP_TERMS",
-    "MAX_SCORE_ELEMENTS",
-    "MAX_RANDOM_STARTS",
-    "MAX_SEED",
-    "Episode",
-    "check_act",
-    "check_reset",
-    "check_rng",
-    "check_seed",
-    "check_state",
-]

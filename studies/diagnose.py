@@ -3,12 +3,12 @@ in ``learned/README.md`` ("Diagnosis: where DA-PPO loses to the centralized benc
 
 Run from the repository root (nothing is downloaded; every number is seeded)::
 
-    python3 -m evaluation.diagnose --out docs/figures           # 50 deployments, 1000 slots
-    python3 -m evaluation.diagnose --out results/quick --quick  # smoke size, under a minute
+    python3 studies/diagnose.py --out docs/figures           # 50 deployments, 1000 slots
+    python3 studies/diagnose.py --out results/quick --quick  # smoke size, under a minute
 
-It lives in ``evaluation`` because it needs the centralized benchmark (``baselines``)
-beside DA-PPO (``learned``), and neither planner package may import ``baselines`` or
-``evaluation``.
+A study, not product: a script outside the installed package that uses only public names
+of ``mapopt`` and ``evaluation``. It needs the centralized benchmark (``baselines``) beside
+DA-PPO (``learned``), and neither planner package may import the other.
 
 Two sweeps of :func:`evaluation.harness.run_sweep` (so the deployments and numbers are
 those of ``docs/results.md``: run r uses ``scenario_seed(seed, r)``, common random
@@ -18,11 +18,11 @@ variants against tau_c = 200 (the benchmark of the paper's static figure). The s
 kept under ``--cache`` (default ``results/diagnose``) and only missing runs are computed.
 
 A stored run keeps the MAP positions, not who served whom. Every run is therefore
-*replayed*: a fresh :class:`mapopt.env.VectorEnv` with the run's scenario seed is stepped
-with the moves read back from the positions, which reproduces the episode exactly (its
-per-slot sum-rate is checked against the stored one), and each slot's association, aperture
-coverage, capacity, interference and clustering targets are recorded. The replay drives no
-planner; ``mapopt.planning.rollout`` stays the one loop that does.
+*replayed*: :func:`mapopt.planning.rollout` (the one episode loop) drives a
+:class:`PathPlanner` that flies the moves read back from the positions through the run's
+scenario seed, which reproduces the episode exactly (its per-slot sum-rate is checked
+against the stored one), and its ``on_step`` hook records each slot's association,
+aperture coverage, capacity, interference and clustering targets.
 
 The demand not served in a slot splits exactly into three parts:
 
@@ -60,6 +60,7 @@ from mapopt.config import ScenarioConfig
 from mapopt.env.core import VectorEnv
 from mapopt.kinematics import ACTION_NAMES, HOVER, unit_moves
 from mapopt.network import MBS
+from mapopt.planning import PlannerState, rollout
 from mapopt.storage import atomic_write
 from mapopt.units import BPS_PER_GBPS, BPS_PER_MBPS
 from mapopt.validation import Integer, validate
@@ -114,24 +115,41 @@ def moves_from_positions(positions_m: np.ndarray, step_m: float) -> np.ndarray:
     return np.where(match.any(axis=-1), match.argmax(axis=-1), -1)
 
 
+class PathPlanner:
+    """Flies a stored MAP path (T + 1, M, 3): slot t's move indices, or its displacements
+    where a step is no single move of the action set (``moves`` -1 there)."""
+
+    name = "replay"
+
+    def __init__(self, positions_m: np.ndarray, moves: np.ndarray) -> None:
+        self.positions_m = positions_m
+        self.moves = moves
+
+    def reset(self, initial_state: PlannerState, rng: np.random.Generator) -> None:
+        if not np.allclose(initial_state.map_positions_m, self.positions_m[0]):
+            raise ValueError("the path does not start at the seeded deployment")
+
+    def act(self, state: PlannerState) -> np.ndarray:
+        t = state.t
+        if (self.moves[t] >= 0).all():
+            return self.moves[t].astype(np.int64)
+        return self.positions_m[t + 1] - self.positions_m[t]
+
+
 def replay(config: ScenarioConfig, seed: int, positions_m: np.ndarray) -> dict[str, np.ndarray]:
     """Per-slot diagnostics of an episode given by its MAP path (T + 1, M, 3).
 
     Re-plays the seeded scenario with the path's moves (displacements where a step is not
-    one move) and returns arrays with a leading slot axis T: ``sum_rate_bps``,
-    ``demand_bps``, ``n_served`` (T, M + 1; last: MBS), ``in_aperture_frac`` (active UEs
-    inside some MAP's aperture), the three losses ``loss_coverage_bps``,
-    ``loss_capacity_bps``, ``loss_link_bps`` (``loss_interference_bps`` of it), what the MBS
-    serves (``mbs_served_bps``), the UE counts (``n_outside``,
-    ``n_refused``, ``n_short``, split ``n_short_range``, ``n_short_interference``),
-    ``targets_m`` (T, C, 3), ``centres_m`` (T, C, 2, the UE groups' centres),
-    ``target_distance_m`` (T, M) and ``moves`` (T, M).
+    one move) through :func:`mapopt.planning.rollout` and returns arrays with a leading
+    slot axis T: ``sum_rate_bps``, ``demand_bps``, ``n_served`` (T, M + 1; last: MBS),
+    ``in_aperture_frac`` (active UEs inside some MAP's aperture), the three losses
+    ``loss_coverage_bps``, ``loss_capacity_bps``, ``loss_link_bps``
+    (``loss_interference_bps`` of it), what the MBS serves (``mbs_served_bps``), the UE
+    counts (``n_outside``, ``n_refused``, ``n_short``, split ``n_short_range``,
+    ``n_short_interference``), ``targets_m`` (T, C, 3), ``centres_m`` (T, C, 2, the UE
+    groups' centres), ``target_distance_m`` (T, M) and ``moves`` (T, M).
     """
     steps = positions_m.shape[0] - 1
-    env = VectorEnv(config.replace(episode_length_slots=steps), num_envs=1, auto_reset=False)
-    env.reset(seed=int(seed))
-    if not np.allclose(env.map_positions_m[0], positions_m[0]):
-        raise ValueError("the path does not start at the seeded deployment")
     moves = moves_from_positions(positions_m, config.step_m)
     m, c = config.n_maps, config.clusters
     band = config.map_radio.bandwidth_hz
@@ -156,12 +174,8 @@ def replay(config: ScenarioConfig, seed: int, positions_m: np.ndarray) -> dict[s
         "target_distance_m": np.zeros((steps, m)),
         "moves": moves.astype(np.int8),
     }
-    for t in range(steps):
-        if (moves[t] >= 0).all():
-            action: np.ndarray = moves[t][None].astype(np.int64)
-        else:
-            action = (positions_m[t + 1] - positions_m[t])[None]
-        _, _, _, _, info = env.step(action)
+
+    def record(t: int, env: VectorEnv, info: dict[str, Any]) -> None:
         net = info["network"]
         serving, active = net.serving[0], info["state"]["ue_mask"][0]
         demand, served = info["demand_bps"][0], net.served_bps[0]
@@ -200,7 +214,9 @@ def replay(config: ScenarioConfig, seed: int, positions_m: np.ndarray) -> dict[s
         f["targets_m"][t] = env.targets_m[0]
         f["centres_m"][t] = env.ues.centres_m[0]
         f["target_distance_m"][t] = info["target_distance_m"][0]
-    if not np.allclose(env.map_positions_m[0], positions_m[-1]):
+
+    run = rollout(PathPlanner(positions_m, moves), config, int(seed), steps, on_step=record)
+    if not np.allclose(run.map_positions_m[-1], positions_m[-1]):
         raise ValueError("the replay left the stored path")
     return f
 
@@ -282,7 +298,7 @@ def deployment_measures(d: dict, config: ScenarioConfig, settle: int) -> dict[st
     stacked = (pairs < STACK_M).any(axis=1)
     onset = np.flatnonzero(stacked)
     moves = d["moves"].astype(int)
-    reverse = _reversals(moves)
+    reverse = reversals(moves)
     m = config.n_maps
     n_active = np.maximum(d["n_active"].astype(float), 1)
     mean = float(d["sum_rate_bps"].mean())
@@ -340,7 +356,7 @@ def stack_spells(positions_m: np.ndarray) -> np.ndarray:
     return np.stack([np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)], axis=1)
 
 
-def _reversals(moves: np.ndarray) -> np.ndarray:
+def reversals(moves: np.ndarray) -> np.ndarray:
     """(T, M) bool: the move undoes the MAP's previous one (forward after backward, ...)."""
     opposite = np.array([1, 0, 3, 2, 5, 4, -2])  # hover has no opposite
     out = np.zeros(moves.shape, bool)
@@ -648,7 +664,7 @@ def _series(block: dict, p: str, key: str) -> np.ndarray:
     if key == "hover":
         return np.stack([(d["moves"] == HOVER).mean(axis=1) for d in runs]).astype(float)
     if key == "reversal":
-        return np.stack([_reversals(d["moves"].astype(int)).mean(axis=1) for d in runs])
+        return np.stack([reversals(d["moves"].astype(int)).mean(axis=1) for d in runs])
     raise KeyError(key)
 
 
@@ -1130,7 +1146,7 @@ def _finite(value: Any) -> Any:
 
 
 def _command(runs: int, steps: int, static_steps: int, seed: int) -> str:
-    cmd = "python3 -m evaluation.diagnose --out OUT"
+    cmd = "python3 studies/diagnose.py --out OUT"
     if (runs, steps, static_steps) == tuple(QUICK.values()):
         return cmd + " --quick" + (f" --seed {seed}" if seed else "")
     extra = [
@@ -1143,7 +1159,7 @@ def _command(runs: int, steps: int, static_steps: int, seed: int) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python3 -m evaluation.diagnose", description=__doc__.split("\n\n")[0]
+        prog="python3 studies/diagnose.py", description=__doc__.split("\n\n")[0]
     )
     parser.add_argument("--out", default="docs/figures", help="figures and summary go here")
     parser.add_argument(

@@ -7,9 +7,11 @@ deployments (the 95 % interval from the paired differences,
 over the settled slots (:func:`evaluation.reproduce.settled_start` onwards), the
 sum-rate, the MAPs' mean altitude, the share of the active UEs a MAP serves, the
 closest horizontal MAP pair and the mean distance flown per slot. It reads the runs that
-``mapopt compare --out DIR`` (or a reproduce sweep) stored, and plays nothing::
+``mapopt compare --out DIR`` (or a reproduce sweep) stored through the public loader
+(:func:`evaluation.harness.load_run`), and plays nothing. A study, not product: a script
+outside the installed package, run from the repository root::
 
-    python3 -m evaluation.settled runs/val-moving --runs 20 --reference receding-horizon \\
+    python3 studies/settled.py runs/val-moving --runs 20 --reference receding-horizon \\
         --policies centralized,da-ppo,da-ppo:greedy=false
 """
 
@@ -22,8 +24,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from diagnose import pair_distances  # the sibling study (studies/ is this script's path)
 
-from evaluation.diagnose import pair_distances
 from evaluation.harness import load_record, load_run
 from evaluation.policies import parse_policies
 from evaluation.reproduce import paired_ratio, settled_start
@@ -102,7 +104,7 @@ def table(rows: Sequence[Settled], reference: str) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(
-        prog="python3 -m evaluation.settled", description=__doc__.splitlines()[0]
+        prog="python3 studies/settled.py", description=__doc__.splitlines()[0]
     )
     p.add_argument("out_dir", help="a sweep directory (mapopt compare --out DIR)")
     p.add_argument("--reference", required=True, help="the policy string of the reference")
@@ -115,7 +117,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             for pol in [args.reference, *(s.text for s in parse_policies(args.policies))]
         ]
     except (OSError, ValueError) as err:
-        print(f"evaluation.settled: error: {' '.join(str(err).split())}", file=sys.stderr)
+        print(f"settled.py: error: {' '.join(str(err).split())}", file=sys.stderr)
         return 2
     print(table(rows, args.reference), end="")
     return 0
