@@ -9,7 +9,8 @@ One rule for all of them, so a bad call fails alike whichever planner received i
 * every MAP of the state lies in the operating zone (C4, within rounding): a planner's
   moves must meet C4 and C5 on their own, which no move can for a MAP more than a step
   outside, and the environment never produces such a state (its moves end in the zone);
-* ``act`` before ``reset`` is a ``RuntimeError`` ("call reset() before act()");
+* ``act`` before ``reset`` is a :class:`~mapopt.planning.PlannerNotReset` (a ``ValueError``
+  and a ``RuntimeError``: "act before reset: call reset(initial_state, rng) first");
 * ``act`` on a state of another scenario than the one ``reset`` was given (another M,
   another config, for the receding horizon another K) is a ``ValueError`` naming it:
   the plan, the lattice and the NLP were made for that scenario.
@@ -27,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from mapopt.config import ScenarioConfig
-from mapopt.planning import PlannerState, check_planner_state
+from mapopt.planning import PlannerNotReset, PlannerState, check_planner_state
 from mapopt.validation import InstanceOf, Integer, invalid, validate_fields
 
 __all__ = [
@@ -148,7 +149,7 @@ def check_act(state: Any, episode: Episode | None, *, same_ue_slots: bool = Fals
     if not isinstance(state, PlannerState):
         raise TypeError(f"state={state!r} is invalid: must be a PlannerState")
     if episode is None:
-        raise RuntimeError("call reset() before act()")
+        raise PlannerNotReset("act before reset: call reset(initial_state, rng) first")
     if not isinstance(episode, Episode):
         raise TypeError(f"episode={episode!r} is invalid: must be an Episode (check_reset's)")
     _check_state(state)

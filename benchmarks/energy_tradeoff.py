@@ -35,8 +35,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from evaluation.harness import Scores, load_run, run_sweep  # noqa: E402
+from evaluation.harness import Scores, run_sweep  # noqa: E402
 from evaluation.plots import legend_right, new_figure, save_png  # noqa: E402
+from evaluation.store import load_run  # noqa: E402
 from mapopt import ScenarioConfig  # noqa: E402
 from mapopt.energy import level_flight_power_w  # noqa: E402
 from mapopt.units import BITS_PER_MBIT, J_PER_KJ  # noqa: E402

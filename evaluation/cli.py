@@ -15,8 +15,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from evaluation._io import dumps_json
 from evaluation.cost import format_duration
+from evaluation.store import dumps_json
 from mapopt import ScenarioConfig
 from mapopt.config import DELTA_MODES, MOBILITY_MODELS, PRESETS
 from mapopt.energy import VERTICAL_MODELS, RotaryWingConfig
@@ -278,7 +278,7 @@ def default_compare_out(cfg: ScenarioConfig, seed: int, steps: int, policies: li
     different settings never write to the same directory (and the same one resumes)."""
     import hashlib
 
-    from evaluation.harness import sweep_fingerprint
+    from evaluation.store import sweep_fingerprint
 
     if not isinstance(cfg, ScenarioConfig):
         raise TypeError(f"cfg={cfg!r:.80} is invalid: must be a ScenarioConfig")
@@ -303,7 +303,7 @@ def _load_average() -> float | None:
 
 def _conditions(jobs: int, backend: str, load_before: float | None) -> str:
     """The footer line: under which conditions the decision times were measured."""
-    from evaluation.harness import DECISION_THREADS, _cores
+    from evaluation.harness import DECISION_THREADS, cores
 
     where = {
         "local": "in this process" if jobs == 1 else "in loky worker processes",
@@ -318,7 +318,7 @@ def _conditions(jobs: int, backend: str, load_before: float | None) -> str:
     )
     return (
         f"decision times: {DECISION_THREADS} thread per planner, --jobs {at_once} "
-        f"({backend} backend, {where}), {_cores()} cores, {load}"
+        f"({backend} backend, {where}), {cores()} cores, {load}"
     )
 
 

@@ -7,18 +7,16 @@ the UE trajectories, the demands and the channel draws depend on that seed
 alone, see :class:`mapopt.env.VectorEnv`), and the planner's generator is
 seeded separately by :func:`planner_seed` ``(seed, r)``.
 
-Each finished (policy, run) is written at once, atomically (temporary file, then
-:func:`os.replace`), to ``DIR/runs/<policy-slug>/run_NNNNN.npz`` with its record
-``run_NNNNN.json`` beside it; the record is written last and marks the run done. The
-record carries the layout's schema version, the sha256 of the arrays and the sha256 of
-every other field of the record (``record_sha256``), and every stored run is validated
-when it is read (both checksums, shapes, finite and physically possible values, see
-:func:`load_run`): a run that fails (another policy's run copied into this one's
-directory included) is named on stderr and computed again. One sweep at a time writes
-to a directory (the lock ``DIR/.lock``). Every file and directory below ``DIR`` is
-written through :mod:`mapopt.storage`: a link planted there (at a directory, a file or
-the lock) is refused (:class:`~mapopt.storage.UnsafePathError`, a ``ValueError``) or
-replaced, never followed, so nothing outside ``DIR`` is opened for writing. A sweep
+Each finished (policy, run) is written at once, atomically, in the layout of
+:mod:`evaluation.store` (``DIR/runs/<policy-slug>/run_NNNNN.npz`` and its checksummed
+record ``run_NNNNN.json``, written last: it marks the run done), and every stored run is
+validated when it is read (see :func:`evaluation.store.load_run`): a run that fails
+(another policy's run copied into this one's directory included) is named on stderr and
+computed again. One sweep at a time writes to a directory (the lock ``DIR/.lock``). Every
+file and directory below ``DIR`` is written through :mod:`mapopt.storage`: a link planted
+there (at a directory, a file or the lock) is refused
+(:class:`~mapopt.storage.UnsafePathError`, a ``ValueError``) or replaced, never followed,
+so nothing outside ``DIR`` is opened for writing. A sweep
 that is interrupted and started again with the same arguments computes only the
 missing runs, and its final numbers equal those of an uninterrupted sweep. The summary
 is always computed from the files. Runs are keyed on the config, the seed, the slot
@@ -57,12 +55,9 @@ the energy model), ``per_slot.csv`` and the figures of :mod:`evaluation.plots`
 from __future__ import annotations
 
 import csv
-import hashlib
 import io
-import json
 import math
 import os
-import re
 import sys
 import time
 import uuid
@@ -73,14 +68,30 @@ from typing import Any
 
 import numpy as np
 
-from evaluation._io import DirectoryLock, as_path, dumps_json, loads_json
 from evaluation.cost import COST_MODEL, format_duration
 from evaluation.policies import PolicyError, parse_policies, parse_policy
+from evaluation.stats import ci95_halfwidth
+from evaluation.store import (
+    ARRAY_KEYS,
+    DirectoryLock,
+    StoredRunError,
+    config_to_json,
+    dumps_json,
+    json_default,
+    load_run,
+    loads_json,
+    policy_slug,
+    read_run,
+    run_paths,
+    save_run,
+    sweep_fingerprint,
+    write_json,
+)
 from mapopt.config import ScenarioConfig
 from mapopt.energy import RotaryWingConfig, slot_energy_j
 from mapopt.env.core import env_bytes
 from mapopt.planning import Planner, Rollout, rollout
-from mapopt.storage import atomic_write, make_directory
+from mapopt.storage import as_path, atomic_write, make_directory
 from mapopt.units import BITS_PER_MBIT, BPS_PER_MBPS, J_PER_KJ, MS_PER_S
 from mapopt.validation import (
     AnyOf,
@@ -89,7 +100,6 @@ from mapopt.validation import (
     Integer,
     Optional,
     Options,
-    as_float_array,
     available_memory_bytes,
     invalid,
     invalid_type,
@@ -170,21 +180,6 @@ def run_episode(
     return rollout(planner, config, scenario_seed, steps, planner_seed=planner_seed)
 
 
-# -- one task: (policy, run) ---------------------------------------------------------------
-
-_ARRAY_KEYS = (  # the fields of a Rollout kept in a run's .npz
-    "sum_rate_bps",
-    "total_demand_bps",
-    "load",
-    "coverage",
-    "violations",
-    "decision_s",
-    "map_positions_m",
-    "ue_xy_m",
-    "ue_mask",
-)
-
-
 # Planners built in this process for the sweep ``_built["sweep"]``: one per policy and worker.
 _built: dict[str, Any] = {"sweep": None, "planners": {}}
 
@@ -207,7 +202,7 @@ def _planner(policy: str, sweep: str) -> Planner:
 def planner_identity(planner: Planner) -> Any:
     """The planner's ``identity`` as stored in a run record (JSON values; None: it has none)."""
     identity = getattr(planner, "identity", None)
-    return None if identity is None else loads_json(dumps_json(identity, default=_json_default))
+    return None if identity is None else loads_json(dumps_json(identity, default=json_default))
 
 
 def _task(
@@ -232,7 +227,7 @@ def _task(
             f"policy {policy!r} failed in run {run}: {type(err).__name__}: {text}"
         ) from None
     wall = time.perf_counter() - wall
-    arrays = {key: getattr(out, key) for key in _ARRAY_KEYS}
+    arrays = {key: getattr(out, key) for key in ARRAY_KEYS}
     total_demand = float(out.total_demand_bps.sum())
     record = {
         "policy": policy,
@@ -265,385 +260,6 @@ def _task_in(cwd: str, *task: Any) -> tuple[dict[str, Any], dict[str, np.ndarray
 
 
 # -- files ---------------------------------------------------------------------------------
-
-
-def policy_slug(policy: str) -> str:
-    """File-system name of a policy string: readable, and unique through a short hash.
-
-    >>> policy_slug("centralized:tau=10")
-    'centralized_tau-10-...'
-    """
-    policy = validate("policy", policy, _POLICY)
-    readable = re.sub(r"[^A-Za-z0-9.-]+", "_", policy.replace("=", "-")).strip("_") or "policy"
-    digest = hashlib.sha1(policy.encode()).hexdigest()[:8]
-    return f"{readable[:60]}-{digest}"
-
-
-def run_paths(out_dir: str | os.PathLike, policy: str, run: int) -> tuple[Path, Path]:
-    """(npz, json) paths of one (policy, run) of the sweep in ``out_dir``."""
-    out, run = as_path("out_dir", out_dir), validate("run", run, _SEED)
-    base = out / "runs" / policy_slug(policy) / f"run_{run:05d}"
-    return base.with_suffix(".npz"), base.with_suffix(".json")
-
-
-def _write_json(path: Path, data: Any, root: str | os.PathLike | None = None) -> None:
-    text = dumps_json(data, indent=2, default=_json_default)  # strict: no NaN
-    atomic_write(path, lambda f: f.write(text + "\n"), binary=False, root=root)
-
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, np.floating):
-        return float(value)
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
-
-
-def config_to_json(config: ScenarioConfig) -> dict[str, Any]:
-    """``config.to_dict()`` for strict JSON: an infinite value (an unlimited sensing range)
-    is written as the string ``"inf"`` (``"-inf"``); :func:`config_from_json` reads it back.
-
-    >>> config_to_json(ScenarioConfig())["observation"]["sensing_range_m"]
-    'inf'
-    """
-    validate("config", config, InstanceOf(ScenarioConfig))
-
-    def safe(value: Any) -> Any:
-        if isinstance(value, dict):
-            return {k: safe(v) for k, v in value.items()}
-        if isinstance(value, list | tuple):
-            return [safe(v) for v in value]
-        if isinstance(value, float) and math.isinf(value):
-            return "inf" if value > 0 else "-inf"
-        return value
-
-    return safe(config.to_dict())
-
-
-def config_from_json(data: dict[str, Any]) -> ScenarioConfig:
-    """The :class:`~mapopt.config.ScenarioConfig` of a ``config`` written by
-    :func:`config_to_json` (``summary.json``, ``sweep.json``).
-
-    >>> config_from_json(config_to_json(ScenarioConfig())) == ScenarioConfig()
-    True
-    """
-
-    def back(value: Any) -> Any:
-        if isinstance(value, dict):
-            return {k: back(v) for k, v in value.items()}
-        if isinstance(value, list):
-            return [back(v) for v in value]
-        if value in ("inf", "-inf"):
-            return float(value)
-        return value
-
-    return ScenarioConfig.from_dict(back(data))
-
-
-RUN_SCHEMA = "mapopt.run"
-"""Value of the ``schema`` key of every run record."""
-RUN_SCHEMA_VERSION = 2
-"""Version of the run files' layout; records of another version (or none: older mapopt)
-are recomputed. 2: ``record_sha256`` covers the record, ``fingerprint`` and
-``planner_identity`` are required."""
-_TOLERANCE = 1e-9  # relative slack of the physical bounds (rounding only)
-
-
-class StoredRunError(ValueError):
-    """A stored run that fails validation; the message names the file and the reason."""
-
-    def __init__(self, path: Path, reason: str) -> None:
-        super().__init__(f"{path}: {reason}")
-        self.path = Path(path)
-        self.reason = reason
-
-
-def arrays_digest(arrays: dict[str, np.ndarray]) -> str:
-    """sha256 of a run's arrays: each key's name, dtype, shape and bytes, keys sorted."""
-    validate("arrays", arrays, InstanceOf(dict, "a dict of arrays (a run's)"))
-    h = hashlib.sha256()
-    for key in sorted(arrays):
-        a = np.ascontiguousarray(arrays[key])
-        h.update(f"{key}|{a.dtype.str}|{a.shape}|".encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
-
-
-def record_digest(record: dict[str, Any]) -> str:
-    """sha256 of a run record's canonical JSON (keys sorted, no spaces) without its
-    ``record_sha256``: every field that a score or a decision reads is covered."""
-    validate("record", record, InstanceOf(dict, "a run record (a dict)"))
-    body = {key: value for key, value in record.items() if key != "record_sha256"}
-    text = json.dumps(
-        body, sort_keys=True, separators=(",", ":"), allow_nan=False, default=_json_default
-    )
-    return hashlib.sha256(text.encode()).hexdigest()
-
-
-def _save_run(
-    out_dir: Path, record: dict[str, Any], arrays: dict[str, np.ndarray], root: Path
-) -> None:
-    npz, js = run_paths(out_dir, record["policy"], record["run"])
-    arrays = {key: np.asarray(arrays[key]) for key in _ARRAY_KEYS}
-    record = {
-        "schema": RUN_SCHEMA,
-        "schema_version": RUN_SCHEMA_VERSION,
-        **record,
-        "n_maps": int(arrays["load"].shape[1]),
-        "k_max": int(arrays["ue_mask"].shape[1]),
-        "arrays_sha256": arrays_digest(arrays),
-    }
-    record = loads_json(dumps_json(record, default=_json_default))  # as it will be read back
-    record["record_sha256"] = record_digest(record)
-    atomic_write(npz, lambda f: np.savez_compressed(f, **arrays), root=root)
-    _write_json(js, record, root=root)  # last: its presence marks the run done
-
-
-def _read_run(
-    out_dir: str | os.PathLike,
-    policy: str,
-    run: int,
-    *,
-    fingerprint: str | None = None,
-    config: ScenarioConfig | None = None,
-    steps: int | None = None,
-) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """(record, arrays) of one stored run, validated; :class:`StoredRunError` if they fail.
-
-    Checked: the record parses as strict JSON, has this schema version, matches its
-    ``record_sha256``, belongs to this sweep (``fingerprint``: an intact run of another
-    sweep raises a plain ``ValueError``) and to this policy and run (another policy's
-    run of this sweep is a :class:`StoredRunError`: recomputed); the arrays load,
-    match the record's checksum, have the shapes of ``steps`` slots, M MAPs and K UE
-    slots (the record's, and ``config``'s when given), are finite and physically possible (rates
-    between 0 and the demand, load and coverage in [0, 1], no negative counts
-    or times, positions inside the zone); the record's scores are those of
-    the arrays.
-    """
-    npz, js = run_paths(out_dir, policy, run)
-    try:
-        record = loads_json(js.read_text())
-    except FileNotFoundError:
-        raise StoredRunError(js, "missing") from None
-    except (OSError, ValueError) as err:  # UnicodeDecodeError and JSONDecodeError too
-        raise StoredRunError(js, f"unreadable record ({_one_line(err)})") from None
-    if not isinstance(record, dict):
-        raise StoredRunError(js, "the record is not a JSON object")
-    current = (
-        record.get("schema") == RUN_SCHEMA and record.get("schema_version") == RUN_SCHEMA_VERSION
-    )
-    if current:  # older layouts have no record checksum: the version check below names them
-        _check_record_digest(js, record)
-    if fingerprint is not None and record.get("fingerprint", fingerprint) != fingerprint:
-        raise ValueError(f"{js} belongs to another sweep; use a fresh output directory")
-    if record.get("policy") != policy:  # e.g. another policy's run copied here: play it again
-        raise StoredRunError(js, f"a run of policy {record.get('policy')!r}, not {policy!r}")
-    if "schema_version" not in record:
-        raise StoredRunError(js, "no schema version (written by an older mapopt)")
-    if record.get("schema") != RUN_SCHEMA or record["schema_version"] != RUN_SCHEMA_VERSION:
-        raise StoredRunError(
-            js,
-            f"schema {record.get('schema')!r} version {record['schema_version']!r}; "
-            f"this code reads {RUN_SCHEMA!r} version {RUN_SCHEMA_VERSION}",
-        )
-    _check_record(js, record, policy, run, steps, config)
-    try:
-        with open(npz, "rb") as f:
-            if f.read(4) != b"PK\x03\x04":
-                raise StoredRunError(npz, "unreadable (not an .npz archive)")
-        with np.load(npz, allow_pickle=False) as data:
-            missing = [key for key in _ARRAY_KEYS if key not in data.files]
-            if missing:
-                raise StoredRunError(npz, f"lacks array(s) {', '.join(missing)}")
-            arrays = {key: data[key] for key in _ARRAY_KEYS}
-    except StoredRunError:
-        raise
-    except FileNotFoundError:
-        raise StoredRunError(npz, "missing") from None
-    except Exception as err:  # BadZipFile, bad CRC-32, zlib.error, EOFError, ValueError, ...
-        raise StoredRunError(npz, f"unreadable ({type(err).__name__}: {_one_line(err)})") from None
-    _check_arrays(npz, arrays, record, config)
-    if arrays_digest(arrays) != record["arrays_sha256"]:
-        raise StoredRunError(npz, "checksum mismatch")
-    _check_scores(js, record, arrays)
-    return record, arrays
-
-
-def _check_record_digest(js: Path, record: dict[str, Any]) -> None:
-    digest = record.get("record_sha256")
-    if not (isinstance(digest, str) and re.fullmatch(r"[0-9a-f]{64}", digest)):
-        raise StoredRunError(
-            js, f"record_sha256={digest!r} is invalid: must be a sha256 hex digest"
-        )
-    try:
-        actual = record_digest(record)
-    except (TypeError, ValueError) as err:  # a number beyond float range (1e400 reads as inf)
-        raise StoredRunError(js, f"unreadable record ({_one_line(err)})") from None
-    if actual != digest:
-        raise StoredRunError(js, "record checksum mismatch (a field was edited or damaged)")
-
-
-def _one_line(err: BaseException) -> str:
-    return " ".join(str(err).split())[:200] or type(err).__name__
-
-
-def _is_int(value: Any, low: int = 0) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and value >= low
-
-
-def _is_real(value: Any) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-
-
-def _check_record(
-    js: Path,
-    record: dict[str, Any],
-    policy: str,
-    run: int,
-    steps: int | None,
-    config: ScenarioConfig | None,
-) -> None:
-    def fail(key: str, allowed: str) -> None:
-        raise StoredRunError(js, f"{key}={record.get(key)!r} is invalid: must be {allowed}")
-
-    if record.get("policy") != policy:
-        fail("policy", repr(policy))
-    if record.get("run") != run or not _is_int(record.get("run")):
-        fail("run", str(run))
-    if not _is_int(record.get("steps"), 1) or (steps is not None and record["steps"] != steps):
-        fail("steps", "an integer >= 1" if steps is None else str(steps))
-    if not _is_int(record.get("n_maps"), 1) or (
-        config is not None and record["n_maps"] != config.n_maps
-    ):
-        fail("n_maps", "an integer >= 1" if config is None else str(config.n_maps))
-    if not _is_int(record.get("k_max")) or (
-        config is not None and record["k_max"] != config.ue_capacity
-    ):
-        fail("k_max", "an integer >= 0" if config is None else str(config.ue_capacity))
-    digest = record.get("arrays_sha256")
-    if not (isinstance(digest, str) and re.fullmatch(r"[0-9a-f]{64}", digest)):
-        fail("arrays_sha256", "a sha256 hex digest")
-    if not (_is_real(record.get("sum_rate_mbps")) and record["sum_rate_mbps"] >= 0):
-        fail("sum_rate_mbps", "a finite number >= 0")
-    served = record.get("served_fraction", "absent")
-    if served is not None and not (_is_real(served) and 0 <= served <= 1 + _TOLERANCE):
-        fail("served_fraction", "None or a number in [0, 1]")
-    if not _is_int(record.get("violations")):
-        fail("violations", "an integer >= 0")
-    if record.get("failures", "absent") is not None and not _is_int(record.get("failures")):
-        fail("failures", "None or an integer >= 0")
-    fingerprint = record.get("fingerprint")
-    if not (isinstance(fingerprint, str) and re.fullmatch(r"[0-9a-f]{64}", fingerprint)):
-        fail("fingerprint", "a sweep fingerprint (a sha256 hex digest)")
-    if "planner_identity" not in record:
-        fail("planner_identity", "present (None for a planner without an identity)")
-    if not (_is_real(record.get("decision_ms_mean")) and record["decision_ms_mean"] >= 0):
-        fail("decision_ms_mean", "a finite number >= 0")
-
-
-def _check_arrays(
-    npz: Path, a: dict[str, np.ndarray], record: dict[str, Any], config: ScenarioConfig | None
-) -> None:
-    t, m, k = record["steps"], record["n_maps"], record["k_max"]
-    shapes = {
-        "sum_rate_bps": (t,),
-        "total_demand_bps": (t,),
-        "load": (t, m),
-        "coverage": (t,),
-        "violations": (t,),
-        "decision_s": (t,),
-        "map_positions_m": (t + 1, m, 3),
-        "ue_xy_m": (t + 1, k, 2),
-        "ue_mask": (t + 1, k),
-    }
-    for key, shape in shapes.items():
-        if a[key].shape != shape:
-            raise StoredRunError(
-                npz,
-                f"{key} has shape {a[key].shape}; the record (steps={t}, n_maps={m}, "
-                f"k_max={k}) needs {shape}",
-            )
-        kind = {"violations": "iu", "ue_mask": "b"}.get(key, "f")
-        if a[key].dtype.kind not in kind:
-            raise StoredRunError(npz, f"{key} has dtype {a[key].dtype}")
-        if kind == "f" and not np.isfinite(a[key]).all():
-            raise StoredRunError(npz, f"{key} holds NaN or infinite values")
-
-    def bound(key: str, ok: np.ndarray, allowed: str) -> None:
-        if not ok.all():
-            bad = np.argwhere(~ok)[0]
-            value = a[key][tuple(bad)].item()
-            raise StoredRunError(
-                npz, f"{key}[{', '.join(map(str, bad))}]={value!r} is outside {allowed}"
-            )
-
-    rate, demand = a["sum_rate_bps"], a["total_demand_bps"]
-    bound("total_demand_bps", demand >= 0, "[0, inf)")
-    bound("sum_rate_bps", rate >= 0, "[0, inf)")
-    bound("sum_rate_bps", rate <= demand * (1 + _TOLERANCE), "[0, total_demand_bps] (the demand)")
-    one = 1 + _TOLERANCE
-    bound("load", (a["load"] >= 0) & (a["load"] <= one), "[0, 1]")
-    bound("coverage", (a["coverage"] >= 0) & (a["coverage"] <= one), "[0, 1]")
-    bound("violations", a["violations"] >= 0, "[0, inf)")
-    bound("decision_s", a["decision_s"] >= 0, "[0, inf)")
-    if config is not None:
-        low, high = np.asarray(config.zone_low_m), np.asarray(config.zone_high_m)
-        slack = _TOLERANCE * max(1.0, float(np.abs(high).max()))
-        pos = a["map_positions_m"]
-        bound("map_positions_m", (pos >= low - slack) & (pos <= high + slack), "the zone")
-        xy, active = a["ue_xy_m"], a["ue_mask"][..., None]
-        w = float(config.area_size_m) * (1 + 1e-6)  # float32 positions
-        bound("ue_xy_m", ~active | ((xy >= -1e-6 * w) & (xy <= w)), "the area")
-
-
-def _check_scores(js: Path, record: dict[str, Any], a: dict[str, np.ndarray]) -> None:
-    """The record's summary numbers must be those of its arrays (same formulas)."""
-    total = float(a["total_demand_bps"].sum())
-    served = float(a["sum_rate_bps"].sum()) / total if total > 0 else None
-    expected = {
-        "sum_rate_mbps": float(a["sum_rate_bps"].mean()) / BPS_PER_MBPS,
-        "served_fraction": served,
-        "violations": int(a["violations"].sum()),
-    }
-    for key, value in expected.items():
-        stored = record[key]
-        if (value is None) != (stored is None) or (
-            value is not None and not math.isclose(stored, value, rel_tol=1e-12, abs_tol=1e-12)
-        ):
-            raise StoredRunError(js, f"{key}={stored!r} is not that of the arrays ({value!r})")
-
-
-def load_run(
-    out_dir: str | os.PathLike,
-    policy: str,
-    run: int,
-    *,
-    config: ScenarioConfig | None = None,
-) -> dict[str, np.ndarray]:
-    """The per-slot arrays of one finished (policy, run), named as the fields of
-    :class:`~mapopt.planning.Rollout`; validated (``config``: also against its
-    sizes and zone), :class:`StoredRunError` (a ``ValueError``) naming the file if not."""
-    validate("config", config, Optional(InstanceOf(ScenarioConfig)))
-    return _read_run(*_stored_run(out_dir, policy, run), config=config)[1]
-
-
-def load_record(out_dir: str | os.PathLike, policy: str, run: int) -> dict[str, Any]:
-    """The JSON record of one finished (policy, run), validated with its arrays."""
-    return _read_run(*_stored_run(out_dir, policy, run))[0]
-
-
-def _stored_run(out_dir: Any, policy: Any, run: Any) -> tuple[Path, str, int]:
-    """The checked arguments of a reader of one stored run: ``out_dir`` an existing
-    directory, and a run of ``policy`` stored there (a ``ValueError`` naming which not)."""
-    out = as_path("out_dir", out_dir)
-    _, js = run_paths(out, policy, run)
-    if not out.is_dir():
-        raise invalid("out_dir", out_dir, "an existing sweep directory")
-    if not js.is_file():
-        raise StoredRunError(js, f"missing: no run {run} of policy {policy!r} is stored there")
-    return out, policy, int(run)
 
 
 def run_energy_j(
@@ -693,13 +309,13 @@ def _is_done(
     if not (npz.is_file() and js.is_file()):
         return False  # not written yet, or torn before its record: nothing to report
     try:
-        record, _ = _read_run(
+        record, _ = read_run(
             out_dir, policy, run, fingerprint=fingerprint, config=config, steps=steps
         )
     except StoredRunError as err:
         print(f"{err}; recomputing", file=sys.stderr, flush=True)
         return False
-    stored = record["planner_identity"]  # required: _read_run checked it is there
+    stored = record["planner_identity"]  # required: read_run checked it is there
     if stored != identity:
         print(
             f"{js}: played by another {policy!r} ({_identity_change(stored, identity)}); "
@@ -711,128 +327,12 @@ def _is_done(
     return True
 
 
-def run_is_stored(out_dir: str | os.PathLike, policy: str, run: int, identity: Any) -> bool:
-    """Whether (policy, run) has an intact record (this layout, its checksum) in
-    ``out_dir`` written by a planner of this ``identity``: a cheap look at the record,
-    without the arrays' validation that :func:`run_sweep` does before reusing it."""
-    _, js = run_paths(out_dir, policy, run)
-    try:
-        record = loads_json(js.read_text())
-        if not isinstance(record, dict) or record.get("schema_version") != RUN_SCHEMA_VERSION:
-            return False
-        _check_record_digest(js, record)
-    except (OSError, ValueError):  # StoredRunError too
-        return False
-    return "planner_identity" in record and record["planner_identity"] == identity
-
-
 def _identity_change(stored: Any, now: Any) -> str:
     """The fields in which two planner identities differ, as ``key: old -> new``."""
     if not (isinstance(stored, dict) and isinstance(now, dict)):
         return f"identity {stored!r} -> {now!r}"
     keys = [k for k in {**stored, **now} if stored.get(k) != now.get(k)]
     return ", ".join(f"{k}: {stored.get(k)!r} -> {now.get(k)!r}" for k in keys)
-
-
-def sweep_fingerprint(config: ScenarioConfig, seed: int, steps: int) -> str:
-    """What makes two sweeps' runs interchangeable: the config, the seed and the slot count."""
-    validate("config", config, InstanceOf(ScenarioConfig))
-    seed, steps = validate("seed", seed, _SEED), validate("steps", steps, Integer(1))
-    text = json.dumps(
-        {"config": config.to_dict(), "seed": seed, "steps": steps},
-        sort_keys=True,
-        default=_json_default,
-    )
-    return hashlib.sha256(text.encode()).hexdigest()
-
-
-# -- scores --------------------------------------------------------------------------------
-
-
-def _samples(name: str, value: Any, max_ndim: int) -> np.ndarray:
-    """A finite float array of 1 to ``max_ndim`` dimensions with at least one sample."""
-    try:
-        x = as_float_array(name, value)
-    except ValueError as err:  # "x contains NaN": said as "x is invalid" (a one-letter name)
-        raise ValueError(f"{name} is invalid: must be finite numeric samples ({err})") from None
-    if not 1 <= x.ndim <= max_ndim or x.shape[0] == 0:
-        shape = "(N,)" if max_ndim == 1 else "(N,) or (N, T)"
-        raise invalid(name, f"an array of shape {x.shape}", f"an array of shape {shape}, N >= 1")
-    return x
-
-
-def ci95_halfwidth(samples: np.ndarray, axis: int = 0) -> np.ndarray | float:
-    """Half-width of the 95 % t confidence interval of the mean along ``axis`` (NaN with
-    fewer than 2 samples: no interval exists; callers store it as None).
-
-    ``samples``: finite, (N,) or (N, T) as the harness passes them.
-    """
-    from scipy import stats
-
-    x = _samples("samples", samples, 2)
-    axis = validate("axis", axis, Integer(-x.ndim, x.ndim - 1))
-    n = x.shape[axis]
-    if n < 2:
-        shape = np.delete(np.asarray(x.shape), axis)
-        return float("nan") if shape.size == 0 else np.full(tuple(shape), np.nan)
-    with np.errstate(over="ignore", invalid="ignore"):  # an overflow is redone below
-        std = x.std(axis=axis, ddof=1)
-    if not np.all(np.isfinite(std)):  # squares beyond the float range: the same std, scaled
-        scale = np.max(np.abs(x), axis=axis, keepdims=True)
-        std = (x / scale).std(axis=axis, ddof=1) * np.squeeze(scale, axis=axis)
-    with np.errstate(over="ignore"):  # refused below
-        half = stats.t.ppf(0.975, n - 1) * std / math.sqrt(n)
-    if not np.all(np.isfinite(half)):
-        raise invalid("samples", "an array", "values whose 95 % interval is finite (too spread)")
-    return float(half) if np.ndim(half) == 0 else half
-
-
-@dataclass(frozen=True)
-class Interval:
-    """A mean over runs and the half-width of its 95 % t interval (NaN with fewer than 2)."""
-
-    mean: float
-    ci95: float
-    n: int
-
-    @property
-    def lo(self) -> float:
-        return self.mean - self.ci95
-
-    @property
-    def hi(self) -> float:
-        return self.mean + self.ci95
-
-    @property
-    def sign(self) -> int:
-        """+1 when the interval lies above 0, -1 below, 0 when it holds 0 (or is unknown)."""
-        return 1 if self.lo > 0 else -1 if self.hi < 0 else 0
-
-
-def interval(x: Any) -> Interval:
-    """The mean of ``x`` (finite, (N,), N >= 1) over runs with its 95 % t interval."""
-    x = _samples("x", x, 1)
-    with np.errstate(over="ignore", invalid="ignore"):  # an overflow is redone below
-        mean = float(x.mean())
-    if not math.isfinite(mean):  # a sum beyond the float range: the same mean, scaled
-        scale = float(np.max(np.abs(x)))
-        mean = float((x / scale).mean()) * scale
-    return Interval(mean, float(ci95_halfwidth(x)), int(x.size))
-
-
-def paired(a: Any, b: Any) -> Interval:
-    """The mean per-run difference a - b with its 95 % interval (runs paired by seed)."""
-    a, b = _samples("a", a, 1), _samples("b", b, 1)
-    if a.shape != b.shape:
-        raise ValueError(
-            f"a={a.shape} and b={b.shape} (shapes) are invalid: must be equal "
-            "(paired runs need equal shapes)"
-        )
-    with np.errstate(over="ignore", invalid="ignore"):  # refused below
-        diff = a - b
-    if not np.all(np.isfinite(diff)):
-        raise invalid("a", "an array", "values whose differences from b are finite")
-    return interval(diff)
 
 
 def _finite_or_none(value: float) -> float | None:
@@ -1054,7 +554,7 @@ def summarise(
     slots: dict[str, dict[str, np.ndarray]] = {}
     for policy in policies:
         stored = [
-            _read_run(out, policy, r, fingerprint=fingerprint, config=config, steps=steps)
+            read_run(out, policy, r, fingerprint=fingerprint, config=config, steps=steps)
             for r in range(runs)
         ]
         records, arrays = [rec for rec, _ in stored], [arr for _, arr in stored]
@@ -1112,7 +612,7 @@ def write_outputs(
     out = summary.out_dir
     root = out if root is None else as_path("root", root)
     files = {"summary": out / "summary.json", "per_slot": out / "per_slot.csv"}
-    _write_json(files["summary"], summary.to_dict(), root=root)
+    write_json(files["summary"], summary.to_dict(), root=root)
     buf = io.StringIO()
     writer = csv.writer(buf)
     writer.writerow(PER_SLOT_COLUMNS)
@@ -1282,7 +782,7 @@ def planner_bytes(policy: str, config: ScenarioConfig) -> int:
 
 
 def run_bytes(config: ScenarioConfig, steps: int) -> int:
-    """Bytes of one stored run's arrays (:data:`_ARRAY_KEYS`) for ``steps`` slots."""
+    """Bytes of one stored run's arrays (:data:`ARRAY_KEYS`) for ``steps`` slots."""
     k = config.mobility.max_ues or config.n_ues
     m = config.n_maps
     per_slot = 8 * 5 + 8 * m  # the (T,) series and load (T, M)
@@ -1313,7 +813,7 @@ def estimate_sweep(
     stored = run_bytes(config, steps)
     tasks = runs * len(policies)
     in_process = jobs == 1 and backend == "local"
-    parallel = 1 if in_process else max(1, min(tasks, _cores() if jobs == -1 else jobs))
+    parallel = 1 if in_process else max(1, min(tasks, cores() if jobs == -1 else jobs))
     # the environment's own estimate where it exceeds the per-link one: its M x M arrays
     # dominate at many MAPs (100 000 MAPs: 671 GiB, refused here, not inside run 0)
     links = ENV_BYTES_PER_LINK * (config.n_maps + 1) * k
@@ -1365,7 +865,7 @@ def _execute_loky(
 
     from joblib.externals.loky import ProcessPoolExecutor
 
-    workers = min(len(tasks), _cores() if jobs == -1 else jobs)
+    workers = min(len(tasks), cores() if jobs == -1 else jobs)
     env = {name: "1" for name in _THREAD_VARIABLES}
     pool = ProcessPoolExecutor(
         max_workers=workers,
@@ -1391,7 +891,8 @@ def _execute_loky(
         pool.shutdown(wait=True, kill_workers=not clean)
 
 
-def _cores() -> int:
+def cores() -> int:
+    """CPU cores this process may run on (its affinity on Linux): what ``jobs=-1`` uses."""
     try:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
@@ -1622,7 +1123,7 @@ def run_sweep(
     One sweep at a time writes to ``out_dir``: it holds the lock
     ``out_dir/.lock`` until it returns (the system drops it if the process
     dies), and a second sweep on the same directory raises
-    :class:`~evaluation._io.DirectoryBusy` (a ``ValueError`` naming the
+    :class:`~evaluation.store.DirectoryBusy` (a ``ValueError`` naming the
     directory and the holder's pid) instead of waiting.
 
     Raises ``ValueError`` (a :class:`~evaluation.policies.PolicyError` for
@@ -1663,7 +1164,7 @@ def run_sweep(
                 )
         for name in names:  # a link planted at runs/ or runs/<slug> is refused before any run
             make_directory(out / "runs" / policy_slug(name), root=root)
-        _write_json(
+        write_json(
             manifest,
             {
                 "fingerprint": fingerprint,
@@ -1696,7 +1197,7 @@ def run_sweep(
 
             def done(result: tuple[dict[str, Any], dict[str, np.ndarray]]) -> None:
                 record, arrays = result
-                _save_run(out, record, arrays, root)
+                save_run(out, record, arrays, root)
                 bar.set_postfix_str(f"{record['policy']} #{record['run']}", refresh=False)
                 bar.update(1)
 
@@ -1711,34 +1212,18 @@ def run_sweep(
 
 __all__ = [
     "BACKENDS",
-    "Interval",
     "PER_SLOT_COLUMNS",
     "SUMMARY_KEYS",
     "PlannerRunError",
-    "RUN_SCHEMA_VERSION",
     "Scores",
-    "StoredRunError",
     "Summary",
-    "arrays_digest",
-    "ci95_halfwidth",
-    "record_digest",
-    "config_from_json",
-    "config_to_json",
     "energy_model_to_json",
-    "interval",
-    "load_record",
-    "load_run",
-    "paired",
     "planner_identity",
     "planner_seed",
-    "policy_slug",
     "run_energy_j",
     "run_episode",
-    "run_is_stored",
-    "run_paths",
     "run_sweep",
     "scenario_seed",
     "summarise",
-    "sweep_fingerprint",
     "write_outputs",
 ]

@@ -77,19 +77,9 @@ from typing import Any, ClassVar
 import numpy as np
 
 from baselines.receding_horizon import SCALE_OPTIONS
-from evaluation._io import as_path, dumps_json
 from evaluation.cost import COST_MODEL, CostModel
 from evaluation.cost import format_duration as _duration
-from evaluation.harness import (
-    Summary,
-    _cores,
-    load_run,
-    paired,
-    planner_identity,
-    run_is_stored,
-    run_paths,
-    run_sweep,
-)
+from evaluation.harness import Summary, cores, planner_identity, run_sweep
 from evaluation.policies import (
     LEARNED,
     PolicyError,
@@ -98,8 +88,10 @@ from evaluation.policies import (
     parse_policy,
     render_policy,
 )
+from evaluation.stats import paired
+from evaluation.store import dumps_json, load_run, run_is_stored, run_paths
 from mapopt.config import MAX_COUNT, MAX_SLOTS, PRESETS, MobilityConfig, ScenarioConfig
-from mapopt.storage import atomic_write, make_directory
+from mapopt.storage import as_path, atomic_write, make_directory
 from mapopt.units import BPS_PER_GBPS, BPS_PER_MBPS
 from mapopt.validation import (
     REJECT,
@@ -656,7 +648,7 @@ def estimate(
             pending += exp.runs - stored
             cpu += cost * (exp.runs - stored)
         per_exp[exp.name], pending_per_exp[exp.name] = cpu, pending
-    parallel = _cores() if jobs == -1 else min(jobs, _cores())
+    parallel = cores() if jobs == -1 else min(jobs, cores())
     wall = model.reproduce_start_s
     # parallel sweeps run one experiment at a time: a small one cannot fill every core
     for exp in experiments:
@@ -683,7 +675,7 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
-def _write_csv(
+def write_csv(
     path: Path,
     header: Sequence[str],
     rows: Iterable[Sequence[Any]],
@@ -702,7 +694,7 @@ def _write_csv(
     return path
 
 
-def _write_text(path: Path, text: str, *, root: str | os.PathLike) -> Path:
+def write_text(path: Path, text: str, *, root: str | os.PathLike) -> Path:
     """``text`` written atomically to ``path`` through :mod:`mapopt.storage` (``root``: the
     output directory the write must stay in: every directory from it down is walked without
     following a link, and a link at the name is replaced, not followed)."""
@@ -816,7 +808,7 @@ def figure3(s: Settings, fig_dir: Path) -> dict[str, Path]:
         d0_delta=ref,
         root=fig_dir.parent,
     )
-    csv_path = _write_csv(
+    csv_path = write_csv(
         fig_dir / "fig3_learning.csv",
         (
             "algo",
@@ -858,7 +850,7 @@ def figure4(s: Settings, static: Summary, moving: Summary, fig_dir: Path) -> dic
         *_per_slot_rows(static, policies, ("static",)),
         *_per_slot_rows(moving, policies, ("moving",)),
     ]
-    csv_path = _write_csv(
+    csv_path = write_csv(
         fig_dir / "fig4_sum_rate_static_moving.csv",
         ("scenario", *_PER_SLOT_HEADER),
         rows,
@@ -888,7 +880,7 @@ def figure5(s: Settings, long: Summary, fig_dir: Path) -> dict[str, Path]:
     ax_l.set_ylim(bottom=0)
     ax_l.grid(alpha=0.3)
     png = save_png(fig, fig_dir / "fig5_sum_rate_long.png", root=fig_dir.parent)
-    csv_path = _write_csv(
+    csv_path = write_csv(
         fig_dir / "fig5_sum_rate_long.csv",
         _PER_SLOT_HEADER,
         _per_slot_rows(long, policies),
@@ -941,7 +933,7 @@ def figure6(s: Settings, long: Summary, fig_dir: Path) -> dict[str, Path]:
         sc = long.policies[p]
         rows.append([p, label(p), tau_c, sc.sum_rate_mbps, sc.ci95_mbps, sc.runs])
     rows.append(["demand", DEMAND_LABEL, None, demand_mbps, None, None])
-    csv_path = _write_csv(
+    csv_path = write_csv(
         fig_dir / "fig6_sum_rate_vs_tau.csv",
         ("policy", "planner", "tau_c", "sum_rate_mbps", "ci95_mbps", "runs"),
         rows,
@@ -977,8 +969,8 @@ def _planner_table(summary: Summary, policies: Sequence[str], stem: Path) -> tup
         row = {"planner": label(p), "policy": p, "worst_run_sum_rate_mbps": worst_mbps}
         row["steps"] = summary.steps
         rows.append([row[c] if c in row else getattr(sc, c) for c in TABLE_HEADER])
-    csv_path = _write_csv(stem.with_suffix(".csv"), TABLE_HEADER, rows, root=stem.parent.parent)
-    md_path = _write_text(
+    csv_path = write_csv(stem.with_suffix(".csv"), TABLE_HEADER, rows, root=stem.parent.parent)
+    md_path = write_text(
         stem.with_suffix(".md"), table_markdown(summary, policies) + "\n", root=stem.parent.parent
     )
     return csv_path, md_path
@@ -1026,7 +1018,7 @@ def grid(s: Settings, summaries: dict[tuple[int, int, float], Summary], fig_dir:
             row = {"maps": m, "ues": k, "speed_mps": v, "planner": label(p), "policy": p}
             row.update(ratio_to_centralized=ratio, steps=summary.steps)
             rows.append([row[c] if c in row else getattr(sc, c) for c in GRID_HEADER])
-    csv_path = _write_csv(
+    csv_path = write_csv(
         fig_dir / "grid_generalisation.csv", GRID_HEADER, rows, root=fig_dir.parent
     )
     colours = _colour_map(policies)
@@ -1068,7 +1060,7 @@ def grid(s: Settings, summaries: dict[tuple[int, int, float], Summary], fig_dir:
     )
     png = save_png(fig, fig_dir / "grid_generalisation.png", root=fig_dir.parent)
     md = grid_markdown(s, summaries)
-    md_path = _write_text(fig_dir / "grid_generalisation.md", md + "\n", root=fig_dir.parent)
+    md_path = write_text(fig_dir / "grid_generalisation.md", md + "\n", root=fig_dir.parent)
     return {"grid_png": png, "grid_csv": csv_path, "grid_md": md_path}
 
 
@@ -1283,7 +1275,8 @@ def settings_argv(s: Settings, figures: Sequence[str] | None = None) -> list[str
     return argv
 
 
-def _versions() -> dict[str, str]:
+def versions() -> dict[str, str]:
+    """Versions of mapopt, Python and the libraries behind the numbers (for the reports)."""
     import matplotlib
 
     import mapopt
@@ -1309,7 +1302,8 @@ def _pretty(path: str | os.PathLike) -> str:
         return str(path)
 
 
-def _rel(path: Path, out: Path) -> str:
+def relative_path(path: Path, out: Path) -> str:
+    """``path`` relative to the output directory ``out`` (as given if it lies elsewhere)."""
     try:
         return path.relative_to(out).as_posix()
     except ValueError:
@@ -1573,7 +1567,7 @@ def _report_markdown(result: Reproduction, cmd: str, commit: str | None) -> str:
         for n in names:
             wall = result.wall_s.get(n)
             took = "" if wall is None else f" ({_duration(wall)} wall)"
-            where = _rel(result.sweep_dir(n), out)
+            where = relative_path(result.sweep_dir(n), out)
             command = exps[n].compare_command(result.sweep_dir(n).parent.parent)
             lines.append(_block("sweep", dir=where, took=took, command=command))
         return "\n".join(lines)
@@ -1582,7 +1576,9 @@ def _report_markdown(result: Reproduction, cmd: str, commit: str | None) -> str:
         png, csv_path = files.get(f"{key}_png"), files.get(f"{key}_csv")
         if png is None:
             return _block("image_pending")
-        return _block("image", title=title, png=_rel(png, out), csv=_rel(csv_path, out))
+        return _block(
+            "image", title=title, png=relative_path(png, out), csv=relative_path(csv_path, out)
+        )
 
     def figure(key: str, **fields: Any) -> str:  # a figure's block, with the settings' fields
         figure_command = fig_cmd([key])
@@ -1604,8 +1600,8 @@ def _report_markdown(result: Reproduction, cmd: str, commit: str | None) -> str:
             took="" if total_s is None else f" in {_duration(total_s)}",
             computed_here=computed_here,
             commit=commit or "unknown",
-            versions=", ".join(f"{k} {v}" for k, v in _versions().items()),
-            cores=_cores(),
+            versions=", ".join(f"{k} {v}" for k, v in versions().items()),
+            cores=cores(),
         )
     )
     if "3" in s.figures:
@@ -1634,7 +1630,9 @@ def _report_markdown(result: Reproduction, cmd: str, commit: str | None) -> str:
         blocks.append(_block("table", **common))
         if "table_md" in files:
             table_md = Path(files["table_md"]).read_text().strip()
-            blocks.append(_block("table_done", table=table_md, csv=_rel(files["table_csv"], out)))
+            blocks.append(
+                _block("table_done", table=table_md, csv=relative_path(files["table_csv"], out))
+            )
         else:
             blocks.append(_block("table_pending"))
         grid_image = image("grid", "Generalisation grid")
@@ -1650,7 +1648,9 @@ def _report_markdown(result: Reproduction, cmd: str, commit: str | None) -> str:
         blocks.append(_block("scale", **common, sweeps=sweeps([scale_name(s)])))
         if "scale_md" in files:
             table_md = Path(files["scale_md"]).read_text().strip()
-            blocks.append(_block("table_done", table=table_md, csv=_rel(files["scale_csv"], out)))
+            blocks.append(
+                _block("table_done", table=table_md, csv=relative_path(files["scale_csv"], out))
+            )
         else:
             blocks.append(_block("table_pending"))
     return "\n\n".join(blocks).rstrip() + "\n"
@@ -1663,13 +1663,13 @@ def write_report(result: Reproduction, command: str | None) -> dict[str, Path]:
     s, out, files = result.settings, result.out_dir, result.files
     commit = git_commit()
     cmd = command or shlex.join(["mapopt", "reproduce", *settings_argv(s), "--out", str(out)])
-    md = _write_text(out / "results.md", _report_markdown(result, cmd, commit), root=out)
+    md = write_text(out / "results.md", _report_markdown(result, cmd, commit), root=out)
     meta = {
         "command": cmd,
         "settings": dataclasses.asdict(s),
         "commit": commit,
-        "versions": _versions(),
-        "cores": _cores(),
+        "versions": versions(),
+        "cores": cores(),
         "wall_s": result.wall_s,
         "estimate": result.estimate,
         "experiments": {
@@ -1687,9 +1687,9 @@ def write_report(result: Reproduction, command: str | None) -> dict[str, Path]:
             }
             for e in plan(s)
         },
-        "files": {k: _rel(v, out) for k, v in files.items()},
+        "files": {k: relative_path(v, out) for k, v in files.items()},
     }
-    js = _write_text(
+    js = write_text(
         out / "reproduce.json", dumps_json(meta, indent=2, default=str) + "\n", root=out
     )
     files["results_md"], files["reproduce_json"] = md, js

@@ -52,12 +52,13 @@ from typing import Any, ClassVar
 import numpy as np
 
 from evaluation import reproduce as rep
-from evaluation._io import as_path, dumps_json, loads_json
 from evaluation.cost import format_duration
-from evaluation.harness import Interval, _cores, config_to_json, interval, load_run, paired
-from evaluation.harness import sweep_fingerprint as _fingerprint
+from evaluation.harness import cores
 from evaluation.policies import PolicyError, available, parse_policy
-from mapopt.storage import atomic_write, make_directory
+from evaluation.stats import Interval, interval, paired
+from evaluation.store import config_to_json, dumps_json, load_run, loads_json
+from evaluation.store import sweep_fingerprint as _fingerprint
+from mapopt.storage import as_path, atomic_write, make_directory
 from mapopt.units import BPS_PER_MBPS, MS_PER_S
 from mapopt.validation import (
     Boolean,
@@ -233,7 +234,7 @@ class Side:
     demand_mbps: float = float("nan")
     """Mean total demand of the long experiment (the bound no planner exceeds)."""
     config: dict[str, Any] = field(default_factory=dict)
-    """The long experiment's config (:func:`evaluation.harness.config_to_json`)."""
+    """The long experiment's config (:func:`evaluation.store.config_to_json`)."""
 
 
 def _per_run(summary: Any, policy: str) -> PerRun:
@@ -1071,7 +1072,7 @@ def figure_planners(paper: Side, realistic: Side, fig_dir: Path) -> dict[str, Pa
         fontsize="medium",
     )
     png = save_png(fig, fig_dir / f"{FIGURES[0]}.png", root=fig_dir.parent)
-    csv_path = rep._write_csv(
+    csv_path = rep.write_csv(
         fig_dir / f"{FIGURES[0]}.csv",
         ("preset", "policy", "planner", "sum_rate_mbps", "ci95_mbps", "mbs_share"),
         rows,
@@ -1138,7 +1139,7 @@ def figure_claims(
     ax.grid(alpha=0.3, axis="x")
     legend_below(fig, *ax.get_legend_handles_labels())
     png = save_png(fig, fig_dir / f"{FIGURES[1]}.png", root=fig_dir.parent)
-    csv_path = rep._write_csv(
+    csv_path = rep.write_csv(
         fig_dir / f"{FIGURES[1]}.csv",
         (
             "claim",
@@ -1211,7 +1212,7 @@ def figure_grid(rows: Sequence[dict[str, Any]], cols: Sequence[Column], fig_dir:
         "ratio_ci95",
         "runs",
     )
-    csv_path = rep._write_csv(
+    csv_path = rep.write_csv(
         fig_dir / f"{FIGURES[2]}.csv",
         header,
         ([r[h] for h in header] for r in rows),
@@ -1403,12 +1404,12 @@ def write_outputs(result: Robustness, command: str) -> dict[str, Path]:
     files.update(figure_grid(rows, cols, fig_dir))
     commit = git_commit()
     md = markdown(result, command, commit, claims, cols, orders, rows)
-    files["robustness_md"] = rep._write_text(out / "robustness.md", md, root=out)
+    files["robustness_md"] = rep.write_text(out / "robustness.md", md, root=out)
     meta = {
         "command": command,
         "commit": commit,
-        "versions": rep._versions(),
-        "cores": _cores(),
+        "versions": rep.versions(),
+        "cores": cores(),
         "wall_s": result.wall_s,
         "paper_dir": None if result.settings.paper_dir is None else str(result.settings.paper_dir),
         "retrained": {
@@ -1474,9 +1475,9 @@ def write_outputs(result: Robustness, command: str) -> dict[str, Path]:
         "grid": [
             {k: (_finite(v) if isinstance(v, float) else v) for k, v in r.items()} for r in rows
         ],
-        "files": {k: rep._rel(Path(v), out) for k, v in files.items()},
+        "files": {k: rep.relative_path(Path(v), out) for k, v in files.items()},
     }
-    files["robustness_json"] = rep._write_text(
+    files["robustness_json"] = rep.write_text(
         out / "robustness.json", dumps_json(meta, indent=2) + "\n", root=out
     )
     return files
@@ -1550,8 +1551,8 @@ def markdown(
             computed=computed,
             total=total,
             commit=commit or "unknown",
-            versions=", ".join(f"{k} {v}" for k, v in rep._versions().items()),
-            cores=_cores(),
+            versions=", ".join(f"{k} {v}" for k, v in rep.versions().items()),
+            cores=cores(),
             jobs=s.jobs if s.jobs != -1 else "all cores",
             paper_text=rep.PRESET_DESCRIPTIONS["paper"],
             realistic_text=rep.PRESET_DESCRIPTIONS["realistic"],
@@ -1593,7 +1594,6 @@ __all__ = [
     "SIDES",
     "Claim",
     "ClaimResult",
-    "Interval",
     "Ordering",
     "PerRun",
     "Robustness",
@@ -1605,7 +1605,6 @@ __all__ = [
     "combine",
     "estimate",
     "orderings",
-    "paired",
     "robustness",
     "side_settings",
 ]

@@ -46,7 +46,7 @@ import mapopt
 from learned.model import ALGORITHMS, ActorCritic, ModelConfig, flatten_obs, masked_logits
 from mapopt.config import ScenarioConfig
 from mapopt.kinematics import feasible_actions
-from mapopt.planning import PlannerState, check_planner_state
+from mapopt.planning import PlannerNotReset, PlannerState, check_planner_state
 from mapopt.storage import atomic_write
 from mapopt.validation import (
     Boolean,
@@ -608,7 +608,7 @@ class LearnedPlanner:
         """(M,) move indices of all MAPs from ``state.observation`` (after :meth:`reset`)."""
         _check_state("state", state)
         if self._rng is None:
-            raise ValueError("act before reset: call reset(initial_state, rng) first")
+            raise PlannerNotReset("act before reset: call reset(initial_state, rng) first")
         observation = state.observation
         if not isinstance(observation, Mapping):
             raise TypeError(

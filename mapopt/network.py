@@ -430,7 +430,7 @@ class NetworkModel:
 
         UEs propose to their preferred allowed AP; each MAP keeps its best
         ``capacity_ues`` proposers by SNR and rejects the rest, who propose
-        again (compiled by numba, :func:`mapopt._matching.deferred_acceptance`).
+        again (compiled by numba, :func:`mapopt.matching.deferred_acceptance`).
         Since both sides rank links by the same SNR, the result equals greedy
         assignment in decreasing SNR order. A UE's equal SNRs to two MAPs
         go to the lower MAP index. Equal SNRs of several UEs at a MAP's capacity
@@ -474,7 +474,7 @@ class NetworkModel:
             keys = np.stack([np.broadcast_to(tk, (bsz, k)).reshape(-1) for tk in tie_keys])
             keys = np.ascontiguousarray(keys, dtype=float)
         choice = np.empty(bsz * k, dtype=np.int64)
-        from mapopt._matching import deferred_acceptance  # numba: compiled at first use
+        from mapopt.matching import deferred_acceptance  # numba: compiled at first use
 
         deferred_acceptance(allowed_rows, pref_rows, snr_rows, keys, k, capacity, MBS, choice)
         serving = choice.reshape(bsz, k)  # MAP index, or MBS where no MAP kept the UE

@@ -121,9 +121,18 @@ def check_planner_state(state: Any, observation_keys: Iterable[str] = ()) -> Non
             )
 
 
+class PlannerNotReset(ValueError, RuntimeError):
+    """``act`` called before ``reset``: a misuse of the :class:`Planner` protocol, refused
+    alike by every planner of the project (a ``ValueError`` as every refusal of bad input,
+    and a ``RuntimeError``, what a call out of order has been in Python)."""
+
+
 @runtime_checkable
 class Planner(Protocol):
-    """Plans the moves of the M MAPs of one scenario, slot by slot."""
+    """Plans the moves of the M MAPs of one scenario, slot by slot.
+
+    ``act`` before the first ``reset`` raises :class:`PlannerNotReset`.
+    """
 
     name: str
 

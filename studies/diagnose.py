@@ -54,8 +54,10 @@ from typing import Any
 
 import numpy as np
 
-from evaluation.harness import ci95_halfwidth, load_run, policy_slug, run_sweep, scenario_seed
+from evaluation.harness import run_sweep, scenario_seed
 from evaluation.plots import legend_below, legend_right, new_figure, save_png
+from evaluation.stats import ci95_halfwidth
+from evaluation.store import load_run, policy_slug
 from mapopt.config import ScenarioConfig
 from mapopt.env.core import VectorEnv
 from mapopt.kinematics import ACTION_NAMES, HOVER, unit_moves

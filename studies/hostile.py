@@ -641,7 +641,7 @@ LINKS: list[Issue] = [
     ),
     _link_case(
         "compare: o/runs/<hover's slug> -> outside/",
-        'from evaluation.harness import policy_slug; Path("o/runs").mkdir(parents=True); '
+        'from evaluation.store import policy_slug; Path("o/runs").mkdir(parents=True); '
         'os.symlink(outside.resolve(), Path("o/runs") / policy_slug("hover"))',
         _COMPARE,
     ),
@@ -653,7 +653,7 @@ LINKS: list[Issue] = [
     *[
         _link_case(
             f"compare: o/runs/<hover's slug>/{name} -> victim",
-            "from evaluation.harness import policy_slug; "
+            "from evaluation.store import policy_slug; "
             "d = Path('o/runs') / policy_slug('hover'); "
             f"d.mkdir(parents=True); os.symlink(victim.resolve(), d / {name!r})",
             _COMPARE,

@@ -8,7 +8,7 @@ over the settled slots (:func:`evaluation.reproduce.settled_start` onwards), the
 sum-rate, the MAPs' mean altitude, the share of the active UEs a MAP serves, the
 closest horizontal MAP pair and the mean distance flown per slot. It reads the runs that
 ``mapopt compare --out DIR`` (or a reproduce sweep) stored through the public loader
-(:func:`evaluation.harness.load_run`), and plays nothing. A study, not product: a script
+(:func:`evaluation.store.load_run`), and plays nothing. A study, not product: a script
 outside the installed package, run from the repository root::
 
     python3 studies/settled.py runs/val-moving --runs 20 --reference receding-horizon \\
@@ -26,9 +26,9 @@ from dataclasses import dataclass
 import numpy as np
 from diagnose import pair_distances  # the sibling study (studies/ is this script's path)
 
-from evaluation.harness import load_record, load_run
 from evaluation.policies import parse_policies
 from evaluation.reproduce import paired_ratio, settled_start
+from evaluation.store import load_record, load_run
 from mapopt.units import BPS_PER_GBPS, BPS_PER_MBPS
 
 

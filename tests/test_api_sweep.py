@@ -87,7 +87,7 @@ NOT_SWEPT: dict[str, str] = {
     "mapopt.planning.Rollout": _RECORD,
     "mapopt.scenario.UEPopulation": _RECORD,
     "learned.train.TrainResult": _RECORD,
-    "evaluation.harness.Interval": _RECORD,
+    "evaluation.stats.Interval": _RECORD,
     "evaluation.harness.Scores": _RECORD,
     "evaluation.harness.Summary": _RECORD,
     "evaluation.reproduce.Experiment": _RECORD,
@@ -318,7 +318,7 @@ class _Stored:
 
 
 def _record() -> Any:
-    from evaluation.harness import load_run
+    from evaluation.store import load_run
 
     return load_run(_sweep_dir(), "hover", 0)
 
@@ -391,7 +391,7 @@ def _rotary() -> Any:
 
 
 def _side_json() -> dict[str, Any]:
-    from evaluation.harness import config_to_json
+    from evaluation.store import config_to_json
 
     return config_to_json(_small_config())
 
@@ -591,7 +591,7 @@ MODULE_SAMPLES: dict[str, dict[str, Callable[[], Any]]] = {
     "mapopt.storage": {"path": lambda: str(Path(_out_dir()) / "new")},
     "learned.ppo": {"cfg": _ppo_config, "values": _tensor(4, 2)},
     "evaluation.reproduce": {"scenario": _const("static")},
-    "evaluation.harness": {"x": _array([1.0, 2.0, 4.0])},
+    "evaluation.stats": {"x": _array([1.0, 2.0, 4.0])},
     "evaluation.policies": {"name": _const("hover")},
     "evaluation.cli": {"path": _ue_file, "cfg": _small_config},
     "learned.plots": {"path": _metrics_csv},
@@ -617,13 +617,12 @@ CALL_SAMPLES: dict[str, dict[str, Callable[[], Any]]] = {
     "mapopt.targets.lloyd": {},
     "mapopt.targets.cluster_counts": {},
     "evaluation.harness.run_energy_j": {"arrays": lambda: _record_arrays()},
-    "evaluation.harness.arrays_digest": {"arrays": lambda: _record_arrays()},
-    "evaluation.harness.config_from_json": {"data": _side_json},
+    "evaluation.store.arrays_digest": {"arrays": lambda: _record_arrays()},
+    "evaluation.store.config_from_json": {"data": _side_json},
     "evaluation.harness.write_outputs": {"summary": lambda: _summary()},
     "evaluation.harness.planner_seed": {},
     "evaluation.harness.run_episode": {"scenario_seed": _const(0), "planner_seed": _const(1)},
-    "evaluation.harness.paired": {"a": _array([1.0, 2.0, 3.0]), "b": _array([1.5, 2.5, 2.0])},
-    "evaluation.robustness.paired": {"a": _array([1.0, 2.0, 3.0]), "b": _array([1.5, 2.5, 2.0])},
+    "evaluation.stats.paired": {"a": _array([1.0, 2.0, 3.0]), "b": _array([1.5, 2.5, 2.0])},
     "evaluation.harness.summarise": {"policies": _const(["hover"])},
     "evaluation.cli.simulate": {},
     "evaluation.reproduce.label": {"policy": _const("da-ppo")},
@@ -649,7 +648,7 @@ CALL_SAMPLES: dict[str, dict[str, Callable[[], Any]]] = {
     "learned.train.resume_config": {"checkpoint": lambda: _training_checkpoint_path()},
     "evaluation.robustness.combine": {},
     "mapopt.scenario.step_ues": {"pop": lambda: _population()},
-    "evaluation.harness.record_digest": {"record": lambda: _raw_record()},
+    "evaluation.store.record_digest": {"record": lambda: _raw_record()},
     "mapopt.storage.atomic_write": {
         "path": lambda: str(Path(_out_dir()) / "f.bin"),
         "write": _const(lambda f: f.write(b"x")),
@@ -685,7 +684,7 @@ def _population() -> Any:
 
 
 def _raw_record() -> dict[str, Any]:
-    from evaluation.harness import load_record
+    from evaluation.store import load_record
 
     return dict(load_record(_sweep_dir(), "hover", 0))
 

@@ -573,7 +573,7 @@ def test_snapshot_negative_demand_names_file_and_line(capsys, tmp_path):
 
 
 def test_json_outputs_of_simulate_and_snapshot_are_strict(capsys, ue_csv):
-    from evaluation._io import loads_json
+    from evaluation.store import loads_json
 
     assert cli.main(["simulate", "--steps", "2", "--json"]) == 0
     loads_json(capsys.readouterr().out)

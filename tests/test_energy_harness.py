@@ -11,9 +11,8 @@ import pytest
 from scipy import stats
 
 from baselines.simple import HoverPlanner
-from evaluation import cli, harness
+from evaluation import cli, harness, store
 from evaluation.harness import (
-    load_run,
     planner_seed,
     run_energy_j,
     run_episode,
@@ -21,6 +20,7 @@ from evaluation.harness import (
     scenario_seed,
     summarise,
 )
+from evaluation.store import load_run
 from mapopt import ScenarioConfig
 from mapopt.config import PRESETS
 from mapopt.energy import RotaryWingConfig, slot_energy_j
@@ -184,7 +184,7 @@ def test_preset_realistic_is_recorded_and_options_apply_on_top(capsys, tmp_path)
         episode_length_slots=5,
         **{"mobility.model": "group_random_waypoint"},
     )
-    assert harness.config_from_json(data["config"]) == expected
+    assert store.config_from_json(data["config"]) == expected
 
 
 def test_train_takes_the_preset_into_its_scenario():

@@ -43,7 +43,7 @@ from baselines.surrogate import SurrogateModel, SurrogateSettings
 from mapopt import ScenarioConfig
 from mapopt.env.core import VectorEnv
 from mapopt.kinematics import apply_moves, as_displacements
-from mapopt.planning import PlannerState, planner_state
+from mapopt.planning import PlannerNotReset, PlannerState, planner_state
 
 PLANNERS = {
     "hover": HoverPlanner,
@@ -109,8 +109,13 @@ def test_another_m_than_at_reset_is_refused_naming_both(name):
 
 @pytest.mark.parametrize("name", sorted(PLANNERS))
 def test_act_before_reset_says_reset_first(name):
-    with pytest.raises(RuntimeError, match=r"call reset\(\) before act\(\)"):
+    # one exception type for every planner (the learned one too): a ValueError and a
+    # RuntimeError
+    with pytest.raises(
+        PlannerNotReset, match=r"act before reset: call reset\(initial_state, rng\)"
+    ):
         PLANNERS[name]().act(_state())
+    assert issubclass(PlannerNotReset, ValueError) and issubclass(PlannerNotReset, RuntimeError)
 
 
 @pytest.mark.parametrize("name", sorted(PLANNERS))

@@ -15,11 +15,12 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from evaluation import cost, harness, notebooks, plots
+from evaluation import cost, harness, notebooks, plots, store
 from evaluation import reproduce as rep
 from evaluation import robustness as rob
-from evaluation._io import as_path
+from evaluation import stats as ev_stats
 from mapopt import ScenarioConfig
+from mapopt.storage import as_path
 
 CFG = ScenarioConfig(area_size_m=100.0, max_altitude_m=60.0, n_ues=12)
 
@@ -112,7 +113,7 @@ def test_run_episode_refuses_a_bad_seed(arg):
 def test_run_paths_refuses_bad_arguments(kwargs, name):
     args = {"out_dir": "out", "policy": "hover", "run": 0, **kwargs}
     with pytest.raises((ValueError, TypeError)) as err:
-        harness.run_paths(**args)
+        store.run_paths(**args)
     _named(err, name)
 
 
@@ -126,10 +127,10 @@ def test_as_path_refuses_empty_and_bytes():
 @pytest.mark.parametrize(
     "func, arg",
     [
-        (harness.config_to_json, "config"),
+        (store.config_to_json, "config"),
         (harness.energy_model_to_json, "energy"),
-        (harness.arrays_digest, "arrays"),
-        (harness.record_digest, "record"),
+        (store.arrays_digest, "arrays"),
+        (store.record_digest, "record"),
     ],
 )
 @pytest.mark.parametrize("value", [None, "abc", object()])
@@ -152,12 +153,12 @@ def test_serialisers_refuse_the_wrong_object(func, arg, value):
 def test_sweep_fingerprint_refuses_bad_arguments(kwargs, name):
     args = {"config": CFG, "seed": 0, "steps": 2, **kwargs}
     with pytest.raises(ValueError) as err:
-        harness.sweep_fingerprint(**args)
+        store.sweep_fingerprint(**args)
     _named(err, name)
 
 
 def test_sweep_fingerprint_is_unchanged_for_numpy_integers():
-    assert harness.sweep_fingerprint(CFG, np.int64(3), np.int64(2)) == harness.sweep_fingerprint(
+    assert store.sweep_fingerprint(CFG, np.int64(3), np.int64(2)) == store.sweep_fingerprint(
         CFG, 3, 2
     )
 
@@ -165,7 +166,7 @@ def test_sweep_fingerprint_is_unchanged_for_numpy_integers():
 # -- the readers of stored runs ------------------------------------------------------------
 
 
-@pytest.mark.parametrize("reader", [harness.load_run, harness.load_record])
+@pytest.mark.parametrize("reader", [store.load_run, store.load_record])
 @pytest.mark.parametrize(
     "kwargs, name",
     [
@@ -188,7 +189,7 @@ def test_readers_name_what_is_not_stored(reader, kwargs, name, sweep):
 
 def test_load_run_refuses_a_config_that_is_not_one(sweep):
     with pytest.raises(ValueError) as err:
-        harness.load_run(sweep, "hover", 0, config="abc")
+        store.load_run(sweep, "hover", 0, config="abc")
     _named(err, "config")
 
 
@@ -196,7 +197,7 @@ def test_load_run_refuses_a_config_that_is_not_one(sweep):
 def test_run_is_stored_refuses_bad_arguments(kwargs, sweep):
     args = {"out_dir": sweep, "policy": "hover", "run": 0, "identity": None, **kwargs}
     with pytest.raises((ValueError, TypeError)) as err:
-        harness.run_is_stored(**args)
+        store.run_is_stored(**args)
     _named(err, next(iter(kwargs)))
 
 
@@ -210,7 +211,7 @@ def test_run_is_stored_refuses_bad_arguments(kwargs, sweep):
     ],
 )
 def test_run_energy_j_refuses_bad_arguments(kwargs, name, sweep):
-    args = {"arrays": harness.load_run(sweep, "hover", 0), "config": CFG, **kwargs}
+    args = {"arrays": store.load_run(sweep, "hover", 0), "config": CFG, **kwargs}
     with pytest.raises((ValueError, TypeError)) as err:
         harness.run_energy_j(**args)
     _named(err, name)
@@ -262,8 +263,8 @@ def test_write_outputs_refuses_what_is_not_a_summary(value):
 
 def test_ci95_halfwidth_is_the_t_interval():
     x = np.array([1.0, 2.0, 4.0])
-    assert harness.ci95_halfwidth(x) == stats.t.ppf(0.975, 2) * x.std(ddof=1) / math.sqrt(3)
-    assert math.isnan(harness.ci95_halfwidth([5.0]))  # fewer than 2: no interval (by design)
+    assert ev_stats.ci95_halfwidth(x) == stats.t.ppf(0.975, 2) * x.std(ddof=1) / math.sqrt(3)
+    assert math.isnan(ev_stats.ci95_halfwidth([5.0]))  # fewer than 2: no interval (by design)
 
 
 @pytest.mark.parametrize(
@@ -281,33 +282,33 @@ def test_ci95_halfwidth_is_the_t_interval():
 )
 def test_ci95_halfwidth_refuses_what_is_not_samples(samples):
     with pytest.raises((ValueError, TypeError)) as err:
-        harness.ci95_halfwidth(samples)
+        ev_stats.ci95_halfwidth(samples)
     _named(err, "samples")
 
 
 @pytest.mark.parametrize("axis", [None, 1.5, float("nan"), True, 1, -2, 10**30, "0"])
 def test_ci95_halfwidth_refuses_a_bad_axis(axis):
     with pytest.raises(ValueError) as err:
-        harness.ci95_halfwidth([1.0, 2.0, 4.0], axis=axis)
+        ev_stats.ci95_halfwidth([1.0, 2.0, 4.0], axis=axis)
     _named(err, "axis")
 
 
 def test_ci95_halfwidth_of_huge_samples_is_finite_and_scaled():
     x = np.array([1.0, 2.0, 1e300])
-    half = harness.ci95_halfwidth(x)
+    half = ev_stats.ci95_halfwidth(x)
     direct = stats.t.ppf(0.975, 2) * (x / 1e300).std(ddof=1) * 1e300 / math.sqrt(3)
     assert math.isfinite(half) and half == pytest.approx(direct, rel=1e-12)
 
 
 def test_interval_of_huge_samples_is_finite():
-    iv = harness.interval([1e308, 1e308, 1e308])
+    iv = ev_stats.interval([1e308, 1e308, 1e308])
     assert iv.mean == 1e308 and iv.ci95 == 0.0
 
 
 @pytest.mark.parametrize("x", [None, "abc", [], [float("nan")], np.ones((2, 2)), [[1], [2, 3]]])
 def test_interval_refuses_what_is_not_runs(x):
     with pytest.raises((ValueError, TypeError)) as err:
-        harness.interval(x)
+        ev_stats.interval(x)
     _named(err, "x")
 
 
@@ -318,19 +319,19 @@ def test_interval_refuses_what_is_not_runs(x):
 def test_paired_refuses_what_is_not_paired_runs(arg, value):
     args = {"a": [1.0, 2.0, 3.0], "b": [1.5, 2.5, 2.0], arg: value}
     with pytest.raises((ValueError, TypeError)) as err:
-        harness.paired(**args)
+        ev_stats.paired(**args)
     _named(err, arg)
 
 
 def test_paired_refuses_differences_beyond_the_float_range():
     with pytest.raises(ValueError) as err:
-        harness.paired([1e308, 1.0], [-1e308, 0.0])
+        ev_stats.paired([1e308, 1.0], [-1e308, 0.0])
     _named(err, "a")
 
 
 def test_paired_is_the_interval_of_the_differences():
     a, b = np.array([1.0, 2.0, 3.0]), np.array([1.5, 2.5, 2.0])
-    assert harness.paired(a, b) == harness.interval(a - b)
+    assert ev_stats.paired(a, b) == ev_stats.interval(a - b)
 
 
 # -- figures and notebooks -----------------------------------------------------------------

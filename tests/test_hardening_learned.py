@@ -34,7 +34,7 @@ from learned.ppo import PPOConfig, gae, ppo_loss
 from learned.train import TrainConfig, resume_config, rollout_memory_bytes, train
 from mapopt import ScenarioConfig
 from mapopt.env import VectorEnv
-from mapopt.planning import planner_state, rollout
+from mapopt.planning import PlannerNotReset, planner_state, rollout
 from mapopt.storage import UnsafePathError
 
 VICTIM = b"precious bytes that no checkpoint may overwrite\n"
@@ -564,7 +564,9 @@ def test_act_and_reset_refuse_what_is_not_a_state(planner):
 def test_act_before_reset_is_refused():
     fresh = load_policy("da-ppo")
     _, _, state = _state()
-    with pytest.raises(ValueError, match=r"act before reset: call reset\(initial_state, rng\)"):
+    with pytest.raises(
+        PlannerNotReset, match=r"act before reset: call reset\(initial_state, rng\)"
+    ):
         fresh.act(state)
     fresh.reset(state, np.random.default_rng(0))
     assert fresh.act(state).shape == (3,)

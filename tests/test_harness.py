@@ -18,16 +18,13 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from evaluation import harness
+from evaluation import harness, store
 from evaluation.harness import (
     PER_SLOT_COLUMNS,
     SUMMARY_KEYS,
     PlannerRunError,
     Scores,
-    load_record,
-    load_run,
     run_episode,
-    run_paths,
     run_sweep,
     scenario_seed,
 )
@@ -42,6 +39,7 @@ from evaluation.policies import (
     render_policy,
     split_policy_list,
 )
+from evaluation.store import load_record, load_run, run_paths
 from mapopt import ScenarioConfig
 from mapopt.planning import Rollout, rollout
 
@@ -405,7 +403,7 @@ def test_summary_files_and_scores(tmp_path):
     summary = _sweep(tmp_path, policies, runs=3, steps=6, plots=True)
     data = json.loads((tmp_path / "summary.json").read_text())
     assert list(data["policies"]) == policies  # keys: the strings exactly as given
-    assert harness.config_from_json(data["config"]) == CFG
+    assert store.config_from_json(data["config"]) == CFG
     assert (data["seed"], data["steps"], data["runs"]) == (7, 6, 3)
     for p in policies:
         s = data["policies"][p]
@@ -671,8 +669,8 @@ def _rewrite_npz(npz, js, change, fix_checksum):
     np.savez_compressed(npz, **arrays)
     if fix_checksum:  # a consistent file: only the content checks can catch it
         record = json.loads(js.read_text())
-        record["arrays_sha256"] = harness.arrays_digest(arrays)
-        record["record_sha256"] = harness.record_digest(record)
+        record["arrays_sha256"] = store.arrays_digest(arrays)
+        record["record_sha256"] = store.record_digest(record)
         js.write_text(json.dumps(record))
 
 
@@ -686,7 +684,7 @@ def _edit_record(js, resign=True, **changes):
         else:
             record[key] = value
     if resign:
-        record["record_sha256"] = harness.record_digest(record)
+        record["record_sha256"] = store.record_digest(record)
     js.write_text(json.dumps(record))
 
 
@@ -812,9 +810,9 @@ def test_a_damaged_run_read_directly_raises_naming_the_file(tmp_path):
         lambda: load_record(tmp_path, "hover", 0),
         lambda: harness.summarise(tmp_path, CFG, ["hover"], runs=1, steps=6, seed=7),
     ):
-        with pytest.raises(harness.StoredRunError, match=re.escape(f"{js}: served_fraction=7.5")):
+        with pytest.raises(store.StoredRunError, match=re.escape(f"{js}: served_fraction=7.5")):
             read()
-    assert issubclass(harness.StoredRunError, ValueError)
+    assert issubclass(store.StoredRunError, ValueError)
 
 
 def test_records_carry_a_schema_version_and_a_checksum(tmp_path):
@@ -822,13 +820,13 @@ def test_records_carry_a_schema_version_and_a_checksum(tmp_path):
     npz, js = run_paths(tmp_path, "hover", 0)
     record = _strict_json(js)
     assert record["schema"] == "mapopt.run"
-    assert record["schema_version"] == harness.RUN_SCHEMA_VERSION
+    assert record["schema_version"] == store.RUN_SCHEMA_VERSION
     assert (record["steps"], record["n_maps"], record["k_max"]) == (5, CFG.n_maps, CFG.n_ues)
     with np.load(npz) as data:
         arrays = {k: data[k] for k in data.files}
-    assert record["arrays_sha256"] == harness.arrays_digest(arrays)
+    assert record["arrays_sha256"] == store.arrays_digest(arrays)
     changed = dict(arrays, coverage=np.nextafter(arrays["coverage"], 2))  # one ulp
-    assert harness.arrays_digest(changed) != record["arrays_sha256"]
+    assert store.arrays_digest(changed) != record["arrays_sha256"]
 
 
 def test_outputs_are_strict_json_with_null_for_missing_values(tmp_path):
@@ -838,12 +836,12 @@ def test_outputs_are_strict_json_with_null_for_missing_values(tmp_path):
         assert data["policies"][p]["ci95_mbps"] is None
         assert data["policies"][p]["sum_rate_std_mbps"] is None
     assert data["config"]["observation"]["sensing_range_m"] == "inf"  # not Infinity
-    assert harness.config_from_json(data["config"]) == CFG
-    assert harness.config_from_json(_strict_json(tmp_path / "sweep.json")["config"]) == CFG
+    assert store.config_from_json(data["config"]) == CFG
+    assert store.config_from_json(_strict_json(tmp_path / "sweep.json")["config"]) == CFG
     for js in (tmp_path / "runs").rglob("*.json"):
         _strict_json(js)
     with pytest.raises(ValueError, match="not JSON compliant"):
-        harness._write_json(tmp_path / "x.json", {"a": float("nan")})
+        store.write_json(tmp_path / "x.json", {"a": float("nan")})
     assert not (tmp_path / "x.json").exists()
 
 
@@ -903,10 +901,10 @@ def test_a_second_sweep_on_the_same_directory_refuses(tmp_path, capsys):
 
 
 def test_the_lock_dies_with_its_holder(tmp_path):
-    from evaluation._io import DirectoryBusy, DirectoryLock
+    from evaluation.store import DirectoryBusy, DirectoryLock
 
     script = (
-        "import sys, time\nfrom evaluation._io import DirectoryLock\n"
+        "import sys, time\nfrom evaluation.store import DirectoryLock\n"
         "DirectoryLock(sys.argv[1]).acquire()\nprint('held', flush=True)\ntime.sleep(60)\n"
     )
     holder = subprocess.Popen(
@@ -961,13 +959,13 @@ def test_a_stored_run_of_another_planner_identity_is_named_and_played_again(
     _sweep(tmp_path, ["versioned", "hover"], runs=2, steps=4)
     assert load_record(tmp_path, "versioned", 1)["planner_identity"] == {"weights": "v1"}
     assert load_record(tmp_path, "hover", 1)["planner_identity"] is None
-    assert harness.run_is_stored(tmp_path, "versioned", 1, {"weights": "v1"})
+    assert store.run_is_stored(tmp_path, "versioned", 1, {"weights": "v1"})
     _sweep(tmp_path, ["versioned", "hover"], runs=2, steps=4)  # same identity: nothing played
     assert _Versioned.played == ["v1", "v1"]
     capsys.readouterr()
 
     _Versioned.version = {"weights": "v2"}  # retrained under the same policy string
-    assert not harness.run_is_stored(tmp_path, "versioned", 1, {"weights": "v2"})
+    assert not store.run_is_stored(tmp_path, "versioned", 1, {"weights": "v2"})
     _sweep(tmp_path, ["versioned", "hover"], runs=2, steps=4)
     err = capsys.readouterr().err.strip().splitlines()
     assert _Versioned.played == ["v1", "v1", "v2", "v2"]  # hover's runs were kept
@@ -988,7 +986,7 @@ def test_a_record_without_an_identity_is_played_again(monkeypatch, tmp_path, cap
     js = run_paths(tmp_path, "versioned", 0)[1]
     _edit_record(js, planner_identity=None)  # drops it, checksum made to match
     _Versioned.version = {"weights": "v2"}
-    assert not harness.run_is_stored(tmp_path, "versioned", 0, {"weights": "v2"})
+    assert not store.run_is_stored(tmp_path, "versioned", 0, {"weights": "v2"})
     capsys.readouterr()
     _sweep(tmp_path, ["versioned"], runs=1, steps=4)
     err = capsys.readouterr().err.strip().splitlines()

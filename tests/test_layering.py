@@ -239,3 +239,151 @@ def test_importing_a_planner_package_loads_no_other_planner_nor_evaluation(packa
 def test_runtime_checker_can_fail():
     # json is imported by the probe itself, so it must be reported when banned
     assert "json" in loaded_in_fresh_interpreter(["mapopt"], {"json"})
+
+
+# -- no private name crosses a file ---------------------------------------------------------
+
+#: Top-level names of the project's own modules: the four packages and the studies' scripts.
+PROJECT = ("mapopt", "baselines", "learned", "evaluation", "studies")
+
+
+def is_private(name: str) -> bool:
+    """A leading underscore, and not a dunder (``__version__`` and ``__all__`` are public)."""
+    return name.startswith("_") and not (name.startswith("__") and name.endswith("__"))
+
+
+def _resolve(node: ast.ImportFrom, module: str, is_package: bool) -> str:
+    package = module.split(".") if is_package else module.split(".")[:-1]
+    if not node.level:
+        return node.module or ""
+    base = package[: len(package) - (node.level - 1)]
+    return ".".join(base + ([node.module] if node.module else []))
+
+
+def _dotted(node: ast.expr) -> list[str] | None:
+    """``a.b.c`` as ["a", "b", "c"]; None when the chain does not start at a plain name."""
+    parts: list[str] = []
+    while isinstance(node, ast.Attribute):
+        parts.append(node.attr)
+        node = node.value
+    return [node.id, *reversed(parts)] if isinstance(node, ast.Name) else None
+
+
+def private_uses(
+    source: str, module: str, modules: set[str], is_package: bool = False
+) -> list[str]:
+    """The private names and modules of other project files that ``source`` (the text of
+    ``module``) imports, or reaches as an attribute of an imported project module (``rep._x``
+    after ``from evaluation import reproduce as rep``), sorted; ``modules``: the project's
+    module names, which tell a module from another imported name."""
+    found: set[str] = set()
+    bound: dict[str, str] = {}  # local name -> the project module it is bound to
+
+    def check_module(name: str) -> None:
+        if name.split(".")[0] in PROJECT and name != module:
+            parts = name.split(".")
+            for i, part in enumerate(parts):
+                if is_private(part):
+                    found.add(".".join(parts[: i + 1]))
+                    return
+
+    tree = ast.parse(source)
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                check_module(alias.name)
+                if alias.name.split(".")[0] in PROJECT:
+                    if alias.asname:
+                        bound[alias.asname] = alias.name
+                    else:
+                        top = alias.name.split(".")[0]
+                        bound[top] = top
+        elif isinstance(node, ast.ImportFrom):
+            target = _resolve(node, module, is_package)
+            if target.split(".")[0] not in PROJECT or target == module:
+                continue
+            check_module(target)
+            for alias in node.names:
+                if alias.name == "*":
+                    continue
+                full = f"{target}.{alias.name}"
+                if is_private(alias.name):
+                    found.add(full)
+                if full in modules:
+                    bound[alias.asname or alias.name] = full
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.Attribute) or not isinstance(node.ctx, ast.Load):
+            continue
+        parts = _dotted(node)
+        if not parts or parts[0] not in bound:
+            continue
+        chain = bound[parts[0]].split(".") + parts[1:]
+        # the longest prefix that is a module; the name after it is what is reached
+        for cut in range(len(chain) - 1, 0, -1):
+            if ".".join(chain[:cut]) in modules:
+                if ".".join(chain[:cut]) != module and is_private(chain[cut]):
+                    found.add(".".join(chain[: cut + 1]))
+                break
+    return sorted(found)
+
+
+def scanned_files(root: Path) -> list[Path]:
+    return sorted(p for top in PROJECT for p in (root / top).rglob("*.py"))
+
+
+def project_modules(root: Path) -> set[str]:
+    return {module_name(p, root) for p in scanned_files(root)}
+
+
+SCANNED = scanned_files(ROOT)
+MODULES = project_modules(ROOT)
+
+
+def test_every_project_file_is_scanned_for_private_names():
+    names = {module_name(p, ROOT) for p in SCANNED}
+    for expected in ("mapopt.network", "evaluation.harness", "evaluation.store", "studies.settled"):
+        assert expected in names
+    assert {n.split(".")[0] for n in names} == set(PROJECT)
+
+
+@pytest.mark.parametrize("path", SCANNED, ids=[module_name(p, ROOT) for p in SCANNED])
+def test_no_private_name_is_imported_across_files(path):
+    name = module_name(path, ROOT)
+    assert private_uses(path.read_text(), name, MODULES, path.name == "__init__.py") == []
+
+
+@pytest.mark.parametrize(
+    ("module", "source", "expected"),
+    [
+        ("evaluation.cli", "from evaluation.harness import _cores", ["evaluation.harness._cores"]),
+        ("evaluation.cli", "from evaluation import _io", ["evaluation._io"]),
+        ("evaluation.cli", "from evaluation._io import dumps_json", ["evaluation._io"]),
+        ("mapopt.network", "def f():\n    import mapopt._matching\n", ["mapopt._matching"]),
+        ("mapopt.network", "import mapopt._matching as m", ["mapopt._matching"]),
+        ("evaluation.robustness", "from .harness import _cores", ["evaluation.harness._cores"]),
+        (
+            "evaluation.robustness",
+            "from evaluation import reproduce as rep\nrep._write_csv(1)",
+            ["evaluation.reproduce._write_csv"],
+        ),
+        (
+            "evaluation.robustness",
+            "import evaluation.reproduce\nx = evaluation.reproduce._rel",
+            ["evaluation.reproduce._rel"],
+        ),
+        (
+            "studies.settled",
+            "import evaluation.reproduce as rep\ndef f():\n    return rep._versions()\n",
+            ["evaluation.reproduce._versions"],
+        ),
+        # allowed: public names, dunders, other libraries' private names, one's own names
+        ("evaluation.cli", "from evaluation.harness import cores", []),
+        ("evaluation.cli", "from mapopt import __version__\nimport mapopt\nmapopt.__doc__", []),
+        ("evaluation.cli", "import numpy as np\nx = np._NoValue", []),
+        ("evaluation.robustness", "from evaluation import reproduce as rep\nrep.write_csv", []),
+        ("evaluation.harness", "def _f():\n    pass\n\n_f()\nself._x = 1", []),
+        ("evaluation.cli", "from evaluation.harness import Summary\nSummary._private", []),
+    ],
+)
+def test_private_name_checker_flags_crossings(module, source, expected):
+    assert private_uses(source, module, MODULES) == expected

@@ -16,9 +16,9 @@ import stat
 
 import pytest
 
-from evaluation import cli, harness
-from evaluation._io import DirectoryLock
-from evaluation.harness import policy_slug, run_paths, run_sweep
+from evaluation import cli, harness, store
+from evaluation.harness import run_sweep
+from evaluation.store import DirectoryLock, policy_slug, run_paths
 from mapopt import ScenarioConfig, storage
 from mapopt.storage import UnsafePathError, atomic_write, make_directory, open_lock_file
 
@@ -241,8 +241,8 @@ def test_the_report_writers_replace_a_planted_link(kind, tmp_path, victim):
 
     out = tmp_path / "out"
     planted = [_plant(kind, out / n, victim) for n in ("a.md", "b.csv", "c.png")]
-    rep._write_text(out / "a.md", "text\n", root=out)
-    rep._write_csv(out / "b.csv", ("x",), [(1,)], root=out)
+    rep.write_text(out / "a.md", "text\n", root=out)
+    rep.write_csv(out / "b.csv", ("x",), [(1,)], root=out)
     save_png(new_figure(1, 1), out / "c.png", root=out)
     for dangling in planted:
         _untouched(victim, dangling)
@@ -390,7 +390,7 @@ def test_the_lock_file_is_a_private_descriptor(tmp_path):
         assert stat.S_ISREG(os.fstat(fd).st_mode)
     finally:
         os.close(fd)
-    assert harness.DirectoryLock is DirectoryLock
+    assert store.DirectoryLock is DirectoryLock
 
 
 @pytest.mark.parametrize("planted", ["sweeps", "sweeps/a"])

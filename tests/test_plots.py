@@ -185,7 +185,9 @@ def test_policy_colours_are_distinct_and_stable():
 
 
 def test_the_sweep_summary_carries_the_bands_and_the_demand(tmp_path):
-    from evaluation.harness import ci95_halfwidth, load_run, run_sweep
+    from evaluation.harness import run_sweep
+    from evaluation.stats import ci95_halfwidth
+    from evaluation.store import load_run
 
     summary = run_sweep(
         CFG, ["hover"], runs=3, steps=4, seed=3, out_dir=tmp_path, progress=False, plots=True

@@ -14,8 +14,9 @@ import shutil
 import numpy as np
 import pytest
 
-from evaluation import harness
-from evaluation.harness import load_record, run_paths, run_sweep
+from evaluation import harness, store
+from evaluation.harness import run_sweep
+from evaluation.store import load_record, run_paths
 from mapopt import ScenarioConfig
 
 CFG = ScenarioConfig(area_size_m=100.0, max_altitude_m=60.0, n_ues=12).replace(
@@ -142,7 +143,7 @@ def test_an_edited_or_deleted_field_is_caught_and_recomputed(key, delete, copy, 
 def test_edited_failures_no_longer_change_the_summary(copy, pristine, capsys):
     js = run_paths(copy, "random", 0)[1]
     _edit(js, "failures", 40)
-    with pytest.raises(harness.StoredRunError, match="record checksum mismatch"):
+    with pytest.raises(store.StoredRunError, match="record checksum mismatch"):
         harness.summarise(copy, CFG, POLICIES, runs=2, steps=4, seed=7)
     _recomputed(copy, pristine, capsys, js, "record checksum mismatch")
 
@@ -174,7 +175,7 @@ def test_a_run_of_another_sweep_still_stops_the_sweep(copy, tmp_path):
     js = run_paths(copy, "hover", 0)[1]
     with pytest.raises(ValueError, match=re.escape(f"{js} belongs to another sweep")) as err:
         _sweep(copy)
-    assert not isinstance(err.value, harness.StoredRunError)  # refused, not recomputed
+    assert not isinstance(err.value, store.StoredRunError)  # refused, not recomputed
 
 
 def test_a_run_of_another_sweep_without_its_fingerprint_is_recomputed(
@@ -198,7 +199,7 @@ def test_a_run_of_another_sweep_resigned_without_fingerprint_is_recomputed(
     js = run_paths(copy, "hover", 0)[1]
     record = json.loads(js.read_text())
     record.pop("fingerprint")
-    record["record_sha256"] = harness.record_digest(record)
+    record["record_sha256"] = store.record_digest(record)
     js.write_text(json.dumps(record))
     _recomputed(copy, pristine, capsys, js, r"fingerprint=None is invalid")
 
@@ -223,21 +224,21 @@ def test_a_number_beyond_float_range_is_a_named_damage(copy, pristine, capsys):
 def test_the_record_checksum_covers_every_field(copy):
     js = run_paths(copy, "hover", 0)[1]
     record = load_record(copy, "hover", 0)
-    assert record["record_sha256"] == harness.record_digest(record)
+    assert record["record_sha256"] == store.record_digest(record)
     for key in record:
         if key != "record_sha256":
             changed = dict(record, **{key: _other(record[key])})
-            assert harness.record_digest(changed) != record["record_sha256"], key
-    assert harness.run_is_stored(copy, "hover", 0, None)
+            assert store.record_digest(changed) != record["record_sha256"], key
+    assert store.run_is_stored(copy, "hover", 0, None)
     _edit(js, "wall_s", 99.0)
-    assert not harness.run_is_stored(copy, "hover", 0, None)  # the cheap look checks it too
+    assert not store.run_is_stored(copy, "hover", 0, None)  # the cheap look checks it too
 
 
 def test_valid_runs_keep_their_numbers(copy, pristine):
     """The checksum adds a field; the arrays and scores are those of the pristine sweep."""
     for p in POLICIES:
         for r in range(2):
-            a = harness.load_run(copy, p, r, config=CFG)
-            b = harness.load_run(pristine[0], p, r, config=CFG)
+            a = store.load_run(copy, p, r, config=CFG)
+            b = store.load_run(pristine[0], p, r, config=CFG)
             for key in a:
                 np.testing.assert_array_equal(a[key], b[key])

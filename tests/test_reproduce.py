@@ -14,9 +14,8 @@ import pytest
 from baselines.receding_horizon import SCALE_OPTIONS
 from evaluation import cli
 from evaluation import reproduce as rep
-from evaluation._io import loads_json
-from evaluation.harness import load_run
 from evaluation.policies import parse_policy, split_policy_list
+from evaluation.store import load_run, loads_json
 
 # Smaller than --quick: every figure and sweep, a few slots each (well under a minute).
 TINY = rep.quick_settings(
@@ -460,7 +459,8 @@ def test_paper_policies_are_in_the_table_and_set_from_the_command_line(capsys, t
 def test_the_estimate_counts_a_run_of_another_planner_identity_as_pending(tmp_path):
     import json
 
-    from evaluation.harness import run_paths, run_sweep
+    from evaluation.harness import run_sweep
+    from evaluation.store import run_paths
 
     exp = rep.Experiment("tiny", "static", 2, 5, 0.8, ("hover", "da-ppo"), 2, 3, 0)
     run_sweep(exp.config, list(exp.policies), 2, 3, 0, tmp_path / "sweeps" / "tiny",

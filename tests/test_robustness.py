@@ -11,11 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from evaluation import cli
+from evaluation import cli, stats
 from evaluation import reproduce as rep
 from evaluation import robustness as rob
-from evaluation._io import loads_json
 from evaluation.policies import available, parse_policy, split_policy_list
+from evaluation.store import loads_json
 from mapopt.config import ScenarioConfig
 
 DA = rep.DEFAULT_DA_POLICY  # the DA-PPO the sides draw
@@ -229,7 +229,7 @@ def test_the_flip_rule_on_a_synthetic_example():
     assert ac.paper.sign == 1 and ac.realistic.sign == 0 and ac.weakened and not ac.flipped
     assert bc.paper.sign == bc.realistic.sign == 1 and not (bc.flipped or bc.weakened)
     # without pairing, the spread of the deployments would hide every difference
-    assert rob.interval(paper.planners["A"].sum_rate_mbps).ci95 > 5
+    assert stats.interval(paper.planners["A"].sum_rate_mbps).ci95 > 5
     assert ab.paper.ci95 < 2
     md = rob.flips_markdown(list(orders.values()), paper, realistic)
     assert "flip (of 3 pairs run under both presets): 1." in md
@@ -239,15 +239,15 @@ def test_the_flip_rule_on_a_synthetic_example():
 
 def test_paired_needs_equal_runs_and_one_run_has_no_interval():
     with pytest.raises(ValueError, match="equal shapes"):
-        rob.paired(np.ones(3), np.ones(4))
-    one = rob.paired([2.0], [1.0])
+        stats.paired(np.ones(3), np.ones(4))
+    one = stats.paired([2.0], [1.0])
     assert one.mean == 1.0 and not np.isfinite(one.ci95) and one.sign == 0
     test = rob.Test("x", one, 0.0, 1.0)
     assert test.verdict == rob.UNSEPARATED  # no interval: never decided
 
 
 def test_test_verdicts_and_combination():
-    iv = rob.Interval(mean=5.0, ci95=1.0, n=10)
+    iv = stats.Interval(mean=5.0, ci95=1.0, n=10)
     assert rob.Test("t", iv, 3.0, 10.0).verdict == rob.HOLDS
     assert rob.Test("t", iv, 7.0, 10.0).verdict == rob.FAILS
     assert rob.Test("t", iv, 4.5, 10.0).verdict == rob.UNSEPARATED

@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from evaluation.harness import load_record, load_run, run_sweep
+from evaluation.harness import run_sweep
+from evaluation.store import load_record, load_run
 from mapopt import ScenarioConfig
 
 STUDIES = Path(__file__).resolve().parents[1] / "studies"

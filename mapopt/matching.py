@@ -1,13 +1,17 @@
 """The association's matching kernel, compiled by numba (C1-C3 of Section II).
 
 Kept apart from :mod:`mapopt.network` so that numba is imported, and the kernel
-compiled (then cached on disk), only when a slot is first evaluated.
+compiled (then cached on disk), only when a slot is first evaluated. A hot-path kernel:
+:class:`mapopt.network.NetworkModel` calls it with validated arrays, so it stays out of
+``__all__`` (no API of its own).
 """
 
 from __future__ import annotations
 
 import numba
 import numpy as np
+
+__all__: list[str] = []
 
 
 @numba.njit(cache=True)

@@ -1,0 +1,103 @@
+"""Statistics over runs: means with their 95 % t intervals, and paired differences.
+
+Runs of a sweep are paired by seed (run r of every planner sees the same deployment), so a
+comparison of two planners is :func:`paired`: the mean per-run difference with its interval.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from mapopt.validation import Integer, as_float_array, invalid, validate
+
+__all__ = ["Interval", "ci95_halfwidth", "interval", "paired"]
+
+
+def _samples(name: str, value: Any, max_ndim: int) -> np.ndarray:
+    """A finite float array of 1 to ``max_ndim`` dimensions with at least one sample."""
+    try:
+        x = as_float_array(name, value)
+    except ValueError as err:  # "x contains NaN": said as "x is invalid" (a one-letter name)
+        raise ValueError(f"{name} is invalid: must be finite numeric samples ({err})") from None
+    if not 1 <= x.ndim <= max_ndim or x.shape[0] == 0:
+        shape = "(N,)" if max_ndim == 1 else "(N,) or (N, T)"
+        raise invalid(name, f"an array of shape {x.shape}", f"an array of shape {shape}, N >= 1")
+    return x
+
+
+def ci95_halfwidth(samples: np.ndarray, axis: int = 0) -> np.ndarray | float:
+    """Half-width of the 95 % t confidence interval of the mean along ``axis`` (NaN with
+    fewer than 2 samples: no interval exists; callers store it as None).
+
+    ``samples``: finite, (N,) or (N, T) as the harness passes them.
+    """
+    from scipy import stats
+
+    x = _samples("samples", samples, 2)
+    axis = validate("axis", axis, Integer(-x.ndim, x.ndim - 1))
+    n = x.shape[axis]
+    if n < 2:
+        shape = np.delete(np.asarray(x.shape), axis)
+        return float("nan") if shape.size == 0 else np.full(tuple(shape), np.nan)
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflow is redone below
+        std = x.std(axis=axis, ddof=1)
+    if not np.all(np.isfinite(std)):  # squares beyond the float range: the same std, scaled
+        scale = np.max(np.abs(x), axis=axis, keepdims=True)
+        std = (x / scale).std(axis=axis, ddof=1) * np.squeeze(scale, axis=axis)
+    with np.errstate(over="ignore"):  # refused below
+        half = stats.t.ppf(0.975, n - 1) * std / math.sqrt(n)
+    if not np.all(np.isfinite(half)):
+        raise invalid("samples", "an array", "values whose 95 % interval is finite (too spread)")
+    return float(half) if np.ndim(half) == 0 else half
+
+
+@dataclass(frozen=True)
+class Interval:
+    """A mean over runs and the half-width of its 95 % t interval (NaN with fewer than 2)."""
+
+    mean: float
+    ci95: float
+    n: int
+
+    @property
+    def lo(self) -> float:
+        return self.mean - self.ci95
+
+    @property
+    def hi(self) -> float:
+        return self.mean + self.ci95
+
+    @property
+    def sign(self) -> int:
+        """+1 when the interval lies above 0, -1 below, 0 when it holds 0 (or is unknown)."""
+        return 1 if self.lo > 0 else -1 if self.hi < 0 else 0
+
+
+def interval(x: Any) -> Interval:
+    """The mean of ``x`` (finite, (N,), N >= 1) over runs with its 95 % t interval."""
+    x = _samples("x", x, 1)
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflow is redone below
+        mean = float(x.mean())
+    if not math.isfinite(mean):  # a sum beyond the float range: the same mean, scaled
+        scale = float(np.max(np.abs(x)))
+        mean = float((x / scale).mean()) * scale
+    return Interval(mean, float(ci95_halfwidth(x)), int(x.size))
+
+
+def paired(a: Any, b: Any) -> Interval:
+    """The mean per-run difference a - b with its 95 % interval (runs paired by seed)."""
+    a, b = _samples("a", a, 1), _samples("b", b, 1)
+    if a.shape != b.shape:
+        raise ValueError(
+            f"a={a.shape} and b={b.shape} (shapes) are invalid: must be equal "
+            "(paired runs need equal shapes)"
+        )
+    with np.errstate(over="ignore", invalid="ignore"):  # refused below
+        diff = a - b
+    if not np.all(np.isfinite(diff)):
+        raise invalid("a", "an array", "values whose differences from b are finite")
+    return interval(diff)
