@@ -22,6 +22,7 @@ import them from this module.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields, is_dataclass
 from typing import Any
 
@@ -34,6 +35,7 @@ from mapopt.validation import InstanceOf, Integer, invalid, validate_fields
 __all__ = [
     "MAX_KMEANS_INIT",
     "MAX_NLP_TERMS",
+    "SECONDS_PER_NLP_TERM",
     "MAX_SCORE_ELEMENTS",
     "MAX_RANDOM_STARTS",
     "MAX_SEED",
@@ -55,6 +57,35 @@ MAX_KMEANS_INIT = 1000
 #: 10**6 terms is most of a minute before the first solve (375 at the paper scale, 1920 with
 #: the receding horizon's SCALE_OPTIONS at M = 20).
 MAX_NLP_TERMS = 10**6
+#: CasADi build time of one surrogate term (measured at H = 40), for the estimate in messages.
+SECONDS_PER_NLP_TERM = 45e-6
+
+
+def check_nlp_terms(sizes: dict[str, int], name: str | None = None, hint: str = "") -> None:
+    """Refuse an NLP whose surrogate terms, the product of ``sizes`` (factor name -> count),
+    exceed :data:`MAX_NLP_TERMS`: a ``ValueError`` naming ``name`` (default: the largest
+    factor, the one that made it so), every factor and the build-time estimate.
+
+    >>> check_nlp_terms({"n_maps": 3, "n_ues": 25})
+    >>> check_nlp_terms({"n_maps": 10**4, "n_ues": 10**3})
+    Traceback (most recent call last):
+    ...
+    ValueError: n_maps=10000 is invalid: must be small enough that n_maps x n_ues = ...
+    """
+    terms = math.prod(sizes.values())
+    if terms <= MAX_NLP_TERMS:
+        return
+    name = max(sizes, key=sizes.__getitem__) if name is None else name
+    factors, values = " x ".join(sizes), " x ".join(str(v) for v in sizes.values())
+    raise invalid(
+        name,
+        sizes[name],
+        f"small enough that {factors} = {values} = {terms:.3g} surrogate terms fit "
+        f"MAX_NLP_TERMS={MAX_NLP_TERMS:g} (about {terms * SECONDS_PER_NLP_TERM:.3g} s to "
+        f"build){hint}",
+    )
+
+
 #: Largest exact evaluation done at once: placements x K x M link values (8 bytes each, with
 #: several temporaries of that size), so 10**8 is about 1 GB a copy.
 MAX_SCORE_ELEMENTS = 10**8

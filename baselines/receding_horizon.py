@@ -82,6 +82,7 @@ from baselines.checks import (
     MAX_SCORE_ELEMENTS,
     Episode,
     check_act,
+    check_nlp_terms,
     check_reset,
 )
 from baselines.surrogate import SurrogateModel, SurrogateSettings
@@ -199,17 +200,7 @@ class HorizonNLP:
         n_maps = validate("n_maps", n_maps, Integer(1))
         n_ues = validate("n_ues", n_ues, Integer(1))
         horizon = validate("horizon", horizon, Integer(1, MAX_HORIZON))
-        sizes = {"horizon": horizon, "n_maps": n_maps, "n_ues": n_ues}
-        terms = horizon * n_maps * n_ues
-        if terms > MAX_NLP_TERMS:
-            name = max(sizes, key=sizes.__getitem__)  # the largest factor made it so
-            raise invalid(
-                name,
-                sizes[name],
-                f"small enough that horizon x n_maps x n_ues = {horizon} x {n_maps} x {n_ues} "
-                f"= {terms:.3g} surrogate terms fit MAX_NLP_TERMS={MAX_NLP_TERMS:g} (about "
-                f"{terms * 45e-6:.3g} s to build)",
-            )
+        check_nlp_terms({"horizon": horizon, "n_maps": n_maps, "n_ues": n_ues})
         ipopt_options = _nlp_ipopt_options(ipopt_options)
         move_weight = validate("move_weight", move_weight, Real(0, MAX_MOVE_WEIGHT))
         fading = validate("fading", fading, Boolean())
@@ -871,15 +862,11 @@ class RecedingHorizonPlanner:
         """Refuse an NLP or an exact scoring too large for M MAPs and K UE slots."""
         s = self.settings
         cols, _ = self._nlp_columns(k)
-        terms = s.horizon * m * cols
-        if terms > MAX_NLP_TERMS:
-            raise invalid(
-                "horizon",
-                s.horizon,
-                f"small enough for M={m}, K={k}: H x M x UE columns = {s.horizon} x {m} x "
-                f"{cols} = {terms:.3g} surrogate terms, beyond MAX_NLP_TERMS={MAX_NLP_TERMS:g} "
-                f"(about {terms * 45e-6:.3g} s to build); lower horizon or max_ue_groups",
-            )
+        check_nlp_terms(
+            {"horizon": s.horizon, "M": m, "UE columns": cols},
+            name="horizon",
+            hint=f" with K={k}; lower horizon or max_ue_groups",
+        )
         cands = s.n_random_starts + 5  # the starts' plans, previous, target, hover
         slots = s.scored_steps + s.continuation_slots
         elements = cands * slots * max(s.score_draws, 1) * k * m

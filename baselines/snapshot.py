@@ -37,10 +37,10 @@ import casadi as ca
 import numpy as np
 
 from baselines.checks import (
-    MAX_NLP_TERMS,
     MAX_RANDOM_STARTS,
     MAX_SCORE_ELEMENTS,
     MAX_SEED,
+    check_nlp_terms,
 )
 from baselines.surrogate import SurrogateModel, SurrogateSettings
 from mapopt.config import ScenarioConfig
@@ -125,14 +125,7 @@ _CONFIG = InstanceOf(ScenarioConfig)
 
 def _check_nlp_size(m: int, k: int, n_random: int) -> None:
     """Refuse an NLP (M x K surrogate terms) or a candidate scoring beyond the bounds."""
-    if m * k > MAX_NLP_TERMS:
-        raise invalid(
-            "n_maps",
-            m,
-            f"small enough for method='nlp' with K={k} UEs: M x K = {m * k:.3g} surrogate "
-            f"terms, beyond MAX_NLP_TERMS={MAX_NLP_TERMS:g} (about {m * k * 45e-6:.3g} s to "
-            "build); use method='kmeans' or fewer UEs",
-        )
+    check_nlp_terms({"n_maps": m, "K": k}, name="n_maps", hint="; use method='kmeans' or fewer UEs")
     cands = (n_random + 4) * (1 + len(CONTINUATION))  # every start and each stage's optimum
     if cands * m * k > MAX_SCORE_ELEMENTS:
         raise invalid(
@@ -261,16 +254,7 @@ class SnapshotNLP:
         validate("config", config, _CONFIG)
         n_maps = validate("n_maps", n_maps, Integer(1))
         n_ues = validate("n_ues", n_ues, Integer(1))
-        if n_maps * n_ues > MAX_NLP_TERMS:
-            sizes = {"n_maps": n_maps, "n_ues": n_ues}
-            name = max(sizes, key=sizes.__getitem__)  # the larger factor made it so
-            raise invalid(
-                name,
-                sizes[name],
-                f"small enough that n_maps x n_ues = {n_maps} x {n_ues} = {n_maps * n_ues:.3g} "
-                f"surrogate terms fit MAX_NLP_TERMS={MAX_NLP_TERMS:g} (about "
-                f"{n_maps * n_ues * 45e-6:.3g} s to build)",
-            )
+        check_nlp_terms({"n_maps": n_maps, "n_ues": n_ues})
         self.config, self.m, self.k = config, n_maps, n_ues
         self.surrogate = SurrogateModel(config)
         f = self.surrogate.casadi_function(n_maps, n_ues)

@@ -77,7 +77,7 @@ import casadi as ca
 import numpy as np
 
 from baselines import casadi_ops
-from baselines.checks import MAX_NLP_TERMS
+from baselines.checks import check_nlp_terms
 from mapopt import channel
 from mapopt.config import ScenarioConfig
 from mapopt.network import NetworkModel
@@ -331,12 +331,7 @@ class SurrogateModel:
             raise ValueError(f"grouped={grouped!r} is invalid: must be True or False")
         m = validate("n_maps", n_maps, Integer(1))
         k = validate("n_ues", n_ues, Integer(0))
-        if m * k > MAX_NLP_TERMS:
-            raise ValueError(
-                f"n_maps={m}, n_ues={k} is invalid: must have M x K <= MAX_NLP_TERMS="
-                f"{MAX_NLP_TERMS:g} surrogate terms (this is {m * k:.3g}, about "
-                f"{m * k * 45e-6:.3g} s of CasADi build)"
-            )
+        check_nlp_terms({"n_maps": m, "n_ues": k})
         sx = ca.SX
         P = sx.sym("P", 3, m)
         U = sx.sym("U", 3, k)
