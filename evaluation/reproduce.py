@@ -88,7 +88,7 @@ from evaluation.policies import (
     parse_policy,
     render_policy,
 )
-from evaluation.stats import paired
+from evaluation.stats import FAILS, HOLDS, at_least, paired
 from evaluation.store import dumps_json, load_run, run_is_stored, run_paths
 from mapopt.config import MAX_COUNT, MAX_SLOTS, PRESETS, MobilityConfig, ScenarioConfig
 from mapopt.storage import as_path, atomic_write, make_directory
@@ -1414,7 +1414,19 @@ class Goal:
     goal: str
     sweep: str
     measured: str
-    holds: bool
+    verdict: str
+    """:data:`~evaluation.stats.HOLDS`, ``FAILS`` or ``UNSEPARATED``: a ratio of means is
+    judged by its paired 95 % interval (:func:`~evaluation.stats.at_least`), a count or an
+    extreme of the runs by its value."""
+
+    @property
+    def holds(self) -> bool:
+        return self.verdict == HOLDS
+
+
+def _met(condition: bool) -> str:
+    """The verdict of a goal on a count or an extreme of the runs (no interval to read)."""
+    return HOLDS if condition else FAILS
 
 
 def paired_ratio(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float]:
@@ -1451,7 +1463,7 @@ def learned_goals(s: Settings, done: dict[str, Summary]) -> list[Goal]:
                         f"{label(p)} >= {target:g} x {label(ref)}",
                         name,
                         f"{ratio:.3f} [{low:.3f}, {high:.3f}]",
-                        ratio >= target,
+                        at_least(low, high, target),
                     )
                 )
             if central in summary.policies:
@@ -1463,7 +1475,7 @@ def learned_goals(s: Settings, done: dict[str, Summary]) -> list[Goal]:
                         f"{label(central)}",
                         name,
                         f"lowest {share.min():.3f}; {below} of {share.size} below",
-                        below == 0,
+                        _met(below == 0),
                     )
                 )
             if name == LONG_SWEEP:
@@ -1477,7 +1489,7 @@ def learned_goals(s: Settings, done: dict[str, Summary]) -> list[Goal]:
                         f"{GOAL_DRIFT:.0%} below slots {start}-{half - 1})",
                         name,
                         f"{_gbps(early):.2f} then {_gbps(late):.2f} Gbps ({change:+.1%})",
-                        change >= -GOAL_DRIFT,
+                        _met(change >= -GOAL_DRIFT),
                     )
                 )
         if len(have) == 2:
@@ -1488,7 +1500,7 @@ def learned_goals(s: Settings, done: dict[str, Summary]) -> list[Goal]:
                     f"{label(have[0])} and {label(have[1])} within {GOAL_MODE_GAP:.0%}",
                     name,
                     f"{gap:.2%} apart",
-                    gap <= GOAL_MODE_GAP,
+                    _met(gap <= GOAL_MODE_GAP),
                 )
             )
     cells = {
@@ -1504,7 +1516,7 @@ def learned_goals(s: Settings, done: dict[str, Summary]) -> list[Goal]:
                 f"{label(s.da_policy)} >= {label(central)} in every grid cell",
                 "grid-*",
                 f"lowest {cells[worst]:.3f} ({worst}); {below} of {len(cells)} cells below",
-                below == 0,
+                _met(below == 0),
             )
         )
     return goals
@@ -1514,7 +1526,7 @@ def goals_markdown(goals: Sequence[Goal]) -> str:
     """The goals as a markdown table (ratios of mean sum-rates; CIs of paired differences)."""
     lines = ["| goal | sweep | measured | verdict |", "|---|---|---|---|"]
     for g in goals:
-        verdict = "holds" if g.holds else "**does not hold**"
+        verdict = f"**{g.verdict}**" if g.verdict == FAILS else g.verdict
         lines.append(f"| {g.goal} | `{g.sweep}` | {g.measured} | {verdict} |")
     return "\n".join(lines)
 

@@ -55,7 +55,7 @@ from evaluation import reproduce as rep
 from evaluation.cost import format_duration
 from evaluation.harness import cores
 from evaluation.policies import PolicyError, available, parse_policy
-from evaluation.stats import Interval, interval, paired
+from evaluation.stats import FAILS, HOLDS, UNSEPARATED, Interval, interval, paired
 from evaluation.store import config_to_json, dumps_json, load_run, loads_json
 from evaluation.store import sweep_fingerprint as _fingerprint
 from mapopt.storage import as_path, atomic_write, make_directory
@@ -87,12 +87,7 @@ GRID_TOLERANCE = 0.10
 """DA-PPO "manages" a grid cell when within this fraction of centralized tau_c = 1 (ours)."""
 LOAD_TRADE = (0.10, 0.30)
 """The paper's "about 20 %" less MAP load than tau_c = 1 (Fig. moving_1000), read as 10-30 %."""
-HOLDS, FAILS, UNSEPARATED, NOT_APPLICABLE = (
-    "holds",
-    "does not hold",
-    "not separable at 95 %",
-    "n/a",
-)
+NOT_APPLICABLE = "n/a"  # beside stats' HOLDS, FAILS and UNSEPARATED
 FIGURES = ("robustness_planners", "robustness_claims", "robustness_grid")
 """Stems of the figures (PNG and CSV) in ``OUT/figures``."""
 DOCS_DIR = Path(__file__).resolve().parents[1] / "docs"

@@ -14,7 +14,36 @@ import numpy as np
 
 from mapopt.validation import Integer, as_float_array, invalid, validate
 
-__all__ = ["Interval", "ci95_halfwidth", "interval", "paired"]
+__all__ = [
+    "FAILS",
+    "HOLDS",
+    "Interval",
+    "UNSEPARATED",
+    "at_least",
+    "ci95_halfwidth",
+    "interval",
+    "paired",
+]
+
+HOLDS, FAILS, UNSEPARATED = "holds", "does not hold", "not separable at 95 %"
+"""The three verdicts of a claim on an estimate: its whole 95 % interval meets the target,
+misses it, or straddles it (or no interval exists)."""
+
+
+def at_least(low: float, high: float, target: float) -> str:
+    """The verdict of "the estimate is >= ``target``" from its 95 % interval [low, high]:
+    never the point estimate alone (an interval that straddles the target, or a NaN one
+    from a single run, is :data:`UNSEPARATED`).
+
+    >>> at_least(1.02, 1.04, 1.0), at_least(0.95, 0.99, 1.0), at_least(0.61, 1.46, 1.0)
+    ('holds', 'does not hold', 'not separable at 95 %')
+    """
+    for name, value in (("low", low), ("high", high), ("target", target)):
+        if isinstance(value, bool) or not isinstance(value, int | float | np.floating):
+            raise TypeError(f"{name}={value!r} is invalid: must be a real number")
+    if not math.isfinite(target):
+        raise invalid("target", target, "a finite number")
+    return HOLDS if low >= target else FAILS if high < target else UNSEPARATED
 
 
 def _samples(name: str, value: Any, max_ndim: int) -> np.ndarray:

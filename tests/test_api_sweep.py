@@ -603,6 +603,7 @@ CALL_SAMPLES: dict[str, dict[str, Callable[[], Any]]] = {
     "mapopt.validation.as_demands": {"value": lambda: np.full(6, 1e8)},
     # gae's gamma is a discount in [0, 1], not the ABG model's exponent of SAMPLES
     "learned.ppo.gae": {"gamma": _const(0.6), "lam": _const(0.95)},
+    "evaluation.stats.at_least": {"low": _const(1.02), "high": _const(1.04), "target": _const(1.0)},
     "mapopt.storage.as_path": {"name": _const("out_dir"), "value": _const("runs")},
     "baselines.checks.Episode": {"n_ue_slots": _const(6)},
     "baselines.checks.check_reset": {"initial_state": _planner_state},

@@ -15,6 +15,7 @@ from baselines.receding_horizon import SCALE_OPTIONS
 from evaluation import cli
 from evaluation import reproduce as rep
 from evaluation.policies import parse_policy, split_policy_list
+from evaluation.stats import UNSEPARATED
 from evaluation.store import load_run, loads_json
 
 # Smaller than --quick: every figure and sweep, a few slots each (well under a minute).
@@ -328,6 +329,12 @@ def test_learned_goals_read_each_target_from_the_runs():
     name = {p: rep.label(p) for p in (greedy, sampled, central, rh)}
     # static: greedy 99.8 / 100 with one deployment at 0.8; sampled 1.01 everywhere
     assert verdict[("fig4-static", f"{name[greedy]} >= 1 x {name[central]}")] is False
+    # its point estimate (0.998) is below 1, but the paired interval straddles 1: the runs
+    # cannot tell, and the verdict says so instead of "does not hold"
+    straddle = got[("fig4-static", f"{name[greedy]} >= 1 x {name[central]}")]
+    assert straddle.verdict == UNSEPARATED, straddle
+    low, high = (float(v) for v in straddle.measured.split("[")[1].rstrip("]").split(", "))
+    assert low < 1.0 < high
     assert verdict[("fig4-static", f"{name[sampled]} >= 1 x {name[central]}")] is True
     lowest = got[("fig4-static", f"{name[greedy]}: no deployment below 0.9 x {name[central]}")]
     assert not lowest.holds and lowest.measured == "lowest 0.800; 1 of 10 below"
@@ -343,7 +350,8 @@ def test_learned_goals_read_each_target_from_the_runs():
     grid = got[("grid-*", f"{name[greedy]} >= {name[central]} in every grid cell")]
     assert not grid.holds and grid.measured == "lowest 0.970 (grid-b); 1 of 2 cells below"
     md = rep.goals_markdown(list(got.values()))
-    assert md.count("\n") == len(got) + 1 and md.count("**does not hold**") == 5
+    assert md.count("\n") == len(got) + 1 and md.count("**does not hold**") == 4
+    assert md.count(f"| {UNSEPARATED} |") == 1
     assert rep.learned_goals(s, {}) == []  # nothing finished: no rows
 
 
