@@ -85,6 +85,22 @@ def _path(text: str) -> str:
     return text
 
 
+def _setting(text: str) -> tuple[str, object]:
+    """An argparse ``type`` of ``--set KEY=VALUE``: a ScenarioConfig field by its dotted name
+    and a value read as the policy options are (plain decimal numbers, true/false, none,
+    else text; a comma makes a tuple, for vector fields). The field and the value are
+    checked by the config's own constraints when the config is built."""
+    key, sep, value = text.partition("=")
+    if not sep or not key or key != key.strip():
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not KEY=VALUE (e.g. map_radio.carrier_hz=28e9)"
+        )
+    from evaluation.policies import parse_value
+
+    parts = value.split(",")
+    return key, tuple(parse_value(v) for v in parts) if len(parts) > 1 else parse_value(value)
+
+
 _positive_int = _bounded(int, 1)
 _nonnegative_int = _bounded(int, 0)
 _nonnegative_float = _bounded(float, 0.0)
@@ -150,6 +166,16 @@ def _network_arguments(p: argparse.ArgumentParser, *, ues: bool) -> None:
         choices=("full", "shared"),
         help="every link gets the full band (paper) or APs share it (preset's; paper full)",
     )
+    p.add_argument(
+        "--set",
+        type=_setting,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="set any ScenarioConfig field by its dotted name, after the options above "
+        "(repeatable; e.g. --set map_radio.carrier_hz=28e9 --set link.nakagami_m=2); "
+        "checked by the config's own constraints (docs/model.md lists every field)",
+    )
 
 
 def _network_config(args: argparse.Namespace, **changes: object) -> ScenarioConfig:
@@ -159,6 +185,8 @@ def _network_config(args: argparse.Namespace, **changes: object) -> ScenarioConf
         value = getattr(args, attr, None)
         if value is not None:
             changes[key] = value
+    for key, value in getattr(args, "set", None) or ():
+        changes[key] = value  # last: --set names the field itself
     try:
         return base.replace(**changes)
     except ValueError as err:

@@ -445,3 +445,40 @@ def test_parse_policies_names_the_argument_at_fault():
         parse_policies(["hover", "greedy"])
     with pytest.raises(PolicyError, match=r"^policies: policy 'hover' given twice"):
         parse_policies("hover,hover")
+
+
+# -- --set: any ScenarioConfig field, checked by the config's own constraints ------------------
+
+
+def _simulated(capsys, *extra: str) -> dict:
+    assert cli.main(["simulate", "--steps", "3", "--json", *extra]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_set_changes_the_field_it_names(capsys):
+    paper = _simulated(capsys)
+    assert _simulated(capsys, "--set", "map_radio.carrier_hz=28e9") == paper  # its default
+    weaker = _simulated(capsys, "--set", "map_radio.tx_power_dbm=10")
+    assert weaker["sum_rate_mbps"] < paper["sum_rate_mbps"]
+    # a comma makes a tuple (vector fields); --set comes after the named options
+    moved = _simulated(capsys, "--set", "mbs.position_xy_m=10,10")
+    assert moved["sum_rate_mbps"] != paper["sum_rate_mbps"]
+    assert _simulated(capsys, "--maps", "2", "--set", "n_maps=3") == paper
+
+
+@pytest.mark.parametrize(
+    ("setting", "named"),
+    [
+        ("map_radio.carrier_hz=1e-150", "map_radio.carrier_hz=1e-150 is invalid"),
+        ("map_radio.carrier_hz=abc", "map_radio.carrier_hz='abc' is invalid"),
+        ("map_radio.carrier_hz=1_000", "map_radio.carrier_hz='1_000' is invalid"),
+        ("mbs.position_xy_m=10", "mbs.position_xy_m=10 is invalid"),
+        ("nope=1", "unknown field(s) ['nope']"),
+        ("map_radio.nope=1", "unknown field(s) ['nope'] in section 'map_radio'"),
+        ("n_maps", "'n_maps' is not KEY=VALUE"),
+        ("=3", "'=3' is not KEY=VALUE"),
+    ],
+)
+def test_set_refuses_a_bad_field_or_value_in_one_line(capsys, setting, named):
+    line = _fails_cleanly(capsys, ["simulate", "--steps", "3", "--set", setting])
+    assert named in line, line
