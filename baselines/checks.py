@@ -98,9 +98,7 @@ _ZONE_TOLERANCE = 1e-9
 
 def _check_state(state: Any, name: str = "state") -> PlannerState:
     """``state`` itself if it is a valid :class:`PlannerState` with every MAP in the zone."""
-    if not isinstance(state, PlannerState):
-        raise TypeError(f"{name}={state!r} is invalid: must be a PlannerState")
-    check_planner_state(state)
+    check_planner_state(state, name=name)
     cfg = state.config
     maps = np.asarray(state.map_positions_m, dtype=float)
     lo, hi = np.asarray(cfg.zone_low_m), np.asarray(cfg.zone_high_m)

@@ -680,10 +680,8 @@ class LearnedPlanner:
 
 def _check_state(name: str, state: Any) -> None:
     """A :class:`PlannerState` (TypeError otherwise) whose fields are sound."""
-    if not isinstance(state, PlannerState):
-        raise TypeError(f"{name}={state!r:.80} is invalid: must be a PlannerState")
     try:
-        check_planner_state(state)
+        check_planner_state(state, name=name)
     except ValueError as err:
         raise ValueError(f"{name}: {err}") from None
 

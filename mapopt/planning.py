@@ -69,8 +69,12 @@ class PlannerState:
     """The scenario's configuration (zone, step, radio model)."""
 
 
-def check_planner_state(state: Any, observation_keys: Iterable[str] = ()) -> None:
-    """Refuse a state a planner cannot act on, naming the offending field.
+def check_planner_state(
+    state: Any, observation_keys: Iterable[str] = (), *, name: str = "state"
+) -> None:
+    """Refuse a state a planner cannot act on, naming the offending field (``name``: the
+    argument the state came in, ``state`` or ``initial_state``; a non-state is a
+    ``TypeError`` naming it).
 
     Positions of inactive UE rows are placeholders: only the active ones must be finite.
     ``observation`` must be a mapping; each of ``observation_keys`` (the fields a planner
@@ -81,9 +85,10 @@ def check_planner_state(state: Any, observation_keys: Iterable[str] = ()) -> Non
     >>> check_planner_state(None)
     Traceback (most recent call last):
     ...
-    ValueError: state=None is invalid: must be a PlannerState
+    TypeError: state=None is invalid: must be a PlannerState
     """
-    validate("state", state, InstanceOf(PlannerState))
+    if not isinstance(state, PlannerState):
+        raise invalid_type(name, state, "a PlannerState")
     if isinstance(observation_keys, (str, bytes)) or not isinstance(observation_keys, Iterable):
         raise invalid_type(
             "observation_keys", observation_keys, "an iterable of observation field names"
