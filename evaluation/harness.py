@@ -830,13 +830,8 @@ def estimate_sweep(
         wall_s=cpu / parallel,
         parallel=parallel,
         memory_bytes=int(driver + workers),
-        available_bytes=_available_memory_bytes(),
+        available_bytes=available_memory_bytes(),
     )
-
-
-# mapopt's reading of the available memory, under a name of this module so that a test can
-# make the sweep's memory check see a small machine without touching mapopt's other checks
-_available_memory_bytes = available_memory_bytes
 
 
 def check_fits(estimate: SweepEstimate) -> None:

@@ -320,7 +320,7 @@ def test_large_sweeps_print_their_estimate_first(capsys, tmp_path, monkeypatch):
 def test_a_sweep_that_does_not_fit_in_memory_is_refused_up_front(capsys, tmp_path, monkeypatch):
     from evaluation import harness
 
-    monkeypatch.setattr(harness, "_available_memory_bytes", lambda: 2**20)
+    monkeypatch.setattr(harness, "available_memory_bytes", lambda: 2**20)
     out_dir = tmp_path / "o"
     line = _fails_cleanly(capsys, ["compare", *SMALL, "--policies", "hover", "--out", str(out_dir)])
     assert "does not fit in memory" in line and "GiB" in line and "0.0 GiB available" in line

@@ -72,7 +72,7 @@ def test_simulate_served_fraction_with_demand_is_unchanged():
 def test_simulate_refuses_a_run_that_does_not_fit_in_memory(capsys, monkeypatch):
     from evaluation import harness
 
-    monkeypatch.setattr(harness, "_available_memory_bytes", lambda: 2**20)
+    monkeypatch.setattr(harness, "available_memory_bytes", lambda: 2**20)
     line = _fails_cleanly(capsys, ["simulate", "--steps", "2"])
     assert "does not fit in memory" in line and "GiB" in line
 

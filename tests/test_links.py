@@ -16,7 +16,7 @@ import stat
 
 import pytest
 
-from evaluation import cli, harness, store
+from evaluation import cli, harness
 from evaluation.harness import run_sweep
 from evaluation.store import DirectoryLock, policy_slug, run_paths
 from mapopt import ScenarioConfig, storage
@@ -390,7 +390,6 @@ def test_the_lock_file_is_a_private_descriptor(tmp_path):
         assert stat.S_ISREG(os.fstat(fd).st_mode)
     finally:
         os.close(fd)
-    assert store.DirectoryLock is DirectoryLock
 
 
 @pytest.mark.parametrize("planted", ["sweeps", "sweeps/a"])
