@@ -606,20 +606,12 @@ class LearnedPlanner:
 
     def act(self, state: PlannerState) -> np.ndarray:
         """(M,) move indices of all MAPs from ``state.observation`` (after :meth:`reset`)."""
-        _check_state("state", state)
+        keys = self.model.cfg.obs_keys
+        # mapopt's check: every key this policy reads present, numeric, finite, one row a MAP
+        _check_state("state", state, keys)
         if self._rng is None:
             raise PlannerNotReset("act before reset: call reset(initial_state, rng) first")
-        observation = state.observation
-        if not isinstance(observation, Mapping):
-            raise TypeError(
-                f"state.observation is a {type(observation).__name__}; a dict of arrays "
-                "with a leading M axis is needed"
-            )
-        keys = self.model.cfg.obs_keys
-        missing = [k for k in keys if k not in observation]
-        if missing:
-            raise ValueError(f"state.observation lacks {missing}; this policy reads {list(keys)}")
-        obs = {k: _batched(k, observation[k]) for k in keys}
+        obs = {k: np.asarray(state.observation[k])[None] for k in keys}
         return self.act_batch(obs, config=state.config)[0]
 
     def act_batch(
@@ -678,23 +670,13 @@ class LearnedPlanner:
             )
 
 
-def _check_state(name: str, state: Any) -> None:
-    """A :class:`PlannerState` (TypeError otherwise) whose fields are sound."""
+def _check_state(name: str, state: Any, observation_keys: tuple[str, ...] = ()) -> None:
+    """A :class:`PlannerState` (TypeError otherwise) whose fields, and the observation
+    fields ``observation_keys``, are sound (:func:`mapopt.planning.check_planner_state`)."""
     try:
-        check_planner_state(state, name=name)
+        check_planner_state(state, observation_keys, name=name)
     except ValueError as err:
         raise ValueError(f"{name}: {err}") from None
-
-
-def _batched(key: str, value: Any) -> np.ndarray:
-    """One observation array of a :class:`PlannerState` with a batch axis of one in front."""
-    try:
-        arr = np.asarray(value)
-    except (TypeError, ValueError):  # e.g. ragged nested lists
-        raise ValueError(f"{key} must be a numeric array, got {type(value).__name__}") from None
-    if arr.ndim == 0:
-        raise ValueError(f"{key} must have a leading M axis (one row per MAP), got a scalar")
-    return arr[None]
 
 
 #: Two MAPs closer than this are stacked (on the 5 m move lattice: at one point).

@@ -511,7 +511,7 @@ def test_act_refuses_an_all_nan_observation_naming_the_key(planner):
     _, _, state = _state()
     _reset(planner, state)
     nan = {k: np.full(np.shape(v), np.nan) for k, v in state.observation.items()}
-    with pytest.raises(ValueError, match="position_m contains NaN or infinite values"):
+    with pytest.raises(ValueError, match=r"observation\['position_m'\] contains NaN or infinite"):
         planner.act(_with_observation(state, **nan))
 
 
@@ -521,7 +521,7 @@ def test_act_refuses_a_non_finite_observation_entry(planner, key):
     _reset(planner, state)
     bad = np.array(state.observation[key], dtype=float)
     bad.reshape(-1)[0] = np.inf
-    with pytest.raises(ValueError, match=f"{key} contains NaN or infinite values"):
+    with pytest.raises(ValueError, match=rf"observation\['{key}'\] contains NaN or infinite"):
         planner.act(_with_observation(state, **{key: bad}))
 
 
@@ -542,7 +542,7 @@ def test_act_names_a_missing_observation_key_and_those_needed(planner):
     obs = {k: v for k, v in state.observation.items() if k != "ue_relative_m"}
     import dataclasses
 
-    with pytest.raises(ValueError, match=r"lacks \['ue_relative_m'\]; this policy reads \["):
+    with pytest.raises(ValueError, match=r"observation\['ue_relative_m'\] is missing: the planner"):
         planner.act(dataclasses.replace(state, observation=obs))
     # (refused by mapopt's check_planner_state, or by the planner's own check)
     with pytest.raises((TypeError, ValueError), match="observation"):
