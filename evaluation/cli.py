@@ -1,282 +1,213 @@
-"""The ``mapopt`` command line.
-
-Bad input ends with exit status 2 and one line on stderr, never a traceback.
-"""
+"""The ``mapopt`` command line: options derived from the config dataclasses (type, check,
+default); bad input ends with exit status 2 and one line on stderr, never a traceback."""
 
 from __future__ import annotations
 
 import argparse
+import csv
+import dataclasses
+import functools
 import json
 import math
-import re
+import os
 import sys
-import textwrap
+import time
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
-from evaluation.cost import format_duration
+from evaluation.policies import parse_value, split_policy_list
 from evaluation.store import dumps_json
 from mapopt import ScenarioConfig
-from mapopt.config import DELTA_MODES, MOBILITY_MODELS, PRESETS
+from mapopt.config import PRESETS
 from mapopt.energy import VERTICAL_MODELS, RotaryWingConfig
-from mapopt.planning import rollout
 from mapopt.units import BPS_PER_MBPS
+from mapopt.validation import AnyOf, Boolean, Constraint, Integer, Options, Real, Vector, validate
 
-
-class _UsageError(Exception):
-    """Bad command-line input: reported on one line, exit status 2."""
+LARGE_SWEEP_S = 60.0  # a sweep estimated to take longer (wall) prints its estimate first,
+LARGE_SWEEP_BYTES = 2 * 2**30  # and so does one estimated to need more memory than this
+_FLAGS = {  # options not named as their field in kebab case (nested fields by dotted name)
+    **{"n_maps": "maps", "n_ues": "ues", "area_size_m": "area-m", "out_dir": "out"},
+    **{"resume_from": "resume", "rollout_workers": "workers", "scenario_preset": "preset"},
+    **{"ppo.learning_rate": "lr", "ppo.anneal_lr": "constant-lr"},
+    **{"scenario.episode_length_slots": "episode-slots", "scenario.mobility.model": "mobility"},
+    "scenario.observation.max_neighbour_ues": "neighbour-ues",
+}
+_NETWORK = ("n_maps", "area_size_m", "link.bandwidth_mode", "n_ues", "mobility.ue_speed_mps")
+_TRAIN_SKIP = ("scenario", "model", "ppo", "mask_infeasible_moves", "run_name", "progress")
+_TRAIN_NESTED = ("ppo.learning_rate", "ppo.anneal_lr", "scenario.episode_length_slots")
+_TRAIN_NESTED += ("scenario.mobility.model", "scenario.observation.max_neighbour_ues")
+_TRAIN_NESTED += ("scenario.reward.delta_mode", "model.link_features")
+_RESUMABLE = ("runs", "threads", "checkpoint_every", "backend", "address", "rollout_workers")
+_ALL, _JOBS = "simulate compare snapshot", AnyOf(Integer(1), Options((-1,)))
+_OPTIONS = (  # commands, flag, default, check (Constraint, choices, "path"; None: text), help
+    ("snapshot", "file", None, "path", "CSV or JSON file of UE positions, or - (stdin)"),
+    ("simulate compare", "--scenario", "moving", ("moving", "static"), "UEs on the move or not"),
+    (_ALL, "--preset", "paper", PRESETS, "ScenarioConfig.preset(NAME), the options on top"),
+    ("simulate", "--steps", 300, Integer(1), "slots to simulate (300)"),
+    ("compare", "--steps", 200, Integer(1), "slots per run (200)"),
+    ("compare", "--runs", 4, Integer(1), "seeded runs per policy (4)"),
+    (_ALL, "--seed", 0, Integer(0), "random seed (0)"),
+    ("compare", "--jobs", -1, _JOBS, "runs at once (-1: all cores, 1: in this process)"),
+    ("compare", "--policies", None, None, "comma-separated policy strings (default: below)"),
+    ("compare", "--out", None, "path", "output directory, the resume state (compare-HASH)"),
+    ("compare", "--backend", "local", ("local", "ray"), "this process or loky workers, or Ray"),
+    ("compare", "--address", None, None, "Ray cluster address (e.g. auto; default: a local Ray)"),
+    ("compare", "--energy-vertical-model", "climb_only", VERTICAL_MODELS, "energy of climbing"),
+    ("snapshot", "--method", "nlp", ("nlp", "kmeans", "grid"), "multi-start NLP, or M <= 2: grid"),
+    ("compare train reproduce robustness", "--no-progress", False, None, "no progress bar"),
+    ("compare", "--no-plots", False, None, "skip the PNG figures"),
+    (f"{_ALL} train", "--json", False, None, "print the result as JSON"),
+    ("train", "--clip-reading", None, ("asymmetric", "policy_value", "standard"), "PPO clip"),
+    ("reproduce robustness", "--quick", False, None, "tiny sizes: a smoke test of a few minutes"),
+    ("reproduce robustness", "--estimate", False, None, "print the plan and estimate, run none"),
+)  # fmt: skip
+_UE_KEYS = ("x", "y", "z", "demand_bps")
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2, no usage dump
-        raise _UsageError(message)
+    def error(self, message: str) -> None:  # one line through main's handler, no usage dump
+        raise ValueError(message)
 
 
-# plain ASCII decimal only: int() and float() also take "1_000", " 3", unicode digits
-_INTEGER_TEXT = re.compile(r"[+-]?[0-9]+")
-_DECIMAL_TEXT = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
-_NON_FINITE_TEXT = re.compile(r"[+-]?(?:nan|inf|infinity)", re.IGNORECASE)
+def _number(text: str, cast: type) -> int | float:
+    """``cast`` (int or float) of plain ASCII decimal text, read as policy options are."""
+    value, digits = parse_value(text), text[text[:1] in ("+", "-") :]
+    if isinstance(value, str) and digits.isascii() and digits.isdigit():
+        raise ValueError(f"{text[:20]!r}... has too many digits")
+    if isinstance(value, bool) or not isinstance(value, int if cast is int else int | float):
+        raise ValueError(f"{text!r} is not {'an integer' if cast is int else 'a number'}")
+    return int(value) if cast is int else float(text)
 
 
-def _parse_number(text: str, cast: type) -> int | float:
-    """``cast(text)`` of a plain decimal number (``cast`` int or float); ``ValueError`` for
-    anything else. A float may also be nan or inf (for the caller's bound to refuse)."""
-    if cast is int:
-        if not _INTEGER_TEXT.fullmatch(text):
-            raise ValueError(f"{text!r} is not an integer")
+def _reader(default: object, check: object, name: str, path: bool = False):
+    """An argparse ``type`` reading the text as the field's kind (plain decimal numbers; a
+    tuple as "a,b,c" or "none"; text not empty), then checked by the constraint ``check``."""
+    c = getattr(check, "inner", check)  # an Optional's
+    many = isinstance(c, Vector) or isinstance(default, tuple)
+    item = getattr(c, "item", None) if many else c
+    kinds = [k for cls, k in ((Integer, int), (Real, float)) if isinstance(item, cls)]
+    kind = kinds[0] if kinds else type((default or ("",))[0] if many else default or "")
+
+    def read(text: str):
         try:
-            return int(text)
-        except ValueError:  # beyond Python's limit on the digits of int()
-            raise ValueError(f"{text[:20]!r}... has too many digits") from None
-    if not (_DECIMAL_TEXT.fullmatch(text) or _NON_FINITE_TEXT.fullmatch(text)):
-        raise ValueError(f"{text!r} is not a number")
-    return float(text)
-
-
-def _bounded(
-    cast: type, low: float, *, strict: bool = False, also: tuple = (), also_text: str = ""
-):
-    """An argparse ``type``: ``cast`` of the text (plain decimal), finite, and >= ``low``
-    (> if ``strict``), or one of ``also`` (described by ``also_text``); anything else is one
-    clear message (exit status 2)."""
-    bound = f"{'>' if strict else '>='} {low:g}" + (f", or {also_text}" if also_text else "")
-
-    def parse(text: str):
-        try:
-            value = _parse_number(text, cast)
+            if many:
+                items = [] if text.strip().lower() == "none" else split_policy_list(text)
+                value = tuple(it if kind is str else _number(it, kind) for it in items)
+            elif kind in (int, float):
+                value = _number(text, kind)
+            elif not text:
+                raise ValueError(
+                    "an empty " + ("path names no file or directory" * path or "value")
+                )
+            else:
+                value = text
+            return validate(name, value, check) if isinstance(check, Constraint) else value
         except ValueError as err:
-            raise argparse.ArgumentTypeError(str(err)) from None
-        if value in also:
-            return value
-        if not math.isfinite(value) or value < low or (strict and value == low):
-            finite = "a finite number " if cast is float else ""
-            raise argparse.ArgumentTypeError(f"{text!r} must be {finite}{bound}")
-        return value
+            raise argparse.ArgumentTypeError(" ".join(str(err).split())) from None
 
-    return parse
+    return read
 
 
-def _path(text: str) -> str:
-    """An argparse ``type`` of a file or directory: not empty (an empty --out would write
-    into the current directory)."""
-    if not text:
-        raise argparse.ArgumentTypeError("an empty path names no file or directory")
-    return text
+def _add(p: argparse.ArgumentParser, command: str, base: object = None, fields=()) -> None:
+    """``command``'s rows of :data:`_OPTIONS`, then one option per dotted field of ``base``
+    with its type, check and default (not given: None, the config keeps its own)."""
+    for _, flag, default, check, text in (r for r in _OPTIONS if command in r[0].split()):
+        kw: dict = {"choices": check} if isinstance(check, tuple) else {}
+        if default is False:
+            kw["action"] = "store_true"
+        elif not kw:
+            kw["type"] = _reader(default, check, flag.lstrip("-"), path=check == "path")
+        p.add_argument(flag, default=default, help=text, **kw)
+    for name in fields:
+        *parents, last = name.split(".")
+        owner = functools.reduce(getattr, parents, base)
+        default, c = getattr(owner, last), type(owner)._parameter_constraints[last]
+        inner, flag = getattr(c, "inner", c), _FLAGS.get(name, last).replace("_", "-")
+        if isinstance(inner, Boolean):
+            kw = {"action": "store_const", "const": not default}
+        elif isinstance(inner, Options):
+            kw = {"choices": inner.options}
+        else:
+            kw = {
+                "type": _reader(default, c, name, "path" in c.describe()),
+                "metavar": flag.upper(),
+            }
+        shown = f"= {not default}" if "action" in kw else f"(default {default})"
+        p.add_argument(f"--{flag}", dest=name, help=f"{type(owner).__name__}.{last} {shown}", **kw)
+    p.set_defaults(fields=list(fields))
+
+
+def _given(args: argparse.Namespace) -> dict:
+    return {k: getattr(args, k) for k in args.fields if getattr(args, k) is not None}
 
 
 def _setting(text: str) -> tuple[str, object]:
-    """An argparse ``type`` of ``--set KEY=VALUE``: a ScenarioConfig field by its dotted name
-    and a value read as the policy options are (plain decimal numbers, true/false, none,
-    else text; a comma makes a tuple, for vector fields). The field and the value are
-    checked by the config's own constraints when the config is built."""
+    """``--set KEY=VALUE``: a ScenarioConfig field by its dotted name and a value read as
+    policy options are (a comma makes a tuple); both checked when the config is built."""
     key, sep, value = text.partition("=")
     if not sep or not key or key != key.strip():
-        raise argparse.ArgumentTypeError(
-            f"{text!r} is not KEY=VALUE (e.g. map_radio.carrier_hz=28e9)"
-        )
-    from evaluation.policies import parse_value
-
+        raise argparse.ArgumentTypeError(f"{text!r} is not KEY=VALUE (e.g. mbs.height_m=30)")
     parts = value.split(",")
-    return key, tuple(parse_value(v) for v in parts) if len(parts) > 1 else parse_value(value)
+    return key, tuple(map(parse_value, parts)) if len(parts) > 1 else parse_value(value)
 
 
-_positive_int = _bounded(int, 1)
-_nonnegative_int = _bounded(int, 0)
-_nonnegative_float = _bounded(float, 0.0)
-_positive_float = _bounded(float, 0.0, strict=True)
-
-
-DEFAULT_PRESET = "paper"
-"""The scenario preset of every command without ``--preset`` (``ScenarioConfig()``)."""
-
-
-def _preset_argument(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--preset",
-        choices=PRESETS,
-        default=None,
-        metavar="NAME",
-        help=f"scenario preset ScenarioConfig.preset(NAME), one of {', '.join(PRESETS)} "
-        f"(default {DEFAULT_PRESET}: the paper's); the other options apply on top of it",
-    )
-
-
-def _preset_name(args: argparse.Namespace) -> str:
-    return DEFAULT_PRESET if args.preset is None else args.preset
-
-
-def _preset_config(name: str) -> ScenarioConfig:
-    """``ScenarioConfig.preset(name)``; an unknown name is a usage error naming --preset."""
-    try:
-        return ScenarioConfig.preset(name)
-    except ValueError as err:
-        raise _UsageError(
-            f"--preset: {' '.join(str(err).split())} (known: {', '.join(PRESETS)})"
-        ) from None
-
-
-# (option's attribute, ScenarioConfig field it sets); an option not given keeps the preset's
-_NETWORK_FIELDS = (
-    ("maps", "n_maps"),
-    ("ues", "n_ues"),
-    ("ue_speed_mps", "mobility.ue_speed_mps"),
-    ("area_m", "area_size_m"),
-    ("bandwidth_mode", "link.bandwidth_mode"),
-)
-
-
-def _network_arguments(p: argparse.ArgumentParser, *, ues: bool) -> None:
-    """The preset, scenario-size and radio options shared by simulate, compare and snapshot;
-    each one not given keeps the preset's value (the paper's default in brackets)."""
-    _preset_argument(p)
-    p.add_argument("--maps", type=_positive_int, help="number of MAPs M (preset's; paper 3)")
-    if ues:
-        p.add_argument("--ues", type=_nonnegative_int, help="number of UEs K (preset's; paper 25)")
-        p.add_argument(
-            "--ue-speed-mps",
-            type=_nonnegative_float,
-            help="UE speed when moving, m/s (preset's; paper 0.8)",
-        )
-    p.add_argument(
-        "--area-m", type=_nonnegative_float, help="side of the area, m (preset's; paper 200)"
-    )
-    p.add_argument(
-        "--bandwidth-mode",
-        choices=("full", "shared"),
-        help="every link gets the full band (paper) or APs share it (preset's; paper full)",
-    )
-    p.add_argument(
-        "--set",
-        type=_setting,
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="set any ScenarioConfig field by its dotted name, after the options above "
-        "(repeatable; e.g. --set map_radio.carrier_hz=28e9 --set link.nakagami_m=2); "
-        "checked by the config's own constraints (docs/model.md lists every field)",
-    )
-
-
-def _network_config(args: argparse.Namespace, **changes: object) -> ScenarioConfig:
-    """The preset's config with the network options given and ``changes`` on top."""
-    base = _preset_config(_preset_name(args))
-    for attr, key in _NETWORK_FIELDS:
-        value = getattr(args, attr, None)
-        if value is not None:
-            changes[key] = value
-    for key, value in getattr(args, "set", None) or ():
-        changes[key] = value  # last: --set names the field itself
-    try:
-        return base.replace(**changes)
-    except ValueError as err:
-        raise _UsageError(str(err)) from None
-
-
-def _scenario_arguments(p: argparse.ArgumentParser) -> None:
-    _network_arguments(p, ues=True)
-    p.add_argument(
-        "--scenario",
-        choices=("static", "moving"),
-        default="moving",
-        help="static UEs, or clusters on random waypoints (default moving, as compare)",
-    )
-    p.add_argument("--steps", type=_positive_int, default=300, help="slots to simulate (300)")
-    p.add_argument("--seed", type=_nonnegative_int, default=0, help="random seed (0)")
+def _scenario_options(p: argparse.ArgumentParser, command: str) -> None:
+    _add(p, command, ScenarioConfig(), _NETWORK[: 3 if command == "snapshot" else 5])
+    p.add_argument("--set", type=_setting, action="append", default=[], metavar="KEY=VALUE",
+                   help="any ScenarioConfig field by dotted name, last (repeatable)")  # fmt: skip
 
 
 def _config_from(args: argparse.Namespace) -> ScenarioConfig:
-    """The scenario of simulate and compare: the preset, the options given, ``--steps``
-    and ``--scenario`` (which always sets the mobility model)."""
-    moving = args.scenario == "moving"
-    return _network_config(
-        args,
-        episode_length_slots=args.steps,
-        **{"mobility.model": "group_random_waypoint" if moving else "static"},
-    )
+    """The preset's config with the options given (``--set`` last) and, for simulate and
+    compare, ``--steps`` and ``--scenario`` (which always sets the mobility model)."""
+    changes = {**_given(args), **dict(args.set)}
+    if getattr(args, "scenario", None):
+        model = "group_random_waypoint" if args.scenario == "moving" else "static"
+        changes = {"episode_length_slots": args.steps, "mobility.model": model, **changes}
+    return ScenarioConfig.preset(args.preset).replace(**changes)
 
 
 def simulate(config: ScenarioConfig, steps: int, seed: int) -> dict[str, float | None]:
-    """One seeded episode with every MAP hovering at its start position (served fraction
-    None when nothing was demanded)."""
+    """One seeded episode with every MAP hovering at its start (served fraction None when
+    nothing was demanded)."""
     from baselines.simple import HoverPlanner  # baselines imports the optimizers: only here
+    from mapopt.planning import rollout
 
     run = rollout(HoverPlanner(), config, seed, steps)
-    demand = np.sum(run.total_demand_bps)
+    rate, demand = np.asarray(run.sum_rate_bps), np.asarray(run.total_demand_bps)
     return {
-        "sum_rate_mbps": float(np.mean(run.sum_rate_bps)) / BPS_PER_MBPS,
-        "total_demand_mbps": float(np.mean(run.total_demand_bps)) / BPS_PER_MBPS,
-        # no demand: no fraction of it was served (None, as compare's summary has it)
-        "served_fraction": float(np.sum(run.sum_rate_bps) / demand) if demand > 0 else None,
+        "sum_rate_mbps": float(np.mean(rate)) / BPS_PER_MBPS,
+        "total_demand_mbps": float(np.mean(demand)) / BPS_PER_MBPS,
+        "served_fraction": float(np.sum(rate) / np.sum(demand)) if np.sum(demand) > 0 else None,
         "map_coverage": float(np.mean(run.coverage)),
-        "steps": steps,
-        "seed": seed,
+        **{"steps": steps, "seed": seed},
     }
 
 
-def _finite_or_none(value: object) -> object:
-    """``value``, or None where it is a non-finite float (strict JSON has no NaN)."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
-def _check_size(
-    cfg: ScenarioConfig, policies: list[str], runs: int, steps: int, jobs: int, backend: str
-) -> None:
-    """Refuse a sweep that would not fit in memory, with its estimate (before any array
-    is allocated), and print the estimate of a long one first."""
+def _check_size(cfg, policies: list[str], runs: int, steps: int, jobs: int, backend: str) -> None:
+    """Refuse a sweep that does not fit in memory; print the estimate of a large one."""
     from evaluation.harness import check_fits, estimate_sweep
 
-    estimate = estimate_sweep(cfg, policies, runs, steps, jobs, backend)
-    check_fits(estimate)
-    if estimate.wall_s > LARGE_SWEEP_S or estimate.memory_bytes > LARGE_SWEEP_BYTES:
-        print(f"mapopt: estimate: {estimate.describe()}", file=sys.stderr, flush=True)
+    est = estimate_sweep(cfg, policies, runs, steps, jobs, backend)
+    check_fits(est)
+    if est.wall_s > LARGE_SWEEP_S or est.memory_bytes > LARGE_SWEEP_BYTES:
+        print(f"mapopt: estimate: {est.describe()}", file=sys.stderr, flush=True)
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     cfg = _config_from(args)
-    try:
-        _check_size(cfg, ["hover"], 1, args.steps, 1, "local")
-        result = {**simulate(cfg, args.steps, args.seed), "preset": _preset_name(args)}
-    except ValueError as err:
-        raise _UsageError(" ".join(str(err).split())) from None
-    if args.json:
-        print(dumps_json(result))
-    else:
-        served = result["served_fraction"]
-        print(
-            f"hover, preset {result['preset']}, M={cfg.n_maps}, K={cfg.n_ues}, "
-            f"{args.scenario} UEs, {args.steps} slots, "
-            f"seed {args.seed}: time-averaged sum-rate {result['sum_rate_mbps']:.1f} Mbps "
-            f"(demand {result['total_demand_mbps']:.1f} Mbps, served fraction "
-            f"{'n/a' if served is None else f'{served:.3f}'}, "
-            f"MAP coverage {result['map_coverage']:.3f})"
-        )
+    _check_size(cfg, ["hover"], 1, args.steps, 1, "local")
+    r = {**simulate(cfg, args.steps, args.seed), "preset": args.preset}
+    served = "n/a" if r["served_fraction"] is None else f"{r['served_fraction']:.3f}"
+    print(dumps_json(r) if args.json else f"hover, preset {args.preset}, M={cfg.n_maps}, "
+          f"K={cfg.n_ues}, {args.scenario} UEs, {args.steps} slots, seed {args.seed}: "
+          f"time-averaged sum-rate {r['sum_rate_mbps']:.1f} Mbps (demand "
+          f"{r['total_demand_mbps']:.1f} Mbps, served fraction {served}, MAP coverage "
+          f"{r['map_coverage']:.3f})")  # fmt: skip
     return 0
 
-
-# -- mapopt compare ------------------------------------------------------------------------
 
 COLUMNS_HELP = """\
 columns of the table (one row per policy; means over runs, rates in Mbps):
@@ -293,17 +224,11 @@ columns of the table (one row per policy; means over runs, rates in Mbps):
   ms/slot   mean wall time of one decision (planner.act), one thread per planner
   p95 ms    95th percentile of that decision time
   fail      solver failures the planner counted (- if it keeps no count)"""
-"""What ``mapopt compare --help`` and the README say about the table's columns."""
-
-LARGE_SWEEP_S = 60.0
-"""Sweeps estimated to take longer (wall) than this print their estimate first..."""
-LARGE_SWEEP_BYTES = 2 * 2**30
-"""... and so do those estimated to need more memory than this."""
 
 
 def default_compare_out(cfg: ScenarioConfig, seed: int, steps: int, policies: list[str]) -> str:
-    """``results/compare-HASH``: HASH of what makes a sweep's runs, so two compares with
-    different settings never write to the same directory (and the same one resumes)."""
+    """``results/compare-HASH``, HASH of what makes the sweep's runs: another compare never
+    shares the directory, the same one resumes it."""
     import hashlib
 
     from evaluation.store import sweep_fingerprint
@@ -311,1107 +236,354 @@ def default_compare_out(cfg: ScenarioConfig, seed: int, steps: int, policies: li
     if not isinstance(cfg, ScenarioConfig):
         raise TypeError(f"cfg={cfg!r:.80} is invalid: must be a ScenarioConfig")
     if not isinstance(policies, list | tuple) or not all(isinstance(p, str) for p in policies):
-        raise TypeError(
-            f"policies={policies!r:.80} is invalid: must be a list or tuple of policy strings"
-        )
-
+        raise TypeError(f"policies={policies!r:.80} is invalid: must be a list or tuple of str")
     key = sweep_fingerprint(cfg, seed, steps) + "\n" + "\n".join(policies)
     return f"results/compare-{hashlib.sha1(key.encode()).hexdigest()[:8]}"
 
 
-def _load_average() -> float | None:
-    """The 1-minute load average, or None where the system does not tell."""
-    import os
+def _compare_options(p: argparse.ArgumentParser, command: str) -> None:
+    from evaluation import policies as pol
 
+    about = getattr(pol, "DESCRIPTIONS", {})
+    names = "\n".join(f"  {name:<18} {about.get(name, '')}".rstrip() for name in pol.REGISTRY)
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
+    p.epilog = (
+        f"policies (options after ':' as key=value, separated by commas):\n{names}\n\n"
+        f"{COLUMNS_HELP}\n\nexamples: centralized:tau=200   receding-horizon:horizon=5,"
+        f"replan_every=1\ndefault --policies: {','.join(pol.DEFAULT_POLICIES)}\n(only those "
+        "available now; an explicitly named one that is unavailable is an error)"
+    )
+    _scenario_options(p, command)
+
+
+def _load() -> float | None:
     try:
         return os.getloadavg()[0]
-    except (OSError, AttributeError):
+    except (OSError, AttributeError):  # the system does not tell
         return None
 
 
-def _conditions(jobs: int, backend: str, load_before: float | None) -> str:
-    """The footer line: under which conditions the decision times were measured."""
-    from evaluation.harness import DECISION_THREADS, cores
-
-    where = {
-        "local": "in this process" if jobs == 1 else "in loky worker processes",
-        "ray": "as Ray tasks",
-    }[backend]
-    at_once = "-1 (all cores)" if jobs == -1 else str(jobs)
-    load_after = _load_average()
-    load = (
-        "load average n/a"
-        if load_before is None or load_after is None
-        else f"load average {load_before:.2f} at the start, {load_after:.2f} at the end"
-    )
-    return (
-        f"decision times: {DECISION_THREADS} thread per planner, --jobs {at_once} "
-        f"({backend} backend, {where}), {cores()} cores, {load}"
-    )
-
-
-_jobs = _bounded(int, 1, also=(-1,), also_text="-1 for all cores")
-"""Runs at once: >= 1, or -1 for all cores."""
-
-
-def _add_compare_parser(sub) -> None:
-    from evaluation.policies import DEFAULT_POLICIES, DESCRIPTIONS, REGISTRY
-
-    names = "\n".join(f"  {name:<18} {DESCRIPTIONS.get(name, '')}" for name in REGISTRY)
-    p = sub.add_parser(
-        "compare",
-        help="every policy on the same seeded realisations: scores, CSV and figures",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        description=textwrap.fill(
-            "Run each policy for --runs seeded episodes of --steps slots on identical "
-            "realisations (common random numbers: run r has the same MAP deployment, UE "
-            "trajectories, demands and channel draws for every policy) and score the "
-            "time-averaged sum-rate (P1) with its 95 % t confidence interval, the served "
-            "fraction of the demand, the MAP load and coverage, the propulsion energy per MAP "
-            "and the delivered bits per joule, constraint violations and "
-            "decision times. Writes DIR/summary.json, DIR/per_slot.csv, DIR/sum_rate.png, "
-            "DIR/load.png, DIR/trajectories.png and one file per finished run under DIR/runs/; "
-            "rerunning the same command after an interruption resumes where it stopped.",
-            width=79,
-        ),
-        epilog="policies (options after ':' as key=value, separated by commas):\n"
-        f"{names}\n\n"
-        f"{COLUMNS_HELP}\n\n"
-        "examples: centralized:tau=200   receding-horizon:horizon=5,replan_every=1\n"
-        f"default --policies: {','.join(DEFAULT_POLICIES)}\n"
-        "(only those available now; an explicitly named one that is unavailable is an error)",
-    )
-    p.add_argument(
-        "--scenario",
-        choices=("static", "moving"),
-        default="moving",
-        help="static UEs, or clusters on random waypoints (default moving)",
-    )
-    _network_arguments(p, ues=True)
-    p.add_argument("--steps", type=_positive_int, default=200, help="slots per run (200)")
-    p.add_argument("--runs", type=_positive_int, default=4, help="seeded runs per policy (4)")
-    p.add_argument("--seed", type=_nonnegative_int, default=0, help="seed of the sweep (0)")
-    p.add_argument(
-        "--policies",
-        default=None,
-        metavar="LIST",
-        help="comma-separated policy strings (default: the available ones of the list below)",
-    )
-    p.add_argument(
-        "--out",
-        type=_path,
-        default=None,
-        metavar="DIR",
-        help="output directory, also the resume state (default results/compare-HASH, HASH "
-        "a short hash of the config, seed, steps and policies: another compare never "
-        "shares it)",
-    )
-    p.add_argument(
-        "--backend",
-        choices=("local", "ray"),
-        default="local",
-        help="local: this process or joblib worker processes; ray: Ray tasks (default local)",
-    )
-    p.add_argument(
-        "--address",
-        default=None,
-        metavar="ADDR",
-        help="Ray cluster address (e.g. auto, or host:port); default: a local Ray instance",
-    )
-    p.add_argument(
-        "--jobs",
-        type=_jobs,
-        default=-1,
-        metavar="J",
-        help="runs at once (default -1: all cores, or no cap on Ray; 1: in this process)",
-    )
-    p.add_argument(
-        "--energy-vertical-model",
-        choices=VERTICAL_MODELS,
-        default=None,
-        help="how the propulsion energy charges vertical motion: climb_only (W v_z when "
-        "climbing), signed (also earns it back descending) or none (default climb_only, "
-        "RotaryWingConfig's)",
-    )
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
-    p.add_argument("--json", action="store_true", help="print summary.json instead of a table")
-    p.set_defaults(func=_cmd_compare)
-
-
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from evaluation.harness import run_sweep
+    from evaluation.harness import cores, run_sweep
     from evaluation.policies import DEFAULT_POLICIES, available, parse_policies
 
     if args.address is not None and args.backend != "ray":
-        raise _UsageError("--address needs --backend ray")
-    cfg = _config_from(args)
-    vertical = args.energy_vertical_model
-    energy = RotaryWingConfig() if vertical is None else RotaryWingConfig(vertical_model=vertical)
-    try:
-        if args.policies is None:
-            status = available(DEFAULT_POLICIES)
-            policies = [p for p, why in status.items() if why is None]
-            skipped = [p for p, why in status.items() if why is not None]
-            if skipped:
-                print(
-                    f"mapopt: skipping unavailable policies: {', '.join(skipped)}", file=sys.stderr
-                )
-        else:
-            specs = parse_policies(args.policies)
-            for spec in specs:  # values by their declared type, before the estimate reads them
-                spec.check_options()
-            policies = [s.text for s in specs]
-        if args.backend == "ray":
-            import importlib.util
+        raise ValueError("--address needs --backend ray")
+    cfg, energy = _config_from(args), RotaryWingConfig(vertical_model=args.energy_vertical_model)
+    if args.policies is None:
+        status = available(DEFAULT_POLICIES)
+        policies = [p for p, why in status.items() if why is None]
+        if skipped := [p for p, why in status.items() if why is not None]:
+            print(f"mapopt: skipping unavailable policies: {', '.join(skipped)}", file=sys.stderr)
+    else:
+        specs = parse_policies(args.policies)
+        for spec in specs:  # values by their declared type, before the estimate reads them
+            spec.check_options()
+        policies = [s.text for s in specs]
+    if args.backend == "ray":
+        import importlib.util
 
-            if importlib.util.find_spec("ray") is None:
-                raise _UsageError("--backend ray needs the ray package (pip install ray)")
-        if args.out is None:
-            args.out = default_compare_out(cfg, args.seed, args.steps, policies)
-        _check_size(cfg, policies, args.runs, args.steps, args.jobs, args.backend)
-        load_before = _load_average()
-        summary = run_sweep(
-            cfg,
-            policies,
-            runs=args.runs,
-            steps=args.steps,
-            seed=args.seed,
-            out_dir=args.out,
-            backend=args.backend,
-            jobs=args.jobs,
-            address=args.address,
-            progress=not args.no_progress,
-            plots=not args.no_plots,
-            energy_model=energy,
-            preset=_preset_name(args),
-        )
-    except ValueError as err:  # a PolicyError too
-        raise _UsageError(" ".join(str(err).split())) from None
-    except OSError as err:
-        raise _UsageError(f"cannot write {args.out}: {err.strerror or err}") from None
-    except KeyboardInterrupt:
-        print(
-            f"mapopt: interrupted; finished runs are kept in {args.out}: "
-            "run the same command again to resume",
-            file=sys.stderr,
-        )
-        return 130
+        if importlib.util.find_spec("ray") is None:
+            raise ValueError("--backend ray needs the ray package (pip install ray)")
+    args.out = args.out or default_compare_out(cfg, args.seed, args.steps, policies)
+    _check_size(cfg, policies, args.runs, args.steps, args.jobs, args.backend)
+    args.kept, before = args.out, _load()
+    sweep = {k: getattr(args, k) for k in ("runs", "steps", "seed", "backend", "jobs", "address")}
+    opts = {"progress": not args.no_progress, "plots": not args.no_plots, "preset": args.preset}
+    summary = run_sweep(cfg, policies, out_dir=args.out, energy_model=energy, **sweep, **opts)
     if args.json:
         print(dumps_json(summary.to_dict(), indent=2))
         return 0
-    print(
-        f"preset {_preset_name(args)}, M={cfg.n_maps}, K={cfg.n_ues}, {args.scenario} UEs, "
-        f"{args.runs} runs x {args.steps} slots, seed {args.seed}; time-averaged sum-rate R "
-        f"with 95 % CI, propulsion energy ({energy.vertical_model} vertical model):"
+    after, where = _load(), "as Ray tasks" if args.backend == "ray" else "in loky worker processes"
+    load = (
+        "n/a" if None in (before, after) else f"{before:.2f} at the start, {after:.2f} at the end"
     )
-    print(summary.table())
-    print(_conditions(args.jobs, args.backend, load_before))
-    worst = {p: s.violations for p, s in summary.policies.items() if s.violations}
-    if worst:
+    print(f"preset {args.preset}, M={cfg.n_maps}, K={cfg.n_ues}, {args.scenario} UEs, {args.runs} "
+          f"runs x {args.steps} slots, seed {args.seed}; time-averaged sum-rate R with 95 % CI, "
+          f"propulsion energy ({energy.vertical_model} vertical model):\n{summary.table()}\n"
+          f"decision times: 1 thread per planner, --jobs "
+          f"{'-1 (all cores)' if args.jobs == -1 else args.jobs} ({args.backend} backend, "
+          f"{'in this process' if args.jobs == 1 else where}), {cores()} cores, load average "
+          f"{load}")  # fmt: skip
+    if worst := {p: s.violations for p, s in summary.policies.items() if s.violations}:
         print(f"warning: constraint violations (moves the env changed): {worst}")
     print(f"outputs: {', '.join(str(p) for p in summary.files.values())}")
     return 0
 
 
-# -- mapopt snapshot -----------------------------------------------------------------------
-
-_SNAPSHOT_COLUMNS = ("x", "y", "z", "demand_bps")
-
-
-def _number(value: object, where: str) -> float:
-    """A JSON number (int or float, not a bool or a string) as a finite float."""
+def _ue_number(value: object, where: str, text: bool) -> float:
+    """A finite number: plain decimal text (CSV; blanks around it allowed) or a JSON number."""
+    if text:
+        value = str(value).strip(" \t")
+        if isinstance(parse_value(value), bool | str | None) or not math.isfinite(float(value)):
+            raise ValueError(f"{where}: {value!r} is not a finite plain decimal number (digits "
+                             "0-9, optional sign, point and exponent)")  # fmt: skip
+        return float(value)
     if isinstance(value, bool) or not isinstance(value, int | float):
-        what = "is a string, not" if isinstance(value, str) else "is not"
-        raise _UsageError(f"{where}: {value!r} {what} a JSON number")
+        kind = "a string, not" if isinstance(value, str) else "not"
+        raise ValueError(f"{where}: {value!r} is {kind} a JSON number")
     try:
-        out = float(value)
+        if math.isfinite(float(value)):
+            return float(value)
     except OverflowError:  # an integer beyond the float range
-        raise _UsageError(f"{where}: {str(value)[:20]}... is not a finite number") from None
-    if not math.isfinite(out):
-        raise _UsageError(f"{where}: {value!r} is not a finite number")
-    return out
+        value = f"{str(value)[:20]}..."
+    raise ValueError(f"{where}: {value!s} is not a finite number")
 
 
-def _field(text: str, where: str, column: str) -> float:
-    """A CSV field: a plain decimal number (blanks around it allowed), finite."""
-    value = text.strip(" \t")
-    if not (_DECIMAL_TEXT.fullmatch(value) or _NON_FINITE_TEXT.fullmatch(value)):
-        raise _UsageError(
-            f"{where}, column {column}: {value!r} is not a plain decimal number "
-            "(digits 0-9, optional sign, point and exponent)"
-        )
-    out = float(value)
-    if not math.isfinite(out):
-        raise _UsageError(f"{where}, column {column}: {value!r} is not a finite number")
-    return out
-
-
-def _read_text(path: str) -> str:
-    if path == "-":
-        return sys.stdin.read()
+def _read_ues(path: str, area_m: float | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    """:func:`read_ue_file`; with ``area_m``, a UE outside [0, W] x [0, W] is refused."""
     try:
-        with open(path, encoding="utf-8") as f:
-            return f.read()
-    except OSError as err:
-        raise _UsageError(f"cannot read {path}: {err.strerror or err}") from None
-    except UnicodeDecodeError:
-        raise _UsageError(f"cannot read {path}: not a UTF-8 text file") from None
-
-
-def _ues_from_csv(text: str, name: str) -> tuple[np.ndarray, np.ndarray | None, list[str]]:
-    import csv
-
-    rows = [
-        (i, row)
-        for i, row in enumerate(csv.reader(text.splitlines()), start=1)
-        if row and any(c.strip() for c in row)
-    ]
-    if not rows:
-        raise _UsageError(f"{name}: empty file (expected a header x,y[,z][,demand_bps])")
-    head_line, header = rows[0]
-    cols = [c.strip().lower() for c in header]
-    unknown = [c for c in cols if c not in _SNAPSHOT_COLUMNS]
-    if unknown or "x" not in cols or "y" not in cols or len(set(cols)) != len(cols):
-        raise _UsageError(
-            f"{name} line {head_line}: header {','.join(cols)!r} is not x,y[,z][,demand_bps]"
-        )
-    values, wheres = [], []
-    for line, row in rows[1:]:
-        where = f"{name} line {line}"
-        if len(row) != len(cols):
-            raise _UsageError(f"{where}: {len(row)} fields, expected {len(cols)}")
-        values.append([_field(v, where, c) for v, c in zip(row, cols, strict=True)])
-        if "demand_bps" in cols:
-            _demand(values[-1][cols.index("demand_bps")], where)
-        wheres.append(where)
-    if not values:
-        raise _UsageError(f"{name}: no UE rows after the header")
-    arr = np.asarray(values)
-    xyz = [cols.index(c) for c in ("x", "y", "z") if c in cols]
-    demand = arr[:, cols.index("demand_bps")] if "demand_bps" in cols else None
-    return arr[:, xyz], demand, wheres
-
-
-def _demand(value: float, where: str) -> float:
-    if value < 0:
-        raise _UsageError(f"{where}: demand_bps {value:g} is negative (must be >= 0 bit/s)")
-    return value
-
-
-def _ues_from_json(text: str, name: str) -> tuple[np.ndarray, np.ndarray | None, list[str]]:
-    try:
-        data = json.loads(text)
-    except ValueError as err:
-        raise _UsageError(f"{name}: not valid JSON ({err})") from None
-    if isinstance(data, dict) and "ues" in data:
-        data = data["ues"]
-    if not isinstance(data, list) or not data:
-        raise _UsageError(f"{name}: expected a non-empty list of [x, y(, z)] or objects")
-    points, demands = [], []
-    for i, item in enumerate(data):
-        where = f"{name} item {i}"
-        if isinstance(item, dict):
-            unknown = sorted(set(item) - set(_SNAPSHOT_COLUMNS))
-            if unknown or "x" not in item or "y" not in item:
-                raise _UsageError(f"{where}: keys must be x, y[, z][, demand_bps]")
-            points.append([_number(item[c], where) for c in ("x", "y", "z") if c in item])
-            demands.append(
-                _demand(_number(item["demand_bps"], where), where) if "demand_bps" in item else None
-            )
-        elif isinstance(item, list) and len(item) in (2, 3):
-            points.append([_number(v, where) for v in item])
-            demands.append(None)
-        else:
-            raise _UsageError(f"{where}: expected [x, y], [x, y, z] or an object")
-    if len({len(p) for p in points}) != 1:
-        raise _UsageError(f"{name}: give z for every UE or for none")
-    if any(d is None for d in demands) and any(d is not None for d in demands):
-        raise _UsageError(f"{name}: give demand_bps for every UE or for none")
-    demand = None if demands[0] is None else np.asarray(demands, dtype=float)
-    wheres = [f"{name} item {i}" for i in range(len(points))]
-    return np.asarray(points, dtype=float), demand, wheres
+        text = sys.stdin.read() if path == "-" else Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        why = getattr(err, "strerror", None) or "not a UTF-8 text file"
+        raise ValueError(f"cannot read {path}: {why}") from None
+    name, is_csv = "<stdin>" if path == "-" else path, not path.lower().endswith(".json")
+    if is_csv := is_csv and text.lstrip()[:1] not in ("[", "{"):
+        lines = [
+            (i, r) for i, r in enumerate(csv.reader(text.splitlines()), 1) if "".join(r).strip()
+        ]
+        if not lines:
+            raise ValueError(f"{name}: empty file (expected a header x,y[,z][,demand_bps])")
+        cols = [c.strip().lower() for c in lines[0][1]]
+        if set(cols) - set(_UE_KEYS) or not {"x", "y"} <= set(cols) or len(set(cols)) < len(cols):
+            raise ValueError(f"{name} line {lines[0][0]}: header {','.join(cols)!r} is not "
+                             "x,y[,z][,demand_bps]")  # fmt: skip
+        if len(lines) == 1:
+            raise ValueError(f"{name}: no UE rows after the header")
+        for i, r in (row for row in lines[1:] if len(row[1]) != len(cols)):
+            raise ValueError(f"{name} line {i}: {len(r)} fields, expected {len(cols)}")
+        rows = [(f"{name} line {i}", dict(zip(cols, r, strict=True))) for i, r in lines[1:]]
+    else:
+        try:
+            data = json.loads(text)
+        except ValueError as err:
+            raise ValueError(f"{name}: not valid JSON ({err})") from None
+        data = data["ues"] if isinstance(data, dict) and "ues" in data else data
+        if not isinstance(data, list) or not data:
+            raise ValueError(f"{name}: expected a non-empty list of [x, y(, z)] or objects")
+        rows = [(f"{name} item {i}", dict(zip("xyz", it, strict=False)) if isinstance(it, list) and
+                 len(it) in (2, 3) else it) for i, it in enumerate(data)]  # fmt: skip
+    ues = []
+    for where, item in rows:
+        if not isinstance(item, dict):
+            raise ValueError(f"{where}: expected [x, y], [x, y, z] or an object")
+        if set(item) - set(_UE_KEYS) or not {"x", "y"} <= set(item):
+            raise ValueError(f"{where}: keys must be x, y[, z][, demand_bps]")
+        at = f"{where}, column " if is_csv else ""
+        ues.append({k: _ue_number(v, at + k if at else where, is_csv) for k, v in item.items()})
+        if ues[-1].get("demand_bps", 0) < 0:
+            raise ValueError(f"{where}: demand_bps {ues[-1]['demand_bps']:g} is negative (must "
+                             "be >= 0 bit/s)")  # fmt: skip
+    for key in ("z", "demand_bps"):
+        if len({key in ue for ue in ues}) > 1:
+            raise ValueError(f"{name}: give {key} for every UE or for none")
+    xyz, w = np.array([[ue[k] for k in "xyz" if k in ue] for ue in ues]), area_m
+    out = [] if w is None else np.flatnonzero(np.any((xyz[:, :2] < 0) | (xyz[:, :2] > w), axis=1))
+    if len(out):  # refused, naming its line, rather than moved or quietly placed
+        (x, y), more = xyz[out[0], :2], f" (and {len(out) - 1} more)" * (len(out) > 1)
+        raise ValueError(f"{rows[out[0]][0]}: UE at x={x:g}, y={y:g} is outside the area "
+                         f"[0, {w:g}] m x [0, {w:g}] m{more}; give --area-m or move the "
+                         "UE")  # fmt: skip
+    return xyz, np.array([ue["demand_bps"] for ue in ues]) if "demand_bps" in ues[0] else None
 
 
 def read_ue_file(path: str) -> tuple[np.ndarray, np.ndarray | None]:
     """UE positions (K, 2 or 3) and demands (K,) or None from a CSV or JSON file ('-': stdin).
 
-    CSV needs a header with columns ``x,y`` and optionally ``z`` and ``demand_bps``;
-    JSON is a list of ``[x, y]``, ``[x, y, z]`` or objects with those keys. Numbers are
-    plain decimal (CSV: ``1_000`` or unicode digits are refused, blanks around a field
-    allowed) or JSON numbers (not strings); a bad file raises ``ValueError`` naming it,
-    the line (CSV) or item (JSON) and the column.
-    """
-    import os
-
+    CSV: a header ``x,y[,z][,demand_bps]`` and plain decimal fields; JSON: a list of ``[x, y]``,
+    ``[x, y, z]`` or objects with those keys, JSON numbers. A bad file raises ``ValueError``
+    naming it, the line (CSV) or item (JSON) and the column."""
     if not isinstance(path, str | os.PathLike):
         raise TypeError(f"path={path!r:.80} is invalid: must be a file path (str) or '-'")
     try:
-        positions, demand, _ = _read_ues(os.fspath(path))
-    except _UsageError as err:
+        return _read_ues(os.fspath(path))
+    except ValueError as err:
         raise ValueError(f"path={os.fspath(path)!r} is invalid: {err}") from None
-    return positions, demand
-
-
-def _read_ues(path: str) -> tuple[np.ndarray, np.ndarray | None, list[str]]:
-    """:func:`read_ue_file` and, per UE, where it is in the file ("F line 3", "F item 2")."""
-    text = _read_text(path)
-    name = "<stdin>" if path == "-" else path
-    is_json = path.lower().endswith(".json") or text.lstrip()[:1] in ("[", "{")
-    return _ues_from_json(text, name) if is_json else _ues_from_csv(text, name)
-
-
-def _check_in_zone(ues: np.ndarray, wheres: list[str], area_m: float) -> None:
-    """UEs must stand in the area [0, W] x [0, W] (the MAPs' zone seen from above): one
-    outside is refused, naming its line, rather than moved or quietly placed."""
-    outside = np.flatnonzero(~np.all((ues[:, :2] >= 0.0) & (ues[:, :2] <= area_m), axis=1))
-    if outside.size:
-        i = int(outside[0])
-        more = f" (and {outside.size - 1} more)" if outside.size > 1 else ""
-        x, y = ues[i, 0], ues[i, 1]
-        raise _UsageError(
-            f"{wheres[i]}: UE at x={x:g}, y={y:g} is outside the area [0, {area_m:g}] m x "
-            f"[0, {area_m:g}] m{more}; give --area-m or move the UE"
-        )
-
-
-def _add_snapshot_parser(sub) -> None:
-    p = sub.add_parser(
-        "snapshot",
-        help="best static MAP positions for one set of UE positions",
-        description="Read UE positions (and optionally demands) from FILE and place the MAPs "
-        "to maximise the mean-channel sum-rate R (baselines.solve_snapshot); print the "
-        "positions, the sum-rate and who serves the UEs. FILE is CSV with a header "
-        "x,y[,z][,demand_bps] (metres, bit/s) or JSON: a list of [x, y], [x, y, z] or "
-        "objects with those keys; '-' reads standard input. Missing demands default to "
-        "the scenario's mean demand (1e9 bit/s = 1000 Mbps). Every UE must stand in the "
-        "area [0, W] x [0, W], W = --area-m: one outside is refused, naming its line. "
-        "Example: mapopt snapshot examples/ues.csv",
-    )
-    p.add_argument(
-        "file", type=_path, metavar="FILE", help="CSV or JSON file of UE positions, or -"
-    )
-    _network_arguments(p, ues=False)
-    p.add_argument(
-        "--method",
-        choices=("kmeans", "nlp", "grid"),
-        default="nlp",
-        help="kmeans centroids, multi-start NLP (default), or exhaustive grid (M <= 2)",
-    )
-    p.add_argument("--seed", type=_nonnegative_int, default=0, help="random seed (0)")
-    p.add_argument("--json", action="store_true", help="print the result as JSON")
-    p.set_defaults(func=_cmd_snapshot)
 
 
 def _cmd_snapshot(args: argparse.Namespace) -> int:
-    ues, demand, wheres = _read_ues(args.file)
-    cfg = _network_config(args)
-    _check_in_zone(ues, wheres, cfg.area_size_m)
-    if demand is None:
-        demand = np.full(ues.shape[0], cfg.traffic.demand_mean_bps)
     from baselines.snapshot import solve_snapshot
 
-    try:
-        positions, result = solve_snapshot(
-            ues, demand, cfg, n_maps=cfg.n_maps, method=args.method, seed=args.seed
-        )
-    except ValueError as err:
-        raise _UsageError(" ".join(str(err).split())) from None
-    serving = np.asarray(result.serving)
-    total = float(np.sum(demand))
-    out = {
-        "method": args.method,
-        "preset": _preset_name(args),
-        "n_maps": int(positions.shape[0]),
-        "n_ues": int(ues.shape[0]),
-        "map_positions_m": positions.tolist(),
-        "sum_rate_mbps": float(result.sum_rate_bps) / BPS_PER_MBPS,
-        "total_demand_mbps": total / BPS_PER_MBPS,
-        "served_fraction": float(result.sum_rate_bps) / total if total > 0 else None,
-        "ues_per_map": [int(np.sum(serving == i)) for i in range(positions.shape[0])],
-        "ues_on_mbs": int(np.sum(serving < 0)),
-    }
+    cfg = _config_from(args)
+    ues, demand = _read_ues(args.file, cfg.area_size_m)
+    demand = np.full(len(ues), cfg.traffic.demand_mean_bps) if demand is None else demand
+    pos, res = solve_snapshot(ues, demand, cfg, n_maps=cfg.n_maps, method=args.method,
+                              seed=args.seed)  # fmt: skip
+    serving, total, rate = np.asarray(res.serving), float(np.sum(demand)), float(res.sum_rate_bps)
+    out = {"method": args.method, "preset": args.preset, "n_maps": len(pos), "n_ues": len(ues),
+           "map_positions_m": pos.tolist(), "sum_rate_mbps": rate / BPS_PER_MBPS,
+           "total_demand_mbps": total / BPS_PER_MBPS,
+           "served_fraction": rate / total if total > 0 else None,
+           "ues_per_map": [int(np.sum(serving == i)) for i in range(len(pos))],
+           "ues_on_mbs": int(np.sum(serving < 0))}  # fmt: skip
     if args.json:
         print(dumps_json(out))
         return 0
-    print(f"{out['n_ues']} UEs, {out['n_maps']} MAPs, method {args.method}:")
+    print(f"{len(ues)} UEs, {len(pos)} MAPs, method {args.method}:")
     print(f"{'MAP':>4} {'x [m]':>9} {'y [m]':>9} {'z [m]':>9} {'UEs':>5}")
-    for i, (x, y, z) in enumerate(positions):
+    for i, (x, y, z) in enumerate(pos):
         print(f"{i:>4} {x:>9.2f} {y:>9.2f} {z:>9.2f} {out['ues_per_map'][i]:>5}")
     served = "n/a" if out["served_fraction"] is None else f"{out['served_fraction']:.3f}"
-    print(
-        f"sum-rate {out['sum_rate_mbps']:.1f} Mbps (mean channel; demand "
-        f"{out['total_demand_mbps']:.1f} Mbps, served fraction {served}, "
-        f"{out['ues_on_mbs']} UEs on the MBS)"
-    )
+    print(f"sum-rate {out['sum_rate_mbps']:.1f} Mbps (mean channel; demand "
+          f"{out['total_demand_mbps']:.1f} Mbps, served fraction {served}, "
+          f"{out['ues_on_mbs']} UEs on the MBS)")  # fmt: skip
     return 0
+
+
+def _resumed_preset(given: str | None, cfg) -> str | None:
+    """A resumed run's preset as --preset must name it: its checkpoint's, or (older ones)
+    ``given`` if the run's scenario is that preset's with the run's slots."""
+    if cfg.scenario_preset is not None or given is None:
+        return cfg.scenario_preset
+    slots = cfg.scenario.episode_length_slots
+    same = ScenarioConfig.preset(given).replace(episode_length_slots=slots) == cfg.scenario
+    return given if same else None
 
 
 def _train_config_from(args: argparse.Namespace):
     """The TrainConfig of ``mapopt train``: a fresh run, or one resumed from a checkpoint."""
+    from learned.model import ModelConfig
     from learned.ppo import PPOConfig
     from learned.train import TrainConfig, resume_config
 
-    if args.resume is not None:
-        changes = {"threads": args.threads, "progress": not args.no_progress}
-        if args.runs is not None:
-            changes["runs"] = args.runs
-        if args.checkpoint_every is not None:
-            changes["checkpoint_every"] = args.checkpoint_every
-        for key, value in (
-            ("backend", args.backend),
-            ("address", args.address),
-            ("rollout_workers", args.workers),
-        ):
-            if value is not None:
-                changes[key] = value
+    given = _given(args)
+    if "resume_from" in given:  # only _RESUMABLE may change; the others may repeat the saved
+        changes = {k: v for k, v in given.items() if k in _RESUMABLE}
         try:
-            cfg = resume_config(args.resume, **changes)
+            progress = not args.no_progress
+            cfg = resume_config(given["resume_from"], threads=1, progress=progress, **changes)
         except (OSError, ValueError) as err:
-            raise _UsageError(f"--resume: {err}") from None
-        kept = {  # may be repeated with the checkpoint's value, not changed
-            "--algo": (args.algo, cfg.algo),
-            "--num-envs": (args.num_envs, cfg.num_envs),
-            "--seed": (args.seed, cfg.seed),
-            "--lr": (args.lr, cfg.ppo.learning_rate),
-            "--episode-slots": (args.episode_slots, cfg.scenario.episode_length_slots),
-            "--out": (args.out, None),
-            "--clip-reading": (args.clip_reading, None),
-            "--constant-lr": (args.constant_lr or None, not cfg.ppo.anneal_lr or None),
-            "--team-reward": (args.team_reward, cfg.team_reward),
-            "--rollout-block": (args.rollout_block, cfg.rollout_block),
-            "--preset": (args.preset, _resumed_preset(args.preset, cfg)),
-            "--link-features": (args.link_features or None, cfg.model.link_features or None),
-            "--mobility": (args.mobility, cfg.scenario.mobility.model),
-            "--neighbour-ues": (
-                args.neighbour_ues,
-                cfg.scenario.observation.max_neighbour_ues,
-            ),
-            "--delta-mode": (args.delta_mode, cfg.scenario.reward.delta_mode),
-            "--init-from": (args.init_from, cfg.init_from),
-        }
-        for flag, (given, saved) in kept.items():
-            if given is not None and given != saved:
-                raise _UsageError(
-                    f"{flag} cannot be set when resuming (the run keeps the checkpoint's settings "
-                    "and directory)"
-                )
+            raise ValueError(f"--resume: {err}") from None
+        saved = {"out_dir": None, "clip_reading": None, "resume_from": given["resume_from"]}
+        saved["scenario_preset"] = _resumed_preset(given.get("scenario_preset"), cfg)
+        for name, value in {**given, "clip_reading": args.clip_reading}.items():
+            kept = saved[name] if name in saved else functools.reduce(getattr, name.split("."), cfg)
+            if value is not None and name not in _RESUMABLE and value != kept:
+                flag = _FLAGS.get(name, name.split(".")[-1]).replace("_", "-")
+                raise ValueError(f"--{flag} cannot be set when resuming (the run keeps the "
+                                 "checkpoint's settings and directory)")  # fmt: skip
         return cfg
-    if args.algo is None:
-        raise _UsageError("--algo is required (or give --resume CKPT)")
-    if args.workers is not None and args.backend != "ray":
-        raise _UsageError("--workers needs --backend ray")
-    try:
-        ppo_changes = {} if args.lr is None else {"learning_rate": args.lr}
-        if args.constant_lr:
-            ppo_changes["anneal_lr"] = False
-        ppo = (
-            PPOConfig(**ppo_changes)
-            if args.clip_reading is None
-            else PPOConfig.reading(args.clip_reading, **ppo_changes)
-        )
-        scenario = _preset_config(_preset_name(args))
-        if args.episode_slots is not None:
-            scenario = scenario.replace(episode_length_slots=args.episode_slots)
-        if args.mobility is not None:
-            scenario = scenario.replace(**{"mobility.model": args.mobility})
-        if args.neighbour_ues is not None:
-            scenario = scenario.replace(**{"observation.max_neighbour_ues": args.neighbour_ues})
-        if args.delta_mode is not None:
-            scenario = scenario.replace(**{"reward.delta_mode": args.delta_mode})
-        from learned.model import ModelConfig
-
-        return TrainConfig(
-            algo=args.algo,
-            model=ModelConfig.for_algorithm(args.algo, link_features=args.link_features),
-            runs=10_000 if args.runs is None else args.runs,
-            num_envs=16 if args.num_envs is None else args.num_envs,
-            seed=0 if args.seed is None else args.seed,
-            scenario=scenario,
-            scenario_preset=_preset_name(args),
-            ppo=ppo,
-            team_reward=1.0 if args.team_reward is None else args.team_reward,
-            threads=args.threads,
-            out_dir="runs" if args.out is None else args.out,
-            checkpoint_every=10 if args.checkpoint_every is None else args.checkpoint_every,
-            progress=not args.no_progress,
-            rollout_block=args.rollout_block,
-            backend="local" if args.backend is None else args.backend,
-            address=args.address,
-            rollout_workers=2 if args.workers is None else args.workers,
-            init_from=args.init_from,
-        )
-    except ValueError as err:
-        raise _UsageError(str(err)) from None
-
-
-def _resumed_preset(given: str | None, cfg) -> str | None:
-    """The preset of a resumed run as ``--preset`` would have to name it: the one its
-    checkpoint records, or (an older checkpoint) ``given`` if the run's scenario is that
-    preset's with the run's slots."""
-    if cfg.scenario_preset is not None or given is None:
-        return cfg.scenario_preset
-    slots = cfg.scenario.episode_length_slots
-    same = _preset_config(given).replace(episode_length_slots=slots) == cfg.scenario
-    return given if same else None
+    if "algo" not in given:
+        raise ValueError("--algo is required (or give --resume CKPT)")
+    if "rollout_workers" in given and given.get("backend") != "ray":
+        raise ValueError("--workers needs --backend ray")
+    part = {p: {k.split(".", 1)[1]: given.pop(k) for k in list(given) if k.startswith(p + ".")}
+            for p in ("ppo", "model", "scenario")}  # fmt: skip
+    preset, clip = given.pop("scenario_preset", "paper"), args.clip_reading
+    ppo = PPOConfig.reading(clip, **part["ppo"]) if clip else PPOConfig(**part["ppo"])
+    scenario = ScenarioConfig.preset(preset).replace(**part["scenario"])
+    model = ModelConfig.for_algorithm(given["algo"], **part["model"])
+    return TrainConfig(**given, scenario=scenario, scenario_preset=preset, ppo=ppo, model=model,
+                       progress=not args.no_progress)  # fmt: skip
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
     from learned.train import train
 
     cfg = _train_config_from(args)
-    try:
-        result = train(cfg)
-    except (OSError, ValueError) as err:
-        raise _UsageError(" ".join(str(err).split())) from None
-    m = result.final_metrics
-    nan = float("nan")
-    summary = {
-        "algo": cfg.algo,
-        "preset": cfg.scenario_preset,
-        "run_dir": str(result.run_dir),
-        "metrics": str(result.metrics_path),
-        "checkpoint": str(result.checkpoint_path),
-        "policy": str(result.policy_path),
-        "updates": result.updates_done,
-        "runs": result.runs_done,
-        "agent_steps": result.agent_steps,
-        "wall_s": round(result.wall_s, 1),
-        "interrupted": result.interrupted,
-        "reward_mean": m.get("reward_mean", nan),
-        "sum_rate_mbps": m.get("sum_rate_mbps", nan),
-        "coverage": m.get("coverage", nan),
-    }
+    r = train(cfg)
+    m = {k: float(r.final_metrics.get(k, math.nan)) for k in ("reward_mean", "sum_rate_mbps")}
+    m["coverage"] = float(r.final_metrics.get("coverage", math.nan))
     if args.json:  # strict JSON: a metric that does not exist yet is null
-        print(dumps_json({k: _finite_or_none(v) for k, v in summary.items()}))
+        print(dumps_json({"algo": cfg.algo, "preset": cfg.scenario_preset,
+              "run_dir": str(r.run_dir), "metrics": str(r.metrics_path),
+              "checkpoint": str(r.checkpoint_path), "policy": str(r.policy_path),
+              "updates": r.updates_done, "runs": r.runs_done, "agent_steps": r.agent_steps,
+              "wall_s": round(r.wall_s, 1), "interrupted": r.interrupted,
+              **{k: v if math.isfinite(v) else None for k, v in m.items()}}))  # fmt: skip
     else:
-        state = "stopped after" if result.interrupted else "trained"
-        print(
-            f"{cfg.algo} {state} {result.runs_done} runs ({result.updates_done} updates, "
-            f"{result.wall_s:.0f} s); last update: reward {summary['reward_mean']:.3f}, "
-            f"sum-rate {summary['sum_rate_mbps']:.0f} Mbps, coverage "
-            f"{summary['coverage']:.2f}; metrics {result.metrics_path}, "
-            f"checkpoint {result.checkpoint_path}"
-        )
-    if result.interrupted:
-        print(
-            f"mapopt: interrupted; resume with --resume {result.checkpoint_path}", file=sys.stderr
-        )
-        return 130
+        print(f"{cfg.algo} {'stopped after' if r.interrupted else 'trained'} {r.runs_done} runs "
+              f"({r.updates_done} updates, {r.wall_s:.0f} s); last update: reward "
+              f"{m['reward_mean']:.3f}, sum-rate {m['sum_rate_mbps']:.0f} Mbps, coverage "
+              f"{m['coverage']:.2f}; metrics {r.metrics_path}, checkpoint "
+              f"{r.checkpoint_path}")  # fmt: skip
+    if r.interrupted:
+        print(f"mapopt: interrupted; resume with --resume {r.checkpoint_path}", file=sys.stderr)
+    return 130 if r.interrupted else 0
+
+
+def _train_options(p: argparse.ArgumentParser, command: str) -> None:
+    from learned.train import TrainConfig
+
+    fields = [f.name for f in dataclasses.fields(TrainConfig) if f.name not in _TRAIN_SKIP]
+    _add(p, command, TrainConfig(), [f for f in fields if "sha256" not in f] + [*_TRAIN_NESTED])
+
+
+def _study_options(p: argparse.ArgumentParser, study: str) -> None:
+    """--quick, --estimate, --no-progress, --out, and each option the study declares: a
+    StudySettings field (read by its default's kind) or a switch of the runner (--doc)."""
+    from evaluation import study as st
+
+    _add(p, study)
+    p.add_argument("--out", type=_reader("", "path", "out", True), default=f"results/{study}",
+                   help=f"output directory, also the resume state (results/{study})")  # fmt: skip
+    defaults, table = st.StudySettings(), st.StudySettings._parameter_constraints
+    for name, text in st.options(study).items():
+        c, flag = table.get(name), "--" + name.replace("_", "-")
+        kw = {"action": "store_true"} if c is None else {"dest": name, "type": _reader(
+            getattr(defaults, name), c, name, "path" in c.describe())}  # fmt: skip
+        p.add_argument(flag, help=text.replace("%", "%%"), **kw)
+    p.set_defaults(fields=[n for n in st.options(study) if n in table], study=study)
+
+
+def _cmd_study(args: argparse.Namespace) -> int:
+    from evaluation import study as st
+
+    s = st.study_settings(args.study, quick=args.quick, **_given(args))
+    if args.estimate:
+        print("\n".join(st.estimate(args.study, s, args.out)["text"]))
+        return 0
+    args.kept, start = args.out, time.monotonic()
+    doc = Path(__file__).resolve().parents[1] / "docs" if getattr(args, "doc", False) else None
+    result = st.run(args.study, s, args.out, doc_dir=doc, progress=not args.no_progress)
+    pages = [
+        str(f) for f in result.files.values() if Path(f).name in ("results.md", "robustness.md")
+    ]
+    print(f"{args.study} done in {time.monotonic() - start:.0f} s: {' and '.join(pages)}")
     return 0
 
 
-def _add_train_parser(sub) -> None:
-    t = sub.add_parser(
-        "train",
-        help="train DA-PPO or SA-PPO (Algorithm 1): metrics CSV and checkpoints",
-        description="Train the dual-attention (da-ppo) or single-attention (sa-ppo) agents on "
-        "the paper's training scenario (or --preset's): random MAP deployments, static UEs, "
-        "runs of 300 slots; "
-        "--num-envs runs are played in parallel per PPO update. Writes "
-        "OUT/<algo>-seed<S>/metrics.csv (a row per update), checkpoint.pt and policy.pt. "
-        "Ctrl-C writes a checkpoint; --resume CKPT continues the same run and curve in the "
-        "checkpoint's directory (--runs then sets the new total).",
-    )
-    t.add_argument("--algo", choices=("da-ppo", "sa-ppo"), help="algorithm to train")
-    _preset_argument(t)
-    t.add_argument(
-        "--runs", type=_positive_int, help="training runs (episodes) in total (default 10000)"
-    )
-    t.add_argument(
-        "--num-envs", type=_positive_int, help="runs played in parallel per update (default 16)"
-    )
-    t.add_argument("--seed", type=_nonnegative_int, help="random seed (default 0)")
-    t.add_argument(
-        "--out", type=_path, metavar="DIR", help="parent of the run directory (default runs)"
-    )
-    t.add_argument(
-        "--resume", type=_path, metavar="CKPT", help="continue from this training checkpoint"
-    )
-    t.add_argument("--threads", type=_positive_int, default=1, help="torch threads (default 1)")
-    t.add_argument(
-        "--clip-reading",
-        choices=("asymmetric", "policy_value", "standard"),
-        help="PPO clip: a reading of the paper's (eps1, eps2) = (0.01, 0.5), or the standard "
-        "0.2 (default: learned.ppo.PPOConfig's)",
-    )
-    t.add_argument("--lr", type=_positive_float, help="Adam learning rate (default: PPOConfig's)")
-    t.add_argument(
-        "--constant-lr", action="store_true", help="no linear decay of the learning rate"
-    )
-    t.add_argument(
-        "--team-reward",
-        type=_nonnegative_float,
-        help="weight w in [0, 1] of the team-mean reward in each agent's signal (default 1; "
-        "the paper's per-agent reward is 0)",
-    )
-    t.add_argument(
-        "--episode-slots", type=_positive_int, help="slots per training run T_e (default 300)"
-    )
-    t.add_argument(
-        "--mobility",
-        choices=MOBILITY_MODELS,
-        help="how the training UEs move: static (Algorithm 1, the default) or "
-        "group_random_waypoint (the test scenario's, at the preset's speed)",
-    )
-    t.add_argument(
-        "--neighbour-ues",
-        type=_positive_int,
-        metavar="N",
-        help="UEs each training MAP senses, its N nearest (default: the preset's, the "
-        "paper's 15; the shipped da-ppo senses 18 when deployed)",
-    )
-    t.add_argument(
-        "--delta-mode",
-        choices=DELTA_MODES,
-        help="the reward's distance shaping delta_i (default gompertz, Remark 1; step: Eq. 9's "
-        "indicator; none: the sum-rate alone, no pull towards the clustering targets)",
-    )
-    t.add_argument(
-        "--init-from",
-        type=_path,
-        metavar="CKPT",
-        help="start the network from this policy or training checkpoint's weights (fine-"
-        "tuning; same architecture); optimizer, schedule and curve start afresh",
-    )
-    t.add_argument(
-        "--link-features",
-        action="store_true",
-        help="the agents also read the link state: per UE message its aperture and serving "
-        "AP, per MAP message its load, and their own load (learned.model.ModelConfig."
-        "link_features; default: the paper's position messages)",
-    )
-    t.add_argument(
-        "--checkpoint-every", type=_positive_int, help="updates between checkpoints (default 10)"
-    )
-    t.add_argument(
-        "--backend",
-        choices=("local", "ray"),
-        help="where the rollouts run: in this process (default) or on Ray actors; ray gives "
-        "the numbers of local with the same --rollout-block",
-    )
-    t.add_argument(
-        "--address",
-        metavar="A",
-        help="Ray cluster to join (e.g. auto); default: start a local Ray instance",
-    )
-    t.add_argument(
-        "--workers", type=_positive_int, help="Ray actors playing the rollouts (default 2)"
-    )
-    t.add_argument(
-        "--rollout-block",
-        type=_positive_int,
-        metavar="G",
-        help="play each update as blocks of G envs, each with its own seeds, so that the "
-        "result does not depend on the backend (default: one batch, as the shipped runs; "
-        "8 with --backend ray)",
-    )
-    t.add_argument("--no-progress", action="store_true", help="no progress bar")
-    t.add_argument("--json", action="store_true", help="print the summary as JSON")
-    t.set_defaults(func=_cmd_train)
+_COMMANDS = {  # name: help, its options, its run
+    "simulate": ("one seeded episode, the MAPs hovering at their start", _scenario_options,
+                 _cmd_simulate),
+    "compare": ("every policy on the same seeded realisations: scores, CSV and figures",
+                _compare_options, _cmd_compare),
+    "snapshot": ("best static MAP positions for one set of UE positions (CSV columns "
+                 "x,y[,z][,demand_bps] or JSON)", _scenario_options, _cmd_snapshot),
+    "train": ("train DA-PPO or SA-PPO (Algorithm 1): OUT/<algo>-seed<S>/metrics.csv, "
+              "checkpoint.pt, policy.pt; Ctrl-C writes a checkpoint, --resume CKPT continues",
+              _train_options, _cmd_train),
+}  # fmt: skip
+_STUDY_HELP = {
+    "reproduce": "every figure of the paper's Section IV (and more): PNG, CSV, results.md",
+    "robustness": "the planner table and grid under the paper's and the realistic model",
+}
 
 
-# -- mapopt reproduce ----------------------------------------------------------------------
-
-
-def _int_list(text: str) -> tuple[int, ...]:
-    try:
-        values = tuple(_parse_number(v.strip(" "), int) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"{text!r} is not a comma-separated list of integers"
-        ) from None
-    if any(v < 1 for v in values):
-        raise argparse.ArgumentTypeError(f"{text!r}: every value must be >= 1")
-    return values
-
-
-def _float_list(text: str) -> tuple[float, ...]:
-    try:
-        values = tuple(float(_parse_number(v.strip(" "), float)) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"{text!r} is not a comma-separated list of numbers"
-        ) from None
-    if any(not np.isfinite(v) or v < 0 for v in values):
-        raise argparse.ArgumentTypeError(f"{text!r}: every value must be a finite number >= 0")
-    return values
-
-
-def _size_arguments(p: argparse.ArgumentParser, *, fig4: bool) -> None:
-    """The sizes, seed and jobs of reproduce's sweeps (shared by reproduce and robustness)."""
-    p.add_argument(
-        "--runs", type=_positive_int, help="deployments per planner, figures 4-6 (50; quick 2)"
-    )
-    p.add_argument(
-        "--steps", type=_positive_int, help="slots of figures 5-6 and the table (1000; quick 60)"
-    )
-    if fig4:
-        p.add_argument(
-            "--fig4-steps", type=_positive_int, help="slots of figure 4 (min(300, --steps))"
-        )
-    p.add_argument(
-        "--grid-runs", type=_positive_int, help="deployments per grid cell (min(20, --runs))"
-    )
-    p.add_argument(
-        "--grid-steps", type=_positive_int, help="slots per grid run (min(300, --steps))"
-    )
-    p.add_argument("--grid-maps", type=_int_list, metavar="LIST", help="grid M values (2,4,6)")
-    p.add_argument("--grid-ues", type=_int_list, metavar="LIST", help="grid K values (10,50,100)")
-    p.add_argument(
-        "--grid-speeds", type=_float_list, metavar="LIST", help="grid UE speeds in m/s (0.8,3)"
-    )
-    p.add_argument("--seed", type=_nonnegative_int, default=0, help="seed of every sweep (0)")
-    p.add_argument(
-        "--jobs",
-        type=_jobs,
-        default=-1,
-        metavar="J",
-        help="runs at once (default -1: all cores; 1: in this process)",
-    )
-
-
-def _add_reproduce_parser(sub) -> None:
-    p = sub.add_parser(
-        "reproduce",
-        help="every figure of the paper's Section IV (and more): PNG, CSV and results.md",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        description=textwrap.fill(
-            "Regenerate the figures of Section IV, numbered as in the paper: (3) learning "
-            "convergence from the training CSVs; (4) instantaneous sum-rate, static and moving "
-            "UEs, centralized tau_c = 200 against DA-PPO; (5) sum-rate and load over a long "
-            "moving episode with tau_c = 1 and 200 and DA-PPO; (6) average sum-rate against "
-            "tau_c in {1, 10, 50, 200, 1000} with DA-PPO as a line; and beyond the paper "
-            "(extra) the receding-horizon optimizer and the demand bound on figures 4-6, a "
-            "table of every planner (sum-rate with 95 % CI, compute per decision) and a "
-            "generalisation grid (M, K, UE speed) "
-            "without re-training; (scale) a table at M = 20, K = 1000. Each experiment is a "
-            "resumable sweep of the comparison "
-            "harness in DIR/sweeps/<name> (common random numbers); figures and their CSVs go "
-            "to DIR/figures, and DIR/results.md describes them with the commands and seeds. "
-            "The default sizes are the paper's (50 runs, 1000 slots) and take hours; --quick "
-            "is a smoke test of a few minutes. An estimate is printed first (--estimate: "
-            "print it and stop).",
-            width=79,
-        ),
-    )
-    p.add_argument("--quick", action="store_true", help="tiny sizes: 2 runs x 60 slots, tiny grid")
-    _preset_argument(p)
-    p.add_argument(
-        "--out",
-        type=_path,
-        default="results/reproduce",
-        metavar="DIR",
-        help="output directory, also the resume state (default results/reproduce)",
-    )
-    _size_arguments(p, fig4=True)
-    p.add_argument(
-        "--figures",
-        default="3,4,5,6,extra,scale",
-        metavar="LIST",
-        help="comma-separated subset of 3,4,5,6,extra,scale (the paper's figure numbers, "
-        "then the tables beyond it; default all)",
-    )
-    p.add_argument(
-        "--da-metrics",
-        type=_path,
-        metavar="CSV",
-        help="DA-PPO training metrics.csv (default: shipped)",
-    )
-    p.add_argument(
-        "--sa-metrics",
-        type=_path,
-        metavar="CSV",
-        help="SA-PPO training metrics.csv (default: shipped)",
-    )
-    p.add_argument(
-        "--da-policy",
-        metavar="POLICY",
-        help="DA-PPO policy string drawn (default da-ppo; e.g. "
-        "da-ppo:checkpoint=runs/da-ppo-seed0/policy.pt)",
-    )
-    p.add_argument("--sa-policy", metavar="POLICY", help="SA-PPO policy string (default sa-ppo)")
-    p.add_argument(
-        "--rh-policy", metavar="POLICY", help="receding-horizon policy string (receding-horizon)"
-    )
-    p.add_argument(
-        "--scale-rh-policy",
-        metavar="POLICY",
-        help="receding-horizon policy string of the table at scale (its options for M = 20, "
-        "K = 1000)",
-    )
-    p.add_argument(
-        "--extra-policies",
-        metavar="LIST",
-        help="more policy strings for the table of every planner and the grid (e.g. "
-        "da-ppo-realistic)",
-    )
-    p.add_argument(
-        "--paper-policies",
-        metavar="LIST",
-        help="the paper-faithful agents in the table beside the shipped ones (default "
-        "da-ppo-paper:greedy=false,da-ppo-paper,sa-ppo-paper:greedy=false,sa-ppo-paper; "
-        "'none': leave them out)",
-    )
-    p.add_argument(
-        "--estimate", action="store_true", help="print the plan and estimate, run nothing"
-    )
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
-    p.set_defaults(func=_cmd_reproduce)
-
-
-def _size_changes(args: argparse.Namespace, base) -> dict:
-    """Settings changes of :func:`_size_arguments`: the options given, and the figure 4 and
-    grid sizes capped by --runs and --steps where not given."""
-    changes: dict = {"seed": args.seed, "jobs": args.jobs}
-    for name in ("runs", "steps", "fig4_steps", "grid_runs", "grid_steps"):
-        if getattr(args, name, None) is not None:
-            changes[name] = getattr(args, name)
-    runs, steps = changes.get("runs", base.runs), changes.get("steps", base.steps)
-    changes.setdefault("fig4_steps", min(base.fig4_steps, steps))
-    changes.setdefault("grid_runs", min(base.grid_runs, runs))
-    changes.setdefault("grid_steps", min(base.grid_steps, steps))
-    for name in ("grid_maps", "grid_ues", "grid_speeds"):
-        if getattr(args, name) is not None:
-            changes[name] = getattr(args, name)
-    return changes
-
-
-def _reproduce_settings(args: argparse.Namespace):
-    from evaluation.reproduce import Settings, parse_figures, quick_settings
-
-    base = quick_settings() if args.quick else Settings()
-    changes = _size_changes(args, base)
-    try:
-        changes["figures"] = parse_figures(args.figures)
-    except ValueError as err:
-        raise _UsageError(f"--figures: {err}") from None
-    policies = ("da_policy", "sa_policy", "rh_policy", "scale_rh_policy")
-    for name in (*policies, "da_metrics", "sa_metrics"):
-        if getattr(args, name) is not None:
-            changes[name] = getattr(args, name)
-    if args.preset is not None:
-        _preset_config(args.preset)  # an unknown name: the message every command gives
-        changes["preset"] = args.preset
-    from evaluation.policies import PolicyError, split_policy_list
-
-    for flag, name, none_allowed in (
-        ("--extra-policies", "extra_policies", False),
-        ("--paper-policies", "paper_policies", True),
-    ):
-        text = getattr(args, name)
-        if text is None:
-            continue
-        try:
-            none = none_allowed and text.strip().lower() == "none"
-            changes[name] = () if none else tuple(split_policy_list(text))
-        except PolicyError as err:
-            raise _UsageError(f"{flag}: {err}") from None
-    try:
-        return base.replace(**changes)
-    except ValueError as err:
-        raise _UsageError(" ".join(str(err).split())) from None
-
-
-def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from evaluation import reproduce as rep
-
-    settings = _reproduce_settings(args)
-    try:
-        rep.check(settings)
-        if args.estimate:
-            experiments = rep.plan(settings)
-            est = rep.estimate(experiments, args.out, settings.jobs)
-            for exp in experiments:
-                cpu = est["per_experiment_cpu_s"][exp.name]
-                print(
-                    f"{exp.name:<22} {len(exp.policies):>2} planners x {exp.runs} runs x "
-                    f"{exp.steps} slots: {format_duration(cpu)} of CPU to go"
-                )
-            print(
-                f"{est['runs_pending']} of {est['runs_total']} runs to compute: about "
-                f"{format_duration(est['cpu_s'])} of CPU, {format_duration(est['wall_s'])} wall "
-                f"with {est['parallel']} at once"
-            )
-            return 0
-        result = rep.reproduce(settings, args.out, progress=not args.no_progress)
-    except ValueError as err:  # a PolicyError too
-        raise _UsageError(" ".join(str(err).split())) from None
-    except OSError as err:
-        raise _UsageError(f"cannot write {args.out}: {err.strerror or err}") from None
-    except KeyboardInterrupt:
-        print(
-            f"mapopt: interrupted; finished runs are kept in {args.out}/sweeps: "
-            "run the same command again to resume",
-            file=sys.stderr,
-        )
-        return 130
-    print(
-        f"reproduced figures {','.join(settings.figures)} in "
-        f"{result.wall_s.get('total', 0.0):.0f} s: {result.files['results_md']}"
-    )
-    return 0
-
-
-# -- mapopt robustness ---------------------------------------------------------------------
-
-
-def _add_robustness_parser(sub) -> None:
-    from evaluation.robustness import RETRAINED_POLICY
-
-    p = sub.add_parser(
-        "robustness",
-        help="the planner table and generalisation grid under the paper's and the realistic "
-        "model: rankings, flips and the paper's claims",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        description=textwrap.fill(
-            "Run the extra part of mapopt reproduce (the table of every planner on the long "
-            "moving experiment and the generalisation grid) under both presets, paper and "
-            "realistic, with the same seed and sizes (resumable, in DIR/paper and "
-            "DIR/realistic; --paper-dir reuses the sweeps of an existing paper reproduction), "
-            "the realistic side also with DA-PPO retrained on that model when its checkpoint "
-            "is shipped. Then compare them on paired per-deployment differences: both "
-            "rankings, the orderings that flip (95 % intervals of opposite signs under the "
-            "two presets), the claims of the paper's Section IV with a verdict each, and the "
-            "grid's DA-PPO / centralized ratios. Writes DIR/robustness.md, "
-            "DIR/robustness.json and DIR/figures/robustness_*.png (--doc: also "
-            "docs/robustness.md and docs/figures). The default sizes are the paper's and "
-            "take hours; --quick is a smoke test of a few minutes.",
-            width=79,
-        ),
-    )
-    p.add_argument("--quick", action="store_true", help="tiny sizes: 2 runs x 60 slots, tiny grid")
-    p.add_argument(
-        "--out",
-        type=_path,
-        default="results/robustness",
-        metavar="DIR",
-        help="output directory, also the resume state (default results/robustness)",
-    )
-    p.add_argument(
-        "--paper-dir",
-        type=_path,
-        metavar="DIR",
-        help="an existing mapopt reproduce output (paper preset, same sizes) whose sweeps the "
-        "paper side reuses",
-    )
-    _size_arguments(p, fig4=False)
-    p.add_argument(
-        "--retrained",
-        metavar="POLICY",
-        default=RETRAINED_POLICY,
-        help=f"DA-PPO retrained on the realistic model (default {RETRAINED_POLICY}; e.g. "
-        "da-ppo:checkpoint=runs/da-ppo-seed0/policy.pt,greedy=false); left out, and the "
-        "report says so, when it cannot be loaded",
-    )
-    p.add_argument(
-        "--doc", action="store_true", help="also write docs/robustness.md and docs/figures"
-    )
-    p.add_argument(
-        "--estimate", action="store_true", help="print the plan and estimate, run nothing"
-    )
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
-    p.set_defaults(func=_cmd_robustness)
-
-
-def _robustness_settings(args: argparse.Namespace):
-    from evaluation.reproduce import Settings, quick_settings
-    from evaluation.robustness import RobustnessSettings
-
-    base = quick_settings() if args.quick else Settings()
-    try:
-        base = base.replace(**_size_changes(args, base))
-        return RobustnessSettings(base=base, paper_dir=args.paper_dir, retrained=args.retrained)
-    except ValueError as err:  # a PolicyError too
-        raise _UsageError(" ".join(str(err).split())) from None
-
-
-def _cmd_robustness(args: argparse.Namespace) -> int:
-    from evaluation import reproduce as rep
-    from evaluation import robustness as rob
-
-    rs = _robustness_settings(args)
-    try:
-        rob.check_paper_dir(rs)
-        why = rob.retrained_status(rs)
-        for preset in rob.SIDES:
-            rep.check(rob.side_settings(rs, preset, why is None))
-        if args.estimate:
-            estimates = rob.estimate(rs, args.out)
-            dirs = rob.side_dirs(rs, args.out)
-            for preset in rob.SIDES:
-                s = rob.side_settings(rs, preset, why is None)
-                est = estimates[preset]
-                print(f"{preset} preset ({dirs[preset]}):")
-                for exp in rep.plan(s):
-                    cpu = est["per_experiment_cpu_s"][exp.name]
-                    print(
-                        f"  {exp.name:<22} {len(exp.policies):>2} planners x {exp.runs} runs x "
-                        f"{exp.steps} slots: {format_duration(cpu)} of CPU to go"
-                    )
-            if why is not None:
-                print(f"retrained DA-PPO pending: {why}")
-            pending = sum(e["runs_pending"] for e in estimates.values())
-            total = sum(e["runs_total"] for e in estimates.values())
-            cpu = sum(e["cpu_s"] for e in estimates.values())
-            wall = sum(e["wall_s"] for e in estimates.values())
-            parallel = estimates["paper"]["parallel"]
-            print(
-                f"{pending} of {total} runs to compute: about {format_duration(cpu)} of CPU, "
-                f"{format_duration(wall)} wall with {parallel} at once"
-            )
-            return 0
-        doc = rob.DOCS_DIR if args.doc else None
-        result = rob.robustness(rs, args.out, doc_dir=doc, progress=not args.no_progress)
-    except ValueError as err:  # a PolicyError too
-        raise _UsageError(" ".join(str(err).split())) from None
-    except OSError as err:
-        raise _UsageError(f"cannot write {args.out}: {err.strerror or err}") from None
-    except KeyboardInterrupt:
-        print(
-            f"mapopt: interrupted; finished runs are kept in {args.out}: "
-            "run the same command again to resume",
-            file=sys.stderr,
-        )
-        return 130
-    where = result.files["robustness_md"]
-    also = (
-        f" and {result.files['doc_robustness_md']}" if "doc_robustness_md" in result.files else ""
-    )
-    print(f"robustness in {result.wall_s.get('total', 0.0):.0f} s: {where}{also}")
-    return 0
-
-
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """Every command's parser; given ``command``, only its options are built (train's
+    import torch, the studies' their runner)."""
     parser = _Parser(prog="mapopt", description="Multi-MAP trajectory planning: the mapopt tools.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    p = sub.add_parser(
-        "simulate",
-        help="one seeded episode with MAPs hovering at their start positions",
-        description="Run one seeded episode of the scenario with every MAP hovering at its "
-        "random start position and print the time-averaged sum-rate R (problem P1).",
-    )
-    _scenario_arguments(p)
-    p.add_argument("--json", action="store_true", help="print the result as JSON")
-    p.set_defaults(func=_cmd_simulate)
-    _add_compare_parser(sub)
-    _add_snapshot_parser(sub)
-    _add_train_parser(sub)
-    _add_reproduce_parser(sub)
-    _add_robustness_parser(sub)
+    commands = dict(_COMMANDS)
+    if command not in commands:  # the studies, named by their runner
+        from evaluation.study import STUDIES
+
+        commands |= {s: (_STUDY_HELP.get(s, s), _study_options, _cmd_study) for s in STUDIES}
+    for name, (text, options, run) in commands.items():
+        p = sub.add_parser(name, help=text, description=text)
+        if command in (None, name):
+            options(p, name)
+            p.set_defaults(func=run)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """The ``mapopt`` command: its exit status (0 done, 2 bad input, 130 interrupted).
-
-    A bare ``mapopt`` prints the commands and exits with 2 (nothing was asked). A reader
-    that closes the pipe early (``mapopt compare | head -1``) ends the command quietly
-    with the status of a shell's broken pipe, 141.
-    """
-    argv = sys.argv[1:] if argv is None else list(argv)
+    """The ``mapopt`` command: its exit status (0 done, 2 bad input or a bare ``mapopt``, 130
+    interrupted, 141 a reader that closed the pipe early: ``mapopt compare | head -1``)."""
+    argv, args = sys.argv[1:] if argv is None else list(argv), None
     try:
-        parser = build_parser()
+        parser = build_parser(argv[0] if argv else None)
         if not argv:
             parser.print_help(sys.stderr)
             return 2
@@ -1420,27 +592,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stdout.flush()  # a closed pipe shows here, inside the handler below
         return rc
     except BrokenPipeError:
-        _silence_stdout()
+        try:  # stdout to /dev/null: the interpreter's own final flush must not fail again
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            os.close(devnull)
+        except (OSError, ValueError):  # no real stdout (captured by a test): nothing to flush
+            pass
         return 141
-    except _UsageError as err:
-        print(f"mapopt: error: {err}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
-        print("mapopt: interrupted", file=sys.stderr)
+        kept = getattr(args, "kept", None)
+        again = f"; finished runs are kept in {kept}: run the same command again to resume"
+        print("mapopt: interrupted" + again * bool(kept), file=sys.stderr)
         return 130
-
-
-def _silence_stdout() -> None:
-    """After a broken pipe: point stdout at /dev/null, so that the interpreter's own final
-    flush at exit cannot fail (and print a traceback) again."""
-    import os
-
-    try:
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
-        os.close(devnull)
-    except (OSError, ValueError):  # no real stdout (captured by a test): nothing to flush
-        pass
+    except (ValueError, TypeError, OSError) as err:  # OSError: a named file that cannot be used
+        where = f"{err.filename}: " if getattr(err, "filename", None) else ""
+        text = getattr(err, "strerror", None) or err
+        print(f"mapopt: error: {where}{' '.join(str(text).split())}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -1,150 +1,96 @@
-"""Figures of a sweep (matplotlib, Agg canvas: no display, no global pyplot state).
-
-* ``sum_rate.png``: R(t) in Mbps (as the table of ``mapopt compare``), mean across runs with
-  its 95 % confidence band, per policy, with the demand bound (the total demand of the active
-  UEs: no planner can exceed it);
-* ``load.png``: mean MAP load L(t) and MAP coverage over time, per policy, with their bands;
-* ``trajectories.png``: run 0, per policy: the top view (x-y) of the MAPs' paths (start o,
-  end ^) over the UEs' tracks, and beside it each MAP's altitude over time with the allowed
-  altitude range.
-
-The legends sit outside the axes (right of them, or below the panels). With more than
-:data:`MAX_OVERLAID` policies, ``sum_rate.png`` and ``load.png`` draw one panel per policy
-(small multiples on shared axes, the other policies' means in grey behind), so that the bands
-stay readable.
-"""
+"""The one figure kit (matplotlib on its own Agg canvas, no pyplot state): declared panels
+(:func:`panels_figure`), ``mapopt compare``'s figures and the training figure
+(``python -m evaluation.plots --da X --sa Y --out F``). Legends sit off the data."""
 
 from __future__ import annotations
 
+import argparse
+import csv
 import math
 import os
+import re
+import sys
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from mapopt.storage import atomic_write
-from mapopt.validation import InstanceOf, Real, invalid_type, validate
+from mapopt.validation import InstanceOf, Integer, Options, Real, Vector, invalid, validate
 
-MAX_OVERLAID = 4
-"""Up to this many policies share one axes; more get one panel each."""
+MAX_OVERLAID = 4  # policies sharing one axes in compare's figures; more get a panel each
 DPI = 120
 DEMAND_LABEL = "demand bound (total demand)"
-MAX_FIGURE_INCHES = 500.0
-"""Largest width or height of a figure, inches: at :data:`DPI` that is 60 000 pixels, inside
-the 2**16 pixels per side that the Agg canvas can draw."""
+MAX_FIGURE_INCHES = 500.0  # 60 000 pixels at DPI, inside the Agg canvas's 2**16 a side
 _INCHES = Real(0, MAX_FIGURE_INCHES, closed="neither")
+_LINE_STYLES = ("-", "--", "-.", ":")
+#: The tab10 colour of each planner by position ("-": spare, for the other planners).
+_TAB10 = "centralized - receding-horizon da-ppo sa-ppo random - hover sa-ppo-paper da-ppo-paper"
 
 
-def new_figure(width: float, height: float):
-    """A figure of ``width`` x ``height`` inches on its own Agg canvas (constrained layout);
-    each in (0, :data:`MAX_FIGURE_INCHES`]."""
+def new_figure(width_in: float, height_in: float) -> Any:
+    """A figure of ``width_in`` x ``height_in`` inches (each in (0, 500]), constrained layout."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    width, height = validate("width", width, _INCHES), validate("height", height, _INCHES)
-
-    fig = Figure(figsize=(width, height), layout="constrained")
-    FigureCanvasAgg(fig)
+    size = validate("width_in", width_in, _INCHES), validate("height_in", height_in, _INCHES)
+    FigureCanvasAgg(fig := Figure(figsize=size, layout="constrained"))
     return fig
 
 
-def save_png(
-    fig: Any, path: Path, dpi: int = DPI, *, root: str | os.PathLike | None = None
-) -> Path:
-    """Write ``fig`` to ``path`` as a PNG at ``dpi``, atomically; returns ``path``.
-
-    Matplotlib writes into the file object :func:`mapopt.storage.atomic_write` opened
-    (``savefig(path)`` would open the path itself and follow a link planted there);
-    ``root``: the directory the write must stay in (links below it are refused).
-    """
-    atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=dpi), root=root)
-    return path
-
-
-def _colours(n: int) -> list[Any]:
-    from matplotlib import colormaps
-
-    cmap = colormaps["tab10" if n <= 10 else "tab20"]
-    return [cmap(i % cmap.N) for i in range(n)]
-
-
-_FIXED_COLOUR = {
-    "centralized": 0,
-    "receding-horizon": 2,
-    "da-ppo": 3,
-    "sa-ppo": 4,
-    "hover": 7,
-    "da-ppo-paper": 9,
-    "sa-ppo-paper": 8,
-}
-_FIXED_COLOUR["random"] = 5
+def save_png(fig: Any, path: str | os.PathLike, *, root: Any = None, fmt: str = "png") -> Path:
+    """``fig`` written atomically into the file :func:`mapopt.storage.atomic_write` opens (a
+    link planted at ``path`` is replaced); ``root``: the directory not to leave by a link."""
+    atomic_write(path, lambda f: fig.savefig(f, format=fmt, dpi=DPI), root=root)
+    return Path(path)
 
 
 def policy_colours(policies: Sequence[str]) -> dict[str, Any]:
-    """One colour per policy string, the same planner in the same colour in every figure.
-
-    Centralized benchmarks with several tau_c get shades of blue (darker: larger tau_c
-    in the order given); two policies of another planner get distinct tab10 colours.
-    """
-    if isinstance(policies, str) or not isinstance(policies, Sequence):
-        raise invalid_type("policies", policies, "a list of policy strings")
-    for i, policy in enumerate(policies):
-        validate(f"policies[{i}]", policy, InstanceOf(str, "a policy string"))
+    """One colour per policy, the same planner in the same colour in every figure; several
+    centralized tau_c get shades of blue (darker: later in the order given)."""
     from matplotlib import colormaps
 
     from evaluation.policies import parse_policy
 
-    cmap = colormaps["tab10"]
-    names = {p: parse_policy(p).name for p in policies}
-    taus = [p for p in policies if names[p] == "centralized"]
-    blues = colormaps["Blues"]
-    out: dict[str, Any] = {}
-    used: set[int] = set()
-    spare = [i for i in range(10) if i not in _FIXED_COLOUR.values()]
-    for p in policies:
-        if names[p] == "centralized" and len(taus) > 1:
-            out[p] = blues(0.45 + 0.5 * taus.index(p) / max(1, len(taus) - 1))
+    if isinstance(policies, str) or not isinstance(policies, Sequence):
+        raise TypeError(f"policies={policies!r} is invalid: must be a list of policy strings")
+    names = [parse_policy(validate(f"policies[{i}]", p, InstanceOf(str, "a policy string"))).name
+             for i, p in enumerate(policies)]  # fmt: skip
+    taus = [p for p, n in zip(policies, names, strict=True) if n == "centralized"]
+    table = _TAB10.split()
+    spare, used, out = [i for i, n in enumerate(table) if n == "-"], set(), {}
+    for p, name in zip(policies, names, strict=True):
+        if p in taus and len(taus) > 1:
+            out[p] = colormaps["Blues"](0.45 + 0.5 * taus.index(p) / (len(taus) - 1))
             continue
-        index = _FIXED_COLOUR.get(names[p])
-        if index is None or index in used:
-            index = spare.pop(0) if spare else 9
+        index = table.index(name) if name in table else None
+        index = (spare.pop(0) if spare else 9) if index is None or index in used else index
         used.add(index)
-        out[p] = cmap(index)
+        out[p] = colormaps["tab10"](index)
     return out
 
 
-def draw_band(
-    ax: Any,
-    mean: np.ndarray,
-    ci: np.ndarray,
-    colour: Any,
-    label: str | None = None,
-    ls: str = "-",
-    lw: float = 1.3,
-) -> None:
-    """The curve ``mean`` over its index with the band ``mean +/- ci`` (where ``ci`` is finite)."""
+def draw_band(ax: Any, mean: Any, ci95: Any, colour: Any, *, label=None, ls="-", xs=None) -> None:
+    """``mean`` over ``xs`` (default: its index; ``ls`` a matplotlib format, "-" or "o") with
+    the band ``mean +/- ci95`` where ``ci95`` is finite."""
     mean = np.asarray(mean, dtype=float)
-    t = np.arange(mean.size)
-    ax.plot(t, mean, color=colour, lw=lw, ls=ls, label=label)
-    ci = np.asarray(ci, dtype=float)
-    ok = np.isfinite(ci)
-    if ok.any():
+    t = np.arange(mean.size) if xs is None else np.asarray(xs, dtype=float)
+    ax.plot(t, mean, ls, color=colour, lw=1.3, ms=4, label=label)
+    ci = np.broadcast_to(np.asarray(np.nan if ci95 is None else ci95, dtype=float), mean.shape)
+    if (ok := np.isfinite(ci)).any():
         ax.fill_between(t, mean - ci, mean + ci, where=ok, color=colour, alpha=0.2, lw=0)
 
 
-def legend_right(ax: Any, **kwargs: Any) -> Any:
-    """The legend of ``ax`` to the right of it, outside the data."""
-    kw = {"fontsize": "small", "loc": "upper left", "bbox_to_anchor": (1.01, 1.0)}
-    kw.update(kwargs)
-    return ax.legend(**kw)
+def legend_right(ax: Any, **kw: Any) -> Any:
+    """The legend of ``ax`` right of it, outside the data."""
+    return ax.legend(**{"fontsize": "small", "loc": "upper left", "bbox_to_anchor": (1.01, 1)} | kw)
 
 
-def legend_below(fig: Any, handles: Sequence[Any], labels: Sequence[str], **kwargs: Any) -> Any:
+def legend_below(fig: Any, handles: Sequence[Any], labels: Sequence[str], **kw: Any) -> Any:
     """A figure legend under every panel (constrained layout keeps it off the axes)."""
-    kw = {"fontsize": "small", "loc": "outside lower center", "ncol": min(4, len(labels))}
-    kw.update(kwargs)
+    kw = {"fontsize": "small", "loc": "outside lower center", "ncol": min(4, len(labels))} | kw
     return fig.legend(handles, labels, **kw)
 
 
@@ -153,280 +99,432 @@ def time_label(config: Any = None) -> str:
     return "time slot t [slots]" if dt is None else f"time slot t [slots of {dt:g} s]"
 
 
-def _panels(fig: Any, n: int, cols: int = 4) -> list[Any]:
-    cols = min(n, cols)
-    rows = math.ceil(n / cols)
-    axes = list(fig.subplots(rows, cols, squeeze=False, sharex=True, sharey=True).ravel())
-    for ax in axes[n:]:
-        ax.set_axis_off()
-    return axes
+# -- the generic figure: panels of declared items ------------------------------------------
 
 
-def _panel_size(n: int, cols: int = 4) -> tuple[float, float]:
-    cols = min(n, cols)
-    return 3.4 * cols + 0.4, 2.7 * math.ceil(n / cols) + 1.2
+@dataclass(frozen=True)
+class Line:  # (N,) mean over x = 0..N-1 (or xs) with its band; a number: a line across
+    label: str | None
+    mean: Any
+    ci95: Any = None
+    colour: Any = "k"
+    style: str = "-"
+    xs: Any = None
 
 
-def sum_rate_figure(
-    per_slot: dict[str, dict[str, np.ndarray]], runs: int, config: Any = None
-) -> Any:
-    """R(t) in Mbps per policy, mean across runs with the 95 % CI band, and the demand bound."""
-    from matplotlib.lines import Line2D
-    from matplotlib.patches import Patch
-
-    policies = list(per_slot)
-    colours = policy_colours(policies)
-    demand = _demand_mbps(per_slot)
-    title = f"Sum-rate R(t): mean of {runs} runs with its 95 % confidence band"
-    if len(policies) <= MAX_OVERLAID:
-        fig = new_figure(10, 4.5)
-        ax = fig.add_subplot()
-        for p in policies:
-            cols = per_slot[p]
-            draw_band(ax, _mbps(cols["sum_rate_mbps_mean"]), _mbps(cols["sum_rate_mbps_ci95"]),
-                      colours[p], label=p)  # fmt: skip
-        if demand is not None:
-            ax.plot(np.arange(demand.size), demand, "k--", lw=1.0, label=DEMAND_LABEL)
-        _rate_axes(ax, config)
-        ax.set_title(title)
-        legend_right(ax)
-        return fig
-    fig = new_figure(*_panel_size(len(policies)))
-    axes = _panels(fig, len(policies))
-    for ax, p in zip(axes, policies, strict=False):
-        for other in policies:
-            if other != p:
-                ax.plot(_mbps(per_slot[other]["sum_rate_mbps_mean"]), color="0.8", lw=0.7)
-        cols = per_slot[p]
-        draw_band(ax, _mbps(cols["sum_rate_mbps_mean"]), _mbps(cols["sum_rate_mbps_ci95"]),
-                  colours[p])  # fmt: skip
-        if demand is not None:
-            ax.plot(np.arange(demand.size), demand, "k--", lw=1.0)
-        ax.set_title(p, fontsize="medium")
-        _rate_axes(ax, config)
-    _outer_labels_only(axes, len(policies))
-    handles = [
-        Line2D([], [], color="0.2", lw=1.3),
-        Patch(color="0.2", alpha=0.2, lw=0),
-        Line2D([], [], color="0.8", lw=0.7),
-    ]
-    labels = ["mean of the panel's policy", "95 % confidence band", "the other policies' means"]
-    if demand is not None:
-        handles.append(Line2D([], [], color="k", ls="--", lw=1.0))
-        labels.append(DEMAND_LABEL)
-    legend_below(fig, handles, labels)
-    fig.suptitle(title)
-    return fig
+@dataclass(frozen=True)
+class Bars:  # a bar per group, NaN ci95: no whisker; several Bars of a panel side by side
+    label: str | None
+    means: Any
+    ci95: Any = None
+    colours: Any = None
 
 
-def _rate_axes(ax: Any, config: Any) -> None:
-    ax.set_xlabel(time_label(config))
-    ax.set_ylabel("sum-rate R(t) [Mbps]")
-    ax.set_ylim(bottom=0)
-    ax.grid(alpha=0.3)
+@dataclass(frozen=True)
+class Marks:  # a short mark across each group at its value (e.g. each cell's demand)
+    label: str | None
+    values: Any
+    colour: Any = "k"
+    style: str = "--"
 
 
-def _outer_labels_only(axes: list[Any], n: int) -> None:
-    """Axis labels on the left column and the bottom row of used panels only."""
-    cols = axes[0].get_gridspec().ncols
-    for i, ax in enumerate(axes[:n]):
-        if i % cols:
-            ax.set_ylabel("")
-        if i + cols < n:
-            ax.set_xlabel("")
-            ax.tick_params(labelbottom=False)
+@dataclass(frozen=True)
+class Dots:  # a point per group with its interval [lows, highs]; NaN value: left out
+    label: str | None
+    values: Any
+    lows: Any
+    highs: Any
+    colour: Any = "k"
+
+
+@dataclass(frozen=True)
+class Points:  # a labelled scatter, crowded labels set apart with leader lines
+    xs: Any
+    ys: Any
+    labels: Sequence[str]
+    colour: Any = "k"
+
+
+@dataclass(frozen=True)
+class Panel:  # one axes; groups: tick labels of its Bars/Marks/Dots (horizontal: down y)
+    title: str = ""
+    xlabel: str = ""
+    ylabel: str = ""
+    groups: Sequence[str] = ()
+    items: Sequence[Line | Bars | Marks | Dots | Points] = ()
+    horizontal: bool = False
+    xscale: str = "linear"
+    xlim: tuple | None = None
+    ylim: tuple | None = None
+    shade: Sequence[int] = ()
+    grid: bool = True
+
+
+def _array(name: str, value: Any, shape: tuple | None = None, what: str = "") -> np.ndarray:
+    try:
+        out = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise invalid(name, value, "numbers") from None
+    if shape is not None and out.shape != shape:
+        raise invalid(name, value, f"an array of shape {shape}{what}")
+    return out
+
+
+def _draw_panel(ax: Any, p: Panel, at: str = "panel") -> None:
+    """``p`` on ``ax``; a ValueError (TypeError: a wrong type) names the field that is wrong."""
+    validate(at, p, InstanceOf(Panel, "a Panel"))
+    validate(f"{at}.xscale", p.xscale, Options(("linear", "log", "symlog")))
+    h, g = p.horizontal, np.arange(len(p.groups))
+    shade = [validate(f"{at}.shade", s, Integer(0, g.size - 1)) for s in p.shade]
+    n = {kind: sum(isinstance(it, kind) for it in p.items) for kind in (Bars, Dots)}
+    seen, per_group = {Bars: 0, Dots: 0}, (g.size,)
+    err = {"fmt": "none", "ecolor": "0.25", "elinewidth": 1.0, "capsize": 2, "zorder": 4}
+    xy = (lambda v, a: (v, a)) if h else (lambda v, a: (a, v))  # value along x when horizontal
+    for j, it in enumerate(p.items):
+        name, kind = f"{at}.items[{j}]", type(it)
+        if kind in seen:  # several Bars (Dots) of a panel: side by side within each group
+            pos = g + (seen[kind] - (n[kind] - 1) / 2) * 0.8 / n[kind]
+            seen[kind] += 1
+        if kind is Line:
+            mean = _array(f"{name}.mean", it.mean)
+            if mean.ndim > 1 or (mean.ndim == 0 and it.style not in _LINE_STYLES):
+                raise invalid(name, it, f"a 1-d mean, or a number with a style of {_LINE_STYLES}")
+            for field in ("ci95", "xs"):
+                if np.ndim(getattr(it, field)) != 0:
+                    _array(f"{name}.{field}", getattr(it, field), mean.shape, " (that of mean)")
+            if mean.ndim == 1:
+                draw_band(ax, mean, it.ci95, it.colour, label=it.label, ls=it.style, xs=it.xs)
+                continue
+            ci = float(np.nan if it.ci95 is None else it.ci95)
+            (ax.axvline if h else ax.axhline)(
+                mean, color=it.colour, ls=it.style, lw=1.3, label=it.label, zorder=3
+            )
+            if math.isfinite(ci):
+                span = ax.axvspan if h else ax.axhspan
+                span(mean - ci, mean + ci, color=it.colour, alpha=0.18, lw=0, zorder=1)
+        elif kind is Bars:
+            means = _array(f"{name}.means", it.means, per_group, ", one a group")
+            ci = _array(f"{name}.ci95", np.nan if it.ci95 is None else it.ci95)
+            ci = _array(f"{name}.ci95", np.broadcast_to(ci, per_group) if ci.ndim == 0 else ci,
+                        per_group, ", one a group")  # fmt: skip
+            colours = f"C{seen[Bars] - 1}" if it.colours is None else it.colours
+            (ax.barh if h else ax.bar)(pos, means, 0.8 / n[Bars], color=colours, label=it.label)
+            ok = np.isfinite(ci) & np.isfinite(means)
+            ax.errorbar(*xy(means[ok], pos[ok]), **{"xerr" if h else "yerr": ci[ok]}, **err)
+        elif kind is Marks:
+            v = _array(f"{name}.values", it.values, per_group, ", one a group")
+            mark = ax.vlines if h else ax.hlines
+            mark(v, g - 0.45, g + 0.45, colors=it.colour, linestyles=it.style, label=it.label)
+        elif kind is Dots:
+            v, lo, hi = (_array(f"{name}.{f}", getattr(it, f), per_group, ", one a group")
+                         for f in ("values", "lows", "highs"))  # fmt: skip
+            ok = np.isfinite(v)
+            e = np.nan_to_num(np.stack([v - lo, hi - v])[:, ok], nan=0.0)
+            dot = err | {"fmt": "o", "ms": 4, "color": it.colour, "ecolor": it.colour}
+            ax.errorbar(*xy(v[ok], pos[ok]), **{"xerr" if h else "yerr": e}, **dot, label=it.label)
+        elif kind is Points:
+            xs = _array(f"{name}.xs", it.xs)
+            _array(f"{name}.ys", it.ys, xs.shape, " (that of xs)")
+            if isinstance(it.labels, str) or len(it.labels) != xs.size:
+                raise invalid(f"{name}.labels", it.labels, f"{xs.size} labels, one a point")
+            ax.scatter(it.xs, it.ys, color=it.colour, s=18, zorder=3)
+            arrow = {"arrowstyle": "-", "color": "0.6", "lw": 0.5, "shrinkB": 3}
+            for text, x, y, spot in zip(it.labels, it.xs, it.ys, label_spots(it.xs, it.ys),
+                                        strict=True):  # fmt: skip
+                kw = {"xytext": (4, 2), "textcoords": "offset points"} if spot is None else {
+                    "xytext": spot, "arrowprops": arrow}  # fmt: skip
+                ax.annotate(text, (x, y), fontsize="x-small", va="center", **kw)
         else:
-            ax.tick_params(labelbottom=True)
+            raise TypeError(
+                f"{name}={it!r} is invalid: must be a Line, Bars, Marks, Dots or Points"
+            )
+    for s in shade:
+        (ax.axhspan if h else ax.axvspan)(s - 0.45, s + 0.45, color="0.88", lw=0, zorder=0)
+    # before the ticks (a scale resets them); symlog: linear within +/-10, logarithmic beyond
+    ax.set_xscale(p.xscale, **({"linthresh": 10.0} if p.xscale == "symlog" else {}))
+    if p.groups:
+        size = "x-small" if g.size > 8 else "small"
+        (ax.set_yticks if h else ax.set_xticks)(g, list(p.groups), fontsize=size)
+        if h and not ax.yaxis_inverted():  # top first (once: shared axes invert together)
+            ax.invert_yaxis()
+    ax.set_title(p.title, fontsize="medium")
+    ax.set(xlabel=p.xlabel, ylabel=p.ylabel)
+    for lim, set_lim in ((p.xlim, ax.set_xlim), (p.ylim, ax.set_ylim)):
+        if lim is not None:
+            set_lim(*lim)
+    if p.grid:
+        ax.grid(alpha=0.3, axis=("x" if h else "y") if p.groups else "both")
 
 
-def _mbps(mbps: Any) -> np.ndarray:
-    return np.asarray(mbps, dtype=float)
-
-
-def _demand_mbps(per_slot: dict[str, dict[str, np.ndarray]]) -> np.ndarray | None:
-    """The per-slot demand bound (the same for every policy: common random numbers)."""
-    cols = next(iter(per_slot.values()))
-    return _mbps(cols["demand_mbps_mean"]) if "demand_mbps_mean" in cols else None
-
-
-def _ci(cols: dict[str, np.ndarray], key: str) -> np.ndarray:
-    return cols.get(f"{key}_ci95", np.full(cols[f"{key}_mean"].shape, np.nan))
-
-
-def load_figure(per_slot: dict[str, dict[str, np.ndarray]], runs: int, config: Any = None) -> Any:
-    """Mean MAP load and MAP coverage (fractions of the UEs) over time, with 95 % CI bands."""
-    from matplotlib.lines import Line2D
-    from matplotlib.patches import Patch
-
-    policies = list(per_slot)
-    colours = policy_colours(policies)
-    title = f"Load of the MAPs: mean of {runs} runs with its 95 % confidence band"
-    load_label = "mean MAP load L(t) = mean_i L_i(t) [fraction of UEs]"
-    cov_label = "MAP coverage sum_i L_i(t) [fraction of UEs]"
-    if len(policies) <= MAX_OVERLAID:
-        fig = new_figure(10, 6)
-        ax_load, ax_cov = fig.subplots(2, 1, sharex=True)
-        for p in policies:
-            cols = per_slot[p]
-            draw_band(ax_load, cols["load_mean"], _ci(cols, "load"), colours[p], label=p)
-            draw_band(ax_cov, cols["coverage_mean"], _ci(cols, "coverage"), colours[p], label=p)
-        ax_load.set_ylabel("mean MAP load L(t)\n[fraction of UEs]")
-        ax_cov.set_ylabel("MAP coverage sum_i L_i(t)\n[fraction of UEs]")
-        ax_cov.set_xlabel(time_label(config))
-        for ax in (ax_load, ax_cov):
-            ax.grid(alpha=0.3)
-            ax.set_ylim(bottom=0)
-        legend_right(ax_load)
-        ax_load.set_title(title)
-        return fig
-    fig = new_figure(*_panel_size(len(policies)))
-    axes = _panels(fig, len(policies))
-    for ax, p in zip(axes, policies, strict=False):
-        cols = per_slot[p]
-        draw_band(ax, cols["coverage_mean"], _ci(cols, "coverage"), colours[p])
-        draw_band(ax, cols["load_mean"], _ci(cols, "load"), colours[p], ls=":", lw=1.6)
-        ax.set_title(p, fontsize="medium")
-        ax.set_xlabel(time_label(config))
-        ax.set_ylabel("coverage, load [fraction of UEs]")
-        ax.set_ylim(0, 1.02)
-        ax.grid(alpha=0.3)
-    _outer_labels_only(axes, len(policies))
-    handles = [
-        Line2D([], [], color="0.2", lw=1.3),
-        Line2D([], [], color="0.2", lw=1.6, ls=":"),
-        Patch(color="0.2", alpha=0.2, lw=0),
-    ]
-    labels = [cov_label, load_label, "95 % confidence band"]
-    legend_below(fig, handles, labels, ncol=3)
-    fig.suptitle(title)
+def _figure(panels: Sequence[Panel], columns=1, size_in=(11.0, 4.5), sharex=False,
+            sharey=False, height_ratios=None, width_ratios=None, legend="below",
+            suptitle=None) -> Any:  # fmt: skip
+    if isinstance(panels, Panel) or not isinstance(panels, Sequence) or not panels:
+        raise TypeError(f"panels={panels!r} is invalid: must be a non-empty list of Panel")
+    columns = min(validate("columns", columns, Integer(1)), len(panels))
+    legend = validate("legend", legend, Options(("below", "right")))
+    fig = new_figure(*validate("size_in", size_in, Vector(2, _INCHES)))
+    ratios = {"height_ratios": height_ratios, "width_ratios": width_ratios}
+    ratios = {k: v for k, v in ratios.items() if v is not None}
+    rows = -(-len(panels) // columns)
+    grid = fig.subplots(rows, columns, squeeze=False, sharex=sharex, sharey=sharey, **ratios)
+    axes, found = list(grid.ravel()), {}
+    for ax in axes[len(panels) :]:
+        ax.set_axis_off()
+    for i, (ax, p) in enumerate(zip(axes, panels, strict=False)):
+        _draw_panel(ax, p, f"panels[{i}]")
+        if sharex:  # shared x: labels under the lowest panel of each column only
+            ax.tick_params(labelbottom=(last := i + columns >= len(panels)))
+            ax.set_xlabel(p.xlabel if last else "")
+        if sharey and i % columns:
+            ax.set_ylabel("")
+        own = dict(zip(*reversed(ax.get_legend_handles_labels()), strict=True))
+        order = [getattr(it, "label", None) for it in p.items]  # the legend in declared order
+        own = dict(sorted(own.items(), key=lambda kv: order.index(kv[0]) if kv[0] in order else 0))
+        if legend == "right" and own:
+            legend_right(ax, handles=list(own.values()), labels=list(own))
+        found |= {k: v for k, v in own.items() if k not in found}
+    if legend == "below" and found:
+        legend_below(fig, list(found.values()), list(found))
+    if suptitle:
+        fig.suptitle(suptitle)
     return fig
+
+
+def panels_figure(panels: Sequence[Panel], path: str | os.PathLike, *, root=None, columns=1,
+                  size_in=(11.0, 4.5), sharex=False, sharey=False, height_ratios=None,
+                  width_ratios=None, legend="below", suptitle=None) -> Path:  # fmt: skip
+    """``panels`` on a grid of ``columns``, saved to ``path`` as PNG; ``legend``: "below" (one,
+    under the figure) or "right" (each panel's, beside it)."""
+    fig = _figure(panels, columns, size_in, sharex, sharey, height_ratios, width_ratios,
+                  legend, suptitle)  # fmt: skip
+    return save_png(fig, path, root=root)
+
+
+#: Points nearer than these shares of the x and y spans are a crowd; the gap to its label
+#: column and the step between its labels, as shares of the spans.
+_LABEL_CROWD, _LABEL_COLUMN = (0.12, 0.05), (0.04, 0.035)
+
+
+def label_spots(xs: Sequence[float], ys: Sequence[float]) -> list[tuple[float, float] | None]:
+    """Where to write each point's label (data coordinates; None: beside it): a crowd of
+    points chained by nearness gets a column of labels right of it, ordered by y."""
+    x = _array("xs", xs)
+    if x.ndim != 1:
+        raise invalid("xs", xs, "a 1-d array")
+    y = _array("ys", ys, x.shape, " (that of xs)")
+    span_x, span_y = (max(float(np.ptp(a)), 1e-12) if a.size else 1.0 for a in (x, y))
+    near = np.abs(x[:, None] - x) < _LABEL_CROWD[0] * span_x
+    near &= np.abs(y[:, None] - y) < _LABEL_CROWD[1] * span_y
+    crowd = np.arange(x.size)
+    for _ in range(x.size):  # each point takes the smallest index it is chained to
+        crowd = np.where(near, crowd[None, :], x.size).min(axis=1)
+    spots: list[tuple[float, float] | None] = [None] * x.size
+    for c in np.unique(crowd):
+        if (members := np.flatnonzero(crowd == c)).size > 1:
+            column_x = float(x[members].max()) + _LABEL_COLUMN[0] * span_x
+            top = float(y[members].max())
+            for rank, i in enumerate(members[np.argsort(-y[members], kind="stable")]):
+                spots[i] = (column_x, top - rank * _LABEL_COLUMN[1] * span_y)
+    return spots
+
+
+# -- mapopt compare's figures --------------------------------------------------------------
+
+_FRACTION = "[fraction of UEs]"
+_RATE = {"sum_rate_mbps": "sum-rate R(t) [Mbps]"}
+_LOAD = {"load": "mean MAP load L(t)", "coverage": "MAP coverage sum_i L_i(t)"}
+_LOAD = {k: f"{v}\n{_FRACTION}" for k, v in _LOAD.items()}
+
+
+def _compare(per_slot: dict, runs: int, config: Any, rate: bool) -> Any:
+    """Overlaid up to MAX_OVERLAID policies, else a panel each (the others' means in grey)."""
+    colours, t, keys = policy_colours(list(per_slot)), time_label(config), _RATE if rate else _LOAD
+
+    def line(p: str, key: str, label: str | None, style: str = "-") -> Line:
+        c = per_slot[p]
+        return Line(label, c[f"{key}_mean"], c.get(f"{key}_ci95"), colours[p], style)
+
+    first, extra = next(iter(per_slot.values())), []
+    if rate and "demand_mbps_mean" in first:  # the same for every policy (common random numbers)
+        extra = [Line(DEMAND_LABEL, first["demand_mbps_mean"], None, "k", "--")]
+    what = "Sum-rate R(t)" if rate else "Load of the MAPs"
+    title = f"{what}: mean of {runs} runs with its 95 % confidence band"
+    if len(per_slot) <= MAX_OVERLAID:
+        panels = [Panel("", t, y, items=[*(line(p, k, p) for p in per_slot), *extra],
+                        ylim=(0, None)) for k, y in keys.items()]  # fmt: skip
+        return _figure(panels, 1, (10, 2 + 2.5 * len(panels)), sharex=True, suptitle=title)
+    panels = []
+    for p in per_slot:
+        own = [line(p, k, "the panel's policy" if rate else y.split("\n")[0],
+                    ":" if k == "load" else "-") for k, y in keys.items()]  # fmt: skip
+        grey = [Line("the other policies' means", per_slot[o]["sum_rate_mbps_mean"], colour="0.8")
+                for o in per_slot if o != p and rate]  # fmt: skip
+        y = _RATE["sum_rate_mbps"] if rate else f"coverage, load {_FRACTION}"
+        panels.append(Panel(p, t, y, items=[*grey, *own, *extra], ylim=(0, None if rate else 1.02)))
+    cols = min(len(panels), 4)
+    size = (3.4 * cols + 0.4, 2.7 * math.ceil(len(panels) / cols) + 1.2)
+    return _figure(panels, cols, size, sharex=True, sharey=True, suptitle=title)
+
+
+def sum_rate_figure(per_slot: dict[str, dict[str, np.ndarray]], runs: int, config: Any = None):
+    """R(t) in Mbps per policy, mean across runs with the 95 % CI band, and the demand bound."""
+    return _compare(per_slot, runs, config, rate=True)
+
+
+def load_figure(per_slot: dict[str, dict[str, np.ndarray]], runs: int, config: Any = None):
+    """Mean MAP load and MAP coverage (fractions of the UEs) over time, with 95 % CI bands."""
+    return _compare(per_slot, runs, config, rate=False)
+
+
+def top_view(ax: Any, config: Any, maps_m: Any, ue_xy_m: Any = None, ue_mask: Any = None) -> None:
+    """The zone from above, its artists labelled for a legend: UE tracks (last positions
+    dotted), each MAP's path in colour ``C<i>`` from start (o) to end (^), the MBS."""
+    for j in range(0 if ue_xy_m is None else ue_xy_m.shape[1]):
+        xy = np.where(ue_mask[:, j, None], ue_xy_m[:, j], np.nan)
+        ax.plot(*xy.T, ".-", color="0.75", lw=0.6, ms=0, label="UE tracks", zorder=1)
+        ax.plot(*xy[-1], ".", color="0.35", ms=4, label="UE, last position", zorder=2)
+    for i in range(maps_m.shape[1]):
+        ax.plot(*maps_m[:, i, :2].T, color=f"C{i}", lw=1.3, label=f"MAP {i}", zorder=3)
+        ax.plot(*maps_m[0, i, :2], "o", color=f"C{i}", ms=5, zorder=4, label="start" * (i == 0))
+        ax.plot(*maps_m[-1, i, :2], "^", color=f"C{i}", ms=7, mec="k", label="end" * (i == 0))
+    ax.plot(*config.mbs_position_m[:2], "s", color="k", ms=6, zorder=4, label="MBS")
+    w = config.area_size_m
+    ax.set(xlim=(0, w), ylim=(0, w), aspect="equal", xlabel="x [m]", ylabel="y [m]")
+    ax.grid(alpha=0.2)
 
 
 def trajectories_figure(tracks: dict[str, dict[str, np.ndarray]], config: Any, run: int = 0):
-    """Per policy, run ``run``: top view of the MAP paths over the UE tracks (MBS: square), and
-    beside it the MAPs' altitudes over time between the allowed minimum and maximum."""
-    from matplotlib.lines import Line2D
-
-    n = len(tracks)
-    cols = min(n, 2)
-    rows = math.ceil(n / cols)
+    """Per policy (run ``run``): the top view of the MAP paths over the UE tracks and beside
+    it each MAP's altitude over time within the allowed range."""
+    cols = min(len(tracks), 2)
+    rows = math.ceil(len(tracks) / cols)
     fig = new_figure(6.6 * cols, 3.4 * rows + 0.9)
-    subfigs = np.atleast_1d(fig.subfigures(rows, cols, squeeze=False)).ravel()
-    w = config.area_size_m
-    mbs = config.mbs_position_m
+    subs = np.atleast_1d(fig.subfigures(rows, cols, squeeze=False)).ravel()
     lo, hi = config.min_altitude_m, config.max_altitude_m
-    n_maps = 0
-    for sub, (policy, arr) in zip(subfigs, tracks.items(), strict=False):
+    bounds = [Line("altitude range", z, colour="0.5", style="--") for z in (lo, hi)]
+    found: dict[str, Any] = {}
+    for sub, (policy, arr) in zip(subs, tracks.items(), strict=False):
         ax, ax_z = sub.subplots(1, 2, width_ratios=(1.0, 0.85))
-        ue = arr["ue_xy_m"]
-        mask = arr["ue_mask"]
-        for j in range(ue.shape[1]):
-            if mask[:, j].any():
-                xy = np.where(mask[:, j, None], ue[:, j], np.nan)
-                ax.plot(xy[:, 0], xy[:, 1], color="0.75", lw=0.6, zorder=1)
-        last = mask[-1]
-        ax.scatter(ue[-1, last, 0], ue[-1, last, 1], s=8, color="0.35", zorder=2)
-        maps = arr["map_positions_m"]
-        n_maps = max(n_maps, maps.shape[1])
-        t = np.arange(maps.shape[0])
-        for i, colour in enumerate(_colours(maps.shape[1])):
-            ax.plot(maps[:, i, 0], maps[:, i, 1], color=colour, lw=1.4, zorder=3)
-            ax.plot(*maps[0, i, :2], "o", color=colour, ms=5, zorder=4)
-            ax.plot(*maps[-1, i, :2], "^", color=colour, ms=7, zorder=4, mec="k", mew=0.5)
-            ax_z.plot(t, maps[:, i, 2], color=colour, lw=1.3)
-        ax.plot(mbs[0], mbs[1], "s", color="k", ms=6, zorder=4)
-        ax.set_xlim(0, w)
-        ax.set_ylim(0, w)
-        ax.set_aspect("equal")
-        ax.set_xlabel("x [m]")
-        ax.set_ylabel("y [m]")
-        ax.grid(alpha=0.2)
+        top_view(ax, config, maps := arr["map_positions_m"], arr["ue_xy_m"], arr["ue_mask"])
+        z = [Line(None, maps[:, i, 2], colour=f"C{i}") for i in range(maps.shape[1])]
+        _draw_panel(ax_z, Panel("", time_label(config), "altitude z [m]", items=[*z, *bounds]))
         ax_z.axhspan(lo, hi, color="0.93", zorder=0)
-        for z in (lo, hi):
-            ax_z.axhline(z, color="0.5", lw=0.8, ls="--")
         ax_z.set_ylim(0, hi * 1.08)
-        ax_z.set_xlabel(time_label(config))
-        ax_z.set_ylabel("altitude z [m]")
-        ax_z.grid(alpha=0.2)
         sub.suptitle(policy, fontsize="medium")
-    for sub in subfigs[n:]:
+        for a in (ax, ax_z):
+            found |= dict(zip(*reversed(a.get_legend_handles_labels()), strict=True))
+    for sub in subs[len(tracks) :]:
         sub.set_visible(False)
-    handles = [Line2D([], [], color=c, lw=1.4) for c in _colours(n_maps)]
-    labels = [f"MAP {i}" for i in range(n_maps)]
-    handles += [
-        Line2D([], [], color="0.5", marker="o", ls="", ms=5),
-        Line2D([], [], color="0.5", marker="^", ls="", ms=7, mec="k", mew=0.5),
-        Line2D([], [], color="0.75", lw=0.8, marker=".", mfc="0.35", mec="0.35"),
-        Line2D([], [], color="k", marker="s", ls="", ms=6),
-        Line2D([], [], color="0.5", lw=0.8, ls="--"),
-    ]
-    labels += ["start", "end", "UE tracks, last positions", "MBS", "altitude range"]
-    legend_below(fig, handles, labels, ncol=min(len(labels), 5))
+    legend_below(fig, list(found.values()), list(found), ncol=5)
     fig.suptitle(f"Run {run}: MAP trajectories, top view and altitude over time")
     return fig
 
 
-def plot_sum_rate(
-    per_slot: dict[str, dict[str, np.ndarray]], path: Path, runs: int, config: Any = None
-) -> Path:
-    """:func:`sum_rate_figure` written to ``path``."""
-    return save_png(sum_rate_figure(per_slot, runs, config), path)
-
-
-def plot_load(
-    per_slot: dict[str, dict[str, np.ndarray]], path: Path, runs: int = 0, config: Any = None
-) -> Path:
-    """:func:`load_figure` written to ``path``."""
-    return save_png(load_figure(per_slot, runs, config), path)
-
-
-def plot_trajectories(
-    tracks: dict[str, dict[str, np.ndarray]], config: Any, path: Path, run: int = 0
-) -> Path:
-    """:func:`trajectories_figure` written to ``path``."""
-    return save_png(trajectories_figure(tracks, config, run), path)
-
-
-def write_figures(
-    summary: Any,
-    tracks: dict[str, dict[str, np.ndarray]],
-    out_dir: str | os.PathLike,
-    root: str | os.PathLike | None = None,
-) -> dict[str, Path]:
-    """All figures of a :class:`~evaluation.harness.Summary`; ``tracks``: run 0 per policy.
-
-    ``root`` (default ``out_dir``): the directory each write walks from without following
-    links, so nothing is written through a link planted below it."""
-    out = Path(out_dir)
+def write_figures(summary: Any, tracks: dict, out_dir: str | os.PathLike, root=None) -> dict:
+    """sum_rate.png, load.png and trajectories.png of a Summary (``tracks``: run 0 per policy);
+    ``root`` (default ``out_dir``): the directory no write may leave through a link."""
+    out, cfg, per_slot, runs = Path(out_dir), summary.config, summary.per_slot, summary.runs
+    figures = {"sum_rate": sum_rate_figure(per_slot, runs, cfg), "load": load_figure(per_slot,
+               runs, cfg), "trajectories": trajectories_figure(tracks, cfg)}  # fmt: skip
     root = out if root is None else root
-    cfg, per_slot, runs = summary.config, summary.per_slot, summary.runs
-    return {
-        "sum_rate_png": save_png(
-            sum_rate_figure(per_slot, runs, cfg), out / "sum_rate.png", root=root
-        ),
-        "load_png": save_png(load_figure(per_slot, runs, cfg), out / "load.png", root=root),
-        "trajectories_png": save_png(
-            trajectories_figure(tracks, cfg), out / "trajectories.png", root=root
-        ),
-    }
+    return {f"{k}_png": save_png(f, out / f"{k}.png", root=root) for k, f in figures.items()}
 
 
-__all__ = [
-    "DEMAND_LABEL",
-    "MAX_FIGURE_INCHES",
-    "MAX_OVERLAID",
-    "draw_band",
-    "legend_below",
-    "legend_right",
-    "load_figure",
-    "new_figure",
-    "plot_load",
-    "plot_sum_rate",
-    "plot_trajectories",
-    "policy_colours",
-    "save_png",
-    "sum_rate_figure",
-    "time_label",
-    "trajectories_figure",
-    "write_figures",
-]
+# -- the training figure (the paper's Fig. 3) ------------------------------------------------
+
+#: A metrics.csv cell as learned.train writes it: a decimal number or nan/inf (``float``
+#: alone would also read ``1_000``, `` 1 `` or ``infinity``).
+_CELL = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|[+-]?(?:nan|inf)")
+
+
+def read_metrics(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """The columns of a training ``metrics.csv`` as float arrays (TypeError for a non-path;
+    ValueError naming ``path``: no regular file, no header or row, a bad or missing cell)."""
+    if not isinstance(path, str | os.PathLike) or not isinstance(os.fspath(path), str):
+        raise TypeError(f"path={path!r} is invalid: must be a path (str or os.PathLike)")
+    file, bad = Path(path), f"path={str(path)!r} is invalid:"
+    if not os.fspath(path) or not file.is_file():
+        why = "empty" if not os.fspath(path) else "a directory" if file.is_dir() else "no file"
+        raise ValueError(f"{bad} must be a metrics.csv file ({why})")
+    with file.open(newline="") as fh:
+        header, *rows = list(csv.reader(fh)) or [[]]
+    if not header or not rows:
+        raise ValueError(f"{bad} must hold a header and metrics rows")
+    if len(set(header)) != len(header):
+        raise ValueError(f"{bad} its header repeats a column")
+    for line, row in enumerate(rows, start=2):
+        if len(row) != len(header):
+            raise ValueError(f"{bad} line {line} has {len(row)} cells, the header "
+                             f"{len(header)} (a missing or an extra column)")  # fmt: skip
+        for column, cell in zip(header, row, strict=True):
+            if not _CELL.fullmatch(cell):
+                raise ValueError(f"{bad} line {line}, column {column!r} holds {cell!r}, "
+                                 "not a number")  # fmt: skip
+    return {k: np.array([float(r[i]) for r in rows]) for i, k in enumerate(header)}
+
+
+def training_figure(sources: dict[str, str | Path], path: str | os.PathLike, *, window: int = 5,
+                    d0_delta: float | None = None, root=None) -> Path:  # fmt: skip
+    """Per-agent reward and Gompertz delta against the training runs of ``sources`` (label ->
+    metrics.csv; solid, dashed, ...), trailing means over ``window`` updates; ``d0_delta``: a
+    reference line; the format (PNG, PDF, SVG, ...) from ``path``'s suffix."""
+    if not sources:
+        raise ValueError("no training runs to plot")
+    window, panels = validate("window", window, Integer(1)), {"reward": [], "delta": []}
+    for k, (label, source) in enumerate(sources.items()):
+        m = read_metrics(source)
+        for i in sorted(int(c.rsplit("_", 1)[1]) for c in m if c.startswith("reward_agent_")):
+            for key, items in panels.items():  # trailing mean (fewer updates at the start)
+                c = np.cumsum(np.insert(m[f"{key}_agent_{i}"], 0, 0.0))
+                u = np.arange(1, c.size)
+                y = (c[u] - c[np.maximum(0, u - window)]) / np.minimum(u, window)
+                items.append(Line(f"{label} agent {i}", y, None, f"C{i}", _LINE_STYLES[k % 4],
+                                  m["runs_done"]))  # fmt: skip
+    panels["reward"].append(Line(None, 0.0, colour="0.6"))
+    if d0_delta is not None:
+        panels["delta"].append(Line("delta at d_0", float(d0_delta), colour="0.6", style=":"))
+    fig = _figure([Panel(ylabel="training reward $r_i$", items=panels["reward"]),
+                   Panel(xlabel="training runs", ylabel=r"Gompertz $\delta_i$",
+                         items=panels["delta"])], 1, (8.0, 6.5), sharex=True, legend="right",
+                  suptitle=f"Training rewards (moving average over {window} updates)")  # fmt: skip
+    fmt = Path(path).suffix[1:].lower() or "png"
+    if fmt not in (supported := fig.canvas.get_supported_filetypes()):
+        kinds = ", ".join("." + k for k in sorted(supported))
+        raise invalid("path", str(path), f"a file name ending in one of {kinds}")
+    return save_png(fig, path, root=root, fmt=fmt)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2, no usage dump
+        raise ValueError(message)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m evaluation.plots``: the training figure; bad input exits 2, one line."""
+    p = _Parser(prog="python -m evaluation.plots", description="The paper's Fig. 3.")
+    p.add_argument("--da", help="metrics.csv of a DA-PPO run")
+    p.add_argument("--sa", help="metrics.csv of an SA-PPO run")
+    p.add_argument("--out", default="training_rewards.png", help="image file (PNG, PDF, SVG)")
+    p.add_argument("--window", type=int, default=5, help="moving-average window in updates")
+    try:
+        args = p.parse_args(argv)
+        sources = {k: v for k, v in (("DA-PPO", args.da), ("SA-PPO", args.sa)) if v}
+        if not sources:
+            raise ValueError("give --da and/or --sa metrics files")
+        validate("--window", args.window, Integer(1))
+        from mapopt import ScenarioConfig
+        from mapopt.env import gompertz_delta
+
+        r = ScenarioConfig().reward
+        ref = gompertz_delta(np.array(r.d0_m), r.d0_m, r.gompertz_drop, r.gompertz_slope_per_m)
+        out = training_figure(sources, args.out, window=args.window, d0_delta=float(ref))
+    except (OSError, ValueError, TypeError, KeyError) as err:
+        print(f"evaluation.plots: error: {' '.join(str(err).split())}", file=sys.stderr)
+        return 2
+    print(out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

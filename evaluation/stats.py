@@ -1,8 +1,4 @@
-"""Statistics over runs: means with their 95 % t intervals, and paired differences.
-
-Runs of a sweep are paired by seed (run r of every planner sees the same deployment), so a
-comparison of two planners is :func:`paired`: the mean per-run difference with its interval.
-"""
+"""Means over runs with their 95 % t intervals, and paired differences (runs pair by seed)."""
 
 from __future__ import annotations
 
@@ -14,26 +10,14 @@ import numpy as np
 
 from mapopt.validation import Integer, as_float_array, invalid, validate
 
-__all__ = [
-    "FAILS",
-    "HOLDS",
-    "Interval",
-    "UNSEPARATED",
-    "at_least",
-    "ci95_halfwidth",
-    "interval",
-    "paired",
-]
+__all__ = ["FAILS", "HOLDS", "Interval", "UNSEPARATED", "at_least", "ci95_halfwidth"]
+__all__ += ["interval", "paired", "paired_ratio"]
 
-HOLDS, FAILS, UNSEPARATED = "holds", "does not hold", "not separable at 95 %"
-"""The three verdicts of a claim on an estimate: its whole 95 % interval meets the target,
-misses it, or straddles it (or no interval exists)."""
+HOLDS, FAILS, UNSEPARATED = "holds", "does not hold", "not separable at 95 %"  # verdicts
 
 
 def at_least(low: float, high: float, target: float) -> str:
-    """The verdict of "the estimate is >= ``target``" from its 95 % interval [low, high]:
-    never the point estimate alone (an interval that straddles the target, or a NaN one
-    from a single run, is :data:`UNSEPARATED`).
+    """The verdict on "estimate >= target" from its 95 % interval [low, high] (NaN: unseparated).
 
     >>> at_least(1.02, 1.04, 1.0), at_least(0.95, 0.99, 1.0), at_least(0.61, 1.46, 1.0)
     ('holds', 'does not hold', 'not separable at 95 %')
@@ -47,7 +31,6 @@ def at_least(low: float, high: float, target: float) -> str:
 
 
 def _samples(name: str, value: Any, max_ndim: int) -> np.ndarray:
-    """A finite float array of 1 to ``max_ndim`` dimensions with at least one sample."""
     try:
         x = as_float_array(name, value)
     except ValueError as err:  # "x contains NaN": said as "x is invalid" (a one-letter name)
@@ -59,19 +42,13 @@ def _samples(name: str, value: Any, max_ndim: int) -> np.ndarray:
 
 
 def ci95_halfwidth(samples: np.ndarray, axis: int = 0) -> np.ndarray | float:
-    """Half-width of the 95 % t confidence interval of the mean along ``axis`` (NaN with
-    fewer than 2 samples: no interval exists; callers store it as None).
-
-    ``samples``: finite, (N,) or (N, T) as the harness passes them.
-    """
+    """Half-width of the 95 % t interval of the mean along ``axis`` of (N,) or (N, T) samples."""
     from scipy import stats
 
     x = _samples("samples", samples, 2)
-    axis = validate("axis", axis, Integer(-x.ndim, x.ndim - 1))
-    n = x.shape[axis]
-    if n < 2:
-        shape = np.delete(np.asarray(x.shape), axis)
-        return float("nan") if shape.size == 0 else np.full(tuple(shape), np.nan)
+    n = x.shape[axis := validate("axis", axis, Integer(-x.ndim, x.ndim - 1))]
+    if n < 2:  # no interval: NaN (callers store it as None)
+        return float("nan") if x.ndim == 1 else np.full(np.delete(x.shape, axis), np.nan)
     with np.errstate(over="ignore", invalid="ignore"):  # an overflow is redone below
         std = x.std(axis=axis, ddof=1)
     if not np.all(np.isfinite(std)):  # squares beyond the float range: the same std, scaled
@@ -92,18 +69,8 @@ class Interval:
     ci95: float
     n: int
 
-    @property
-    def lo(self) -> float:
-        return self.mean - self.ci95
-
-    @property
-    def hi(self) -> float:
-        return self.mean + self.ci95
-
-    @property
-    def sign(self) -> int:
-        """+1 when the interval lies above 0, -1 below, 0 when it holds 0 (or is unknown)."""
-        return 1 if self.lo > 0 else -1 if self.hi < 0 else 0
+    lo, hi = (property(lambda self, k=k: self.mean + k * self.ci95) for k in (-1.0, 1.0))
+    sign = property(lambda self: 1 if self.lo > 0 else -1 if self.hi < 0 else 0)  # 0: holds 0
 
 
 def interval(x: Any) -> Interval:
@@ -112,8 +79,7 @@ def interval(x: Any) -> Interval:
     with np.errstate(over="ignore", invalid="ignore"):  # an overflow is redone below
         mean = float(x.mean())
     if not math.isfinite(mean):  # a sum beyond the float range: the same mean, scaled
-        scale = float(np.max(np.abs(x)))
-        mean = float((x / scale).mean()) * scale
+        mean = float((x / (scale := float(np.max(np.abs(x))))).mean()) * scale
     return Interval(mean, float(ci95_halfwidth(x)), int(x.size))
 
 
@@ -121,12 +87,19 @@ def paired(a: Any, b: Any) -> Interval:
     """The mean per-run difference a - b with its 95 % interval (runs paired by seed)."""
     a, b = _samples("a", a, 1), _samples("b", b, 1)
     if a.shape != b.shape:
-        raise ValueError(
-            f"a={a.shape} and b={b.shape} (shapes) are invalid: must be equal "
-            "(paired runs need equal shapes)"
-        )
+        msg = f"a={a.shape} and b={b.shape} (shapes) are invalid: must be equal"
+        raise ValueError(msg + " (paired runs need equal shapes)")
     with np.errstate(over="ignore", invalid="ignore"):  # refused below
         diff = a - b
     if not np.all(np.isfinite(diff)):
         raise invalid("a", "an array", "values whose differences from b are finite")
     return interval(diff)
+
+
+def paired_ratio(a: Any, b: Any) -> tuple[float, float, float]:
+    """``mean(a) / mean(b)`` of paired runs, its 95 % CI from the paired differences.
+    >>> [round(v, 3) for v in paired_ratio([11.0, 12.0, 13.0], [10.0, 11.0, 12.0])]
+    [1.091, 1.091, 1.091]
+    """
+    diff, ref = paired(a, b), float(np.mean(b))
+    return float(np.mean(a)) / ref, 1.0 + diff.lo / ref, 1.0 + diff.hi / ref

@@ -1,30 +1,18 @@
-"""Stored runs: the layout of a sweep's files, their checksums and their checks on read.
-
-A finished (policy, run) of :func:`evaluation.harness.run_sweep` is kept as
-``DIR/runs/<policy-slug>/run_NNNNN.npz`` (the per-slot arrays, :data:`ARRAY_KEYS`) with its
-record ``run_NNNNN.json`` beside it (:func:`run_paths`), each written atomically through
-:mod:`mapopt.storage` (a link planted below the write root is refused, never followed); the
-record is written last and marks the run done. The record carries the layout's schema
-version (:data:`RUN_SCHEMA_VERSION`), the sha256 of the arrays (:func:`arrays_digest`) and the
-sha256 of every other field (:func:`record_digest`), and every stored run is validated when
-it is read (:func:`load_run`, :func:`load_record`): both checksums, the record's fields
-against the constraint table ``RECORD_CONSTRAINTS``, the arrays' shapes, finite and
-physically possible values, and the record's scores against its arrays. A run that fails is
-a :class:`StoredRunError` naming the file and the reason (the harness computes it again).
-:func:`sweep_fingerprint` keys the runs on the config, the seed and the slot count.
-
-Also here: strict JSON (:func:`dumps_json`, :func:`loads_json`: NaN and infinities refused),
-the config's JSON form (:func:`config_to_json`, :func:`config_from_json`) and the one-writer
-lock of an output directory (:class:`DirectoryLock`, :class:`DirectoryBusy`).
-"""
+"""Stored runs (``DIR/runs/<policy-slug>/run_NNNNN.npz`` and its record ``.json``, written last:
+it marks the run done), their checksums and checks on read; strict JSON, the config's JSON form,
+the one-writer lock and the atomic writers of the outputs, all through :mod:`mapopt.storage`."""
 
 from __future__ import annotations
 
+import csv
+import fcntl
 import hashlib
+import io
 import json
 import math
 import os
 import re
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -33,17 +21,7 @@ import numpy as np
 from mapopt.config import ScenarioConfig
 from mapopt.storage import as_path, atomic_write, open_lock_file
 from mapopt.units import BPS_PER_MBPS
-from mapopt.validation import (
-    REJECT,
-    Constraint,
-    InstanceOf,
-    Integer,
-    Optional,
-    Options,
-    Real,
-    invalid,
-    validate,
-)
+from mapopt.validation import REJECT, Constraint, InstanceOf, Integer, Optional, Real, validate
 
 __all__ = [
     "RUN_SCHEMA",
@@ -61,29 +39,45 @@ __all__ = [
     "sweep_fingerprint",
 ]
 
+RUN_SCHEMA = "mapopt.run"  # the ``schema`` of every run record
+RUN_SCHEMA_VERSION = 2  # another version (or none: older mapopt) is recomputed
+_LAYOUT = (RUN_SCHEMA, RUN_SCHEMA_VERSION)
 _SEED = Integer(0)  # a SeedSequence entropy or spawn key: any integer >= 0
-_POLICY = InstanceOf(str, "a policy string")
-
-
-# -- strict JSON and the directory lock ---------------------------------------------------
+_TOLERANCE = 1e-9  # relative slack of the physical bounds (rounding only)
+_ARRAYS = {  # a run's arrays (Rollout's fields) -> (shape: t slots, m MAPs, k UEs; dtype kinds)
+    "sum_rate_bps": ("t", "f"),
+    "total_demand_bps": ("t", "f"),
+    "load": ("t m", "f"),
+    "coverage": ("t", "f"),
+    "violations": ("t", "iu"),
+    "decision_s": ("t", "f"),
+    "map_positions_m": ("t+1 m 3", "f"),
+    "ue_xy_m": ("t+1 k 2", "f"),
+    "ue_mask": ("t+1 k", "b"),
+}
+ARRAY_KEYS = tuple(_ARRAYS)
 
 
 def dumps_json(data: Any, **kwargs: Any) -> str:
-    """``json.dumps`` for results: strict JSON (NaN and infinities refused, not written).
-
-    A value that does not exist is written as ``null`` by its producer; a
-    non-finite float reaching this point is a bug and raises ``ValueError``.
-    """
+    """``json.dumps`` that refuses NaN and infinities (``ValueError``): strict JSON."""
     return json.dumps(data, allow_nan=False, **kwargs)
-
-
-def _refuse_constant(name: str) -> Any:
-    raise ValueError(f"{name} is not valid JSON")
 
 
 def loads_json(text: str) -> Any:
     """``json.loads`` that refuses the non-standard ``NaN``, ``Infinity`` and ``-Infinity``."""
-    return json.loads(text, parse_constant=_refuse_constant)
+
+    def refuse(name: str) -> Any:
+        raise ValueError(f"{name} is not valid JSON")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def json_default(value: Any) -> Any:
+    if isinstance(value, np.integer | np.floating):
+        return int(value) if isinstance(value, np.integer) else float(value)
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
 
 
 class DirectoryBusy(ValueError):
@@ -91,35 +85,23 @@ class DirectoryBusy(ValueError):
 
 
 class DirectoryLock:
-    """One writer per directory: an exclusive ``flock`` on ``DIR/.lock``.
-
-    The lock is taken without waiting: a second writer gets
-    :class:`DirectoryBusy` naming the directory and the holder's process id.
-    It is released by :meth:`release` (or leaving the ``with`` block) and by
-    the operating system when the holding process ends, however it ends
-    (``kill -9`` included), so a stale ``.lock`` file never blocks anyone.
-    The file descriptor is not inherited by child processes. ``DIR/.lock`` must be a
-    regular file with one link (:func:`mapopt.storage.open_lock_file`): anything else
-    raises :class:`~mapopt.storage.UnsafePathError` (a ``ValueError``) and is left as it is.
-    """
+    """One writer per directory: an exclusive, non-blocking ``flock`` on ``DIR/.lock``, freed by
+    :meth:`release`, the ``with`` block or the process's end (``kill -9`` too); not inherited.
+    ``.lock`` must be a regular file with one link, else ``UnsafePathError`` (left as it is)."""
 
     NAME = ".lock"
 
     def __init__(self, directory: str | os.PathLike, root: str | os.PathLike | None = None) -> None:
         self.directory = Path(directory)
         self.path = self.directory / self.NAME
-        # the walk to the lock starts here: no link below it is followed
-        self.root = self.directory if root is None else Path(root)
+        self.root = self.directory if root is None else Path(root)  # no link below it followed
         self._fd: int | None = None
 
     def acquire(self) -> DirectoryLock:
-        """Take the lock or raise :class:`DirectoryBusy`; returns ``self``."""
-        import fcntl
-
+        """Take the lock or raise :class:`DirectoryBusy` naming the holder's pid."""
         if self._fd is not None:
             raise RuntimeError(f"{self.path} is already held by this lock")
-        # a link (dangling or not) or a hard link at DIR/.lock is refused, not truncated
-        fd = open_lock_file(self.path, root=self.root)
+        fd = open_lock_file(self.path, root=self.root)  # a link or a hard link is refused
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -139,8 +121,6 @@ class DirectoryLock:
 
     def release(self) -> None:
         """Let the next writer in (the ``.lock`` file stays; it holds no state)."""
-        import fcntl
-
         if self._fd is None:
             return
         fd, self._fd = self._fd, None
@@ -150,38 +130,17 @@ class DirectoryLock:
         finally:
             os.close(fd)
 
-    def __enter__(self) -> DirectoryLock:
-        return self.acquire()
+    __enter__ = acquire
 
     def __exit__(self, *exc: object) -> None:
         self.release()
 
 
-# -- the files of a run --------------------------------------------------------------------
-
-ARRAY_KEYS = (  # the fields of a Rollout kept in a run's .npz
-    "sum_rate_bps",
-    "total_demand_bps",
-    "load",
-    "coverage",
-    "violations",
-    "decision_s",
-    "map_positions_m",
-    "ue_xy_m",
-    "ue_mask",
-)
-
-
 def policy_slug(policy: str) -> str:
-    """File-system name of a policy string: readable, and unique through a short hash.
-
-    >>> policy_slug("centralized:tau=10")
-    'centralized_tau-10-...'
-    """
-    policy = validate("policy", policy, _POLICY)
+    """File-system name of a policy string: readable, and unique by a short hash."""
+    policy = validate("policy", policy, InstanceOf(str, "a policy string"))
     readable = re.sub(r"[^A-Za-z0-9.-]+", "_", policy.replace("=", "-")).strip("_") or "policy"
-    digest = hashlib.sha1(policy.encode()).hexdigest()[:8]
-    return f"{readable[:60]}-{digest}"
+    return f"{readable[:60]}-{hashlib.sha1(policy.encode()).hexdigest()[:8]}"
 
 
 def run_paths(out_dir: str | os.PathLike, policy: str, run: int) -> tuple[Path, Path]:
@@ -191,69 +150,53 @@ def run_paths(out_dir: str | os.PathLike, policy: str, run: int) -> tuple[Path, 
     return base.with_suffix(".npz"), base.with_suffix(".json")
 
 
+def write_text(path: Path, text: str, *, root: str | os.PathLike | None) -> Path:
+    """``text`` written atomically to ``path``, no link below ``root`` (the output directory)
+    followed and a link at the name replaced, not followed (:mod:`mapopt.storage`)."""
+    atomic_write(path, lambda f: f.write(text), binary=False, root=root)
+    return path
+
+
 def write_json(path: Path, data: Any, root: str | os.PathLike | None = None) -> None:
-    text = dumps_json(data, indent=2, default=json_default)  # strict: no NaN
-    atomic_write(path, lambda f: f.write(text + "\n"), binary=False, root=root)
+    write_text(path, dumps_json(data, indent=2, default=json_default) + "\n", root=root)
 
 
-def json_default(value: Any) -> Any:
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, np.floating):
-        return float(value)
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
+def write_csv(
+    path: Path, header: Sequence[str], rows: Iterable[Sequence[Any]], *, root: str | os.PathLike
+) -> Path:
+    """A CSV written as :func:`write_text` does: floats as ``repr`` (NaN and infinities as
+    ``nan``), None as an empty cell."""
+
+    def cell(v: Any) -> str:
+        if isinstance(v, float | np.floating):
+            return repr(float(v)) if math.isfinite(v) else "nan"
+        return "" if v is None else str(v)
+
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(header)
+    writer.writerows([cell(v) for v in row] for row in rows)
+    return write_text(path, buf.getvalue(), root=root)
+
+
+def _walk(value: Any, leaf: Callable[[Any], Any]) -> Any:
+    if isinstance(value, dict):
+        return {k: _walk(v, leaf) for k, v in value.items()}
+    return [_walk(v, leaf) for v in value] if isinstance(value, list | tuple) else leaf(value)
 
 
 def config_to_json(config: ScenarioConfig) -> dict[str, Any]:
-    """``config.to_dict()`` for strict JSON: an infinite value (an unlimited sensing range)
-    is written as the string ``"inf"`` (``"-inf"``); :func:`config_from_json` reads it back.
-
-    >>> config_to_json(ScenarioConfig())["observation"]["sensing_range_m"]
-    'inf'
-    """
+    """``config.to_dict()`` for strict JSON: an infinity (an unlimited sensing range) is the
+    string ``"inf"`` (``"-inf"``), which :func:`config_from_json` reads back."""
     validate("config", config, InstanceOf(ScenarioConfig))
-
-    def safe(value: Any) -> Any:
-        if isinstance(value, dict):
-            return {k: safe(v) for k, v in value.items()}
-        if isinstance(value, list | tuple):
-            return [safe(v) for v in value]
-        if isinstance(value, float) and math.isinf(value):
-            return "inf" if value > 0 else "-inf"
-        return value
-
-    return safe(config.to_dict())
+    inf = {math.inf: "inf", -math.inf: "-inf"}
+    return _walk(config.to_dict(), lambda v: inf[v] if isinstance(v, float) and v in inf else v)
 
 
 def config_from_json(data: dict[str, Any]) -> ScenarioConfig:
-    """The :class:`~mapopt.config.ScenarioConfig` of a ``config`` written by
-    :func:`config_to_json` (``summary.json``, ``sweep.json``).
-
-    >>> config_from_json(config_to_json(ScenarioConfig())) == ScenarioConfig()
-    True
-    """
-
-    def back(value: Any) -> Any:
-        if isinstance(value, dict):
-            return {k: back(v) for k, v in value.items()}
-        if isinstance(value, list):
-            return [back(v) for v in value]
-        if value in ("inf", "-inf"):
-            return float(value)
-        return value
-
-    return ScenarioConfig.from_dict(back(data))
-
-
-RUN_SCHEMA = "mapopt.run"
-"""Value of the ``schema`` key of every run record."""
-RUN_SCHEMA_VERSION = 2
-"""Version of the run files' layout; records of another version (or none: older mapopt)
-are recomputed. 2: ``record_sha256`` covers the record, ``fingerprint`` and
-``planner_identity`` are required."""
-_TOLERANCE = 1e-9  # relative slack of the physical bounds (rounding only)
+    """The config of a :func:`config_to_json` (``summary.json``, ``sweep.json``)."""
+    back = _walk(data, lambda v: float(v) if isinstance(v, str) and v in ("inf", "-inf") else v)
+    return ScenarioConfig.from_dict(back)
 
 
 class StoredRunError(ValueError):
@@ -261,8 +204,7 @@ class StoredRunError(ValueError):
 
     def __init__(self, path: Path, reason: str) -> None:
         super().__init__(f"{path}: {reason}")
-        self.path = Path(path)
-        self.reason = reason
+        self.path, self.reason = Path(path), reason
 
 
 def arrays_digest(arrays: dict[str, np.ndarray]) -> str:
@@ -277,13 +219,10 @@ def arrays_digest(arrays: dict[str, np.ndarray]) -> str:
 
 
 def record_digest(record: dict[str, Any]) -> str:
-    """sha256 of a run record's canonical JSON (keys sorted, no spaces) without its
-    ``record_sha256``: every field that a score or a decision reads is covered."""
+    """sha256 of a run record's canonical JSON (keys sorted, no spaces) but ``record_sha256``."""
     validate("record", record, InstanceOf(dict, "a run record (a dict)"))
     body = {key: value for key, value in record.items() if key != "record_sha256"}
-    text = json.dumps(
-        body, sort_keys=True, separators=(",", ":"), allow_nan=False, default=json_default
-    )
+    text = dumps_json(body, sort_keys=True, separators=(",", ":"), default=json_default)
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -292,18 +231,86 @@ def save_run(
 ) -> None:
     npz, js = run_paths(out_dir, record["policy"], record["run"])
     arrays = {key: np.asarray(arrays[key]) for key in ARRAY_KEYS}
-    record = {
-        "schema": RUN_SCHEMA,
-        "schema_version": RUN_SCHEMA_VERSION,
-        **record,
-        "n_maps": int(arrays["load"].shape[1]),
-        "k_max": int(arrays["ue_mask"].shape[1]),
-        "arrays_sha256": arrays_digest(arrays),
-    }
+    record = {"schema": RUN_SCHEMA, "schema_version": RUN_SCHEMA_VERSION, **record}
+    record.update(n_maps=arrays["load"].shape[1], k_max=arrays["ue_mask"].shape[1])
+    record["arrays_sha256"] = arrays_digest(arrays)
     record = loads_json(dumps_json(record, default=json_default))  # as it will be read back
     record["record_sha256"] = record_digest(record)
     atomic_write(npz, lambda f: np.savez_compressed(f, **arrays), root=root)
     write_json(js, record, root=root)  # last: its presence marks the run done
+
+
+class _Rule(Constraint):
+    """A value ``ok`` accepts, said as ``text``: "3", not "an integer in [3, 3]"."""
+
+    def __init__(self, ok: Callable[[Any], Any], text: str) -> None:
+        self.ok, self.text = ok, text
+
+    def convert(self, value: Any) -> Any:
+        return value if self.ok(value) else REJECT
+
+    def describe(self) -> str:
+        return self.text
+
+
+def _is(inner: Constraint, text: str) -> _Rule:
+    return _Rule(lambda v: inner.convert(v) is not REJECT, text)
+
+
+def _sha256(text: str = "a sha256 hex digest") -> _Rule:
+    return _Rule(lambda v: isinstance(v, str) and re.fullmatch("[0-9a-f]{64}", v), text)
+
+
+_RECORD: dict[str, Constraint] = {  # a record's fields, checked in order, the first failure named
+    "run": Integer(0),
+    "steps": Integer(1),
+    "n_maps": Integer(1),
+    "k_max": Integer(0),
+    "arrays_sha256": _sha256(),
+    "sum_rate_mbps": Real(0),
+    "served_fraction": Optional(_is(Real(0, 1 + _TOLERANCE), "a number in [0, 1]")),
+    "violations": Integer(0),
+    "failures": Optional(Integer(0)),
+    "fingerprint": _sha256("a sweep fingerprint (a sha256 hex digest)"),
+    "planner_identity": InstanceOf(
+        (type(None), bool, int, float, str, list, dict),
+        "present (None for a planner without an identity)",
+    ),
+    "decision_ms_mean": Real(0),
+}
+_ABSENT = object()  # the value of a field the record lacks: no constraint above accepts it
+
+
+def _check(js: Path, record: dict[str, Any], key: str, constraint: Constraint) -> None:
+    if constraint.convert(record.get(key, _ABSENT)) is REJECT:
+        allowed = constraint.describe()
+        raise StoredRunError(js, f"{key}={record.get(key)!r} is invalid: must be {allowed}")
+
+
+def _one_line(err: BaseException) -> str:
+    return " ".join(str(err).split())[:200] or type(err).__name__
+
+
+def _read_record(js: Path) -> dict[str, Any]:
+    try:
+        record = loads_json(js.read_text())
+    except FileNotFoundError:
+        raise StoredRunError(js, "missing") from None
+    except (OSError, ValueError) as err:  # UnicodeDecodeError and JSONDecodeError too
+        raise StoredRunError(js, f"unreadable record ({_one_line(err)})") from None
+    if not isinstance(record, dict):
+        raise StoredRunError(js, "the record is not a JSON object")
+    return record
+
+
+def _check_digest(js: Path, record: dict[str, Any]) -> None:
+    _check(js, record, "record_sha256", _sha256())
+    try:
+        actual = record_digest(record)
+    except (TypeError, ValueError) as err:  # a number beyond float range (1e400 is inf)
+        raise StoredRunError(js, f"unreadable record ({_one_line(err)})") from None
+    if actual != record["record_sha256"]:
+        raise StoredRunError(js, "record checksum mismatch (a field was edited or damaged)")
 
 
 def read_run(
@@ -315,32 +322,12 @@ def read_run(
     config: ScenarioConfig | None = None,
     steps: int | None = None,
 ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """(record, arrays) of one stored run, validated; :class:`StoredRunError` if they fail.
-
-    Checked: the record parses as strict JSON, has this schema version, matches its
-    ``record_sha256``, belongs to this sweep (``fingerprint``: an intact run of another
-    sweep raises a plain ``ValueError``) and to this policy and run (another policy's
-    run of this sweep is a :class:`StoredRunError`: recomputed); the arrays load,
-    match the record's checksum, have the shapes of ``steps`` slots, M MAPs and K UE
-    slots (the record's, and ``config``'s when given), are finite and physically possible (rates
-    between 0 and the demand, load and coverage in [0, 1], no negative counts
-    or times, positions inside the zone); the record's scores are those of
-    the arrays.
-    """
+    """(record, arrays) of one stored run, validated, else :class:`StoredRunError`; an intact
+    run of another sweep (``fingerprint``) is a plain ``ValueError``: it stops the sweep."""
     npz, js = run_paths(out_dir, policy, run)
-    try:
-        record = loads_json(js.read_text())
-    except FileNotFoundError:
-        raise StoredRunError(js, "missing") from None
-    except (OSError, ValueError) as err:  # UnicodeDecodeError and JSONDecodeError too
-        raise StoredRunError(js, f"unreadable record ({_one_line(err)})") from None
-    if not isinstance(record, dict):
-        raise StoredRunError(js, "the record is not a JSON object")
-    current = (
-        record.get("schema") == RUN_SCHEMA and record.get("schema_version") == RUN_SCHEMA_VERSION
-    )
-    if current:  # older layouts have no record checksum: the version check below names them
-        _check_record_digest(js, record)
+    record = _read_record(js)
+    if (record.get("schema"), record.get("schema_version")) == _LAYOUT:
+        _check_digest(js, record)  # older layouts have none: the version check below names them
     if fingerprint is not None and record.get("fingerprint", fingerprint) != fingerprint:
         raise ValueError(f"{js} belongs to another sweep; use a fresh output directory")
     if record.get("policy") != policy:  # e.g. another policy's run copied here: play it again
@@ -353,7 +340,14 @@ def read_run(
             f"schema {record.get('schema')!r} version {record['schema_version']!r}; "
             f"this code reads {RUN_SCHEMA!r} version {RUN_SCHEMA_VERSION}",
         )
-    _check_record(js, record, policy, run, steps, config)
+    exact = {"run": run, "steps": steps}  # the values this reader knows, said as they are
+    if config is not None:
+        exact.update(n_maps=config.n_maps, k_max=config.ue_capacity)
+    for key, constraint in _RECORD.items():
+        value = exact.get(key)
+        _check(
+            js, record, key, constraint if value is None else _is(Integer(value, value), str(value))
+        )
     try:
         with open(npz, "rb") as f:
             if f.read(4) != b"PK\x03\x04":
@@ -369,182 +363,58 @@ def read_run(
         raise StoredRunError(npz, "missing") from None
     except Exception as err:  # BadZipFile, bad CRC-32, zlib.error, EOFError, ValueError, ...
         raise StoredRunError(npz, f"unreadable ({type(err).__name__}: {_one_line(err)})") from None
-    _check_arrays(npz, arrays, record, config)
-    if arrays_digest(arrays) != record["arrays_sha256"]:
-        raise StoredRunError(npz, "checksum mismatch")
-    _check_scores(js, record, arrays)
+    _check_arrays(npz, js, arrays, record, config)
     return record, arrays
 
 
-def _check_record_digest(js: Path, record: dict[str, Any]) -> None:
-    digest = record.get("record_sha256")
-    if _SHA256.convert(digest) is REJECT:
-        raise StoredRunError(
-            js, f"record_sha256={digest!r} is invalid: must be {_SHA256.describe()}"
-        )
-    try:
-        actual = record_digest(record)
-    except (TypeError, ValueError) as err:  # a number beyond float range (1e400 reads as inf)
-        raise StoredRunError(js, f"unreadable record ({_one_line(err)})") from None
-    if actual != digest:
-        raise StoredRunError(js, "record checksum mismatch (a field was edited or damaged)")
-
-
-def _one_line(err: BaseException) -> str:
-    return " ".join(str(err).split())[:200] or type(err).__name__
-
-
-class _Sha256(Constraint):
-    """A sha256 hex digest (64 lower-case hexadecimal digits), kept as it is."""
-
-    def __init__(self, description: str = "a sha256 hex digest") -> None:
-        self.description = description
-
-    def convert(self, value: Any) -> Any:
-        ok = isinstance(value, str) and re.fullmatch(r"[0-9a-f]{64}", value)
-        return value if ok else REJECT
-
-    def describe(self) -> str:
-        return self.description
-
-
-class _Worded(Constraint):
-    """The values ``inner`` accepts, described as ``text``: an exact value ("3", not "an
-    integer in [3, 3]"), or a bound said without its rounding slack."""
-
-    def __init__(self, inner: Constraint, text: str) -> None:
-        self.inner, self.text = inner, text
-
-    def convert(self, value: Any) -> Any:
-        return self.inner.convert(value)
-
-    def describe(self) -> str:
-        return self.text
-
-
-_SHA256 = _Sha256()
-_ABSENT = object()  # the value of a field the record lacks: no constraint below accepts it
-
-_RECORD_CONSTRAINTS: dict[str, Constraint] = {  # checked in this order, the first failure named
-    "policy": InstanceOf(str, "a policy string"),
-    "run": Integer(0),
-    "steps": Integer(1),
-    "n_maps": Integer(1),
-    "k_max": Integer(0),
-    "arrays_sha256": _SHA256,
-    "sum_rate_mbps": Real(0),
-    "served_fraction": Optional(_Worded(Real(0, 1 + _TOLERANCE), "a number in [0, 1]")),
-    "violations": Integer(0),
-    "failures": Optional(Integer(0)),
-    "fingerprint": _Sha256("a sweep fingerprint (a sha256 hex digest)"),
-    "planner_identity": InstanceOf(
-        (type(None), bool, int, float, str, list, dict),
-        "present (None for a planner without an identity)",
-    ),
-    "decision_ms_mean": Real(0),
-}
-"""What every field of a run record that a score or a decision reads may hold (the idiom
-of the configs' ``_parameter_constraints``); :func:`_record_constraints` narrows the fields
-that must equal the sweep's."""
-
-
-def _record_constraints(
-    policy: str, run: int, steps: int | None, config: ScenarioConfig | None
-) -> dict[str, Constraint]:
-    """:data:`_RECORD_CONSTRAINTS` with the fields this reader knows narrowed to their values."""
-    table = dict(_RECORD_CONSTRAINTS)
-    table["policy"] = _Worded(Options((policy,)), repr(policy))
-    table["run"] = _Worded(Integer(run, run), str(run))
-    if steps is not None:
-        table["steps"] = _Worded(Integer(steps, steps), str(steps))
-    if config is not None:
-        table["n_maps"] = _Worded(Integer(config.n_maps, config.n_maps), str(config.n_maps))
-        k = config.ue_capacity
-        table["k_max"] = _Worded(Integer(k, k), str(k))
-    return table
-
-
-def _check_record(
-    js: Path,
-    record: dict[str, Any],
-    policy: str,
-    run: int,
-    steps: int | None,
-    config: ScenarioConfig | None,
-) -> None:
-    """Every field of :func:`_record_constraints` is what it may be; a
-    :class:`StoredRunError` naming the file, the field, its value and what is allowed."""
-    for key, constraint in _record_constraints(policy, run, steps, config).items():
-        if constraint.convert(record.get(key, _ABSENT)) is REJECT:
-            allowed = constraint.describe()
-            raise StoredRunError(js, f"{key}={record.get(key)!r} is invalid: must be {allowed}")
-
-
-def _check_arrays(
-    npz: Path, a: dict[str, np.ndarray], record: dict[str, Any], config: ScenarioConfig | None
-) -> None:
+def _check_arrays(npz: Path, js: Path, a: dict, record: dict, config: Any) -> None:
+    """Shapes, dtypes, finite and physically possible values, checksum, then the scores."""
     t, m, k = record["steps"], record["n_maps"], record["k_max"]
-    shapes = {
-        "sum_rate_bps": (t,),
-        "total_demand_bps": (t,),
-        "load": (t, m),
-        "coverage": (t,),
-        "violations": (t,),
-        "decision_s": (t,),
-        "map_positions_m": (t + 1, m, 3),
-        "ue_xy_m": (t + 1, k, 2),
-        "ue_mask": (t + 1, k),
-    }
-    for key, shape in shapes.items():
+    sizes = {"t": t, "t+1": t + 1, "m": m, "k": k, "2": 2, "3": 3}
+    for key, (dims, kinds) in _ARRAYS.items():
+        shape = tuple(sizes[d] for d in dims.split())
         if a[key].shape != shape:
             raise StoredRunError(
                 npz,
                 f"{key} has shape {a[key].shape}; the record (steps={t}, n_maps={m}, "
                 f"k_max={k}) needs {shape}",
             )
-        kind = {"violations": "iu", "ue_mask": "b"}.get(key, "f")
-        if a[key].dtype.kind not in kind:
+        if a[key].dtype.kind not in kinds:
             raise StoredRunError(npz, f"{key} has dtype {a[key].dtype}")
-        if kind == "f" and not np.isfinite(a[key]).all():
+        if kinds == "f" and not np.isfinite(a[key]).all():
             raise StoredRunError(npz, f"{key} holds NaN or infinite values")
-
-    def bound(key: str, ok: np.ndarray, allowed: str) -> None:
-        if not ok.all():
-            bad = np.argwhere(~ok)[0]
-            value = a[key][tuple(bad)].item()
-            raise StoredRunError(
-                npz, f"{key}[{', '.join(map(str, bad))}]={value!r} is outside {allowed}"
-            )
-
-    rate, demand = a["sum_rate_bps"], a["total_demand_bps"]
-    bound("total_demand_bps", demand >= 0, "[0, inf)")
-    bound("sum_rate_bps", rate >= 0, "[0, inf)")
-    bound("sum_rate_bps", rate <= demand * (1 + _TOLERANCE), "[0, total_demand_bps] (the demand)")
-    one = 1 + _TOLERANCE
-    bound("load", (a["load"] >= 0) & (a["load"] <= one), "[0, 1]")
-    bound("coverage", (a["coverage"] >= 0) & (a["coverage"] <= one), "[0, 1]")
-    bound("violations", a["violations"] >= 0, "[0, inf)")
-    bound("decision_s", a["decision_s"] >= 0, "[0, inf)")
+    rate, demand, one = a["sum_rate_bps"], a["total_demand_bps"], 1 + _TOLERANCE
+    bounds = [  # (array, where it is possible, what is allowed), checked in this order
+        ("total_demand_bps", demand >= 0, "[0, inf)"),
+        ("sum_rate_bps", rate >= 0, "[0, inf)"),
+        ("sum_rate_bps", rate <= demand * one, "[0, total_demand_bps] (the demand)"),
+        ("load", (a["load"] >= 0) & (a["load"] <= one), "[0, 1]"),
+        ("coverage", (a["coverage"] >= 0) & (a["coverage"] <= one), "[0, 1]"),
+        ("violations", a["violations"] >= 0, "[0, inf)"),
+        ("decision_s", a["decision_s"] >= 0, "[0, inf)"),
+    ]
     if config is not None:
         low, high = np.asarray(config.zone_low_m), np.asarray(config.zone_high_m)
         slack = _TOLERANCE * max(1.0, float(np.abs(high).max()))
-        pos = a["map_positions_m"]
-        bound("map_positions_m", (pos >= low - slack) & (pos <= high + slack), "the zone")
-        xy, active = a["ue_xy_m"], a["ue_mask"][..., None]
+        pos, xy, active = a["map_positions_m"], a["ue_xy_m"], a["ue_mask"][..., None]
         w = float(config.area_size_m) * (1 + 1e-6)  # float32 positions
-        bound("ue_xy_m", ~active | ((xy >= -1e-6 * w) & (xy <= w)), "the area")
-
-
-def _check_scores(js: Path, record: dict[str, Any], a: dict[str, np.ndarray]) -> None:
-    """The record's summary numbers must be those of its arrays (same formulas)."""
-    total = float(a["total_demand_bps"].sum())
-    served = float(a["sum_rate_bps"].sum()) / total if total > 0 else None
-    expected = {
-        "sum_rate_mbps": float(a["sum_rate_bps"].mean()) / BPS_PER_MBPS,
-        "served_fraction": served,
+        bounds.append(("map_positions_m", (pos >= low - slack) & (pos <= high + slack), "the zone"))
+        bounds.append(("ue_xy_m", ~active | ((xy >= -1e-6 * w) & (xy <= w)), "the area"))
+    for key, ok, allowed in bounds:
+        if not ok.all():
+            bad = np.argwhere(~ok)[0]
+            value = a[key][tuple(bad)].item()
+            where = ", ".join(map(str, bad))
+            raise StoredRunError(npz, f"{key}[{where}]={value!r} is outside {allowed}")
+    if arrays_digest(a) != record["arrays_sha256"]:
+        raise StoredRunError(npz, "checksum mismatch")
+    total = float(demand.sum())
+    scores = {  # the record's, by the harness's formulas
+        "sum_rate_mbps": float(rate.mean()) / BPS_PER_MBPS,
+        "served_fraction": float(rate.sum()) / total if total > 0 else None,
         "violations": int(a["violations"].sum()),
     }
-    for key, value in expected.items():
+    for key, value in scores.items():
         stored = record[key]
         if (value is None) != (stored is None) or (
             value is not None and not math.isclose(stored, value, rel_tol=1e-12, abs_tol=1e-12)
@@ -552,48 +422,40 @@ def _check_scores(js: Path, record: dict[str, Any], a: dict[str, np.ndarray]) ->
             raise StoredRunError(js, f"{key}={stored!r} is not that of the arrays ({value!r})")
 
 
+def _stored(out_dir: Any, policy: Any, run: Any, config: Any) -> tuple[dict, dict]:
+    """:func:`read_run` of a run that ``out_dir`` (an existing directory) must hold."""
+    out = as_path("out_dir", out_dir)
+    _, js = run_paths(out, policy, run)
+    validate("out_dir", out_dir, _Rule(lambda _: out.is_dir(), "an existing sweep directory"))
+    if not js.is_file():
+        raise StoredRunError(js, f"missing: no run {run} of policy {policy!r} is stored there")
+    return read_run(out, policy, int(run), config=config)
+
+
 def load_run(
-    out_dir: str | os.PathLike,
-    policy: str,
-    run: int,
-    *,
-    config: ScenarioConfig | None = None,
+    out_dir: str | os.PathLike, policy: str, run: int, *, config: ScenarioConfig | None = None
 ) -> dict[str, np.ndarray]:
-    """The per-slot arrays of one finished (policy, run), named as the fields of
-    :class:`~mapopt.planning.Rollout`; validated (``config``: also against its
-    sizes and zone), :class:`StoredRunError` (a ``ValueError``) naming the file if not."""
+    """The checked per-slot arrays of one stored (policy, run), named as ``Rollout``'s fields
+    (``config``: also checked against its sizes and zone)."""
     validate("config", config, Optional(InstanceOf(ScenarioConfig)))
-    return read_run(*_stored_run(out_dir, policy, run), config=config)[1]
+    return _stored(out_dir, policy, run, config)[1]
 
 
 def load_record(out_dir: str | os.PathLike, policy: str, run: int) -> dict[str, Any]:
-    """The JSON record of one finished (policy, run), validated with its arrays."""
-    return read_run(*_stored_run(out_dir, policy, run))[0]
-
-
-def _stored_run(out_dir: Any, policy: Any, run: Any) -> tuple[Path, str, int]:
-    """The checked arguments of a reader of one stored run: ``out_dir`` an existing
-    directory, and a run of ``policy`` stored there (a ``ValueError`` naming which not)."""
-    out = as_path("out_dir", out_dir)
-    _, js = run_paths(out, policy, run)
-    if not out.is_dir():
-        raise invalid("out_dir", out_dir, "an existing sweep directory")
-    if not js.is_file():
-        raise StoredRunError(js, f"missing: no run {run} of policy {policy!r} is stored there")
-    return out, policy, int(run)
+    """The JSON record of one stored (policy, run), checked with its arrays."""
+    return _stored(out_dir, policy, run, None)[0]
 
 
 def run_is_stored(out_dir: str | os.PathLike, policy: str, run: int, identity: Any) -> bool:
-    """Whether (policy, run) has an intact record (this layout, its checksum) in
-    ``out_dir`` written by a planner of this ``identity``: a cheap look at the record,
-    without the arrays' validation that :func:`run_sweep` does before reusing it."""
+    """Whether (policy, run) has an intact record of this layout by a planner of this
+    ``identity``: a cheap look, without the checks of the arrays that :func:`read_run` does."""
     _, js = run_paths(out_dir, policy, run)
     try:
-        record = loads_json(js.read_text())
-        if not isinstance(record, dict) or record.get("schema_version") != RUN_SCHEMA_VERSION:
+        record = _read_record(js)
+        if record.get("schema_version") != RUN_SCHEMA_VERSION:
             return False
-        _check_record_digest(js, record)
-    except (OSError, ValueError):  # StoredRunError too
+        _check_digest(js, record)
+    except ValueError:  # StoredRunError: missing, unreadable or damaged
         return False
     return "planner_identity" in record and record["planner_identity"] == identity
 
@@ -602,9 +464,6 @@ def sweep_fingerprint(config: ScenarioConfig, seed: int, steps: int) -> str:
     """What makes two sweeps' runs interchangeable: the config, the seed and the slot count."""
     validate("config", config, InstanceOf(ScenarioConfig))
     seed, steps = validate("seed", seed, _SEED), validate("steps", steps, Integer(1))
-    text = json.dumps(
-        {"config": config.to_dict(), "seed": seed, "steps": steps},
-        sort_keys=True,
-        default=json_default,
-    )
+    data = {"config": config.to_dict(), "seed": seed, "steps": steps}
+    text = json.dumps(data, sort_keys=True, default=json_default)
     return hashlib.sha256(text.encode()).hexdigest()

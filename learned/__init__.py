@@ -8,8 +8,7 @@ decentralised greedy execution (Algorithm 2).
 * :mod:`learned.ppo`: ``PPOConfig``, GAE and the general clipped loss;
 * :mod:`learned.train`: ``TrainConfig`` and ``learned.train.train`` (metrics CSV,
   checkpoints, resume);
-* :mod:`learned.policy`: checkpoints and ``LearnedPlanner`` (the Planner protocol);
-* :mod:`learned.plots`: the training-reward figure.
+* :mod:`learned.policy`: checkpoints and ``LearnedPlanner`` (the Planner protocol).
 
 ``load_policy("da-ppo")`` and ``load_policy("sa-ppo")`` (the shipped agents, which read
 the link state), ``load_policy("da-ppo-paper")`` and ``"sa-ppo-paper"`` (the

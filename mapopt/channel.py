@@ -23,6 +23,7 @@ validated, user-facing names.
 
 from __future__ import annotations
 
+import inspect
 import math
 from types import ModuleType
 from typing import Any
@@ -32,7 +33,7 @@ from scipy.optimize import brentq
 
 from mapopt.config import CARRIER_RANGE_HZ, ENVIRONMENT_PRESETS
 from mapopt.units import SPEED_OF_LIGHT_MPS
-from mapopt.validation import Real, as_float_array, validate
+from mapopt.validation import MAX_COORDINATE_M, Options, Real, as_float_array, invalid, validate
 
 __all__ = [
     "APERTURE_EDGE_TOLERANCE_DEG",
@@ -42,6 +43,7 @@ __all__ = [
     "aperture_min_elevation_deg",
     "coverage_radius_m",
     "covering_altitude_m",
+    "evaluate_law",
     "optimal_altitude_m",
     "optimal_elevation_deg",
 ]
@@ -425,3 +427,73 @@ def optimal_altitude_m(
     distance = 10.0 ** ((max_path_loss_db - fspl_1m - excess) / 20.0)
     rad = math.radians(theta)
     return distance * math.sin(rad), distance * math.cos(rad)
+
+
+# -- the laws on numbers, validated ----------------------------------------------------------
+#: The element-wise laws :func:`evaluate_law` evaluates (the kernels above, by name).
+LAWS = (
+    "free_space_path_loss_db",
+    "los_probability",
+    "los_mixture_db",
+    "abg_path_loss_db",
+    "elevation_deg",
+    "elevation_shadowing_std_db",
+    "los_mixture_shadowing_std_db",
+    "air_to_ground_mean_path_loss_db",
+    "umi_street_canyon_los_probability",
+    "aerial_los_probability",
+    "aerial_path_loss_db",
+    "aerial_los_shadowing_std_db",
+    "aerial_nlos_shadowing_std_db",
+    "map_antenna_gain_dbi",
+)
+_FARTHEST_M = 2.0 * math.sqrt(3.0) * MAX_COORDINATE_M  # two points within the coordinate bound
+#: The values each argument of a law may take (docs/model.md section 2.1); any other
+#: argument is a model constant: any finite real.
+_LAW_ARGUMENTS = {
+    "distance_m": Real(1e-3, _FARTHEST_M),  # log10(d): a distance of 0 has no loss
+    "distance_2d_m": Real(0.0, _FARTHEST_M),
+    "horizontal_m": Real(0.0, _FARTHEST_M),
+    "vertical_m": Real(0.0, _FARTHEST_M),
+    "height_m": Real(0.0, _FARTHEST_M),
+    "elevation_deg": Real(0.0, 90.0),
+    "elevation_deg_": Real(0.0, 90.0),
+    "carrier_hz": Real(*CARRIER_RANGE_HZ),
+    "p_los": Real(0.0, 1.0),
+    "aperture_deg": _APERTURE,
+}
+
+
+def evaluate_law(name: str, /, *args: Any) -> np.ndarray:
+    """The law ``name`` of :data:`LAWS` on numbers (numpy), every argument checked first.
+
+    The kernels check nothing (they run over CasADi symbols too); this is their entry point
+    for a user's numbers: each argument must be finite and, for a distance, height, angle,
+    carrier or probability, within the bounds of docs/model.md section 2.1.
+
+    >>> round(float(evaluate_law("free_space_path_loss_db", 100.0, 28e9)), 2)
+    101.39
+    >>> evaluate_law("free_space_path_loss_db", -1.0, 28e9)
+    Traceback (most recent call last):
+    ...
+    ValueError: distance_m=-1.0 is invalid: must be a finite number in [0.001, ...]
+    """
+    law_name = validate("name", name, Options(LAWS))
+    law = globals()[law_name]
+    params = [
+        p for p in inspect.signature(law).parameters.values() if p.kind is p.POSITIONAL_OR_KEYWORD
+    ]
+    if len(args) != len(params):
+        raise invalid("args", args, f"{len(params)} values: {', '.join(p.name for p in params)}")
+    checked = []
+    for param, value in zip(params, args, strict=True):
+        if param.name == "scenario":
+            checked.append(validate("scenario", value, Options(tuple(TR36777_SCENARIOS))))
+            continue
+        values = as_float_array(param.name, value)
+        rule = _LAW_ARGUMENTS.get(param.name)
+        if rule is not None and values.size:  # an interval: its extremes decide
+            for extreme in (values.min(), values.max()):
+                validate(param.name, float(extreme), rule)
+        checked.append(values)
+    return np.asarray(law(*checked), dtype=float)

@@ -55,7 +55,18 @@ from typing import Any
 import numpy as np
 
 from evaluation.harness import run_sweep, scenario_seed
-from evaluation.plots import legend_below, legend_right, new_figure, save_png
+from evaluation.plots import (
+    Bars,
+    Line,
+    Marks,
+    Panel,
+    legend_below,
+    legend_right,
+    new_figure,
+    panels_figure,
+    save_png,
+    top_view,
+)
 from evaluation.stats import ci95_halfwidth
 from evaluation.store import load_run, policy_slug
 from mapopt.config import ScenarioConfig
@@ -580,61 +591,37 @@ def failure_mode(row: dict[str, float]) -> str:
     return "none"
 
 
-def ratio_figure(data: dict) -> Any:
+def ratio_figure(data: dict, path: Path, root: Path) -> Path:
     """Per-deployment ratio DA-PPO / centralized, moving and static, sorted by greedy."""
-    fig = new_figure(11.5, 4.0)
-    axes = fig.subplots(1, 2, sharey=True)
-    marks = {
-        "stacked": ("o", "two MAPs stacked"),
-        "unattended": ("D", "a cluster unattended"),
-        "none": ("o", "neither"),
-    }
-    for ax, scenario in zip(axes, ("moving", "static"), strict=True):
-        key = RATIO_KEY[scenario]
+    marks = {"stacked": ("o", "two MAPs stacked"), "unattended": ("D", "a cluster unattended")}
+    panels = []
+    for scenario in ("moving", "static"):
+        key, block = RATIO_KEY[scenario], data[scenario]
         greedy = _ratio(data, scenario, GREEDY, key)
-        sampled = _ratio(data, scenario, SAMPLED, key)
         order = np.argsort(greedy, kind="stable")
-        rank = np.arange(order.size)
-        ax.axhline(1.0, color="0.3", lw=0.8, ls="--", label="= centralized")
-        ax.plot(
-            rank,
-            sampled[order],
-            "s",
-            ms=4,
-            mfc="none",
-            color=COLOURS[SAMPLED],
-            label=LABELS[SAMPLED],
-        )
-        modes = np.array([failure_mode(data[scenario]["table"][GREEDY][r]) for r in order])
-        for mode, (marker, text) in marks.items():
-            sel = modes == mode
-            filled = mode != "none"
-            ax.plot(
-                rank[sel],
-                greedy[order][sel],
-                marker,
-                ls="",
-                ms=4.5,
-                color=COLOURS[GREEDY],
-                mfc=COLOURS[GREEDY] if filled else "none",
-                label=f"{LABELS[GREEDY]}: {text}",
-            )
-        block = data[scenario]
+        modes = np.array([failure_mode(block["table"][GREEDY][r]) for r in order])
+        items = [
+            Line("= centralized", 1.0, colour="0.3", style="--"),
+            Line(LABELS[SAMPLED], _ratio(data, scenario, SAMPLED, key)[order], None,
+                 COLOURS[SAMPLED], "s"),
+        ]  # fmt: skip
+        for mode, (marker, text) in {**marks, "none": ("x", "neither")}.items():
+            ratio = np.where(modes == mode, greedy[order], np.nan)  # NaN: another mode
+            items.append(Line(f"{LABELS[GREEDY]}: {text}", ratio, None, COLOURS[GREEDY], marker))
         span = "whole episode" if key == "sum_rate_gbps" else f"slots {block['settle']}+"
-        ax.set_title(
+        title = (
             f"{scenario} UEs, {block['steps']} slots, R over the {span};\nreference "
-            f"{LABELS[REFERENCE[scenario]]}",
-            fontsize="medium",
+            f"{LABELS[REFERENCE[scenario]]}"
         )
-        ax.set_xlabel("deployment rank, sorted by the greedy ratio")
-        ax.grid(alpha=0.25)
-    axes[0].set_ylabel("time-averaged R,\nDA-PPO / centralized")
-    legend_right(axes[1])
-    fig.suptitle(
-        f"Per-deployment sum-rate of DA-PPO relative to the centralized benchmark "
-        f"({len(data['moving']['table'][GREEDY])} deployments)"
-    )
-    return fig
+        xlabel = "deployment rank [sorted by the greedy ratio]"
+        panels.append(
+            Panel(title, xlabel, "time-averaged R,\nDA-PPO / centralized [-]", items=items)
+        )
+    return panels_figure(
+        panels, path, root=root, columns=2, size_in=(11.5, 4.6), sharey=True,
+        suptitle="Per-deployment sum-rate of DA-PPO relative to the centralized benchmark "
+        f"({len(data['moving']['table'][GREEDY])} deployments)",
+    )  # fmt: skip
 
 
 def _series(block: dict, p: str, key: str) -> np.ndarray:
@@ -673,55 +660,41 @@ def _series(block: dict, p: str, key: str) -> np.ndarray:
 DRIFT_PANELS = (
     ("rate", "sum-rate R [Gbps]"),
     ("coverage_loss", "demand lost to UEs outside\nevery aperture [Gbps]"),
-    ("unattended", "share of deployments with a\ncluster no MAP attends"),
-    ("stacked", "share of deployments with\ntwo MAPs stacked"),
+    ("unattended", "share of deployments with a\ncluster no MAP attends [-]"),
+    ("stacked", "share of deployments with\ntwo MAPs stacked [-]"),
     ("centroid", "MAP to its nearest centroid,\nhorizontal [m]"),
     ("altitude", "mean MAP altitude [m]"),
     ("edge", "MAP to the nearest zone wall [m]"),
-    ("hover", "share of hover moves"),
-    ("reversal", "share of moves that undo\nthe previous one"),
+    ("hover", "share of hover moves [-]"),
+    ("reversal", "share of moves that undo\nthe previous one [-]"),
 )
 
 
-def drift_figure(data: dict, window: int) -> Any:
+def drift_figure(data: dict, window: int, path: Path, root: Path) -> Path:
     """Moving UEs over the episode, windowed means over deployments with 95 % bands."""
     block = data["moving"]
-    fig = new_figure(13.0, 9.6)
-    axes = fig.subplots(3, 3, sharex=True).ravel()
     ref = REFERENCE["moving"]
     colour = {GREEDY: COLOURS[GREEDY], SAMPLED: COLOURS[SAMPLED], ref: COLOURS["reference"]}
-    for ax, (key, label) in zip(axes, DRIFT_PANELS, strict=True):
+    panels = []
+    for key, label in DRIFT_PANELS:
+        items = []
         for p in policies_of("moving"):
             w = windowed(_series(block, p, key), window)
             t_mid = (np.arange(w.shape[1]) + 0.5) * window
-            mean = w.mean(axis=0)
-            ax.plot(t_mid, mean, color=colour[p], lw=1.5, label=LABELS[p])
-            if w.shape[0] > 1:
-                ci = ci95_halfwidth(w)
-                ax.fill_between(t_mid, mean - ci, mean + ci, color=colour[p], alpha=0.2, lw=0)
+            ci = ci95_halfwidth(w) if w.shape[0] > 1 else None
+            items.append(Line(LABELS[p], w.mean(axis=0), ci, colour[p], xs=t_mid))
         if key == "rate":  # greedy on the deployments where no two MAPs ever stack
             clean = [stack_spells(d["map_positions_m"]).size == 0 for d in block["runs"][GREEDY]]
             if any(clean):
                 w = windowed(_series(block, GREEDY, key)[np.array(clean)], window)
-                ax.plot(
-                    t_mid,
-                    w.mean(axis=0),
-                    color=COLOURS[GREEDY],
-                    lw=1.2,
-                    ls="--",
-                    label=f"{LABELS[GREEDY]}, the {sum(clean)} never-stacked deployments",
-                )
-        ax.set_ylabel(label, fontsize="small")
-        ax.grid(alpha=0.25)
-    for ax in axes[6:]:
-        ax.set_xlabel("time slot t [slots of 1 s]", fontsize="small")
-    handles, labels = axes[0].get_legend_handles_labels()
-    legend_below(fig, handles, labels, ncol=4)
-    fig.suptitle(
-        f"Moving UEs over {block['steps']} slots: means over {len(block['runs'][GREEDY])} "
-        f"deployments in windows of {window} slots, 95 % bands"
-    )
-    return fig
+                text = f"{LABELS[GREEDY]}, the {sum(clean)} never-stacked deployments"
+                items.append(Line(text, w.mean(axis=0), None, COLOURS[GREEDY], "--", t_mid))
+        panels.append(Panel("", "time slot t [slots of 1 s]", label, items=items))
+    return panels_figure(
+        panels, path, root=root, columns=3, size_in=(13.0, 9.6), sharex=True,
+        suptitle=f"Moving UEs over {block['steps']} slots: means over "
+        f"{len(block['runs'][GREEDY])} deployments in windows of {window} slots, 95 % bands",
+    )  # fmt: skip
 
 
 def move_mix(block: dict, p: str, window: int) -> np.ndarray:
@@ -732,24 +705,10 @@ def move_mix(block: dict, p: str, window: int) -> np.ndarray:
     )
 
 
-def _top_view(ax: Any, cfg: ScenarioConfig, title: str) -> None:
-    w = cfg.area_size_m
-    mbs = cfg.mbs_position_m
-    ax.plot(mbs[0], mbs[1], "s", color="k", ms=6, zorder=5)
-    ax.set_xlim(0, w)
-    ax.set_ylim(0, w)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [m]", fontsize="small")
-    ax.set_ylabel("y [m]", fontsize="small")
-    ax.grid(alpha=0.2)
+def _top_view(ax: Any, cfg: ScenarioConfig, maps_m: np.ndarray, title: str) -> None:
+    """The kit's top view (MAP ``i`` in colour ``C<i>``, start o, end ^, the MBS), titled."""
+    top_view(ax, cfg, maps_m)
     ax.set_title(title, fontsize="small")
-
-
-MAP_COLOURS = ("tab:red", "tab:blue", "tab:green", "tab:purple", "tab:brown", "tab:pink")
-
-
-def _map_colour(i: int) -> str:
-    return MAP_COLOURS[i % len(MAP_COLOURS)]
 
 
 def view_window(d: dict, steps: int) -> tuple[int, int]:
@@ -762,7 +721,7 @@ def view_window(d: dict, steps: int) -> tuple[int, int]:
     return start, start + span
 
 
-def trajectories_figure(data: dict, deployments: Sequence[tuple[int, str]], window: int) -> Any:
+def deployments_figure(data: dict, deployments: Sequence[tuple[int, str]], window: int) -> Any:
     """Rows: deployments; columns: DA-PPO greedy and centralized top views over a window of
     the episode, the MAP pair distances of greedy over time, R(t) of the three planners."""
     from matplotlib import colormaps
@@ -803,8 +762,7 @@ def trajectories_figure(data: dict, deployments: Sequence[tuple[int, str]], wind
                 )
             pos = d["map_positions_m"][a + 1 : b + 1]  # where slot t's network was evaluated
             for i in range(pos.shape[1]):
-                colour = _map_colour(i)
-                ax.plot(pos[:, i, 0], pos[:, i, 1], color=colour, lw=1.2, alpha=0.85, zorder=3)
+                colour = f"C{i}"
                 ax.scatter(
                     pos[ticks, i, 0],
                     pos[ticks, i, 1],
@@ -816,11 +774,9 @@ def trajectories_figure(data: dict, deployments: Sequence[tuple[int, str]], wind
                     linewidths=1.0,
                     zorder=4,
                 )
-                ax.plot(*pos[-1, i, :2], "^", color=colour, ms=8, mec="k", mew=0.6, zorder=5)
             r = float(d["sum_rate_bps"][a:b].mean()) / BPS_PER_GBPS
-            _top_view(
-                ax, cfg, f"run {run} ({tag}), {LABELS[p]}\nslots {a}-{b - 1}: R = {r:.1f} Gbps"
-            )
+            title = f"run {run} ({tag}), {LABELS[p]}\nslots {a}-{b - 1}: R = {r:.1f} Gbps"
+            _top_view(ax, cfg, pos, title)
         ax = grid[row, 2]
         pos = block["runs"][GREEDY][run]["map_positions_m"][1:]
         pairs = list(itertools.combinations(range(pos.shape[1]), 2))
@@ -863,15 +819,16 @@ def trajectories_figure(data: dict, deployments: Sequence[tuple[int, str]], wind
         ax.grid(alpha=0.25)
         legend_right(ax, fontsize="x-small")
     handles = [
-        Line2D([], [], color=_map_colour(i), lw=1.2, marker="o", mfc="w") for i in range(cfg.n_maps)
+        Line2D([], [], color=f"C{i}", lw=1.2, marker="o", mfc="w") for i in range(cfg.n_maps)
     ]
     labels = [f"MAP {i} path" for i in range(cfg.n_maps)]
     handles += [
         Line2D([], [], color="0.6", lw=0.9, ls="--", marker="x", mec="0.3"),
-        Line2D([], [], color="0.5", marker="^", ls="", ms=8, mec="k"),
+        Line2D([], [], color="0.5", marker="o", ls="", ms=5),
+        Line2D([], [], color="0.5", marker="^", ls="", ms=7, mec="k"),
         Line2D([], [], color="k", marker="s", ls="", ms=6),
     ]
-    labels += ["UE group centre track", "MAP position at the window's end", "MBS"]
+    labels += ["UE group centre track", "window's start", "window's end", "MBS"]
     legend_below(fig, handles, labels, ncol=len(labels))
     fig.colorbar(
         _scalar_mappable(tmap, norm),
@@ -904,44 +861,39 @@ LOSS_PARTS = (
 )
 
 
-def limits_figure(data: dict) -> Any:
-    """The unserved demand split by cause, per planner and group of deployments."""
-    fig = new_figure(12.0, 4.6)
-    ax = fig.subplots(1, 1)
+def limits_figure(data: dict, path: Path, root: Path) -> Path:
+    """The unserved demand split by cause, per planner and group of deployments (the worst
+    groups shaded), with each group's total."""
     worst, _ = worst_and_typical(data)
     worst_static = worst_static_runs(data)
     groups = [("moving", p, None) for p in policies_of("moving")]
     groups += [("moving", p, worst) for p in policies_of("moving")]
     groups += [("static", p, None) for p in policies_of("static")]
     groups += [("static", p, worst_static) for p in policies_of("static")]
+    parts = np.zeros((len(LOSS_PARTS), len(groups)))
     names = []
     for x, (scenario, p, runs) in enumerate(groups):
         rows = data[scenario]["table"][p]
-        if runs is not None:
-            rows = [rows[r] for r in runs]
-        bottom = 0.0
-        for key, label, colour in LOSS_PARTS:
+        rows = rows if runs is None else [rows[r] for r in runs]
+        for k, (key, _, _) in enumerate(LOSS_PARTS):
             if key == "loss_fading_gbps":
-                v = float(
-                    np.mean([r["loss_link_gbps"] - r["loss_interference_gbps"] for r in rows])
+                parts[k, x] = np.mean(
+                    [r["loss_link_gbps"] - r["loss_interference_gbps"] for r in rows]
                 )
             else:
-                v = float(np.mean([r[key] for r in rows]))
-            ax.bar(x, v, 0.7, bottom=bottom, color=colour, label=label if x == 0 else None)
-            bottom += v
+                parts[k, x] = np.mean([r[key] for r in rows])
         what = f"worst {len(runs)}" if runs is not None else f"all {len(rows)}"
-        names.append(f"{LABELS[p]}\n{scenario}, {what}")
-    for x in (2.5, 5.5, 8.5):
-        ax.axvline(x, color="0.3", lw=0.6)
-    ax.set_xticks(range(len(groups)), names, fontsize="x-small", rotation=35, ha="right")
-    ax.set_ylabel("unserved demand [Gbps],\nmean over the settled slots", fontsize="small")
-    ax.grid(alpha=0.25, axis="y")
-    legend_right(ax)
-    fig.suptitle(
-        "What limits the sum-rate: the demand left unserved, by cause "
-        "(worst: the deployments of lowest greedy / centralized ratio)"
-    )
-    return fig
+        names.append(f"{LABELS[p]}, {scenario}, {what}")
+    items = [Bars(label, parts[k], None, colour) for k, (_, label, colour) in enumerate(LOSS_PARTS)]
+    items.append(Marks("total of the causes", parts.sum(axis=0), colour="k", style="-"))
+    shaded = [x for x, (_, _, runs) in enumerate(groups) if runs is not None]
+    xlabel = "unserved demand [Gbps], mean over the settled slots"
+    panel = Panel("", xlabel, "", names, items, horizontal=True, shade=shaded)
+    return panels_figure(
+        [panel], path, root=root, size_in=(12.0, 0.55 * len(groups) + 2.0), legend="right",
+        suptitle="What limits the sum-rate: the demand left unserved, by cause "
+        "(shaded, worst: the deployments of lowest greedy / centralized ratio)",
+    )  # fmt: skip
 
 
 def worst_static_runs(data: dict, count: int = 3) -> list[int]:
@@ -1007,11 +959,6 @@ def static_figure(data: dict) -> Any:
         ax.scatter(ue[mask, 0], ue[mask, 1], s=9, color="0.45", zorder=1)
         tg = d["targets_m"][-1]
         ax.scatter(tg[:, 0], tg[:, 1], s=90, marker="X", color="k", zorder=2)
-        pos = d["map_positions_m"]
-        for i in range(pos.shape[1]):
-            ax.plot(pos[:, i, 0], pos[:, i, 1], color=_map_colour(i), lw=1.2, zorder=3)
-            ax.plot(*pos[0, i, :2], "o", color=_map_colour(i), ms=5, zorder=4)
-            ax.plot(*pos[-1, i, :2], "^", color=_map_colour(i), ms=9, mec="k", mew=0.6, zorder=5)
         for p, marker in ((SAMPLED, "D"), (ref, "*")):
             end = block["runs"][p][run]["map_positions_m"][-1]
             ax.scatter(
@@ -1024,8 +971,10 @@ def static_figure(data: dict) -> Any:
                 linewidths=1.3,
                 zorder=6,
             )
-        _top_view(ax, cfg, f"run {run}: greedy / centralized = {ratio[run]:.2f}")
-    handles = [Line2D([], [], color=_map_colour(i), lw=1.2) for i in range(cfg.n_maps)]
+        _top_view(
+            ax, cfg, d["map_positions_m"], f"run {run}: greedy / centralized = {ratio[run]:.2f}"
+        )
+    handles = [Line2D([], [], color=f"C{i}", lw=1.2) for i in range(cfg.n_maps)]
     labels = [f"MAP {i}, DA-PPO greedy" for i in range(cfg.n_maps)]
     handles += [
         Line2D([], [], color="0.5", marker="o", ls="", ms=5),
@@ -1119,11 +1068,11 @@ def diagnose(
     result["command"] = _command(runs, steps, static_steps, seed)
     worst, typical = worst_and_typical(data)
     chosen = [(r, f"worst {k + 1}") for k, r in enumerate(worst)] + [(typical, "typical")]
+    ratio_figure(data, out / "diagnosis_ratio.png", out)
+    drift_figure(data, window, out / "diagnosis_drift.png", out)
+    limits_figure(data, out / "diagnosis_limits.png", out)
     figures = {
-        "diagnosis_ratio.png": ratio_figure(data),
-        "diagnosis_drift.png": drift_figure(data, window),
-        "diagnosis_trajectories.png": trajectories_figure(data, chosen, window),
-        "diagnosis_limits.png": limits_figure(data),
+        "diagnosis_trajectories.png": deployments_figure(data, chosen, window),
         "diagnosis_static.png": static_figure(data),
     }
     for name, fig in figures.items():

@@ -3,8 +3,8 @@
 The numbers behind the validation tables of learned/README.md: for each policy, its
 time-averaged sum-rate as the ratio of the means to a reference planner's on the same
 deployments (the 95 % interval from the paired differences,
-:func:`evaluation.reproduce.paired_ratio`) and the lowest per-deployment ratio; and,
-over the settled slots (:func:`evaluation.reproduce.settled_start` onwards), the
+:func:`evaluation.stats.paired_ratio`) and the lowest per-deployment ratio; and,
+over the settled slots (:func:`evaluation.study.settled_start` onwards), the
 sum-rate, the MAPs' mean altitude, the share of the active UEs a MAP serves, the
 closest horizontal MAP pair and the mean distance flown per slot. It reads the runs that
 ``mapopt compare --out DIR`` (or a reproduce sweep) stored through the public loader
@@ -27,8 +27,9 @@ import numpy as np
 from diagnose import pair_distances  # the sibling study (studies/ is this script's path)
 
 from evaluation.policies import parse_policies
-from evaluation.reproduce import paired_ratio, settled_start
+from evaluation.stats import paired_ratio
 from evaluation.store import load_record, load_run
+from evaluation.study import settled_start
 from mapopt.units import BPS_PER_GBPS, BPS_PER_MBPS
 
 

@@ -90,16 +90,16 @@ NOT_SWEPT: dict[str, str] = {
     "evaluation.stats.Interval": _RECORD,
     "evaluation.harness.Scores": _RECORD,
     "evaluation.harness.Summary": _RECORD,
-    "evaluation.reproduce.Experiment": _RECORD,
-    "evaluation.reproduce.Reproduction": _RECORD,
-    "evaluation.robustness.Claim": _RECORD,
-    "evaluation.robustness.ClaimResult": _RECORD,
-    "evaluation.robustness.Ordering": _RECORD,
-    "evaluation.robustness.PerRun": _RECORD,
-    "evaluation.robustness.Robustness": _RECORD,
-    "evaluation.robustness.Side": _RECORD,
-    "evaluation.robustness.Test": _RECORD,
     "evaluation.policies.PolicySpec": _RECORD,
+    "evaluation.study.Experiment": _RECORD,
+    "evaluation.harness.SweepEstimate": _RECORD,
+    "evaluation.study.StudyResult": _RECORD,
+    "evaluation.plots.Line": _RECORD,
+    "evaluation.plots.Bars": _RECORD,
+    "evaluation.plots.Marks": _RECORD,
+    "evaluation.plots.Dots": _RECORD,
+    "evaluation.plots.Points": _RECORD,
+    "evaluation.plots.Panel": _RECORD,
     "baselines.checks.check_act": "episode=None is the Planner protocol's act before reset "
     "(a RuntimeError, tested per planner in test_hardening_baselines)",
     # built by every slot of rollout; check_planner_state is its validator (swept)
@@ -107,24 +107,18 @@ NOT_SWEPT: dict[str, str] = {
     "evaluation.policies.LazyFactory": "registry plumbing: imports a module named in REGISTRY",
     "learned.train.train": _LONG,
     "evaluation.harness.run_sweep": _LONG,
-    "evaluation.reproduce.reproduce": _LONG,
-    "evaluation.reproduce.write_report": _STORED,
-    "evaluation.robustness.robustness": _LONG,
-    "evaluation.robustness.check_claim": _STORED,
-    "evaluation.robustness.check_claims": _STORED,
-    "evaluation.robustness.orderings": _STORED,
-    "evaluation.notebooks.execute": _LONG,
-    "evaluation.notebooks.main": _ENTRY,
+    "evaluation.study.run": _LONG,
+    "evaluation.study.learned_goals": _STORED,
+    "evaluation.study.orderings": _STORED,
+    "evaluation.plots.main": _ENTRY,
+    "evaluation.plots.training_figure": _FIGURE,
+    "evaluation.plots.panels_figure": _FIGURE,
+    "evaluation.plots.top_view": _FIGURE,
     "evaluation.cli.main": _ENTRY,
-    "learned.plots.main": _ENTRY,
-    "learned.plots.plot_training_rewards": _FIGURE,
     "evaluation.plots.draw_band": _FIGURE,
     "evaluation.plots.legend_below": _FIGURE,
     "evaluation.plots.legend_right": _FIGURE,
     "evaluation.plots.load_figure": _FIGURE,
-    "evaluation.plots.plot_load": _FIGURE,
-    "evaluation.plots.plot_sum_rate": _FIGURE,
-    "evaluation.plots.plot_trajectories": _FIGURE,
     "evaluation.plots.save_png": _FIGURE,
     "evaluation.plots.sum_rate_figure": _FIGURE,
     "evaluation.plots.trajectories_figure": _FIGURE,
@@ -286,9 +280,9 @@ def _hover() -> Any:
 
 
 def _settings() -> Any:
-    from evaluation.reproduce import quick_settings
+    from evaluation.study import study_settings
 
-    return quick_settings()
+    return study_settings("reproduce", quick=True)
 
 
 def _sweep_dir() -> str:
@@ -396,14 +390,14 @@ def _side_json() -> dict[str, Any]:
     return config_to_json(_small_config())
 
 
-def _robustness_settings() -> Any:
-    from evaluation.robustness import RobustnessSettings
+def _sweep_estimate() -> Any:
+    from evaluation.harness import estimate_sweep
 
-    return RobustnessSettings(base=_settings())
+    return estimate_sweep(_small_config(), ["hover"], runs=2, steps=5)
 
 
 def _experiments() -> list[Any]:
-    from evaluation.reproduce import plan
+    from evaluation.study import plan
 
     return plan(_settings())[:1]
 
@@ -561,7 +555,6 @@ SAMPLES: dict[str, Callable[[], Any]] = {
     "ci95": _const(0.1),
     "n": _const(3),
     "s": _settings,
-    "rs": _robustness_settings,
     "experiments": _experiments,
     "jobs": _const(1),
     "figures": _const("3"),
@@ -570,8 +563,8 @@ SAMPLES: dict[str, Callable[[], Any]] = {
     "retrained": _const(False),
     "preset": _const("paper"),
     "rows": _const([]),
-    "width": _const(4.0),
-    "height": _const(3.0),
+    "width_in": _const(4.0),
+    "height_in": _const(3.0),
 }
 
 #: Module-specific samples where a name means something else there.
@@ -590,11 +583,11 @@ MODULE_SAMPLES: dict[str, dict[str, Callable[[], Any]]] = {
     "mapopt.channel": {"elevation_deg_": _array([10.0, 45.0])},
     "mapopt.storage": {"path": lambda: str(Path(_out_dir()) / "new")},
     "learned.ppo": {"cfg": _ppo_config, "values": _tensor(4, 2)},
-    "evaluation.reproduce": {"scenario": _const("static")},
+    "evaluation.study": {"scenario": _const("static"), "study": _const("reproduce")},
     "evaluation.stats": {"x": _array([1.0, 2.0, 4.0])},
     "evaluation.policies": {"name": _const("hover")},
     "evaluation.cli": {"path": _ue_file, "cfg": _small_config},
-    "learned.plots": {"path": _metrics_csv},
+    "evaluation.plots": {"path": _metrics_csv},
     "learned.train": {"checkpoint": _checkpoint_path, "batch": _const(4)},
 }
 
@@ -626,11 +619,10 @@ CALL_SAMPLES: dict[str, dict[str, Callable[[], Any]]] = {
     "evaluation.stats.paired": {"a": _array([1.0, 2.0, 3.0]), "b": _array([1.5, 2.5, 2.0])},
     "evaluation.harness.summarise": {"policies": _const(["hover"])},
     "evaluation.cli.simulate": {},
-    "evaluation.reproduce.label": {"policy": _const("da-ppo")},
-    "evaluation.reproduce.side_settings": {},
-    "evaluation.robustness.side_settings": {},
-    "evaluation.robustness.estimate": {"out_dir": _out_dir},
-    "evaluation.reproduce.estimate": {"out_dir": _out_dir},
+    "evaluation.study.label": {"policy": _const("da-ppo")},
+    "evaluation.plots.label_spots": {"xs": _array([1.0, 2.0, 2.05]), "ys": _array([1.0, 2.0, 2.0])},
+    "evaluation.harness.check_fits": {"estimate": lambda: _sweep_estimate()},
+    "evaluation.study.estimate": {"out_dir": _out_dir},
     "learned.LearnedPlanner": {},
     "learned.policy.make_checkpoint": {
         "kind": _const("policy"),
@@ -647,7 +639,7 @@ CALL_SAMPLES: dict[str, dict[str, Callable[[], Any]]] = {
     "learned.policy.shipped_path": {"name": _const("da-ppo")},
     "learned.policy.load_checkpoint": {"path": _checkpoint_path},
     "learned.train.resume_config": {"checkpoint": lambda: _training_checkpoint_path()},
-    "evaluation.robustness.combine": {},
+    "evaluation.study.combine": {},
     "mapopt.scenario.step_ues": {"pop": lambda: _population()},
     "evaluation.store.record_digest": {"record": lambda: _raw_record()},
     "mapopt.storage.atomic_write": {

@@ -241,11 +241,14 @@ def test_simulate_and_compare_default_to_the_same_scenario():
     simulate = parser.parse_args(["simulate"])
     compare = parser.parse_args(["compare"])
     assert simulate.scenario == compare.scenario == "moving"
-    assert (simulate.maps, simulate.ues, simulate.area_m) == (
-        compare.maps,
-        compare.ues,
-        compare.area_m,
-    )
+    one = {"episode_length_slots": 1}  # they differ in --steps only (300 and 200)
+    assert (simulate.steps, compare.steps) == (300, 200)
+    assert cli._config_from(simulate).replace(**one) == cli._config_from(compare).replace(**one)
+    # the network options are the config's fields: type, check and default come from it
+    args = parser.parse_args(["simulate", "--maps", "5", "--ue-speed-mps", "2", "--area-m", "300"])
+    cfg = cli._config_from(args)
+    assert (cfg.n_maps, cfg.mobility.ue_speed_mps, cfg.area_size_m) == (5, 2.0, 300.0)
+    assert cfg.mobility.model == "group_random_waypoint" and cfg.episode_length_slots == 300
 
 
 def test_default_compare_out_is_named_from_the_settings():
@@ -581,7 +584,22 @@ def test_json_outputs_of_simulate_and_snapshot_are_strict(capsys, ue_csv):
     loads_json(capsys.readouterr().out)
 
 
-def test_train_json_summary_writes_null_for_a_missing_metric():
-    assert cli._finite_or_none(float("nan")) is None
-    assert cli._finite_or_none(float("inf")) is None
-    assert cli._finite_or_none(0.5) == 0.5 and cli._finite_or_none("x") == "x"
+def test_train_json_summary_writes_null_for_a_missing_metric(capsys, monkeypatch, tmp_path):
+    import learned.train
+    from learned.train import TrainResult
+
+    def fake_train(cfg):
+        fields = {f.name for f in __import__("dataclasses").fields(TrainResult)}
+        paths = {k: tmp_path / k for k in ("run_dir", "metrics_path", "checkpoint_path")}
+        values = {**paths, "policy_path": tmp_path / "p.pt", "updates_done": 0, "runs_done": 0}
+        values |= {"agent_steps": 0, "wall_s": 0.5, "interrupted": False}
+        values |= {"final_metrics": {"reward_mean": float("nan"), "sum_rate_mbps": 3.5}}
+        return TrainResult(**{k: v for k, v in values.items() if k in fields})
+
+    monkeypatch.setattr(learned.train, "train", fake_train)
+    assert cli.main(["train", "--algo", "da-ppo", "--out", str(tmp_path), "--json"]) == 0
+    from evaluation.store import loads_json
+
+    out = loads_json(capsys.readouterr().out)  # strict JSON: no NaN
+    assert out["reward_mean"] is None and out["coverage"] is None
+    assert out["sum_rate_mbps"] == 3.5 and out["algo"] == "da-ppo" and out["runs"] == 0

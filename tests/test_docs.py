@@ -93,3 +93,59 @@ def test_readme_commands_have_no_placeholders():
         for line in block.splitlines():
             command = line.split("#", 1)[0]
             assert "..." not in command and "<" not in command, line
+
+
+# -- every documented command still parses ------------------------------------------------
+
+INLINE_COMMAND = re.compile(r"`(mapopt [^`]+)`")
+PLACEHOLDER = re.compile(r"^(?:[A-Z][A-Z0-9_]*|\.\.\.|<.*>)$")  # DIR, CKPT, M, K, ...
+
+
+def documented_commands(text: str) -> list[str]:
+    """Every ``mapopt ...`` command of a markdown text: in inline code and in ```bash blocks
+    (one per command of a line joined by && or ;), whitespace and line breaks normalised."""
+    found = [" ".join(m.split()) for m in INLINE_COMMAND.findall(text)]
+    for body in fenced_blocks(text, "bash"):
+        for line in body.replace("\\\n", "").splitlines():  # bash's line continuation
+            for part in re.split(r"&&|;", line.split(" #", 1)[0]):
+                if part.strip().startswith("mapopt "):
+                    found.append(" ".join(part.split()))
+    return list(dict.fromkeys(found))
+
+
+def test_documented_commands_are_found():
+    text = "run `mapopt compare --runs 2` or\n```bash\npip install . && mapopt simulate  # go\n"
+    text += "```\n"
+    assert documented_commands(text) == ["mapopt compare --runs 2", "mapopt simulate"]
+
+
+DOCUMENTED = sorted({c for doc in DOCS for c in documented_commands(doc.read_text())})
+
+
+def test_the_docs_name_commands():
+    assert len(DOCUMENTED) >= 40
+
+
+@pytest.mark.parametrize("command", DOCUMENTED)
+def test_documented_command_parses(command):
+    """Each command the docs name is accepted by today's parser (a command with a placeholder,
+    e.g. ``--maps M``, is checked for its flags only); its policy list, when given, parses."""
+    import shlex
+
+    from evaluation.cli import build_parser
+    from evaluation.policies import parse_policies
+
+    argv = shlex.split(command)[1:]
+    placeholders = [a for a in argv if PLACEHOLDER.match(a) or "[" in a]
+    # prose names a command or one of its flags alone ("`mapopt snapshot`", "`--mobility`")
+    fragment = len(argv) <= 2 and all(a.startswith("--") for a in argv[1:])
+    parser = build_parser()
+    if placeholders or fragment:
+        flags = [a.split("=", 1)[0] for a in argv[1:] if a.startswith("--")]
+        sub = parser._subparsers._group_actions[0].choices[argv[0]]  # noqa: SLF001
+        known = {s for action in sub._actions for s in action.option_strings}  # noqa: SLF001
+        assert set(flags) <= known, sorted(set(flags) - known)
+        return
+    args = parser.parse_args(argv)
+    if getattr(args, "policies", None):
+        parse_policies(args.policies)

@@ -213,11 +213,18 @@ def test_train_takes_the_preset_into_its_scenario():
     assert cli._resumed_preset(None, SimpleNamespace(scenario_preset="realistic")) == "realistic"
 
 
-def test_reproduce_takes_the_preset():
-    from evaluation.reproduce import Settings
+def test_reproduce_takes_the_preset(tmp_path, capsys):
+    """reproduce.json records the settings the command line gave (figure 3: no sweep)."""
+    import dataclasses
 
-    parser = cli.build_parser()
-    paper = cli._reproduce_settings(parser.parse_args(["reproduce", "--preset", "paper"]))
-    assert paper == cli._reproduce_settings(parser.parse_args(["reproduce"])) == Settings()
-    args = parser.parse_args(["reproduce", "--preset", "realistic"])
-    assert cli._reproduce_settings(args).preset == "realistic"
+    from evaluation.study import StudySettings
+
+    def recorded(*extra):
+        out = tmp_path / "-".join(extra or ("none",))
+        argv = ["reproduce", "--figures", "3", *extra, "--no-progress", "--out", str(out)]
+        assert cli.main(argv) == 0, capsys.readouterr().err
+        return json.loads((out / "reproduce.json").read_text())["settings"]
+
+    plain = json.loads(json.dumps(dataclasses.asdict(StudySettings(figures=("3",)))))
+    assert recorded("--preset", "paper") == recorded() == plain
+    assert recorded("--preset", "realistic") == {**plain, "preset": "realistic"}

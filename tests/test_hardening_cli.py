@@ -4,6 +4,7 @@ algorithm, and bad input as exit status 2 with one line on stderr."""
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
@@ -170,15 +171,22 @@ def test_flag_numbers_must_be_plain_decimal(capsys, tmp_path, monkeypatch, argv)
 
 
 def test_flag_numbers_in_plain_decimal_read_as_before():
-    assert [cli._positive_int(t) for t in ("3", "+3", "007")] == [3, 3, 7]
-    assert [cli._nonnegative_float(t) for t in ("0.5", ".5", "5.", "1e2", "+2E-1")] == [
-        0.5,
-        0.5,
-        5.0,
-        100.0,
-        0.2,
-    ]
-    assert cli._int_list("2, 4,6") == (2, 4, 6) and cli._float_list("0.8, 3") == (0.8, 3.0)
+    from mapopt.validation import Integer, Real, Vector
+
+    positive_int, real = cli._reader(1, Integer(1), "n"), cli._reader(1.0, Real(0), "x")
+    assert [positive_int(t) for t in ("3", "+3", "007")] == [3, 3, 7]
+    assert [real(t) for t in ("0.5", ".5", "5.", "1e2", "+2E-1")] == [0.5, 0.5, 5.0, 100.0, 0.2]
+    assert type(real("3")) is float  # a float field given "3" stores 3.0, as before
+    int_list = cli._reader((2,), Vector(None, Integer(1)), "grid_maps")
+    float_list = cli._reader((0.8,), Vector(None, Real(0)), "grid_speeds")
+    assert int_list("2, 4,6") == (2, 4, 6) and float_list("0.8, 3") == (0.8, 3.0)
+    assert int_list("none") == () and cli._reader(("a",), None, "p")("a:k=1,k2=2,b") == (
+        "a:k=1,k2=2",
+        "b",
+    )
+    for bad in ("0", "1.5", "x"):  # the field's own check, in the message argparse prints
+        with pytest.raises(argparse.ArgumentTypeError, match=repr(bad) + "|n=0 is invalid"):
+            positive_int(bad)
 
 
 def test_a_huge_integer_flag_is_refused_by_the_config_not_as_a_parse_error(capsys):

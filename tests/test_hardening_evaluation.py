@@ -15,9 +15,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from evaluation import cost, harness, notebooks, plots, store
-from evaluation import reproduce as rep
-from evaluation import robustness as rob
+from evaluation import harness, plots, store, study
 from evaluation import stats as ev_stats
 from mapopt import ScenarioConfig
 from mapopt.storage import as_path
@@ -45,7 +43,7 @@ def _named(err: pytest.ExceptionInfo, name: str) -> None:
 @pytest.mark.parametrize("field", ["env_ms_per_slot", "rh_maps_exponent", "sweep_s"])
 def test_cost_model_refuses_a_bad_coefficient(field, value):
     with pytest.raises((ValueError, TypeError)) as err:
-        cost.CostModel(**{field: value})
+        harness.CostModel(**{field: value})
     _named(err, field)
 
 
@@ -53,20 +51,20 @@ def test_cost_model_refuses_a_bad_coefficient(field, value):
 def test_cost_model_refuses_a_bad_size(field):
     for value in (0, 2.5, 10**30, True):
         with pytest.raises(ValueError) as err:
-            cost.CostModel(**{field: value})
+            harness.CostModel(**{field: value})
         _named(err, field)
 
 
 def test_cost_model_defaults_are_unchanged():
-    model = cost.CostModel()
-    assert model == cost.COST_MODEL and model.env_ms_per_slot == 0.5
+    model = harness.CostModel()
+    assert model == harness.COST_MODEL and model.env_ms_per_slot == 0.5
     assert model.run_cpu_s("hover", 3, 25, 100) == pytest.approx(0.05 + 100 * 1.025 / 1000)
 
 
 @pytest.mark.parametrize("value", [None, "abc", 1 + 1j, float("nan"), -1.0])
 def test_format_duration_refuses_what_is_not_a_duration(value):
     with pytest.raises(ValueError) as err:
-        cost.format_duration(value)
+        harness.format_duration(value)
     _named(err, "seconds")
 
 
@@ -91,9 +89,11 @@ def test_seeds_are_unchanged_for_numpy_integers():
 
 @pytest.mark.parametrize("arg", ["scenario_seed", "planner_seed"])
 def test_run_episode_refuses_a_bad_seed(arg):
+    from evaluation.policies import parse_policy
+
     kwargs = {"scenario_seed": 0, "planner_seed": 1, arg: float("nan")}
     with pytest.raises(ValueError) as err:
-        harness.run_episode(rep.parse_policy("hover").make(), CFG, steps=2, **kwargs)
+        harness.run_episode(parse_policy("hover").make(), CFG, steps=2, **kwargs)
     _named(err, arg)
 
 
@@ -337,10 +337,10 @@ def test_paired_is_the_interval_of_the_differences():
 # -- figures and notebooks -----------------------------------------------------------------
 
 
-@pytest.mark.parametrize("arg", ["width", "height"])
+@pytest.mark.parametrize("arg", ["width_in", "height_in"])
 @pytest.mark.parametrize("value", [None, "4", 1 + 1j, float("nan"), float("inf"), 0.0, -1.0, 1e6])
 def test_new_figure_refuses_a_bad_size(arg, value):
-    args = {"width": 4.0, "height": 3.0, arg: value}
+    args = {"width_in": 4.0, "height_in": 3.0, arg: value}
     with pytest.raises(ValueError) as err:
         plots.new_figure(**args)
     _named(err, arg)
@@ -355,6 +355,13 @@ def test_policy_colours_refuses_what_is_not_a_policy_list(value):
 
 @pytest.mark.parametrize("value", ["model_tour", object(), [1]])
 def test_notebook_paths_refuses_what_is_not_a_name_list(value):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "studies" / "notebooks.py"  # a script
+    spec = importlib.util.spec_from_file_location("studies_notebooks", path)
+    notebooks = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(notebooks)
     with pytest.raises((ValueError, TypeError)) as err:
         notebooks.notebook_paths(value)
     _named(err, "names")
@@ -363,26 +370,24 @@ def test_notebook_paths_refuses_what_is_not_a_name_list(value):
 # -- reproduce and robustness --------------------------------------------------------------
 
 
-@pytest.mark.parametrize(
-    "func", [rep.check, rep.plan, rep.scale_policies, rep.settings_argv, rob.side_settings]
-)
+@pytest.mark.parametrize("func", ["estimate", "run"])
+@pytest.mark.parametrize("name", ["reproduce", "robustness"])
 @pytest.mark.parametrize("value", [None, "abc", object()])
-def test_settings_readers_refuse_what_is_not_settings(func, value):
-    args = (value, "paper", False) if func is rob.side_settings else (value,)
+def test_settings_readers_refuse_what_is_not_settings(func, name, value, tmp_path):
     with pytest.raises(ValueError) as err:
-        func(*args)
-    _named(err, "rs" if func is rob.side_settings else "s")
+        getattr(study, func)(name, value, tmp_path / "out")
+    _named(err, "s")
+    assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.parametrize("value", [None, 1.5, object(), "7", ["3", "3"]])
 def test_figure_selections_are_refused_by_name(value):
     with pytest.raises((ValueError, TypeError)) as err:
-        rep.parse_figures(value)
+        study.StudySettings(figures=value)
     _named(err, "figures")
-    if value is not None:  # None: settings_argv's default, the settings' own figures
-        with pytest.raises((ValueError, TypeError)) as err:
-            rep.settings_argv(rep.quick_settings(), value)
-        _named(err, "figures")
+    with pytest.raises((ValueError, TypeError)) as err:
+        study.study_settings("reproduce", quick=True, figures=value)
+    _named(err, "figures")
 
 
 @pytest.mark.parametrize(
@@ -401,52 +406,54 @@ def test_figure_selections_are_refused_by_name(value):
 def test_scenario_config_names_the_bad_argument(kwargs, name):
     args = {"scenario": "moving", "steps": 10, **kwargs}
     with pytest.raises(ValueError) as err:
-        rep.scenario_config(**args)
+        study.scenario_config(**args)
     _named(err, name)
 
 
 def test_scenario_config_of_valid_arguments_is_unchanged():
-    cfg = rep.scenario_config("moving", 10, 3, 25, np.float64(0.8))
+    cfg = study.scenario_config("moving", 10, 3, 25, np.float64(0.8))
     assert cfg.mobility.ue_speed_mps == 0.8 and cfg.episode_length_slots == 10
 
 
+@pytest.mark.parametrize("name", ["reproduce", "robustness"])
 @pytest.mark.parametrize(
-    "kwargs, name",
+    "kwargs, bad",
     [
-        ({"experiments": None}, "experiments"),
-        ({"experiments": "abc"}, "experiments"),
-        ({"experiments": [object()]}, "experiments"),
+        ({"study": None}, "study"),
+        ({"study": "bogus"}, "study"),
+        ({"s": None}, "s"),
+        ({"s": "abc"}, "s"),
         ({"out_dir": None}, "out_dir"),
         ({"out_dir": 1.5}, "out_dir"),
-        ({"jobs": float("nan")}, "jobs"),
-        ({"jobs": 0}, "jobs"),
-        ({"model": "abc"}, "model"),
     ],
 )
-def test_estimate_names_the_bad_argument(kwargs, name, tmp_path):
-    args = {"experiments": rep.plan(rep.quick_settings())[:1], "out_dir": tmp_path, "jobs": 1}
+def test_estimate_names_the_bad_argument(name, kwargs, bad, tmp_path):
+    s = study.study_settings(name, quick=True)
+    args = {"study": name, "s": s, "out_dir": tmp_path}
     with pytest.raises((ValueError, TypeError)) as err:
-        rep.estimate(**{**args, **kwargs})
-    _named(err, name)
+        study.estimate(**{**args, **kwargs})
+    _named(err, bad)
 
 
-@pytest.mark.parametrize("kwargs, name", [({"rs": None}, "rs"), ({"out_dir": 1.5}, "out_dir")])
-def test_robustness_estimate_names_the_bad_argument(kwargs, name, tmp_path):
-    args = {"rs": rob.RobustnessSettings(base=rep.quick_settings()), "out_dir": tmp_path}
-    with pytest.raises((ValueError, TypeError)) as err:
-        rob.estimate(**{**args, **kwargs})
-    _named(err, name)
+@pytest.mark.parametrize("kwargs, name", [({"jobs": float("nan")}, "jobs"), ({"jobs": 0}, "jobs")])
+def test_study_settings_name_the_bad_argument(kwargs, name):
+    for which in study.STUDIES:
+        with pytest.raises((ValueError, TypeError)) as err:
+            study.study_settings(which, **kwargs)
+        _named(err, name)
 
 
 @pytest.mark.parametrize("value", [object(), "holds", ["holds", "maybe"], None])
 def test_combine_refuses_what_is_not_a_verdict_list(value):
     with pytest.raises(ValueError) as err:
-        rob.combine(value)
+        study.combine(value)
     _named(err, "verdicts")
 
 
 def test_combine_of_verdicts_is_unchanged():
-    assert rob.combine([]) == rob.NOT_APPLICABLE
-    assert rob.combine([rob.HOLDS, rob.FAILS]) == rob.FAILS
-    assert rob.combine((rob.HOLDS, rob.HOLDS)) == rob.HOLDS
-    assert rob.combine([rob.HOLDS, rob.UNSEPARATED]) == rob.UNSEPARATED
+    from evaluation.stats import FAILS, HOLDS, UNSEPARATED
+
+    assert study.combine([]) == study.NOT_APPLICABLE
+    assert study.combine([HOLDS, FAILS]) == FAILS
+    assert study.combine((HOLDS, HOLDS)) == HOLDS
+    assert study.combine([HOLDS, UNSEPARATED]) == UNSEPARATED

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 import torch
 
+from evaluation.plots import read_metrics
 from learned.model import ActorCritic, ModelConfig, flatten_obs
-from learned.plots import read_metrics
 from learned.policy import (
     CHECKPOINT_DIR,
     FORMAT_VERSION,
@@ -235,7 +235,7 @@ def test_training_refuses_a_run_directory_that_is_a_link(tmp_path, dangling):
 
 @pytest.mark.parametrize("link", ["symlink", "dangling", "hardlink"])
 def test_the_training_figure_replaces_a_link_at_its_file(tiny_run, tmp_path, link):
-    from learned.plots import plot_training_rewards
+    from evaluation.plots import training_figure as plot_training_rewards
 
     victim = _victim(tmp_path)
     out = tmp_path / "fig.png"
@@ -251,9 +251,9 @@ def test_the_training_figure_replaces_a_link_at_its_file(tiny_run, tmp_path, lin
 
 
 def test_the_training_figure_refuses_an_unknown_format(tiny_run, tmp_path):
-    from learned.plots import plot_training_rewards
+    from evaluation.plots import training_figure as plot_training_rewards
 
-    with pytest.raises(ValueError, match=r"out_path=.*fig.xyz.*is invalid: must end in one of"):
+    with pytest.raises(ValueError, match=r"path=.*fig.xyz.*is invalid: must be a file name endi"):
         plot_training_rewards({"DA-PPO": tiny_run.metrics_path}, tmp_path / "fig.xyz")
     assert list(tmp_path.iterdir()) == []
 

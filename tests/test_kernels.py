@@ -130,3 +130,56 @@ def test_scenario_network_and_target_kernels_are_finite():
     pos = random_deployment(rng, 2, cfg.n_maps, cfg)
     assignment = assign_targets(pos, targets)
     assert assignment.shape == (2, cfg.n_maps)
+
+
+# -- evaluate_law: the laws on a user's numbers, checked ----------------------------------
+
+
+@pytest.mark.parametrize("name", ch.LAWS)
+def test_evaluate_law_is_the_kernel_on_valid_numbers(name):
+    """Every law of LAWS, through evaluate_law, gives the kernel's own numbers."""
+    import inspect
+
+    p = ENVIRONMENT_PRESETS["urban"]
+    sample = {
+        "distance_m": np.array([5.0, 80.0]),
+        "distance_2d_m": np.array([5.0, 80.0]),
+        "horizontal_m": np.array([3.0, 40.0]),
+        "vertical_m": np.array([30.0, 60.0]),
+        "height_m": np.array([30.0, 60.0]),
+        "elevation_deg": np.array([10.0, 70.0]),
+        "elevation_deg_": np.array([10.0, 70.0]),
+        "carrier_hz": 28e9,
+        "p_los": np.array([0.2, 0.9]),
+        "aperture_deg": 60.0,
+        "scenario": "umi_av",
+        "a": p["los_a"],
+        "b": p["los_b"],
+    }
+    law = getattr(ch, name)
+    params = [
+        q.name
+        for q in inspect.signature(law).parameters.values()
+        if q.kind is q.POSITIONAL_OR_KEYWORD
+    ]
+    args = [sample.get(q, 3.0) for q in params]
+    np.testing.assert_array_equal(ch.evaluate_law(name, *args), law(*args))
+
+
+@pytest.mark.parametrize(
+    ("args", "field"),
+    [
+        (("free_space_path_loss_db", 0.0, 28e9), "distance_m"),
+        (("free_space_path_loss_db", [10.0, np.nan], 28e9), "distance_m"),
+        (("free_space_path_loss_db", 10.0, 1.0), "carrier_hz"),
+        (("los_probability", 95.0, 9.6, 0.16), "elevation_deg"),
+        (("los_mixture_db", 1.5, 1.0, 2.0), "p_los"),
+        (("los_mixture_db", 0.5, "1", 2.0), "los_db"),
+        (("aerial_los_probability", 10.0, 30.0, "mars"), "scenario"),
+        (("free_space_path_loss_db", 10.0), "args"),
+        (("no_such_law", 1.0), "name"),
+    ],
+)
+def test_evaluate_law_refuses_what_the_kernel_cannot_take(args, field):
+    with pytest.raises(ValueError, match=field):
+        ch.evaluate_law(*args)

@@ -387,3 +387,69 @@ def test_no_private_name_is_imported_across_files(path):
 )
 def test_private_name_checker_flags_crossings(module, source, expected):
     assert private_uses(source, module, MODULES) == expected
+
+
+# -- the notebooks call only public names ------------------------------------------------
+
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
+
+
+def notebook_names(source: str) -> list[tuple[str, str]]:
+    """(module, name) of every ``from M import n`` of the project and every ``alias.n`` of an
+    imported project module (``from mapopt import channel as ch`` then ``ch.law``)."""
+    tree = ast.parse(source)
+    aliases: dict[str, str] = {}
+    used: list[tuple[str, str]] = []
+    project = ("mapopt", "baselines", "learned", "evaluation")
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] in project:
+            for a in node.names:
+                full = f"{node.module}.{a.name}"
+                try:
+                    __import__(full)
+                    aliases[a.asname or a.name] = full  # a module: its attributes are checked
+                except ImportError:
+                    used.append((node.module, a.name))
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name.split(".")[0] in project:
+                    aliases[a.asname or a.name] = a.name
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name):
+            if node.value.id in aliases:
+                used.append((aliases[node.value.id], node.attr))
+    return used
+
+
+def non_public(used: list[tuple[str, str]]) -> list[str]:
+    """The names of ``used`` that are private, or that their module's ``__all__`` (where it
+    has one) does not list."""
+    import importlib
+
+    out = []
+    for module, name in used:
+        public = getattr(importlib.import_module(module), "__all__", None)
+        if name.startswith("_") or (public is not None and name not in public):
+            out.append(f"{module}.{name}")
+    return out
+
+
+@pytest.mark.parametrize("notebook", NOTEBOOKS, ids=lambda p: p.name)
+def test_notebooks_call_only_public_names(notebook):
+    cells = json.loads(notebook.read_text())["cells"]
+    source = "\n".join("".join(c["source"]) for c in cells if c["cell_type"] == "code")
+    lines = [ln for ln in source.splitlines() if not ln.lstrip().startswith(("%", "!"))]
+    used = notebook_names("\n".join(lines))
+    assert used, "the scan found no project name: the checker would pass vacuously"
+    assert not non_public(used)
+
+
+def test_notebook_name_checker_flags_a_kernel_and_a_private_name():
+    source = (
+        "from mapopt import channel as ch\nfrom mapopt.config import _PRESETS\n"
+        "ch.free_space_path_loss_db(1.0, 28e9)\nch.coverage_radius_m(1.0, 60.0)\n"
+    )
+    assert non_public(notebook_names(source)) == [
+        "mapopt.config._PRESETS",
+        "mapopt.channel.free_space_path_loss_db",
+    ]

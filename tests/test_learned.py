@@ -1137,8 +1137,8 @@ def test_a_learned_planners_identity_names_its_weights_and_the_options_in_effect
 
 
 def test_training_figure_from_csvs(tiny_run, tmp_path):
-    from learned.plots import main as plots_main
-    from learned.plots import plot_training_rewards
+    from evaluation.plots import main as plots_main
+    from evaluation.plots import training_figure as plot_training_rewards
 
     out = plot_training_rewards(
         {"DA-PPO": tiny_run.metrics_path, "SA-PPO": tiny_run.metrics_path}, tmp_path / "f.png"

@@ -16,7 +16,7 @@ import stat
 
 import pytest
 
-from evaluation import cli, harness
+from evaluation import cli
 from evaluation.harness import run_sweep
 from evaluation.store import DirectoryLock, policy_slug, run_paths
 from mapopt import ScenarioConfig, storage
@@ -236,13 +236,13 @@ def test_a_compare_writes_nothing_outside_out(tmp_path, capsys):
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_the_report_writers_replace_a_planted_link(kind, tmp_path, victim):
-    from evaluation import reproduce as rep
     from evaluation.plots import new_figure, save_png
+    from evaluation.store import write_csv, write_text
 
     out = tmp_path / "out"
     planted = [_plant(kind, out / n, victim) for n in ("a.md", "b.csv", "c.png")]
-    rep.write_text(out / "a.md", "text\n", root=out)
-    rep.write_csv(out / "b.csv", ("x",), [(1,)], root=out)
+    write_text(out / "a.md", "text\n", root=out)
+    write_csv(out / "b.csv", ("x",), [(1,)], root=out)
     save_png(new_figure(1, 1), out / "c.png", root=out)
     for dangling in planted:
         _untouched(victim, dangling)
@@ -250,97 +250,93 @@ def test_the_report_writers_replace_a_planted_link(kind, tmp_path, victim):
     assert (out / "c.png").read_bytes()[:4] == b"\x89PNG"
 
 
-def test_reproduce_refuses_a_linked_figures_directory(tmp_path):
-    from evaluation import reproduce as rep
+def _study_run(study_name, settings, out):
+    from evaluation import study
 
+    return study.run(study_name, settings, out, progress=False, log=lambda text: None)
+
+
+def _extra_settings(**changes):
+    from evaluation import study
+
+    return study.study_settings("reproduce", quick=True, figures=("extra",), **changes)
+
+
+def test_reproduce_refuses_a_linked_figures_directory(tmp_path):
     out, elsewhere = tmp_path / "out", tmp_path / "elsewhere"
     elsewhere.mkdir()
     out.mkdir()
     (out / "figures").symlink_to(elsewhere, target_is_directory=True)
-    s = rep.quick_settings(figures=("extra",))
     with pytest.raises(UnsafePathError, match=re.escape(f"{out / 'figures'} is a symbolic")):
-        rep.reproduce(s, out, progress=False, log=lambda text: None)
+        _study_run("reproduce", _extra_settings(), out)
     assert list(elsewhere.iterdir()) == []
 
 
 @pytest.mark.parametrize("where", ["sweeps", "sweeps/name"])
 def test_reproduce_refuses_a_linked_sweeps_directory(where, tmp_path):
     """A link planted at ``out/sweeps`` or ``out/sweeps/<name>`` is refused before any run."""
-    from evaluation import reproduce as rep
+    from evaluation import study
 
-    s = rep.quick_settings(figures=("extra",))
-    name = rep.plan(s)[0].name
+    s = _extra_settings()
+    name = next(iter(study.estimate("reproduce", s, tmp_path / "none")["per_experiment_cpu_s"]))
     out, elsewhere = tmp_path / "out", tmp_path / "elsewhere"
     elsewhere.mkdir()
     link = out / where.replace("name", name)
     link.parent.mkdir(parents=True)
     link.symlink_to(elsewhere, target_is_directory=True)
     with pytest.raises(UnsafePathError, match=re.escape(f"{link} is a symbolic link")):
-        rep.reproduce(s, out, progress=False, log=lambda text: None)
+        _study_run("reproduce", s, out)
     assert list(elsewhere.iterdir()) == []
+    assert not (out / "results.md").exists()
 
 
-def test_reproduce_refuses_a_link_below_its_sweeps_root(tmp_path):
-    """``sweeps_root`` (robustness's --paper-dir) is the write root of the sweeps."""
-    from evaluation import reproduce as rep
+def test_robustness_refuses_a_link_below_the_paper_dir(tmp_path):
+    """robustness's --paper-dir is the write root of the paper side's sweeps."""
+    from evaluation import study
 
-    s = rep.quick_settings(figures=("extra",))
     paper, elsewhere = tmp_path / "paper", tmp_path / "elsewhere"
     elsewhere.mkdir()
     paper.mkdir()
+    (paper / "reproduce.json").write_text('{"settings": {"preset": "paper"}}')
     (paper / "sweeps").symlink_to(elsewhere, target_is_directory=True)
+    s = study.study_settings("robustness", quick=True, paper_dir=str(paper))
     with pytest.raises(UnsafePathError, match=re.escape(f"{paper / 'sweeps'} is a symbolic")):
-        rep.reproduce(s, tmp_path / "out", progress=False, log=lambda t: None, sweeps_root=paper)
+        _study_run("robustness", s, tmp_path / "out")
     assert list(elsewhere.iterdir()) == []
 
 
-@pytest.mark.parametrize("kind", ["symlink", "dangling"])  # a directory has no hard link
-def test_the_figure_writers_walk_from_the_output_directory(kind, tmp_path, victim, monkeypatch):
-    """Every figure, CSV and table of reproduce and robustness is written with the output
-    directory as its root: ``figures/`` swapped for a link after the first check is refused."""
-    from evaluation import reproduce as rep
-    from evaluation import robustness as rob
+@pytest.mark.parametrize("kind", KINDS)
+def test_the_study_reports_replace_a_planted_link(kind, tmp_path, victim):
+    """A link planted at a report file or a figure of ``mapopt reproduce`` (figure 3: no
+    sweep) is replaced by a regular file; its target is never written."""
+    from evaluation import study
 
-    roots = []
-    real = storage.atomic_write
-
-    def spy(path, write, binary=True, *, root=None):
-        roots.append((path, root))
-        return real(path, write, binary, root=root)
-
-    monkeypatch.setattr(rep, "atomic_write", spy)
-    monkeypatch.setattr("evaluation.plots.atomic_write", spy)
     out = tmp_path / "out"
-    fig_dir = out / "figures"
-    fig_dir.mkdir(parents=True)
-    rep._planner_table(_tiny_summary(tmp_path), ["hover"], fig_dir / "table_planners")
-    rob_side = _synthetic_side()
-    rob.figure_planners(rob_side, rob_side, fig_dir)
-    assert roots and all(root == out for _, root in roots), roots
-    # the walk from the root refuses figures/ once it is a link (of any kind of target)
-    fig_dir.rename(out / "old")
-    dangling = _plant(kind, fig_dir, victim.parent)
-    with pytest.raises(UnsafePathError, match="is a symbolic link"):
-        rep._planner_table(_tiny_summary(tmp_path), ["hover"], fig_dir / "table_planners")
-    _untouched(victim, dangling)
+    names = ("results.md", "reproduce.json", "figures/fig3_learning.png")
+    names += ("figures/fig3_learning.csv",)
+    planted = [_plant(kind, out / n, victim) for n in names]
+    _study_run("reproduce", study.study_settings("reproduce", figures=("3",)), out)
+    for dangling in planted:
+        _untouched(victim, dangling)
+    for name in names:
+        path = out / name
+        assert not path.is_symlink() and path.stat().st_nlink == 1 and path.stat().st_size > 0
     assert sorted(p.name for p in victim.parent.iterdir()) == ["victim.txt"]
 
 
-def _tiny_summary(tmp_path):
-    sweep = tmp_path / "sweep"
-    if not (sweep / "summary.json").exists():
-        _sweep(sweep)
-    return harness.summarise(sweep, CFG, ["hover"], 1, 2, 3)
+def test_a_busy_sweep_directory_is_refused(tmp_path):
+    """Each sweep of a study holds its directory's lock: a second writer is refused."""
+    from evaluation import study
+    from evaluation.store import DirectoryBusy
 
-
-def _synthetic_side():
-    import numpy as np
-
-    from evaluation import robustness as rob
-
-    rate = np.linspace(100.0, 120.0, 12).reshape(3, 4)
-    planner = rob.PerRun(rate, np.full((3, 4), 0.5), np.full((3, 4), 0.8), np.ones(3))
-    return rob.Side("paper", {"hover": planner}, {}, 200.0, {})
+    s = study.study_settings("reproduce", figures=("scale",), scale_maps=2, scale_ues=5,
+                             scale_runs=1, scale_steps=2, jobs=1)  # fmt: skip
+    sweep = tmp_path / "out" / "sweeps" / "scale-M2-K5"
+    sweep.mkdir(parents=True)
+    with DirectoryLock(sweep):
+        with pytest.raises(DirectoryBusy):
+            _study_run("reproduce", s, tmp_path / "out")
+    assert not (sweep / "runs").exists()
 
 
 # -- mapopt.storage itself ---------------------------------------------------------------

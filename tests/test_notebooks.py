@@ -11,9 +11,13 @@ import nbclient  # the test extra installs both: a missing one is a failure, not
 import nbformat
 import pytest
 
-from evaluation import notebooks as runner
-
 ROOT = Path(__file__).resolve().parents[1]
+STUDIES = ROOT / "studies"
+if str(STUDIES) not in sys.path:  # the studies are scripts beside each other, not a package
+    sys.path.insert(0, str(STUDIES))
+
+import notebooks as runner  # noqa: E402  (studies/notebooks.py, run as a script)
+
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 MAX_BYTES = 1_000_000
 
@@ -45,7 +49,7 @@ def errors(nb) -> list:
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
 def test_committed_with_outputs_at_full_settings(path):
-    """Executed top to bottom in one kernel (python -m evaluation.notebooks), figures embedded."""
+    """Executed top to bottom in one kernel (python3 studies/notebooks.py), figures embedded."""
     nb = nbformat.read(path, as_version=4)
     nbformat.validate(nb)
     assert nb.nbformat == 4

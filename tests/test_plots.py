@@ -1,6 +1,7 @@
-"""The figures of ``mapopt compare`` (evaluation.plots) on synthetic sweep data: files written,
+"""The figure kit (evaluation.plots): compare's figures on synthetic sweep data (files written,
 legends outside the axes, bands on every curve, the demand bound, altitude shown, one panel per
-policy beyond MAX_OVERLAID, units on the axes."""
+policy beyond MAX_OVERLAID, units on the axes), every item of panels_figure, its validation, and
+the training figure with its command line."""
 
 from __future__ import annotations
 
@@ -8,9 +9,10 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from matplotlib.collections import PolyCollection
+from matplotlib.collections import LineCollection, PolyCollection
 
 from evaluation import plots
+from evaluation.plots import Bars, Dots, Line, Marks, Panel, Points
 from mapopt import ScenarioConfig
 
 T, M, K = 30, 3, 6
@@ -201,3 +203,144 @@ def test_the_sweep_summary_carries_the_bands_and_the_demand(tmp_path):
     np.testing.assert_allclose(cols["coverage_ci95"], ci95_halfwidth(coverage, axis=0))
     np.testing.assert_allclose(cols["demand_mbps_mean"], demand.mean(axis=0))
     assert (tmp_path / "load.png").is_file()
+
+
+# -- the generic figure ----------------------------------------------------------------------
+
+GROUPS = ["a", "b", "c"]
+
+
+def every_kind() -> list[Panel]:
+    nan = np.nan
+    bars = Panel("bars", "group [-]", "R [Gbps]", GROUPS, [
+        Bars("paper", [1.0, 2.0, 3.0], [0.1, nan, 0.2], "C0"),
+        Bars("realistic", [1.5, nan, 2.5], None, ["C1", "C2", "C3"]),
+        Marks("demand", [4.0, 4.0, 4.0]),
+        Line("reference", 2.0, 0.3, "C4", "--"),
+    ])  # fmt: skip
+    dots = Panel("dots", "margin [%]", "", GROUPS, [
+        Line(None, 0.0), Dots("d", [5.0, nan, -50.0], [1.0, nan, -80.0], [9.0, nan, nan]),
+    ], horizontal=True, xscale="symlog", shade=[1])  # fmt: skip
+    scatter = Panel("points", "share [%]", "ratio [-]", items=[
+        Points([1.0, 1.01, 5.0], [0.80, 0.801, 0.9], ["p", "q", "r"]),
+        Line("band", np.arange(4.0), np.full(4, 0.2), "C5", xs=[0.0, 1.0, 2.0, 6.0]),
+    ])  # fmt: skip
+    return [bars, dots, scatter]
+
+
+def test_panels_figure_draws_every_item_kind(tmp_path):
+    fig = plots._figure(every_kind(), columns=3, size_in=(12, 4))
+    ax_bars, ax_dots, ax_points = visible_axes(fig)
+    from matplotlib.container import BarContainer
+
+    bars = [b for c in ax_bars.containers if isinstance(c, BarContainer) for b in c]
+    rects = [b for b in bars if np.isfinite(b.get_height())]
+    assert len(rects) == 5  # 3 + 2: a NaN mean draws no bar
+    segments = [len(c.get_segments()) for c in ax_bars.collections if isinstance(c, LineCollection)]
+    assert sum(segments) == 2 + 3  # the finite whiskers (none where ci95 is NaN) and the marks
+    assert [t.get_text() for t in ax_bars.get_xticklabels()] == GROUPS
+    assert bands(ax_points) == 1 and len(ax_points.texts) == 3  # every point labelled
+    assert any(t.arrow_patch is not None for t in ax_points.texts)  # the crowded pair set apart
+    assert ax_dots.get_xscale() == "symlog" and ax_dots.yaxis_inverted()
+    assert [t.get_text() for t in ax_dots.get_yticklabels()] == GROUPS
+    dots = [ln for ln in ax_dots.get_lines() if ln.get_marker() == "o"]
+    assert len(dots) == 1 and len(dots[0].get_xdata()) == 2  # the NaN value is left out
+    assert_legends_outside(fig)
+    labels = [t.get_text() for leg in legends(fig) for t in leg.get_texts()]
+    assert labels == ["paper", "realistic", "demand", "reference", "d", "band"]
+    path = plots.panels_figure(every_kind(), tmp_path / "kinds.png", columns=3, legend="right")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_right_legends_sit_off_the_data():
+    assert_legends_outside(plots._figure(every_kind(), columns=1, size_in=(8, 9), legend="right"))
+
+
+@pytest.mark.parametrize(
+    ("panels", "kw", "match"),
+    [
+        (
+            [Panel(groups=GROUPS, items=[Bars("x", [1.0, 2.0])])],
+            {},
+            r"panels\[0\]\.items\[0\]\.means=",
+        ),
+        ([Panel(groups=GROUPS, items=[Dots("x", [1, 2, 3], [1, 2], [1, 2, 3])])], {}, r"\.lows="),
+        ([Panel(items=[Line("x", [1.0, 2.0], [0.1])])], {}, r"items\[0\]\.ci95=.*shape \(2,\)"),
+        ([Panel(items=[Line("x", [1.0, 2.0], xs=[1.0])])], {}, r"items\[0\]\.xs="),
+        ([Panel(items=[Line("x", 1.0, style="o")])], {}, r"items\[0\]=.*a number with a style"),
+        ([Panel(items=[Points([1.0], [1.0], ["a", "b"])])], {}, r"items\[0\]\.labels="),
+        ([Panel(xscale="cubic")], {}, r"panels\[0\]\.xscale='cubic' is invalid"),
+        ([Panel(groups=GROUPS, shade=[3])], {}, r"panels\[0\]\.shade=3 is invalid"),
+        ([Panel()], {"legend": "inside"}, r"legend='inside' is invalid"),
+        ([Panel()], {"size_in": (0.0, 4.0)}, r"size_in=.* is invalid"),
+        ([Panel()], {"size_in": (4.0, -1.0)}, r"size_in=.* is invalid"),
+        ([Panel()], {"columns": 0}, r"columns=0 is invalid"),
+    ],
+)
+def test_panels_figure_refuses_what_it_cannot_draw_naming_the_field(tmp_path, panels, kw, match):
+    with pytest.raises(ValueError, match=match):
+        plots.panels_figure(panels, tmp_path / "f.png", **kw)
+    assert not (tmp_path / "f.png").exists()
+
+
+@pytest.mark.parametrize("panels", [None, Panel(), [], ["panel"], [Panel(items=["line"])]])
+def test_panels_figure_refuses_what_is_not_a_panel_list(tmp_path, panels):
+    with pytest.raises((TypeError, ValueError), match=r"^panels(\[0\])?(\.items\[0\])?="):
+        plots.panels_figure(panels, tmp_path / "f.png")
+
+
+def test_label_spots_sets_a_crowd_apart_and_leaves_lone_points_beside():
+    spots = plots.label_spots([0.0, 0.01, 10.0], [1.0, 1.0, 5.0])
+    assert spots[2] is None and spots[0] is not None and spots[1] is not None
+    assert spots[0][0] == spots[1][0] and spots[0][1] != spots[1][1]  # one column, apart
+    with pytest.raises(ValueError, match=r"^ys="):
+        plots.label_spots([0.0, 1.0], [1.0])
+
+
+def _metrics(path, agents=2, updates=6):
+    cols = ["update", "runs_done"] + [
+        f"{k}_agent_{i}" for k in ("reward", "delta") for i in range(agents)
+    ]
+    rows = [[u + 1, 4 * (u + 1), *np.linspace(-1, 1, 2 * agents)] for u in range(updates)]
+    path.write_text("\n".join(",".join(map(str, r)) for r in [cols, *rows]) + "\n")
+    return path
+
+
+def test_training_figure_from_a_metrics_csv(tmp_path):
+    csv_path = _metrics(tmp_path / "metrics.csv")
+    out = plots.training_figure({"DA-PPO": csv_path, "SA-PPO": csv_path}, tmp_path / "t.png",
+                                window=3, d0_delta=0.669)  # fmt: skip
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    svg = plots.training_figure({"DA-PPO": csv_path}, tmp_path / "t.svg", window=1)
+    assert b"<svg" in svg.read_bytes()[:400]
+    with pytest.raises(ValueError, match="no training runs"):
+        plots.training_figure({}, tmp_path / "u.png")
+
+
+def test_the_trailing_mean_of_the_training_figure(tmp_path, monkeypatch):
+    csv_path = _metrics(tmp_path / "metrics.csv", agents=1, updates=4)
+    csv_path.write_text("runs_done,reward_agent_0,delta_agent_0\n1,1,0\n2,3,0\n3,5,0\n4,7,0\n")
+    drawn = []
+    monkeypatch.setattr(plots, "draw_band", lambda ax, mean, *a, **k: drawn.append(mean))
+    plots.training_figure({"DA-PPO": csv_path}, tmp_path / "t.png", window=2)
+    np.testing.assert_allclose(drawn[0], [1.0, 2.0, 4.0, 6.0])  # fewer updates at the start
+
+
+def test_main_draws_the_figure_and_exits_2_on_bad_input(tmp_path, capsys):
+    csv_path = _metrics(tmp_path / "metrics.csv")
+    assert plots.main(["--da", str(csv_path), "--out", str(tmp_path / "g.png")]) == 0
+    assert (tmp_path / "g.png").is_file() and capsys.readouterr().out.strip().endswith("g.png")
+    bad = [
+        [],  # neither --da nor --sa
+        ["--da", str(csv_path), "--window", "0"],
+        ["--da", str(csv_path), "--window", "x"],
+        ["--da", str(tmp_path / "missing.csv")],
+        ["--da", str(csv_path), "--out", str(tmp_path / "f.xyz")],
+        ["--bogus"],
+    ]
+    for argv in bad:
+        argv = argv if "--out" in argv else [*argv, "--out", str(tmp_path / "h.png")]
+        assert plots.main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err.startswith("evaluation.plots: error: ") and err.count("\n") == 1, err
+    assert not (tmp_path / "h.png").exists()

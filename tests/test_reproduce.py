@@ -1,25 +1,32 @@
-"""``mapopt reproduce``: every figure, its CSV, the table and results.md, on tiny sizes."""
+"""``mapopt reproduce`` (``evaluation.study``): every figure, its CSV, the table and
+results.md on tiny sizes; the settings, the estimate, resuming and the goals."""
 
 from __future__ import annotations
 
 import csv
-import dataclasses
+import importlib.resources
+import json
+import re
 import shlex
-import string
+import shutil
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from baselines.receding_horizon import SCALE_OPTIONS
-from evaluation import cli
-from evaluation import reproduce as rep
-from evaluation.policies import parse_policy, split_policy_list
-from evaluation.stats import UNSEPARATED
-from evaluation.store import load_run, loads_json
+from evaluation import cli, study
+from evaluation.harness import COST_MODEL, CostModel
+from evaluation.policies import PolicySpec, parse_policy
+from evaluation.stats import FAILS, HOLDS, UNSEPARATED
+from evaluation.store import load_run, loads_json, run_paths
 
+QUIET = {"progress": False, "log": lambda _text: None}
 # Smaller than --quick: every figure and sweep, a few slots each (well under a minute).
-TINY = rep.quick_settings(
+TINY = study.study_settings(
+    "reproduce",
+    quick=True,
     runs=2,
     steps=6,
     fig4_steps=5,
@@ -34,6 +41,9 @@ TINY = rep.quick_settings(
     scale_steps=4,
     jobs=1,
 )
+SWEEPS = ("fig4-static", "fig4-moving", "moving-long", "grid-M2-K10-v3", "scale-M2-K12")
+FIG4 = ("centralized:tau=200", TINY.da_policy, TINY.rh_policy)  # the paper's figure 4
+FIG5 = ("centralized", "centralized:tau=200", TINY.da_policy, TINY.rh_policy)
 FILES = (
     "figures/fig3_learning.png",
     "figures/fig3_learning.csv",
@@ -53,6 +63,7 @@ FILES = (
     "results.md",
     "reproduce.json",
 )
+SIZES = re.compile(r"^\s*(\S+)\s+(\d+) planners x (\d+) runs x (\d+) slots")
 
 
 def _rows(path: Path) -> list[dict[str, str]]:
@@ -60,11 +71,35 @@ def _rows(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
+def _meta(out: Path) -> dict:
+    return loads_json((out / "reproduce.json").read_text())  # strict JSON
+
+
+def _sizes(est: dict) -> dict[str, tuple[int, int, int]]:
+    """experiment -> (planners, runs, slots), read from the estimate's printed lines."""
+    found = (SIZES.match(line) for line in est["text"])
+    return {m[1]: (int(m[2]), int(m[3]), int(m[4])) for m in found if m}
+
+
+def _compare_commands(md: str) -> list[str]:
+    return re.findall(r"`(mapopt compare [^`]*)`", md)
+
+
+def _tree(where: Path) -> dict[str, tuple[int, bytes]]:
+    return {str(p): (p.stat().st_mtime_ns, p.read_bytes()) for p in where.rglob("*") if p.is_file()}
+
+
 @pytest.fixture(scope="module")
 def done(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce")
-    result = rep.reproduce(TINY, out, progress=False, log=lambda _text: None)
-    return out, result
+    return out, study.run("reproduce", TINY, out, **QUIET)
+
+
+@pytest.fixture(scope="module")
+def full_estimate(tmp_path_factory):
+    """The estimate of the paper's sizes (nothing stored), with 2 runs at once."""
+    where = tmp_path_factory.mktemp("nothing")
+    return study.estimate("reproduce", study.study_settings("reproduce", jobs=2), where)
 
 
 @pytest.mark.slow
@@ -75,20 +110,26 @@ def test_every_figure_and_csv_is_written(done):
         assert path.is_file() and path.stat().st_size > 0, name
         if name.endswith(".png"):
             assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+    assert Path(result.out_dir) == out
     assert {p.resolve() for p in result.files.values()} >= {(out / n).resolve() for n in FILES}
-    for exp in rep.plan(TINY):  # one resumable sweep directory per experiment
-        assert (out / "sweeps" / exp.name / "summary.json").is_file()
+    exps = _meta(out)["experiments"]
+    assert tuple(exps) == SWEEPS and set(result.summaries) == set(SWEEPS)
+    for name in SWEEPS:  # one resumable sweep directory per experiment
+        assert (out / "sweeps" / name / "summary.json").is_file()
+        assert Path(exps[name]["dir"]) == out / "sweeps" / name and exps[name]["done"]
 
 
 @pytest.mark.slow
 def test_table_has_a_row_per_planner_and_served_at_most_one(done):
     out, _ = done
     rows = _rows(out / "figures" / "table_planners.csv")
-    assert [r["policy"] for r in rows] == list(rep.table_policies(TINY))
+    assert [r["policy"] for r in rows] == _meta(out)["experiments"]["moving-long"]["policies"]
     assert {"hover", "random", "receding-horizon", "da-ppo", "da-ppo:greedy=false"} <= {
         r["policy"] for r in rows
     }
-    assert {f"centralized:tau={t}" for t in rep.TAU_VALUES if t > 1} <= {r["policy"] for r in rows}
+    assert {"sa-ppo", "sa-ppo:greedy=false", *TINY.paper_policies} <= {r["policy"] for r in rows}
+    taus = {f"centralized:tau={t}" for t in (10, 50, 200, 1000)} | {"centralized"}
+    assert taus <= {r["policy"] for r in rows}
     for r in rows:
         assert 0.0 <= float(r["served_fraction"]) <= 1.0 + 1e-12, r
         assert float(r["sum_rate_mbps"]) > 0 and float(r["decision_ms"]) >= 0
@@ -96,7 +137,13 @@ def test_table_has_a_row_per_planner_and_served_at_most_one(done):
         assert float(r["worst_run_sum_rate_mbps"]) <= float(r["sum_rate_mbps"]) + 1e-9, r
     md = (out / "figures" / "table_planners.md").read_text()
     assert md.count("\n| ") == len(rows) + 1  # a row per planner and the demand bound
-    for r in _rows(out / "figures" / "grid_generalisation.csv"):
+    grid = _rows(out / "figures" / "grid_generalisation.csv")
+    assert grid and _meta(out)["experiments"]["grid-M2-K10-v3"]["policies"] == [
+        "da-ppo",
+        "hover",
+        "centralized",
+    ]
+    for r in grid:
         assert 0.0 <= float(r["served_fraction"]) <= 1.0 + 1e-12, r
 
 
@@ -104,69 +151,80 @@ def test_table_has_a_row_per_planner_and_served_at_most_one(done):
 def test_table_at_scale_has_its_planners_sizes_and_runs(done):
     out, _ = done
     rows = _rows(out / "figures" / "table_scale.csv")
-    assert [r["policy"] for r in rows] == list(rep.scale_policies(TINY))
-    assert [r["policy"] for r in rows] == [
-        "hover",
-        "centralized",
-        TINY.da_policy,
-        TINY.scale_rh_policy,
-    ]
+    assert [r["policy"] for r in rows] == ["hover", "centralized", "da-ppo", TINY.scale_rh_policy]
     for r in rows:
         assert int(r["runs"]) == TINY.scale_runs and int(r["steps"]) == TINY.scale_steps
         assert float(r["sum_rate_mbps"]) > 0 and 0 <= float(r["served_fraction"]) <= 1 + 1e-12
-    meta = loads_json((out / "reproduce.json").read_text())
-    exp = meta["experiments"]["scale-M2-K12"]
+    exp = _meta(out)["experiments"]["scale-M2-K12"]
     assert (exp["maps"], exp["ues"], exp["runs"], exp["steps"]) == (2, 12, 1, 4)
-    assert exp["scenario"] == "moving" and exp["done"]
+    assert exp["scenario"] == "moving" and exp["speed_mps"] == 0.8 and exp["done"]
     md = (out / "results.md").read_text()
     section = md[md.index("## At scale: 2 MAPs and 12 UEs") :]
     assert "1 deployments of 4 slots" in section and "figures/table_scale.csv" in section
     assert section.count("\n| ") == len(rows) + 2  # header, a row per planner, demand bound
 
 
-def test_scale_experiment_sizes_full_and_quick():
+def test_scale_experiment_sizes_full_and_quick(full_estimate, tmp_path):
     """The full plan runs (20, 1000) with 3 runs x 100 slots; --quick a much smaller K."""
-    full = {e.name: e for e in rep.plan(rep.Settings())}["scale-M20-K1000"]
-    assert (full.maps, full.ues, full.runs, full.steps, full.scenario) == (
-        20,
-        1000,
-        3,
-        100,
-        "moving",
-    )
-    assert "centralized" in full.policies
+    assert _sizes(full_estimate)["scale-M20-K1000"] == (4, 3, 100)
     # the receding horizon runs with its options for this size, which the policy string names
-    assert rep.DEFAULT_SCALE_RH_POLICY in full.policies
-    assert parse_policy(rep.DEFAULT_SCALE_RH_POLICY).options == dict(SCALE_OPTIONS)
-    only_scale = rep.plan(rep.Settings(figures=("scale",)))
-    assert [e.name for e in only_scale] == ["scale-M20-K1000"]
-    assert "scale-M20-K1000" not in {e.name for e in rep.plan(rep.Settings(figures=("extra",)))}
-    quick = {e.name: e for e in rep.plan(rep.quick_settings())}["scale-M4-K40"]
-    assert quick.ues <= 50 and quick.runs * quick.steps <= 40
-    est = rep.estimate([quick], Path("nonexistent"), jobs=1)
-    assert est["cpu_s"] < 30  # keeps --quick fast
-    assert rep.plan(rep.Settings(figures=("5",)))[-1].name == "moving-long"  # only with extra
+    assert parse_policy(study.StudySettings().scale_rh_policy).options == dict(SCALE_OPTIONS)
+    only = study.estimate("reproduce", study.study_settings("reproduce", figures="scale"), tmp_path)
+    assert list(only["per_experiment_cpu_s"]) == ["scale-M20-K1000"]
+    extra = study.estimate("reproduce", study.StudySettings(figures=("extra",)), tmp_path)
+    assert "scale-M20-K1000" not in extra["per_experiment_cpu_s"]
+    quick = study.estimate("reproduce", study.study_settings("reproduce", quick=True), tmp_path)
+    planners, runs, steps = _sizes(quick)["scale-M4-K40"]
+    assert runs * steps <= 40
+    assert quick["per_experiment_cpu_s"]["scale-M4-K40"] < 30  # keeps --quick fast
+    five = study.estimate("reproduce", study.StudySettings(figures=("5",)), tmp_path)
+    assert list(five["per_experiment_cpu_s"]) == ["moving-long"]  # the table only with extra
+    assert _sizes(five)["moving-long"][0] == len(FIG5)
     with pytest.raises(ValueError, match="scale_ues"):
-        rep.Settings(scale_ues=0)
+        study.StudySettings(scale_ues=0)
 
 
 @pytest.mark.slow
 def test_curves_have_every_slot_and_stay_under_the_demand(done):
     out, _ = done
     fig4 = _rows(out / "figures" / "fig4_sum_rate_static_moving.csv")
-    assert len(fig4) == 2 * len(rep.fig4_policies(TINY)) * TINY.fig4_steps
+    assert len(fig4) == 2 * len(FIG4) * TINY.fig4_steps
+    assert {r["policy"] for r in fig4} == set(FIG4)
     fig5 = _rows(out / "figures" / "fig5_sum_rate_long.csv")
-    assert len(fig5) == len(rep.fig5_policies(TINY)) * TINY.steps
-    assert {r["policy"] for r in fig5} == set(rep.fig5_policies(TINY))
+    assert len(fig5) == len(FIG5) * TINY.steps
+    assert {r["policy"] for r in fig5} == set(FIG5)
     for r in fig4 + fig5:
         assert 0 <= float(r["sum_rate_mbps_mean"]) <= float(r["demand_mbps_mean"]) + 1e-6
         assert 0 <= float(r["load_mean"]) <= 1
     fig6 = _rows(out / "figures" / "fig6_sum_rate_vs_tau.csv")
     taus = [int(r["tau_c"]) for r in fig6 if r["tau_c"]]
-    assert taus == list(rep.TAU_VALUES)
+    assert taus == [1, 10, 50, 200, 1000]
     assert {r["policy"] for r in fig6} >= {TINY.da_policy, TINY.rh_policy, "demand"}
     fig3 = _rows(out / "figures" / "fig3_learning.csv")
     assert {r["algo"] for r in fig3} == {"DA-PPO", "SA-PPO"}
+
+
+@pytest.mark.slow
+def test_phases_line_reads_the_curves(done):
+    """Per planner of figure 5: the settled rate (from slot min(100, T // 3)), when 95 % of it
+    is first reached, the early peak and the settled load, computed here from the CSV."""
+    out, _ = done
+    md = (out / "results.md").read_text()
+    fig5 = _rows(out / "figures" / "fig5_sum_rate_long.csv")
+    steps = TINY.steps
+    start = load_from = min(100, steps // 3)
+    for p in FIG5:
+        rows = [r for r in fig5 if r["policy"] == p]
+        rate = np.array([float(r["sum_rate_mbps_mean"]) for r in rows]) / 1000.0
+        load = np.array([float(r["load_mean"]) for r in rows])
+        reached = int(np.argmax(rate >= 0.95 * rate[start:].mean()))
+        line = (
+            f"{study.label(p)}: {rate[start:].mean():.2f} over slots {start}-{steps - 1} Gbps; "
+            f"95 % of its settled rate first at slot {reached}; highest of slots 0-{start - 1} "
+            f"at slot {int(np.argmax(rate[:start]))}; mean MAP load "
+            f"{load[load_from:].mean():.3f} over slots {load_from}-{steps - 1}"
+        )
+        assert line in md, line
 
 
 @pytest.mark.slow
@@ -188,46 +246,103 @@ def test_results_md_names_each_figure_command_and_seed(done):
             assert name in md, name
     assert "Seed 0" in md and "mapopt reproduce --quick" in md and "Quick mode" in md
     assert "this invocation computed" not in md  # the fixture computed every run itself
-    for exp in rep.plan(TINY):
-        assert exp.compare_command(out) in md or exp.name.startswith("grid-")
-    meta = loads_json((out / "reproduce.json").read_text())  # strict JSON
+    outs = {shlex.split(c)[shlex.split(c).index("--out") + 1] for c in _compare_commands(md)}
+    assert outs == {str(out / "sweeps" / name) for name in SWEEPS}
+    meta = _meta(out)
     assert meta["settings"]["runs"] == TINY.runs and all(
         e["done"] for e in meta["experiments"].values()
     )
+    assert meta["command"].startswith("mapopt reproduce --quick ") and "--seed 0" in meta["command"]
 
 
 @pytest.mark.slow
-def test_a_second_run_resumes_without_new_runs(done):
-    out, _ = done
-    again = rep.reproduce(TINY.replace(figures=("6",)), out, progress=False, log=lambda _t: None)
-    assert again.estimate["runs_pending"] == 0
+def test_report_prose_comes_from_the_template(done):
+    out, result = done
+    md = (out / "results.md").read_text()
+    # the goals' table: a row per goal of the finished sweeps, each with its measured value
+    section = md[md.index("## The learned planner against the model-based ones") :]
+    table = section[section.index("| goal | sweep | measured | verdict |") :].split("\n\n")[0]
+    rows = study.learned_goals(TINY, result.summaries)
+    assert rows and table.count("\n| ") == len(rows)  # a row each, under the separator
+    for row in rows:
+        measured = row["measured"] if isinstance(row, dict) else row[2]
+        assert f"| {measured} |" in table, measured
+    assert "$" not in md and "<!--" not in md  # every field filled, no marker left
+    assert "## The learned planner against the model-based ones" in md
+    headings = [line for line in md.splitlines() if line.startswith("## ")]
+    figures = [h.split(":")[0] for h in headings if h.startswith("## Figure")]
+    assert figures == [f"## Figure {n}" for n in (3, 4, 5, 6)]
+    template = importlib.resources.files("evaluation").joinpath("studies", "reproduce.md")
+    patterns = [  # the template's headings, each $field matching its filled value
+        re.sub(r"\\\$(\w+|\\\{\w+\\\})", ".+", re.escape(line)) + "$"
+        for line in template.read_text().splitlines()
+        if line.startswith("## ")
+    ]
+    for h in headings:
+        assert any(re.match(p, h) for p in patterns), h
+
+
+@pytest.mark.slow
+def test_a_second_run_resumes_without_new_runs(done, tmp_path):
+    out = tmp_path / "copy"  # the fixture's output stays as it was for the other tests
+    shutil.copytree(done[0], out)
+    six = TINY.replace(figures=("6",))
+    est = study.estimate("reproduce", six, out)
+    # figure 6: tau_c = 1 to 1000, DA-PPO and the receding horizon
+    assert est["runs_pending"] == 0 and est["runs_total"] == 7 * TINY.runs
+    before = _tree(out / "sweeps" / "moving-long" / "runs")
+    again = study.run("reproduce", six, out, **QUIET)
     assert (out / "figures" / "fig6_sum_rate_vs_tau.png").is_file()
-    total = again.estimate["runs_total"]
+    assert set(again.summaries) == {"moving-long"}
+    assert _tree(out / "sweeps" / "moving-long" / "runs") == before  # nothing played again
+    total = est["runs_total"]
     assert f"this invocation computed 0 of {total} runs" in (out / "results.md").read_text()
+    assert _meta(out)["estimate"]["runs_pending"] == 0
 
 
 @pytest.mark.slow
-def test_sweeps_are_the_ones_compare_would_run(done):
-    """``mapopt compare`` with the printed arguments builds the same config (same run files)."""
+def test_the_printed_compare_commands_resume_the_same_sweeps(done, capsys):
+    """``mapopt compare`` with the printed arguments builds the same config and seeds: the
+    stored runs are resumed (none played again, no file of them touched)."""
     out, _ = done
-    parser = cli.build_parser()
-    for exp in rep.plan(TINY):
-        argv = shlex.split(exp.compare_command(out))[1:]
-        args = parser.parse_args(argv)
-        assert cli._config_from(args) == exp.config, exp.name
-        assert split_policy_list(args.policies) == list(exp.policies)
+    commands = _compare_commands((out / "results.md").read_text())
+    assert len(commands) >= len(SWEEPS)
+    for command in dict.fromkeys(commands):
+        argv = shlex.split(command)[1:]
+        runs = Path(argv[argv.index("--out") + 1]) / "runs"
+        before = _tree(runs)
+        assert before, command
+        assert cli.main([*argv, "--jobs", "1", "--no-progress"]) == 0, capsys.readouterr().err
+        assert _tree(runs) == before, command
+    capsys.readouterr()
 
 
-def test_full_plan_has_the_papers_sizes_and_an_estimate(tmp_path):
-    full = rep.Settings()
-    exps = {e.name: e for e in rep.plan(full)}
-    assert exps["moving-long"].runs == 50 and exps["moving-long"].steps == 1000
-    assert exps["fig4-static"].steps == 300 and exps["fig4-moving"].runs == 50
-    assert sum(n.startswith("grid-") for n in exps) == 3 * 3 * 2
-    est = rep.estimate(list(exps.values()), tmp_path, jobs=2)
+def test_full_plan_has_the_papers_sizes_and_an_estimate(full_estimate, tmp_path):
+    sizes = _sizes(full_estimate)
+    assert sizes["moving-long"][1:] == (50, 1000)
+    assert sizes["fig4-static"][2] == 300 and sizes["fig4-moving"][1] == 50
+    assert sum(n.startswith("grid-") for n in sizes) == 3 * 3 * 2
+    assert set(sizes) == set(full_estimate["per_experiment_cpu_s"])
+    est = full_estimate
     assert est["runs_pending"] == est["runs_total"] > 1000
-    assert 600 < est["wall_s"] < 48 * 3600
-    assert rep.plan(full.replace(figures=("3",))) == []
+    assert est["parallel"] <= 2 and 600 < est["wall_s"] < 48 * 3600
+    one = study.estimate("reproduce", study.study_settings("reproduce", jobs=1), tmp_path)
+    assert one["cpu_s"] == est["cpu_s"]
+    if est["parallel"] == 2:  # two cores or more: two runs at once take less wall time
+        assert one["wall_s"] > est["wall_s"]
+    assert "runs to compute" in est["text"][-1]
+    nothing = study.estimate("reproduce", study.StudySettings(figures=("3",)), tmp_path)
+    assert nothing["runs_total"] == 0 and nothing["per_experiment_cpu_s"] == {}
+
+
+def test_the_estimate_prices_each_run_with_the_cost_model(tmp_path):
+    """The estimate's CPU seconds are the harness's cost model over the planned runs."""
+    s = TINY.replace(figures=("scale",))
+    est = study.estimate("reproduce", s, tmp_path)
+    policies = ("hover", "centralized", s.da_policy, s.scale_rh_policy)
+    cost = sum(COST_MODEL.run_cpu_s(p, 2, 12, 4, 0.8, False) for p in policies)
+    assert est["per_experiment_cpu_s"]["scale-M2-K12"] == pytest.approx(s.scale_runs * cost)
+    assert est["runs_total"] == est["runs_pending"] == len(policies) * s.scale_runs
 
 
 @pytest.mark.parametrize(
@@ -264,6 +379,10 @@ def test_cli_estimate_and_figure_3(capsys, tmp_path):
     assert cli.main(["reproduce", "--quick", "--estimate", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "moving-long" in text and "runs to compute" in text
+    expected = study.estimate("reproduce", study.study_settings("reproduce", quick=True), out)
+    assert [line.split(":")[0] for line in expected["text"]] == [
+        line.split(":")[0] for line in text.strip().splitlines()
+    ]
     assert not out.exists()
     rc = cli.main(["reproduce", "--figures", "3", "--out", str(out), "--no-progress"])
     printed, err = capsys.readouterr()
@@ -274,37 +393,72 @@ def test_cli_estimate_and_figure_3(capsys, tmp_path):
     assert "## Figure 3: learning convergence" in md and "Figure 4" not in md
 
 
+def test_the_recorded_command_gives_the_same_settings_back(capsys, tmp_path):
+    """reproduce.json's command names only what differs from the defaults (the seed always),
+    and that command, run again, records the same settings."""
+    s = study.study_settings("reproduce", figures=("3",), paper_policies=(), grid_maps=(2, 4))
+    result = study.run("reproduce", s, tmp_path / "a", **QUIET)
+    meta = _meta(Path(result.out_dir))
+    argv = ["--seed", "0", "--grid-maps", "2,4", "--paper-policies", "none", "--figures", "3"]
+    assert meta["command"] == shlex.join(
+        ["mapopt", "reproduce", *argv, "--out", str(tmp_path / "a")]
+    )
+    plain = study.run("reproduce", study.StudySettings(figures=("3",)), tmp_path / "b", **QUIET)
+    command = _meta(Path(plain.out_dir))["command"]
+    assert command == shlex.join(["mapopt", "reproduce", "--seed", "0", "--figures", "3",
+                                  "--out", str(tmp_path / "b")])  # fmt: skip
+    assert cli.main([*shlex.split(meta["command"])[1:-2], "--out", str(tmp_path / "c")]) == 0
+    assert _meta(tmp_path / "c")["settings"] == meta["settings"]
+    capsys.readouterr()
+
+
 def test_settings_are_validated():
     with pytest.raises(ValueError, match="runs"):
-        rep.Settings(runs=0)
+        study.StudySettings(runs=0)
     with pytest.raises(ValueError, match="figures=.*the paper's figure numbers"):
-        rep.Settings(figures=("1",))  # the paper's Figs. 1-2 are diagrams
+        study.StudySettings(figures=("1",))  # the paper's Figs. 1-2 are diagrams
     with pytest.raises(ValueError, match="grid_speeds"):
-        rep.Settings(grid_speeds=(float("nan"),))
-    assert rep.quick_settings().figures == rep.FIGURE_KEYS
-    assert rep.settings_argv(rep.Settings()) == ["--seed", "0"]
+        study.StudySettings(grid_speeds=(float("nan"),))
+    assert study.StudySettings(figures="6,3").figures == ("3", "6")  # in the paper's order
+    quick = study.study_settings("reproduce", quick=True)
+    assert quick.figures == ("3", "4", "5", "6", "extra", "scale") and quick.quick
+    assert (quick.runs, quick.steps) == (2, 60)
+    assert study.study_settings("reproduce") == study.StudySettings()
+    with pytest.raises(ValueError, match="grid_runs"):
+        study.study_settings("reproduce", grid_runs=0)
+    with pytest.raises(ValueError, match="study"):
+        study.study_settings("bogus")
+    assert study.STUDIES == ("reproduce", "robustness")
 
 
-def test_phases_line_reads_the_curves():
-    from types import SimpleNamespace
+def test_sizes_capped_by_runs_and_steps_follow_them_unless_given():
+    """figure 4's slots and the grid's runs and slots are at most --runs and --steps."""
+    s = study.study_settings("reproduce", runs=3, steps=100)
+    assert (s.grid_runs, s.fig4_steps, s.grid_steps) == (3, 100, 100)
+    given = study.study_settings("reproduce", runs=3, steps=100, grid_runs=5, fig4_steps=200)
+    assert (given.grid_runs, given.fig4_steps, given.grid_steps) == (5, 200, 100)
+    big = study.study_settings("reproduce", runs=500, steps=5000)
+    assert (big.grid_runs, big.fig4_steps, big.grid_steps) == (20, 300, 300)
 
-    rate_gbps = np.r_[np.linspace(10.0, 20.0, 50), np.full(50, 20.0), np.full(400, 18.0)]
-    rate_mbps, load = rate_gbps * rep.MBPS_PER_GBPS, np.full(500, 0.3)
-    per_slot = {"hover": {"sum_rate_mbps_mean": rate_mbps, "load_mean": load}}
-    line = rep._phases_line(SimpleNamespace(steps=500, per_slot=per_slot), ["hover"])
-    # settled (slots 100-499) = 18: 95 % of it (17.1) is first reached at slot 35
-    assert "20.00 over slots 100-249" not in line and "18.00 over slots 100-249" in line
-    assert "18.00 over slots 250-499" in line
-    assert "first at slot 35" in line and "highest of slots 0-99 at slot 49" in line
-    assert "mean MAP load 0.300 over slots 50-499" in line
+
+def test_options_are_the_declared_settings_in_order():
+    fields = set(study.StudySettings.__dataclass_fields__)
+    rep = study.options("reproduce")
+    assert set(rep) <= fields and list(rep)[:2] == ["runs", "steps"]
+    assert {"figures", "da_policy", "paper_policies", "preset"} <= set(rep)
+    assert all(isinstance(v, str) and v for v in rep.values())
+    rob = study.options("robustness")
+    assert set(rob) <= fields and {"paper_dir", "retrained"} <= set(rob)
+    assert "figures" not in rob and "preset" not in rob  # both presets, the extra part only
+    with pytest.raises(ValueError, match="study"):
+        study.options("bogus")
 
 
 def test_learned_goals_read_each_target_from_the_runs():
-    from types import SimpleNamespace
-
-    s = rep.Settings()
-    greedy, sampled = s.da_policy, rep._greedy_twin(s.da_policy)
-    central, rh = rep.centralized_policy(1), s.rh_policy
+    # DA-PPO from its own checkpoint: its other execution mode is that checkpoint sampled
+    s = study.StudySettings(da_policy="da-ppo:checkpoint=runs/x.pt")
+    greedy, sampled = s.da_policy, "da-ppo:checkpoint=runs/x.pt,greedy=false"
+    central, rh = "centralized", s.rh_policy
 
     def sweep(runs, steps=300, curves=None):
         policies = {
@@ -323,80 +477,66 @@ def test_learned_goals_read_each_target_from_the_runs():
         curves={greedy: drifting, sampled: np.full(1000, 101.0)},
     )
     cell = lambda da: sweep({central: ten, greedy: ten * da})  # noqa: E731
-    done = {"fig4-static": static, rep.LONG_SWEEP: long, "grid-a": cell(1.05), "grid-b": cell(0.97)}
-    got = {(g.sweep, g.goal): g for g in rep.learned_goals(s, done)}
-    verdict = {k: g.holds for k, g in got.items()}
-    name = {p: rep.label(p) for p in (greedy, sampled, central, rh)}
-    # static: greedy 99.8 / 100 with one deployment at 0.8; sampled 1.01 everywhere
-    assert verdict[("fig4-static", f"{name[greedy]} >= 1 x {name[central]}")] is False
-    # its point estimate (0.998) is below 1, but the paired interval straddles 1: the runs
-    # cannot tell, and the verdict says so instead of "does not hold"
-    straddle = got[("fig4-static", f"{name[greedy]} >= 1 x {name[central]}")]
-    assert straddle.verdict == UNSEPARATED, straddle
-    low, high = (float(v) for v in straddle.measured.split("[")[1].rstrip("]").split(", "))
-    assert low < 1.0 < high
-    assert verdict[("fig4-static", f"{name[sampled]} >= 1 x {name[central]}")] is True
+    done = {"fig4-static": static, "moving-long": long, "grid-a": cell(1.05), "grid-b": cell(0.97)}
+    rows = study.learned_goals(s, done)
+    fields = ("goal", "sweep", "measured", "verdict")
+    flat = [tuple(r[k] for k in fields) if isinstance(r, dict) else tuple(r) for r in rows]
+    got = {(sweep_, goal): (measured, verdict) for goal, sweep_, measured, verdict in flat}
+    assert len(got) == len(rows)
+    name = {p: study.label(p) for p in (greedy, sampled, central, rh)}
+    # static: greedy 99.8 / 100 with one deployment at 0.8; sampled 1.01 everywhere.
+    # the greedy point estimate (0.998) is below 1, but the paired interval straddles 1: the
+    # runs cannot tell, and the verdict says so instead of "does not hold"
+    measured, verdict = got[("fig4-static", f"{name[greedy]} >= 1 x {name[central]}")]
+    assert verdict == UNSEPARATED, measured
+    low, high = (float(v) for v in measured.split("[")[1].rstrip("]").split(", "))
+    assert low < 1.0 < high and measured.startswith("0.998 ")
+    assert got[("fig4-static", f"{name[sampled]} >= 1 x {name[central]}")][1] == HOLDS
     lowest = got[("fig4-static", f"{name[greedy]}: no deployment below 0.9 x {name[central]}")]
-    assert not lowest.holds and lowest.measured == "lowest 0.800; 1 of 10 below"
+    assert lowest == ("lowest 0.800; 1 of 10 below", FAILS)
     gap = got[("fig4-static", f"{name[greedy]} and {name[sampled]} within 1%")]
-    assert not gap.holds and gap.measured == "1.19% apart"
+    assert gap == ("1.19% apart", FAILS)
     # moving: 102 / 104 = 0.981 of the receding horizon; 101 / 104 = 0.971; both >= 0.97
-    assert got[(rep.LONG_SWEEP, f"{name[greedy]} >= 0.97 x {name[rh]}")].measured.startswith(
-        "0.981 [0.981, 0.981]"
-    )
-    assert verdict[(rep.LONG_SWEEP, f"{name[sampled]} >= 0.97 x {name[rh]}")] is True
-    drift = [g for (w, k), g in got.items() if w == rep.LONG_SWEEP and "no drift" in k]
-    assert [g.holds for g in drift] == [False, True] and "(-2.0%)" in drift[0].measured
+    measured, verdict = got[("moving-long", f"{name[greedy]} >= 0.97 x {name[rh]}")]
+    assert measured.startswith("0.981 [0.981, 0.981]") and verdict == HOLDS
+    assert got[("moving-long", f"{name[sampled]} >= 0.97 x {name[rh]}")][1] == HOLDS
+    drift = [v for (w, k), v in got.items() if w == "moving-long" and "no drift" in k]
+    assert [v[1] for v in drift] == [FAILS, HOLDS] and "(-2.0%)" in drift[0][0]
     grid = got[("grid-*", f"{name[greedy]} >= {name[central]} in every grid cell")]
-    assert not grid.holds and grid.measured == "lowest 0.970 (grid-b); 1 of 2 cells below"
-    md = rep.goals_markdown(list(got.values()))
-    assert md.count("\n") == len(got) + 1 and md.count("**does not hold**") == 4
-    assert md.count(f"| {UNSEPARATED} |") == 1
-    assert rep.learned_goals(s, {}) == []  # nothing finished: no rows
+    assert grid == ("lowest 0.970 (grid-b); 1 of 2 cells below", FAILS)
+    assert sum(v == FAILS for _, v in got.values()) == 4
+    assert sum(v == UNSEPARATED for _, v in got.values()) == 1
+    assert study.learned_goals(s, {}) == []  # nothing finished: no rows
 
 
-def test_report_prose_comes_from_the_template(done, monkeypatch):
-    _, result = done
-    md = rep._report_markdown(result, "mapopt reproduce", None)  # results.md of the fixture
-    assert "$" not in md and "<!--" not in md  # every field filled, no marker left
-    assert "## The learned planner against the model-based ones" in md
-    headings = [line for line in md.splitlines() if line.startswith("## Figure")]
-    assert [h.split(":")[0] for h in headings] == [f"## Figure {n}" for n in (3, 4, 5, 6)]
-    blocks = dict(rep.report_template())
-    assert all(any(h in b.template for b in blocks.values()) for h in headings)
-    blocks["fig5"] = string.Template("## Figure 5, reworded for $runs runs")
-    monkeypatch.setattr(rep, "report_template", lambda: blocks)
-    changed = rep._report_markdown(result, "mapopt reproduce", None)
-    assert f"## Figure 5, reworded for {TINY.runs} runs" in changed
-    assert "## Figure 5: sum-rate and load" not in changed
-
-
-def test_check_builds_no_planner(monkeypatch):
-    from evaluation.policies import PolicySpec
-
+def test_refused_policies_fail_before_any_planner_or_file(monkeypatch, tmp_path):
     def refuse(self):
         raise AssertionError(f"built {self.text}")
 
     monkeypatch.setattr(PolicySpec, "make", refuse)
-    rep.check(TINY)  # every policy of every sweep: parsed and its options checked, none built
-    with pytest.raises(ValueError, match="bogus"):
-        rep.check(TINY.replace(da_policy="da-ppo:bogus=1"))
+    bogus = TINY.replace(da_policy="da-ppo:bogus=1")  # a da-ppo string: settings accept it
+    for call in (study.estimate, study.run):
+        with pytest.raises(ValueError, match="bogus"):
+            call("reproduce", bogus, tmp_path / "out")
+    with pytest.raises(ValueError, match="--da-metrics"):
+        study.run("reproduce", TINY.replace(da_metrics=str(tmp_path / "no.csv")), tmp_path / "out")
+    assert not (tmp_path / "out").exists()
 
 
 def test_policy_aliases_are_resolved_once():
-    assert rep.label("centralized:tau_c=10") == rep.label("centralized:tau=10")
-    assert rep.label("centralized:tau=10") != rep.label("centralized")
-    model = rep.COST_MODEL
+    assert study.label("centralized:tau_c=10") == study.label("centralized:tau=10")
+    assert study.label("centralized:tau=10") != study.label("centralized")
+    assert study.label("da-ppo:greedy=false") == "DA-PPO (sampled)"
     spellings = ("centralized:tau=10", "centralized:tau_c=10")
-    cost = {p: model.run_cpu_s(p, 3, 25, 100) for p in spellings}
+    cost = {p: COST_MODEL.run_cpu_s(p, 3, 25, 100) for p in spellings}
     assert len(set(cost.values())) == 1
-    assert model.run_cpu_s("centralized", 3, 25, 100) != cost["centralized:tau=10"]
-    twin = rep._greedy_twin("da-ppo:checkpoint=runs/x.pt")
-    assert twin == "da-ppo:checkpoint=runs/x.pt,greedy=false"
+    assert COST_MODEL.run_cpu_s("centralized", 3, 25, 100) != cost["centralized:tau=10"]
 
 
 def test_cost_model_coefficients_act_on_their_planner_only():
-    base = rep.CostModel()
+    import dataclasses
+
+    base = CostModel()
     slow = dataclasses.replace(base, rh_ms_per_slot_moving=2 * base.rh_ms_per_slot_moving)
     args = (3, 25, 100)
     assert slow.run_cpu_s("receding-horizon", *args) > base.run_cpu_s("receding-horizon", *args)
@@ -404,25 +544,24 @@ def test_cost_model_coefficients_act_on_their_planner_only():
         assert slow.run_cpu_s(p, *args) == base.run_cpu_s(p, *args), p
     static = base.run_cpu_s("receding-horizon", *args, static=True)
     assert static == slow.run_cpu_s("receding-horizon", *args, static=True)
-    exps = rep.plan(TINY)
-    est = rep.estimate(exps, Path("nonexistent"), jobs=1, model=slow)
-    assert est["cpu_s"] > rep.estimate(exps, Path("nonexistent"), jobs=1)["cpu_s"]
 
 
 def test_settings_take_numpy_numbers_and_lists():
-    s = rep.Settings(runs=np.int64(3), grid_maps=[2, 4], grid_speeds=np.array([0.8, 3.0]))
+    s = study.StudySettings(runs=np.int64(3), grid_maps=[2, 4], grid_speeds=np.array([0.8, 3.0]))
     assert s.runs == 3 and type(s.runs) is int
     assert s.grid_maps == (2, 4) and s.grid_speeds == (0.8, 3.0)
     with pytest.raises(ValueError, match="jobs=0"):
-        rep.Settings(jobs=0)
+        study.StudySettings(jobs=0)
     with pytest.raises(ValueError, match="grid_ues"):
-        rep.Settings(grid_ues=())
+        study.StudySettings(grid_ues=())
     with pytest.raises(ValueError, match="rh_policy"):
-        rep.Settings(rh_policy="hover")
+        study.StudySettings(rh_policy="hover")
+    with pytest.raises(ValueError, match="sa_policy"):
+        study.StudySettings(sa_policy="da-ppo")
 
 
 def test_cost_model_counts_the_receding_horizons_ue_groups_and_starts():
-    model = rep.COST_MODEL
+    model = COST_MODEL
     rh = "receding-horizon"
     # at the paper's size the UEs fit in the groups: the cap changes nothing
     assert model.run_cpu_s(f"{rh}:max_ue_groups=32", 3, 25, 100) == model.run_cpu_s(rh, 3, 25, 100)
@@ -441,21 +580,18 @@ def test_cost_model_counts_the_receding_horizons_ue_groups_and_starts():
 
 
 def test_paper_policies_are_in_the_table_and_set_from_the_command_line(capsys, tmp_path):
-    table = rep.table_policies(rep.Settings())
-    assert {"da-ppo-paper:greedy=false", "da-ppo-paper"} <= set(table)
-    assert "da-ppo-paper" not in rep.table_policies(rep.Settings(paper_policies=()))
-    assert rep.Settings(da_policy="da-ppo-paper:greedy=false").da_policy.startswith("da-ppo-p")
+    extra = study.StudySettings(figures=("extra",))
+    with_paper = _sizes(study.estimate("reproduce", extra, tmp_path))["moving-long"][0]
+    without = study.estimate("reproduce", extra.replace(paper_policies=()), tmp_path)
+    assert _sizes(without)["moving-long"][0] == with_paper - len(extra.paper_policies) == 12
+    assert study.StudySettings(da_policy="da-ppo-paper:greedy=false").da_policy.startswith("da-")
     with pytest.raises(ValueError, match="da_policy"):
-        rep.Settings(da_policy="sa-ppo")
+        study.StudySettings(da_policy="sa-ppo")
     base = ["reproduce", "--quick", "--estimate", "--out", str(tmp_path / "r")]
     assert cli.main([*base, "--paper-policies", "none"]) == 0
-    assert "da-ppo-paper" not in capsys.readouterr().out
-    assert rep.settings_argv(rep.Settings(paper_policies=())) == [
-        "--seed",
-        "0",
-        "--paper-policies",
-        "none",
-    ]
+    lines = capsys.readouterr().out.splitlines()
+    quick = study.study_settings("reproduce", quick=True, paper_policies=())
+    assert lines == study.estimate("reproduce", quick, tmp_path / "r")["text"]
     assert cli.main([*base, "--paper-policies", "da-ppo-paper:bogus=1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "'da-ppo-paper:bogus=1': unknown option" in err[0], err
@@ -465,17 +601,14 @@ def test_paper_policies_are_in_the_table_and_set_from_the_command_line(capsys, t
 
 
 def test_the_estimate_counts_a_run_of_another_planner_identity_as_pending(tmp_path):
-    import json
-
-    from evaluation.harness import run_sweep
-    from evaluation.store import run_paths
-
-    exp = rep.Experiment("tiny", "static", 2, 5, 0.8, ("hover", "da-ppo"), 2, 3, 0)
-    run_sweep(exp.config, list(exp.policies), 2, 3, 0, tmp_path / "sweeps" / "tiny",
-              progress=False, plots=False)  # fmt: skip
-    assert rep.estimate([exp], tmp_path, jobs=1)["runs_pending"] == 0
-    js = run_paths(tmp_path / "sweeps" / "tiny", "da-ppo", 1)[1]
+    s = TINY.replace(figures=("scale",), scale_ues=5, scale_runs=2, scale_steps=3)
+    s = s.replace(scale_rh_policy="receding-horizon:horizon=1,max_ue_groups=4,n_random_starts=0")
+    total = study.estimate("reproduce", s, tmp_path)["runs_total"]
+    assert study.estimate("reproduce", s, tmp_path)["runs_pending"] == total == 8
+    study.run("reproduce", s, tmp_path, **QUIET)
+    assert study.estimate("reproduce", s, tmp_path)["runs_pending"] == 0
+    js = run_paths(tmp_path / "sweeps" / "scale-M2-K5", "da-ppo", 1)[1]
     record = json.loads(js.read_text())
     record["planner_identity"]["tensors_sha256"] = "0" * 64  # played by other weights
     js.write_text(json.dumps(record))
-    assert rep.estimate([exp], tmp_path, jobs=1)["runs_pending"] == 1
+    assert study.estimate("reproduce", s, tmp_path)["runs_pending"] == 1

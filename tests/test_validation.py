@@ -266,7 +266,7 @@ VALIDATED = _validated_classes()
 def test_the_discovery_finds_the_settings_of_every_layer():
     names = {c.__name__ for c in VALIDATED}
     expected = {"ScenarioConfig", "MBSConfig", "RecedingHorizonSettings", "CentralizedSettings"}
-    assert expected | {"TrainConfig", "PPOConfig", "ModelConfig", "Settings"} <= names
+    assert expected | {"TrainConfig", "PPOConfig", "ModelConfig", "StudySettings"} <= names
 
 
 @pytest.mark.parametrize("cls", VALIDATED, ids=lambda c: f"{c.__module__}.{c.__name__}")

@@ -1,11 +1,10 @@
 """Run the notebooks in ``notebooks/`` and store them with their outputs.
 
-``python -m evaluation.notebooks`` executes every notebook at its full settings
-(``MAPOPT_NOTEBOOK_QUICK=0``) and writes it back in place, figures embedded, so that they
-show where the repository is browsed; ``--quick`` runs the quick settings instead, and names
-(``model_tour``) pick notebooks. The kernel starts in a temporary directory: nothing but the
-notebook itself is written. Needs the test extra (nbclient, nbformat, ipykernel):
-``python3 -m pip install -e '.[test]'``.
+``python3 studies/notebooks.py`` executes every notebook at its full settings
+(``MAPOPT_NOTEBOOK_QUICK=0``) and writes it back in place, figures embedded, so that they show
+where the repository is browsed; ``--quick`` runs the quick settings, and names (``model_tour``)
+pick notebooks. The kernel starts in a temporary directory: nothing but the notebook is written.
+Needs the test extra (nbclient, nbformat, ipykernel): ``python3 -m pip install -e '.[test]'``.
 """
 
 from __future__ import annotations
@@ -22,8 +21,8 @@ from mapopt.validation import InstanceOf, invalid_type, validate
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOK_DIR = ROOT / "notebooks"
-FIGURE_DPI = 80
-"""Resolution of the embedded figures (keeps a notebook well under 1 MB)."""
+FIGURE_DPI = 80  # resolution of the embedded figures (keeps a notebook well under 1 MB)
+PROG = "python3 studies/notebooks.py"
 
 
 def notebook_paths(names: list[str] | None = None) -> list[Path]:
@@ -66,9 +65,7 @@ def execute(path: Path, quick: bool, cwd: str | os.PathLike, timeout_s: int = 12
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m evaluation.notebooks", description=__doc__.split("\n\n")[1]
-    )
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[1])
     parser.add_argument("names", nargs="*", help="notebook stems (default: all)")
     parser.add_argument("--quick", action="store_true", help="the quick settings")
     args = parser.parse_args(argv)
@@ -77,15 +74,15 @@ def main(argv: list[str] | None = None) -> int:
         import nbformat
     except ImportError as err:
         print(
-            f"python -m evaluation.notebooks: {err.name} is missing; it comes with the test "
-            "extra: python3 -m pip install -e '.[test]'",
+            f"{PROG}: {err.name} is missing; it comes with the test extra: "
+            "python3 -m pip install -e '.[test]'",
             file=sys.stderr,
         )
         return 2
     try:
         paths = notebook_paths(args.names)
     except ValueError as err:
-        print(f"python -m evaluation.notebooks: {err}", file=sys.stderr)
+        print(f"{PROG}: {err}", file=sys.stderr)
         return 2
     for path in paths:
         with tempfile.TemporaryDirectory() as cwd:
