@@ -1,5 +1,6 @@
 """The ``mapopt`` command line: options derived from the config dataclasses (type, check,
-default); bad input ends with exit status 2 and one line on stderr, never a traceback."""
+default) and ``studies/cli.toml``; bad input ends with exit status 2 and one line on stderr,
+never a traceback."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import math
 import os
 import sys
 import time
+import tomllib
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -27,42 +29,10 @@ from mapopt.validation import AnyOf, Boolean, Constraint, Integer, Options, Real
 
 LARGE_SWEEP_S = 60.0  # a sweep estimated to take longer (wall) prints its estimate first,
 LARGE_SWEEP_BYTES = 2 * 2**30  # and so does one estimated to need more memory than this
-_FLAGS = {  # options not named as their field in kebab case (nested fields by dotted name)
-    **{"n_maps": "maps", "n_ues": "ues", "area_size_m": "area-m", "out_dir": "out"},
-    **{"resume_from": "resume", "rollout_workers": "workers", "scenario_preset": "preset"},
-    **{"ppo.learning_rate": "lr", "ppo.anneal_lr": "constant-lr"},
-    **{"scenario.episode_length_slots": "episode-slots", "scenario.mobility.model": "mobility"},
-    "scenario.observation.max_neighbour_ues": "neighbour-ues",
-}
-_NETWORK = ("n_maps", "area_size_m", "link.bandwidth_mode", "n_ues", "mobility.ue_speed_mps")
-_TRAIN_SKIP = ("scenario", "model", "ppo", "mask_infeasible_moves", "run_name", "progress")
-_TRAIN_NESTED = ("ppo.learning_rate", "ppo.anneal_lr", "scenario.episode_length_slots")
-_TRAIN_NESTED += ("scenario.mobility.model", "scenario.observation.max_neighbour_ues")
-_TRAIN_NESTED += ("scenario.reward.delta_mode", "model.link_features")
-_RESUMABLE = ("runs", "threads", "checkpoint_every", "backend", "address", "rollout_workers")
-_ALL, _JOBS = "simulate compare snapshot", AnyOf(Integer(1), Options((-1,)))
-_OPTIONS = (  # commands, flag, default, check (Constraint, choices, "path"; None: text), help
-    ("snapshot", "file", None, "path", "CSV or JSON file of UE positions, or - (stdin)"),
-    ("simulate compare", "--scenario", "moving", ("moving", "static"), "UEs on the move or not"),
-    (_ALL, "--preset", "paper", PRESETS, "ScenarioConfig.preset(NAME), the options on top"),
-    ("simulate", "--steps", 300, Integer(1), "slots to simulate (300)"),
-    ("compare", "--steps", 200, Integer(1), "slots per run (200)"),
-    ("compare", "--runs", 4, Integer(1), "seeded runs per policy (4)"),
-    (_ALL, "--seed", 0, Integer(0), "random seed (0)"),
-    ("compare", "--jobs", -1, _JOBS, "runs at once (-1: all cores, 1: in this process)"),
-    ("compare", "--policies", None, None, "comma-separated policy strings (default: below)"),
-    ("compare", "--out", None, "path", "output directory, the resume state (compare-HASH)"),
-    ("compare", "--backend", "local", ("local", "ray"), "this process or loky workers, or Ray"),
-    ("compare", "--address", None, None, "Ray cluster address (e.g. auto; default: a local Ray)"),
-    ("compare", "--energy-vertical-model", "climb_only", VERTICAL_MODELS, "energy of climbing"),
-    ("snapshot", "--method", "nlp", ("nlp", "kmeans", "grid"), "multi-start NLP, or M <= 2: grid"),
-    ("compare train reproduce robustness", "--no-progress", False, None, "no progress bar"),
-    ("compare", "--no-plots", False, None, "skip the PNG figures"),
-    (f"{_ALL} train", "--json", False, None, "print the result as JSON"),
-    ("train", "--clip-reading", None, ("asymmetric", "policy_value", "standard"), "PPO clip"),
-    ("reproduce robustness", "--quick", False, None, "tiny sizes: a smoke test of a few minutes"),
-    ("reproduce robustness", "--estimate", False, None, "print the plan and estimate, run none"),
-)  # fmt: skip
+_CLI = tomllib.loads((Path(__file__).parent / "studies" / "cli.toml").read_text())
+_FLAGS, _FIELDS, _TEXT = _CLI["flags"], _CLI["fields"], _CLI["text"]
+_CHECKS = {"positive": Integer(1), "seed": Integer(0), "jobs": AnyOf(Integer(1), Options((-1,)))}
+_CHECKS |= {"presets": PRESETS, "vertical_models": VERTICAL_MODELS}  # cli.toml's checks by name
 _UE_KEYS = ("x", "y", "z", "demand_bps")
 
 
@@ -111,9 +81,11 @@ def _reader(default: object, check: object, name: str, path: bool = False):
 
 
 def _add(p: argparse.ArgumentParser, command: str, base: object = None, fields=()) -> None:
-    """``command``'s rows of :data:`_OPTIONS`, then one option per dotted field of ``base``
+    """``command``'s options of ``studies/cli.toml``, then one option per dotted field of ``base``
     with its type, check and default (not given: None, the config keeps its own)."""
-    for _, flag, default, check, text in (r for r in _OPTIONS if command in r[0].split()):
+    for o in (o for o in _CLI["option"] if command in o["commands"].split()):
+        flag, default, check, text = o["flag"], o.get("default"), o.get("check"), o["help"]
+        check = tuple(check) if isinstance(check, list) else _CHECKS.get(check, check)
         kw: dict = {"choices": check} if isinstance(check, tuple) else {}
         if default is False:
             kw["action"] = "store_true"
@@ -124,6 +96,7 @@ def _add(p: argparse.ArgumentParser, command: str, base: object = None, fields=(
         *parents, last = name.split(".")
         owner = functools.reduce(getattr, parents, base)
         default, c = getattr(owner, last), type(owner)._parameter_constraints[last]
+        c = _CHECKS[_CLI["narrower"][name]] if name in _CLI["narrower"] else c
         inner, flag = getattr(c, "inner", c), _FLAGS.get(name, last).replace("_", "-")
         if isinstance(inner, Boolean):
             kw = {"action": "store_const", "const": not default}
@@ -154,7 +127,7 @@ def _setting(text: str) -> tuple[str, object]:
 
 
 def _scenario_options(p: argparse.ArgumentParser, command: str) -> None:
-    _add(p, command, ScenarioConfig(), _NETWORK[: 3 if command == "snapshot" else 5])
+    _add(p, command, ScenarioConfig(), _FIELDS["network"][: 3 if command == "snapshot" else 5])
     p.add_argument("--set", type=_setting, action="append", default=[], metavar="KEY=VALUE",
                    help="any ScenarioConfig field by dotted name, last (repeatable)")  # fmt: skip
 
@@ -201,29 +174,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     _check_size(cfg, ["hover"], 1, args.steps, 1, "local")
     r = {**simulate(cfg, args.steps, args.seed), "preset": args.preset}
     served = "n/a" if r["served_fraction"] is None else f"{r['served_fraction']:.3f}"
-    print(dumps_json(r) if args.json else f"hover, preset {args.preset}, M={cfg.n_maps}, "
-          f"K={cfg.n_ues}, {args.scenario} UEs, {args.steps} slots, seed {args.seed}: "
-          f"time-averaged sum-rate {r['sum_rate_mbps']:.1f} Mbps (demand "
-          f"{r['total_demand_mbps']:.1f} Mbps, served fraction {served}, MAP coverage "
-          f"{r['map_coverage']:.3f})")  # fmt: skip
+    shown = {"M": cfg.n_maps, "K": cfg.n_ues, "scenario": args.scenario, "served": served}
+    print(dumps_json(r) if args.json else _TEXT["simulate"].format(**r, **shown))
     return 0
-
-
-COLUMNS_HELP = """\
-columns of the table (one row per policy; means over runs, rates in Mbps):
-  R [Mbps]  time-averaged sum-rate R of problem P1, mean over the runs
-  ±95%      half-width of its 95 % t confidence interval over the runs
-  served    fraction of the demanded bits that were served
-  load      mean MAP load L_i(t) = n_i / K(t): share of the active UEs one MAP serves
-  cover     MAP coverage, the sum of L_i(t): share served by any MAP (not the MBS)
-  kJ/MAP    propulsion energy of one MAP over the run, kJ (rotary-wing model, Zeng 2019;
-            hovering costs about 0.17 kJ per 1 s slot), mean over the MAPs and runs
-  Mbit/J    delivered bits (sum-rate x slot duration, summed over the slots) per joule
-            of propulsion energy of all MAPs, Mbit/J, mean over the runs
-  viol      moves the environment had to change to keep the constraints, all runs
-  ms/slot   mean wall time of one decision (planner.act), one thread per planner
-  p95 ms    95th percentile of that decision time
-  fail      solver failures the planner counted (- if it keeps no count)"""
 
 
 def default_compare_out(cfg: ScenarioConfig, seed: int, steps: int, policies: list[str]) -> str:
@@ -243,16 +196,13 @@ def default_compare_out(cfg: ScenarioConfig, seed: int, steps: int, policies: li
 
 def _compare_options(p: argparse.ArgumentParser, command: str) -> None:
     from evaluation import policies as pol
+    from evaluation.harness import TABLE_HELP
 
     about = getattr(pol, "DESCRIPTIONS", {})
     names = "\n".join(f"  {name:<18} {about.get(name, '')}".rstrip() for name in pol.REGISTRY)
     p.formatter_class = argparse.RawDescriptionHelpFormatter
-    p.epilog = (
-        f"policies (options after ':' as key=value, separated by commas):\n{names}\n\n"
-        f"{COLUMNS_HELP}\n\nexamples: centralized:tau=200   receding-horizon:horizon=5,"
-        f"replan_every=1\ndefault --policies: {','.join(pol.DEFAULT_POLICIES)}\n(only those "
-        "available now; an explicitly named one that is unavailable is an error)"
-    )
+    text = {"names": names, "columns": TABLE_HELP, "defaults": ",".join(pol.DEFAULT_POLICIES)}
+    p.epilog = _TEXT["compare_help"].format(**text)
     _scenario_options(p, command)
 
 
@@ -298,13 +248,11 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     load = (
         "n/a" if None in (before, after) else f"{before:.2f} at the start, {after:.2f} at the end"
     )
-    print(f"preset {args.preset}, M={cfg.n_maps}, K={cfg.n_ues}, {args.scenario} UEs, {args.runs} "
-          f"runs x {args.steps} slots, seed {args.seed}; time-averaged sum-rate R with 95 % CI, "
-          f"propulsion energy ({energy.vertical_model} vertical model):\n{summary.table()}\n"
-          f"decision times: 1 thread per planner, --jobs "
-          f"{'-1 (all cores)' if args.jobs == -1 else args.jobs} ({args.backend} backend, "
-          f"{'in this process' if args.jobs == 1 else where}), {cores()} cores, load average "
-          f"{load}")  # fmt: skip
+    jobs = "-1 (all cores)" if args.jobs == -1 else args.jobs
+    where = "in this process" if args.jobs == 1 else where
+    text = {**vars(args), "M": cfg.n_maps, "K": cfg.n_ues, "table": summary.table(), "load": load}
+    text |= {"vertical_model": energy.vertical_model, "jobs": jobs, "where": where}
+    print(_TEXT["compare"].format(**text, cores=cores()))
     if worst := {p: s.violations for p, s in summary.policies.items() if s.violations}:
         print(f"warning: constraint violations (moves the env changed): {worst}")
     print(f"outputs: {', '.join(str(p) for p in summary.files.values())}")
@@ -339,9 +287,8 @@ def _read_ues(path: str, area_m: float | None = None) -> tuple[np.ndarray, np.nd
         raise ValueError(f"cannot read {path}: {why}") from None
     name, is_csv = "<stdin>" if path == "-" else path, not path.lower().endswith(".json")
     if is_csv := is_csv and text.lstrip()[:1] not in ("[", "{"):
-        lines = [
-            (i, r) for i, r in enumerate(csv.reader(text.splitlines()), 1) if "".join(r).strip()
-        ]
+        rows = enumerate(csv.reader(text.splitlines()), 1)
+        lines = [(i, r) for i, r in rows if "".join(r).strip()]
         if not lines:
             raise ValueError(f"{name}: empty file (expected a header x,y[,z][,demand_bps])")
         cols = [c.strip().lower() for c in lines[0][1]]
@@ -419,14 +366,11 @@ def _cmd_snapshot(args: argparse.Namespace) -> int:
     if args.json:
         print(dumps_json(out))
         return 0
-    print(f"{len(ues)} UEs, {len(pos)} MAPs, method {args.method}:")
-    print(f"{'MAP':>4} {'x [m]':>9} {'y [m]':>9} {'z [m]':>9} {'UEs':>5}")
-    for i, (x, y, z) in enumerate(pos):
-        print(f"{i:>4} {x:>9.2f} {y:>9.2f} {z:>9.2f} {out['ues_per_map'][i]:>5}")
+    print(_TEXT["snapshot"].format(**out))
+    for i, ((x, y, z), ues) in enumerate(zip(pos, out["ues_per_map"], strict=True)):
+        print(_TEXT["snapshot_map"].format(i=i, x=x, y=y, z=z, ues=ues))
     served = "n/a" if out["served_fraction"] is None else f"{out['served_fraction']:.3f}"
-    print(f"sum-rate {out['sum_rate_mbps']:.1f} Mbps (mean channel; demand "
-          f"{out['total_demand_mbps']:.1f} Mbps, served fraction {served}, "
-          f"{out['ues_on_mbs']} UEs on the MBS)")  # fmt: skip
+    print(_TEXT["snapshot_end"].format(**out, served=served))
     return 0
 
 
@@ -447,8 +391,8 @@ def _train_config_from(args: argparse.Namespace):
     from learned.train import TrainConfig, resume_config
 
     given = _given(args)
-    if "resume_from" in given:  # only _RESUMABLE may change; the others may repeat the saved
-        changes = {k: v for k, v in given.items() if k in _RESUMABLE}
+    if "resume_from" in given:  # only the resumable may change; the others may repeat the saved
+        changes = {k: v for k, v in given.items() if k in _FIELDS["resumable"]}
         try:
             progress = not args.no_progress
             cfg = resume_config(given["resume_from"], threads=1, progress=progress, **changes)
@@ -458,7 +402,7 @@ def _train_config_from(args: argparse.Namespace):
         saved["scenario_preset"] = _resumed_preset(given.get("scenario_preset"), cfg)
         for name, value in {**given, "clip_reading": args.clip_reading}.items():
             kept = saved[name] if name in saved else functools.reduce(getattr, name.split("."), cfg)
-            if value is not None and name not in _RESUMABLE and value != kept:
+            if value is not None and name not in _FIELDS["resumable"] and value != kept:
                 flag = _FLAGS.get(name, name.split(".")[-1]).replace("_", "-")
                 raise ValueError(f"--{flag} cannot be set when resuming (the run keeps the "
                                  "checkpoint's settings and directory)")  # fmt: skip
@@ -482,21 +426,18 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     cfg = _train_config_from(args)
     r = train(cfg)
-    m = {k: float(r.final_metrics.get(k, math.nan)) for k in ("reward_mean", "sum_rate_mbps")}
-    m["coverage"] = float(r.final_metrics.get("coverage", math.nan))
+    metrics = ("reward_mean", "sum_rate_mbps", "coverage")
+    m = {k: float(r.final_metrics.get(k, math.nan)) for k in metrics}
+    out = {"algo": cfg.algo, "preset": cfg.scenario_preset, "run_dir": str(r.run_dir)}
+    out |= {"metrics": str(r.metrics_path), "checkpoint": str(r.checkpoint_path)}
+    out |= {"policy": str(r.policy_path), "updates": r.updates_done, "runs": r.runs_done}
+    out |= {"agent_steps": r.agent_steps, "wall_s": round(r.wall_s, 1)}
+    out["interrupted"] = r.interrupted
     if args.json:  # strict JSON: a metric that does not exist yet is null
-        print(dumps_json({"algo": cfg.algo, "preset": cfg.scenario_preset,
-              "run_dir": str(r.run_dir), "metrics": str(r.metrics_path),
-              "checkpoint": str(r.checkpoint_path), "policy": str(r.policy_path),
-              "updates": r.updates_done, "runs": r.runs_done, "agent_steps": r.agent_steps,
-              "wall_s": round(r.wall_s, 1), "interrupted": r.interrupted,
-              **{k: v if math.isfinite(v) else None for k, v in m.items()}}))  # fmt: skip
+        print(dumps_json({**out, **{k: x if math.isfinite(x) else None for k, x in m.items()}}))
     else:
-        print(f"{cfg.algo} {'stopped after' if r.interrupted else 'trained'} {r.runs_done} runs "
-              f"({r.updates_done} updates, {r.wall_s:.0f} s); last update: reward "
-              f"{m['reward_mean']:.3f}, sum-rate {m['sum_rate_mbps']:.0f} Mbps, coverage "
-              f"{m['coverage']:.2f}; metrics {r.metrics_path}, checkpoint "
-              f"{r.checkpoint_path}")  # fmt: skip
+        done = "stopped after" if r.interrupted else "trained"
+        print(_TEXT["train"].format(**{**out, **m, "wall_s": r.wall_s, "done": done}))
     if r.interrupted:
         print(f"mapopt: interrupted; resume with --resume {r.checkpoint_path}", file=sys.stderr)
     return 130 if r.interrupted else 0
@@ -505,8 +446,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
 def _train_options(p: argparse.ArgumentParser, command: str) -> None:
     from learned.train import TrainConfig
 
-    fields = [f.name for f in dataclasses.fields(TrainConfig) if f.name not in _TRAIN_SKIP]
-    _add(p, command, TrainConfig(), [f for f in fields if "sha256" not in f] + [*_TRAIN_NESTED])
+    skip = _FIELDS["train_skip"]
+    fields = [f.name for f in dataclasses.fields(TrainConfig) if f.name not in skip]
+    names = [f for f in fields if "sha256" not in f] + _FIELDS["train_nested"]
+    _add(p, command, TrainConfig(), names)
 
 
 def _study_options(p: argparse.ArgumentParser, study: str) -> None:
@@ -536,27 +479,17 @@ def _cmd_study(args: argparse.Namespace) -> int:
     args.kept, start = args.out, time.monotonic()
     doc = Path(__file__).resolve().parents[1] / "docs" if getattr(args, "doc", False) else None
     result = st.run(args.study, s, args.out, doc_dir=doc, progress=not args.no_progress)
-    pages = [
-        str(f) for f in result.files.values() if Path(f).name in ("results.md", "robustness.md")
-    ]
+    names = ("results.md", "robustness.md")
+    pages = [str(f) for f in result.files.values() if Path(f).name in names]
     print(f"{args.study} done in {time.monotonic() - start:.0f} s: {' and '.join(pages)}")
     return 0
 
 
-_COMMANDS = {  # name: help, its options, its run
-    "simulate": ("one seeded episode, the MAPs hovering at their start", _scenario_options,
-                 _cmd_simulate),
-    "compare": ("every policy on the same seeded realisations: scores, CSV and figures",
-                _compare_options, _cmd_compare),
-    "snapshot": ("best static MAP positions for one set of UE positions (CSV columns "
-                 "x,y[,z][,demand_bps] or JSON)", _scenario_options, _cmd_snapshot),
-    "train": ("train DA-PPO or SA-PPO (Algorithm 1): OUT/<algo>-seed<S>/metrics.csv, "
-              "checkpoint.pt, policy.pt; Ctrl-C writes a checkpoint, --resume CKPT continues",
-              _train_options, _cmd_train),
-}  # fmt: skip
-_STUDY_HELP = {
-    "reproduce": "every figure of the paper's Section IV (and more): PNG, CSV, results.md",
-    "robustness": "the planner table and grid under the paper's and the realistic model",
+_RUN = {  # name: its options, its run
+    "simulate": (_scenario_options, _cmd_simulate),
+    "compare": (_compare_options, _cmd_compare),
+    "snapshot": (_scenario_options, _cmd_snapshot),
+    "train": (_train_options, _cmd_train),
 }
 
 
@@ -565,12 +498,13 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     import torch, the studies' their runner)."""
     parser = _Parser(prog="mapopt", description="Multi-MAP trajectory planning: the mapopt tools.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    commands = dict(_COMMANDS)
+    commands = dict(_RUN)
     if command not in commands:  # the studies, named by their runner
         from evaluation.study import STUDIES
 
-        commands |= {s: (_STUDY_HELP.get(s, s), _study_options, _cmd_study) for s in STUDIES}
-    for name, (text, options, run) in commands.items():
+        commands |= dict.fromkeys(STUDIES, (_study_options, _cmd_study))
+    for name, (options, run) in commands.items():
+        text = _CLI["commands"].get(name, name)
         p = sub.add_parser(name, help=text, description=text)
         if command in (None, name):
             options(p, name)

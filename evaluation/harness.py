@@ -12,19 +12,24 @@ thread pools at one thread: the same numbers, only the decision times differ.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import inspect
 import io
 import math
 import os
+import select
+import signal
 import subprocess
 import sys
 import time
+import tomllib
 import uuid
+from collections import namedtuple
 from collections.abc import Callable, Iterable, Iterator
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack, contextmanager, suppress
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
 
@@ -36,8 +41,8 @@ from mapopt.config import ScenarioConfig
 from mapopt.energy import RotaryWingConfig, slot_energy_j
 from mapopt.env.core import env_bytes
 from mapopt.planning import Planner, Rollout, rollout
-from mapopt.storage import as_path, atomic_write, make_directory
-from mapopt.units import BITS_PER_MBIT, BPS_PER_MBPS, J_PER_KJ, MS_PER_S
+from mapopt.storage import as_path, make_directory
+from mapopt.units import BPS_PER_MBPS, J_PER_KJ, MS_PER_S
 from mapopt.validation import available_memory_bytes, validate
 
 __all__ = ["BACKENDS", "COST_MODEL", "PER_SLOT_COLUMNS", "SUMMARY_KEYS", "CostModel", "Scores"]
@@ -46,20 +51,27 @@ __all__ += ["energy_model_to_json", "estimate_sweep", "format_duration", "planne
 __all__ += ["planner_seed", "run_energy_j", "run_episode", "scenario_seed", "summarise"]
 __all__ += ["write_outputs"]
 
+
+def _data(name: str) -> dict[str, Any]:  # a declaration of evaluation/studies/
+    return tomllib.loads((Path(__file__).parent / "studies" / name).read_text())
+
+
+_SCORES = _data("scores.toml")  # Scores' fields, the compare table and its description
 BACKENDS = ("local", "ray")
-SUMMARY_KEYS = ("sum_rate_mbps", "ci95_mbps", "served_fraction", "load", "coverage")
-SUMMARY_KEYS += ("violations", "decision_ms", "runs", "energy_per_map_kj")
-SUMMARY_KEYS += ("energy_per_map_ci95_kj", "bits_per_joule", "bits_per_joule_ci95")
+SUMMARY_KEYS = tuple(_SCORES["fields"])[: _SCORES["summary_keys"]]
 """Keys every entry of ``summary.json``'s ``policies`` has (more follow them)."""
 PER_SLOT_COLUMNS = ("policy", "t", "sum_rate_mbps_mean", "sum_rate_mbps_ci95", "load_mean")
 PER_SLOT_COLUMNS += ("coverage_mean", "energy_j_mean", "energy_j_ci95")
 """Columns of ``per_slot.csv``: per policy and slot t, means over runs and 95 % t half-widths;
 ``energy_j_*``: the propulsion energy of all MAPs together in slot t, J."""
-DECISION_THREADS = 1  # native threads each planner's decisions are measured with
+_TABLE = _SCORES["table"]
+_LINES = [f"  {c['header']:<9} " + ("\n" + " " * 12).join(c["help"]) for c in _TABLE["column"]]
+TABLE_HELP = "\n".join([_TABLE["title"], *_LINES])
+"""The description of :meth:`Summary.table`'s columns (``mapopt compare --help``)."""
 PARENT_POLL_S = 0.5  # how often a local worker checks that its parent is alive
 RAY_WATCH_POLL_S = 0.5  # how often the Ray watchdog notes the processes of its Ray instance
-_THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
-_THREAD_VARIABLES += ("BLIS_NUM_THREADS", "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
+_THREADS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+_THREADS += ("BLIS_NUM_THREADS", "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
 _SEED = v.Integer(0)  # a SeedSequence entropy or spawn key
 _ENERGY = v.Optional(v.InstanceOf(RotaryWingConfig))
 _Done = Callable[[tuple[dict[str, Any], dict[str, np.ndarray]]], None]
@@ -115,16 +127,8 @@ def planner_identity(planner: Planner) -> Any:
     return store.loads_json(store.dumps_json(ident, default=store.json_default))
 
 
-@dataclass(frozen=True)
-class _Sweep:
-    """What every task of a sweep shares (``cwd``: the driver's, where a Ray worker goes)."""
-
-    config: ScenarioConfig
-    seed: int
-    steps: int
-    fingerprint: str
-    sweep: str
-    cwd: str
+# What every task of a sweep shares (``cwd``: the driver's, where a Ray worker goes).
+_Sweep = namedtuple("_Sweep", "config seed steps fingerprint sweep cwd")
 
 
 def _task(job: _Sweep, policy: str, run: int) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
@@ -139,10 +143,8 @@ def _task(job: _Sweep, policy: str, run: int) -> tuple[dict[str, Any], dict[str,
         with _one_thread():
             out = run_episode(planner, job.config, s_seed, p_seed, job.steps)
     except Exception as err:
-        text = " ".join(str(err).split()) or type(err).__name__
-        raise PlannerRunError(
-            f"policy {policy!r} failed in run {run}: {type(err).__name__}: {text}"
-        ) from None
+        why = f"{type(err).__name__}: {' '.join(str(err).split()) or type(err).__name__}"
+        raise PlannerRunError(f"policy {policy!r} failed in run {run}: {why}") from None
     wall, demand = time.perf_counter() - wall, float(out.total_demand_bps.sum())
     record = {"policy": policy, "run": int(run), "seed": job.seed, "steps": job.steps,
               "scenario_seed": s_seed, "planner_seed": p_seed, "fingerprint": job.fingerprint,
@@ -169,8 +171,7 @@ def run_energy_j(
 
 def energy_model_to_json(energy: RotaryWingConfig) -> dict[str, Any]:
     """``summary.json``'s ``energy_model``: the fields (``RotaryWingConfig(**d)`` reads it)."""
-    validate("energy", energy, v.InstanceOf(RotaryWingConfig))
-    return {f.name: getattr(energy, f.name) for f in fields(energy)}
+    return dataclasses.asdict(validate("energy", energy, v.InstanceOf(RotaryWingConfig)))
 
 
 def _is_done(out: Path, job: _Sweep, policy: str, run: int, identity: Any) -> bool:
@@ -196,35 +197,20 @@ def _is_done(out: Path, job: _Sweep, policy: str, run: int, identity: Any) -> bo
     return False
 
 
-@dataclass(frozen=True)
-class Scores:
-    """One policy's scores over a sweep (an entry of ``summary.json``'s ``policies``): means over
-    runs, rates in Mbps, energies in kJ; ``*ci95*``: 95 % t half-widths (None with one run)."""
+def _to_dict(self: Any) -> dict[str, Any]:
+    """The JSON form, keys in field order (tuples as lists)."""
+    out = {f.name: getattr(self, f.name) for f in fields(self)}
+    return {k: list(x) if isinstance(x, tuple) else x for k, x in out.items()}
 
-    sum_rate_mbps: float  # the time-averaged sum-rate R (problem P1)
-    ci95_mbps: float | None
-    served_fraction: float | None  # served / demanded bits (None if nothing was demanded)
-    load: float  # MAP load L_i(t)
-    coverage: float  # share of the active UEs served by a MAP
-    violations: int  # moves the environment had to change, over every run
-    decision_ms: float  # wall time of one ``act`` call
-    runs: int
-    energy_per_map_kj: float  # one MAP's propulsion energy over the episode, mean over MAPs
-    energy_per_map_ci95_kj: float | None  # of the per-run mean over MAPs
-    bits_per_joule: float | None  # delivered bits per J of all MAPs (None if a run used none)
-    bits_per_joule_ci95: float | None
-    decision_ms_p95: float  # 95th percentile of the ``act`` wall time
-    solver_failures: int | None  # total of the planner's failure counts (None: it keeps none)
-    sum_rate_std_mbps: float | None  # standard deviation over runs (None with one run)
-    demand_mbps: float  # total demand per slot
-    load_per_map: tuple[float, ...]  # (M,) load of each MAP
-    per_run_sum_rate_mbps: tuple[float, ...]  # (runs,) time-averaged sum-rate of each run
-    energy_by_map_kj: tuple[float, ...]  # (M,) each MAP's propulsion energy over the episode
 
-    def to_dict(self) -> dict[str, Any]:
-        """The JSON form, keys in field order (tuples as lists)."""
-        out = {f.name: getattr(self, f.name) for f in fields(self)}
-        return {k: list(x) if isinstance(x, tuple) else x for k, x in out.items()}
+Scores = dataclasses.make_dataclass(
+    "Scores",
+    [(k, t) for k, (t, _) in _SCORES["fields"].items()],
+    frozen=True,
+    namespace={"__module__": __name__, "to_dict": _to_dict},
+)
+Scores.__doc__ = """One policy's scores over a sweep (an entry of ``summary.json``'s ``policies``):
+``studies/scores.toml``'s fields, means over runs, rates in Mbps, energies in kJ."""
 
 
 def _score(runs: list[dict], records: list[dict], config: ScenarioConfig, energy_model: Any):
@@ -234,15 +220,13 @@ def _score(runs: list[dict], records: list[dict], config: ScenarioConfig, energy
         out = ci95_halfwidth(x, **axis)
         return np.asarray(out) if axis else None if not math.isfinite(out) else float(out)
 
-    def stack(key: str) -> np.ndarray:
-        return np.stack([r[key] for r in runs])
-
     energy_j = np.stack([run_energy_j(r, config, energy_model) for r in runs])  # (N, T, M)
     map_kj, total_j = energy_j.sum(axis=1) / J_PER_KJ, energy_j.sum(axis=(1, 2))  # (N, M), (N,)
     bits = np.array([r["sum_rate_bps"].sum() for r in runs]) * config.slot_duration_s
     bits_j = bits / total_j if np.all(total_j > 0) else None
-    rate, demand = stack("sum_rate_bps") / BPS_PER_MBPS, stack("total_demand_bps") / BPS_PER_MBPS
-    load, coverage = stack("load"), stack("coverage")  # (N, T, M), (N, T)
+    keys = ("sum_rate_bps", "total_demand_bps", "load", "coverage")
+    rate, demand, load, coverage = (np.stack([r[k] for r in runs]) for k in keys)
+    rate, demand = rate / BPS_PER_MBPS, demand / BPS_PER_MBPS  # (N, T); load (N, T, M)
     ms = np.concatenate([r["decision_s"] for r in runs]) * MS_PER_S
     per_run, per_run_kj = rate.mean(axis=1), map_kj.mean(axis=1)
     served = [rec["served_fraction"] for rec in records if rec["served_fraction"] is not None]
@@ -297,24 +281,20 @@ class Summary:
                 "steps": self.steps, "runs": self.runs}  # fmt: skip
 
     def table(self) -> str:
-        """A plain-text table of the scores, one row per policy."""
-        head = (
-            f"{'policy':<28} {'R [Mbps]':>10} {'±95%':>8} {'served':>7} {'load':>6} "
-            f"{'cover':>6} {'kJ/MAP':>7} {'Mbit/J':>7} {'viol':>5} {'ms/slot':>8} "
-            f"{'p95 ms':>8} {'fail':>5}"
-        )
-        lines = [head, "-" * len(head)]
-        for name, s in self.policies.items():
-            ci = "n/a" if s.ci95_mbps is None else f"{s.ci95_mbps:.1f}"
-            served = "n/a" if s.served_fraction is None else f"{s.served_fraction:.3f}"
-            fail = "-" if s.solver_failures is None else str(s.solver_failures)
-            bpj = "n/a" if s.bits_per_joule is None else f"{s.bits_per_joule / BITS_PER_MBIT:.2f}"
-            lines.append(
-                f"{name:<28} {s.sum_rate_mbps:>10.1f} {ci:>8} {served:>7} {s.load:>6.3f} "
-                f"{s.coverage:>6.3f} {s.energy_per_map_kj:>7.1f} {bpj:>7} "
-                f"{s.violations:>5d} {s.decision_ms:>8.2f} {s.decision_ms_p95:>8.2f} {fail:>5}"
-            )
-        return "\n".join(lines)
+        """A plain-text table of the scores, one row per policy (``studies/scores.toml``)."""
+        t, cols = _TABLE, _TABLE["column"]
+        line = f"{{:<{t['name_width']}}}" + "".join(f" {{:>{c['width']}}}" for c in cols)
+
+        def text(x: Any, c: dict[str, Any]) -> str:
+            x = x / c["divide"] if x is not None and "divide" in c else x
+            return c["none"] if x is None else format(x, c["format"])
+
+        head = line.format(t["name_header"], *(c["header"] for c in cols))
+        rows = [
+            line.format(name, *(text(getattr(s, c["score"]), c) for c in cols))
+            for name, s in self.policies.items()
+        ]
+        return "\n".join([head, "-" * len(head), *rows])
 
 
 def _checked(config: Any, runs: Any, steps: Any, seed: Any, energy: Any, preset: Any) -> tuple:
@@ -394,13 +374,13 @@ def write_outputs(summary: Summary, plots: bool = True, root: Any = None) -> dic
     root = out if root is None else as_path("root", root)
     files = {"summary": out / "summary.json", "per_slot": out / "per_slot.csv"}
     store.write_json(files["summary"], summary.to_dict(), root=root)
-    buf = io.StringIO()
-    writer = csv.writer(buf)
-    writer.writerow(PER_SLOT_COLUMNS)
-    for policy, cols in summary.per_slot.items():
-        for t in range(summary.steps):
-            writer.writerow([policy, t] + [repr(float(cols[c][t])) for c in PER_SLOT_COLUMNS[2:]])
-    atomic_write(files["per_slot"], lambda f: f.write(buf.getvalue()), binary=False, root=root)
+    rows = (
+        [p, t, *(repr(float(cols[c][t])) for c in PER_SLOT_COLUMNS[2:])]
+        for p, cols in summary.per_slot.items()
+        for t in range(summary.steps)
+    )
+    csv.writer(buf := io.StringIO()).writerows([PER_SLOT_COLUMNS, *rows])
+    store.write_text(files["per_slot"], buf.getvalue(), root=root)
     if plots:
         from evaluation import plots as figures
 
@@ -418,15 +398,11 @@ def _one_thread() -> Iterator[None]:
     from threadpoolctl import threadpool_limits
 
     torch = sys.modules.get("torch")
-    threads = None if torch is None else torch.get_num_threads()
-    with threadpool_limits(limits=1):
-        try:
-            if torch is not None:
-                torch.set_num_threads(1)
-            yield
-        finally:
-            if torch is not None:
-                torch.set_num_threads(threads)
+    with threadpool_limits(limits=1), ExitStack() as undo:
+        if torch is not None:
+            undo.callback(torch.set_num_threads, torch.get_num_threads())
+            torch.set_num_threads(1)
+        yield
 
 
 def cores() -> int:
@@ -440,7 +416,6 @@ def cores() -> int:
 def _worker_init(parent_pid: int) -> None:
     """A local worker leaves Ctrl-C to the parent (which stops the workers), and a thread of it
     ends it once it is re-parented: its parent died (``kill -9`` included)."""
-    import signal
     import threading
 
     def watch() -> None:
@@ -475,14 +450,12 @@ def _execute_loky(tasks: list[tuple], jobs: int, done: _Done) -> None:
         finished, rest = wait(running, return_when=FIRST_COMPLETED)
         return [f.result() for f in finished], list(rest)
 
-    workers, clean = min(len(tasks), cores() if jobs == -1 else jobs), False
+    workers = min(len(tasks), cores() if jobs == -1 else jobs)
+    env, init = dict.fromkeys(_THREADS, "1"), (os.getpid(),)
     pool = ProcessPoolExecutor(
-        workers,
-        timeout=None,
-        initializer=_worker_init,
-        initargs=(os.getpid(),),
-        env=dict.fromkeys(_THREAD_VARIABLES, "1"),
+        workers, timeout=None, initializer=_worker_init, initargs=init, env=env
     )
+    clean = False
     try:
         _pump(tasks, workers, lambda task: pool.submit(_task, *task), wait_some, done, [])
         clean = True
@@ -492,8 +465,6 @@ def _execute_loky(tasks: list[tuple], jobs: int, done: _Done) -> None:
 
 def _proc_table() -> dict[int, tuple[int, str, str]]:
     """pid -> (parent pid, start time, state), from /proc ({} without it)."""
-    import os
-
     out = {}
     for name in os.listdir("/proc") if os.path.isdir("/proc") else ():
         try:
@@ -509,11 +480,6 @@ def _ray_watchdog(poll_s: float, known: dict[int, str]) -> None:
     """The Ray watchdog process: until the driver closes the pipe on its stdin (or dies), note
     every process below ``known`` (pid -> start time: a reused pid is not one); then kill them,
     three rounds (what they started meanwhile too)."""
-    import os
-    import select
-    import signal
-    import time
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's: it shuts Ray down
     rounds = 0
     while rounds < 3:
@@ -526,10 +492,8 @@ def _ray_watchdog(poll_s: float, known: dict[int, str]) -> None:
                    if pp in alive and p not in known and p != os.getpid()}  # fmt: skip
             known.update(new)
         for pid in (left := [p for p in alive if procs[p][2] != "Z"] if rounds else []):
-            try:
+            with suppress(OSError):
                 os.kill(pid, signal.SIGKILL)
-            except OSError:
-                pass
         if rounds and not left:
             return
         time.sleep(0.2 if rounds else 0.0)
@@ -571,26 +535,20 @@ def _execute_ray(tasks: list[tuple], jobs: int, address: str | None, done: _Done
             roots = {p: s for p, (pp, s, st) in _proc_table().items()
                      if pp == me and st != "Z" and p not in before}  # fmt: skip
             if address is None and roots:  # a local instance: its processes end with this one
-                source = inspect.getsource(_proc_table) + inspect.getsource(_ray_watchdog)
+                source = "import os, select, signal, time\nfrom contextlib import suppress\n"
+                source += inspect.getsource(_proc_table) + inspect.getsource(_ray_watchdog)
                 source += f"\n_ray_watchdog({RAY_WATCH_POLL_S!r}, {roots!r})\n"
-                pipe, quiet = subprocess.PIPE, subprocess.DEVNULL
-                watchdog = subprocess.Popen([sys.executable, "-c", source], stdin=pipe,
-                                            stdout=quiet, start_new_session=True)  # fmt: skip
-                finish.callback(_stop_watchdog, watchdog)
+                cmd, pipe = [sys.executable, "-c", source], subprocess.PIPE
+                watchdog = subprocess.Popen(
+                    cmd, stdin=pipe, stdout=subprocess.DEVNULL, start_new_session=True
+                )
+                finish.enter_context(watchdog)  # on exit: closes the pipe (it kills what
+                # ray.shutdown left, then ends) and waits for it
             finish.callback(ray.shutdown)
         finish.callback(lambda: [ray.cancel(ref, force=True) for ref in in_flight])
         remote = ray.remote(num_cpus=1, max_retries=0)(_task)
         limit = len(tasks) if jobs < 1 else jobs
         _pump(tasks, limit, lambda task: remote.remote(*task), wait_some, done, in_flight)
-
-
-def _stop_watchdog(watchdog: subprocess.Popen) -> None:
-    watchdog.stdin.close()  # it kills what ray.shutdown left, then exits
-    try:
-        watchdog.wait(timeout=10)
-    except subprocess.TimeoutExpired:
-        watchdog.kill()
-        watchdog.wait()
 
 
 def _ray_cause(err: BaseException) -> str:
@@ -602,52 +560,29 @@ def _ray_cause(err: BaseException) -> str:
 MAX_COST_S = 1e6  # largest CostModel coefficient (s or ms per unit): estimates stay finite
 MAX_COST_EXPONENT = 4.0  # largest exponent of CostModel's power laws (the fits: 0.5 to 1.5)
 MAX_COST_SIZE = 10**6  # largest reference size (MAPs, UEs, horizon, starts, tau_c)
-_TIME, _EXPONENT = v.Real(0, MAX_COST_S), v.Real(0, MAX_COST_EXPONENT)
-_SIZE, _STARTS = v.Integer(1, MAX_COST_SIZE), v.Integer(0, MAX_COST_SIZE)
 
 
-@dataclass(frozen=True)
+def _coefficients(cls: type) -> type:
+    """``cls`` as a frozen dataclass of ``studies/cost.toml``'s fields and defaults, each checked
+    by its kind: a float in [0, MAX_COST_S] (``*_exponent``: [0, MAX_COST_EXPONENT]), an integer
+    in [1, MAX_COST_SIZE] (``*_starts``: [0, MAX_COST_SIZE])."""
+    table = _data("cost.toml")
+    kinds = {(float, False): v.Real(0, MAX_COST_S), (float, True): v.Real(0, MAX_COST_EXPONENT)}
+    kinds |= {(int, False): v.Integer(1, MAX_COST_SIZE), (int, True): v.Integer(0, MAX_COST_SIZE)}
+    cls.__annotations__ = {k: type(x).__name__ for k, x in table.items()}
+    cls._parameter_constraints = {
+        k: kinds[type(x), k.endswith(("_exponent", "_starts"))] for k, x in table.items()
+    }
+    for k, x in table.items():
+        setattr(cls, k, x)
+    return dataclass(frozen=True)(cls)
+
+
+@_coefficients
 class CostModel(v.Validated):
     """CPU seconds of a sweep's runs: a hand fit to single runs, one at a time, one thread,
-    ``time.process_time``, on the development machine (2 cores); see ``docs/performance.md``."""
-
-    run_setup_s: float = 0.05  # per run: the environment's reset and the run's files
-    env_ms_per_slot: float = 0.5  # environment step and bookkeeping, per slot...
-    env_ms_per_link_slot: float = 0.007  # ... and per MAP-UE pair and slot
-    centralized_first_flight_s_per_map: float = 0.6  # tau_c = 1: the flight to the targets,
-    centralized_ms_per_map_slot: float = 1.7  # then per slot (KMeans and short searches),
-    centralized_slowdown_per_mps: float = 0.15  # more per m/s of UE speed above the reference
-    reference_speed_mps: float = 0.8
-    centralized_far_replan_s_per_map: float = 0.11  # tau_c > 1: a re-plan to far targets (the
-    centralized_far_tau_c: int = 100  # first; each one for static UEs and tau_c >= this)
-    centralized_replan_s_per_map_at_10: float = 0.0033  # a later one at tau_c = 10, times
-    centralized_replan_exponent: float = 0.8  # (tau_c / 10) ** this, at most a far one
-    rh_first_slot_s: float = 1.5  # NLP build and first slot, in proportion to its starts
-    rh_ms_per_slot_moving: float = 34.0  # a warm-started slot, moving UEs, and static ones;
-    rh_ms_per_slot_static: float = 15.0  # x (M / 3)^1.5 (C / 25)^0.5 H / 5, C: UE columns
-    rh_reference_maps: int = 3
-    rh_reference_ues: int = 25
-    rh_reference_horizon: int = 5
-    rh_reference_random_starts: int = 1  # the measured size, and its first-slot random starts
-    rh_fixed_starts: int = 2  # first-slot starts always made: hovering, to the KMeans targets
-    rh_maps_exponent: float = 1.5
-    rh_ues_exponent: float = 0.5
-    learned_load_s: float = 0.2  # DA-PPO / SA-PPO: the checkpoint; per slot
-    learned_ms_per_map_slot: float = 0.3  # max(min, per_map * M - offset) ms
-    learned_ms_offset: float = 0.2
-    learned_min_ms_per_slot: float = 0.3
-    reproduce_start_s: float = 8.0  # wall seconds of a study outside its runs...
-    sweep_s: float = 2.0  # ... and per sweep: starting workers, the summary and the figures
-
-    # by kind: coefficients in [0, MAX_COST_S], exponents in [0, MAX_COST_EXPONENT], sizes in
-    # [1, MAX_COST_SIZE], start counts in [0, MAX_COST_SIZE]
-    _parameter_constraints: ClassVar[dict[str, v.Constraint]] = {
-        name: (_EXPONENT if kind == "float" else _STARTS)
-        if name.endswith(("_exponent", "_starts"))
-        else (_TIME if kind == "float" else _SIZE)
-        for name, kind in __annotations__.items()
-        if kind in ("float", "int")
-    }
+    ``time.process_time``, on the development machine (2 cores); see ``docs/performance.md``.
+    Its coefficients, one field each, are ``studies/cost.toml``'s."""
 
     def _check(self) -> None:
         if self.rh_fixed_starts + self.rh_reference_random_starts < 1:
@@ -771,6 +706,10 @@ def estimate_sweep(
     """Time (:data:`COST_MODEL`) and peak memory of a sweep, as if no run were done: each process
     running episodes holds :data:`PROCESS_BYTES`, an episode's arrays, its run twice and every
     policy's planner; this one also one policy's runs and run 0 of each policy."""
+    runs, steps, _, _ = _checked(config, runs, steps, 0, None, None)
+    policies = [spec.text for spec in parse_policies(policies)]
+    jobs = validate("jobs", jobs, v.AnyOf(v.Integer(1), v.Options((-1,))))
+    validate("backend", backend, v.Options(BACKENDS))
     k, static = config.mobility.max_ues or config.n_ues, config.mobility.model == "static"
     stored, tasks = run_bytes(config, steps), runs * len(policies)
     in_process = jobs == 1 and backend == "local"
@@ -819,12 +758,10 @@ def run_sweep(
 
     Valid runs already in ``out_dir`` are kept. ``jobs``: runs at once (1: here; -1: all cores,
     or no cap on Ray); ``energy_model`` (default ``RotaryWingConfig()``) scores the energy;
-    ``preset``: the config preset's name, recorded; ``write_root`` (default ``out_dir``): every
-    write walks down from it without following a link. Holds ``out_dir/.lock`` throughout (a
-    second sweep raises :class:`~evaluation.store.DirectoryBusy`). ``ValueError`` (a
-    ``PolicyError`` for policies) on bad arguments, a planner that cannot be built or fails,
-    and an ``out_dir`` holding another sweep's runs.
-    """
+    ``preset``: the config preset's name, recorded; every write walks down from ``write_root``
+    (default ``out_dir``) without following a link. Holds ``out_dir/.lock`` (a second sweep
+    raises :class:`~evaluation.store.DirectoryBusy`). ``ValueError`` (``PolicyError``: policies)
+    on bad arguments, a planner that cannot be built or fails, another sweep's ``out_dir``."""
     runs, steps, seed, energy = _checked(config, runs, steps, seed, energy_model, preset)
     validate("backend", backend, v.Options(BACKENDS))
     jobs = validate("jobs", jobs, v.AnyOf(v.Integer(1), v.Options((-1,))))

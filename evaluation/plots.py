@@ -18,7 +18,16 @@ from typing import Any
 import numpy as np
 
 from mapopt.storage import atomic_write
-from mapopt.validation import InstanceOf, Integer, Options, Real, Vector, invalid, validate
+from mapopt.validation import (
+    InstanceOf,
+    Integer,
+    Options,
+    Real,
+    Vector,
+    as_float_array,
+    invalid,
+    validate,
+)
 
 MAX_OVERLAID = 4  # policies sharing one axes in compare's figures; more get a panel each
 DPI = 120
@@ -309,10 +318,11 @@ _LABEL_CROWD, _LABEL_COLUMN = (0.12, 0.05), (0.04, 0.035)
 def label_spots(xs: Sequence[float], ys: Sequence[float]) -> list[tuple[float, float] | None]:
     """Where to write each point's label (data coordinates; None: beside it): a crowd of
     points chained by nearness gets a column of labels right of it, ordered by y."""
-    x = _array("xs", xs)
+    x, y = as_float_array("xs", xs), as_float_array("ys", ys)  # finite reals only
     if x.ndim != 1:
         raise invalid("xs", xs, "a 1-d array")
-    y = _array("ys", ys, x.shape, " (that of xs)")
+    if y.shape != x.shape:  # either may be the wrong one: the message names both
+        raise invalid("ys", ys, f"an array of the shape of xs={x.shape}")
     span_x, span_y = (max(float(np.ptp(a)), 1e-12) if a.size else 1.0 for a in (x, y))
     near = np.abs(x[:, None] - x) < _LABEL_CROWD[0] * span_x
     near &= np.abs(y[:, None] - y) < _LABEL_CROWD[1] * span_y

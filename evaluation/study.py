@@ -33,6 +33,10 @@ from mapopt.storage import as_path, atomic_write, make_directory
 from mapopt.units import BITS_PER_MBIT, BPS_PER_MBPS, MS_PER_S
 from mapopt.validation import invalid, validate
 
+__all__ = ["STUDIES", "Experiment", "StudyResult", "StudySettings", "combine", "estimate"]
+__all__ += ["label", "learned_goals", "options", "orderings", "parse_figures", "plan", "run"]
+__all__ += ["scenario_config", "settled_start", "study_settings"]
+
 STUDIES: tuple[str, ...] = ("reproduce", "robustness")
 NOT_APPLICABLE = "n/a"  # beside stats' HOLDS, FAILS and UNSEPARATED
 _REPO = Path(__file__).resolve().parents[1]
@@ -50,7 +54,7 @@ REP, ROB = _decl("reproduce"), _decl("robustness")
 FIGURE_KEYS: tuple[str, ...] = tuple(REP["settings"]["figures"][0])
 TAU_VALUES: tuple[int, ...] = tuple(REP["tau_values"])
 DEMAND_LABEL: str = REP["demand_label"]
-_TEXT = {**REP["text"], **ROB["text"]}
+_TEXT, _LONG = {**REP["text"], **ROB["text"]}, "moving-long"  # the long moving experiment
 _FIGURES_OK = f"a comma-separated list of {', '.join(FIGURE_KEYS)} {REP['text']['figures_ok']}"
 
 
@@ -149,7 +153,7 @@ def settled_start(steps: int) -> int:
     >>> settled_start(1000), settled_start(60)
     (100, 20)
     """
-    return min(100, steps // 3)
+    return min(100, validate("steps", steps, mv.Integer(1)) // 3)
 
 
 def _twin(policy: str) -> str | None:
@@ -184,26 +188,17 @@ def _refs(refs: Sequence[str], s: Any, roles: dict | None = None) -> tuple[str, 
 
 
 def label(policy: str) -> str:
-    """A readable name of a policy string for legends and tables.
+    """A readable name of a policy string for legends and tables (reproduce.toml's [labels]).
 
     >>> label("centralized:tau=200"), label("da-ppo:greedy=false"), label("receding-horizon")
     ('Centralized Ben. (τc = 200)', 'DA-PPO (sampled)', 'Receding horizon')
     """
     spec = parse_policy(policy)
-    opts, name = spec.options, spec.name
-    mode = "greedy" if opts.get("greedy", True) else "sampled"
-    if name == "centralized":
-        return f"Centralized Ben. (τc = {int(opts.get('tau_c', 1))})"
-    if name == "da-ppo-realistic":
-        return f"DA-PPO retrained, realistic ({mode})"
-    if name in ("da-ppo-paper", "sa-ppo-paper"):
-        return f"{name.removesuffix('-paper').upper()} paper ({mode})"
-    if name in ("da-ppo", "sa-ppo"):
-        return f"{name.upper()} ({mode}{', own checkpoint' if 'checkpoint' in opts else ''})"
-    if name == "receding-horizon":
-        given = ", ".join(f"{k}={v}" for k, v in opts.items())
-        return "Receding horizon" + (f" ({given})" if given else "")
-    return {"hover": "Hover", "random": "Random"}.get(name, policy)
+    opts, given = spec.options, ", ".join(f"{k}={v}" for k, v in spec.options.items())
+    mode, own = "greedy" if opts.get("greedy", True) else "sampled", "checkpoint" in opts
+    fields = dict(mode=mode, own=", own checkpoint" * own, given=given and f" ({given})")
+    text = REP["labels"].get(spec.name)
+    return policy if text is None else text.format(tau=int(opts.get("tau_c", 1)), **fields)
 
 
 def short(policy: str) -> str:
@@ -418,14 +413,10 @@ def _fig_training(f, s, exps, done, fig_dir):
     return {f"{f['stem']}_png": Path(png), **_files(f, fig_dir, csv=(head, rows)), "rows": rows}
 
 
-PER_SLOT = "policy planner t sum_rate_mbps_mean sum_rate_mbps_ci95 load_mean coverage_mean"
-PER_SLOT = [*PER_SLOT.split(), "demand_mbps_mean"]
-
-
 def _fig_rate(f, s, exps, done, fig_dir):
     """R(t) of each sweep (figure 4: static and moving; figure 5: with L(t) below)."""
     pols, sums, rows = _refs(f["policies"], s), [done[e.name] for e in exps], []
-    colours, scenario = plots.policy_colours(list(pols)), ["scenario"] * (len(exps) > 1)
+    colours, head = plots.policy_colours(list(pols)), ["scenario"] * (len(exps) > 1) + f["csv"]
     titles = [t.format(runs=sm.runs) for sm, t in zip(sums, f["titles"], strict=True)]
     panels = [_rate_panel(f, sm, pols, colours, t) for sm, t in zip(sums, titles, strict=True)]
     if f["kind"] == "rate_load":
@@ -434,10 +425,10 @@ def _fig_rate(f, s, exps, done, fig_dir):
     for e, sm in zip(exps, sums, strict=True):
         demand, c = _demand(sm), sm.per_slot
         for p, t in itertools.product(pols, range(sm.steps)):
-            cells = [e.scenario] * len(scenario) + [p, label(p), t]
-            cells += [*(c[p][k][t] for k in PER_SLOT[3:7]), demand[t]]
-            rows.append(dict(zip(scenario + PER_SLOT, cells, strict=True)))
-    return _files(f, fig_dir, panels, (scenario + PER_SLOT, rows))
+            cells = [e.scenario] * (len(exps) > 1) + [p, label(p), t]
+            cells += [*(c[p][k][t] for k in f["csv"][3:7]), demand[t]]
+            rows.append(dict(zip(head, cells, strict=True)))
+    return _files(f, fig_dir, panels, (head, rows))
 
 
 def _central(tau_c: int) -> str:
@@ -485,11 +476,6 @@ def _fig_planners_table(f, s, exps, done, fig_dir):
     return _files(f, fig_dir, csv=(t["csv"], rows), md=_table(t, rows) + "\n" + last)
 
 
-def _at(cells: Sequence[dict], p: str, *keys: str) -> list[np.ndarray]:
-    """Per key: (cells,) Gbps of planner ``p``'s scores in each cell (None: NaN)."""
-    return [_gbps(np.array([_nan(getattr(c[p], k)) for c in cells])) for k in keys]
-
-
 def _fig_grid(f, s, exps, done, fig_dir):
     """Generalisation grid: the grid's planners per (M, K, speed), bars per cell."""
     pols, t, rows, md_rows = list(exps[0].policies), REP["tables"][f["table"]], [], []
@@ -498,20 +484,25 @@ def _fig_grid(f, s, exps, done, fig_dir):
         sm, at = done[e.name], {"maps": e.maps, "ues": e.ues, "speed_mps": e.speed_mps}
         base, mine = sm.policies[ref].sum_rate_mbps, _planner_rows(sm, pols, **at)
         for r in mine:
-            ratio = r["sum_rate_mbps"] / base if base > 0 else None
-            rows.append({**r, "ratio_to_centralized": ratio})
+            rows.append(
+                {**r, "ratio_to_centralized": r["sum_rate_mbps"] / base if base > 0 else None}
+            )
         md_row = {**at, "demand": sm.policies[ref].demand_mbps}
         md_row["ratio"] = sm.policies[da].sum_rate_mbps / base if base > 0 else math.nan
         md_row.update({f"m{i}": r["sum_rate_mbps"] for i, r in enumerate(mine)})
         md_rows.append({**md_row, **{f"c{i}": r["ci95_mbps"] for i, r in enumerate(mine)}})
     cell, panels = {(e.maps, e.ues, e.speed_mps): done[e.name].policies for e in exps}, []
+
+    def at(cs: list[dict], p: str, key: str) -> np.ndarray:  # (cells,) Gbps, None: NaN
+        return _gbps(np.array([_nan(getattr(c[p], key)) for c in cs]))
+
     for v, (b, m) in itertools.product(s.grid_speeds, enumerate(s.grid_maps)):
         cs = [cell[(m, k, float(v))] for k in s.grid_ues]
-        bars = {p: _at(cs, p, "sum_rate_mbps", "ci95_mbps") for p in pols}
+        bars = {p: (at(cs, p, "sum_rate_mbps"), at(cs, p, "ci95_mbps")) for p in pols}
         items = [plots.Bars(label(p), *bars[p], colours[p]) for p in pols]
+        items.append(plots.Marks(DEMAND_LABEL, at(cs, ref, "demand_mbps")))
         groups = [f["group"].format(ues=k) for k in s.grid_ues]
         title = f["panel"].format(maps=m, speed=v)
-        items.append(plots.Marks(DEMAND_LABEL, *_at(cs, ref, "demand_mbps")))
         panels.append(plots.Panel(title, "", f["ylabel"] * (b == 0), groups, items, ylim=(0, None)))
     size = _size(f, len(s.grid_maps), len(s.grid_speeds))
     md = _table(t, md_rows, [{"label": label(p)} for p in pols])
@@ -525,8 +516,18 @@ _KINDS.update(rate_load=_fig_rate, tau=_fig_tau, planners_table=_fig_planners_ta
 # -- the learned planner's goals (REP["goals"]: rows, a statistic kind each) ----------------
 
 
-def _goal_stat(g: dict, sm: harness.Summary, p: str, ref: str | None, other: str | None) -> Any:
+def _goal_stat(g: dict, done: dict, sweep: str, p: str, ref: str | None, other: str | None):
     """The values of one goal row and whether it holds (None: the row does not apply)."""
+    if g["kind"] == "lowest_cell":  # over the finished sweeps of the prefixes
+        mine = {n: sm.policies for n, sm in done.items() if n.startswith(tuple(g["sweeps"]))}
+        mine = {n: x for n, x in mine.items() if {p, ref} <= set(x)}
+        cells = {n: x[p].sum_rate_mbps / x[ref].sum_rate_mbps for n, x in mine.items()}
+        if not cells:
+            return None
+        worst = min(cells, key=cells.__getitem__)
+        below = sum(v < g["target"] for v in cells.values())
+        return {"lowest": cells[worst], "worst": worst, "below": below, "n": len(cells)}, below == 0
+    sm = done[sweep]
     if ref is not None and not {p, ref} <= set(sm.policies):
         return None
     runs = {q: np.asarray(sm.policies[q].per_run_sum_rate_mbps, dtype=float) for q in (p, ref) if q}
@@ -550,40 +551,26 @@ def _goal_stat(g: dict, sm: harness.Summary, p: str, ref: str | None, other: str
 
 def learned_goals(s: StudySettings, done: dict[str, harness.Summary]) -> list[dict[str, str]]:
     """The rows (goal, sweep, measured, verdict) of the goals declared on the finished sweeps."""
-    modes, rows, goals = _unique([s.da_policy, _twin(s.da_policy)]), [], REP["goals"]
-
-    def add(g, sweep, p, other=None, got=None):
-        ref = _refs([g["ref"]], s)[0] if "ref" in g else None
-        if (got := got or _goal_stat(g, done[sweep], p, ref, other)) is None:
-            return
-        v, ok = got
-        names = dict(planner=label(p), reference=ref and label(ref), other=other and label(other))
-        row = {"goal": g["goal"].format(**names, **v, target=g["target"]), "sweep": sweep}
-        verdict = ok if isinstance(ok, str) else HOLDS if ok else FAILS
-        rows.append({**row, "measured": g["measured"].format(**v), "verdict": verdict})
-
+    modes, goals, cases, rows = _unique([s.da_policy, _twin(s.da_policy)]), REP["goals"], [], []
     for sweep in _unique(n for g in goals if g["scope"] != "all" for n in g["sweeps"] if n in done):
         have = [p for p in modes if p in done[sweep].policies]
-        for p, g in itertools.product(have, goals):
-            if g["scope"] == "planner" and sweep in g["sweeps"]:
-                add(g, sweep, p)
-        for g in (g for g in goals if g["scope"] == "sweep" and sweep in g["sweeps"]):
-            if len(have) == 2:
-                add(g, sweep, have[0], have[1])
-    for g in (g for g in goals if g["scope"] == "all"):  # lowest_cell
-        ref, da, cells = _refs([g["ref"]], s)[0], s.da_policy, {}
-        for n, sm in done.items():
-            if n.startswith(tuple(g["sweeps"])) and {da, ref} <= set(sm.policies):
-                cells[n] = sm.policies[da].sum_rate_mbps / sm.policies[ref].sum_rate_mbps
-        if cells:
-            worst = min(cells, key=cells.__getitem__)
-            below = sum(v < g["target"] for v in cells.values())
-            v = {"lowest": cells[worst], "worst": worst, "below": below, "n": len(cells)}
-            add(g, g["sweeps"][0] + "*", da, got=(v, below == 0))
+        mine = [g for g in goals if sweep in g["sweeps"]]
+        cases += [(g, sweep, p, None) for p in have for g in mine if g["scope"] == "planner"]
+        cases += [(g, sweep, *have) for g in mine if g["scope"] == "sweep" and len(have) == 2]
+    cases += [(g, g["sweeps"][0] + "*", s.da_policy, None) for g in goals if g["scope"] == "all"]
+    for g, sweep, p, other in cases:
+        ref = _refs([g["ref"]], s)[0] if "ref" in g else None
+        if (got := _goal_stat(g, done, sweep, p, ref, other)) is not None:
+            (v, ok), names = got, dict(planner=label(p), reference=ref and label(ref))
+            goal = g["goal"].format(**names, other=other and label(other), **v, target=g["target"])
+            verdict = ok if isinstance(ok, str) else HOLDS if ok else FAILS
+            rows.append(
+                dict(goal=goal, sweep=sweep, measured=g["measured"].format(**v), verdict=verdict)
+            )
     return rows
 
 
-# -- reports: template blocks filled from the results ---------------------------------------
+# -- reports: the declared blocks of a template, filled from the results --------------------
 
 
 @functools.cache
@@ -598,6 +585,17 @@ def _template(name: str) -> dict[str, string.Template]:
 def _block(study: str, name: str, **fields: Any) -> str:
     """One block of the study's template, filled (a missing field is a KeyError, not a blank)."""
     return _template(_decl(study)["template"])[name].substitute(fields)
+
+
+def _page(study: str, v: dict[str, Any]) -> str:
+    """The study's page: its declared blocks whose switch is on, each filled from ``v`` (once
+    per item, with the item's fields, when the switch is a list)."""
+    blocks = []
+    for name, *switch in _decl(study)["page"]:
+        on = v[switch[0]] if switch else True
+        items = on if isinstance(on, list) else [{}] * bool(on)
+        blocks += [_block(study, name, **v | x) for x in items]
+    return "\n\n".join(blocks).rstrip() + "\n"
 
 
 def versions() -> dict[str, str]:
@@ -633,8 +631,8 @@ def settings_argv(study: str, s: StudySettings, figures: Sequence[str] | None = 
     return argv
 
 
-def _common(s: StudySettings, commit: str | None, **more: Any) -> dict[str, Any]:
-    """The fields every block may use: the settings as the pages write them, the stamp."""
+def _common(s: StudySettings, commit: str | None, command: str) -> dict[str, Any]:
+    """The fields every page has: the settings as the pages write them, the stamp."""
     out = dataclasses.asdict(s) | {k: list(getattr(s, k)) for k in ("grid_maps", "grid_ues")}
     out.update(grid_speeds=[float(v) for v in s.grid_speeds], tau_values=list(TAU_VALUES))
     out.update(jobs=s.jobs if s.jobs != -1 else "all cores", window=REP["window"])
@@ -645,20 +643,18 @@ def _common(s: StudySettings, commit: str | None, **more: Any) -> dict[str, Any]
         out[name] = ", ".join(f"`{p}`" for p in getattr(s, name)) or "none"
     out["when"] = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     out["versions"] = ", ".join(f"{k} {v}" for k, v in versions().items())
-    return {**out, "commit": commit or "unknown", "cores": harness.cores(), **more}
+    return {**out, "commit": commit or "unknown", "cores": harness.cores(), "command": command}
 
 
-def _scores_line(sm: harness.Summary, pols: Sequence[str]) -> str:
-    sc, fmt = sm.policies, _TEXT["score"]
+def _measured(sm: harness.Summary, pols: Sequence[str]) -> dict[str, str]:
+    """The scores line and, per policy, the phases: the settled sum-rate over slot windows (two
+    halves for runs of 400 slots or more), when 95 % of it is first reached, the early peak and
+    the settled load."""
+    sc, steps = sm.policies, sm.steps
     ci = {p: None if sc[p].ci95_mbps is None else _gbps(sc[p].ci95_mbps) for p in pols}
+    fmt = _TEXT["score"]
     parts = [_fill(fmt, label=label(p), mean=_gbps(sc[p].sum_rate_mbps), ci=ci[p]) for p in pols]
-    return "; ".join(parts) + _say("demand", demand=_gbps(sc[pols[0]].demand_mbps))
-
-
-def _phases_line(sm: harness.Summary, pols: Sequence[str]) -> str:
-    """Per policy: the settled sum-rate over slot windows (two halves for runs of 400 slots or
-    more), when 95 % of it is first reached, the early peak and the settled load."""
-    steps = sm.steps
+    scores = "; ".join(parts) + _say("demand", demand=_gbps(sc[pols[0]].demand_mbps))
     start, load_from = settled_start(steps), min(50, steps // 3)
     windows = [(start, steps // 2), (steps // 2, steps)] if steps >= 400 else [(start, steps)]
     at, parts = dict(last_early=start - 1, load_from=load_from, last=steps - 1), []
@@ -669,17 +665,17 @@ def _phases_line(sm: harness.Summary, pols: Sequence[str]) -> str:
         at.update(peak=int(np.argmax(rate[:start])) if start > 0 else 0)
         at.update(label=label(p), means=", ".join(means), load=load[load_from:].mean())
         parts.append(_say("phase", **at))
-    return "; ".join(parts)
+    return {"scores": scores, "phases": "; ".join(parts)}
 
 
-def _crossover(s: StudySettings, long: harness.Summary) -> str:
+def _crossover(s: StudySettings, long: harness.Summary) -> dict[str, Any]:
     """Where the centralized benchmark stops matching DA-PPO (overlapping 95 % CIs = match)."""
     da = long.policies[s.da_policy]
     low = da.sum_rate_mbps - (da.ci95_mbps or 0.0)
     scs = {t: long.policies[_central(t)] for t in TAU_VALUES}
     matching = [t for t, sc in scs.items() if sc.sum_rate_mbps + (sc.ci95_mbps or 0.0) >= low]
     which = "none" if not matching else "all" if len(matching) == len(TAU_VALUES) else "some"
-    return _block("reproduce", f"fig6_matches_{which}", matching=matching)
+    return {f"matches_{which}": True, "matching": matching}
 
 
 def _learning_summary(rows: Sequence[dict[str, Any]]) -> str:
@@ -695,82 +691,43 @@ def _learning_summary(rows: Sequence[dict[str, Any]]) -> str:
     return "; ".join(parts) + "."
 
 
-_FIG, _LONG = {f["stem"]: f for f in REP["figures"]}, "moving-long"
-
-
 def _results_md(r: StudyResult, command: str, commit: str | None) -> str:
-    """results.md for what has been done so far: template blocks filled from the results."""
+    """results.md for what has been done so far: the page's fields, from the results."""
     s, out, files, done, est = r.settings, r.out_dir, r.files, r.summaries, r.estimate
-    exps, B, long = {e.name: e for e in r.plan}, functools.partial(_block, "reproduce"), _LONG
-
-    def cmd(key: str) -> str:
-        argv = settings_argv("reproduce", s, [key])
-        return shlex.join(["mapopt", "reproduce", *argv, "--out", str(out)])
-
-    def sweeps(names: Iterable[str]) -> str:
-        lines = []
-        for n in names:
+    exps, B = {e.name: e for e in r.plan}, functools.partial(_block, "reproduce")
+    v = _common(s, commit, command) | {k: k in s.figures for k in FIGURE_KEYS}
+    v["took"] = f" in {harness.format_duration(r.wall_s['total'])}" if "total" in r.wall_s else ""
+    runs = dict(pending=est.get("runs_pending"), total=est.get("runs_total"))
+    v["computed_here"] = B("computed_here", **runs) if runs["pending"] != runs["total"] else ""
+    for k in s.figures:
+        argv = ["mapopt", "reproduce", *settings_argv("reproduce", s, [k]), "--out", str(out)]
+        v[f"command_{k}"] = shlex.join(argv)
+    for f in REP["figures"]:  # its image (or table), markdown, sweeps and measured lines
+        st, md = f["stem"], files.get(f"{f['stem']}_md")
+        has = {k: _rel(files[f"{st}_{k}"], out) for k in ("png", "csv") if f"{st}_{k}" in files}
+        v[f"{st}_md"] = md = md and md.read_text().strip()
+        if f["kind"] == "planners_table":
+            v[st] = B("table_done", table=md, csv=has["csv"]) if md else B("table_pending")
+        else:
+            v[st] = B("image", title=f["title"], **has) if "png" in has else B("image_pending")
+        names, lines = [e.name for e in _figure_sweeps(f, r.plan)], []
+        for n in names[: f.get("listed")]:
             took = f" ({harness.format_duration(r.wall_s[n])} wall)" if n in r.wall_s else ""
-            where, command = _rel(r.sweep_dir(n), out), exps[n].compare_command(r.root)
-            lines.append(B("sweep", dir=where, took=took, command=command))
-        return "\n".join(lines)
-
-    def image(stem: str) -> str:
-        if f"{stem}_png" not in files:
-            return B("image_pending")
-        png, csv = _rel(files[f"{stem}_png"], out), _rel(files[f"{stem}_csv"], out)
-        return B("image", title=_FIG[stem]["title"], png=png, csv=csv)
-
-    def table(stem: str) -> str:
-        if f"{stem}_md" not in files:
-            return B("table_pending")
-        md, csv = files[f"{stem}_md"].read_text().strip(), _rel(files[f"{stem}_csv"], out)
-        return B("table_done", table=md, csv=csv)
-
-    def fig(key: str, stem: str, **kw: Any) -> str:
-        return B(f"fig{key}", **common, figure_command=cmd(key), image=image(stem), **kw)
-
-    def measured(stem: str, name: str) -> str:
-        pol, sm = _refs(_FIG[stem]["policies"], s), done[name]
-        scores, phases = _scores_line(sm, pol), _phases_line(sm, pol)
-        return B(f"{stem[:4]}_measured", scenario=exps[name].scenario, scores=scores, phases=phases)
-
-    here = ""
-    if est and est["runs_pending"] != est["runs_total"]:
-        here = B("computed_here", pending=est["runs_pending"], total=est["runs_total"])
-    took = "" if "total" not in r.wall_s else f" in {harness.format_duration(r.wall_s['total'])}"
-    common = _common(s, commit)
-    blocks = [B("title"), *[B("quick")] * s.quick]
-    blocks.append(B("intro", **common, command=command, took=took, computed_here=here))
-    if "3" in s.figures:
-        blocks.append(fig("3", "fig3_learning"))
-        if "fig3_learning_csv" in files:
-            blocks.append(B("fig3_measured", learning_summary=_learning_summary(r.learning)))
-    if "4" in s.figures:
-        f4 = _FIG["fig4_sum_rate_static_moving"]["sweeps"]
-        blocks.append(fig("4", "fig4_sum_rate_static_moving", sweeps=sweeps(f4)))
-        blocks += [measured("fig4_sum_rate_static_moving", n) for n in f4 if n in done]
-    if "5" in s.figures:
-        blocks.append(fig("5", "fig5_sum_rate_long", sweeps=sweeps([long])))
-        blocks += [measured("fig5_sum_rate_long", long)] if long in done else []
-    if "6" in s.figures:
-        blocks.append(fig("6", "fig6_sum_rate_vs_tau"))
-        blocks += [_crossover(s, done[long])] if long in done else []
-    if "extra" in s.figures:
-        blocks += [B("table", **common), table("table_planners")]
-        grid = image("grid_generalisation")
-        blocks.append(B("grid", **common, figure_command=cmd("extra"), image=grid))
-        if "grid_generalisation_md" in files:
-            blocks.append(B("grid_done", table=files["grid_generalisation_md"].read_text().strip()))
-        example = sweeps([n for n in exps if n.startswith("grid-")][:1])
-        blocks.append(B("grid_command", figure_command=cmd("extra"), sweeps=example))
-        goals = learned_goals(s, done)
-        goals = [{**g, "verdict": f"**{v}**" if (v := g["verdict"]) == FAILS else v} for g in goals]
-        blocks += [B("goals", table=_table(REP["tables"]["goals"], goals))] * bool(goals)
-    if "scale" in s.figures:
-        scale = sweeps([n for n in exps if n.startswith("scale-")])
-        blocks += [B("scale", **common, sweeps=scale), table("table_scale")]
-    return "\n\n".join(blocks).rstrip() + "\n"
+            again = exps[n].compare_command(r.root)
+            lines.append(B("sweep", dir=_rel(r.sweep_dir(n), out), took=took, command=again))
+        v[f"{st}_sweeps"] = "\n".join(lines)
+        if "measured" in f:
+            pol, mine = _refs(f["policies"], s), [n for n in names if n in done]
+            mine = mine if f["key"] in s.figures else []
+            measured = [dict(scenario=exps[n].scenario, **_measured(done[n], pol)) for n in mine]
+            v[f["measured"]] = measured
+    v["learning_summary"] = _learning_summary(r.learning) if "fig3_learning_csv" in files else None
+    v |= {f"matches_{x}": False for x in ("none", "all", "some")}
+    v |= _crossover(s, done[_LONG]) if "6" in s.figures and _LONG in done else {}
+    goals = learned_goals(s, done) if "extra" in s.figures else []
+    goals = [{**g, "verdict": f"**{x}**" if (x := g["verdict"]) == FAILS else x} for g in goals]
+    v["goals_table"] = _table(REP["tables"]["goals"], goals) if goals else None
+    return _page("reproduce", v)
 
 
 def _plain(x: Any) -> Any:
@@ -877,8 +834,15 @@ def run(
     say = log if log is not None else (lambda text: print(text, file=sys.stderr, flush=True))
     command = command or shlex.join(["mapopt", study, *settings_argv(study, s), "--out", str(out)])
     r = (_reproduce if study == "reproduce" else _robustness)(s, out, None, progress, command, say)
-    if doc_dir is not None:
-        r.files.update(_copy_to_docs(study, r, Path(doc_dir)))
+    if doc_dir is not None:  # the report and its figures, never through a link planted there
+        doc_dir = Path(doc_dir)
+        make_directory(doc_dir / "figures", root=doc_dir)
+        for name, path in list(r.files.items()):
+            path, figure = Path(path), Path(path).parent == r.out_dir / "figures"
+            if figure or path.name == _decl(study)["report"]:
+                target, data = doc_dir / ("figures" * figure) / path.name, path.read_bytes()
+                atomic_write(target, lambda f, data=data: f.write(data), root=doc_dir)
+                r.files[f"doc_{name}"] = target
     return r
 
 
@@ -941,47 +905,30 @@ def _write_reproduce(r: StudyResult, command: str) -> None:
     _write_meta(r, "reproduce", command, commit, **more)
 
 
-def _copy_to_docs(study: str, r: StudyResult, doc_dir: Path) -> dict[str, Path]:
-    """The report and its figures into ``doc_dir``, never through a link planted in it."""
-    make_directory(doc_dir / "figures", root=doc_dir)
-    out, report = {}, _decl(study)["report"]
-    for name, path in list(r.files.items()):
-        path, figure = Path(path), Path(path).parent == r.out_dir / "figures"
-        if figure or path.name == report:
-            target, data = doc_dir / ("figures" if figure else "") / path.name, path.read_bytes()
-            atomic_write(target, lambda f, data=data: f.write(data), root=doc_dir)
-            out[f"doc_{name}"] = target
-    return out
-
-
 # -- robustness: reproduce's `extra` under both presets, compared on paired differences -----
 
 
-def _side_settings(s: StudySettings, preset: str, retrained: bool) -> StudySettings:
-    extra = (s.retrained,) if preset == ROB["retrained_side"] and retrained else ()
-    return s.replace(preset=preset, figures=tuple(ROB["side_figures"]), extra_policies=extra)
-
-
-def _retrained_status(s: StudySettings) -> str | None:
-    """None when the retrained DA-PPO can be built now, else why not; options its planner does
-    not take are a ``PolicyError``, not a pending policy."""
-    parse_policy(s.retrained).check_options()
-    return policies.available([s.retrained])[s.retrained]
-
-
 def _sides(s: StudySettings, out: Path) -> dict[str, tuple[StudySettings, Path]]:
-    """Each side's settings and sweeps root (the paper's: ``paper_dir`` when given)."""
-    ok, given = _retrained_status(s) is None, s.paper_dir is not None
-    roots = {p: Path(s.paper_dir) if p == "paper" and given else out / p for p in ROB["sides"]}
-    return {p: (_side_settings(s, p, ok), roots[p]) for p in ROB["sides"]}
+    """Each side's settings and sweeps root (the paper's: ``paper_dir`` when given); the
+    retrained DA-PPO joins its side when it can be built (options it does not take: a
+    ``PolicyError``, not a pending policy)."""
+    parse_policy(s.retrained).check_options()
+    extra = (s.retrained,) if policies.available([s.retrained])[s.retrained] is None else ()
+    sides = {}
+    for p in ROB["sides"]:
+        more = extra if p == ROB["retrained_side"] else ()
+        ss = s.replace(preset=p, figures=tuple(ROB["side_figures"]), extra_policies=more)
+        sides[p] = ss, Path(s.paper_dir) if p == "paper" and s.paper_dir is not None else out / p
+    return sides
 
 
 def _robustness_check(s: StudySettings) -> str | None:
     """Refuse a ``paper_dir`` that is no paper reproduction of these sizes, a side that fails
     :func:`check`; return why the retrained DA-PPO is pending (None: it runs)."""
-    why = _retrained_status(s)
-    for ss, _ in _sides(s, Path(".")).values():
+    sides = _sides(s, Path("."))
+    for ss, _ in sides.values():
         check(ss)
+    why = policies.available([s.retrained])[s.retrained]
     if s.paper_dir is None:
         return why
     where, flag = Path(s.paper_dir), f"--paper-dir {s.paper_dir}"
@@ -996,7 +943,7 @@ def _robustness_check(s: StudySettings) -> str | None:
         raise ValueError(f"{flag}: unreadable reproduce.json ({err})") from None
     if preset != "paper":
         raise ValueError(f"{flag}: a reproduction of the {preset!r} preset, not 'paper'")
-    for e in plan(_side_settings(s, "paper", False)):
+    for e in plan(sides["paper"][0]):
         try:  # a sweep not run there yet will be; one unreadable recomputes
             stored = store.loads_json((where / "sweeps" / e.name / "sweep.json").read_text())
             stored = stored.get("fingerprint")
@@ -1029,7 +976,7 @@ class Side:
 
 
 def _side(r: StudyResult) -> Side:
-    long, planners = r.summaries["moving-long"], {}
+    long, planners = r.summaries[_LONG], {}
     for p in long.policies:
         runs = [store.load_run(long.out_dir, p, i, config=long.config) for i in range(long.runs)]
         rate = np.stack([a["sum_rate_bps"] for a in runs]) / BPS_PER_MBPS
@@ -1129,37 +1076,37 @@ def _windows(steps: int) -> dict[str, tuple[int, int]]:
 
 
 def _tests(t: dict[str, Any], side: Side, roles: dict[str, str]) -> list[Test]:
-    """The tests of one declared test row (a KeyError: a planner it needs was not run)."""
-    a, b, ref = (t.get(k) for k in ("a", "b", "ref"))
-    a, b, ref = (roles[x[1:]] if x and x.startswith("$") else x for x in (a, b, ref))
-    kind, frac, pl, names = t["kind"], t.get("frac", 0.0), side.planners, {"a": short(a)}
-    names["b"] = b and short(b)
-    if isinstance(frac, str):
-        frac = -ROB["tolerances"][frac[1:]] if frac.startswith("-") else ROB["tolerances"][frac]
-    if kind == "decision":
-        da = pl[b]["decision_ms"]
-        diff = paired(pl[a]["decision_ms"], da)
-        return [Test(_say("decision", **names), diff, 0.0, float(da.mean()) or 1.0, "ms", (a, b))]
-    if kind == "order":
-        diff, scale = paired(side.rate(a), side.rate(b)), float(side.rate(ref or b).mean())
-        return [Test(_say("order", **names), diff, frac * scale, scale, planners=(a, b))]
-    if kind == "window":
-        rate = pl[a]["rate"]
-        (a0, a1), (b0, b1) = (_windows(rate.shape[1])[w] for w in t["w"])
-        x, y = rate[:, a0:a1].mean(axis=1), rate[:, b0:b1].mean(axis=1)
-        text, scale = _say("window", **names, a0=a0, a1=a1 - 1, b0=b0, b1=b1 - 1), float(y.mean())
-        return [Test(text, paired(x, y), frac * scale, scale, planners=(a,))]
-    if kind == "load":
-        w0, w1 = _windows(pl[a]["load"].shape[1])["load"]
-        da, c1 = (pl[p]["load"][:, w0:w1].mean(axis=1) for p in (a, b))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            less = np.where(c1 > 0, 1.0 - da / c1, np.nan)  # the share of b's load given up
-        above = t.get("above", True)
-        return [Test(_say("load", **names), interval(less), frac, 1.0, "", (a, b), above)]
-    out = []  # grid: per cell
-    for (m, k, v), cell in ((c, x) for c, x in side.grid.items() if a in x):
-        text, scale = _say("grid", **names, maps=m, ues=k, speed=v), float(cell[b].mean())
-        out.append(Test(text, paired(cell[a], cell[b]), frac * scale, scale, planners=(a, b)))
+    """The tests of one declared test row (a KeyError: a planner it needs was not run): per
+    case, the paired difference of two per-run quantities x - y (``load``: the share 1 - x/y)."""
+    a, b, ref = (roles[x[1:]] if x and x[0] == "$" else x for x in map(t.get, ("a", "b", "ref")))
+    kind, frac, tol, pl = t["kind"], t.get("frac", 0.0), ROB["tolerances"], side.planners
+    frac = (-tol[frac[1:]] if frac[0] == "-" else tol[frac]) if isinstance(frac, str) else frac
+
+    def of(p: str, key: str = "rate", w: tuple = (0, None)) -> np.ndarray:  # (N,): over slots w
+        return pl[p][key] if pl[p][key].ndim == 1 else pl[p][key][:, w[0] : w[1]].mean(axis=1)
+
+    if kind == "grid":  # per cell
+        cells = [(dict(maps=m, ues=k, speed=v), c) for (m, k, v), c in side.grid.items()]
+        cases = [(at, c[a], c[b]) for at, c in cells if a in c]
+    elif kind == "window":  # one planner, two slot windows
+        wa, wb = (_windows(pl[a]["rate"].shape[1])[w] for w in t["w"])
+        cases = [(dict(a0=wa[0], a1=wa[1] - 1, b0=wb[0], b1=wb[1] - 1), of(a, w=wa), of(a, w=wb))]
+    else:
+        key = {"order": "rate", "decision": "decision_ms", "load": "load"}[kind]
+        w = _windows(pl[a][key].shape[-1])["load"] if kind == "load" else (0, None)
+        cases = [({}, of(a, key, w), of(b, key, w))]
+    out, who, above = [], (a,) if kind == "window" else (a, b), t.get("above", True)
+    for more, x, y in cases:
+        text = _say(kind, a=short(a), b=b and short(b), **more)
+        if kind == "load":
+            with np.errstate(divide="ignore", invalid="ignore"):
+                less = np.where(y > 0, 1.0 - x / y, np.nan)  # the share of b's load given up
+            out.append(Test(text, interval(less), frac, 1.0, "", who, above))
+        else:
+            scale = float((of(ref) if ref else y).mean())
+            scale = (scale or 1.0) if kind == "decision" else scale
+            unit = "ms" if kind == "decision" else "Mbps"
+            out.append(Test(text, paired(x, y), frac * scale, scale, unit, who, above))
     return out
 
 
@@ -1227,23 +1174,6 @@ def check_claims(sides: dict[str, Side], cols: Sequence[dict]) -> dict[str, dict
     return out
 
 
-def _statement(claim: dict[str, Any]) -> str:
-    return claim["statement"].format(**{k: _pct(v) for k, v in ROB["tolerances"].items()})
-
-
-def _ratio(paper: Side, realistic: Side, p: str) -> float:
-    a = float(paper.rate(p).mean())
-    return float(realistic.rate(p).mean()) / a if a > 0 else math.nan
-
-
-def _iv(iv: Interval, sign: str = "") -> str:
-    return f"{iv.mean:{sign}.0f} ± {'n/a' if not math.isfinite(iv.ci95) else f'{iv.ci95:.0f}'}"
-
-
-def _mbs(paper: Side, realistic: Side, p: str) -> str:
-    return f"{_pct(paper.mbs(p), 1)} → {_pct(realistic.mbs(p), 1)}"
-
-
 def grid_rows(sides: dict[str, Side], cols: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per cell and column: DA-PPO / centralized tau_c = 1 (ratio of the means) and the
     half-width of the paired difference's interval over tau_c = 1's mean."""
@@ -1275,14 +1205,21 @@ def config_changes(paper: dict[str, Any], realistic: dict[str, Any]) -> list[str
     return [f"`{k}`: {a.get(k)!r} → {b.get(k)!r}" for k in keys]
 
 
-def _changed(claims: dict[str, dict[str, ClaimResult]]) -> list[str]:
-    """Claims whose verdict differs between the paper and the realistic (shipped) column."""
-    both = {k: row for k, row in claims.items() if {"paper", "realistic"} <= set(row)}
-    return [k for k, row in both.items() if row["paper"].verdict != row["realistic"].verdict]
+def _ratio(paper: Side, realistic: Side, p: str) -> float:
+    a = float(paper.rate(p).mean())
+    return float(realistic.rate(p).mean()) / a if a > 0 else math.nan
+
+
+def _iv(iv: Interval, sign: str = "") -> str:
+    return f"{iv.mean:{sign}.0f} ± {'n/a' if not math.isfinite(iv.ci95) else f'{iv.ci95:.0f}'}"
+
+
+def _statement(claim: dict[str, Any]) -> str:
+    return claim["statement"].format(**{k: _pct(v) for k, v in ROB["tolerances"].items()})
 
 
 class _Compare:
-    """The robustness page's rows, lines, tables and figures from the two sides."""
+    """The robustness page's rows, fields and figures from the two sides."""
 
     def __init__(self, s: StudySettings, sides: dict[str, Side], why: str | None) -> None:
         self.sides, (self.paper, self.realistic) = sides, sides.values()
@@ -1294,13 +1231,18 @@ class _Compare:
         self.common = [p for p in self.order if p in paper and p in real]
         self.flipped = [o for o in self.orders if o.flipped]
         self.cells = list(dict.fromkeys((r["maps"], r["ues"], r["speed_mps"]) for r in self.rows))
+        both = {k: row for k, row in self.claims.items() if {"paper", "realistic"} <= set(row)}
+        self.changed = [k for k, x in both.items() if x["paper"].verdict != x["realistic"].verdict]
+
+    def mbs(self, p: str) -> str:
+        return f"{_pct(self.paper.mbs(p), 1)} → {_pct(self.realistic.mbs(p), 1)}"
 
     def keeps(self, p: str, key: str = "keeps") -> str:
         """How much of its paper sum-rate ``p`` keeps and its MBS share under both presets."""
         if p not in self.common:
             return short(p)
-        ratio, mbs = _ratio(self.paper, self.realistic, p), _mbs(self.paper, self.realistic, p)
-        return _say(key, planner=short(p), kept=_pct(ratio), ratio=ratio, mbs=mbs)
+        ratio = _ratio(self.paper, self.realistic, p)
+        return _say(key, planner=short(p), kept=_pct(ratio), ratio=ratio, mbs=self.mbs(p))
 
     def flip(self, o: Ordering, key: str = "flip") -> str:
         why = "; ".join(self.keeps(p, "flip_why") for p in (o.first, o.second))
@@ -1308,36 +1250,27 @@ class _Compare:
         ab = dict(a=self.keeps(o.first), b=self.keeps(o.second))
         return _say(key, first=short(o.first), second=short(o.second), **ivs, **ab)
 
-    def why(self) -> list[str]:
-        """Per claim whose verdict changes, and per flip: the planners involved, their
-        realistic / paper ratio and their share of UEs left to the MBS under both presets."""
-        by, lines = {c["key"]: c for c in ROB["claims"]}, []
-        for key in _changed(self.claims):
-            was, now = self.claims[key]["paper"], self.claims[key]["realistic"]
-            who = dict.fromkeys(p for t in (was.deciding, now.deciding) if t for p in t.planners)
-            text = dict(statement=_statement(by[key]), involved="; ".join(map(self.keeps, who)))
-            lines.append(_say("why_claim", before=was.verdict, after=now.verdict, **text))
-        return lines + [self.flip(o, "why_flip") for o in self.flipped]
-
     def stat(self, fn: Callable[[list[str]], float], n: int, fmt: str) -> str:
         """A statistic across the planners both presets ran ("n/a" with fewer than ``n``)."""
         value = fn(self.common) if len(self.common) >= n else math.nan
         return f"{value:{fmt}}" if math.isfinite(value) else "n/a"
 
-    def tables(self) -> dict[str, str]:
-        """The page's tables and flip lines (planners, flips, claims, grid)."""
+    def fields(self) -> dict[str, str]:
+        """The page's tables, rankings, flips and why lines, and the two statistics."""
+        import scipy.stats
+
         T, planners, cells, paper, real = ROB["tables"], [], {}, self.paper, self.realistic
-        rank = {n: {p: i + 1 for i, p in enumerate(ranking(x))} for n, x in self.sides.items()}
+        rank = {n: ranking(x) for n, x in self.sides.items()}
         for p in self.order:
             row = {"planner": label(p), "policy": p, "ratio": "", "mbs": ""}
             for n, x in self.sides.items():
                 row[n], row[f"{n}_rank"] = "not run", ""
                 if p in x.planners:
-                    row[n], row[f"{n}_rank"] = _iv(interval(x.rate(p))), rank[n][p]
+                    row[n], row[f"{n}_rank"] = _iv(interval(x.rate(p))), rank[n].index(p) + 1
             if p in self.common:
                 a = float(paper.rate(p).mean())
                 row["ratio"] = f"{float(real.rate(p).mean()) / a:.3f}" if a > 0 else "n/a"
-                row["mbs"] = _mbs(paper, real, p)
+                row["mbs"] = self.mbs(p)
             elif p in real.planners:
                 row["mbs"] = _pct(real.mbs(p), 1)
             planners.append(row)
@@ -1360,9 +1293,30 @@ class _Compare:
                 at = {"maps": r["maps"], "ues": r["ues"], "speed_mps": r["speed_mps"]}
                 cell = cells.setdefault(tuple(at.values()), {**blank, **at})
                 cell.update({f"r{i}": r["ratio_to_centralized"], f"c{i}": r["ratio_ci95"]})
-        out = {"planners": _table(T["planners"], planners) + "\n" + last}
-        out.update(flips="\n".join(flips), claims=_table(T["claims"], claims, self.cols))
-        return out | {"grid": _table(T["grid"], list(cells.values()), self.cols)}
+        why, by = [], {c["key"]: c for c in ROB["claims"]}
+        for key in self.changed:  # the planners involved: their ratio and MBS share
+            was, now = self.claims[key]["paper"], self.claims[key]["realistic"]
+            who = dict.fromkeys(p for t in (was.deciding, now.deciding) if t for p in t.planners)
+            text = dict(statement=_statement(by[key]), involved="; ".join(map(self.keeps, who)))
+            why.append(_say("why_claim", before=was.verdict, after=now.verdict, **text))
+        why += [self.flip(o, "why_flip") for o in self.flipped]
+
+        def kendall(ps: list[str]) -> float:
+            x = [[float(side.rate(p).mean()) for p in ps] for side in (paper, real)]
+            return float(scipy.stats.kendalltau(*x).statistic)
+
+        def corr(ps: list[str]) -> float:
+            x, y = [real.mbs(p) for p in ps], [_ratio(paper, real, p) for p in ps]
+            return math.nan if np.std(x) == 0 or np.std(y) == 0 else float(np.corrcoef(x, y)[0, 1])
+
+        out = dict(kendall=self.stat(kendall, 2, ".2f"), correlation=self.stat(corr, 3, "+.2f"))
+        for n, x in rank.items():
+            out[f"{n}_ranking"] = ", ".join(f"{i + 1}. {short(p)}" for i, p in enumerate(x))
+        out["planners_table"] = _table(T["planners"], planners) + "\n" + last
+        out["claims_table"] = _table(T["claims"], claims, self.cols)
+        out["grid_table"] = _table(T["grid"], list(cells.values()), self.cols)
+        out.update(flips="\n".join(flips), why="\n".join(why) or B("why_none"))
+        return out
 
     def figures(self, fig_dir: Path) -> dict[str, Path]:
         """Where an answer changes (PNG, CSV): planners, the claims' margins, the grid's ratios."""
@@ -1383,8 +1337,9 @@ class _Compare:
         ys = [_ratio(self.paper, self.realistic, p) for p in self.common]
         points = plots.Points(xs, ys, [short(p) for p in self.common], colour["realistic"])
         if len(order) > len(self.common):
-            nan = [np.nan] * len(order)
-            rate.append(plots.Bars(f["retrained"], nan, None, colour["retrained"]))
+            rate.append(
+                plots.Bars(f["retrained"], [np.nan] * len(order), None, colour["retrained"])
+            )
         names, one = [short(p) for p in order], plots.Line(None, 1.0, None, "0.4", "--")
         panels = [plots.Panel(**f["rate"], groups=names, items=rate, xlim=(0, None))]
         panels.append(plots.Panel(**f["mbs"], groups=[""] * len(order), items=mbs))
@@ -1392,7 +1347,7 @@ class _Compare:
         title = f["suptitle"].format(runs=self.paper.planners[order[0]]["rate"].shape[0])
         size, csv = _size(f, 0, len(order)), (T["planners"]["csv"], rows)
         files = _files(f, fig_dir, panels, csv, size_in=size, suptitle=title)
-        keys, changed, dots, rows, f = list(self.claims), _changed(self.claims), [], [], F["claims"]
+        keys, dots, rows, f = list(self.claims), [], [], F["claims"]
         for col in self.cols:
             m = np.full((3, len(keys)), np.nan)
             for i, key in enumerate(keys):
@@ -1402,7 +1357,7 @@ class _Compare:
                     cells = [key, col["key"], res.deciding.label, res.verdict, *m[:, i]]
                     rows.append(dict(zip(T["claims"]["csv"], cells, strict=True)))
             dots.append(plots.Dots(col["title"], m[1], m[0], m[2], colour[col["key"]]))
-        shade = [i for i, k in enumerate(keys) if k in changed]
+        shade = [i for i, k in enumerate(keys) if k in self.changed]
         panel = plots.Panel(**f["panel"], groups=keys, items=dots, xlim=(*f["xlim"],), shade=shade)
         csv, size = (T["claims"]["csv"], rows), _size(f, 0, len(keys))
         files |= _files(f, fig_dir, [panel], csv, size_in=size)
@@ -1414,8 +1369,9 @@ class _Compare:
             ci = [by[c]["ratio_ci95"] if c in by else np.nan for c in self.cells]
             items.append(plots.Bars(col["title"], ratio, ci, colour[col["key"]]))
         items.append(plots.Line(None, 1.0, None, "k"))
-        share = f["tolerance"].format(share=_pct(1 - tol))
-        items.append(plots.Line(share, 1.0 - tol, None, "0.4", "--"))
+        items.append(
+            plots.Line(f["tolerance"].format(share=_pct(1 - tol)), 1.0 - tol, None, "0.4", "--")
+        )
         finite = [r["ratio_to_centralized"] for r in self.rows]
         top = max([1.3, *(v + 0.1 for v in finite if math.isfinite(v))])  # bars from 0; CIs clipped
         groups = [f["group"].format(maps=m, ues=k, speed=v) for m, k, v in self.cells]
@@ -1426,8 +1382,6 @@ class _Compare:
 
 def _robustness(s: StudySettings, out: Path, _root: Any, progress: bool, command: str, say):
     """Both sides (resuming; paper: in ``paper_dir`` when given), then figures, page and JSON."""
-    import scipy.stats
-
     from learned.policy import git_commit
 
     started, why = time.perf_counter(), _robustness_check(s)
@@ -1444,44 +1398,26 @@ def _robustness(s: StudySettings, out: Path, _root: Any, progress: bool, command
         r.wall_s[preset], r.sides[preset] = time.perf_counter() - t0, _side(rr)
     r.wall_s["total"] = time.perf_counter() - started
     c, commit, tol = _Compare(s, r.sides, why), git_commit(), ROB["tolerances"]
-    paper, real, B = c.paper, c.realistic, functools.partial(_block, "robustness")
     r.files.update(c.figures(make_directory(out / "figures", root=out)))
-    tables, changes = c.tables(), config_changes(paper.config, real.config)
-    tols = dict(match=_pct(tol["match"]), grid_tolerance=_pct(tol["grid"]))
-    common = _common(sides["realistic"][0], commit, **tols)
-    source = _say("paper_source", paper_dir=s.paper_dir)
-    intro = dict(command=command, took=harness.format_duration(r.wall_s["total"]))
-    intro.update(paper_source=source if s.paper_dir is not None else "`paper/sweeps`")
-    intro.update(computed=r.estimate["runs_pending"], total=r.estimate["runs_total"])
-    intro.update(paper_text=REP["presets"]["paper"], realistic_text=REP["presets"]["realistic"])
-    intro["changes"] = "\n".join(f"- {c}" for c in changes) or "- none"
-    blocks = [B("title"), *[B("quick")] * s.quick, B("intro", **common, **intro)]
-    blocks += [B("retrained_pending", **common, why=why)] if why is not None else []
-    blocks += [B("rule", **common), B("planners", **common, table=tables["planners"])]
-
-    def kendall(ps: list[str]) -> float:
-        x = [[float(side.rate(p).mean()) for p in ps] for side in (paper, real)]
-        return float(scipy.stats.kendalltau(*x).statistic)
-
-    def corr(ps: list[str]) -> float:
-        x, y = [real.mbs(p) for p in ps], [_ratio(paper, real, p) for p in ps]
-        return math.nan if np.std(x) == 0 or np.std(y) == 0 else float(np.corrcoef(x, y)[0, 1])
-
-    ranks = {}
-    for n, x in r.sides.items():
-        ranks[f"{n}_ranking"] = ", ".join(f"{i + 1}. {short(p)}" for i, p in enumerate(ranking(x)))
-    blocks.append(B("ranking", kendall=c.stat(kendall, 2, ".2f"), flips=tables["flips"], **ranks))
-    blocks += [B(k, **common, table=tables[k]) for k in ("claims", "grid")]
-    why_lines = "\n".join(c.why()) or B("why_none")
-    blocks.append(B("figures", why=why_lines, correlation=c.stat(corr, 3, "+.2f")))
-    page = "\n\n".join(blocks).rstrip() + "\n"
+    changes = config_changes(c.paper.config, c.realistic.config)
+    v = _common(sides["realistic"][0], commit, command) | c.fields() | {"retrained_why": why}
+    v.update(match=_pct(tol["match"]), grid_tolerance=_pct(tol["grid"]))
+    v.update(
+        took=harness.format_duration(r.wall_s["total"]),
+        changes="\n".join(f"- {x}" for x in changes) or "- none",
+    )
+    v["paper_source"] = "`paper/sweeps`"
+    if s.paper_dir is not None:
+        v["paper_source"] = _say("paper_source", paper_dir=s.paper_dir)
+    v.update(computed=r.estimate["runs_pending"], total=r.estimate["runs_total"])
+    v.update(paper_text=REP["presets"]["paper"], realistic_text=REP["presets"]["realistic"])
+    page = _page("robustness", v)
     r.files["robustness_md"] = store.write_text(out / ROB["report"], page, root=out)
-    planners = {}
+    planners, meta = {}, {}
     for n, x in r.sides.items():
         planners[n] = {q: dataclasses.asdict(interval(x.rate(q))) for q in ranking(x)}
         for i, q in enumerate(ranking(x)):
             planners[n][q].update(rank=i + 1, mbs_share=x.mbs(q))
-    meta = {}
     for p, (x, _) in sides.items():
         meta[p] = {"dir": p, "settings": x, "config": r.sides[p].config}
         meta[p]["estimate"] = r.estimate["sides"][p]
@@ -1490,23 +1426,3 @@ def _robustness(s: StudySettings, out: Path, _root: Any, progress: bool, command
     _write_meta(r, "robustness", command, commit, paper_dir=s.paper_dir, **more, grid=c.rows)
     r.wall_s["total"] = time.perf_counter() - started
     return r
-
-
-__all__ = [
-    "STUDIES",
-    "Experiment",
-    "StudyResult",
-    "StudySettings",
-    "combine",
-    "estimate",
-    "label",
-    "learned_goals",
-    "options",
-    "orderings",
-    "parse_figures",
-    "plan",
-    "run",
-    "scenario_config",
-    "settled_start",
-    "study_settings",
-]

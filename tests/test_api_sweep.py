@@ -93,6 +93,7 @@ NOT_SWEPT: dict[str, str] = {
     "evaluation.policies.PolicySpec": _RECORD,
     "evaluation.study.Experiment": _RECORD,
     "evaluation.harness.SweepEstimate": _RECORD,
+    "baselines.bound.BoundResult": _RECORD,
     "evaluation.study.StudyResult": _RECORD,
     "evaluation.plots.Line": _RECORD,
     "evaluation.plots.Bars": _RECORD,

@@ -274,7 +274,7 @@ def private_uses(
 ) -> list[str]:
     """The private names and modules of other project files that ``source`` (the text of
     ``module``) imports, or reaches as an attribute of an imported project module (``rep._x``
-    after ``from evaluation import reproduce as rep``), sorted; ``modules``: the project's
+    after ``from evaluation import store as st``), sorted; ``modules``: the project's
     module names, which tell a module from another imported name."""
     found: set[str] = set()
     bound: dict[str, str] = {}  # local name -> the project module it is bound to
@@ -360,27 +360,27 @@ def test_no_private_name_is_imported_across_files(path):
         ("evaluation.cli", "from evaluation._io import dumps_json", ["evaluation._io"]),
         ("mapopt.network", "def f():\n    import mapopt._matching\n", ["mapopt._matching"]),
         ("mapopt.network", "import mapopt._matching as m", ["mapopt._matching"]),
-        ("evaluation.robustness", "from .harness import _cores", ["evaluation.harness._cores"]),
+        ("evaluation.study", "from .harness import _cores", ["evaluation.harness._cores"]),
         (
-            "evaluation.robustness",
-            "from evaluation import reproduce as rep\nrep._write_csv(1)",
-            ["evaluation.reproduce._write_csv"],
+            "evaluation.study",
+            "from evaluation import store as st\nst._write_csv(1)",
+            ["evaluation.store._write_csv"],
         ),
         (
-            "evaluation.robustness",
-            "import evaluation.reproduce\nx = evaluation.reproduce._rel",
-            ["evaluation.reproduce._rel"],
+            "evaluation.cli",
+            "import evaluation.study\nx = evaluation.study._rel",
+            ["evaluation.study._rel"],
         ),
         (
             "studies.settled",
-            "import evaluation.reproduce as rep\ndef f():\n    return rep._versions()\n",
-            ["evaluation.reproduce._versions"],
+            "import evaluation.study as st\ndef f():\n    return st._versions()\n",
+            ["evaluation.study._versions"],
         ),
         # allowed: public names, dunders, other libraries' private names, one's own names
         ("evaluation.cli", "from evaluation.harness import cores", []),
         ("evaluation.cli", "from mapopt import __version__\nimport mapopt\nmapopt.__doc__", []),
         ("evaluation.cli", "import numpy as np\nx = np._NoValue", []),
-        ("evaluation.robustness", "from evaluation import reproduce as rep\nrep.write_csv", []),
+        ("evaluation.study", "from evaluation import store as st\nst.write_csv", []),
         ("evaluation.harness", "def _f():\n    pass\n\n_f()\nself._x = 1", []),
         ("evaluation.cli", "from evaluation.harness import Summary\nSummary._private", []),
     ],

@@ -448,7 +448,8 @@ def test_options_are_the_declared_settings_in_order():
     assert {"figures", "da_policy", "paper_policies", "preset"} <= set(rep)
     assert all(isinstance(v, str) and v for v in rep.values())
     rob = study.options("robustness")
-    assert set(rob) <= fields and {"paper_dir", "retrained"} <= set(rob)
+    # besides the settings, robustness's one switch of the runner: --doc (run(doc_dir=...))
+    assert set(rob) - fields == {"doc"} and {"paper_dir", "retrained"} <= set(rob)
     assert "figures" not in rob and "preset" not in rob  # both presets, the extra part only
     with pytest.raises(ValueError, match="study"):
         study.options("bogus")
