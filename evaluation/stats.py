@@ -102,4 +102,6 @@ def paired_ratio(a: Any, b: Any) -> tuple[float, float, float]:
     [1.091, 1.091, 1.091]
     """
     diff, ref = paired(a, b), float(np.mean(b))
+    if ref == 0.0:
+        raise invalid("b", b, "runs whose mean is not 0 (the reference of a ratio)")
     return float(np.mean(a)) / ref, 1.0 + diff.lo / ref, 1.0 + diff.hi / ref

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import inspect
 import math
+from collections.abc import Sequence
 from types import ModuleType
 from typing import Any
 
@@ -33,7 +34,15 @@ from scipy.optimize import brentq
 
 from mapopt.config import CARRIER_RANGE_HZ, ENVIRONMENT_PRESETS
 from mapopt.units import SPEED_OF_LIGHT_MPS
-from mapopt.validation import MAX_COORDINATE_M, Options, Real, as_float_array, invalid, validate
+from mapopt.validation import (
+    MAX_COORDINATE_M,
+    Options,
+    Real,
+    as_float_array,
+    invalid,
+    invalid_type,
+    validate,
+)
 
 __all__ = [
     "APERTURE_EDGE_TOLERANCE_DEG",
@@ -464,36 +473,40 @@ _LAW_ARGUMENTS = {
 }
 
 
-def evaluate_law(name: str, /, *args: Any) -> np.ndarray:
-    """The law ``name`` of :data:`LAWS` on numbers (numpy), every argument checked first.
+def evaluate_law(name: str, args: Sequence[Any]) -> np.ndarray:
+    """The law ``name`` of :data:`LAWS` on numbers (numpy), ``args`` its positional arguments
+    (a tuple), every one checked first.
 
     The kernels check nothing (they run over CasADi symbols too); this is their entry point
     for a user's numbers: each argument must be finite and, for a distance, height, angle,
     carrier or probability, within the bounds of docs/model.md section 2.1.
 
-    >>> round(float(evaluate_law("free_space_path_loss_db", 100.0, 28e9)), 2)
+    >>> round(float(evaluate_law("free_space_path_loss_db", (100.0, 28e9))), 2)
     101.39
-    >>> evaluate_law("free_space_path_loss_db", -1.0, 28e9)
+    >>> evaluate_law("free_space_path_loss_db", (-1.0, 28e9))
     Traceback (most recent call last):
     ...
-    ValueError: distance_m=-1.0 is invalid: must be a finite number in [0.001, ...]
+    ValueError: args[0] distance_m=-1.0 is invalid: must be a finite number in [0.001, ...]
     """
     law_name = validate("name", name, Options(LAWS))
     law = globals()[law_name]
     params = [
         p for p in inspect.signature(law).parameters.values() if p.kind is p.POSITIONAL_OR_KEYWORD
     ]
+    if isinstance(args, (str, bytes)) or not isinstance(args, (tuple, list)):
+        raise invalid_type("args", args, "a tuple of the law's arguments")
     if len(args) != len(params):
         raise invalid("args", args, f"{len(params)} values: {', '.join(p.name for p in params)}")
     checked = []
-    for param, value in zip(params, args, strict=True):
+    for i, (param, value) in enumerate(zip(params, args, strict=True)):
+        where = f"args[{i}] {param.name}"  # the law's own name of it
         if param.name == "scenario":
-            checked.append(validate("scenario", value, Options(tuple(TR36777_SCENARIOS))))
+            checked.append(validate(where, value, Options(tuple(TR36777_SCENARIOS))))
             continue
-        values = as_float_array(param.name, value)
+        values = as_float_array(where, value)
         rule = _LAW_ARGUMENTS.get(param.name)
         if rule is not None and values.size:  # an interval: its extremes decide
             for extreme in (values.min(), values.max()):
-                validate(param.name, float(extreme), rule)
+                validate(where, float(extreme), rule)
         checked.append(values)
     return np.asarray(law(*checked), dtype=float)

@@ -618,6 +618,14 @@ CALL_SAMPLES: dict[str, dict[str, Callable[[], Any]]] = {
     "evaluation.harness.planner_seed": {},
     "evaluation.harness.run_episode": {"scenario_seed": _const(0), "planner_seed": _const(1)},
     "evaluation.stats.paired": {"a": _array([1.0, 2.0, 3.0]), "b": _array([1.5, 2.5, 2.0])},
+    "evaluation.stats.paired_ratio": {
+        "a": _array([1.0, 2.0, 3.0]),
+        "b": _array([1.5, 2.5, 2.0]),
+    },
+    "mapopt.channel.evaluate_law": {
+        "name": _const("free_space_path_loss_db"),
+        "args": _const((100.0, 28e9)),
+    },
     "evaluation.harness.summarise": {"policies": _const(["hover"])},
     "evaluation.cli.simulate": {},
     "evaluation.study.label": {"policy": _const("da-ppo")},

@@ -163,23 +163,24 @@ def test_evaluate_law_is_the_kernel_on_valid_numbers(name):
         if q.kind is q.POSITIONAL_OR_KEYWORD
     ]
     args = [sample.get(q, 3.0) for q in params]
-    np.testing.assert_array_equal(ch.evaluate_law(name, *args), law(*args))
+    np.testing.assert_array_equal(ch.evaluate_law(name, tuple(args)), law(*args))
 
 
 @pytest.mark.parametrize(
     ("args", "field"),
     [
-        (("free_space_path_loss_db", 0.0, 28e9), "distance_m"),
-        (("free_space_path_loss_db", [10.0, np.nan], 28e9), "distance_m"),
-        (("free_space_path_loss_db", 10.0, 1.0), "carrier_hz"),
-        (("los_probability", 95.0, 9.6, 0.16), "elevation_deg"),
-        (("los_mixture_db", 1.5, 1.0, 2.0), "p_los"),
-        (("los_mixture_db", 0.5, "1", 2.0), "los_db"),
-        (("aerial_los_probability", 10.0, 30.0, "mars"), "scenario"),
+        (("free_space_path_loss_db", (0.0, 28e9)), "distance_m"),
+        (("free_space_path_loss_db", ([10.0, np.nan], 28e9)), "distance_m"),
+        (("free_space_path_loss_db", (10.0, 1.0)), "carrier_hz"),
+        (("los_probability", (95.0, 9.6, 0.16)), "elevation_deg"),
+        (("los_mixture_db", (1.5, 1.0, 2.0)), "p_los"),
+        (("los_mixture_db", (0.5, "1", 2.0)), "los_db"),
+        (("aerial_los_probability", (10.0, 30.0, "mars")), "scenario"),
+        (("free_space_path_loss_db", (10.0,)), "args"),
         (("free_space_path_loss_db", 10.0), "args"),
-        (("no_such_law", 1.0), "name"),
+        (("no_such_law", (1.0,)), "name"),
     ],
 )
 def test_evaluate_law_refuses_what_the_kernel_cannot_take(args, field):
-    with pytest.raises(ValueError, match=field):
+    with pytest.raises((ValueError, TypeError), match=field):
         ch.evaluate_law(*args)
