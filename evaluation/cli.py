@@ -388,11 +388,11 @@ def _train_config_from(args: argparse.Namespace):
     """The TrainConfig of ``mapopt train``: a fresh run, or one resumed from a checkpoint."""
     from learned.model import ModelConfig
     from learned.ppo import PPOConfig
-    from learned.train import TrainConfig, resume_config
+    from learned.train import RESUMABLE, TrainConfig, resume_config
 
     given = _given(args)
     if "resume_from" in given:  # only the resumable may change; the others may repeat the saved
-        changes = {k: v for k, v in given.items() if k in _FIELDS["resumable"]}
+        changes = {k: v for k, v in given.items() if k in RESUMABLE}
         try:
             progress = not args.no_progress
             cfg = resume_config(given["resume_from"], threads=1, progress=progress, **changes)
@@ -402,7 +402,7 @@ def _train_config_from(args: argparse.Namespace):
         saved["scenario_preset"] = _resumed_preset(given.get("scenario_preset"), cfg)
         for name, value in {**given, "clip_reading": args.clip_reading}.items():
             kept = saved[name] if name in saved else functools.reduce(getattr, name.split("."), cfg)
-            if value is not None and name not in _FIELDS["resumable"] and value != kept:
+            if value is not None and name not in RESUMABLE and value != kept:
                 flag = _FLAGS.get(name, name.split(".")[-1]).replace("_", "-")
                 raise ValueError(f"--{flag} cannot be set when resuming (the run keeps the "
                                  "checkpoint's settings and directory)")  # fmt: skip

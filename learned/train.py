@@ -416,6 +416,18 @@ _RESUME_FIXED = (
 )
 
 
+#: The TrainConfig fields a resumed run may change (the others are the saved run's).
+RESUMABLE = (
+    "runs",
+    "threads",
+    "checkpoint_every",
+    "progress",
+    "backend",
+    "address",
+    "rollout_workers",
+)
+
+
 def resume_config(checkpoint: str | Path, **changes: Any) -> TrainConfig:
     """The config of a training checkpoint, set to resume it, with ``changes``.
 
@@ -424,18 +436,9 @@ def resume_config(checkpoint: str | Path, **changes: Any) -> TrainConfig:
     run (``backend``, ``address``, ``rollout_workers``) may change; a run with
     ``rollout_block`` set continues with the same numbers on either backend.
     """
-    allowed = {
-        "runs",
-        "threads",
-        "checkpoint_every",
-        "progress",
-        "backend",
-        "address",
-        "rollout_workers",
-    }
-    bad = sorted(set(changes) - allowed)
+    bad = sorted(set(changes) - set(RESUMABLE))
     if bad:
-        raise ValueError(f"cannot change {bad} when resuming; allowed: {sorted(allowed)}")
+        raise ValueError(f"cannot change {bad} when resuming; allowed: {sorted(RESUMABLE)}")
     path = _as_checkpoint_path("checkpoint", checkpoint)
     ckpt = load_checkpoint(path, kind="training")
     data = dict(ckpt["train_config"])

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import math
+import signal
 
 import numpy as np
 import pytest
@@ -1152,6 +1154,38 @@ def test_training_figure_from_csvs(tiny_run, tmp_path):
         plot_training_rewards({"DA-PPO": tiny_run.metrics_path}, tmp_path / "j.png", window=0)
 
 
+#: Seconds a command that must be refused may take (a refusal is immediate; an accepted
+#: default training run would take hours).
+REFUSAL_S = 60
+
+
+@contextlib.contextmanager
+def _fails_after(seconds: int, what: object):
+    """Raise AssertionError in the main thread when the block runs past ``seconds``."""
+
+    def expire(signum, frame):
+        raise AssertionError(f"{what} ran for {seconds} s instead of being refused")
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.alarm(seconds)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+def test_the_refusal_timer_stops_a_long_block():
+    import time
+
+    start = time.monotonic()
+    with pytest.raises(AssertionError, match="instead of being refused"):
+        with _fails_after(1, "a busy loop"):
+            while time.monotonic() - start < 10:
+                pass
+    assert time.monotonic() - start < 5
+
+
 def test_cli_train_and_resume(tmp_path, capsys):
     from evaluation.cli import main
 
@@ -1196,7 +1230,8 @@ def test_cli_train_and_resume(tmp_path, capsys):
         ["train", "--resume", str(ckpt), "--seed", "5"],
         ["train", "--algo", "sa-ppo", "--seed", "2", "--out", str(tmp_path)] + common,
     ):
-        assert main(argv) == 2, argv
+        with _fails_after(REFUSAL_S, argv):  # accepted by mistake: it fails, it does not train
+            assert main(argv) == 2, argv
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and err.startswith("mapopt: error:"), (argv, err)
 
