@@ -96,7 +96,6 @@ def _add(p: argparse.ArgumentParser, command: str, base: object = None, fields=(
         *parents, last = name.split(".")
         owner = functools.reduce(getattr, parents, base)
         default, c = getattr(owner, last), type(owner)._parameter_constraints[last]
-        c = _CHECKS[_CLI["narrower"][name]] if name in _CLI["narrower"] else c
         inner, flag = getattr(c, "inner", c), _FLAGS.get(name, last).replace("_", "-")
         if isinstance(inner, Boolean):
             kw = {"action": "store_const", "const": not default}

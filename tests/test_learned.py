@@ -1209,7 +1209,7 @@ def test_cli_train_and_resume(tmp_path, capsys):
         ["train", "--algo", "da-ppo", "--runs", "0"],
         ["train", "--algo", "xx"],
         ["train", "--algo", "da-ppo", "--lr", "-1"],
-        ["train", "--algo", "da-ppo", "--neighbour-ues", "0"],
+        ["train", "--algo", "da-ppo", "--neighbour-ues", "-1"],
         ["train", "--resume", str(ckpt), "--neighbour-ues", "18"],
         ["train", "--algo", "da-ppo", "--delta-mode", "linear"],
         ["train", "--resume", str(ckpt), "--delta-mode", "none"],
@@ -1248,6 +1248,10 @@ def test_cli_train_backend_options(tmp_path, capsys):
     cfg = config("--rollout-block", "2")
     assert (cfg.backend, cfg.rollout_block) == ("local", 2)
     assert config().rollout_block is None
+    # --neighbour-ues takes what ObservationConfig takes: 0 (no UE token; the model runs on
+    # its MAP messages alone, tests above) as well as the paper's 15
+    assert config("--neighbour-ues", "0").scenario.observation.max_neighbour_ues == 0
+    assert config().scenario.observation.max_neighbour_ues == 15
     common = ["train", "--algo", "sa-ppo", "--out", str(tmp_path), "--no-progress"]
     for extra in (
         ["--backend", "spark"],
