@@ -35,7 +35,7 @@ from mapopt import channel
 from mapopt.config import ScenarioConfig
 from mapopt.network import spectral_efficiency
 from mapopt.snapshot import evaluate_snapshot
-from mapopt.units import thermal_noise_dbm
+from mapopt.units import db_to_linear, thermal_noise_dbm
 from mapopt.validation import (
     MAX_COORDINATE_M,
     Constraint,
@@ -291,13 +291,18 @@ class _Problem:
         top = np.broadcast_to(boxes[:, 1], (m, 3))
         if self.k:
             snr_db = evaluate_snapshot(top, ues, demand, cfg).snr_db[:, -1]
-            self.mbs_se = spectral_efficiency(10.0 ** ((snr_db + SLACK_DB) / 10.0))
+            self.mbs_se = spectral_efficiency(db_to_linear(snr_db + SLACK_DB))
         else:
             self.mbs_se = np.zeros(0)
         # per-UE cap of the MBS tier: the whole band, no leakage (shared: at most that)
         self.mbs_cap = np.minimum(demand, cfg.mbs.bandwidth_hz * self.mbs_se)
 
     # -- link budgets over a cell ---------------------------------------------------
+    def los_excess_db(self, elevation_deg: np.ndarray) -> np.ndarray:
+        """The mean LoS/NLoS excess loss at ``elevation_deg`` (Eq. (2) beside the FSPL)."""
+        p_los = channel.los_probability(elevation_deg, self.a, self.b)
+        return channel.los_mixture_db(p_los, self.eta_los, self.eta_nlos)
+
     def link_bounds(
         self, lo: np.ndarray, hi: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -314,14 +319,8 @@ class _Problem:
         d_min = np.maximum(np.hypot(h_min, v_lo), self.cfg.link.min_distance_m)
         elev_hi = channel.elevation_deg(h_min, v_hi) + SLACK_DEG
         elev_lo = channel.elevation_deg(h_max, v_lo) - SLACK_DEG
-        excess = np.minimum(  # monotone in elevation: the least at one end of the interval
-            channel.los_mixture_db(
-                channel.los_probability(elev_hi, self.a, self.b), self.eta_los, self.eta_nlos
-            ),
-            channel.los_mixture_db(
-                channel.los_probability(elev_lo, self.a, self.b), self.eta_los, self.eta_nlos
-            ),
-        )
+        # the LoS excess is monotone in elevation: the least at one end of the interval
+        excess = np.minimum(*(self.los_excess_db(e) for e in (elev_hi, elev_lo)))
         aperture = self.cfg.map_radio.aperture_deg
         can_in = channel.in_aperture(elev_hi, aperture)
         can_out = ~channel.in_aperture(elev_lo, aperture)
@@ -337,7 +336,7 @@ class _Problem:
             )
         fspl = channel.free_space_path_loss_db(d_min, self.cfg.map_radio.carrier_hz)
         rx_dbm = self.cfg.map_radio.tx_power_dbm + gain - fspl - excess + SLACK_DB
-        se = spectral_efficiency(10.0 ** ((rx_dbm - self.noise_dbm) / 10.0))
+        se = spectral_efficiency(db_to_linear(rx_dbm - self.noise_dbm))
         return np.where(allowed, se, 0.0), allowed, ~can_out
 
     def demand_cap(self) -> float:
