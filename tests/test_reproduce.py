@@ -265,7 +265,7 @@ def test_report_prose_comes_from_the_template(done):
     rows = study.learned_goals(TINY, result.summaries)
     assert rows and table.count("\n| ") == len(rows)  # a row each, under the separator
     for row in rows:
-        measured = row["measured"] if isinstance(row, dict) else row[2]
+        measured = row["measured"]
         assert f"| {measured} |" in table, measured
     assert "$" not in md and "<!--" not in md  # every field filled, no marker left
     assert "## The learned planner against the model-based ones" in md
@@ -481,7 +481,8 @@ def test_learned_goals_read_each_target_from_the_runs():
     done = {"fig4-static": static, "moving-long": long, "grid-a": cell(1.05), "grid-b": cell(0.97)}
     rows = study.learned_goals(s, done)
     fields = ("goal", "sweep", "measured", "verdict")
-    flat = [tuple(r[k] for k in fields) if isinstance(r, dict) else tuple(r) for r in rows]
+    assert all(set(r) == set(fields) for r in rows)  # one dict per goal, these keys
+    flat = [tuple(r[k] for k in fields) for r in rows]
     got = {(sweep_, goal): (measured, verdict) for goal, sweep_, measured, verdict in flat}
     assert len(got) == len(rows)
     name = {p: study.label(p) for p in (greedy, sampled, central, rh)}
