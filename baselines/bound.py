@@ -1,8 +1,10 @@
 """A certified upper bound on the sum-rate of one snapshot, beside :func:`solve_snapshot`.
 
 :func:`bound_snapshot` bounds ``max`` over MAP placements in a region of the sum-rate
-:func:`mapopt.evaluate_snapshot` computes (mean channel) for fixed UEs and demands, by a
-chain of relaxations, each an inequality proved in ``docs/optimality.md``:
+:func:`mapopt.evaluate_snapshot` computes (mean channel) for fixed UEs and demands, or,
+given the slot's channel draws, of the realised sum-rate
+:meth:`mapopt.network.NetworkModel.evaluate` computes with them, by a chain of
+relaxations, each an inequality proved in ``docs/optimality.md``:
 
 1. interference dropped (SINR <= SNR: inter-cell, intra-cell leakage, idle MAPs);
 2. any association that respects capacity (and, under ``coverage_max_snr``, the
@@ -16,10 +18,16 @@ chain of relaxations, each an inequality proved in ``docs/optimality.md``:
 The cells the programme's optimum uses are then split (branch and bound) and the
 programme solved again until the gap to the best placement found (evaluated exactly)
 is below ``gap_target`` or the time budget ends.
+
+:func:`bound_episode` bounds every (or a stated subsample of the) slot(s) of a seeded
+episode: the slot's UEs, demands and draws, and per MAP the box it can have reached from
+its start under C4 and C5 (:func:`reachable_region`).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import math
 import time
 from dataclasses import dataclass
@@ -27,31 +35,52 @@ from typing import Any
 
 import numpy as np
 from scipy import sparse
-from scipy.optimize import Bounds, LinearConstraint, milp
+from scipy.optimize import Bounds, LinearConstraint, linear_sum_assignment, milp
 
 from baselines.checks import MAX_SEED
+from baselines.simple import HoverPlanner
 from baselines.snapshot import kmeans_placement, network_model, solve_snapshot
 from mapopt import channel
-from mapopt.config import ScenarioConfig
-from mapopt.network import spectral_efficiency
+from mapopt.config import MAX_SLOTS, ScenarioConfig
+from mapopt.network import ChannelDraws, spectral_efficiency
+from mapopt.planning import rollout, rollout_bytes
 from mapopt.snapshot import evaluate_snapshot
 from mapopt.units import db_to_linear, thermal_noise_dbm
 from mapopt.validation import (
     MAX_COORDINATE_M,
+    AnyOf,
+    Boolean,
     Constraint,
     InstanceOf,
     Integer,
     Optional,
     Real,
+    Vector,
     as_demands,
     as_float_array,
     as_positions,
+    check_memory,
     invalid,
+    invalid_type,
     validate,
 )
 
-__all__ = ["BOUND_CONSTRAINTS", "BoundResult", "bound_snapshot"]
+__all__ = [
+    "BOUND_CONSTRAINTS",
+    "EPISODE_CONSTRAINTS",
+    "BoundResult",
+    "EpisodeBound",
+    "bound_episode",
+    "bound_snapshot",
+    "episode_slots",
+    "reachable_region",
+    "unsupported",
+]
 
+#: Most programmes of one call with ``max_programmes`` (its deterministic work limit), and
+#: the branch-and-bound nodes HiGHS may explore in each of them.
+MAX_PROGRAMMES = 1000
+NODE_LIMIT = 200
 #: Edge (m) of the first cells the region is cut into (fewer where the box is thin).
 INITIAL_CELL_M = 25.0
 #: Cells of one box at the start, at most (the edge grows to keep within it).
@@ -66,6 +95,15 @@ MIN_CELL_M = 0.05
 SLACK_DB = 1e-6
 SLACK_DEG = 1e-7
 SLACK_REL = 1e-6
+#: A move may be this much longer than ``step_m`` (``mapopt.kinematics``' tolerance on C5,
+#: 1e-9, and rounding): the reachable boxes are widened by it.
+REACH_SLACK_REL = 1e-6
+#: With draws the MAPs differ: the KMeans and NLP incumbents are tried in every order of
+#: the MAPs up to this many MAPs (M! orders), beyond it in one order (nearest boxes).
+MAX_PERMUTED_MAPS = 5
+
+#: The fields of :class:`ChannelDraws` that are (K, M) (one per MAP link); the rest (K,).
+_MAP_DRAWS = ("shadow_map", "los_uniform_map", "fading_map")
 
 #: The checks of :func:`bound_snapshot`'s scalar arguments.
 BOUND_CONSTRAINTS: dict[str, Constraint] = {
@@ -74,6 +112,18 @@ BOUND_CONSTRAINTS: dict[str, Constraint] = {
     "time_budget_s": Real(0, 86_400, closed="right"),
     "gap_target": Real(0, 1e6),
     "seed": Integer(0, MAX_SEED),
+    "max_programmes": Optional(Integer(1, MAX_PROGRAMMES)),
+}
+
+#: The checks of :func:`bound_episode`'s scalar arguments (``slots`` is checked against
+#: ``steps``).
+EPISODE_CONSTRAINTS: dict[str, Constraint] = {
+    "config": Optional(InstanceOf(ScenarioConfig)),
+    "seed": Integer(0),
+    "steps": Integer(1, MAX_SLOTS),
+    "time_budget_s": Real(0, 86_400, closed="right"),
+    "gap_target": Real(0, 1e6),
+    "max_programmes": Optional(Integer(1, MAX_PROGRAMMES)),
 }
 
 
@@ -82,11 +132,13 @@ class BoundResult:
     """A certified upper bound on one snapshot's sum-rate and the best placement found."""
 
     bound_bps: float
-    """Upper bound on the mean-channel sum-rate of every placement in the region."""
+    """Upper bound on the sum-rate of every placement in the region (mean channel, or
+    realised with the draws given)."""
     best_placement_m: np.ndarray
     """(M, 3) the best placement found, inside the region."""
     best_sum_rate_bps: float
-    """``evaluate_snapshot`` of ``best_placement_m``: a feasible value, <= ``bound_bps``."""
+    """``evaluate_snapshot`` of ``best_placement_m`` (with draws: ``NetworkModel.evaluate``
+    with them): a feasible value, <= ``bound_bps``."""
     gap: float
     """``bound_bps / best_sum_rate_bps - 1`` (0 when both are 0, inf when only best is)."""
     cells: int
@@ -110,6 +162,8 @@ def bound_snapshot(
     gap_target: float = 0.01,
     seed: int = 0,
     start_m: Any = None,
+    draws: ChannelDraws | None = None,
+    max_programmes: int | None = None,
 ) -> BoundResult:
     """Certified upper bound on ``max`` over placements of ``evaluate_snapshot``'s sum-rate.
 
@@ -119,9 +173,21 @@ def bound_snapshot(
     set); every box above every UE. ``start_m``: None, or placements (M, 3) or (P, M, 3)
     inside the region evaluated as incumbents (e.g. ``solve_snapshot``'s). ``seed`` drives
     the KMeans incumbent. Stops when ``gap <= gap_target`` or after ``time_budget_s``
-    (one programme may overrun it by its own time limit's slack). The bound is for the
-    mean channel (``rng=None``); configs it cannot bound soundly are refused
-    (``map_radio.air_to_ground_model`` other than ``al_hourani``).
+    (one programme may overrun it by its own time limit's slack). ``max_programmes``: a
+    work limit instead of the time budget (which is then not read): at most that many
+    programmes, each of at most :data:`NODE_LIMIT` branch-and-bound nodes, so the same call
+    gives the same bound on any machine under any load (the time budget's bound depends on
+    how far the search got). Configs it cannot bound
+    soundly are refused (``map_radio.air_to_ground_model`` other than ``al_hourani``).
+
+    ``draws``: None bounds the mean channel (``evaluate_snapshot``, ``rng=None``); a
+    :class:`mapopt.network.ChannelDraws` of ONE scenario (arrays (K, M) for the MAP links
+    and (K,) for the MBS links, or with the batch axis of 1 that ``draw_channel`` gives)
+    bounds the realised sum-rate ``NetworkModel(config).evaluate(X, ues, demands, None,
+    draws)``, what ``VectorEnv.step`` reports for a slot with these draws. The MAPs then
+    differ (MAP i has the draws of column i): each gets its own copy of the cells, and
+    ``link.shadowing_correlation='distance'`` (draws that depend on the MAP's path) is
+    refused.
 
     >>> import numpy as np
     >>> ues = np.array([[40.0, 40.0], [45.0, 50.0], [150.0, 160.0], [160.0, 150.0]])
@@ -130,22 +196,27 @@ def bound_snapshot(
     (True, (2, 3))
     """
     t0 = time.perf_counter()
-    given = dict(
-        config=config, n_maps=n_maps, time_budget_s=time_budget_s, gap_target=gap_target, seed=seed
-    )
+    given = dict(config=config, n_maps=n_maps, time_budget_s=time_budget_s,
+                 gap_target=gap_target, seed=seed, max_programmes=max_programmes)  # fmt: skip
     args = {name: validate(name, given[name], c) for name, c in BOUND_CONSTRAINTS.items()}
     cfg = ScenarioConfig() if args["config"] is None else args["config"]
     m, budget, target = args["n_maps"], args["time_budget_s"], args["gap_target"]
-    _check_supported(cfg)
+    work = args["max_programmes"]
+    _check_supported(cfg, draws is not None)
     ues = as_positions("ue_positions_m", ue_positions_m, default_height_m=cfg.link.ue_height_m)
     demand = as_demands("demands_bps", demands_bps, ues.shape[0])
     boxes = _as_region(region, m, cfg, ues)
+    slot_draws = _as_draws(draws, ues.shape[0], m)
     starts = _as_starts(start_m, m, boxes)
-    prob = _Problem(cfg, ues, demand, boxes, m)
+    if slot_draws is not None:  # the MAPs differ by their draws: one box (cells) per MAP
+        boxes = np.repeat(boxes, m // boxes.shape[0], axis=0)
+    prob = _Problem(cfg, ues, demand, boxes, m, slot_draws)
     incumbents = list(starts)
     if ues.shape[0] and boxes.shape[0] == 1:
         km = kmeans_placement(ues, m, cfg, args["seed"])
         incumbents.append(np.clip(km, boxes[0, 0], boxes[0, 1]))
+    elif ues.shape[0] and slot_draws is not None:
+        incumbents.extend(_orders(kmeans_placement(ues, m, cfg, args["seed"]), boxes))
     incumbents.append(np.broadcast_to(boxes[:, 0], (m, 3)).copy())  # the lowest corner
     best_pos, best = prob.best_of(np.stack(incumbents))
 
@@ -154,8 +225,8 @@ def bound_snapshot(
     iterations = 0
     while True:
         gap = _gap(bound, best)
-        left = budget - (time.perf_counter() - t0)
-        if gap <= target or left <= 0:
+        left = budget - (time.perf_counter() - t0) if work is None else math.inf
+        if gap <= target or left <= 0 or (work is not None and iterations >= work):
             break
         sol = prob.solve(lo, hi, grp, left)
         iterations += 1
@@ -165,11 +236,17 @@ def bound_snapshot(
         cand = prob.primal(sol, lo, hi, grp, best_pos)
         if cand[1] > best:
             best_pos, best = cand
-        if iterations == 1 and _nlp_applies(boxes, ues, cfg) and _gap(bound, best) > target:
+        nlp_applies = _nlp_applies(boxes, ues, cfg) or (
+            slot_draws is not None and _nlp_applies(boxes[:1], ues, cfg)
+        )
+        if iterations == 1 and nlp_applies and _gap(bound, best) > target:
             # not proven at once: the snapshot solver's NLP (no random start) as an incumbent
             nlp, _ = solve_snapshot(ues, demand, cfg, n_maps=m, seed=args["seed"],
                                     n_random_starts=0)  # fmt: skip
-            cand = prob.best_of(np.clip(nlp, boxes[0, 0], boxes[0, 1])[None])
+            if slot_draws is None:
+                cand = prob.best_of(np.clip(nlp, boxes[0, 0], boxes[0, 1])[None])
+            else:  # the mean-channel optimum, in every order of the MAPs
+                cand = prob.best_of(np.stack(_orders(nlp, boxes)))
             if cand[1] > best:
                 best_pos, best = cand
         used = np.flatnonzero(sol.counts > 0.5)
@@ -180,8 +257,10 @@ def bound_snapshot(
         if (lo.shape[0] + split.size) * max(prob.k, 1) > MAX_CELL_LINKS:
             break
         lo, hi, grp = _split(lo, hi, grp, split)
-    final = evaluate_snapshot(best_pos, ues, demand, cfg)
-    best = final.sum_rate_bps
+    if slot_draws is None:
+        best = evaluate_snapshot(best_pos, ues, demand, cfg).sum_rate_bps
+    else:
+        best = prob.best_of(best_pos[None])[1]
     bound = max(bound, best)  # rounding only: the certificate never lies below a feasible value
     gap = _gap(bound, best)
     return BoundResult(
@@ -196,6 +275,179 @@ def bound_snapshot(
     )
 
 
+@dataclass(frozen=True)
+class EpisodeBound:
+    """Certified bounds U(t) on the slots of one seeded episode (S bounded slots)."""
+
+    seed: int
+    """The episode's seed (``rollout``'s ``seed``): its UEs, demands and draws."""
+    steps: int
+    """The episode's length in slots."""
+    slots: np.ndarray
+    """(S,) int64, increasing: the bounded slots t, 0-based as ``Rollout.sum_rate_bps[t]``."""
+    bound_bps: np.ndarray
+    """(S,) U(t): no planner's realised sum-rate of slot t exceeds it (see
+    :func:`bound_episode`)."""
+    best_bps: np.ndarray
+    """(S,) the best realised sum-rate found in slot t's reachable boxes, <= ``bound_bps``
+    (each slot alone: the best placements of two slots need not be one flyable path)."""
+    gap: np.ndarray
+    """(S,) ``bound_bps / best_bps - 1``, the gap each certificate proves."""
+    proven: np.ndarray
+    """(S,) bool: ``gap <= gap_target``."""
+    elapsed_s: np.ndarray
+    """(S,) wall time of each slot's bound (the replay of the episode not included)."""
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The (S,) arrays by field name (``slots`` .. ``elapsed_s``), as a sweep stores them."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                if isinstance(getattr(self, f.name), np.ndarray)}  # fmt: skip
+
+
+def reachable_region(config: ScenarioConfig, start_m: Any, slot: int) -> np.ndarray:
+    """(M, 2, 3) per-MAP boxes ``[low, high]`` holding every position MAP i can have when
+    slot ``slot`` (0-based) is evaluated, from ``start_m`` (M, 3) in the zone under C4 and
+    C5: ``VectorEnv.step`` moves before it evaluates, so slot t follows t + 1 moves, each
+    at most ``step_m`` long (so at most ``step_m`` per axis), and every position is in the
+    zone: ``start +- (t + 1) step_m`` per axis (widened by :data:`REACH_SLACK_REL`),
+    intersected with the zone.
+
+    >>> cfg = ScenarioConfig()
+    >>> reachable_region(cfg, [[0.0, 100.0, 10.0]], 1)[0].tolist()
+    [[0.0, 89.99999, 10.0], [10.00001, 110.00001, 20.00001]]
+    """
+    cfg = validate("config", config, InstanceOf(ScenarioConfig))
+    slot = validate("slot", slot, Integer(0, MAX_SLOTS))
+    start = as_positions("start_m", start_m)
+    lo, hi = np.asarray(cfg.zone_low_m), np.asarray(cfg.zone_high_m)
+    tol = 1e-9 * max(1.0, float(np.max(np.abs(hi))))
+    if start.shape[0] < 1 or np.any(start < lo - tol) or np.any(start > hi + tol):
+        raise invalid("start_m", start.tolist(), "(M, 3) positions inside the zone, M >= 1")
+    reach = (slot + 1) * cfg.step_m * (1.0 + REACH_SLACK_REL)
+    return np.stack([np.clip(start - reach, lo, hi), np.clip(start + reach, lo, hi)], axis=1)
+
+
+def episode_slots(steps: int, slots: Any = None) -> np.ndarray:
+    """The slots :func:`bound_episode` bounds, (S,) int64 increasing.
+
+    ``None``: every slot ``0 .. steps - 1``; an int n in [1, steps]: the midpoints of n
+    equal blocks of the episode, ``floor((2 i + 1) steps / (2 n))`` for i = 0 .. n - 1
+    (so their mean estimates the episode's time average); a sequence of distinct slots
+    in [0, steps - 1]: those, sorted.
+
+    >>> episode_slots(1000, 4).tolist()
+    [125, 375, 625, 875]
+    """
+    steps = validate("steps", steps, EPISODE_CONSTRAINTS["steps"])
+    rule = AnyOf(Integer(1, steps), Vector(None, Integer(0, steps - 1)))
+    value = validate("slots", slots, Optional(rule))
+    count = steps if value is None else value if isinstance(value, int) else len(value)
+    what = f"episode_slots(steps={steps}, slots={'None' if value is None else count})"
+    check_memory(what, 8 * count, "bound fewer slots (slots=n)")
+    if value is None:
+        return np.arange(steps, dtype=np.int64)
+    if isinstance(value, int):
+        i = np.arange(value, dtype=np.int64)
+        return (2 * i + 1) * steps // (2 * value)
+    out = np.array(sorted(value), dtype=np.int64)
+    if out.size == 0 or np.any(np.diff(out) == 0):
+        raise invalid(
+            "slots", list(value), f"a non-empty set of distinct slots in [0, {steps - 1}]"
+        )
+    return out
+
+
+def bound_episode(
+    config: ScenarioConfig | None,
+    seed: int,
+    steps: int,
+    *,
+    slots: Any = None,
+    time_budget_s: float = 2.0,
+    gap_target: float = 0.01,
+    max_programmes: int | None = None,
+) -> EpisodeBound:
+    """Certified upper bounds U(t) on the realised sum-rate of the slots of one episode.
+
+    The episode is ``rollout(planner, config, seed, steps)``'s: its UEs, demands and
+    channel draws depend on ``seed`` alone, whatever the planner does, so one replay with
+    every MAP hovering gives them (``link.shadowing_correlation='distance'``, whose draws
+    depend on the paths flown, is refused). ``slots``: which to bound
+    (:func:`episode_slots`: None every slot, an int n the midpoints of n equal blocks, a
+    sequence those); each is bounded by :func:`bound_snapshot` with the slot's active UEs,
+    demands and draws, the per-MAP reachable boxes of :func:`reachable_region` from the
+    env's start positions, ``time_budget_s`` per slot and ``gap_target``; the hover
+    placement and the previous bounded slot's best are incumbents. ``max_programmes``: a
+    deterministic work limit per slot instead of the time budget (see :func:`bound_snapshot`).
+
+    U(t) bounds ``Rollout.sum_rate_bps[t]`` of ANY planner, causal or not, whose MAPs start
+    at the env's start positions and obey C4 and C5 (every planner ``rollout`` drives: the
+    env enforces them), on this seed and config.
+
+    >>> cfg = ScenarioConfig().replace(**{"mobility.model": "group_random_waypoint"})
+    >>> ep = bound_episode(cfg, seed=0, steps=10, slots=2, time_budget_s=0.5)
+    >>> ep.slots.tolist(), bool(np.all(ep.best_bps <= ep.bound_bps))
+    ([2, 7], True)
+    """
+    given = dict(config=config, seed=seed, steps=steps, time_budget_s=time_budget_s,
+                 gap_target=gap_target, max_programmes=max_programmes)  # fmt: skip
+    args = {name: validate(name, given[name], c) for name, c in EPISODE_CONSTRAINTS.items()}
+    cfg = ScenarioConfig() if args["config"] is None else args["config"]
+    check_memory(  # the replay keeps every slot, and slots=None lists them all
+        f"bound_episode(steps={args['steps']}) with n_maps={cfg.n_maps}",
+        rollout_bytes(cfg, args["steps"]) + 8 * args["steps"],
+        "use fewer steps",
+    )
+    wanted = episode_slots(args["steps"], slots)
+    _check_supported(cfg, with_draws=True)  # before the replay: the refusal costs nothing
+    records: dict[int, tuple[np.ndarray, np.ndarray, ChannelDraws]] = {}
+    keep = set(wanted.tolist())
+
+    def record(t: int, env: Any, info: dict[str, Any]) -> None:
+        if t not in keep:
+            return
+        mask = info["state"]["ue_mask"][0]
+        ues = info["state"]["ue_positions_m"][0][mask]
+        demand = info["demand_bps"][0][mask]
+        draws = info["draws"]
+        fields = {
+            f.name: None if a is None else np.array(a[0][mask])
+            for f in dataclasses.fields(ChannelDraws)
+            for a in [getattr(draws, f.name)]
+        }
+        records[t] = (ues.copy(), demand.copy(), ChannelDraws(**fields))
+
+    # the slots after the last bounded one change nothing before it: replay up to it
+    run = rollout(HoverPlanner(), cfg, args["seed"], int(wanted[-1]) + 1, on_step=record)
+    start = run.map_positions_m[0]
+    m = start.shape[0]
+    out: dict[str, list[Any]] = {k: [] for k in ("bound", "best", "gap", "proven", "time")}
+    previous = start
+    for t in wanted.tolist():
+        ues, demand, draws = records[t]
+        region = reachable_region(cfg, start, t)
+        incumbents = np.stack([start, np.clip(previous, region[:, 0], region[:, 1])])
+        res = bound_snapshot(
+            ues, demand, m, cfg, region=region, draws=draws, start_m=incumbents,
+            time_budget_s=args["time_budget_s"], gap_target=args["gap_target"],
+            max_programmes=args["max_programmes"],
+        )  # fmt: skip
+        previous = res.best_placement_m
+        values = (res.bound_bps, res.best_sum_rate_bps, res.gap, res.proven, res.elapsed_s)
+        for key, value in zip(out, values, strict=True):
+            out[key].append(value)
+    return EpisodeBound(
+        seed=args["seed"],
+        steps=args["steps"],
+        slots=wanted,
+        bound_bps=np.array(out["bound"], dtype=float),
+        best_bps=np.array(out["best"], dtype=float),
+        gap=np.array(out["gap"], dtype=float),
+        proven=np.array(out["proven"], dtype=bool),
+        elapsed_s=np.array(out["time"], dtype=float),
+    )
+
+
 def _nlp_applies(boxes: np.ndarray, ues: np.ndarray, cfg: ScenarioConfig) -> bool:
     """Whether solve_snapshot takes this snapshot: one shared box, UEs below the zone."""
     return boxes.shape[0] == 1 and ues.shape[0] > 0 and np.max(ues[:, 2]) < cfg.min_altitude_m
@@ -207,7 +459,23 @@ def _gap(bound: float, best: float) -> float:
     return 0.0 if bound <= 0 else math.inf
 
 
-def _check_supported(cfg: ScenarioConfig) -> None:
+def unsupported(config: ScenarioConfig, with_draws: bool = True) -> str | None:
+    """Why :func:`bound_snapshot` (``with_draws``: :func:`bound_episode`) refuses ``config``,
+    the refusal's message; None where it bounds it. A caller that must not fail on such a
+    config (the harness) asks first.
+
+    >>> unsupported(ScenarioConfig()) is None
+    True
+    """
+    cfg = validate("config", config, InstanceOf(ScenarioConfig))
+    try:
+        _check_supported(cfg, validate("with_draws", with_draws, Boolean()))
+    except ValueError as err:
+        return str(err)
+    return None
+
+
+def _check_supported(cfg: ScenarioConfig, with_draws: bool) -> None:
     """Refuse what the relaxation cannot bound soundly yet."""
     model = cfg.map_radio.air_to_ground_model
     if model != "al_hourani":
@@ -217,6 +485,76 @@ def _check_supported(cfg: ScenarioConfig) -> None:
             "'al_hourani' for bound_snapshot (the TR 36.777 laws' interval bounds over a "
             "cell are not written yet)",
         )
+    correlation = cfg.link.shadowing_correlation
+    if with_draws and correlation != "independent":
+        raise invalid(
+            "config.link.shadowing_correlation",
+            correlation,
+            "'independent' for bound_snapshot with draws (with 'distance' a slot's shadowing "
+            "depends on the path each MAP flew, so no draws hold for every placement)",
+        )
+
+
+def _as_draws(draws: Any, k: int, m: int) -> ChannelDraws | None:
+    """``draws`` of one scenario with the batch axis of 1: (1, K, M) and (1, K) arrays."""
+    if draws is None:
+        return None
+    if not isinstance(draws, ChannelDraws):
+        raise invalid_type("draws", draws, "a mapopt.network.ChannelDraws or None")
+    out: dict[str, np.ndarray] = {}
+    for f in dataclasses.fields(ChannelDraws):
+        value = getattr(draws, f.name)
+        if value is None:
+            continue
+        name = f"draws.{f.name}"
+        arr = as_float_array(name, value)
+        shape = (k, m) if f.name in _MAP_DRAWS else (k,)
+        if arr.shape == shape:
+            arr = arr[None]
+        if arr.shape != (1, *shape):
+            raise ValueError(
+                f"{name} must have shape {shape} or {(1, *shape)} (one scenario: K={k} UEs, "
+                f"n_maps={m}), got {arr.shape}"
+            )
+        if f.name.startswith("fading"):
+            bad = arr[arr < 0]
+            if bad.size:
+                raise invalid(name, float(bad[0]), "power gains >= 0 (an entry is negative)")
+        if f.name.startswith("los_uniform"):
+            bad = arr[(arr < 0) | (arr > 1)]
+            if bad.size:
+                raise invalid(name, float(bad[0]), "uniforms in [0, 1] (an entry is outside)")
+        out[f.name] = arr
+    return ChannelDraws(**out)
+
+
+def _broadcast_draws(draws: ChannelDraws, batch: int) -> ChannelDraws:
+    """(1, ...) draws as read-only (B, ...) views, for ``batch`` candidate placements."""
+    return ChannelDraws(
+        **{
+            f.name: None if a is None else np.broadcast_to(a, (batch, *a.shape[1:]))
+            for f in dataclasses.fields(ChannelDraws)
+            for a in [getattr(draws, f.name)]
+        }
+    )
+
+
+def _orders(placement: np.ndarray, boxes: np.ndarray) -> list[np.ndarray]:
+    """``placement`` (M, 3) with its rows handed to the MAPs (boxes (M, 2, 3)) in every
+    order (M <= :data:`MAX_PERMUTED_MAPS`; else the order of least distance to the boxes),
+    each row clipped into its MAP's box."""
+    m = placement.shape[0]
+    lo, hi = boxes[:, 0], boxes[:, 1]
+    if m <= MAX_PERMUTED_MAPS:
+        orders = [list(p) for p in itertools.permutations(range(m))]
+    else:  # distance of row r to box i, the assignment of least total
+        gap = np.maximum(lo[None] - placement[:, None], placement[:, None] - hi[None])
+        cost = np.linalg.norm(np.maximum(gap, 0.0), axis=2)  # (rows, MAPs)
+        rows, maps = linear_sum_assignment(cost)
+        order = np.empty(m, int)
+        order[maps] = rows
+        orders = [list(order)]
+    return [np.clip(placement[o], lo, hi) for o in orders]
 
 
 def _as_region(region: Any, m: int, cfg: ScenarioConfig, ues: np.ndarray) -> np.ndarray:
@@ -269,9 +607,18 @@ class _Problem:
     """The relaxation's data for one snapshot: link budgets, the programme, the primal."""
 
     def __init__(
-        self, cfg: ScenarioConfig, ues: np.ndarray, demand: np.ndarray, boxes: np.ndarray, m: int
+        self,
+        cfg: ScenarioConfig,
+        ues: np.ndarray,
+        demand: np.ndarray,
+        boxes: np.ndarray,
+        m: int,
+        draws: ChannelDraws | None = None,
     ) -> None:
         self.cfg, self.ues, self.demand, self.boxes = cfg, ues, demand, boxes
+        #: the slot's draws (1, K, M) / (1, K), or None (mean channel); with draws the
+        #: boxes are one per MAP (G = M), so the group of a cell is its MAP
+        self.draws = draws
         #: the stability rows of deferred acceptance (step 5); off only to test the others
         self.stability = True
         self.k = ues.shape[0]
@@ -289,7 +636,16 @@ class _Problem:
         self.map_shared, self.mbs_shared = (mode == "shared" for mode in cfg.bandwidth_modes)
         # the MBS tier does not depend on the placement: its SNR from any valid one
         top = np.broadcast_to(boxes[:, 1], (m, 3))
-        if self.k:
+        if self.k and draws is not None:  # exact given the draws: rx * fading / noise
+            mbs_noise_dbm = thermal_noise_dbm(
+                cfg.mbs.bandwidth_hz, link.noise_psd_dbm_per_hz, link.noise_figure_db
+            )
+            rx_dbm = network_model(cfg).mbs_links(ues[None], draws)[0]
+            snr = db_to_linear(rx_dbm - mbs_noise_dbm + SLACK_DB)
+            if draws.fading_mbs is not None:
+                snr = snr * draws.fading_mbs[0]
+            self.mbs_se = spectral_efficiency(snr)
+        elif self.k:
             snr_db = evaluate_snapshot(top, ues, demand, cfg).snr_db[:, -1]
             self.mbs_se = spectral_efficiency(db_to_linear(snr_db + SLACK_DB))
         else:
@@ -304,11 +660,14 @@ class _Problem:
         return channel.los_mixture_db(p_los, self.eta_los, self.eta_nlos)
 
     def link_bounds(
-        self, lo: np.ndarray, hi: np.ndarray
+        self, lo: np.ndarray, hi: np.ndarray, grp: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Upper bounds on the spectral efficiency (K, C) of each UE-cell link at any point
         of the cell (interference dropped), whether the cell may serve the UE (K, C), and
-        whether every point of the cell has the UE inside its aperture (K, C)."""
+        whether every point of the cell has the UE inside its aperture (K, C).
+
+        ``grp`` (C,): each cell's box, with draws its MAP, whose draws the link takes
+        (needed then; ignored for the mean channel)."""
         u = self.ues[:, None, :]  # (K, 1, 3)
         gap_lo, gap_hi = lo[None] - u, u - hi[None]  # (K, C, 3)
         near = np.maximum(np.maximum(gap_lo, gap_hi), 0.0)
@@ -319,8 +678,13 @@ class _Problem:
         d_min = np.maximum(np.hypot(h_min, v_lo), self.cfg.link.min_distance_m)
         elev_hi = channel.elevation_deg(h_min, v_hi) + SLACK_DEG
         elev_lo = channel.elevation_deg(h_max, v_lo) - SLACK_DEG
-        # the LoS excess is monotone in elevation: the least at one end of the interval
-        excess = np.minimum(*(self.los_excess_db(e) for e in (elev_hi, elev_lo)))
+        if self.draws is None:
+            # the LoS excess is monotone in elevation: the least at one end of the interval
+            excess = np.minimum(*(self.los_excess_db(e) for e in (elev_hi, elev_lo)))
+        else:
+            if grp is None:
+                raise ValueError("link_bounds needs grp (each cell's MAP) with draws")
+            excess = self.draw_excess_lb(elev_lo, elev_hi, grp)
         aperture = self.cfg.map_radio.aperture_deg
         can_in = channel.in_aperture(elev_hi, aperture)
         can_out = ~channel.in_aperture(elev_lo, aperture)
@@ -336,8 +700,66 @@ class _Problem:
             )
         fspl = channel.free_space_path_loss_db(d_min, self.cfg.map_radio.carrier_hz)
         rx_dbm = self.cfg.map_radio.tx_power_dbm + gain - fspl - excess + SLACK_DB
-        se = spectral_efficiency(db_to_linear(rx_dbm - self.noise_dbm))
+        if self.draws is None or self.draws.fading_map is None:
+            se = spectral_efficiency(db_to_linear(rx_dbm - self.noise_dbm))
+        else:  # fading does not depend on the position: the link's own gain
+            fade = self.draws.fading_map[0][:, grp]
+            se = spectral_efficiency(db_to_linear(rx_dbm - self.noise_dbm) * fade)
         return np.where(allowed, se, 0.0), allowed, ~can_out
+
+    def draw_excess_lb(
+        self, elev_lo: np.ndarray, elev_hi: np.ndarray, grp: np.ndarray
+    ) -> np.ndarray:
+        """(K, C) lower bound on the excess loss beside the FSPL, shadowing included, of
+        each link at any elevation in [elev_lo, elev_hi], with the draws of the cell's MAP.
+
+        Mean LoS mode: least mixture at an end (monotone) plus the least ``sigma z`` over
+        sigma's range; random LoS mode: the better of the states the link can be in
+        somewhere in the cell (LoS iff ``u < p`` at some elevation, i.e. ``u < p(hi)``;
+        NLoS iff ``u >= p(lo)``), each with its own sigma range."""
+        draws = self.draws
+        assert draws is not None
+        p_ends = [channel.los_probability(e, self.a, self.b) for e in (elev_lo, elev_hi)]
+        p_min, p_max = np.minimum(*p_ends), np.maximum(*p_ends)
+        z = None if draws.shadow_map is None else draws.shadow_map[0][:, grp]
+        if z is not None:
+            (sl_min, sl_max), (sn_min, sn_max) = self._sigma_ranges(elev_lo, elev_hi)
+
+        def least(sig_min: np.ndarray, sig_max: np.ndarray) -> np.ndarray | float:
+            """min over sigma in [sig_min, sig_max] of sigma z (0 without shadowing)."""
+            if z is None:
+                return 0.0
+            return np.where(z >= 0, sig_min * z, sig_max * z)
+
+        if draws.los_uniform_map is not None:
+            u = draws.los_uniform_map[0][:, grp]
+            los = np.where(u < p_max, self.eta_los + least(sl_min, sl_max), np.inf)
+            nlos = np.where(u >= p_min, self.eta_nlos + least(sn_min, sn_max), np.inf)
+            return np.minimum(los, nlos)
+        excess = np.minimum(self.los_excess_db(elev_hi), self.los_excess_db(elev_lo))
+        if z is None:
+            return excess
+        # sigma = sqrt((p s_LoS)^2 + ((1 - p) s_NLoS)^2), non-decreasing in each (>= 0) term
+        sig_min = np.hypot(p_min * sl_min, (1.0 - p_max) * sn_min)
+        sig_max = np.hypot(p_max * sl_max, (1.0 - p_min) * sn_max)
+        return excess + least(sig_min, sig_max)
+
+    def _sigma_ranges(self, elev_lo: np.ndarray, elev_hi: np.ndarray):
+        """((min, max) LoS sigma, (min, max) NLoS sigma) in dB over the elevation interval:
+        the law of ``NetworkModel.map_links`` (Al-Hourani's exponential, monotone, at the
+        ends; else the constant)."""
+        radio = self.cfg.map_radio
+        if radio.shadowing_mode != "elevation":
+            c = np.full(elev_lo.shape, radio.constant_shadowing_std_db)
+            return (c, c), (c, c)
+        out = []
+        for alpha, beta in (
+            (radio.shadow_los_alpha_db, radio.shadow_los_beta_per_deg),
+            (radio.shadow_nlos_alpha_db, radio.shadow_nlos_beta_per_deg),
+        ):
+            ends = [channel.elevation_shadowing_std_db(e, alpha, beta) for e in (elev_lo, elev_hi)]
+            out.append((np.minimum(*ends), np.maximum(*ends)))
+        return out[0], out[1]
 
     def demand_cap(self) -> float:
         """The trivial bound: every UE at its demand."""
@@ -370,7 +792,7 @@ class _Problem:
         cfg, k, c = self.cfg, self.k, lo.shape[0]
         d = self.demand
         scale = max(float(np.max(d)) if k else 0.0, 1.0)
-        se, allowed, certain = self.link_bounds(lo, hi)
+        se, allowed, certain = self.link_bounds(lo, hi, grp)
         cap = np.minimum(d[:, None], cfg.map_radio.bandwidth_hz * se)  # (K, C) per-UE cap
         base = np.where(self.mbs_shared, 0.0, self.mbs_cap)  # MBS value kept without a MAP
         gain = cap - (0.0 if self.mbs_shared else self.mbs_cap[:, None])
@@ -503,7 +925,10 @@ class _Problem:
             constraints=LinearConstraint(a_mat, lb, ub),
             integrality=integrality,
             bounds=Bounds(lower, upper),
-            options={"time_limit": max(time_s, 0.05), "mip_rel_gap": 1e-7},
+            # a finite time: the budget's; none (a work limit): a node limit instead
+            options={"time_limit": max(time_s, 0.05), "mip_rel_gap": 1e-7}
+            if math.isfinite(time_s)
+            else {"node_limit": NODE_LIMIT, "mip_rel_gap": 1e-7},
         )
         dual = getattr(res, "mip_dual_bound", None)
         if dual is None or not np.isfinite(dual):
@@ -522,12 +947,17 @@ class _Problem:
 
     # -- feasible placements -------------------------------------------------------------
     def best_of(self, placements: np.ndarray) -> tuple[np.ndarray, float]:
-        """The best of (B, M, 3) placements by the exact model (mean channel)."""
+        """The best of (B, M, 3) placements by the exact model (mean channel, or the
+        realised sum-rate with the draws)."""
         model = network_model(self.cfg)
         b = placements.shape[0]
         ues = np.broadcast_to(self.ues, (b,) + self.ues.shape)
         dem = np.broadcast_to(self.demand, (b, self.k))
-        rates = model.evaluate(placements, ues, dem).sum_rate_bps
+        if self.draws is None:
+            rates = model.evaluate(placements, ues, dem).sum_rate_bps
+        else:
+            draws = _broadcast_draws(self.draws, b)
+            rates = model.evaluate(placements, ues, dem, None, draws).sum_rate_bps
         i = int(np.argmax(rates))
         return placements[i].copy(), float(rates[i])
 

@@ -31,19 +31,43 @@ surrogate (its gain is measured in docs/performance.md).
 A solver failure or time-out (IPOPT ``max_cpu_time``) never stops a run: the
 planner falls back to the previous plan (or hover) and counts the failure.
 
+Real time by default: every decision has a wall-clock budget ``deadline_s`` (None:
+:data:`DEADLINE_SHARE` of the slot, 0.8 s of the default 1 s slot), counted from the start
+of ``act`` as :func:`mapopt.planning.rollout` times it. What can be done ahead is done in
+``reset``, which no decision time counts (it is the mission's set-up, the initial state
+known): the IPOPT solver and its derivatives (one trivial solve), the OSQP projection's
+compilation, the exact model's first call, and the first slot's multi-start solves from
+the initial state, with their random draws in the same order (slot 0 took 3.1 s at the
+paper scale, 2.5 s of it in these solves and IPOPT's construction, 0.8 s in the model's
+first call; ``act`` then scores them and flies the best). There the cost of a scored
+placement is measured too. In ``act``, IPOPT is stopped (an iteration callback) once the
+budget less the estimated cost of what must follow (the exact scores of the candidates and
+the projection, re-measured every slot) is spent: the iterate it reached, made feasible
+step by step, competes as candidate ``iterate``. When not even the scores fit, the planner
+flies the step towards the KMeans targets unscored (hover if that breaks the separation).
+Each slot where the deadline cut or skipped a solve or left the candidates unscored is
+counted in ``deadline_hits`` (``stats["deadline"]`` says what it did); a slot without one
+is decided exactly as with no deadline (``deadline_s=inf``), bit for bit, so runs with no
+hit do not depend on the machine's speed.
+
+The structure follows the size (``size_rule``): from :data:`SCALE_RULE_MIN_LINKS` MAP-UE
+links (M x K UE slots) on, the fields of :data:`SCALE_OPTIONS` the caller did not set take
+their values (:meth:`RecedingHorizonPlanner.settings_for`); below it, at the paper scale
+(3 x 25 = 75 links) included, the settings are used as given.
+
 At scale (more UE slots than ``max_ue_groups``, 64 by default) the NLP does not
 see the UEs one by one: they are clustered each slot into that many
 demand-weighted groups (Lloyd iterations on their next predicted positions,
 warm-started from the last slot's centroids), each group a column carrying its
 size and its members' mean predicted track (``SurrogateModel.casadi_function(
 grouped=True)`` scales loads and served rates by the size). The NLP is then
-built once whatever K, its solver constructed at build time (a trivial warm-up
-solve) rather than in the first decision, while the candidates are still scored
+built once whatever K (its solver constructed in ``reset``, as at every size),
+while the candidates are still scored
 on the exact model over every UE. With ten MAPs or more the L-BFGS Hessian uses
 the SR1 update. At the paper scale (K = 25) none of this applies.
 :data:`SCALE_OPTIONS` are the settings measured to decide within half a slot
-at (M, K) = (20, 1000) (docs/performance.md, "Scale"); the defaults stay those
-of the paper scale.
+at (M, K) = (20, 1000) on an idle machine (docs/performance.md, "Scale"); the size rule
+applies them there, and the defaults stay those of the paper scale.
 
 ``energy_weight_bits_per_j`` (0 by default) prices the MAPs' propulsion energy
 (:mod:`mapopt.energy`): the NLP then maximises the surrogate's bits minus that many
@@ -58,14 +82,17 @@ alike (docs/model.md, section 19). With weight 0 neither term exists.
 >>> run = rollout(planner, ScenarioConfig(), seed=0, steps=3)
 >>> int(run.violations.sum()), planner.stats["builds"], len(planner.stats["status"])
 (0, 1, 3)
+>>> planner.deadline_s, planner.deadline_hits <= 3
+(0.8, True)
 """
 
 from __future__ import annotations
 
 import dataclasses
 import inspect
+import math
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from importlib.metadata import version as _version
 from types import MappingProxyType
@@ -138,10 +165,28 @@ _ENERGY_HORIZ_EPS_M2 = 1e-4
 #: horizon of 3, 32 UE groups and no random first-slot start cut IPOPT's work and the
 #: exact scoring, so every slot of 40 at that size was decided in under 0.5 s, slot 0
 #: included, against 1.06 s at slot 0 and 0.80 s at worst with the defaults, at the
-#: same sum-rate (docs/performance.md, "Scale").
+#: same sum-rate (docs/performance.md, "Scale"). The size rule applies them from
+#: SCALE_RULE_MIN_LINKS links on, to the fields the caller did not set.
 SCALE_OPTIONS: Mapping[str, Any] = MappingProxyType(
     {"horizon": 3, "max_ue_groups": 32, "n_random_starts": 0}
 )
+#: Default per-slot deadline of a decision, as a share of ``config.slot_duration_s``
+#: (``RecedingHorizonSettings.deadline_s=None``): the rest of the slot is left to what
+#: surrounds the planner (observation, the flight command) and to the scheduler's jitter.
+DEADLINE_SHARE = 0.8
+#: Smallest M x K (MAPs times UE slots) from which the size rule applies SCALE_OPTIONS to the
+#: fields the caller left unset: above every cell of ``mapopt reproduce``'s grid (at most
+#: (6, 100), 600 links, whose defaults decide within the slot; docs/performance.md, "Scale"),
+#: so no shipped result below the table at scale (20 000 links) changes; sizes between were
+#: not measured, 1000 is a round number between the two.
+SCALE_RULE_MIN_LINKS = 1000
+#: Safety factor and margin (s) on the estimated cost of what follows the solve (the exact
+#: scores and the projection, each measured in the slot before): the load of a shared
+#: machine moves them by a few tens of per cent from one slot to the next.
+_RESERVE_FACTOR = 1.25
+_RESERVE_MARGIN_S = 5e-3
+#: Placements of hovering MAPs the exact model scores in ``reset`` to measure its cost.
+_CALIBRATION_ROWS = 4
 #: Largest ``horizon``: the NLP is built step by step (about 45 us of CasADi graph per MAP,
 #: UE column and step, measured at H = 40), and 1000 steps already outlast any episode the
 #: experiments run (300 slots by default).
@@ -164,6 +209,37 @@ MAX_ENERGY_WEIGHT_BITS_PER_J = 1e15
 
 
 # -- the NLP ----------------------------------------------------------------------------
+class _StopAt(ca.Callback):
+    """IPOPT's iteration callback: asks IPOPT to stop once ``time.perf_counter()`` reaches
+    ``stop_at`` (inf: never). It only reads the clock, so a solve it does not stop runs
+    exactly as without it; a stopped one ends with status ``User_Requested_Stop``."""
+
+    def __init__(self, n_x: int, n_g: int, n_p: int) -> None:
+        ca.Callback.__init__(self)
+        self._sizes = {"x": n_x, "lam_x": n_x, "g": n_g, "lam_g": n_g, "lam_p": n_p, "f": 1}
+        self.stop_at = math.inf
+        self.construct("deadline", {})
+
+    def get_n_in(self) -> int:
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i: int) -> str:
+        return "stop"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        n = self._sizes.get(ca.nlpsol_out(i))
+        return ca.Sparsity(0, 0) if n is None else ca.Sparsity.dense(n)
+
+    def eval(self, arg: Any) -> list[int]:
+        return [int(time.perf_counter() >= self.stop_at)]
+
+
 class HorizonNLP:
     """The horizon NLP of M MAPs, K UE slots and H steps, built once.
 
@@ -261,7 +337,9 @@ class HorizonNLP:
             prev = x
         self.block = m + 3 * m + len(self.pairs)  # constraints per step
         opti.minimize(objective / H)
-        opti.solver("ipopt", ipopt_options)
+        #: the per-solve deadline (``solve(stop_at=...)``); kept alive with the NLP
+        self._stop = _StopAt(opti.nx, opti.ng, opti.np)
+        opti.solver("ipopt", {**ipopt_options, "iteration_callback": self._stop})
         self.opti = opti
         if opti.ng != H * self.block:  # the dual shift relies on this layout
             raise RuntimeError(f"unexpected constraint layout: {opti.ng} != {H} x {self.block}")
@@ -329,24 +407,33 @@ class HorizonNLP:
             )
 
     def solve(
-        self, x0: np.ndarray, lam0: np.ndarray | None
+        self, x0: np.ndarray, lam0: np.ndarray | None, stop_at: float = math.inf
     ) -> tuple[np.ndarray | None, np.ndarray | None, dict[str, Any]]:
-        """Solve from plan ``x0`` (H, M, 3) and duals ``lam0`` (or None: zeros).
+        """Solve from plan ``x0`` (H, M, 3) and duals ``lam0`` (or None: zeros), stopping
+        IPOPT at the first iteration that ends after ``stop_at`` (a ``time.perf_counter()``
+        instant; inf: no deadline).
 
         Returns ``(plan (H, M, 3) or None, lam_g or None, info)``; ``None`` on
         failure (any exception of IPOPT/CasADi is caught). ``info`` has
-        ``status``, ``iterations`` and ``success``.
+        ``status``, ``iterations``, ``success`` and ``cut``: True when the deadline
+        stopped IPOPT, in which case ``plan`` is the last iterate (None if not finite;
+        not necessarily feasible) and ``lam_g`` None.
         """
         o = self.opti
         # one call for the whole plan: o.x stacks X[0..H-1], each (3, M) column-major,
         # which is x0 (H, M, 3) in C order (a call per step costs ms each at scale)
         o.set_initial(o.x, np.asarray(x0, float).reshape(-1))
         o.set_initial(o.lam_g, np.zeros(o.ng) if lam0 is None else lam0)
+        self._stop.stop_at = float(stop_at)
         try:
             sol = o.solve()
         except Exception as err:  # noqa: BLE001 - any failure falls back, never stops a run
-            info = {"status": _status(o, err), "iterations": _iterations(o), "success": False}
-            return None, None, info
+            status = _status(o, err)
+            info = {"status": status, "iterations": _iterations(o), "success": False}
+            info["cut"] = status == "User_Requested_Stop"
+            return (self._last_iterate() if info["cut"] else None), None, info
+        finally:
+            self._stop.stop_at = math.inf
         plan = np.stack([np.asarray(sol.value(x), float).reshape(3, self.m).T for x in self.X])
         lam = np.asarray(sol.value(o.lam_g), float).ravel()
         stats = sol.stats()
@@ -354,11 +441,22 @@ class HorizonNLP:
             "status": stats["return_status"],
             "iterations": stats["iter_count"],
             "success": True,
+            "cut": False,
         }
         if not np.all(np.isfinite(plan)):
             info["success"] = False
             return None, None, info
         return plan, lam, info
+
+    def _last_iterate(self) -> np.ndarray | None:
+        """(H, M, 3) the iterate IPOPT stopped at, or None (not finite, or unreadable)."""
+        try:
+            plan = np.stack(
+                [np.asarray(self.opti.debug.value(x), float).reshape(3, self.m).T for x in self.X]
+            )
+        except Exception:  # noqa: BLE001 - no iterate to read: the deadline's fallback applies
+            return None
+        return plan if np.all(np.isfinite(plan)) else None
 
     def warm_up(self, settings: SurrogateSettings) -> dict[str, Any]:
         """Construct IPOPT and its derivative functions now, by one trivial solve.
@@ -454,12 +552,24 @@ class StepProjector:
         cons += [cp.sum(cp.multiply(a, self.d), axis=1) <= self.step for a in self.cuts]
         self.problem = cp.Problem(cp.Minimize(cp.sum_squares(self.d - self.target)), cons)
         self.solves = 0
+        self._cold = False  # the next QP is set up afresh, not warm-started from the last
 
-    def warm_up(self) -> None:
+    def warm_up(self) -> float:
         """Compile the QP now (cvxpy canonicalises a parametrised problem at its first
-        solve: tens of ms at M = 20 that would land in the first decision)."""
-        centre = np.broadcast_to((self.lo + self.hi) / 2.0, (self.m, 3))
-        self.solve_qp(np.array(centre), np.zeros((self.m, 3)))
+        solve: tens of ms at M = 20 that would land in the first decision), and return
+        the seconds of one projection once compiled. The next projection is solved as
+        with no warm-up (OSQP set up afresh, not warm-started from these)."""
+        centre = np.array(np.broadcast_to((self.lo + self.hi) / 2.0, (self.m, 3)))
+        target = np.zeros((self.m, 3))
+        target[:, 0] = self.step  # on the ball's boundary: one cut, as a typical projection
+        solves = self.solves  # counts the decisions' QPs only
+        self.solve_qp(centre, target)
+        t0 = time.perf_counter()
+        self.solve_qp(centre, target)
+        seconds = time.perf_counter() - t0
+        self.solves = solves
+        self._cold = True
+        return seconds
 
     def project(self, p0: np.ndarray, target: np.ndarray) -> np.ndarray:
         """Feasible displacement (M, 3) closest to ``target``; ``p0`` (M, 3) in the zone.
@@ -493,9 +603,14 @@ class StepProjector:
                 a.value = value
             try:
                 self.problem.solve(
-                    solver=cp.OSQP, warm_start=True, eps_abs=1e-7, eps_rel=1e-7, **_OSQP_POLISH
+                    solver=cp.OSQP,
+                    warm_start=not self._cold,
+                    eps_abs=1e-7,
+                    eps_rel=1e-7,
+                    **_OSQP_POLISH,
                 )
                 self.solves += 1
+                self._cold = False
             except cp.error.SolverError:
                 break
             if self.d.value is None:
@@ -661,6 +776,18 @@ class RecedingHorizonSettings(Validated):
     energy_model: RotaryWingConfig = RotaryWingConfig()
     """The propulsion model the energy term charges (the harness scores energy with
     ``RotaryWingConfig()`` too); it enters the NLP only with a nonzero weight."""
+    deadline_s: float | None = None
+    """Wall-clock budget (s) of one decision, from the start of ``act``: None is
+    DEADLINE_SHARE (0.8) of the config's slot_duration_s, inf no deadline. IPOPT stops
+    when the budget less the estimated cost of the scores and projection is spent (its
+    iterate, made feasible, is a candidate); when the scores do not fit either, the
+    planner flies the step towards the KMeans targets unscored. Slots it changed are
+    counted in ``deadline_hits``; in the others the moves are those of inf, bit for bit."""
+    size_rule: bool = True
+    """Fit the structure to the size: from SCALE_RULE_MIN_LINKS MAP-UE links (M x K UE
+    slots) on, the fields of SCALE_OPTIONS (horizon, max_ue_groups, n_random_starts) that
+    the caller did not set take its values (``RecedingHorizonPlanner.settings_for``);
+    False: the settings as given at every size."""
 
     _parameter_constraints = {
         "horizon": Integer(1, MAX_HORIZON),
@@ -685,6 +812,8 @@ class RecedingHorizonSettings(Validated):
         "max_ue_groups": Optional(Integer(1)),
         "energy_weight_bits_per_j": Real(0, MAX_ENERGY_WEIGHT_BITS_PER_J),
         "energy_model": InstanceOf(RotaryWingConfig),
+        "deadline_s": Optional(Real(0, None, closed="neither", allow_inf=True)),
+        "size_rule": Boolean(),
     }
 
     def _check(self) -> None:
@@ -727,6 +856,40 @@ def _probe_ipopt_options(extra: tuple[tuple[str, Any], ...]) -> None:
         )
 
 
+@dataclass
+class _Solved:
+    """One replanning slot up to its solves: the fixed candidates and the solver's plans."""
+
+    hover_plan: np.ndarray
+    previous: np.ndarray | None
+    goal: np.ndarray
+    line: np.ndarray
+    plans: list[tuple[np.ndarray, np.ndarray]] = dataclasses.field(default_factory=list)
+    cut_plans: list[np.ndarray] = dataclasses.field(default_factory=list)
+    events: list[str] = dataclasses.field(default_factory=list)
+    iterations: int = 0
+    status: str = "not_run"
+    solve_s: float = 0.0
+
+
+@dataclass
+class _Pending:
+    """The first slot solved in ``reset`` from its initial state, for the first ``act``."""
+
+    map_positions_m: np.ndarray
+    ue_positions_m: np.ndarray
+    ue_mask: np.ndarray
+    solved: _Solved
+
+    def state_is(self, state: PlannerState) -> bool:
+        """Whether ``state`` is the one solved (``rollout`` gives ``reset``'s state again)."""
+        return (
+            np.array_equal(state.map_positions_m, self.map_positions_m)
+            and np.array_equal(state.ue_positions_m, self.ue_positions_m, equal_nan=True)
+            and np.array_equal(state.ue_mask, self.ue_mask)
+        )
+
+
 _SETTINGS = Optional(
     InstanceOf(
         RecedingHorizonSettings,
@@ -734,6 +897,7 @@ _SETTINGS = Optional(
     )
 )
 _SETTING_NAMES = tuple(f.name for f in dataclasses.fields(RecedingHorizonSettings))
+_DEFAULTS = {f.name: f.default for f in dataclasses.fields(RecedingHorizonSettings)}
 
 
 class RecedingHorizonPlanner:
@@ -745,9 +909,28 @@ class RecedingHorizonPlanner:
 
     ``stats`` (reset per episode, ``builds`` cumulative): per replanning slot
     ``slot``, ``solve_s`` (IPOPT wall time, all starts), ``iterations``,
-    ``status`` (IPOPT return status, or ``fallback:<why>``), ``choice`` (the
-    flown candidate: ``plan``, ``previous``, ``target`` or ``hover``); and
-    ``failures``, ``builds``, ``decision_s``.
+    ``status`` (IPOPT return status, ``fallback:<why>``, or ``deadline:<why>`` when the
+    deadline left no converged plan), ``choice`` (the flown candidate: ``plan``,
+    ``iterate`` (a solve the deadline cut), ``previous``, ``target`` or ``hover``),
+    ``deadline`` (what the deadline did: ``""`` nothing, else ``cut`` (IPOPT stopped),
+    ``skipped`` (a start not begun), ``unscored`` (no time for the exact scores: the step
+    towards the KMeans targets flown), joined by ``+``); and ``failures`` (slots where no
+    solve gave a plan for a reason other than the deadline), ``deadline_hits`` (slots
+    where the deadline did something; also :attr:`deadline_hits`), ``builds``,
+    ``decision_s``.
+
+    Real time by default: each decision keeps within :attr:`deadline_s` (the setting
+    ``deadline_s``, None resolved to :data:`DEADLINE_SHARE` of the slot), apart from the
+    work that cannot be cut (the UE prediction and grouping, the KMeans targets, the
+    cold reference's rebuild, one IPOPT iteration, the fallback's projection); the
+    solver, the projection, the exact model's first call and the first slot's solves
+    (from ``reset``'s state: a first ``act`` on another state plans it afresh) are done
+    in ``reset``, and the first slot's ``solve_s`` is their time there. An episode
+    without a hit is bit-identical to one with ``deadline_s=inf``, so ``deadline_hits ==
+    0`` says a run did not depend on the machine's speed.
+    :attr:`settings` are the settings
+    in effect (after ``reset``, the size rule's choice for its M and K;
+    :meth:`settings_for`), :attr:`requested_settings` those it was built with.
 
     Every move is at most ``step_m`` long and ends in the zone (C4, C5). The states it
     plans for are those :mod:`baselines.checks` accepts, as every planner of
@@ -757,6 +940,9 @@ class RecedingHorizonPlanner:
 
     >>> RecedingHorizonPlanner(horizon=3, score_draws=2).settings.score_draws
     2
+    >>> s = RecedingHorizonPlanner(horizon=4).settings_for(20, 1000)
+    >>> s.horizon, s.max_ue_groups, s.n_random_starts
+    (4, 32, 0)
     >>> RecedingHorizonPlanner(horizon=0)
     Traceback (most recent call last):
     ...
@@ -773,14 +959,76 @@ class RecedingHorizonPlanner:
                 f"{unknown[0]}={overrides[unknown[0]]!r} is invalid: not a setting of "
                 f"RecedingHorizonPlanner (settings: {', '.join(_SETTING_NAMES)})"
             )
-        base = RecedingHorizonSettings() if base is None else base
-        self.settings = dataclasses.replace(base, **overrides) if overrides else base
+        named = set(overrides)
+        if base is None:
+            base = RecedingHorizonSettings()
+        else:  # a field of a given settings object set away from its default is set
+            named |= {f for f in _SETTING_NAMES if getattr(base, f) != _DEFAULTS[f]}
+        self._named = frozenset(named)
+        #: the settings as built (the size rule applies to them at each ``reset``)
+        self.requested_settings = dataclasses.replace(base, **overrides) if overrides else base
+        self._settings = self.requested_settings
+        self._deadline_s = self._resolve_deadline(None)
+        self._row_s = 0.0  # seconds per placement of the exact scores (measured)
+        self._post_s = 0.0  # seconds of the rest after the solve (projections; measured)
         self.n_builds = 0
         self._nlp: HorizonNLP | None = None
         self._nlp_key: tuple | None = None
         self._projector: StepProjector | None = None
+        self._pending: _Pending | None = None
         self._episode: Episode | None = None
         self.stats: dict[str, Any] = self._fresh_stats()
+
+    # -- the size rule and the deadline ---------------------------------------------------
+    @property
+    def settings(self) -> RecedingHorizonSettings:
+        """The settings in effect: :attr:`requested_settings` until ``reset``, then
+        :meth:`settings_for` the episode's M and K. Assigning settings replaces the
+        requested ones (their fields away from the defaults count as set)."""
+        return self._settings
+
+    @settings.setter
+    def settings(self, value: RecedingHorizonSettings) -> None:
+        value = validate("settings", value, InstanceOf(RecedingHorizonSettings))
+        self._named |= {f for f in _SETTING_NAMES if getattr(value, f) != _DEFAULTS[f]}
+        self.requested_settings = self._settings = value
+
+    def settings_for(self, n_maps: int, n_ue_slots: int) -> RecedingHorizonSettings:
+        """The settings this planner uses for M MAPs and K UE slots (the size rule).
+
+        With ``size_rule`` and ``n_maps * n_ue_slots >= SCALE_RULE_MIN_LINKS``, the
+        fields of :data:`SCALE_OPTIONS` that the caller did not set (by keyword, or in a
+        given settings object away from their default) take its values; otherwise the
+        settings as built (at the paper scale, 3 x 25 links, always).
+        """
+        n_maps = validate("n_maps", n_maps, Integer(1))
+        n_ue_slots = validate("n_ue_slots", n_ue_slots, Integer(0))
+        req = self.requested_settings
+        if not req.size_rule or n_maps * n_ue_slots < SCALE_RULE_MIN_LINKS:
+            return req
+        rule = {f: v for f, v in SCALE_OPTIONS.items() if f not in self._named}
+        if req.score_steps is not None and "horizon" in rule:  # keep score_steps <= horizon
+            rule["horizon"] = max(rule["horizon"], req.score_steps)
+        return dataclasses.replace(req, **rule) if rule else req
+
+    def _resolve_deadline(self, config: ScenarioConfig | None) -> float:
+        d = self.requested_settings.deadline_s
+        if d is not None:
+            return float(d)
+        slot = ScenarioConfig.slot_duration_s if config is None else config.slot_duration_s
+        return DEADLINE_SHARE * slot
+
+    @property
+    def deadline_s(self) -> float:
+        """The per-slot deadline in seconds (``settings.deadline_s``, None resolved to
+        :data:`DEADLINE_SHARE` of the slot of the config ``reset`` was given; inf: none)."""
+        return self._deadline_s
+
+    @property
+    def deadline_hits(self) -> int:
+        """Slots of this episode where the deadline cut or skipped a solve or left the
+        candidates unscored (``stats["deadline_hits"]``; 0: every decision as with none)."""
+        return int(self.stats["deadline_hits"])
 
     # -- options and building -------------------------------------------------------------
     def _hessian_for(self, n_maps: int) -> str:
@@ -839,12 +1087,15 @@ class RecedingHorizonPlanner:
             grouped=grouped,
             energy_model=self._energy_model(),
         )
-        # at scale: build the solver now rather than in the first decision (not in the
-        # cold reference, which rebuilds every slot: there it would only add a solve)
+        # build the solver, the QP and the exact model's first call now rather than in the
+        # first decision (2.5 s of slot 0 at the paper scale, seconds at scale), and measure
+        # what a scored placement and a projection cost; not in the cold reference, which
+        # rebuilds every slot: there it would only add a solve
         self._projector = StepProjector(config, m)
-        if grouped and self.settings.warm_start:
+        if self.settings.warm_start:
             self._nlp.warm_up(self.settings.surrogate)
-            self._projector.warm_up()
+            self._post_s = self._projector.warm_up()
+            self._row_s = self._time_scores(m, k)
         self._nlp_key = self._key(config, m, k)
         self.n_builds += 1
         self.stats["builds"] = self.n_builds
@@ -853,10 +1104,27 @@ class RecedingHorizonPlanner:
         """The NLP's energy model: None with weight 0, so that NLP is today's exactly."""
         return self.settings.energy_model if self.settings.energy_weight_bits_per_j > 0 else None
 
+    def _time_scores(self, m: int, k: int) -> float:
+        """Seconds per placement of the exact (mean-channel) scores at M MAPs and K UE slots,
+        on hovering MAPs; the model's first call (0.8 s of one-off costs) is paid here."""
+        cfg = self._config
+        lo, hi = np.asarray(cfg.zone_low_m), np.asarray(cfg.zone_high_m)
+        frac = (np.arange(m, dtype=float)[:, None] + 1.0) / (m + 1.0)
+        maps = np.broadcast_to(lo + (hi - lo) * frac, (_CALIBRATION_ROWS, m, 3))
+        w = cfg.area_size_m
+        ues = np.broadcast_to((w / 2.0, w / 2.0, cfg.link.ue_height_m), (_CALIBRATION_ROWS, k, 3))
+        mask = np.ones(k, bool)
+        self._rates_flat(maps[:1], ues[:1], mask)
+        t0 = time.perf_counter()
+        self._rates_flat(maps, ues, mask)
+        return (time.perf_counter() - t0) / _CALIBRATION_ROWS
+
     def _key(self, config: ScenarioConfig, m: int, k: int) -> tuple:
-        """The build key: :func:`_build_key` and whether (and with what model) the NLP
-        charges energy; the weight itself is a parameter, so it is not part of it."""
-        return (*_build_key(config, m, k, self.settings.max_ue_groups), self._energy_model())
+        """The build key: :func:`_build_key`, the horizon (the size rule may change it
+        between episodes) and whether (and with what model) the NLP charges energy; the
+        weight itself is a parameter, so it is not part of it."""
+        key = _build_key(config, m, k, self.settings.max_ue_groups)
+        return (*key, self.settings.horizon, self._energy_model())
 
     def _check_size(self, m: int, k: int) -> None:
         """Refuse an NLP or an exact scoring too large for M MAPs and K UE slots."""
@@ -889,7 +1157,9 @@ class RecedingHorizonPlanner:
             "status": [],
             "choice": [],
             "decision_s": [],
+            "deadline": [],
             "failures": 0,
+            "deadline_hits": 0,
             "builds": getattr(self, "n_builds", 0),
         }
 
@@ -897,13 +1167,19 @@ class RecedingHorizonPlanner:
     def reset(self, initial_state: PlannerState, rng: np.random.Generator) -> None:
         """Start an episode; (re)build the NLP only if the config or the shapes changed.
 
-        Refuses (``ValueError``) an NLP or an exact scoring whose size would be absurd for
-        this M and K (``MAX_NLP_TERMS``, ``MAX_SCORE_ELEMENTS``), with the estimate.
+        The settings in effect become :meth:`settings_for` this M and K (the size rule),
+        the deadline :data:`DEADLINE_SHARE` of this config's slot unless set. Refuses
+        (``ValueError``) an NLP or an exact scoring whose size would be absurd for this M
+        and K (``MAX_NLP_TERMS``, ``MAX_SCORE_ELEMENTS``), with the estimate. A (re)build
+        also constructs the solver and the projection and times the exact scores (no
+        decision time counts ``reset``).
         """
         episode = check_reset(initial_state, rng)
         cfg = initial_state.config
         m, k = episode.n_maps, episode.n_ue_slots
+        self._settings = self.settings_for(m, k)
         self._check_size(m, k)
+        self._deadline_s = self._resolve_deadline(cfg)
         self._episode = episode
         self._rng = rng
         self._config = cfg
@@ -919,6 +1195,25 @@ class RecedingHorizonPlanner:
         self._prev_mask: np.ndarray | None = None
         self._group_xy: np.ndarray | None = None  # (G, 2) centroids of the last grouping
         self._first = True
+        self._pending = None
+        if k > 0 and self.settings.warm_start:  # the first slot's solves, before it starts
+            self._pending = self._solve_first(initial_state)
+
+    def _solve_first(self, state: PlannerState) -> _Pending | None:
+        """The first slot's solves from ``reset``'s state (no deadline: ``reset`` is not a
+        decision), in the order ``act`` would run them, random draws included."""
+        mask = np.asarray(state.ue_mask, bool)
+        if not mask.any():
+            return None
+        p0 = np.asarray(state.map_positions_m, float)
+        ue_pred = self._predict(state)
+        solved = self._solve(state, p0, ue_pred, mask, math.inf)
+        return _Pending(
+            np.array(state.map_positions_m),
+            np.array(state.ue_positions_m),
+            np.array(state.ue_mask),
+            solved,
+        )
 
     def act(self, state: PlannerState) -> np.ndarray:
         """Displacements (M, 3) for this slot; they satisfy C4, C5 and the separation."""
@@ -927,7 +1222,7 @@ class RecedingHorizonPlanner:
         p0 = np.asarray(state.map_positions_m, float)
         ue_pred = self._predict(state)
         if self._slot % self.settings.replan_every == 0 or self._plan is None:
-            move = self._replan(state, p0, ue_pred)
+            move = self._replan(state, p0, ue_pred, t_start + self._deadline_s)
         else:
             move = self._follow(p0)
         self._slot += 1
@@ -993,14 +1288,43 @@ class RecedingHorizonPlanner:
             out[p] = np.minimum(sep, d0 + step * np.arange(1, self.settings.horizon + 1))
         return out
 
-    def _replan(self, state: PlannerState, p0: np.ndarray, ue_pred: np.ndarray) -> np.ndarray:
-        cfg = self._config
+    def _replan(
+        self,
+        state: PlannerState,
+        p0: np.ndarray,
+        ue_pred: np.ndarray,
+        deadline_at: float = math.inf,
+    ) -> np.ndarray:
+        """Solve, score the candidates and fly the best, within ``deadline_at`` (a
+        ``time.perf_counter()`` instant): see the class docstring for what it cuts.
+        The first slot's solves ran in ``reset``, from the same state."""
         mask = np.asarray(state.ue_mask, bool)
-        hover_plan = np.repeat(p0[None], self.settings.horizon, axis=0)
         if not mask.any():  # nothing to serve
+            hover_plan = np.repeat(p0[None], self.settings.horizon, axis=0)
             self._record(0.0, 0, "no_active_ues", "hover")
             self._plan = hover_plan[1:] if self.settings.horizon > 1 else None
             return np.zeros_like(p0)
+        pending, self._pending = self._pending, None
+        if pending is not None and pending.state_is(state):
+            solved = pending.solved
+        else:
+            if pending is not None:  # not reset's state: plan this one from scratch
+                self._first, self._lam, self._group_xy = True, None, None
+            solved = self._solve(state, p0, ue_pred, mask, deadline_at)
+        return self._decide(solved, p0, ue_pred, mask, deadline_at)
+
+    def _solve(
+        self,
+        state: PlannerState,
+        p0: np.ndarray,
+        ue_pred: np.ndarray,
+        mask: np.ndarray,
+        deadline_at: float,
+    ) -> _Solved:
+        """Load the NLP with this slot and solve it from each start, until ``deadline_at``
+        less the reserve for what follows (:meth:`_reserve_s`)."""
+        cfg = self._config
+        hover_plan = np.repeat(p0[None], self.settings.horizon, axis=0)
         if not self.settings.warm_start:  # cold reference: rebuild, solve from hover
             self._build(cfg, p0.shape[0], state.ue_positions_m.shape[0])
         nlp = self._nlp
@@ -1026,56 +1350,95 @@ class RecedingHorizonPlanner:
         )
         previous = self._shifted_previous(p0)
         goal = self._goal(p0, ue_pred[-1], mask)
+        line = _line(p0, goal, cfg.step_m, self.settings.horizon)
         if self._first or not self.settings.warm_start or self._lam is None:
             starts = self._starts(p0, goal) if self.settings.warm_start else [hover_plan]
             lam0 = None
         else:
             starts = [previous if previous is not None else hover_plan]
             lam0 = nlp.shift_duals(self._lam)
+        out = _Solved(hover_plan, previous, goal, line)
+        # the solves may run until the deadline less what must follow them (the scores of
+        # every candidate, each plan estimated by its start, and the projections)
+        fixed = [previous] if previous is not None else []
+        fixed += [line] if self.settings.target_candidate else []
+        stop_at = deadline_at - self._reserve_s([*starts, *fixed, hover_plan], goal)
         t0 = time.perf_counter()
-        plans, iters, status = [], 0, "not_run"
-        best_lam = None
         for start in starts:
-            plan, lam, info = nlp.solve(_untangle(start), lam0)
-            iters += int(info["iterations"])
-            status = str(info["status"])
-            if plan is not None:
-                plans.append((plan, lam))
-        solve_s = time.perf_counter() - t0
+            if time.perf_counter() >= stop_at:
+                out.events.append("skipped")
+                break
+            plan, lam, info = nlp.solve(_untangle(start), lam0, stop_at=stop_at)
+            out.iterations += int(info["iterations"])
+            out.status = str(info["status"])
+            if info.get("cut"):
+                out.events.append("cut")
+                if plan is not None:
+                    out.cut_plans.append(self._feasible_plan(p0, plan))
+            elif plan is not None:
+                out.plans.append((plan, lam))
+        out.solve_s = time.perf_counter() - t0
         self._first = False
+        return out
 
+    def _decide(
+        self,
+        solved: _Solved,
+        p0: np.ndarray,
+        ue_pred: np.ndarray,
+        mask: np.ndarray,
+        deadline_at: float,
+    ) -> np.ndarray:
+        """Score the candidates on the exact model and fly the best (or, when the scores
+        would end after ``deadline_at``, the unscored step towards the KMeans targets)."""
+        assert self._projector is not None
+        plans, goal, status = solved.plans, solved.goal, solved.status
         # candidates: the optimizer's plans, the previous plan shifted, the KMeans line, hover
         cands: list[tuple[str, np.ndarray, np.ndarray | None]] = []
         for plan, lam in plans:
             cands.append(("plan", plan, lam))
-        if previous is not None:
-            cands.append(("previous", previous, None))
+        for plan in solved.cut_plans:
+            cands.append(("iterate", plan, None))
+        if solved.previous is not None:
+            cands.append(("previous", solved.previous, None))
         if self.settings.target_candidate:
-            cands.append(("target", _line(p0, goal, cfg.step_m, self.settings.horizon), None))
-        cands.append(("hover", hover_plan, None))
+            cands.append(("target", solved.line, None))
+        cands.append(("hover", solved.hover_plan, None))
+        events = list(solved.events)
         if not plans:
-            self.stats["failures"] += 1
-            status = f"fallback:{status}"
+            if events:
+                status = f"deadline:{status}"
+            else:
+                self.stats["failures"] += 1
+                status = f"fallback:{status}"
+        t_post = time.perf_counter()
+        # the solve kept a safety factor for this: here the estimate itself must fit
+        need_s = self._reserve_s([c[1] for c in cands], goal, factor=1.0, margin_s=0.0)
+        if t_post + need_s > deadline_at:
+            events.append("unscored")
+            move, choice = self._unscored_move(p0, solved.line, solved.hover_plan)
+            if plans:  # the line's first step was flown: keep the converged duals
+                self._lam = plans[0][1]
+            self._record(solved.solve_s, solved.iterations, status, choice, events)
+            return move
         firsts, feasible = [], []
         for _, plan, _ in cands:
             d = self._projector.project(p0, plan[0] - p0)
             firsts.append(d)
             feasible.append(self._separated(p0, p0 + d))
-        scores = self._exact_scores(
-            [
-                np.concatenate([(p0 + d)[None], plan[1:]])
-                for d, (_, plan, _) in zip(firsts, cands, strict=True)
-            ],
-            ue_pred,
-            mask,
-            goal,
-            p0,
-        )
+        t_scores = time.perf_counter()
+        scored = [
+            np.concatenate([(p0 + d)[None], plan[1:]])
+            for d, (_, plan, _) in zip(firsts, cands, strict=True)
+        ]
+        scores = self._exact_scores(scored, ue_pred, mask, goal, p0)
+        t_scored = time.perf_counter()
         scores = np.where(feasible, scores, -np.inf)
         best = int(np.argmax(scores))  # first best: the optimizer wins ties
         if not np.isfinite(scores[best]):  # nothing separated (cannot happen for hover)
             best = len(cands) - 1
         choice, plan, lam = cands[best]
+        best_lam = None
         if lam is not None:
             best_lam = lam
         elif plans:
@@ -1084,8 +1447,63 @@ class RecedingHorizonPlanner:
         move = self._final_move(p0, plan[0] - p0, firsts[best])
         executed = np.concatenate([(p0 + move)[None], plan[1:]])
         self._plan = executed[1:] if self.settings.horizon > 1 else None
-        self._record(solve_s, iters, status, choice)
+        # the costs the next slot's reserve is estimated from
+        self._row_s = (t_scored - t_scores) / max(self._score_rows(scored, goal), 1)
+        self._post_s = time.perf_counter() - t_post - (t_scored - t_scores)
+        self._record(solved.solve_s, solved.iterations, status, choice, events)
         return move
+
+    def _reserve_s(
+        self,
+        plans: list[np.ndarray],
+        goal: np.ndarray,
+        factor: float = _RESERVE_FACTOR,
+        margin_s: float = _RESERVE_MARGIN_S,
+    ) -> float:
+        """Seconds to keep for scoring ``plans`` (each (H, M, 3)) and projecting the move:
+        the last slot's costs (or those measured in ``reset``), times ``factor``, plus
+        ``margin_s``; 0 without a deadline."""
+        if not math.isfinite(self._deadline_s):
+            return 0.0
+        rows = self._score_rows(plans, goal)
+        return factor * (rows * self._row_s + self._post_s) + margin_s
+
+    def _score_rows(self, plans: list[np.ndarray], goal: np.ndarray) -> int:
+        """Placements :meth:`_exact_scores` evaluates for ``plans`` (each (H, M, 3))."""
+        s = self.settings
+        h, big_l, n = s.scored_steps, s.continuation_slots, len(plans)
+        if s.score_draws:
+            return s.score_draws * n * (h + (1 + big_l if big_l else 0))
+        rows = n * h
+        if big_l:
+            step = self._config.step_m
+            rows += n + sum(_distinct_slots(_line(p[h - 1], goal, step, big_l)) for p in plans)
+        return rows
+
+    def _feasible_plan(self, p0: np.ndarray, plan: np.ndarray) -> np.ndarray:
+        """``plan`` (H, M, 3), an iterate the deadline cut, made to meet C4/C5 step by step
+        (each step shrunk into the ball and the zone by :func:`safe_displacement`)."""
+        out = np.empty_like(plan)
+        prev = p0
+        for h in range(plan.shape[0]):
+            prev = prev + safe_displacement(prev, plan[h] - prev, self._config)
+            out[h] = prev
+        return out
+
+    def _unscored_move(
+        self, p0: np.ndarray, line: np.ndarray, hover_plan: np.ndarray
+    ) -> tuple[np.ndarray, str]:
+        """The deadline's fallback: the first step of the straight flight to the KMeans
+        targets ``line`` (H, M, 3), unscored, or hover if it breaks the separation."""
+        assert self._projector is not None
+        d = self._projector.project(p0, line[0] - p0)
+        if self._separated(p0, p0 + d):
+            plan, choice = line, "target"
+        else:
+            d, plan, choice = np.zeros_like(p0), hover_plan, "hover"
+        executed = np.concatenate([(p0 + d)[None], plan[1:]])
+        self._plan = executed[1:] if self.settings.horizon > 1 else None
+        return d, choice
 
     def _follow(self, p0: np.ndarray) -> np.ndarray:
         """Fly the next waypoint of the current plan (projected), or hover at its end."""
@@ -1207,8 +1625,7 @@ class RecedingHorizonPlanner:
             row = n * h + n
             for e in ends:
                 line = _line(e, goal, cfg.step_m, big_l)
-                arrived = np.all(line == line[-1], axis=(1, 2))  # False..False, True..True
-                distinct = int(np.argmax(arrived)) + 1
+                distinct = _distinct_slots(line)
                 maps.append(line[:distinct])
                 line_rows.append((row, distinct))
                 row += distinct
@@ -1299,13 +1716,17 @@ class RecedingHorizonPlanner:
         )
         return state.sum_rate_bps.reshape(n, t, s).mean(axis=2)
 
-    def _record(self, solve_s: float, iters: int, status: str, choice: str) -> None:
+    def _record(
+        self, solve_s: float, iters: int, status: str, choice: str, events: Sequence[str] = ()
+    ) -> None:
         s = self.stats
         s["slot"].append(self._slot)
         s["solve_s"].append(solve_s)
         s["iterations"].append(iters)
         s["status"].append(status)
         s["choice"].append(choice)
+        s["deadline"].append("+".join(events))
+        s["deadline_hits"] += bool(events)
 
 
 def _planner_signature() -> inspect.Signature:
@@ -1338,6 +1759,13 @@ def _line(p0: np.ndarray, goal: np.ndarray, step_m: float, n: int) -> np.ndarray
     unit = np.where(dist > 0, to_go / np.maximum(dist, 1e-300), 0.0)
     steps = step_m * np.arange(1, n + 1, dtype=float)[:, None, None]
     return p0[None] + np.minimum(steps, dist[None]) * unit[None]
+
+
+def _distinct_slots(line: np.ndarray) -> int:
+    """Slots of a straight flight ``line`` (n, M, 3) (:func:`_line`) up to the one where every
+    MAP has arrived, that one included: the placements after it are that one's."""
+    arrived = np.all(line == line[-1], axis=(1, 2))  # False..False, True..True
+    return int(np.argmax(arrived)) + 1
 
 
 def _build_key(config: ScenarioConfig, m: int, k: int, max_groups: int | None = None) -> tuple:

@@ -47,6 +47,9 @@ def score(make, cfg: ScenarioConfig, seeds: list[int], steps: int):
     return float(np.mean(means)), float(half), np.mean(curves, axis=0)
 
 
+MODES = ("static", "moving", "general")
+
+
 def main(mode: str, decision: str = "greedy") -> None:
     static = ScenarioConfig()
     moving = static.replace(**{"mobility.model": "group_random_waypoint"})
@@ -94,4 +97,8 @@ def main(mode: str, decision: str = "greedy") -> None:
 
 
 if __name__ == "__main__":
+    if not 2 <= len(sys.argv) <= 3 or sys.argv[1] not in MODES or "-h" in sys.argv[1:]:
+        # --help (or a wrong argument) prints the usage instead of starting a long run
+        print(__doc__.strip(), file=sys.stderr)
+        sys.exit(0 if sys.argv[1:2] in (["-h"], ["--help"]) else 2)
     main(*sys.argv[1:])

@@ -56,7 +56,9 @@ PLANNER_SLOTS = {(3, 25): 50, (6, 100): 30, (20, 1000): 30}
 """Slots per episode of the planner and quality tables (other sizes: 10)."""
 SCALE_RH = "receding-horizon:horizon=3,max_ue_groups=32,n_random_starts=0"
 """The receding horizon with its options for (20, 1000) (``SCALE_OPTIONS`` of
-``baselines.receding_horizon``, spelled out: this file does not import the package)."""
+``baselines.receding_horizon``, spelled out: this file does not import the package). Since
+issue 25 plain ``receding-horizon`` takes them by itself at this size (its size rule) and
+adds a per-slot deadline; on an older tree plain means the paper's defaults."""
 SCALE_PLANNERS = {(20, 1000): (SCALE_RH,)}
 """Planners timed at one size only, and on this tree only (the other may lack their options)."""
 QUICK_SLOTS = 5
@@ -431,19 +433,20 @@ def draw_cost(csv_path: Path, path: Path) -> Path:
     return path
 
 
+def parse_size(text: str) -> tuple[int, int]:
+    """One size ``MxK`` of a benchmark's command line (``argparse`` type)."""
+    try:
+        m, k = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        msg = f"size {text!r} is invalid: must be MxK, e.g. 20x1000"
+        raise argparse.ArgumentTypeError(msg) from None
+    if m < 1 or k < 1:
+        raise argparse.ArgumentTypeError(f"size {text!r} is invalid: M and K must be >= 1")
+    return m, k
+
+
 def _sizes(text: str) -> list[tuple[int, int]]:
-    out = []
-    for item in text.split(","):
-        try:
-            m, k = (int(v) for v in item.lower().split("x"))
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"size {item!r} is invalid: must be MxK, e.g. 20x1000"
-            ) from None
-        if m < 1 or k < 1:
-            raise argparse.ArgumentTypeError(f"size {item!r} is invalid: M and K must be >= 1")
-        out.append((m, k))
-    return out
+    return [parse_size(item) for item in text.split(",")]
 
 
 def _tables(text: str) -> tuple[str, ...]:

@@ -28,7 +28,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from baselines.centralized import SEARCHES, CentralizedPlanner  # noqa: E402
-from benchmarks.scale import MOVING, SIZES, CpuTimed  # noqa: E402
+from benchmarks.scale import MOVING, SIZES, CpuTimed, parse_size  # noqa: E402
 from mapopt import ScenarioConfig  # noqa: E402
 from mapopt.planning import rollout  # noqa: E402
 
@@ -55,20 +55,9 @@ def centralized_decision_times(
     return out
 
 
-def _size(text: str) -> tuple[int, int]:
-    try:
-        m, k = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        msg = f"size {text!r} is invalid: must be MxK, e.g. 20x1000"
-        raise argparse.ArgumentTypeError(msg) from None
-    if m < 1 or k < 1:
-        raise argparse.ArgumentTypeError(f"size {text!r} is invalid: M and K must be >= 1")
-    return m, k
-
-
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sizes", type=_size, nargs="+", default=list(SIZES), metavar="MxK")
+    parser.add_argument("--sizes", type=parse_size, nargs="+", default=list(SIZES), metavar="MxK")
     parser.add_argument("--slots", type=int, default=20, help="slots per episode (>= 2)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--search", choices=SEARCHES, default="dijkstra")

@@ -7,10 +7,12 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import difflib
 import functools
 import json
 import math
 import os
+import re
 import sys
 import time
 import tomllib
@@ -31,13 +33,31 @@ LARGE_SWEEP_S = 60.0  # a sweep estimated to take longer (wall) prints its estim
 LARGE_SWEEP_BYTES = 2 * 2**30  # and so does one estimated to need more memory than this
 _CLI = tomllib.loads((Path(__file__).parent / "studies" / "cli.toml").read_text())
 _FLAGS, _FIELDS, _TEXT = _CLI["flags"], _CLI["fields"], _CLI["text"]
-_CHECKS = {"positive": Integer(1), "seed": Integer(0), "jobs": AnyOf(Integer(1), Options((-1,)))}
-_CHECKS |= {"presets": PRESETS, "vertical_models": VERTICAL_MODELS}  # cli.toml's checks by name
+_CHECKS = {
+    "positive": Integer(1),
+    "count": Integer(0),
+    "seed": Integer(0),
+    "jobs": AnyOf(Integer(1), Options((-1,))),
+}
+_CHECKS |= {
+    "positive_real": Real(0, 86_400, closed="right"),
+    "presets": PRESETS,
+    "vertical_models": VERTICAL_MODELS,
+}  # cli.toml's checks by name
 _UE_KEYS = ("x", "y", "z", "demand_bps")
+
+
+def _did_you_mean(word: str, choices: Sequence[str]) -> str:
+    """``; did you mean 'x'?`` for the closest of ``choices``, or ''."""
+    close = difflib.get_close_matches(word, list(choices), n=1)
+    return f"; did you mean {close[0]!r}?" if close else ""
 
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line through main's handler, no usage dump
+        choice = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)$", message)
+        if choice:  # a command or a --scenario, --preset ... value
+            message += _did_you_mean(choice.group(1), re.findall(r"'([^']*)'", choice.group(2)))
         raise ValueError(message)
 
 
@@ -91,6 +111,7 @@ def _add(p: argparse.ArgumentParser, command: str, base: object = None, fields=(
             kw["action"] = "store_true"
         elif not kw:
             kw["type"] = _reader(default, check, flag.lstrip("-"), path=check == "path")
+        kw |= {"nargs": o["nargs"]} if "nargs" in o else {}
         p.add_argument(flag, default=default, help=text, **kw)
     for name in fields:
         *parents, last = name.split(".")
@@ -131,6 +152,17 @@ def _scenario_options(p: argparse.ArgumentParser, command: str) -> None:
                    help="any ScenarioConfig field by dotted name, last (repeatable)")  # fmt: skip
 
 
+def _field_names(config: object, prefix: str = "") -> list[str]:
+    """Every dotted field name of a config dataclass (``mbs.height_m``, ...)."""
+    names = []
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        names.append(prefix + f.name)
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            names += _field_names(value, f"{prefix}{f.name}.")
+    return names
+
+
 def _config_from(args: argparse.Namespace) -> ScenarioConfig:
     """The preset's config with the options given (``--set`` last) and, for simulate and
     compare, ``--steps`` and ``--scenario`` (which always sets the mobility model)."""
@@ -138,7 +170,18 @@ def _config_from(args: argparse.Namespace) -> ScenarioConfig:
     if getattr(args, "scenario", None):
         model = "group_random_waypoint" if args.scenario == "moving" else "static"
         changes = {"episode_length_slots": args.steps, "mobility.model": model, **changes}
-    return ScenarioConfig.preset(args.preset).replace(**changes)
+    try:
+        return ScenarioConfig.preset(args.preset).replace(**changes)
+    except ValueError as err:  # the config's message, and the closest name of a misspelt field
+        known = _field_names(ScenarioConfig())
+        bad = next((k.rpartition(".") for k, _ in args.set if k not in known), None)
+        if bad is None:
+            raise
+        section, dot, field = bad
+        alike = [n.rpartition(".")[2] for n in known if n.rpartition(".")[0] == section]
+        close = difflib.get_close_matches(field, alike, n=1)  # a field of the same section
+        hint = f"; did you mean {section + dot + close[0]!r}?" if close else ""
+        raise ValueError(f"{err}{hint}") from None
 
 
 def simulate(config: ScenarioConfig, steps: int, seed: int) -> dict[str, float | None]:
@@ -158,11 +201,13 @@ def simulate(config: ScenarioConfig, steps: int, seed: int) -> dict[str, float |
     }
 
 
-def _check_size(cfg, policies: list[str], runs: int, steps: int, jobs: int, backend: str) -> None:
+def _check_size(
+    cfg, policies: list[str], runs: int, steps: int, jobs: int, backend: str, bound_slots: int = 0
+) -> None:
     """Refuse a sweep that does not fit in memory; print the estimate of a large one."""
     from evaluation.harness import check_fits, estimate_sweep
 
-    est = estimate_sweep(cfg, policies, runs, steps, jobs, backend)
+    est = estimate_sweep(cfg, policies, runs, steps, jobs, backend, bound_slots)
     check_fits(est)
     if est.wall_s > LARGE_SWEEP_S or est.memory_bytes > LARGE_SWEEP_BYTES:
         print(f"mapopt: estimate: {est.describe()}", file=sys.stderr, flush=True)
@@ -197,7 +242,7 @@ def _compare_options(p: argparse.ArgumentParser, command: str) -> None:
     from evaluation import policies as pol
     from evaluation.harness import TABLE_HELP
 
-    about = getattr(pol, "DESCRIPTIONS", {})
+    about = {**dict.fromkeys(pol.REGISTRY, "plug-in (entry point)"), **pol.DESCRIPTIONS}
     names = "\n".join(f"  {name:<18} {about.get(name, '')}".rstrip() for name in pol.REGISTRY)
     p.formatter_class = argparse.RawDescriptionHelpFormatter
     text = {"names": names, "columns": TABLE_HELP, "defaults": ",".join(pol.DEFAULT_POLICIES)}
@@ -212,10 +257,48 @@ def _load() -> float | None:
         return None
 
 
+def _warn_entry_points() -> None:
+    """One line on stderr per refused entry point of group mapopt.planners."""
+    from evaluation.policies import entry_point_problems
+
+    for line in entry_point_problems():
+        print(f"mapopt: warning: {line}", file=sys.stderr)
+
+
+def _cmd_policies(args: argparse.Namespace) -> int:
+    from evaluation.policies import describe_policies
+
+    _warn_entry_points()
+    found = describe_policies(args.policy or None)
+    if args.json:
+        print(dumps_json(found, indent=2))
+        return 0
+    for policy in found:
+        print(_TEXT["policies_error" if policy["error"] else "policies"].format(**policy))
+        if policy["error"]:
+            continue
+        if not policy["options"]:
+            print(_TEXT["policies_none"])
+        for o in policy["options"]:
+            name = o["name"] + "".join(f" (or {a})" for a in o["aliases"])
+            default = repr(o["default"]) if isinstance(o["default"], str) else o["default"]
+            default = f"{default}"[:40] + "..." * (len(f"{default}") > 40)
+            allowed = f" ({o['allowed']})" if o["allowed"] else ""
+            text = {**o, "name": name, "default": default, "allowed": allowed}
+            print(_TEXT["policies_option"].format(**text, type_=o["type"] or "any").rstrip(": "))
+    print(_TEXT["policies_end"])
+    return 0
+
+
+def _policies_options(p: argparse.ArgumentParser, command: str) -> None:
+    _add(p, command)
+
+
 def _cmd_compare(args: argparse.Namespace) -> int:
     from evaluation.harness import cores, run_sweep
     from evaluation.policies import DEFAULT_POLICIES, available, parse_policies
 
+    _warn_entry_points()
     if args.address is not None and args.backend != "ray":
         raise ValueError("--address needs --backend ray")
     cfg, energy = _config_from(args), RotaryWingConfig(vertical_model=args.energy_vertical_model)
@@ -235,9 +318,10 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         if importlib.util.find_spec("ray") is None:
             raise ValueError("--backend ray needs the ray package (pip install ray)")
     args.out = args.out or default_compare_out(cfg, args.seed, args.steps, policies)
-    _check_size(cfg, policies, args.runs, args.steps, args.jobs, args.backend)
+    _check_size(cfg, policies, args.runs, args.steps, args.jobs, args.backend, args.bound_slots)
     args.kept, before = args.out, _load()
-    sweep = {k: getattr(args, k) for k in ("runs", "steps", "seed", "backend", "jobs", "address")}
+    keys = ("runs", "steps", "seed", "backend", "jobs", "address", "reference", "bound_slots")
+    sweep = {k: getattr(args, k) for k in keys}
     opts = {"progress": not args.no_progress, "plots": not args.no_plots, "preset": args.preset}
     summary = run_sweep(cfg, policies, out_dir=args.out, energy_model=energy, **sweep, **opts)
     if args.json:
@@ -362,6 +446,16 @@ def _cmd_snapshot(args: argparse.Namespace) -> int:
            "served_fraction": rate / total if total > 0 else None,
            "ues_per_map": [int(np.sum(serving == i)) for i in range(len(pos))],
            "ues_on_mbs": int(np.sum(serving < 0))}  # fmt: skip
+    if args.bound:
+        from baselines.bound import bound_snapshot
+
+        b = bound_snapshot(ues, demand, cfg.n_maps, cfg, start_m=pos, seed=args.seed,
+                           time_budget_s=args.bound_time)  # fmt: skip
+        out |= {"bound_mbps": b.bound_bps / BPS_PER_MBPS, "bound_gap": b.gap,
+                "bound_best_mbps": b.best_sum_rate_bps / BPS_PER_MBPS, "bound_proven": b.proven,
+                "solution_gap": b.bound_bps / rate - 1 if rate > 0 else math.inf,
+                "bound_cells": b.cells, "bound_iterations": b.iterations,
+                "bound_s": b.elapsed_s}  # fmt: skip
     if args.json:
         print(dumps_json(out))
         return 0
@@ -370,6 +464,9 @@ def _cmd_snapshot(args: argparse.Namespace) -> int:
         print(_TEXT["snapshot_map"].format(i=i, x=x, y=y, z=z, ues=ues))
     served = "n/a" if out["served_fraction"] is None else f"{out['served_fraction']:.3f}"
     print(_TEXT["snapshot_end"].format(**out, served=served))
+    if args.bound:
+        proven = "proven" if out["bound_proven"] else "not proven within the time budget"
+        print(_TEXT["snapshot_bound"].format(**out, proven=proven))
     return 0
 
 
@@ -484,18 +581,43 @@ def _cmd_study(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_view(args: argparse.Namespace) -> int:
+    from evaluation.view import flight_page
+
+    page = flight_page(args.dir, run=args.run, policies=args.policies, path=args.html)
+    print(f"flight page: {page}")
+    return 0
+
+
 _RUN = {  # name: its options, its run
     "simulate": (_scenario_options, _cmd_simulate),
     "compare": (_compare_options, _cmd_compare),
     "snapshot": (_scenario_options, _cmd_snapshot),
     "train": (_train_options, _cmd_train),
+    "policies": (_policies_options, _cmd_policies),
+    "view": (_add, _cmd_view),
 }
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("mapopt")
+    except PackageNotFoundError:  # run from a checkout that is not installed
+        return "(not installed)"
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """Every command's parser; given ``command``, only its options are built (train's
     import torch, the studies' their runner)."""
-    parser = _Parser(prog="mapopt", description="Multi-MAP trajectory planning: the mapopt tools.")
+    parser = _Parser(
+        prog="mapopt",
+        description="Multi-MAP trajectory planning: the mapopt tools.",
+        epilog=_TEXT["epilog"],  # the glossary
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"mapopt {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     commands = dict(_RUN)
     if command not in commands:  # the studies, named by their runner
@@ -520,7 +642,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not argv:
             parser.print_help(sys.stderr)
             return 2
-        args = parser.parse_args(argv)
+        args, extra = parser.parse_known_args(argv)
+        if extra:  # argparse's own message, and the closest option of the command
+            sub = parser._subparsers._group_actions[0].choices[args.command]  # noqa: SLF001
+            flags = [s for action in sub._actions for s in action.option_strings]  # noqa: SLF001
+            flag = next((e.split("=")[0] for e in extra if e.startswith("-")), None)
+            hint = _did_you_mean(flag, flags) if flag else ""
+            raise ValueError(f"unrecognized arguments: {' '.join(extra)}{hint}")
         rc = int(args.func(args))
         sys.stdout.flush()  # a closed pipe shows here, inside the handler below
         return rc

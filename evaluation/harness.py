@@ -35,9 +35,16 @@ import numpy as np
 
 from evaluation import store
 from evaluation.policies import LEARNED, PolicyError, parse_policies, parse_policy
-from evaluation.stats import ci95_halfwidth
+from evaluation.stats import (
+    BOOTSTRAP,
+    BOOTSTRAP_RESAMPLES,
+    MIN_BOOTSTRAP_RUNS,
+    bounded_interval,
+    ci95_halfwidth,
+    paired,
+)
 from mapopt import validation as v
-from mapopt.config import ScenarioConfig
+from mapopt.config import MAX_SLOTS, ScenarioConfig
 from mapopt.energy import RotaryWingConfig, slot_energy_j
 from mapopt.env.core import env_bytes
 from mapopt.planning import Planner, Rollout, rollout
@@ -46,6 +53,8 @@ from mapopt.units import BPS_PER_MBPS, J_PER_KJ, MS_PER_S
 from mapopt.validation import available_memory_bytes, validate
 
 __all__ = ["BACKENDS", "COST_MODEL", "PER_SLOT_COLUMNS", "SUMMARY_KEYS", "CostModel", "Scores"]
+__all__ += ["BOUND_COLUMNS", "BOUND_GAP_TARGET", "BOUND_MAX_PROGRAMMES", "DEFAULT_BOUND_SLOTS"]
+__all__ += ["BoundSummary"]
 __all__ += ["PlannerRunError", "Summary", "SweepEstimate", "check_fits", "cores", "run_sweep"]
 __all__ += ["energy_model_to_json", "estimate_sweep", "format_duration", "planner_identity"]
 __all__ += ["planner_seed", "run_energy_j", "run_episode", "scenario_seed", "summarise"]
@@ -66,15 +75,39 @@ PER_SLOT_COLUMNS += ("coverage_mean", "energy_j_mean", "energy_j_ci95")
 ``energy_j_*``: the propulsion energy of all MAPs together in slot t, J."""
 _TABLE = _SCORES["table"]
 _LINES = [f"  {c['header']:<9} " + ("\n" + " " * 12).join(c["help"]) for c in _TABLE["column"]]
-TABLE_HELP = "\n".join([_TABLE["title"], *_LINES])
+_RANKING = _TABLE["ranking"]
+TABLE_HELP = "\n".join([_TABLE["title"], *_LINES, *("  " + t for t in _RANKING["help"]),
+                        *("  " + t for t in _TABLE["bound"]["help"])])  # fmt: skip
 """The description of :meth:`Summary.table`'s columns (``mapopt compare --help``)."""
 PARENT_POLL_S = 0.5  # how often a local worker checks that its parent is alive
 RAY_WATCH_POLL_S = 0.5  # how often the Ray watchdog notes the processes of its Ray instance
 _THREADS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 _THREADS += ("BLIS_NUM_THREADS", "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
 _SEED = v.Integer(0)  # a SeedSequence entropy or spawn key
+_BOOTSTRAP_KEY = (2,)  # the bootstrap's spawn key: one element, so no run's (run, stream) key
 _ENERGY = v.Optional(v.InstanceOf(RotaryWingConfig))
 _Done = Callable[[tuple[dict[str, Any], dict[str, np.ndarray]]], None]
+DEFAULT_BOUND_SLOTS = 4
+"""Slots per run seed :func:`run_sweep` bounds by default (U(t), ``baselines.bound_episode``).
+Measured on the default ``mapopt compare`` (7 policies, 4 runs, 200 slots, (3, 25) moving),
+in one process on the shared 2-core machine: 79.5 s of CPU against 72.6 s without the bound
+(+9.5 %); the bound's tasks' wall time 16.9 s beside the runs' 107.8 s under a load of ~4."""
+BOUND_MAX_PROGRAMMES = 2
+"""Work limit of each bounded slot (``bound_episode``'s ``max_programmes``): at most two
+programmes of bounded nodes, not a time budget, so the same sweep gives the same U(t) on any
+machine and under any load (a time budget's bound depends on how far the search got; at
+(3, 25) two programmes cost about what the 0.5 s budget measured before did)."""
+BOUND_GAP_TARGET = 0.01  # the gap a slot's certificate stops at ("proven")
+BOUND_CPU_S_PER_SLOT = 0.4  # the estimate's CPU s per bounded slot: 6.9 s / 16 at (3, 25)
+BOUND_COLUMNS = ("run", "slot", "bound_bps", "best_bps", "gap", "proven")
+"""Columns of ``bound.csv``: one row per run and bounded slot (0-based, as ``per_slot.csv``'s
+t), U(t), the best realised sum-rate found in the slot's reachable boxes, the gap the
+certificate proves (``bound / best - 1``) and whether it is within ``BOUND_GAP_TARGET``."""
+_BOUND_KEY = "U(t)"  # the bound's tasks in the progress bar (no policy string has a paren)
+# What a bound task computes (a run seed's U(t), whatever the planners): its settings are
+# store.BOUND_SETTINGS, kept in its record.
+_BoundJob = namedtuple("_BoundJob", "slots_requested max_programmes gap_target")
+_BOUND_SLOTS = v.Integer(0, MAX_SLOTS)  # bound_slots: 0 (none) or N slots per run seed
 
 
 class PlannerRunError(PolicyError):
@@ -94,6 +127,12 @@ def scenario_seed(seed: int, run: int) -> int:
 def planner_seed(seed: int, run: int) -> int:
     """Seed of the planner's generator in run ``run``: independent of the scenario's."""
     return _seed(seed, run, 1)
+
+
+def _bootstrap_rng(seed: int) -> np.random.Generator:
+    """The generator of a sweep's bootstrap intervals, afresh per use: every policy (and slot)
+    is resampled with the same runs, whatever the order it is scored in."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=_BOOTSTRAP_KEY))
 
 
 def run_episode(
@@ -136,6 +175,8 @@ def _task(job: _Sweep, policy: str, run: int) -> tuple[dict[str, Any], dict[str,
     mean the same there): (record, arrays)."""
     if os.getcwd() != job.cwd and os.path.isdir(job.cwd):
         os.chdir(job.cwd)
+    if isinstance(policy, _BoundJob):  # the run seed's bound: a task like any other
+        return _bound_task(job, policy, run)
     planner = _planner(policy, job.sweep)
     s_seed, p_seed = scenario_seed(job.seed, run), planner_seed(job.seed, run)
     wall = time.perf_counter()
@@ -155,6 +196,51 @@ def _task(job: _Sweep, policy: str, run: int) -> tuple[dict[str, Any], dict[str,
               "planner": str(getattr(planner, "name", policy)),
               "planner_identity": planner_identity(planner)}  # fmt: skip
     return record, {key: getattr(out, key) for key in store.ARRAY_KEYS}
+
+
+def _bound_task(
+    job: _Sweep, spec: _BoundJob, run: int
+) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """U(t) on the slots of run ``run``'s seed (``baselines.bound_episode``): (record, arrays)."""
+    from baselines.bound import bound_episode
+
+    s_seed, wall = scenario_seed(job.seed, run), time.perf_counter()
+    try:
+        with _one_thread():
+            ep = bound_episode(
+                job.config, s_seed, job.steps, slots=_bound_slots(job.steps, spec.slots_requested),
+                max_programmes=spec.max_programmes, gap_target=spec.gap_target,
+            )  # fmt: skip
+    except Exception as err:
+        why = f"{type(err).__name__}: {' '.join(str(err).split()) or type(err).__name__}"
+        raise PlannerRunError(f"the bound U(t) failed in run {run}: {why}") from None
+    record = {"kind": "bound", "run": int(run), "seed": job.seed, "steps": job.steps,
+              "scenario_seed": s_seed, "fingerprint": job.fingerprint, **spec._asdict(),
+              "wall_s": time.perf_counter() - wall}  # fmt: skip
+    return record, ep.arrays()
+
+
+def _bound_slots(steps: int, requested: int) -> np.ndarray:
+    """The slots a sweep bounds: ``episode_slots``' midpoints of min(requested, steps) blocks."""
+    from baselines.bound import episode_slots
+
+    return episode_slots(steps, min(requested, steps))
+
+
+def _bound_done(out: Path, job: _Sweep, spec: _BoundJob, run: int) -> bool:
+    """Whether run ``run``'s bound is stored, intact and of these settings; one that is not is
+    named on stderr (``FILE: reason; recomputing``)."""
+    npz, js = store.bound_paths(out, run)
+    if not (npz.is_file() and js.is_file()):
+        return False
+    try:
+        store.read_bound(out, run, fingerprint=job.fingerprint, steps=job.steps,
+                         slots=_bound_slots(job.steps, spec.slots_requested),
+                         settings=spec._asdict())  # fmt: skip
+        return True
+    except store.StoredRunError as err:
+        print(f"{err}; recomputing", file=sys.stderr, flush=True)
+        return False
 
 
 def run_energy_j(
@@ -213,8 +299,16 @@ Scores.__doc__ = """One policy's scores over a sweep (an entry of ``summary.json
 ``studies/scores.toml``'s fields, means over runs, rates in Mbps, energies in kJ."""
 
 
-def _score(runs: list[dict], records: list[dict], config: ScenarioConfig, energy_model: Any):
-    """(:class:`Scores`, per-slot arrays) of one policy's runs."""
+def _score(
+    runs: list[dict],
+    records: list[dict],
+    config: ScenarioConfig,
+    energy_model: Any,
+    seed: int,
+    bound: tuple[np.ndarray, np.ndarray] | None = None,
+):
+    """(:class:`Scores`, per-slot arrays) of one policy's runs (``seed``: the sweep's, for the
+    bootstrap bands; ``bound``: the bounded slots (S,) and U(t) (N, S) in bit/s, or None)."""
 
     def ci(x: np.ndarray, **axis: int) -> Any:  # over runs; NaN (one run) is None in a score
         out = ci95_halfwidth(x, **axis)
@@ -245,6 +339,7 @@ def _score(runs: list[dict], records: list[dict], config: ScenarioConfig, energy
         demand_mbps=float(demand.mean()), load_per_map=tuple(load.mean(axis=(0, 1)).tolist()),
         per_run_sum_rate_mbps=tuple(per_run.tolist()),
         energy_by_map_kj=tuple(map_kj.mean(axis=0).tolist()),
+        **_bound_share(runs, bound, seed),
     )  # fmt: skip
     slot_j = energy_j.sum(axis=2)  # (N, T): all MAPs together
     # per_slot.csv's columns, then the figures' bands and demand bound
@@ -253,14 +348,113 @@ def _score(runs: list[dict], records: list[dict], config: ScenarioConfig, energy
              "energy_j_mean": slot_j.mean(axis=0), "energy_j_ci95": ci(slot_j, axis=0),
              "load_ci95": ci(load.mean(axis=2), axis=0), "coverage_ci95": ci(coverage, axis=0),
              "demand_mbps_mean": demand.mean(axis=0)}  # fmt: skip
+    # the figures' bands within the physical range: each run's values (drawn thin at few runs)
+    # and the bootstrap band of their mean (stats.bounded_interval)
+    for key, x in (("sum_rate_mbps", rate), ("load", load.mean(axis=2)), ("coverage", coverage)):
+        band = bounded_interval(x, _bootstrap_rng(seed))
+        slots |= {f"{key}_runs": x, f"{key}_lo": band.lo, f"{key}_hi": band.hi}
     return scores, slots
+
+
+def _bound_share(runs: list[dict], bound: Any, seed: int) -> dict[str, float | None]:
+    """The scores ``bound_share*``: per run, the sum of R(t) over the bounded slots over the sum
+    of U(t) there; their mean and in-range 95 % interval (None without a bound, or where every
+    run's U sums to 0)."""
+    if bound is None:
+        return dict.fromkeys(("bound_share", "bound_share_low", "bound_share_high"))
+    slots, u = bound
+    served = np.stack([r["sum_rate_bps"][slots] for r in runs]).sum(axis=1)
+    total = u.sum(axis=1)
+    share = served[total > 0] / total[total > 0]
+    if share.size == 0:
+        return _bound_share(runs, None, seed)
+    band = bounded_interval(share, _bootstrap_rng(seed))
+    return {"bound_share": float(share.mean()), "bound_share_low": band.lo,
+            "bound_share_high": band.hi}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class BoundSummary:
+    """The certified bound U(t) of a sweep (``summary.json``'s ``bound``): on ``slots`` (the
+    same slots of every run seed, ``baselines.bound.episode_slots``' midpoints of
+    min(``requested``, ``steps``) blocks), each run's mean U(t) over them
+    (``per_run_bound_mbps``), their mean ``bound_mbps`` with its in-range 95 % interval (as the
+    table's ±95%), each slot's mean U(t) across the runs, the share of slots whose certificate
+    is within ``gap_target`` (``proven_share``), the median gap and seconds per slot. ``note``:
+    why there is none (a config ``bound_episode`` refuses; every number None), else None.
+    ``per_run``: run -> its ``EpisodeBound`` arrays (``bound.csv``; not in ``summary.json``)."""
+
+    requested: int
+    steps: int
+    runs: int
+    gap_target: float
+    max_programmes: int
+    slots: tuple[int, ...] = ()
+    bound_mbps: float | None = None
+    bound_low_mbps: float | None = None
+    bound_high_mbps: float | None = None
+    per_run_bound_mbps: tuple[float, ...] = ()
+    slot_bound_mbps: tuple[float, ...] = ()
+    proven_share: float | None = None
+    gap_median: float | None = None
+    median_s_per_slot: float | None = None
+    note: str | None = None
+    per_run: dict[int, dict[str, np.ndarray]] = field(default_factory=dict, repr=False)
+
+    @property
+    def available(self) -> bool:
+        return self.note is None
+
+    def to_dict(self) -> dict[str, Any]:
+        """``summary.json``'s ``bound`` (``per_run`` left to ``bound.csv``)."""
+        out = {"method": "baselines.bound_episode", "available": self.available}
+        out |= {k: x for k, x in _to_dict(self).items() if k != "per_run"}
+        return out | {"gap_median": _finite(self.gap_median)}
+
+
+def _finite(x: float | None) -> float | None:  # strict JSON: an infinite gap is None
+    return x if x is None or math.isfinite(x) else None
+
+
+def _summarise_bound(out: Path, config: ScenarioConfig, runs: int, steps: int, seed: int,
+                     requested: int, fp: str) -> BoundSummary:  # fmt: skip
+    """The :class:`BoundSummary` of the stored bounds of every run (each checked: a missing or
+    damaged one raises :class:`~evaluation.store.StoredRunError`)."""
+    from baselines.bound import unsupported
+
+    base = {"requested": requested, "steps": steps, "runs": runs, "gap_target": BOUND_GAP_TARGET,
+            "max_programmes": BOUND_MAX_PROGRAMMES}  # fmt: skip
+    if (why := unsupported(config)) is not None:
+        return BoundSummary(**base, note=why)
+    slots = _bound_slots(steps, requested)
+    spec = _BoundJob(requested, BOUND_MAX_PROGRAMMES, BOUND_GAP_TARGET)._asdict()
+    per_run = {r: store.read_bound(out, r, fingerprint=fp, steps=steps, slots=slots,
+                                   settings=spec)[1] for r in range(runs)}  # fmt: skip
+    u = np.stack([a["bound_bps"] for a in per_run.values()]) / BPS_PER_MBPS  # (N, S)
+    gap = np.concatenate([a["gap"] for a in per_run.values()])
+    band = bounded_interval(u.mean(axis=1), _bootstrap_rng(seed))
+    return BoundSummary(
+        **base, slots=tuple(slots.tolist()), bound_mbps=float(u.mean(axis=1).mean()),
+        bound_low_mbps=band.lo, bound_high_mbps=band.hi,
+        per_run_bound_mbps=tuple(u.mean(axis=1).tolist()),
+        slot_bound_mbps=tuple(u.mean(axis=0).tolist()),
+        proven_share=float(np.mean([a["proven"].mean() for a in per_run.values()])),
+        gap_median=float(np.median(gap)),
+        median_s_per_slot=float(np.median([a["elapsed_s"] for a in per_run.values()])),
+        per_run=per_run,
+    )  # fmt: skip
 
 
 @dataclass
 class Summary:
     """A finished sweep: per policy string as given, its :class:`Scores` and (T,) per-slot arrays
     (:data:`PER_SLOT_COLUMNS`, and ``load_ci95``, ``coverage_ci95``, ``demand_mbps_mean`` for the
-    figures); ``preset``: the config preset's name (metadata); ``files``: the outputs written."""
+    figures; per ``sum_rate_mbps``, ``load`` and ``coverage``: ``*_runs`` (N, T) each run's
+    values, ``*_lo``/``*_hi`` the in-range 95 % band of their mean,
+    :func:`~evaluation.stats.bounded_interval`); ``preset``: the config preset's name
+    (metadata); ``reference``: the policy of the paired differences (None: the best mean);
+    ``files``: the outputs written; ``bound``: the certified bound U(t) (:class:`BoundSummary`;
+    None: the sweep bounded no slot)."""
 
     policies: dict[str, Scores]
     per_slot: dict[str, dict[str, np.ndarray]]
@@ -271,30 +465,129 @@ class Summary:
     out_dir: Path
     energy_model: RotaryWingConfig = field(default_factory=RotaryWingConfig)
     preset: str | None = None
+    reference: str | None = None
     files: dict[str, Path] = field(default_factory=dict)
+    bound: BoundSummary | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        """The content of ``summary.json``."""
+        """The content of ``summary.json`` (``ranking``: :meth:`ranking`; ``bound``:
+        :meth:`BoundSummary.to_dict`, None without one)."""
         return {"policies": {p: s.to_dict() for p, s in self.policies.items()},
                 "config": store.config_to_json(self.config), "preset": self.preset,
                 "energy_model": energy_model_to_json(self.energy_model), "seed": self.seed,
-                "steps": self.steps, "runs": self.runs}  # fmt: skip
+                "steps": self.steps, "runs": self.runs, "ranking": self.ranking(),
+                "bound": None if self.bound is None else self.bound.to_dict()}  # fmt: skip
 
-    def table(self) -> str:
-        """A plain-text table of the scores, one row per policy (``studies/scores.toml``)."""
-        t, cols = _TABLE, _TABLE["column"]
+    def ranking(self, reference: str | None = None) -> dict[str, Any]:
+        """The sum-rates against a reference policy (``reference``, else the summary's, else
+        the best mean; the first of equal means), as ``summary.json``'s ``ranking``: per
+        policy, the 95 % interval of its mean within the range of its runs
+        (:func:`~evaluation.stats.bounded_interval`, the bootstrap seeded from the sweep seed)
+        and its paired difference to the reference with the paired 95 % t interval (run r of
+        every policy flies the same deployment: :func:`~evaluation.stats.paired`; None: one
+        run); ``order``: best mean first; ``neighbours``: each against the next in that order.
+        Rates in Mbps; ``separable``: the paired interval excludes 0."""
+        _check_reference(reference, self.policies)
+        ref, why = reference or self.reference, "given"
+        if ref is None:
+            ref, why = max(self.policies, key=lambda p: self.policies[p].sum_rate_mbps), "best"
+        runs = {p: np.asarray(s.per_run_sum_rate_mbps, float) for p, s in self.policies.items()}
+
+        def versus(a: str, b: str) -> dict[str, Any]:
+            d = paired(runs[a], runs[b])
+            finite = {k: x if math.isfinite(x) else None for k, x in (("lo", d.lo), ("hi", d.hi))}
+            return {"difference_mbps": d.mean, "difference_low_mbps": finite["lo"],
+                    "difference_high_mbps": finite["hi"], "separable": d.sign != 0}  # fmt: skip
+
+        policies, bounds = {}, None
+        for p, x in runs.items():
+            bounds = bounded_interval(x, _bootstrap_rng(self.seed))
+            entry = {"sum_rate_low_mbps": bounds.lo, "sum_rate_high_mbps": bounds.hi}
+            policies[p] = entry | versus(p, ref)
+            if p == ref:  # its own difference: 0, no interval, no verdict
+                policies[p] |= {"difference_low_mbps": None, "difference_high_mbps": None,
+                                "separable": None}  # fmt: skip
+        order = sorted(runs, key=lambda p: -self.policies[p].sum_rate_mbps)  # stable: ties kept
+        pairs = zip(order, order[1:], strict=False)
+        neighbours = [{"higher": a, "lower": b} | versus(a, b) for a, b in pairs]
+        method = {"method": bounds.method, "runs": bounds.n, "min_runs": MIN_BOOTSTRAP_RUNS,
+                  "resamples": BOOTSTRAP_RESAMPLES, "seed": self.seed}  # fmt: skip
+        return {"reference": ref, "reference_rule": "best mean" if why == "best" else "given",
+                "pairing": "deployment seed", "interval": method, "policies": policies,
+                "order": order, "neighbours": neighbours}  # fmt: skip
+
+    def table(self, reference: str | None = None) -> str:
+        """A plain-text table of the scores, one row per policy (``studies/scores.toml``),
+        with the paired differences to ``reference`` (see :meth:`ranking`): the reference
+        named above it, below it which policies are separable at 95 % and the interval's
+        method, and the bound U(t)'s line (its ``% of bound`` column only where the sweep
+        bounded slots)."""
+        t, rank = _TABLE, self.ranking(reference)
+        cols = [c for c in _TABLE["column"] if self.bound is not None or not c.get("bound")]
         line = f"{{:<{t['name_width']}}}" + "".join(f" {{:>{c['width']}}}" for c in cols)
+        ref = rank["reference"]
 
-        def text(x: Any, c: dict[str, Any]) -> str:
-            x = x / c["divide"] if x is not None and "divide" in c else x
-            return c["none"] if x is None else format(x, c["format"])
+        def text(name: str, s: Scores, c: dict[str, Any]) -> str:
+            if "ranking" not in c:
+                x = getattr(s, c["score"])
+                x = x / c["divide"] if x is not None and "divide" in c else x
+                return c["none"] if x is None else format(x, c["format"])
+            r, f = rank["policies"][name], c["format"]
+            if c["ranking"] == "bounds":
+                if s.runs < 2:
+                    return c["none"]
+                lo, hi = (r[f"sum_rate_{k}_mbps"] - s.sum_rate_mbps for k in ("low", "high"))
+                return f"{lo:{f}}/{hi:{f}}"  # -below/+above the mean
+            if name == ref:
+                return c["reference"]
+            if c["ranking"] == "difference":
+                return format(r["difference_mbps"], f)
+            lo, hi = r["difference_low_mbps"], r["difference_high_mbps"]
+            return c["none"] if lo is None else f"[{lo:{f}}, {hi:{f}}]"
 
+        why = _RANKING["best" if rank["reference_rule"] == "best mean" else "given"]
         head = line.format(t["name_header"], *(c["header"] for c in cols))
-        rows = [
-            line.format(name, *(text(getattr(s, c["score"]), c) for c in cols))
-            for name, s in self.policies.items()
-        ]
-        return "\n".join([head, "-" * len(head), *rows])
+        rows = [line.format(name, *(text(name, s, c) for c in cols))
+                for name, s in self.policies.items()]  # fmt: skip
+        bound = [] if self.bound is None else [_bound_line(self.bound)]  # under the rows
+        return "\n".join([_RANKING["reference"].format(reference=ref, why=why), head,
+                          "-" * len(head), *rows, *bound, *_ranking_lines(rank)])  # fmt: skip
+
+
+def _bound_line(b: BoundSummary) -> str:
+    """The table's line on U(t): what it is and on how many slots, or why there is none."""
+    if not b.available:
+        return _TABLE["bound"]["unavailable"].format(note=b.note)
+    return _TABLE["bound"]["line"].format(slots=len(b.slots), steps=b.steps,
+                                          gap_pct=100 * b.gap_target,
+                                          proven_pct=100 * b.proven_share)  # fmt: skip
+
+
+def _ranking_lines(rank: dict[str, Any]) -> list[str]:
+    """The lines under the table: the verdicts against the reference and between neighbours
+    in rank order, and how the intervals were found."""
+    r, ref, order = _RANKING, rank["reference"], rank["order"]
+    lines = []
+    if len(order) < 2:
+        lines.append(r["single"])
+    else:
+        verdict = {p: rank["policies"][p]["separable"] for p in order if p != ref}
+        groups = [r[key].format(names=", ".join(p for p, sep in verdict.items() if sep is want))
+                  for key, want in (("separable", True), ("unseparated", False))
+                  if want in verdict.values()]  # fmt: skip
+        lines.append(r["versus"].format(reference=ref, groups="; ".join(groups)))
+        chain = order[0] + "".join(
+            f" {'>' if n['separable'] else '~'} {n['lower']}" for n in rank["neighbours"]
+        )
+        lines.append(r["ranked"].format(chain=chain))
+    how = rank["interval"]
+    lines.append(r["bootstrap" if how["method"] == BOOTSTRAP else "min_max"].format(**how))
+    return lines
+
+
+def _check_reference(reference: Any, policies: Iterable[str]) -> None:
+    """``reference`` is None or one of ``policies`` (as given)."""
+    validate("reference", reference, v.Optional(v.Options(tuple(policies))))
 
 
 def _checked(config: Any, runs: Any, steps: Any, seed: Any, energy: Any, preset: Any) -> tuple:
@@ -315,15 +608,22 @@ def summarise(
     seed: int,
     energy_model: RotaryWingConfig | None = None,
     preset: str | None = None,
+    reference: str | None = None,
+    bound_slots: int = 0,
 ) -> Summary:
     """Scores from the run files in ``out_dir`` (every (policy, run) must be there), each one
-    checked first (one that fails raises :class:`~evaluation.store.StoredRunError`)."""
+    checked first (one that fails raises :class:`~evaluation.store.StoredRunError`);
+    ``reference``: the policy the table's paired differences are to (None: the best mean);
+    ``bound_slots``: as :func:`run_sweep`'s (N > 0: the bounds it stored, one per run, must be
+    there too, unless the config is one ``bound_episode`` refuses; 0: no bound)."""
     out = as_path("out_dir", out_dir)
     runs, steps, seed, energy = _checked(config, runs, steps, seed, energy_model, preset)
+    bound_slots = validate("bound_slots", bound_slots, _BOUND_SLOTS)
     if isinstance(policies, str) or not isinstance(policies, Iterable):
         raise v.invalid_type("policies", policies, "a list of policy strings")
     text = v.InstanceOf(str, "a policy string")
     policies = [validate(f"policies[{i}]", p, text) for i, p in enumerate(policies)]
+    _check_reference(reference, policies)
     if not out.is_dir():
         raise v.invalid("out_dir", out_dir, "an existing sweep directory")
     fp = store.sweep_fingerprint(config, seed, steps)
@@ -331,12 +631,20 @@ def summarise(
     for p, r in ((p, r) for p in policies for r in range(runs)):  # all there before any is read
         if not store.run_paths(out, p, r)[1].is_file():
             raise v.invalid("runs", runs, f"at most the runs stored in {out} (no run {r} of {p!r})")
+    bound, u = None, None
+    if bound_slots:
+        bound = _summarise_bound(out, config, runs, steps, seed, bound_slots, fp)
+        if bound.available:
+            u = np.stack([bound.per_run[r]["bound_bps"] for r in range(runs)])
+            u = (np.asarray(bound.slots, dtype=np.int64), u)
     scores, slots = {}, {}
     for p in policies:
         stored = [store.read_run(out, p, r, fingerprint=fp, config=config, steps=steps)
                   for r in range(runs)]  # fmt: skip
-        scores[p], slots[p] = _score([a for _, a in stored], [r for r, _ in stored], config, energy)
-    return Summary(scores, slots, config, seed, steps, runs, out, energy, preset)
+        arrays, records = [a for _, a in stored], [r for r, _ in stored]
+        scores[p], slots[p] = _score(arrays, records, config, energy, seed, u)
+    return Summary(scores, slots, config, seed, steps, runs, out, energy, preset, reference,
+                   bound=bound)  # fmt: skip
 
 
 def _check_manifest(out: Path, config: ScenarioConfig, seed: int, steps: int, fp: str) -> None:
@@ -367,8 +675,9 @@ def _differences(now: Any, old: Any, prefix: str = "") -> Iterator[tuple[str, An
 
 
 def write_outputs(summary: Summary, plots: bool = True, root: Any = None) -> dict[str, Path]:
-    """Write ``summary.json``, ``per_slot.csv`` and (``plots``) the figures through
-    :mod:`mapopt.storage` below ``root`` (default ``summary.out_dir``); return the paths."""
+    """Write ``summary.json``, ``per_slot.csv``, ``bound.csv`` (:data:`BOUND_COLUMNS`, where
+    the sweep bounded slots) and (``plots``) the figures through :mod:`mapopt.storage` below
+    ``root`` (default ``summary.out_dir``); return the paths."""
     validate("summary", summary, v.InstanceOf(Summary))
     plots, out = validate("plots", plots, v.Boolean()), summary.out_dir
     root = out if root is None else as_path("root", root)
@@ -381,6 +690,15 @@ def write_outputs(summary: Summary, plots: bool = True, root: Any = None) -> dic
     )
     csv.writer(buf := io.StringIO()).writerows([PER_SLOT_COLUMNS, *rows])
     store.write_text(files["per_slot"], buf.getvalue(), root=root)
+    if summary.bound is not None and summary.bound.per_run:
+        files["bound"] = out / "bound.csv"
+        rows = (
+            [r, int(t), *(repr(float(a[k][i])) for k in BOUND_COLUMNS[2:5]), bool(a["proven"][i])]
+            for r, a in summary.bound.per_run.items()
+            for i, t in enumerate(a["slots"])
+        )
+        csv.writer(buf := io.StringIO()).writerows([BOUND_COLUMNS, *rows])
+        store.write_text(files["bound"], buf.getvalue(), root=root)
     if plots:
         from evaluation import plots as figures
 
@@ -425,6 +743,14 @@ def _worker_init(parent_pid: int) -> None:
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     threading.Thread(target=watch, name="mapopt-parent-watch", daemon=True).start()
+    # With psutil installed, loky restarts a worker whose memory grew by 300 MB since its first
+    # task, taking it for a leak, and warns "A worker stopped while some jobs were given to the
+    # executor". A sweep's worker keeps every planner it builds on purpose (torch, CasADi's
+    # NLPs: what check_fits budgets), so a worker that began with hover grows by that much
+    # without leaking. The check is off here, as loky has it without psutil.
+    from joblib.externals.loky import process_executor
+
+    process_executor._USE_PSUTIL = False
 
 
 def _pump(tasks: list, limit: int, submit: Callable, wait_some: Callable, done: _Done,
@@ -701,16 +1027,25 @@ class SweepEstimate:
 
 
 def estimate_sweep(
-    config: ScenarioConfig, policies: list[str], runs: int, steps: int, jobs=1, backend="local"
+    config: ScenarioConfig,
+    policies: list[str],
+    runs: int,
+    steps: int,
+    jobs=1,
+    backend="local",
+    bound_slots: int = 0,
 ) -> SweepEstimate:
     """Time (:data:`COST_MODEL`) and peak memory of a sweep, as if no run were done: each process
     running episodes holds :data:`PROCESS_BYTES`, an episode's arrays, its run twice and every
-    policy's planner; this one also one policy's runs and run 0 of each policy."""
+    policy's planner; this one also one policy's runs and run 0 of each policy. ``bound_slots``
+    (as :func:`run_sweep`'s; default 0: none) adds :data:`BOUND_CPU_S_PER_SLOT` per bounded slot
+    and run (measured at (3, 25); larger deployments cost more)."""
     runs, steps, _, _ = _checked(config, runs, steps, 0, None, None)
+    bound_slots = validate("bound_slots", bound_slots, _BOUND_SLOTS)
     policies = [spec.text for spec in parse_policies(policies)]
     jobs = validate("jobs", jobs, v.AnyOf(v.Integer(1), v.Options((-1,))))
     validate("backend", backend, v.Options(BACKENDS))
-    k, static = config.mobility.max_ues or config.n_ues, config.mobility.model == "static"
+    k = config.mobility.max_ues or config.n_ues
     stored, tasks = run_bytes(config, steps), runs * len(policies)
     in_process = jobs == 1 and backend == "local"
     parallel = 1 if in_process else max(1, min(tasks, cores() if jobs == -1 else jobs))
@@ -721,11 +1056,40 @@ def estimate_sweep(
     episode += sum(planner_bytes(p, config) for p in policies)
     driver = PROCESS_BYTES + (runs + len(policies)) * stored
     workers = episode if in_process else parallel * (PROCESS_BYTES + episode)
-    speed = config.mobility.ue_speed_mps
-    cpu = sum(COST_MODEL.run_cpu_s(p, config.n_maps, k, steps, speed, static) for p in policies)
-    cpu *= runs
+    cpu = sum(_run_cpu_s(config, p, steps) for p in policies) * runs
+    cpu += runs * min(bound_slots, steps) * BOUND_CPU_S_PER_SLOT
     return SweepEstimate(tasks, cpu, cpu / parallel, parallel, int(driver + workers),
                          available_memory_bytes())  # fmt: skip
+
+
+def _run_cpu_s(config: ScenarioConfig, policy: str, steps: int) -> float:
+    """:data:`COST_MODEL`'s CPU seconds of one run of ``policy`` in this sweep."""
+    k, static = config.mobility.max_ues or config.n_ues, config.mobility.model == "static"
+    speed = config.mobility.ue_speed_mps
+    return COST_MODEL.run_cpu_s(policy, config.n_maps, k, steps, speed, static)
+
+
+def _remaining_wall_s(
+    pending: list[str], measured: dict[str, list[float]], model_s: dict[str, float], parallel: int
+) -> tuple[float, bool]:
+    """Wall seconds of the runs still to play (``pending``: their policies) with ``parallel``
+    at once, and whether measurements gave it. Per policy, the mean measured wall time of its
+    runs (``measured``: this sweep's, so a loaded machine shows), without the first where it
+    has more (the first pays one-time costs: compilation, imports); a policy with none: its
+    model time (``model_s``) times measured/model over the policies with two runs or more.
+
+    >>> _remaining_wall_s(["a", "b", "b"], {"a": [4.0]}, {"a": 2.0, "b": 1.0}, 2)
+    (4.0, True)
+    """
+    parallel = validate("parallel", parallel, v.Integer(1))
+    seen = {p: w[1:] or w for p, w in measured.items() if w}
+    seen = {p: sum(w) / len(w) for p, w in seen.items()}
+    later = [p for p, w in measured.items() if len(w) > 1]
+    model = sum(model_s[p] for p in later)
+    ratio = sum(seen[p] for p in later) / model if later and model > 0 else 1.0
+    each = [seen.get(p, model_s[p] * ratio) for p in pending]
+    # the slowest run at the end, when fewer runs are left than go at once
+    return max(sum(each) / parallel, max(each, default=0.0)), bool(seen)
 
 
 def check_fits(estimate: SweepEstimate) -> None:
@@ -753,22 +1117,43 @@ def run_sweep(
     energy_model: RotaryWingConfig | None = None,
     preset: str | None = None,
     write_root: str | os.PathLike | None = None,
+    reference: str | None = None,
+    bound_slots: int = DEFAULT_BOUND_SLOTS,
 ) -> Summary:
     """Run every policy on ``runs`` common seeded realisations of ``steps`` slots; score them.
 
     Valid runs already in ``out_dir`` are kept. ``jobs``: runs at once (1: here; -1: all cores,
     or no cap on Ray); ``energy_model`` (default ``RotaryWingConfig()``) scores the energy;
     ``preset``: the config preset's name, recorded; every write walks down from ``write_root``
-    (default ``out_dir``) without following a link. Holds ``out_dir/.lock`` (a second sweep
-    raises :class:`~evaluation.store.DirectoryBusy`). ``ValueError`` (``PolicyError``: policies)
-    on bad arguments, a planner that cannot be built or fails, another sweep's ``out_dir``."""
+    (default ``out_dir``) without following a link; ``reference``: the policy (as given) the
+    table's and ``summary.json``'s paired differences are to (None: the best mean);
+    ``bound_slots``: N > 0 bounds U(t) (``baselines.bound_episode``, :data:`BOUND_MAX_PROGRAMMES`
+    per slot, gap target :data:`BOUND_GAP_TARGET`) on the midpoints of min(N, ``steps``) equal
+    blocks of each run seed's episode, once per run seed, as a task of the same pool, stored
+    under ``out_dir/bound/`` (kept on resume; a damaged one is computed again) and scored as
+    ``bound_share`` (``% of bound``); a config it refuses (the realistic preset) gets a note in
+    the summary instead; 0: no bound. Holds
+    ``out_dir/.lock`` (a second sweep raises :class:`~evaluation.store.DirectoryBusy`).
+    ``progress``: a bar on stderr whose postfix says the time left, from the cost model until
+    runs finish, then from their measured wall times. ``ValueError`` (``PolicyError``:
+    policies) on bad arguments, a planner that cannot be built or fails, another sweep's
+    ``out_dir``."""
     runs, steps, seed, energy = _checked(config, runs, steps, seed, energy_model, preset)
     validate("backend", backend, v.Options(BACKENDS))
     jobs = validate("jobs", jobs, v.AnyOf(v.Integer(1), v.Options((-1,))))
     if address is not None and backend != "ray":
         raise v.invalid("address", address, "None unless backend is 'ray'")
+    bound_slots = validate("bound_slots", bound_slots, _BOUND_SLOTS)
     names = [s.text for s in parse_policies(policies)]
-    check_fits(estimate_sweep(config, names, runs, steps, jobs, backend))
+    _check_reference(reference, names)
+    bounded = 0
+    if bound_slots:  # a config bound_episode refuses is no error: the summary says so
+        from baselines.bound import unsupported
+
+        bounded = bound_slots if unsupported(config) is None else 0
+    bound_job = _BoundJob(bounded, BOUND_MAX_PROGRAMMES, BOUND_GAP_TARGET)
+    estimate = estimate_sweep(config, names, runs, steps, jobs, backend, bounded)
+    check_fits(estimate)
     sweep = uuid.uuid4().hex  # fail fast on a planner, before any run; the runs here reuse it
     identities = {name: planner_identity(_planner(name, sweep)) for name in names}
     out = as_path("out_dir", out_dir)
@@ -779,20 +1164,42 @@ def run_sweep(
         _check_manifest(out, config, seed, steps, fp)
         for name in names:  # a link planted at runs/ or runs/<slug> is refused before any run
             make_directory(out / "runs" / store.policy_slug(name), root=root)
+        if bounded:
+            make_directory(out / "bound", root=root)
         manifest = {"fingerprint": fp, "config": store.config_to_json(config), "preset": preset}
         store.write_json(out / "sweep.json", {**manifest, "seed": seed, "steps": steps}, root=root)
         job = _Sweep(config, seed, steps, fp, sweep, os.getcwd())
-        # run-major order: an interrupted sweep holds every policy for its first runs
-        every = [(job, p, r) for r in range(runs) for p in names]
-        pending = [t for t in every if not _is_done(out, *t, identities[t[1]])]
+        # run-major order: an interrupted sweep holds every policy for its first runs (and the
+        # run seed's bound, first: the longest task of a run at small sizes)
+        bounds = [(job, bound_job, r) for r in range(runs)] if bounded else []
+        every = [t for r in range(runs) for t in bounds[r : r + 1] + [(job, p, r) for p in names]]
+        pending = [t for t in every if not (_bound_done(out, *t) if isinstance(t[1], _BoundJob)
+                                            else _is_done(out, *t, identities[t[1]]))]  # fmt: skip
         from tqdm.auto import tqdm
 
         bar = tqdm(total=len(every), initial=len(every) - len(pending), desc="runs", unit="run",
                    disable=not progress, file=sys.stderr, dynamic_ncols=True)  # fmt: skip
+        model_s = {p: _run_cpu_s(config, p, steps) for p in names}
+        model_s[_BOUND_KEY] = min(bounded, steps) * BOUND_CPU_S_PER_SLOT
+        left = [_BOUND_KEY if isinstance(t[1], _BoundJob) else t[1] for t in pending]
+        measured = {p: [] for p in [*names, _BOUND_KEY]}
+
+        def time_left() -> str:
+            wall, real = _remaining_wall_s(left, measured, model_s, estimate.parallel)
+            return f"about {format_duration(wall)} left ({'measured' if real else 'estimated'})"
+
+        if pending:
+            bar.set_postfix_str(time_left())
 
         def done(result: tuple[dict[str, Any], dict[str, np.ndarray]]) -> None:
-            store.save_run(out, *result, root)
-            bar.set_postfix_str(f"{result[0]['policy']} #{result[0]['run']}", refresh=False)
+            record = result[0]
+            is_bound = record.get("kind") == "bound"
+            (store.save_bound if is_bound else store.save_run)(out, *result, root)
+            key = _BOUND_KEY if is_bound else record["policy"]
+            left.remove(key)
+            measured[key].append(record["wall_s"])
+            what = f"{key} #{record['run']}" + f", {time_left()}" * bool(left)
+            bar.set_postfix_str(what, refresh=False)
             bar.update(1)
 
         try:
@@ -806,6 +1213,8 @@ def run_sweep(
         finally:
             bar.close()
             _built["sweep"], _built["planners"] = None, {}  # free this process's planners
-        summary = summarise(out, config, names, runs, steps, seed, energy, preset)
+        summary = summarise(
+            out, config, names, runs, steps, seed, energy, preset, reference, bound_slots
+        )
         write_outputs(summary, plots=plots, root=root)
         return summary

@@ -32,6 +32,7 @@ from mapopt.validation import (
 MAX_OVERLAID = 4  # policies sharing one axes in compare's figures; more get a panel each
 DPI = 120
 DEMAND_LABEL = "demand bound (total demand)"
+BOUND_LABEL = "certified bound U(t)"
 MAX_FIGURE_INCHES = 500.0  # 60 000 pixels at DPI, inside the Agg canvas's 2**16 a side
 _INCHES = Real(0, MAX_FIGURE_INCHES, closed="neither")
 _LINE_STYLES = ("-", "--", "-.", ":")
@@ -81,12 +82,21 @@ def policy_colours(policies: Sequence[str]) -> dict[str, Any]:
     return out
 
 
-def draw_band(ax: Any, mean: Any, ci95: Any, colour: Any, *, label=None, ls="-", xs=None) -> None:
-    """``mean`` over ``xs`` (default: its index; ``ls`` a matplotlib format, "-" or "o") with
-    the band ``mean +/- ci95`` where ``ci95`` is finite."""
+def draw_band(ax: Any, mean: Any, ci95: Any, colour: Any, *, label=None, ls="-", xs=None,
+              band=None, runs=None) -> None:  # fmt: skip
+    """``mean`` over ``xs`` (default: its index; ``ls`` a matplotlib format, "-" or "o") with,
+    in this order of preference: ``runs`` (N, T) each run's values as thin lines, the band
+    ``band`` = (lo, hi), or the band ``mean +/- ci95`` where ``ci95`` is finite."""
     mean = np.asarray(mean, dtype=float)
     t = np.arange(mean.size) if xs is None else np.asarray(xs, dtype=float)
     ax.plot(t, mean, ls, color=colour, lw=1.3, ms=4, label=label)
+    if runs is not None:
+        ax.plot(t, np.asarray(runs, dtype=float).T, "-", color=colour, lw=0.6, alpha=0.45)
+        return
+    if band is not None:
+        lo, hi = (np.asarray(b, dtype=float) for b in band)
+        ax.fill_between(t, lo, hi, color=colour, alpha=0.2, lw=0)
+        return
     ci = np.broadcast_to(np.asarray(np.nan if ci95 is None else ci95, dtype=float), mean.shape)
     if (ok := np.isfinite(ci)).any():
         ax.fill_between(t, mean - ci, mean + ci, where=ok, color=colour, alpha=0.2, lw=0)
@@ -119,6 +129,8 @@ class Line:  # (N,) mean over x = 0..N-1 (or xs) with its band; a number: a line
     colour: Any = "k"
     style: str = "-"
     xs: Any = None
+    band: Any = None  # (lo, hi), each (N,): the band drawn instead of mean +/- ci95
+    runs: Any = None  # (R, N): each run's values, thin, instead of any band
 
 
 @dataclass(frozen=True)
@@ -201,8 +213,15 @@ def _draw_panel(ax: Any, p: Panel, at: str = "panel") -> None:
             for field in ("ci95", "xs"):
                 if np.ndim(getattr(it, field)) != 0:
                     _array(f"{name}.{field}", getattr(it, field), mean.shape, " (that of mean)")
+            if it.band is not None:
+                _array(f"{name}.band", it.band, (2, *mean.shape), " (lo and hi, each as mean)")
+            if it.runs is not None:
+                runs = _array(f"{name}.runs", it.runs)
+                if runs.ndim != 2 or runs.shape[1:] != mean.shape:
+                    raise invalid(f"{name}.runs", it.runs, f"an array of shape (R, {mean.size})")
             if mean.ndim == 1:
-                draw_band(ax, mean, it.ci95, it.colour, label=it.label, ls=it.style, xs=it.xs)
+                draw_band(ax, mean, it.ci95, it.colour, label=it.label, ls=it.style, xs=it.xs,
+                          band=it.band, runs=it.runs)  # fmt: skip
                 continue
             ci = float(np.nan if it.ci95 is None else it.ci95)
             (ax.axvline if h else ax.axhline)(
@@ -347,19 +366,33 @@ _LOAD = {"load": "mean MAP load L(t)", "coverage": "MAP coverage sum_i L_i(t)"}
 _LOAD = {k: f"{v}\n{_FRACTION}" for k, v in _LOAD.items()}
 
 
-def _compare(per_slot: dict, runs: int, config: Any, rate: bool) -> Any:
-    """Overlaid up to MAX_OVERLAID policies, else a panel each (the others' means in grey)."""
+def _compare(per_slot: dict, runs: int, config: Any, rate: bool, bound: Any = None) -> Any:
+    """Overlaid up to MAX_OVERLAID policies, else a panel each (the others' means in grey);
+    below MIN_BOOTSTRAP_RUNS runs each run thin around the mean, else the mean's bootstrap
+    band: both within the physical range, where a t band of few runs is not. ``bound``: None,
+    or (slots, values) U(t)'s mean across runs on its slots, drawn with markers (rate only)."""
+    from evaluation.stats import MIN_BOOTSTRAP_RUNS
+
     colours, t, keys = policy_colours(list(per_slot)), time_label(config), _RATE if rate else _LOAD
+    thin = runs < MIN_BOOTSTRAP_RUNS
 
     def line(p: str, key: str, label: str | None, style: str = "-") -> Line:
         c = per_slot[p]
-        return Line(label, c[f"{key}_mean"], c.get(f"{key}_ci95"), colours[p], style)
+        each = c.get(f"{key}_runs") if thin else None
+        band = (c[f"{key}_lo"], c[f"{key}_hi"]) if f"{key}_lo" in c and not thin else None
+        ci = None if each is not None or band is not None else c.get(f"{key}_ci95")
+        return Line(label, c[f"{key}_mean"], ci, colours[p], style, band=band, runs=each)
 
     first, extra = next(iter(per_slot.values())), []
     if rate and "demand_mbps_mean" in first:  # the same for every policy (common random numbers)
         extra = [Line(DEMAND_LABEL, first["demand_mbps_mean"], None, "k", "--")]
+    if rate and bound is not None and len(bound[0]):  # the same slots of every run seed
+        extra.append(Line(BOUND_LABEL, bound[1], None, "k", "D", xs=bound[0]))
     what = "Sum-rate R(t)" if rate else "Load of the MAPs"
-    title = f"{what}: mean of {runs} runs with its 95 % confidence band"
+    how = "and each run (thin)" if thin else "with its 95 % bootstrap band"
+    if not any(f"{k}_lo" in c for c in per_slot.values() for k in keys):
+        how = "with its 95 % confidence band"  # per-slot arrays without the runs' (older)
+    title = f"{what}: mean of {runs} run{'s' * (runs != 1)} {how}"
     if len(per_slot) <= MAX_OVERLAID:
         panels = [Panel("", t, y, items=[*(line(p, k, p) for p in per_slot), *extra],
                         ylim=(0, None)) for k, y in keys.items()]  # fmt: skip
@@ -377,9 +410,15 @@ def _compare(per_slot: dict, runs: int, config: Any, rate: bool) -> Any:
     return _figure(panels, cols, size, sharex=True, sharey=True, suptitle=title)
 
 
-def sum_rate_figure(per_slot: dict[str, dict[str, np.ndarray]], runs: int, config: Any = None):
-    """R(t) in Mbps per policy, mean across runs with the 95 % CI band, and the demand bound."""
-    return _compare(per_slot, runs, config, rate=True)
+def sum_rate_figure(per_slot: dict[str, dict[str, np.ndarray]], runs: int, config: Any = None,
+                    bound: Any = None):  # fmt: skip
+    """R(t) in Mbps per policy, mean across runs with the 95 % CI band, the demand bound and
+    (``bound``: (slots, Mbps), e.g. a ``BoundSummary``'s slots and slot_bound_mbps) the
+    certified bound U(t), its mean across runs on the bounded slots."""
+    if bound is not None:
+        xs = _array("bound[0]", bound[0])
+        bound = (xs, _array("bound[1]", bound[1], xs.shape, " (one value a slot)"))
+    return _compare(per_slot, runs, config, rate=True, bound=bound)
 
 
 def load_figure(per_slot: dict[str, dict[str, np.ndarray]], runs: int, config: Any = None):
@@ -435,8 +474,10 @@ def write_figures(summary: Any, tracks: dict, out_dir: str | os.PathLike, root=N
     """sum_rate.png, load.png and trajectories.png of a Summary (``tracks``: run 0 per policy);
     ``root`` (default ``out_dir``): the directory no write may leave through a link."""
     out, cfg, per_slot, runs = Path(out_dir), summary.config, summary.per_slot, summary.runs
-    figures = {"sum_rate": sum_rate_figure(per_slot, runs, cfg), "load": load_figure(per_slot,
-               runs, cfg), "trajectories": trajectories_figure(tracks, cfg)}  # fmt: skip
+    b = getattr(summary, "bound", None)  # U(t) where the sweep bounded slots
+    bound = (b.slots, b.slot_bound_mbps) if b is not None and b.available else None
+    figures = {"sum_rate": sum_rate_figure(per_slot, runs, cfg, bound), "load": load_figure(
+               per_slot, runs, cfg), "trajectories": trajectories_figure(tracks, cfg)}  # fmt: skip
     root = out if root is None else root
     return {f"{k}_png": save_png(f, out / f"{k}.png", root=root) for k, f in figures.items()}
 

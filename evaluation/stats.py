@@ -1,4 +1,5 @@
-"""Means over runs with their 95 % t intervals, and paired differences (runs pair by seed)."""
+"""Means over runs with their 95 % t intervals, paired differences (runs pair by seed), and
+intervals of a mean that stay within the range of the per-run values (:func:`bounded_interval`)."""
 
 from __future__ import annotations
 
@@ -11,9 +12,12 @@ import numpy as np
 from mapopt.validation import Integer, as_float_array, invalid, validate
 
 __all__ = ["FAILS", "HOLDS", "Interval", "UNSEPARATED", "at_least", "ci95_halfwidth"]
-__all__ += ["interval", "paired", "paired_ratio"]
+__all__ += ["interval", "paired", "paired_ratio", "bounded_interval"]
 
 HOLDS, FAILS, UNSEPARATED = "holds", "does not hold", "not separable at 95 %"  # verdicts
+MIN_BOOTSTRAP_RUNS = 5  # fewer runs: bounded_interval gives their min and max
+BOOTSTRAP_RESAMPLES = 2000
+BOOTSTRAP, MIN_MAX = "percentile bootstrap", "min-max"  # Bounds.method
 
 
 def at_least(low: float, high: float, target: float) -> str:
@@ -105,3 +109,47 @@ def paired_ratio(a: Any, b: Any) -> tuple[float, float, float]:
     if ref == 0.0:
         raise invalid("b", b, "runs whose mean is not 0 (the reference of a ratio)")
     return float(np.mean(a)) / ref, 1.0 + diff.lo / ref, 1.0 + diff.hi / ref
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """An interval [lo, hi] of a mean over runs (floats, or (T,) arrays per slot) and the
+    ``method`` that gave it (:data:`BOOTSTRAP` or :data:`MIN_MAX`)."""
+
+    lo: Any
+    hi: Any
+    method: str
+    n: int
+
+
+def bounded_interval(samples: Any, rng: np.random.Generator) -> Bounds:
+    """A 95 % interval of the mean over runs (axis 0 of finite (N,) or (N, T) samples) that
+    stays within the range of the runs, hence within any physical range they respect (a rate
+    in [0, demand], a fraction in [0, 1]), where a t interval of few runs passes beyond it.
+
+    N >= :data:`MIN_BOOTSTRAP_RUNS`: the percentile bootstrap (:data:`BOOTSTRAP_RESAMPLES`
+    resamples of the runs, drawn from ``rng``; the same resampled runs for every slot); fewer:
+    the min and max of the runs (too few to resample).
+
+    >>> b = bounded_interval([10.0, 30.0, 20.0], np.random.default_rng(0))
+    >>> (b.lo, b.hi, b.method)
+    (10.0, 30.0, 'min-max')
+    >>> b = bounded_interval([0.9, 1.0, 1.0, 1.0, 0.95, 1.0], np.random.default_rng(0))
+    >>> 0.9 <= b.lo < b.hi <= 1.0, b.method
+    (True, 'percentile bootstrap')
+    """
+    x = _samples("samples", samples, 2)
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng={rng!r} is invalid: must be a numpy.random.Generator")
+    low, high, n = x.min(axis=0), x.max(axis=0), x.shape[0]
+    scalar = x.ndim == 1
+    if n < MIN_BOOTSTRAP_RUNS:
+        return Bounds(*(float(v) if scalar else v for v in (low, high)), MIN_MAX, n)
+    counts = rng.multinomial(n, np.full(n, 1.0 / n), size=BOOTSTRAP_RESAMPLES)  # (B, N)
+    scale = np.max(np.abs(x), axis=0)
+    scale = np.where(scale > 0, scale, 1.0)  # means of x / scale: no overflow at huge values
+    means = counts @ (x / scale) / n * scale  # (B,) or (B, T)
+    lo, hi = np.percentile(means, [2.5, 97.5], axis=0)
+    # a mean lies within its runs' range: what rounding put beyond it by an ulp goes back
+    lo, hi = np.clip(lo, low, high), np.clip(hi, low, high)
+    return Bounds(*(float(v) if scalar else v for v in (lo, hi)), BOOTSTRAP, n)

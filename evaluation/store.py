@@ -13,6 +13,7 @@ import math
 import os
 import re
 from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -20,18 +21,22 @@ import numpy as np
 
 from mapopt.config import ScenarioConfig
 from mapopt.storage import as_path, atomic_write, open_lock_file
-from mapopt.units import BPS_PER_MBPS
+from mapopt.units import BPS_PER_MBPS, MS_PER_S
 from mapopt.validation import REJECT, Constraint, InstanceOf, Integer, Optional, Real, validate
 
 __all__ = [
+    "BOUND_ARRAY_KEYS",
+    "BOUND_SCHEMA",
     "RUN_SCHEMA",
     "RUN_SCHEMA_VERSION",
     "StoredRunError",
     "arrays_digest",
+    "bound_paths",
     "config_from_json",
     "config_to_json",
     "load_record",
     "load_run",
+    "load_runs",
     "policy_slug",
     "record_digest",
     "run_is_stored",
@@ -313,6 +318,26 @@ def _check_digest(js: Path, record: dict[str, Any]) -> None:
         raise StoredRunError(js, "record checksum mismatch (a field was edited or damaged)")
 
 
+def _read_npz(npz: Path, keys: Sequence[str]) -> dict[str, np.ndarray]:
+    """The arrays ``keys`` of a stored ``.npz`` (no pickles); anything else a
+    :class:`StoredRunError` naming the file."""
+    try:
+        with open(npz, "rb") as f:
+            if f.read(4) != b"PK\x03\x04":
+                raise StoredRunError(npz, "unreadable (not an .npz archive)")
+        with np.load(npz, allow_pickle=False) as data:
+            missing = [key for key in keys if key not in data.files]
+            if missing:
+                raise StoredRunError(npz, f"lacks array(s) {', '.join(missing)}")
+            return {key: data[key] for key in keys}
+    except StoredRunError:
+        raise
+    except FileNotFoundError:
+        raise StoredRunError(npz, "missing") from None
+    except Exception as err:  # BadZipFile, bad CRC-32, zlib.error, EOFError, ValueError, ...
+        raise StoredRunError(npz, f"unreadable ({type(err).__name__}: {_one_line(err)})") from None
+
+
 def read_run(
     out_dir: str | os.PathLike,
     policy: str,
@@ -348,21 +373,7 @@ def read_run(
         _check(
             js, record, key, constraint if value is None else _is(Integer(value, value), str(value))
         )
-    try:
-        with open(npz, "rb") as f:
-            if f.read(4) != b"PK\x03\x04":
-                raise StoredRunError(npz, "unreadable (not an .npz archive)")
-        with np.load(npz, allow_pickle=False) as data:
-            missing = [key for key in ARRAY_KEYS if key not in data.files]
-            if missing:
-                raise StoredRunError(npz, f"lacks array(s) {', '.join(missing)}")
-            arrays = {key: data[key] for key in ARRAY_KEYS}
-    except StoredRunError:
-        raise
-    except FileNotFoundError:
-        raise StoredRunError(npz, "missing") from None
-    except Exception as err:  # BadZipFile, bad CRC-32, zlib.error, EOFError, ValueError, ...
-        raise StoredRunError(npz, f"unreadable ({type(err).__name__}: {_one_line(err)})") from None
+    arrays = _read_npz(npz, ARRAY_KEYS)
     _check_arrays(npz, js, arrays, record, config)
     return record, arrays
 
@@ -422,6 +433,102 @@ def _check_arrays(npz: Path, js: Path, a: dict, record: dict, config: Any) -> No
             raise StoredRunError(js, f"{key}={stored!r} is not that of the arrays ({value!r})")
 
 
+# -- the certified bound U(t) of a run seed (baselines.bound_episode), stored beside the runs --
+BOUND_SCHEMA = "mapopt.bound"  # the ``schema`` of every bound record
+BOUND_SCHEMA_VERSION = 1
+_BOUND_ARRAYS = {  # EpisodeBound's (S,) arrays -> dtype kinds
+    "slots": "iu",
+    "bound_bps": "f",
+    "best_bps": "f",
+    "gap": "f",
+    "proven": "b",
+    "elapsed_s": "f",
+}
+BOUND_ARRAY_KEYS = tuple(_BOUND_ARRAYS)
+#: What a stored bound must have been computed with to be kept (else it is computed again).
+BOUND_SETTINGS = ("slots_requested", "max_programmes", "gap_target")
+
+
+def bound_paths(out_dir: str | os.PathLike, run: int) -> tuple[Path, Path]:
+    """(npz, json) paths of the bound of run ``run``'s seed: ``DIR/bound/run_NNNNN``, apart
+    from ``DIR/runs/`` (no policy's: one per run seed, whatever the planners)."""
+    out, run = as_path("out_dir", out_dir), validate("run", run, _SEED)
+    base = out / "bound" / f"run_{run:05d}"
+    return base.with_suffix(".npz"), base.with_suffix(".json")
+
+
+def save_bound(
+    out_dir: Path, record: dict[str, Any], arrays: dict[str, np.ndarray], root: Path
+) -> None:
+    """Store a run seed's bound as :func:`save_run` stores a run: arrays, then the record with
+    both checksums (written last: its presence marks the bound done)."""
+    npz, js = bound_paths(out_dir, record["run"])
+    arrays = {key: np.asarray(arrays[key]) for key in BOUND_ARRAY_KEYS}
+    record = {"schema": BOUND_SCHEMA, "schema_version": BOUND_SCHEMA_VERSION, **record}
+    record["arrays_sha256"] = arrays_digest(arrays)
+    record = loads_json(dumps_json(record, default=json_default))  # as it will be read back
+    record["record_sha256"] = record_digest(record)
+    atomic_write(npz, lambda f: np.savez_compressed(f, **arrays), root=root)
+    write_json(js, record, root=root)
+
+
+def read_bound(
+    out_dir: str | os.PathLike,
+    run: int,
+    *,
+    fingerprint: str,
+    steps: int,
+    slots: np.ndarray,
+    settings: dict[str, Any],
+) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """(record, arrays) of run ``run``'s stored bound, checked: checksums, the sweep
+    (``fingerprint``, ``steps``), the ``settings`` it was computed with
+    (:data:`BOUND_SETTINGS`), the bounded ``slots`` exactly, and 0 <= best <= bound (finite),
+    gap >= 0, times >= 0; else :class:`StoredRunError` naming the file (computed again)."""
+    npz, js = bound_paths(out_dir, run)
+    record = _read_record(js)
+    if (record.get("schema"), record.get("schema_version")) != (BOUND_SCHEMA,
+                                                                BOUND_SCHEMA_VERSION):  # fmt: skip
+        raise StoredRunError(
+            js,
+            f"schema {record.get('schema')!r} version {record.get('schema_version')!r}; this "
+            f"code reads {BOUND_SCHEMA!r} version {BOUND_SCHEMA_VERSION}",
+        )
+    _check_digest(js, record)
+    if record.get("fingerprint") != fingerprint:
+        raise StoredRunError(js, "the bound of another sweep (config, seed or steps)")
+    want = {"run": run, "steps": steps, **{k: settings[k] for k in BOUND_SETTINGS}}
+    for key, value in want.items():
+        if record.get(key) != value:  # slots_requested is the sweep's bound_slots argument
+            name = "bound_slots" if key == "slots_requested" else key
+            said = f"stored with {name}={record.get(key)!r}, this sweep asks for {name}={value!r}"
+            raise StoredRunError(js, said)
+    _check(js, record, "arrays_sha256", _sha256())
+    a = _read_npz(npz, BOUND_ARRAY_KEYS)
+    for key, kinds in _BOUND_ARRAYS.items():
+        if a[key].shape != slots.shape or a[key].dtype.kind not in kinds:
+            raise StoredRunError(npz, f"{key} has shape {a[key].shape} and dtype {a[key].dtype}; "
+                                 f"needs {slots.shape} of kind {kinds!r}")  # fmt: skip
+    if not np.array_equal(a["slots"], slots):
+        raise StoredRunError(npz, f"slots={a['slots'].tolist()}; this sweep bounds "
+                             f"{slots.tolist()}")  # fmt: skip
+    bound, best, one = a["bound_bps"], a["best_bps"], 1 + _TOLERANCE
+    checks = [  # (array, where it is possible, what is allowed), in this order
+        ("bound_bps", np.isfinite(bound) & (bound >= 0), "[0, inf)"),
+        ("best_bps", np.isfinite(best) & (best >= 0) & (best <= bound * one),
+         "[0, bound_bps]"),
+        ("gap", a["gap"] >= 0, "[0, inf]"),
+        ("elapsed_s", np.isfinite(a["elapsed_s"]) & (a["elapsed_s"] >= 0), "[0, inf)"),
+    ]  # fmt: skip
+    for key, ok, allowed in checks:
+        if not ok.all():
+            i = int(np.argwhere(~ok)[0, 0])
+            raise StoredRunError(npz, f"{key}[{i}]={a[key][i].item()!r} is outside {allowed}")
+    if arrays_digest(a) != record["arrays_sha256"]:
+        raise StoredRunError(npz, "checksum mismatch")
+    return record, a
+
+
 def _stored(out_dir: Any, policy: Any, run: Any, config: Any) -> tuple[dict, dict]:
     """:func:`read_run` of a run that ``out_dir`` (an existing directory) must hold."""
     out = as_path("out_dir", out_dir)
@@ -467,3 +574,138 @@ def sweep_fingerprint(config: ScenarioConfig, seed: int, steps: int) -> str:
     data = {"config": config.to_dict(), "seed": seed, "steps": steps}
     text = json.dumps(data, sort_keys=True, default=json_default)
     return hashlib.sha256(text.encode()).hexdigest()
+
+
+#: The columns of :attr:`StoredRuns.per_slot`, one row per (policy, run, slot t): rates in
+#: Mbps, ``load`` the mean over the MAPs, ``decision_ms`` the wall time of the slot's decision.
+PER_SLOT_TABLE = ("policy", "run", "t", "sum_rate_mbps", "demand_mbps", "coverage", "load")
+PER_SLOT_TABLE += ("violations", "decision_ms")
+
+
+@dataclass(frozen=True)
+class StoredRuns:
+    """A sweep's stored runs, every one checked as :func:`load_run` checks it (see
+    :func:`load_runs`): ``arrays`` and ``records`` per (policy, run), in policy order and run
+    order; ``per_slot``: the long-format table of :data:`PER_SLOT_TABLE` (a pandas DataFrame
+    where pandas is importable, else a dict of numpy columns); ``config``, ``seed``, ``steps``:
+    the sweep's."""
+
+    arrays: dict[tuple[str, int], dict[str, np.ndarray]]
+    records: dict[tuple[str, int], dict[str, Any]]
+    per_slot: Any
+    config: ScenarioConfig
+    seed: int
+    steps: int
+
+    @property
+    def policies(self) -> list[str]:
+        """The policies, in the order of ``arrays``."""
+        return list(dict.fromkeys(p for p, _ in self.arrays))
+
+
+def _sweep_manifest(out: Path) -> tuple[ScenarioConfig, int, int, str]:
+    """(config, seed, steps, fingerprint) of ``out``'s ``sweep.json``, checked."""
+    path = out / "sweep.json"
+    try:
+        data = loads_json(path.read_text())
+        config = config_from_json(data["config"])
+        seed, steps = (
+            validate("seed", data["seed"], _SEED),
+            validate("steps", data["steps"], Integer(1)),
+        )
+    except FileNotFoundError:
+        raise ValueError(f"out_dir={str(out)!r} is invalid: must be a sweep directory (it has "
+                         "no sweep.json)") from None  # fmt: skip
+    except (OSError, ValueError, TypeError, KeyError) as err:
+        raise StoredRunError(path, f"unreadable sweep manifest ({_one_line(err)})") from None
+    fingerprint = sweep_fingerprint(config, seed, steps)
+    if data.get("fingerprint") != fingerprint:
+        raise StoredRunError(path, "its fingerprint is not that of its config, seed and steps")
+    return config, seed, steps, fingerprint
+
+
+def _stored_policies(out: Path) -> list[str]:
+    """Every policy with a run record in ``out``: ``summary.json``'s order, then the others
+    sorted (a record names its policy; one that does not is a :class:`StoredRunError`)."""
+    found = set()
+    for js in sorted((out / "runs").glob("*/run_*.json")):
+        policy = _read_record(js).get("policy")
+        if not isinstance(policy, str):
+            raise StoredRunError(js, f"policy={policy!r} is invalid: must be a policy string")
+        found.add(policy)
+    try:
+        first = list(loads_json((out / "summary.json").read_text())["policies"])
+    except (OSError, ValueError, TypeError, KeyError):  # no summary yet (a sweep under way)
+        first = []
+    return [p for p in first if p in found] + sorted(found.difference(first))
+
+
+def load_runs(out_dir: str | os.PathLike, policies: Sequence[str] | None = None) -> StoredRuns:
+    """Every stored run of the sweep in ``out_dir`` (``policies``: those policy strings, as
+    given to the sweep; None: every policy stored there), each checked against the sweep's
+    config, seed and steps (``sweep.json``) as :func:`load_run` checks it: a damaged run raises
+    :class:`StoredRunError` naming its file. Arrays are named as ``Rollout``'s fields (MAP
+    positions (T+1, M, 3) in m, UE positions and mask, per-slot rates in bit/s, ...).
+
+    >>> import tempfile
+    >>> from evaluation.harness import run_sweep
+    >>> from mapopt import ScenarioConfig
+    >>> out = tempfile.TemporaryDirectory()
+    >>> _ = run_sweep(ScenarioConfig(n_ues=6), ["hover", "random"], runs=2, steps=3, seed=0,
+    ...               out_dir=out.name, progress=False, plots=False)
+    >>> runs = load_runs(out.name)
+    >>> runs.policies, sorted(runs.arrays)[:2]
+    (['hover', 'random'], [('hover', 0), ('hover', 1)])
+    >>> runs.arrays["random", 1]["map_positions_m"].shape  # (T+1, M, 3)
+    (4, 3, 3)
+    >>> len(runs.per_slot["sum_rate_mbps"])  # 2 policies x 2 runs x 3 slots, long format
+    12
+    >>> out.cleanup()
+    """
+    out = as_path("out_dir", out_dir)
+    validate("out_dir", out_dir, _Rule(lambda _: out.is_dir(), "an existing sweep directory"))
+    config, seed, steps, fingerprint = _sweep_manifest(out)
+    stored = _stored_policies(out)
+    if policies is None:
+        policies = stored
+    elif isinstance(policies, str) or not isinstance(policies, Sequence):
+        raise TypeError(f"policies={policies!r} is invalid: must be a list of policy strings")
+    for i, p in enumerate(policies):
+        validate(f"policies[{i}]", p, InstanceOf(str, "a policy string"))
+        if p not in stored:
+            have = ", ".join(map(repr, stored)) or "none"
+            raise ValueError(f"policies[{i}]={p!r} is invalid: must be a policy with runs "
+                             f"stored in {out} (stored: {have})")  # fmt: skip
+    arrays, records = {}, {}
+    for p in dict.fromkeys(policies):
+        folder = run_paths(out, p, 0)[1].parent
+        for js in sorted(folder.glob("run_*.json")):
+            run = int(js.stem.removeprefix("run_")) if js.stem[4:].isdigit() else None
+            if run is None or run_paths(out, p, run)[1] != js:
+                raise StoredRunError(js, "not a run file name (run_NNNNN.json)")
+            record, a = read_run(out, p, run, fingerprint=fingerprint, config=config, steps=steps)
+            arrays[p, run], records[p, run] = a, record
+    return StoredRuns(arrays, records, _per_slot_table(arrays), config, seed, steps)
+
+
+def _per_slot_table(arrays: dict[tuple[str, int], dict[str, np.ndarray]]) -> Any:
+    """The long-format table of :data:`PER_SLOT_TABLE`: a DataFrame, or a dict of columns."""
+    parts: dict[str, list[np.ndarray]] = {c: [] for c in PER_SLOT_TABLE}
+    for (policy, run), a in arrays.items():
+        t = a["sum_rate_bps"].shape[0]
+        values = {"policy": np.full(t, policy, dtype=object), "run": np.full(t, run),
+                  "t": np.arange(t), "sum_rate_mbps": a["sum_rate_bps"] / BPS_PER_MBPS,
+                  "demand_mbps": a["total_demand_bps"] / BPS_PER_MBPS,
+                  "coverage": a["coverage"], "load": a["load"].mean(axis=1),
+                  "violations": a["violations"].astype(np.int64),
+                  "decision_ms": a["decision_s"] * MS_PER_S}  # fmt: skip
+        for c in PER_SLOT_TABLE:
+            parts[c].append(values[c])
+    empty = {"policy": object, "run": np.int64, "t": np.int64, "violations": np.int64}
+    columns = {c: np.concatenate(x) if x else np.zeros(0, empty.get(c, float))
+               for c, x in parts.items()}  # fmt: skip
+    try:
+        import pandas
+    except ImportError:
+        return columns
+    return pandas.DataFrame(columns)

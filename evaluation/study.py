@@ -875,7 +875,8 @@ def _reproduce(s, out: Path, root: Path | None, progress: bool, command: str, sa
         say(_say("sweep", **dataclasses.asdict(e), planners=len(e.policies)))
         sweep_dir = make_directory(r.sweep_dir(e.name), root=root)  # checked again just before
         kw = dict(runs=e.runs, steps=e.steps, seed=e.seed, out_dir=sweep_dir, jobs=s.jobs)
-        kw.update(progress=progress, plots=False, write_root=root)
+        # no certified bound yet in the studies' tables (issue 24): none computed for them
+        kw.update(progress=progress, plots=False, write_root=root, bound_slots=0)
         r.summaries[e.name] = harness.run_sweep(e.config, list(e.policies), **kw)
         r.wall_s[e.name] = time.perf_counter() - t0
         draw(lambda exps: bool(exps) and all(x.name in r.summaries for x in exps))

@@ -32,3 +32,6 @@ __all__ = [
 ]
 
 __version__ = "0.1.0"
+
+# registers "mapopt/MultiMAP-v0" with gymnasium, so gymnasium.make finds it after import mapopt
+from mapopt import env as env  # noqa: E402

@@ -1,10 +1,14 @@
-"""Measure bound_snapshot on random snapshots of the paper's scenario (docs/optimality.md).
+"""Measure bound_snapshot on random snapshots, and bound_episode on seeded episodes, of the
+paper's scenario (docs/optimality.md).
 
 python3 studies/bound_gap.py [--snapshots 20] [--budget-s 2]
+python3 studies/bound_gap.py --episode [--seeds 2] [--steps 200] [--slots 20] [--budget-s 1]
 
-Prints, per (M, K): the median and largest wall time per snapshot, the proven gap
-(bound / best found - 1) over the snapshots, and the share of the bound that
-solve_snapshot's "nlp" placement reaches.
+Snapshots (mean channel): per (M, K), the median and largest wall time per snapshot, the
+proven gap (bound / best found - 1) and the share of the bound that solve_snapshot's "nlp"
+placement reaches. ``--episode``: the (3, 25) moving scenario with the slots' channel
+draws; per bounded slot the time and the proven gap, and the share R(t) / U(t) of hover,
+centralized (tau_c = 1) and the receding horizon on those slots (median, least, mean).
 """
 
 from __future__ import annotations
@@ -14,16 +18,20 @@ import time
 
 import numpy as np
 
-from baselines import bound_snapshot, solve_snapshot
+from baselines import (
+    CentralizedPlanner,
+    HoverPlanner,
+    RecedingHorizonPlanner,
+    bound_episode,
+    bound_snapshot,
+    solve_snapshot,
+)
 from mapopt import ScenarioConfig
+from mapopt.planning import rollout
 from mapopt.scenario import deploy_ues, draw_demands
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--snapshots", type=int, default=20)
-    parser.add_argument("--budget-s", type=float, default=2.0)
-    args = parser.parse_args()
+def snapshots(args: argparse.Namespace) -> None:
     for m, k in [(3, 25), (2, 25)]:
         cfg = ScenarioConfig(n_maps=m, n_ues=k)
         times, gaps, nlp_share, proven = [], [], [], 0
@@ -46,6 +54,59 @@ def main() -> None:
             f"gap median {np.median(g):.4f}, max {g.max():.4f}, proven (<= 1 %) {proven}; "
             f"nlp / bound median {np.median(s):.4f}, min {s.min():.4f}"
         )
+
+
+def episodes(args: argparse.Namespace) -> None:
+    cfg = ScenarioConfig(n_maps=3, n_ues=25).replace(
+        **{"mobility.model": "group_random_waypoint", "episode_length_slots": args.steps}
+    )
+    planners = {
+        "hover": HoverPlanner,
+        "centralized tau_c=1": lambda: CentralizedPlanner(tau_c=1),
+        "receding horizon": RecedingHorizonPlanner,
+    }
+    times, gaps, proven, shares = [], [], [], {name: [] for name in planners}
+    early = []  # slots whose reachable boxes are smaller than the zone
+    for seed in range(args.seeds):
+        ep = bound_episode(cfg, seed, args.steps, slots=args.slots, time_budget_s=args.budget_s)
+        times.extend(ep.elapsed_s)
+        gaps.extend(ep.gap)
+        proven.extend(ep.proven)
+        early.extend((ep.slots + 1) * cfg.step_m < cfg.area_size_m)
+        for name, make in planners.items():
+            rate = rollout(make(), cfg, seed, args.steps).sum_rate_bps[ep.slots]
+            assert np.all(rate <= ep.bound_bps), (name, seed, rate / ep.bound_bps)
+            shares[name].extend(rate / ep.bound_bps)
+        print(f"seed {seed}: slots {ep.slots.tolist()}")
+        print("  gap", np.round(ep.gap, 4).tolist())
+    t, g, e = np.array(times), np.array(gaps), np.array(early)
+    print(
+        f"(3, 25) moving, {args.seeds} episodes x {args.slots} slots of {args.steps}, budget "
+        f"{args.budget_s} s per slot: time median {np.median(t) * 1e3:.0f} ms, max "
+        f"{t.max() * 1e3:.0f} ms; gap median {np.median(g):.4f}, max {g.max():.4f}, proven "
+        f"(<= 1 %) {int(np.sum(proven))} / {g.size}; gap median where the boxes are smaller "
+        f"than the zone {np.median(g[e]) if e.any() else float('nan'):.4f} ({int(e.sum())} slots),"
+        f" elsewhere {np.median(g[~e]) if (~e).any() else float('nan'):.4f}"
+    )
+    for name, s in shares.items():
+        s = np.array(s)
+        print(
+            f"  {name}: R / U median {np.median(s):.4f}, least {s.min():.4f}, mean {s.mean():.4f}"
+        )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--snapshots", type=int, default=20)
+    parser.add_argument("--budget-s", type=float, default=None, help="2 s; --episode: 1 s")
+    parser.add_argument("--episode", action="store_true", help="bound seeded episodes")
+    parser.add_argument("--seeds", type=int, default=2)
+    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--slots", type=int, default=20)
+    args = parser.parse_args()
+    if args.budget_s is None:
+        args.budget_s = 1.0 if args.episode else 2.0
+    episodes(args) if args.episode else snapshots(args)
 
 
 if __name__ == "__main__":

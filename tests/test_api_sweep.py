@@ -94,6 +94,8 @@ NOT_SWEPT: dict[str, str] = {
     "evaluation.study.Experiment": _RECORD,
     "evaluation.harness.SweepEstimate": _RECORD,
     "baselines.bound.BoundResult": _RECORD,
+    "baselines.bound.EpisodeBound": _RECORD,
+    "evaluation.harness.BoundSummary": _RECORD,
     "evaluation.study.StudyResult": _RECORD,
     "evaluation.plots.Line": _RECORD,
     "evaluation.plots.Bars": _RECORD,
@@ -600,6 +602,14 @@ CALL_SAMPLES: dict[str, dict[str, Callable[[], Any]]] = {
     "evaluation.stats.at_least": {"low": _const(1.02), "high": _const(1.04), "target": _const(1.0)},
     "mapopt.storage.as_path": {"name": _const("out_dir"), "value": _const("runs")},
     "baselines.checks.Episode": {"n_ue_slots": _const(6)},
+    "baselines.bound.reachable_region": {"start_m": _positions, "slot": _const(0)},
+    # every slot that is not proven runs to the budget: a short one keeps valid calls short
+    "baselines.bound.bound_episode": {"time_budget_s": _const(0.2)},
+    # run 0 of the tiny stored sweep, replayed on its own scenario seed
+    "evaluation.view.replay_serving": {
+        "arrays": lambda: _record_arrays(),
+        "seed": lambda: _run0_seed(),
+    },
     "baselines.checks.check_reset": {"initial_state": _planner_state},
     "mapopt.validation.as_generator": {"rng": _rng},
     "mapopt.validation.check_int": {"value": _const(3)},
@@ -695,6 +705,12 @@ def _record_arrays() -> dict[str, np.ndarray]:
     record = _record()
     arrays = record[0] if isinstance(record, tuple) else record
     return {k: np.array(v) for k, v in dict(arrays).items()}
+
+
+def _run0_seed() -> int:
+    from evaluation.harness import scenario_seed
+
+    return scenario_seed(0, 0)
 
 
 def _summary() -> Any:

@@ -2,15 +2,30 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from baselines import BoundResult, bound_snapshot, solve_snapshot
+from baselines import (
+    BoundResult,
+    CentralizedPlanner,
+    EpisodeBound,
+    HoverPlanner,
+    RandomPlanner,
+    RecedingHorizonPlanner,
+    bound_episode,
+    bound_snapshot,
+    solve_snapshot,
+)
 from baselines import bound as bound_mod
+from baselines.bound import episode_slots, reachable_region
 from mapopt import ScenarioConfig, evaluate_snapshot
-from mapopt.network import spectral_efficiency
+from mapopt.env import VectorEnv
+from mapopt.network import ChannelDraws, NetworkModel, draw_channel, spectral_efficiency
+from mapopt.planning import rollout
 
 PAPER = ScenarioConfig()
 ZONE = np.array([PAPER.zone_low_m, PAPER.zone_high_m])
@@ -235,3 +250,338 @@ def test_unsupported_model_is_refused():
     cfg = ScenarioConfig.preset("realistic")
     with pytest.raises(ValueError, match="air_to_ground_model"):
         bound_snapshot(UES, DEMAND, 1, cfg)
+
+
+# -- with the slot's channel draws (issue 24, step 2) ------------------------------------
+MOVING = PAPER.replace(**{"mobility.model": "group_random_waypoint"})
+DRAW_CONFIGS = {
+    "paper": PAPER,
+    "random_los": PAPER.replace(**{"link.los_mode": "random", "map_radio.capacity_ues": 3}),
+    "constant": PAPER.replace(**{"map_radio.shadowing_mode": "constant", "link.nakagami_m": 2.0}),
+    "shared": CONFIGS["shared"],
+}
+
+
+def _draws(cfg: ScenarioConfig, seed: int, k: int, m: int):
+    return draw_channel(np.random.default_rng(seed), 1, k, m, cfg)
+
+
+def _realised(cfg: ScenarioConfig, placements: np.ndarray, ues, demand, draws) -> np.ndarray:
+    """(B,) NetworkModel.evaluate of B placements (B, M, 3) with one slot's draws."""
+    b = placements.shape[0]
+    ues3 = _u3(ues) if ues.shape[1] == 2 else ues
+    wide = ChannelDraws(
+        **{
+            f.name: None if v is None else np.broadcast_to(v, (b, *v.shape[1:]))
+            for f in dataclasses.fields(ChannelDraws)
+            for v in [getattr(draws, f.name)]
+        }
+    )
+    model = NetworkModel(cfg)
+    ue_b = np.broadcast_to(ues3, (b, *ues3.shape))
+    return model.evaluate(placements, ue_b, np.broadcast_to(demand, (b, len(demand))), None, wide)
+
+
+def test_env_sum_rate_is_evaluate_with_the_slots_draws():
+    """VectorEnv.step's info["draws"] give its sum-rate again, and so does the bound's own
+    evaluation of a placement (the quantity bound_snapshot(draws=...) bounds)."""
+    env = VectorEnv(MOVING, 1)
+    env.reset(seed=4)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        *_, info = env.step(rng.integers(0, 7, (1, 3)))
+        ues, demand = info["state"]["ue_positions_m"][0], info["demand_bps"][0]
+        again = NetworkModel(MOVING).evaluate(env.map_positions_m, ues[None], demand[None],
+                                              None, info["draws"])  # fmt: skip
+        assert again.sum_rate_bps[0] == info["sum_rate_bps"][0]
+        prob = bound_mod._Problem(MOVING, ues, demand, np.repeat(ZONE[None], 3, 0), 3,
+                                  bound_mod._as_draws(info["draws"], 25, 3))  # fmt: skip
+        assert prob.best_of(env.map_positions_m)[1] == info["sum_rate_bps"][0]
+
+
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 10**6),
+    k=st.integers(1, 6),
+    m=st.integers(1, 3),
+    name=st.sampled_from(sorted(DRAW_CONFIGS)),
+)
+def test_bound_with_draws_is_above_every_random_placement(seed, k, m, name):
+    cfg = DRAW_CONFIGS[name]
+    ues, demand = _snapshot(seed, k)
+    draws = _draws(cfg, seed, k, m)
+    res = bound_snapshot(ues, demand, m, cfg, draws=draws, time_budget_s=0.3, gap_target=0.0)
+    rng = np.random.default_rng(seed)
+    low = _random_placements(rng, 40, m, ZONE[0], [200, 200, 40])
+    anywhere = _random_placements(rng, 40, m, ZONE[0], ZONE[1])
+    above = np.concatenate(
+        [ues[rng.integers(0, k, (40, m))], rng.uniform(10, 30, (40, m, 1))], axis=2
+    )
+    values = _realised(cfg, np.concatenate([low, anywhere, above]), ues, demand, draws)
+    assert np.all(values.sum_rate_bps <= res.bound_bps)
+    assert res.best_sum_rate_bps <= res.bound_bps
+    best = _realised(cfg, res.best_placement_m[None], ues, demand, draws).sum_rate_bps[0]
+    assert res.best_sum_rate_bps == best
+
+
+@pytest.mark.parametrize("name", sorted(DRAW_CONFIGS))
+def test_step3_with_draws_a_cell_bounds_each_points_realised_snr(name):
+    """The interval bound of a cell (shadowing sigma range times z, the LoS state it can be
+    in, the link's fading) is above the realised SNR of every point, per MAP's draws."""
+    cfg = DRAW_CONFIGS[name]
+    rng = np.random.default_rng(2)
+    ues, demand = _snapshot(2, 6, spread_m=90.0)
+    draws = bound_mod._as_draws(_draws(cfg, 5, 6, 2), 6, 2)
+    prob = bound_mod._Problem(cfg, _u3(ues), demand, np.repeat(ZONE[None], 2, 0), 2, draws)
+    lo = rng.uniform(ZONE[0], ZONE[1] - [30, 30, 30], (60, 3))
+    hi = lo + rng.uniform(0, 30, (60, 3))
+    grp = rng.integers(0, 2, 60)
+    se_ub, allowed, _ = prob.link_bounds(lo, hi, grp)
+    model = NetworkModel(cfg)
+    for c in range(60):
+        for pt in rng.uniform(lo[c], hi[c], (5, 3)):
+            maps = np.repeat(pt[None, None], 2, axis=1)  # both MAPs there: column grp[c]
+            rx_dbm, _ = model.map_links(maps, _u3(ues)[None], draws)
+            snr = 10 ** (rx_dbm[0, :, grp[c]] / 10) / model._noise_map_mw
+            snr = snr * draws.fading_map[0, :, grp[c]]
+            se = spectral_efficiency(snr)
+            assert np.all(se[allowed[:, c]] <= se_ub[allowed[:, c], c] * (1 + 1e-9))
+
+
+def test_bound_with_draws_is_above_the_grid_optimum_of_one_map():
+    """M = 1, K <= 4, a coarse grid over the zone: the bound is above its best point."""
+    axes = [np.arange(0.0, 201.0, 20.0), np.arange(0.0, 201.0, 20.0), [10.0, 20.0, 40.0, 80.0]]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 1, 3)
+    for seed, k, name in [(1, 2, "paper"), (2, 4, "random_los"), (3, 4, "constant")]:
+        cfg = DRAW_CONFIGS[name].replace(**{"map_radio.capacity_ues": 2})
+        ues, demand = _snapshot(seed, k, spread_m=90.0)
+        draws = _draws(cfg, seed, k, 1)
+        res = bound_snapshot(ues, demand, 1, cfg, draws=draws, time_budget_s=1.0)
+        best = _realised(cfg, grid, ues, demand, draws).sum_rate_bps.max()
+        assert best <= res.bound_bps
+        assert res.bound_bps <= demand.sum() * (1 + 1e-6)
+
+
+@pytest.mark.parametrize("name", ["paper", "random_los"])
+def test_bound_with_draws_is_exact_at_a_point_region(name):
+    """One MAP at a fixed point, K <= capacity: the relaxation is exact, and so the bound."""
+    cfg = DRAW_CONFIGS[name].replace(**{"map_radio.capacity_ues": 10})
+    ues, demand = _snapshot(3, 6, spread_m=20.0)
+    point = np.array([[ues[0, 0], ues[0, 1], 40.0]] * 2)
+    draws = _draws(cfg, 9, 6, 1)
+    res = bound_snapshot(ues, demand, 1, cfg, region=point, draws=draws, gap_target=0.0)
+    exact = _realised(cfg, point[None, :1], ues, demand, draws).sum_rate_bps[0]
+    assert res.best_sum_rate_bps == exact
+    assert exact <= res.bound_bps <= exact * (1 + 1e-5)
+
+
+def test_each_map_takes_its_own_draws():
+    """Two MAPs at two fixed far points: the bound is the exact value with its draws, and
+    swapping the two MAPs' draws moves it to the value of the swapped draws, no elsewhere
+    (side lobes of -100 dBi: no interference, the one step that is not exact here)."""
+    cfg = PAPER.replace(
+        **{"map_radio.sidelobe_gain_dbi": -100.0, "map_radio.shadowing_mode": "constant"}
+    )
+    ues = np.array([[20.0, 20.0], [25.0, 22.0], [180.0, 180.0], [178.0, 175.0]])
+    demand = np.full(4, 5e9)  # above what the links carry: every dB shows
+    region = np.array([[[22, 21, 12.0], [22, 21, 12.0]], [[179, 178, 12.0], [179, 178, 12.0]]])
+    draws = _draws(cfg, 1, 4, 2)
+    swapped = ChannelDraws(
+        **{
+            f.name: None if v is None else (v[..., ::-1] if v.ndim == 3 else v)
+            for f in dataclasses.fields(ChannelDraws)
+            for v in [getattr(draws, f.name)]
+        }
+    )
+    place = region[:, 0][None]
+    values = []
+    for d in (draws, swapped):
+        res = bound_snapshot(ues, demand, 2, cfg, region=region, draws=d, gap_target=0.0)
+        exact = _realised(cfg, place, ues, demand, d).sum_rate_bps[0]
+        assert exact <= res.bound_bps <= exact * (1 + 1e-5)
+        values.append(res.bound_bps)
+    assert abs(values[0] / values[1] - 1) > 1e-3  # the draws of the other MAP differ
+
+
+# -- the episode -------------------------------------------------------------------------
+def test_episode_slots():
+    assert episode_slots(5).tolist() == [0, 1, 2, 3, 4]
+    assert episode_slots(1000, 4).tolist() == [125, 375, 625, 875]
+    assert episode_slots(40, 20).tolist() == list(range(1, 40, 2))
+    assert episode_slots(7, 7).tolist() == list(range(7))
+    assert episode_slots(10, [7, 2, 3]).tolist() == [2, 3, 7]
+    assert episode_slots(10, np.array([9])).tolist() == [9]
+
+
+def test_every_planner_faces_the_same_ues_demands_and_draws():
+    """The premise of bound_episode: the slot's UEs, demands and draws are the seed's."""
+    seen = []
+    for planner in (HoverPlanner(), RandomPlanner(), CentralizedPlanner(tau_c=1)):
+        slots: list[tuple] = []
+
+        def grab(t, env, info, slots=slots):
+            d, state = info["draws"], info["state"]
+            fields = (d.shadow_map, d.fading_map, d.fading_mbs, d.shadow_mbs)
+            slots.append((state["ue_positions_m"], info["demand_bps"], *fields))
+
+        run = rollout(planner, MOVING, 3, 12, on_step=grab)
+        seen.append((run, slots))
+    (hover, ref), *others = seen
+    for run, slots in others:
+        assert not np.array_equal(run.map_positions_m, hover.map_positions_m)  # they moved
+        for a, b in zip(ref, slots, strict=True):
+            for x, y in zip(a, b, strict=True):
+                assert np.array_equal(x, y)
+
+
+def test_reachable_boxes_hold_every_planners_positions():
+    cases = [(RandomPlanner(), 0), (RandomPlanner(), 1), (_Dash(), 1)]
+    cases.append((CentralizedPlanner(tau_c=1), 0))
+    for planner, seed in cases:
+        run = rollout(planner, MOVING, seed, 20)
+        for t in range(20):
+            box = reachable_region(MOVING, run.map_positions_m[0], t)
+            pos = run.map_positions_m[t + 1]
+            assert np.all(box[:, 0] <= pos) and np.all(pos <= box[:, 1]), (planner, t)
+    # tight: a MAP flying +x at full speed touches the box's face (inside the zone)
+    run = rollout(_Dash(), MOVING, 0, 5)
+    box = reachable_region(MOVING, run.map_positions_m[0], 4)
+    gap = box[:, 1, 0] - run.map_positions_m[5, :, 0]
+    assert np.all(gap <= 25.0 * 1e-6 + 1e-9)
+
+
+class _Dash(HoverPlanner):
+    """Every MAP flies +x one full step per slot (a planner that leaves the hover box)."""
+
+    name = "dash"
+
+    def act(self, state):
+        return np.zeros(state.map_positions_m.shape[0], dtype=np.int64)  # "forward"
+
+
+@pytest.mark.slow
+def test_episode_bound_is_consistent():
+    ep = bound_episode(MOVING, 2, 12, slots=4, time_budget_s=0.3)
+    assert isinstance(ep, EpisodeBound)
+    assert ep.seed == 2 and ep.steps == 12 and ep.slots.tolist() == [1, 4, 7, 10]
+    for arr in (ep.bound_bps, ep.best_bps, ep.gap, ep.proven, ep.elapsed_s):
+        assert arr.shape == (4,)
+    assert np.all(ep.best_bps <= ep.bound_bps)
+    assert ep.gap == pytest.approx(ep.bound_bps / ep.best_bps - 1.0)
+    # the hover placement is an incumbent: the best found is at least hover's R(t)
+    hover = rollout(HoverPlanner(), MOVING, 2, 12).sum_rate_bps[ep.slots]
+    assert np.all(hover <= ep.best_bps * (1 + 1e-12))
+
+
+@pytest.mark.slow
+def test_episode_bound_is_above_every_planners_sum_rate():
+    """U(t) >= R(t) of hover, random, centralized (tau_c = 1) and the receding horizon in
+    every bounded slot: 2 seeds x 20 slots of the paper's (3, 25) moving scenario."""
+    planners = [HoverPlanner(), RandomPlanner(), CentralizedPlanner(tau_c=1), _Dash()]
+    planners.append(RecedingHorizonPlanner(horizon=3, max_cpu_time_s=0.5))
+    for seed in (0, 1):
+        ep = bound_episode(MOVING, seed, 40, slots=20, time_budget_s=0.3)
+        for planner in planners:
+            rate = rollout(planner, MOVING, seed, 40).sum_rate_bps[ep.slots]
+            assert np.all(rate <= ep.bound_bps), (planner.name, seed, rate / ep.bound_bps)
+
+
+# -- bad input with draws and episodes -----------------------------------------------------
+def _with(draws: ChannelDraws, **changes) -> ChannelDraws:
+    return dataclasses.replace(draws, **changes)
+
+
+GOOD = draw_channel(np.random.default_rng(0), 1, 2, 1, PAPER)
+
+
+@pytest.mark.parametrize(
+    "draws, field",
+    [
+        (_with(GOOD, shadow_map=np.zeros((2, 2))), "draws.shadow_map"),
+        (_with(GOOD, fading_map=np.zeros((2, 1, 1))), "draws.fading_map"),
+        (_with(GOOD, fading_mbs=np.zeros(3)), "draws.fading_mbs"),
+        (_with(GOOD, shadow_mbs=np.array([np.nan, 0.0])), "draws.shadow_mbs"),
+        (_with(GOOD, fading_map=-np.ones((2, 1))), "draws.fading_map"),
+        (_with(GOOD, los_uniform_map=np.full((2, 1), 1.5)), "draws.los_uniform_map"),
+        (_with(GOOD, shadow_map=np.full((2, 1), "a")), "draws.shadow_map"),
+    ],
+)
+def test_bad_draws_are_refused(draws, field):
+    with pytest.raises(ValueError, match=field):
+        bound_snapshot(UES, DEMAND, 1, draws=draws)
+
+
+def test_draws_of_the_wrong_type_and_path_dependent_shadowing_are_refused():
+    with pytest.raises(TypeError, match="draws"):
+        bound_snapshot(UES, DEMAND, 1, draws={"fading_map": np.ones((2, 1))})
+    cfg = PAPER.replace(**{"link.shadowing_correlation": "distance"})
+    with pytest.raises(ValueError, match="link.shadowing_correlation"):
+        bound_snapshot(UES, DEMAND, 1, cfg, draws=GOOD)
+    bound_snapshot(UES, DEMAND, 1, cfg, time_budget_s=0.1)  # the mean channel: no draws
+    with pytest.raises(ValueError, match="link.shadowing_correlation"):
+        bound_episode(cfg, 0, 5)
+    with pytest.raises(ValueError, match="air_to_ground_model"):
+        bound_episode(ScenarioConfig.preset("realistic"), 0, 5)
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(seed=-1), "seed"),
+        (dict(seed=1.0), "seed"),
+        (dict(steps=0), "steps"),
+        (dict(steps=True), "steps"),
+        (dict(slots=0), "slots"),
+        (dict(slots=11), "slots"),
+        (dict(slots=[3, 3]), "slots"),
+        (dict(slots=[10]), "slots"),
+        (dict(slots=[]), "slots"),
+        (dict(slots=[1.5]), "slots"),
+        (dict(slots="all"), "slots"),
+        (dict(time_budget_s=0.0), "time_budget_s"),
+        (dict(gap_target=-0.1), "gap_target"),
+        (dict(config="paper"), "config"),
+    ],
+)
+def test_bad_episode_arguments_are_refused(kwargs, field):
+    args = {"config": MOVING, "seed": 0, "steps": 10, **kwargs}
+    with pytest.raises(ValueError, match=field):
+        bound_episode(args.pop("config"), args.pop("seed"), args.pop("steps"), **args)
+
+
+def test_reachable_region_refuses_a_start_outside_the_zone():
+    with pytest.raises(ValueError, match="start_m"):
+        reachable_region(PAPER, [[0.0, 0.0, 5.0]], 0)
+    with pytest.raises(ValueError, match="slot"):
+        reachable_region(PAPER, [[0.0, 0.0, 50.0]], -1)
+
+
+@pytest.mark.slow
+def test_the_snapshot_nlp_is_within_one_percent_of_the_bound_on_100_snapshots():
+    """Issue 24's measure: solve_snapshot's ``nlp`` placement reaches at least 0.99 of the
+    certified bound on 100 random snapshots of the paper's (3, 25) (seeds 0-99)."""
+    from mapopt.scenario import deploy_ues, draw_demands
+
+    cfg = ScenarioConfig(n_maps=3, n_ues=25)
+    shares = []
+    for seed in range(100):
+        rng = np.random.default_rng(seed)
+        ues = deploy_ues(rng, 1, cfg).positions_m(cfg.link.ue_height_m)[0]
+        demand = draw_demands(rng, (25,), cfg)
+        _, nlp = solve_snapshot(ues, demand, cfg, n_maps=3, method="nlp", seed=seed)
+        res = bound_snapshot(ues, demand, 3, cfg, time_budget_s=2.0)
+        assert nlp.sum_rate_bps <= res.bound_bps, seed  # soundness on the way
+        shares.append(nlp.sum_rate_bps / res.bound_bps)
+    assert min(shares) >= 0.99, (int(np.argmin(shares)), min(shares))
+
+
+def test_a_work_limit_gives_the_same_bound_on_every_call():
+    """max_programmes replaces the time budget: the certificate no longer depends on how far
+    the search got before a clock ran out (the harness bounds its sweeps this way)."""
+    cfg = PAPER.replace(**{"mobility.model": "group_random_waypoint"})
+    first, again = (bound_episode(cfg, 5, 12, slots=2, max_programmes=1) for _ in range(2))
+    for name in ("slots", "bound_bps", "best_bps", "gap", "proven"):
+        np.testing.assert_array_equal(getattr(first, name), getattr(again, name), name)
+    assert np.all(first.best_bps <= first.bound_bps)
+    with pytest.raises(ValueError, match="max_programmes"):
+        bound_episode(cfg, 5, 12, slots=2, max_programmes=0)

@@ -175,6 +175,21 @@ def test_snapshot_csv_and_json(capsys, tmp_path, ue_csv):
     assert "sum-rate" in out and "Mbps" in out and len(out.strip().splitlines()) == 5
 
 
+def test_snapshot_bound_certifies_the_solution(capsys, ue_csv):
+    argv = ["snapshot", str(ue_csv), "--maps", "2", "--method", "kmeans", "--bound"]
+    assert cli.main([*argv, "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    # the bound is above the solution printed, and the gap reported is the one between them
+    assert res["sum_rate_mbps"] <= res["bound_best_mbps"] * (1 + 1e-9) <= res["bound_mbps"]
+    assert res["solution_gap"] == pytest.approx(res["bound_mbps"] / res["sum_rate_mbps"] - 1)
+    assert res["bound_gap"] <= res["solution_gap"] + 1e-12 and res["bound_s"] > 0
+    assert cli.main(argv) == 0
+    out = capsys.readouterr().out
+    assert "certified bound" in out and "proven gap" in out
+    _fails_cleanly(capsys, [*argv, "--bound-time", "0"])
+    _fails_cleanly(capsys, [*argv, "--preset", "realistic"])  # TR 36.777: refused, not bounded
+
+
 @pytest.mark.parametrize(
     ("name", "content"),
     [
@@ -483,6 +498,9 @@ def test_ctrl_c_of_a_parallel_compare_ends_cleanly(tmp_path):
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
+        # a pytest started with SIGINT ignored (nohup, `&`) would pass the ignore on, and
+        # Python then installs no KeyboardInterrupt: the child gets the default back
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     deadline = time.monotonic() + 90
     while time.monotonic() < deadline and len(_children(proc.pid)) < 3:

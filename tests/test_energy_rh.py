@@ -56,8 +56,11 @@ def _hand_slot_energy_j(path: np.ndarray, dt: float, cfg: RotaryWingConfig) -> n
 def test_weight_zero_flies_todays_plans_bit_for_bit():
     runs = []
     for planner in (
-        RecedingHorizonPlanner(horizon=2),
-        parse_policy("receding-horizon:horizon=2,energy_weight_bits_per_j=0.0").make(),
+        # no wall-clock deadline: a loaded machine must not change a plan (bit-for-bit claim)
+        RecedingHorizonPlanner(horizon=2, deadline_s=float("inf")),
+        parse_policy(
+            "receding-horizon:horizon=2,energy_weight_bits_per_j=0.0,deadline_s=inf"
+        ).make(),
     ):
         runs.append(rollout(planner, MOVING, seed=4, steps=5).map_positions_m)
         assert planner._nlp.energy_weight is None and planner._nlp.power_w == []

@@ -230,7 +230,9 @@ def test_run_episode_is_the_rollout_with_both_seeds():
 
 
 # the planners that keep state between slots, each reused across runs by the sweep
-REUSED = ["random", "centralized:tau=3", "da-ppo:greedy=false", "receding-horizon:horizon=2"]
+# (the receding horizon without its wall-clock deadline: load must not change a plan)
+REUSED = ["random", "centralized:tau=3", "da-ppo:greedy=false"]
+REUSED += ["receding-horizon:horizon=2,deadline_s=inf"]
 
 
 @pytest.mark.parametrize("policy", REUSED)

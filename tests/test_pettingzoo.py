@@ -299,7 +299,8 @@ def test_ansi_render_and_render_modes():
     _, _, _, _, infos = env.step({agent: HOVER for agent in env.agents})
     text = env.render()
     assert "slot 1/40" in text
-    assert f"sum-rate {infos['map_0']['sum_rate_bps'] / 1e9:.3f} Gbps" in text
+    # the unit of the CLI and the Gymnasium env's render: Mbps
+    assert f"sum-rate {infos['map_0']['sum_rate_bps'] / 1e6:.1f} Mbps" in text
     assert f"load {infos['map_1']['load']:.2f}" in text
     with pytest.raises(ValueError, match="render_mode"):
         MAPParallelEnv(_cfg(), render_mode="human")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -20,6 +22,9 @@ from mapopt.kinematics import apply_moves, in_zone
 from mapopt.planning import PlannerState, rollout
 
 MOVING = {"mobility.model": "group_random_waypoint", "mobility.ue_speed_mps": 0.8}
+#: For the tests of the solver's path (counts, statuses, equal runs): a deadline hit on a loaded
+#: machine would change it; tests/test_realtime.py tests the deadline.
+NO_DEADLINE = {"deadline_s": math.inf}
 
 
 def _pairwise(pos: np.ndarray) -> np.ndarray:
@@ -41,7 +46,7 @@ def _check_separation(positions: np.ndarray, sep: float, tol: float = 1e-6) -> N
 def test_rollout_meets_c4_c5_and_separation(speed):
     """UEs slow, and UEs four times faster than a MAP can fly (20 m/s vs 5 m/slot)."""
     cfg = ScenarioConfig().replace(**{**MOVING, "mobility.ue_speed_mps": speed})
-    planner = RecedingHorizonPlanner(horizon=3, separation_m=30.0)
+    planner = RecedingHorizonPlanner(horizon=3, separation_m=30.0, **NO_DEADLINE)
     run = rollout(planner, cfg, seed=3, steps=12)
     assert run.violations.sum() == 0
     assert in_zone(run.map_positions_m, cfg).all()
@@ -106,7 +111,7 @@ def test_replan_every_flies_the_plan_in_between():
 def test_forced_failure_falls_back_and_is_counted():
     """max_iter=0: IPOPT stops at once, every solve fails, the run goes on (hover/previous)."""
     cfg = ScenarioConfig().replace(**MOVING)
-    planner = RecedingHorizonPlanner(horizon=2, max_iter=0, n_random_starts=0)
+    planner = RecedingHorizonPlanner(horizon=2, max_iter=0, n_random_starts=0, **NO_DEADLINE)
     run = rollout(planner, cfg, seed=0, steps=4)
     assert run.violations.sum() == 0
     assert planner.stats["failures"] == 4
@@ -117,13 +122,13 @@ def test_forced_failure_falls_back_and_is_counted():
 def test_solver_exception_falls_back(monkeypatch):
     """Any exception out of Opti.solve is caught: fall back, count, continue."""
     cfg = ScenarioConfig().replace(**MOVING)
-    planner = RecedingHorizonPlanner(horizon=2, n_random_starts=0)
+    planner = RecedingHorizonPlanner(horizon=2, n_random_starts=0, **NO_DEADLINE)
     calls = {"n": 0}
     real_solve = ca.Opti.solve
 
     def flaky(self):
         calls["n"] += 1
-        if calls["n"] > 2:  # the two starts of slot 0 succeed, then everything fails
+        if calls["n"] > 3:  # reset's warm-up and slot 0's two starts succeed, then none
             raise RuntimeError("forced failure")
         return real_solve(self)
 
@@ -137,7 +142,7 @@ def test_solver_exception_falls_back(monkeypatch):
 
 def test_warm_start_reuses_the_built_problem():
     cfg = ScenarioConfig().replace(**MOVING)
-    planner = RecedingHorizonPlanner(horizon=2, n_random_starts=0)
+    planner = RecedingHorizonPlanner(horizon=2, n_random_starts=0, **NO_DEADLINE)
     rollout(planner, cfg, seed=0, steps=4)
     assert planner.n_builds == 1
     nlp = planner._nlp
@@ -302,10 +307,10 @@ def test_policy_strings_reach_the_settings_by_name():
 def test_paper_scale_is_not_grouped():
     """K = 25 <= max_ue_groups: the NLP has one column per UE, exactly as without grouping."""
     cfg = ScenarioConfig().replace(**MOVING)
-    default = RecedingHorizonPlanner(horizon=2)
+    default = RecedingHorizonPlanner(horizon=2, **NO_DEADLINE)
     run = rollout(default, cfg, seed=0, steps=3)
     assert default._nlp.k == cfg.n_ues and not default._nlp.grouped
-    plain = RecedingHorizonPlanner(horizon=2, max_ue_groups=None)
+    plain = RecedingHorizonPlanner(horizon=2, max_ue_groups=None, **NO_DEADLINE)
     again = rollout(plain, cfg, seed=0, steps=3)
     np.testing.assert_array_equal(run.map_positions_m, again.map_positions_m)
 

@@ -37,6 +37,7 @@ from mapopt.kinematics import apply_moves, as_displacements, random_deployment
 from mapopt.network import INACTIVE, MBS, NetworkModel, NetworkState, ShadowingField, draw_channel
 from mapopt.scenario import UEPopulation, deploy_ues, draw_demands, step_ues
 from mapopt.targets import assign_targets, cluster_ues, restarts_for, warm_targets
+from mapopt.units import BPS_PER_MBPS
 from mapopt.validation import Boolean, InstanceOf, Integer, Optional, check_memory, validate
 
 # gompertz_delta is the reward's element-wise kernel, evaluated every slot by
@@ -126,7 +127,11 @@ class VectorEnv:
     in metres (the rule of :func:`mapopt.kinematics.as_displacements`), and
     returns ``(obs, rewards (B, M), terminated (B,), truncated (B,), info)``.
     ``info["violations"]`` (B, M) flags the moves that C4/C5 made the
-    environment change.
+    environment change; ``info["draws"]`` is the slot's
+    :class:`~mapopt.network.ChannelDraws` (arrays (B, K_max, M) and (B, K_max), the
+    shadowing already advanced in ``link.shadowing_correlation='distance'``): with the
+    MAP and UE positions, the demands and the mask it gives ``info["sum_rate_bps"]``
+    again through :meth:`mapopt.network.NetworkModel.evaluate`.
 
     >>> env = VectorEnv(num_envs=2)
     >>> obs = env.reset(seed=0)
@@ -360,6 +365,7 @@ class VectorEnv:
             "t": self.t.copy(),
             "state": self.global_state(ue_pos),
             "network": net,
+            "draws": draws,
         }
         if truncated.any():
             if self.auto_reset:
@@ -418,6 +424,41 @@ class VectorEnv:
         d0_norm = 0.0 if rcfg.delta_mode == "none" else rcfg.d0_m / self._d_max
         rewards = (delta - 1.0) * d_norm + delta * (rate - d0_norm)
         return rewards, delta, dist, assignment
+
+
+def ansi_slot(
+    core: VectorEnv, info: dict[str, Any] | None, render_mode: str | None, names: list[str]
+) -> str | None:
+    """The ``ansi`` render of scenario 0 of ``core`` that both adapters show: the slot, the
+    sum-rate and demand (Mbps), the UEs and the MAP coverage of the last step's ``info``
+    (None: no step yet), then one line per MAP (``names``) with its position and load.
+    Without a ``render_mode`` it warns as Gymnasium does and returns None."""
+    if render_mode is None:
+        import gymnasium  # the adapters' dependency, not the core's
+
+        gymnasium.logger.warn(
+            "render() was called without a render_mode; "
+            "construct the environment with render_mode='ansi'"
+        )
+        return None
+    if core.ues is None:
+        raise RuntimeError("call reset() before render()")
+    head = f"slot {int(core.t[0])}/{core.config.episode_length_slots}"
+    if info is None:
+        head += ", no step yet"
+    else:
+        rate = float(info["sum_rate_bps"][0]) / BPS_PER_MBPS
+        demand = float(info["total_demand_bps"][0]) / BPS_PER_MBPS
+        head += (
+            f", sum-rate {rate:.1f} Mbps of {demand:.1f} Mbps demanded, "
+            f"{int(info['n_active_ues'][0])} UEs, MAP coverage {float(info['coverage'][0]):.2f}"
+        )
+    lines = [head]
+    for i, name in enumerate(names):
+        x, y, z = core.map_positions_m[0, i]
+        load = "" if info is None else f", load {float(info['load'][0, i]):.2f}"
+        lines.append(f"  {name}: ({x:.1f}, {y:.1f}, {z:.1f}) m{load}")
+    return "\n".join(lines)
 
 
 def _nearest(

@@ -35,15 +35,13 @@ import functools
 import math
 from typing import Any
 
-import gymnasium
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from mapopt.config import ScenarioConfig
-from mapopt.env.core import VectorEnv
+from mapopt.env.core import VectorEnv, ansi_slot
 from mapopt.kinematics import ACTION_NAMES, N_ACTIONS, check_move_indices
-from mapopt.units import BPS_PER_GBPS
 from mapopt.validation import InstanceOf, Optional, Options, validate
 
 AGENT_PREFIX = "map_"
@@ -289,35 +287,8 @@ class MAPParallelEnv(ParallelEnv):
         ).astype(np.float32)
 
     def render(self) -> str | None:
-        """``ansi``: a short text of the slot, sum-rate and each MAP's position and load."""
-        if self.render_mode is None:
-            gymnasium.logger.warn(
-                "render() was called without a render_mode; "
-                "construct the environment with render_mode='ansi'"
-            )
-            return None
-        if self.core.ues is None:
-            raise RuntimeError("call reset() before render()")
-        info = self._last_info
-        t = int(self.core.t[0])
-        lines = [f"slot {t}/{self.config.episode_length_slots}"]
-        if info is None:
-            lines[0] += ", no step yet"
-        else:
-            rate = float(info["sum_rate_bps"][0])
-            demand = float(info["total_demand_bps"][0])
-            lines[0] += (
-                f", sum-rate {rate / BPS_PER_GBPS:.3f} Gbps of "
-                f"{demand / BPS_PER_GBPS:.3f} Gbps demanded, "
-                f"{int(info['n_active_ues'][0])} UEs, MAP coverage {float(info['coverage'][0]):.2f}"
-            )
-        for agent, i in self._index.items():
-            x, y, z = self.core.map_positions_m[0, i]
-            line = f"  {agent}: ({x:.1f}, {y:.1f}, {z:.1f}) m"
-            if info is not None:
-                line += f", load {float(info['load'][0, i]):.2f}"
-            lines.append(line)
-        return "\n".join(lines)
+        """``ansi``: the slot, sum-rate (Mbps), each MAP's position and load (``ansi_slot``)."""
+        return ansi_slot(self.core, self._last_info, self.render_mode, list(self._index))
 
     def close(self) -> None:
         """Nothing to release."""
