@@ -380,54 +380,69 @@ def cost_figure(path: Path, env_rows: dict, planner_rows: dict, label: str = "th
 
 
 def draw_cost(csv_path: Path, path: Path) -> Path:
-    """The PNG of :func:`cost_figure` from its CSV (one colour per planner; slot 0 dotted)."""
+    """The PNG of :func:`cost_figure` from its CSV: two panels, each with its own small legend,
+    as the two kinds of time are per different things: left the env step per agent-step, right
+    each planner's decision per slot (one colour per planner; median solid, slot 0 dotted)."""
     import csv
 
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
 
     series: dict[str, list[tuple[int, int, float]]] = {}
     with Path(csv_path).open(newline="") as fh:
         for row in csv.DictReader(fh):
             point = (int(row["maps"]), int(row["ues"]), float(row["wall_ms"]))
             series.setdefault(row["series"], []).append(point)
-    fig, ax = plt.subplots(figsize=(10, 5), layout="constrained")
+    fig, (ax_env, ax_dec) = plt.subplots(1, 2, figsize=(12, 5), layout="constrained")
     colours: dict[str, str] = {}
     for name, points in series.items():
         if name == "hover decision [slot 0]":
             continue  # microseconds like its median: only clutter
         points.sort(key=lambda p: p[0] * p[1])
-        owner = name.split(" decision")[0] if " decision" in name else name
-        colour = colours.setdefault(owner, f"C{len(colours)}")
+        xs, ys = [m * k for m, k, _ in points], [max(v, 1e-4) for _, _, v in points]
+        if " decision" not in name:  # "env step, static UEs [per agent-step]": UEs static/moving
+            label = name.split(", ")[-1].split(" [")[0]
+            ax_env.plot(xs, ys, marker="o", color=f"C{len(ax_env.lines)}", label=label)
+            continue
+        owner = name.split(" decision")[0]
+        colour = colours.setdefault(owner, f"C{len(colours) + 2}")  # C0, C1: the env panel's
         slot0 = "slot 0" in name
-        ax.plot(
-            [m * k for m, k, _ in points],
-            [max(v, 1e-4) for _, _, v in points],
-            marker="s" if slot0 else "o",
-            ls=":" if slot0 else "-",
-            color=colour,
-            label=name,
-        )
+        style = {"marker": "s", "ls": ":"} if slot0 else {"marker": "o", "ls": "-"}
+        ax_dec.plot(xs, ys, color=colour, label=None if slot0 else owner, **style)
     sizes = sorted(
         {(m, k) for pts in series.values() for m, k, _ in pts},
         key=lambda p: p[0] * p[1],
     )
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xticks([m * k for m, k in sizes], [f"{m * k}\n(M={m}, K={k})" for m, k in sizes])
-    ax.minorticks_off()
-    ax.set_xlabel("MAP-UE links M * K (log)")
-    ax.set_ylabel("wall time [ms] (log)")
-    ax.axhline(1e3, color="k", lw=0.8, ls="--", label="the 1 s slot")
-    ax.grid(alpha=0.3, which="both")
-    ax.set_title(
-        f"Cost against size: env step ({NUM_ENVS} envs, per agent-step) and decision per slot\n"
-        "(moving UEs at 0.8 m/s, seed 0; one run on a shared 2-core machine)",
+    for ax in (ax_env, ax_dec):
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xticks([m * k for m, k in sizes], [f"{m * k}\n(M={m}, K={k})" for m, k in sizes])
+        ax.minorticks_off()
+        ax.set_xlabel("MAP-UE links M * K (log)")
+        ax.grid(alpha=0.3, which="both")
+    ax_env.set_ylabel("wall time per agent-step [ms] (log)")
+    ax_env.set_title(f"Env step ({NUM_ENVS} envs), per agent-step", fontsize="medium")
+    ax_env.legend(fontsize="small", loc="upper left")  # no data there: the lines rise
+    ax_dec.axhline(1e3, color="k", lw=0.8, ls="--")
+    ax_dec.set_ylabel("wall time per decision [ms] (log)")
+    ax_dec.set_title("Planner decision, one per slot", fontsize="medium")
+    # right of the panel (figure legends: the constrained layout makes room for both): the
+    # planners' colours, then what the line styles mean
+    handles, labels = ax_dec.get_legend_handles_labels()
+    fig.legend(handles, labels, title="planner", loc="outside right upper", fontsize="small")
+    kinds = [
+        Line2D([], [], color="0.3", marker="o", ls="-", label="median of slots 1 on"),
+        Line2D([], [], color="0.3", marker="s", ls=":", label="slot 0 (first decision)"),
+        Line2D([], [], color="k", lw=0.8, ls="--", label="the 1 s slot"),
+    ]
+    fig.legend(handles=kinds, loc="outside right lower", fontsize="small")
+    fig.suptitle(
+        "Cost against size (moving UEs at 0.8 m/s, seed 0; one run on a shared 2-core machine)",
         fontsize="medium",
     )
-    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize="small")
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path

@@ -32,7 +32,7 @@ import torch
 from learned.model import ActorCritic, ModelConfig
 from learned.policy import SHIPPED, LearnedPlanner, load_policy, shipped_path
 from learned.ppo import PPOConfig
-from learned.train import TrainConfig, _derived_seed, collect_runs, ppo_update
+from learned.train import TrainConfig, collect_runs, derived_seed, ppo_update
 from mapopt import ScenarioConfig
 from mapopt.env import VectorEnv
 from mapopt.planning import planner_state, sensed_config
@@ -59,7 +59,7 @@ def bench_training(cfg: TrainConfig, repeats: int) -> dict[str, float]:
             env.step(a)
         env_s.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
-        rollout, _ = collect_runs(model, env, _derived_seed(0, 3, r), gen, True)
+        rollout, _ = collect_runs(model, env, derived_seed(0, 3, r), gen, True)
         roll_s.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         ppo_update(model, opt, rollout, cfg.ppo, gen, True)

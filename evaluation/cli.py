@@ -26,7 +26,7 @@ from evaluation.store import dumps_json
 from mapopt import ScenarioConfig
 from mapopt.config import PRESETS
 from mapopt.energy import VERTICAL_MODELS, RotaryWingConfig
-from mapopt.units import BPS_PER_MBPS
+from mapopt.units import BPS_PER_GBPS, BPS_PER_MBPS
 from mapopt.validation import AnyOf, Boolean, Constraint, Integer, Options, Real, Vector, validate
 
 LARGE_SWEEP_S = 60.0  # a sweep estimated to take longer (wall) prints its estimate first,
@@ -45,6 +45,14 @@ _CHECKS |= {
     "vertical_models": VERTICAL_MODELS,
 }  # cli.toml's checks by name
 _UE_KEYS = ("x", "y", "z", "demand_bps")
+
+
+def _in_gbps(out: dict) -> dict:
+    """``out`` and each ``*_mbps`` value also as ``*_gbps``: the JSON keeps Mbps, the text
+    shows sum-rates and demands in Gbps (one unit per quantity, as the compare table)."""
+    gbps = {k[: -len("_mbps")] + "_gbps": x * BPS_PER_MBPS / BPS_PER_GBPS
+            for k, x in out.items() if k.endswith("_mbps") and x is not None}  # fmt: skip
+    return out | gbps
 
 
 def _did_you_mean(word: str, choices: Sequence[str]) -> str:
@@ -219,7 +227,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     r = {**simulate(cfg, args.steps, args.seed), "preset": args.preset}
     served = "n/a" if r["served_fraction"] is None else f"{r['served_fraction']:.3f}"
     shown = {"M": cfg.n_maps, "K": cfg.n_ues, "scenario": args.scenario, "served": served}
-    print(dumps_json(r) if args.json else _TEXT["simulate"].format(**r, **shown))
+    print(dumps_json(r) if args.json else _TEXT["simulate"].format(**_in_gbps(r), **shown))
     return 0
 
 
@@ -460,13 +468,14 @@ def _cmd_snapshot(args: argparse.Namespace) -> int:
         print(dumps_json(out))
         return 0
     print(_TEXT["snapshot"].format(**out))
+    shown = _in_gbps(out)
     for i, ((x, y, z), ues) in enumerate(zip(pos, out["ues_per_map"], strict=True)):
         print(_TEXT["snapshot_map"].format(i=i, x=x, y=y, z=z, ues=ues))
     served = "n/a" if out["served_fraction"] is None else f"{out['served_fraction']:.3f}"
-    print(_TEXT["snapshot_end"].format(**out, served=served))
+    print(_TEXT["snapshot_end"].format(**shown, served=served))
     if args.bound:
         proven = "proven" if out["bound_proven"] else "not proven within the time budget"
-        print(_TEXT["snapshot_bound"].format(**out, proven=proven))
+        print(_TEXT["snapshot_bound"].format(**shown, proven=proven))
     return 0
 
 
@@ -533,7 +542,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         print(dumps_json({**out, **{k: x if math.isfinite(x) else None for k, x in m.items()}}))
     else:
         done = "stopped after" if r.interrupted else "trained"
-        print(_TEXT["train"].format(**{**out, **m, "wall_s": r.wall_s, "done": done}))
+        print(_TEXT["train"].format(**_in_gbps({**out, **m, "wall_s": r.wall_s, "done": done})))
     if r.interrupted:
         print(f"mapopt: interrupted; resume with --resume {r.checkpoint_path}", file=sys.stderr)
     return 130 if r.interrupted else 0

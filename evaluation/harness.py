@@ -49,7 +49,7 @@ from mapopt.energy import RotaryWingConfig, slot_energy_j
 from mapopt.env.core import env_bytes
 from mapopt.planning import Planner, Rollout, rollout
 from mapopt.storage import as_path, make_directory
-from mapopt.units import BPS_PER_MBPS, J_PER_KJ, MS_PER_S
+from mapopt.units import BITS_PER_MBIT, BPS_PER_GBPS, BPS_PER_MBPS, J_PER_KJ, MS_PER_S
 from mapopt.validation import available_memory_bytes, validate
 
 __all__ = ["BACKENDS", "COST_MODEL", "PER_SLOT_COLUMNS", "SUMMARY_KEYS", "CostModel", "Scores"]
@@ -76,6 +76,10 @@ PER_SLOT_COLUMNS += ("coverage_mean", "energy_j_mean", "energy_j_ci95")
 _TABLE = _SCORES["table"]
 _LINES = [f"  {c['header']:<9} " + ("\n" + " " * 12).join(c["help"]) for c in _TABLE["column"]]
 _RANKING = _TABLE["ranking"]
+#: The table's display units (a column's ``unit``): the unit its stored value is in, as the
+#: end of the field's name (Summary.ranking's are all ``*_mbps``), and that unit per shown one.
+TABLE_UNITS = {"Gbps": ("_mbps", BPS_PER_GBPS / BPS_PER_MBPS), "Mbit/J": ("bits_per_joule",
+               BITS_PER_MBIT)}  # fmt: skip
 TABLE_HELP = "\n".join([_TABLE["title"], *_LINES, *("  " + t for t in _RANKING["help"]),
                         *("  " + t for t in _TABLE["bound"]["help"])])  # fmt: skip
 """The description of :meth:`Summary.table`'s columns (``mapopt compare --help``)."""
@@ -528,22 +532,24 @@ class Summary:
         ref = rank["reference"]
 
         def text(name: str, s: Scores, c: dict[str, Any]) -> str:
+            per = TABLE_UNITS[c["unit"]][1] if "unit" in c else 1.0  # stored units per shown
             if "ranking" not in c:
                 x = getattr(s, c["score"])
-                x = x / c["divide"] if x is not None and "divide" in c else x
+                x = x / per if x is not None and "unit" in c else x  # an int stays one
                 return c["none"] if x is None else format(x, c["format"])
             r, f = rank["policies"][name], c["format"]
             if c["ranking"] == "bounds":
                 if s.runs < 2:
                     return c["none"]
-                lo, hi = (r[f"sum_rate_{k}_mbps"] - s.sum_rate_mbps for k in ("low", "high"))
+                ends = (r[f"sum_rate_{k}_mbps"] for k in ("low", "high"))
+                lo, hi = ((x - s.sum_rate_mbps) / per for x in ends)
                 return f"{lo:{f}}/{hi:{f}}"  # -below/+above the mean
             if name == ref:
                 return c["reference"]
             if c["ranking"] == "difference":
-                return format(r["difference_mbps"], f)
+                return format(r["difference_mbps"] / per, f)
             lo, hi = r["difference_low_mbps"], r["difference_high_mbps"]
-            return c["none"] if lo is None else f"[{lo:{f}}, {hi:{f}}]"
+            return c["none"] if lo is None else f"[{lo / per:{f}}, {hi / per:{f}}]"
 
         why = _RANKING["best" if rank["reference_rule"] == "best mean" else "given"]
         head = line.format(t["name_header"], *(c["header"] for c in cols))

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from mapopt.storage import atomic_write
+from mapopt.units import BPS_PER_GBPS, BPS_PER_MBPS
 from mapopt.validation import (
     InstanceOf,
     Integer,
@@ -361,7 +362,8 @@ def label_spots(xs: Sequence[float], ys: Sequence[float]) -> list[tuple[float, f
 # -- mapopt compare's figures --------------------------------------------------------------
 
 _FRACTION = "[fraction of UEs]"
-_RATE = {"sum_rate_mbps": "sum-rate R(t) [Mbps]"}
+_RATE = {"sum_rate_mbps": "sum-rate R(t) [Gbps]"}  # stored in Mbps, drawn in Gbps
+_GBPS_PER_MBPS = BPS_PER_MBPS / BPS_PER_GBPS
 _LOAD = {"load": "mean MAP load L(t)", "coverage": "MAP coverage sum_i L_i(t)"}
 _LOAD = {k: f"{v}\n{_FRACTION}" for k, v in _LOAD.items()}
 
@@ -376,18 +378,23 @@ def _compare(per_slot: dict, runs: int, config: Any, rate: bool, bound: Any = No
     colours, t, keys = policy_colours(list(per_slot)), time_label(config), _RATE if rate else _LOAD
     thin = runs < MIN_BOOTSTRAP_RUNS
 
+    def shown(key: str, x: Any) -> Any:  # a rate (stored in Mbps) in Gbps, a fraction as it is
+        if x is None or key not in _RATE:
+            return x
+        return np.asarray(x, dtype=float) * _GBPS_PER_MBPS
+
     def line(p: str, key: str, label: str | None, style: str = "-") -> Line:
-        c = per_slot[p]
+        c = {k: shown(key, x) for k, x in per_slot[p].items() if k.startswith(key)}
         each = c.get(f"{key}_runs") if thin else None
         band = (c[f"{key}_lo"], c[f"{key}_hi"]) if f"{key}_lo" in c and not thin else None
         ci = None if each is not None or band is not None else c.get(f"{key}_ci95")
         return Line(label, c[f"{key}_mean"], ci, colours[p], style, band=band, runs=each)
 
-    first, extra = next(iter(per_slot.values())), []
+    first, extra, rate_key = next(iter(per_slot.values())), [], "sum_rate_mbps"
     if rate and "demand_mbps_mean" in first:  # the same for every policy (common random numbers)
-        extra = [Line(DEMAND_LABEL, first["demand_mbps_mean"], None, "k", "--")]
+        extra = [Line(DEMAND_LABEL, shown(rate_key, first["demand_mbps_mean"]), None, "k", "--")]
     if rate and bound is not None and len(bound[0]):  # the same slots of every run seed
-        extra.append(Line(BOUND_LABEL, bound[1], None, "k", "D", xs=bound[0]))
+        extra.append(Line(BOUND_LABEL, shown(rate_key, bound[1]), None, "k", "D", xs=bound[0]))
     what = "Sum-rate R(t)" if rate else "Load of the MAPs"
     how = "and each run (thin)" if thin else "with its 95 % bootstrap band"
     if not any(f"{k}_lo" in c for c in per_slot.values() for k in keys):
@@ -401,9 +408,10 @@ def _compare(per_slot: dict, runs: int, config: Any, rate: bool, bound: Any = No
     for p in per_slot:
         own = [line(p, k, "the panel's policy" if rate else y.split("\n")[0],
                     ":" if k == "load" else "-") for k, y in keys.items()]  # fmt: skip
-        grey = [Line("the other policies' means", per_slot[o]["sum_rate_mbps_mean"], colour="0.8")
-                for o in per_slot if o != p and rate]  # fmt: skip
-        y = _RATE["sum_rate_mbps"] if rate else f"coverage, load {_FRACTION}"
+        others = [o for o in per_slot if o != p and rate]
+        grey = [Line("the other policies' means", shown(rate_key, per_slot[o][f"{rate_key}_mean"]),
+                     colour="0.8") for o in others]  # fmt: skip
+        y = _RATE[rate_key] if rate else f"coverage, load {_FRACTION}"
         panels.append(Panel(p, t, y, items=[*grey, *own, *extra], ylim=(0, None if rate else 1.02)))
     cols = min(len(panels), 4)
     size = (3.4 * cols + 0.4, 2.7 * math.ceil(len(panels) / cols) + 1.2)
@@ -412,9 +420,10 @@ def _compare(per_slot: dict, runs: int, config: Any, rate: bool, bound: Any = No
 
 def sum_rate_figure(per_slot: dict[str, dict[str, np.ndarray]], runs: int, config: Any = None,
                     bound: Any = None):  # fmt: skip
-    """R(t) in Mbps per policy, mean across runs with the 95 % CI band, the demand bound and
-    (``bound``: (slots, Mbps), e.g. a ``BoundSummary``'s slots and slot_bound_mbps) the
-    certified bound U(t), its mean across runs on the bounded slots."""
+    """R(t) per policy drawn in Gbps (``per_slot`` holds Mbps, as harness.Summary's), mean
+    across runs with the 95 % CI band, the demand bound and (``bound``: (slots, Mbps), e.g. a
+    ``BoundSummary``'s slots and slot_bound_mbps) the certified bound U(t), its mean across
+    runs on the bounded slots."""
     if bound is not None:
         xs = _array("bound[0]", bound[0])
         bound = (xs, _array("bound[1]", bound[1], xs.shape, " (one value a slot)"))
@@ -445,7 +454,8 @@ def top_view(ax: Any, config: Any, maps_m: Any, ue_xy_m: Any = None, ue_mask: An
 
 def trajectories_figure(tracks: dict[str, dict[str, np.ndarray]], config: Any, run: int = 0):
     """Per policy (run ``run``): the top view of the MAP paths over the UE tracks and beside
-    it each MAP's altitude over time within the allowed range."""
+    it each MAP's altitude over time within the allowed range, each panel titled with its
+    policy (a title over the pair would sit between the two panels, owned by neither)."""
     cols = min(len(tracks), 2)
     rows = math.ceil(len(tracks) / cols)
     fig = new_figure(6.6 * cols, 3.4 * rows + 0.9)
@@ -457,10 +467,11 @@ def trajectories_figure(tracks: dict[str, dict[str, np.ndarray]], config: Any, r
         ax, ax_z = sub.subplots(1, 2, width_ratios=(1.0, 0.85))
         top_view(ax, config, maps := arr["map_positions_m"], arr["ue_xy_m"], arr["ue_mask"])
         z = [Line(None, maps[:, i, 2], colour=f"C{i}") for i in range(maps.shape[1])]
-        _draw_panel(ax_z, Panel("", time_label(config), "altitude z [m]", items=[*z, *bounds]))
+        title = f"{policy}: altitude over time"
+        _draw_panel(ax_z, Panel(title, time_label(config), "altitude z [m]", items=[*z, *bounds]))
         ax_z.axhspan(lo, hi, color="0.93", zorder=0)
         ax_z.set_ylim(0, hi * 1.08)
-        sub.suptitle(policy, fontsize="medium")
+        ax.set_title(f"{policy}: top view", fontsize="medium")
         for a in (ax, ax_z):
             found |= dict(zip(*reversed(a.get_legend_handles_labels()), strict=True))
     for sub in subs[len(tracks) :]:

@@ -30,7 +30,7 @@ from evaluation.stats import FAILS, HOLDS, UNSEPARATED, Interval, interval, pair
 from mapopt import validation as mv
 from mapopt.config import MAX_COUNT, MAX_SLOTS, PRESETS, MobilityConfig, ScenarioConfig
 from mapopt.storage import as_path, atomic_write, make_directory
-from mapopt.units import BITS_PER_MBIT, BPS_PER_MBPS, MS_PER_S
+from mapopt.units import BITS_PER_MBIT, BPS_PER_GBPS, BPS_PER_MBPS, MS_PER_S
 from mapopt.validation import invalid, validate
 
 __all__ = ["STUDIES", "Experiment", "StudyResult", "StudySettings", "combine", "estimate"]
@@ -327,7 +327,7 @@ def _table(decl: dict[str, Any], rows: Sequence[dict[str, Any]], each: Sequence[
     left = decl.get("left", 0)
     lines = ["| " + " | ".join(h for h, _ in cols) + " |"]
     lines.append("|" + "".join("---|" if i < left else "---:|" for i in range(len(cols))))
-    lines += ["| " + " | ".join(_fill(f, **r) for _, f in cols) + " |" for r in rows]
+    lines += ["| " + " | ".join(_fill(f, **_with_gbps(r)) for _, f in cols) + " |" for r in rows]
     return "\n".join(lines)
 
 
@@ -353,8 +353,22 @@ def _size(f: dict, nx: int, ny: int) -> tuple[float, ...]:
     return tuple(max(m, a + g * n) for a, g, n, m in sizes)
 
 
+_GBPS_PER_MBPS = BPS_PER_MBPS / BPS_PER_GBPS  # rates are stored in Mbps, shown in Gbps
+
+
 def _gbps(rate_mbps: Any) -> Any:
-    return np.asarray(rate_mbps, dtype=float) / 1000.0 if np.ndim(rate_mbps) else rate_mbps / 1000.0
+    """A stored rate (Mbps; scalar or array; None stays None) as shown, in Gbps."""
+    if rate_mbps is None:
+        return None
+    return np.asarray(rate_mbps, dtype=float) * _GBPS_PER_MBPS if np.ndim(rate_mbps) else (
+        rate_mbps * _GBPS_PER_MBPS)  # fmt: skip
+
+
+def _with_gbps(row: dict[str, Any]) -> dict[str, Any]:
+    """``row`` and each ``*_mbps`` value also as ``*_gbps``, for the markdown cells."""
+    return row | {
+        k[: -len("_mbps")] + "_gbps": _gbps(x) for k, x in row.items() if k.endswith("_mbps")
+    }
 
 
 def _nan(value: float | None) -> float:
@@ -472,7 +486,7 @@ def _planner_rows(sm: harness.Summary, pols: Sequence[str], **more: Any) -> list
 def _fig_planners_table(f, s, exps, done, fig_dir):
     """Every planner of the sweep: CSV and markdown of the declared table."""
     t, rows = REP["tables"][f["table"]], _planner_rows(done[exps[0].name], exps[0].policies)
-    last = t["last"].format(label=DEMAND_LABEL, demand=rows[0]["demand_mbps"])
+    last = t["last"].format(label=DEMAND_LABEL, demand=_gbps(rows[0]["demand_mbps"]))
     return _files(f, fig_dir, csv=(t["csv"], rows), md=_table(t, rows) + "\n" + last)
 
 
@@ -487,10 +501,10 @@ def _fig_grid(f, s, exps, done, fig_dir):
             rows.append(
                 {**r, "ratio_to_centralized": r["sum_rate_mbps"] / base if base > 0 else None}
             )
-        md_row = {**at, "demand": sm.policies[ref].demand_mbps}
+        md_row = {**at, "demand": _gbps(sm.policies[ref].demand_mbps)}  # the cells in Gbps
         md_row["ratio"] = sm.policies[da].sum_rate_mbps / base if base > 0 else math.nan
-        md_row.update({f"m{i}": r["sum_rate_mbps"] for i, r in enumerate(mine)})
-        md_rows.append({**md_row, **{f"c{i}": r["ci95_mbps"] for i, r in enumerate(mine)}})
+        md_row.update({f"m{i}": _gbps(r["sum_rate_mbps"]) for i, r in enumerate(mine)})
+        md_rows.append({**md_row, **{f"c{i}": _gbps(r["ci95_mbps"]) for i, r in enumerate(mine)}})
     cell, panels = {(e.maps, e.ues, e.speed_mps): done[e.name].policies for e in exps}, []
 
     def at(cs: list[dict], p: str, key: str) -> np.ndarray:  # (cells,) Gbps, None: NaN
@@ -1052,15 +1066,16 @@ class Test:
     def describe(self) -> str:
         d, op, t, sc = self.diff, ">" if self.above else "<", self.threshold, self.scale
         ci = "n/a" if not math.isfinite(d.ci95) else None
+        unit, k = ("Gbps", _GBPS_PER_MBPS) if self.unit == "Mbps" else (self.unit, 1.0)  # shown
         if not self.unit:  # a fraction, in per cent
             ci = ci or f"{100 * d.ci95:.1f}"
             return f"{self.label}: {100 * d.mean:+.1f} ± {ci} %, needs {op} {100 * t:+.0f} %"
-        x = max(abs(d.mean), d.ci95 if math.isfinite(d.ci95) else 0.0)
+        x = k * max(abs(d.mean), d.ci95 if math.isfinite(d.ci95) else 0.0)
         n = 0 if not math.isfinite(x) or x == 0 else max(0, 2 - int(math.floor(math.log10(abs(x)))))
         rel = f" ({100 * d.mean / sc:+.1f} %)" if sc > 0 else ""
         need = f"{op} 0" if t == 0 else f"{op} {100 * t / sc:+.0f} %"
-        ci = ci or f"{d.ci95:.{n}f}"
-        return f"{self.label}: {d.mean:+.{n}f} ± {ci} {self.unit}{rel}, needs {need}"
+        ci = ci or f"{k * d.ci95:.{n}f}"
+        return f"{self.label}: {k * d.mean:+.{n}f} ± {ci} {unit}{rel}, needs {need}"
 
 
 def _pct(fraction: float, digits: int = 0) -> str:
@@ -1211,12 +1226,14 @@ def _ratio(paper: Side, realistic: Side, p: str) -> float:
     return float(realistic.rate(p).mean()) / a if a > 0 else math.nan
 
 
-def _iv(iv: Interval, sign: str = "") -> str:
-    return f"{iv.mean:{sign}.0f} ± {'n/a' if not math.isfinite(iv.ci95) else f'{iv.ci95:.0f}'}"
+def _iv(iv: Interval, sign: str = "", digits: int = 2) -> str:
+    """A rate's interval (stored in Mbps) as shown, in Gbps."""
+    ci = "n/a" if not math.isfinite(iv.ci95) else f"{_gbps(iv.ci95):.{digits}f}"
+    return f"{_gbps(iv.mean):{sign}.{digits}f} ± {ci}"
 
 
-def _statement(claim: dict[str, Any]) -> str:
-    return claim["statement"].format(**{k: _pct(v) for k, v in ROB["tolerances"].items()})
+def _statement(claim: dict[str, Any], field: str = "statement") -> str:
+    return claim[field].format(**{k: _pct(v) for k, v in ROB["tolerances"].items()})
 
 
 class _Compare:
@@ -1247,7 +1264,7 @@ class _Compare:
 
     def flip(self, o: Ordering, key: str = "flip") -> str:
         why = "; ".join(self.keeps(p, "flip_why") for p in (o.first, o.second))
-        ivs = dict(paper=_iv(o.paper, "+"), realistic=_iv(o.realistic, "+"), why=why)
+        ivs = dict(paper=_iv(o.paper, "+", 3), realistic=_iv(o.realistic, "+", 3), why=why)
         ab = dict(a=self.keeps(o.first), b=self.keeps(o.second))
         return _say(key, first=short(o.first), second=short(o.second), **ivs, **ab)
 
@@ -1275,7 +1292,7 @@ class _Compare:
             elif p in real.planners:
                 row["mbs"] = _pct(real.mbs(p), 1)
             planners.append(row)
-        demand = dict(paper=paper.demand_mbps, realistic=real.demand_mbps)
+        demand = dict(paper=_gbps(paper.demand_mbps), realistic=_gbps(real.demand_mbps))
         last = T["planners"]["last"].format(label=DEMAND_LABEL, **demand)
         weak, B = [o for o in self.orders if o.weakened], functools.partial(_block, "robustness")
         flips = [B("flips_head", n=len(self.flipped), pairs=len(self.orders))]
@@ -1329,8 +1346,8 @@ class _Compare:
             for p, iv in ((p, iv) for p, iv in zip(order, ivs, strict=True) if iv):
                 row = dict(preset=name, policy=p, planner=label(p), sum_rate_mbps=iv.mean)
                 rows.append({**row, "ci95_mbps": iv.ci95, "mbs_share": side.mbs(p)})
-            means = [iv.mean / 1000.0 if iv else np.nan for iv in ivs]
-            ci = [iv.ci95 / 1000.0 if iv else np.nan for iv in ivs]
+            means = [_gbps(iv.mean) if iv else np.nan for iv in ivs]
+            ci = [_gbps(iv.ci95) if iv else np.nan for iv in ivs]
             rate.append(plots.Bars(name, means, ci, tint))
             share = [100.0 * side.mbs(p) if p in side.planners else np.nan for p in order]
             mbs.append(plots.Bars(None, share, None, tint))
@@ -1359,7 +1376,8 @@ class _Compare:
                     rows.append(dict(zip(T["claims"]["csv"], cells, strict=True)))
             dots.append(plots.Dots(col["title"], m[1], m[0], m[2], colour[col["key"]]))
         shade = [i for i, k in enumerate(keys) if k in self.changed]
-        panel = plots.Panel(**f["panel"], groups=keys, items=dots, xlim=(*f["xlim"],), shade=shade)
+        names = [_statement(c, "label") for k in keys for c in ROB["claims"] if c["key"] == k]
+        panel = plots.Panel(**f["panel"], groups=names, items=dots, xlim=(*f["xlim"],), shade=shade)
         csv, size = (T["claims"]["csv"], rows), _size(f, 0, len(keys))
         files |= _files(f, fig_dir, [panel], csv, size_in=size)
         f, items, tol = F["grid"], [], ROB["tolerances"]["grid"]

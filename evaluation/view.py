@@ -26,7 +26,7 @@ from mapopt.kinematics import unit_moves
 from mapopt.network import MBS
 from mapopt.planning import PlannerState, rollout
 from mapopt.storage import as_path
-from mapopt.units import BPS_PER_MBPS
+from mapopt.units import BPS_PER_GBPS
 from mapopt.validation import InstanceOf, Integer, as_float_array, invalid, invalid_type, validate
 
 __all__ = ["MAX_FRAMES", "REPLAY_RTOL", "flight_figure", "flight_page", "replay_serving"]
@@ -248,9 +248,9 @@ def _notes(planners: list[dict], f: int, stride: int) -> list[dict]:
     paper = {"xref": "paper", "yref": "paper", "showarrow": False}
     notes = []
     for i, p in enumerate(planners):
-        now = f"{p['sum_rate_bps'][f - 1] / BPS_PER_MBPS:,.0f} Mbps" if f else "(start)"
-        mean = p["sum_rate_bps"].mean() / BPS_PER_MBPS
-        text = f"<b>{p['policy']}</b><br>slot {f}: sum-rate {now} (run mean {mean:,.0f} Mbps)"
+        now = f"{p['sum_rate_bps'][f - 1] / BPS_PER_GBPS:.3f} Gbps" if f else "(start)"
+        mean = p["sum_rate_bps"].mean() / BPS_PER_GBPS
+        text = f"<b>{p['policy']}</b><br>slot {f}: sum-rate {now} (run mean {mean:.3f} Gbps)"
         notes.append({**paper, "text": text, "x": (i + 0.5) / len(planners), "y": 0.97})
     exact = "bit for bit" if all(p["exact"] for p in planners) else f"to {REPLAY_RTOL:g}"
     shown = "every slot" if stride == 1 else f"every {stride}th slot (stride {stride})"

@@ -201,7 +201,7 @@ DEFAULT_ROLLOUT_BLOCK = 8
 """Envs per rollout block when ``backend="ray"`` and ``rollout_block`` is None."""
 
 
-def _derived_seed(seed: int, stream: int, index: int = 0, *more: int) -> int:
+def derived_seed(seed: int, stream: int, index: int = 0, *more: int) -> int:
     """A 63-bit seed for one purpose, independent across ``(stream, index, *more)``."""
     entropy = [seed, stream, index, *more]
     return int(np.random.SeedSequence(entropy).generate_state(1, np.uint64)[0] >> 1)
@@ -765,9 +765,9 @@ class _BlockPlayer:
             env = self._envs.get(size)
             if env is None:
                 env = self._envs[size] = VectorEnv(self.scenario, size, auto_reset=False)
-            env_seed = _derived_seed(self.seed, _STREAM_BLOCK_ENV, update, block)
+            env_seed = derived_seed(self.seed, _STREAM_BLOCK_ENV, update, block)
             gen = torch.Generator().manual_seed(
-                _derived_seed(self.seed, _STREAM_BLOCK_SAMPLING, update, block)
+                derived_seed(self.seed, _STREAM_BLOCK_SAMPLING, update, block)
             )
             parts.append(_play(self.model, env, env_seed, gen, self.mask))
         return _concat_raw(parts)
@@ -936,8 +936,8 @@ def train(config: TrainConfig) -> TrainResult:
     """Train per Algorithm 1 (see the module docstring); returns where everything went."""
     torch.set_num_threads(config.threads)
     scen, ppo = config.scenario, config.ppo
-    init_gen = torch.Generator().manual_seed(_derived_seed(config.seed, _STREAM_INIT))
-    gen = torch.Generator().manual_seed(_derived_seed(config.seed, _STREAM_SAMPLING))
+    init_gen = torch.Generator().manual_seed(derived_seed(config.seed, _STREAM_INIT))
+    gen = torch.Generator().manual_seed(derived_seed(config.seed, _STREAM_SAMPLING))
     model = ActorCritic(config.model, generator=init_gen)  # type: ignore[arg-type]
     if config.init_from is not None and config.resume_from is None:
         config = _initialise_from(model, config)
@@ -1035,7 +1035,7 @@ def train(config: TrainConfig) -> TrainResult:
             t0 = time.perf_counter()
             if config.rollout_block is None:
                 assert env is not None
-                env_seed = _derived_seed(config.seed, _STREAM_ENV, updates_done)
+                env_seed = derived_seed(config.seed, _STREAM_ENV, updates_done)
                 rollout, env_metrics = collect_runs(
                     model, env, env_seed, gen, config.mask_infeasible_moves, config.team_reward
                 )

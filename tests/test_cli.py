@@ -12,6 +12,7 @@ import pytest
 
 from evaluation import cli
 from evaluation.policies import DEFAULT_POLICIES, REGISTRY, LazyFactory
+from mapopt.units import BPS_PER_GBPS, BPS_PER_MBPS
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = ["--area-m", "100", "--ues", "10", "--steps", "4", "--runs", "2", "--no-progress"]
@@ -59,7 +60,7 @@ def test_compare_writes_outputs_and_prints_a_table(capsys, tmp_path):
     rc = cli.main(argv + ["--no-plots"])
     out, err = capsys.readouterr()
     assert rc == 0, err
-    assert "hover" in out and "random" in out and "R [Mbps]" in out
+    assert "hover" in out and "random" in out and "R [Gbps]" in out
     data = json.loads((out_dir / "summary.json").read_text())
     assert list(data["policies"]) == ["hover", "random"]
     assert data["steps"] == 4 and data["runs"] == 2
@@ -172,7 +173,8 @@ def test_snapshot_csv_and_json(capsys, tmp_path, ue_csv):
     rc = cli.main(["snapshot", str(path), "--maps", "2", "--method", "kmeans"])
     out, err = capsys.readouterr()
     assert rc == 0, err
-    assert "sum-rate" in out and "Mbps" in out and len(out.strip().splitlines()) == 5
+    assert "sum-rate" in out and "Gbps" in out and len(out.strip().splitlines()) == 5
+    assert "Mbps" not in out  # the JSON keeps Mbps keys; the text shows one unit
 
 
 def test_snapshot_bound_certifies_the_solution(capsys, ue_csv):
@@ -296,7 +298,7 @@ def test_compare_table_columns_are_explained_in_help_and_readme(capsys):
         cli.main(["compare", "--help"])
     help_text = capsys.readouterr().out
     readme = (ROOT / "README.md").read_text()
-    for column in ("R [Mbps]", "±95%", "served", "load", "cover", "viol", "ms/slot", "p95 ms"):
+    for column in ("R [Gbps]", "±95%", "served", "load", "cover", "viol", "ms/slot", "p95 ms"):
         assert column in help_text, column
         assert f"`{column}`" in readme, column
     assert "fail " in help_text and "`fail`" in readme
@@ -305,16 +307,24 @@ def test_compare_table_columns_are_explained_in_help_and_readme(capsys):
 def test_units_of_the_readme_are_those_of_the_cli():
     # the README's table of results is in the CLI table's unit (figures state theirs on axes)
     readme = (ROOT / "README.md").read_text()
-    assert "R [Gbps]" not in readme and "| R [Mbps] |" in readme
-    # its rows are those of the generated table docs/results.md shows, in Mbps
+    assert "R [Mbps]" not in readme and "| R [Gbps] |" in readme
+    # its rows are those of the generated table docs/results.md shows (stored in Mbps), in Gbps
     import csv
 
     with (ROOT / "docs" / "figures" / "table_planners.csv").open(newline="") as fh:
         rows = {r["policy"]: r for r in csv.DictReader(fh)}
-    for policy in ("receding-horizon", "da-ppo", "centralized", "sa-ppo"):
-        r = rows[policy]
-        cells = f"`{policy}` | {float(r['sum_rate_mbps']):.0f} +/- {float(r['ci95_mbps']):.0f} |"
-        assert cells in readme, cells
+    shown = [line for line in readme.splitlines() if line.startswith("| ") and "| `" in line]
+    assert len(shown) >= 4
+    for line in shown:  # every planner row of the README's table
+        policy = line.split("`")[1]
+        assert readme_rate_cells(policy, rows[policy]) in line, line
+
+
+def readme_rate_cells(policy: str, row: dict[str, str]) -> str:
+    """The README table's cells ``policy string | R [Gbps]`` of a table_planners.csv row (the
+    README's table was written from the CSV with this)."""
+    mean, ci = (float(row[k]) * BPS_PER_MBPS / BPS_PER_GBPS for k in ("sum_rate_mbps", "ci95_mbps"))
+    return f"`{policy}` | {mean:.2f} +/- {ci:.2f} |"
 
 
 def test_compare_prints_the_conditions_of_the_decision_times(capsys, tmp_path):

@@ -17,6 +17,7 @@ from mapopt import ScenarioConfig
 from mapopt.env import ENV_ID, MapoptGymEnv, VectorEnv
 from mapopt.kinematics import HOVER, N_ACTIONS
 from mapopt.planning import rollout
+from mapopt.units import BPS_PER_GBPS
 
 SHORT = {"episode_length_slots": 12}
 MOVING = {"mobility.model": "group_random_waypoint"}
@@ -253,13 +254,13 @@ def test_numpy_seed_is_accepted_and_seeds_np_random():
     assert env.np_random.bit_generator.state == np.random.default_rng(4).bit_generator.state
 
 
-def test_ansi_render_reports_mbps():
+def test_ansi_render_reports_gbps():
     env = MapoptGymEnv(_cfg(), render_mode="ansi")
     env.reset(seed=0)
     assert env.render().startswith("slot 0/12, no step yet")
     info = env.step(np.full(3, HOVER))[4]
     text = env.render()
-    assert f"sum-rate {info['sum_rate_bps'] / 1e6:.1f} Mbps" in text
+    assert f"sum-rate {info['sum_rate_bps'] / BPS_PER_GBPS:.3f} Gbps" in text  # the CLI's unit
     assert sum(line.startswith("  MAP ") for line in text.splitlines()) == 3  # one per MAP
     quiet = MapoptGymEnv(_cfg())
     quiet.reset(seed=0)

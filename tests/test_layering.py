@@ -243,8 +243,9 @@ def test_runtime_checker_can_fail():
 
 # -- no private name crosses a file ---------------------------------------------------------
 
-#: Top-level names of the project's own modules: the four packages and the studies' scripts.
-PROJECT = ("mapopt", "baselines", "learned", "evaluation", "studies")
+#: Top-level names of the project's own modules: the four packages, the studies' scripts and the
+#: benchmarks.
+PROJECT = ("mapopt", "baselines", "learned", "evaluation", "studies", "benchmarks")
 
 
 def is_private(name: str) -> bool:

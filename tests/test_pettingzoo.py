@@ -14,6 +14,7 @@ from mapopt import ScenarioConfig
 from mapopt.env import VectorEnv, parallel_env
 from mapopt.env.pettingzoo import MAPParallelEnv
 from mapopt.kinematics import HOVER, N_ACTIONS
+from mapopt.units import BPS_PER_GBPS
 
 SHORT = {"episode_length_slots": 40}
 MOVING = {"mobility.model": "group_random_waypoint"}
@@ -299,8 +300,8 @@ def test_ansi_render_and_render_modes():
     _, _, _, _, infos = env.step({agent: HOVER for agent in env.agents})
     text = env.render()
     assert "slot 1/40" in text
-    # the unit of the CLI and the Gymnasium env's render: Mbps
-    assert f"sum-rate {infos['map_0']['sum_rate_bps'] / 1e6:.1f} Mbps" in text
+    # the unit of the CLI and the Gymnasium env's render: Gbps
+    assert f"sum-rate {infos['map_0']['sum_rate_bps'] / BPS_PER_GBPS:.3f} Gbps" in text
     assert f"load {infos['map_1']['load']:.2f}" in text
     with pytest.raises(ValueError, match="render_mode"):
         MAPParallelEnv(_cfg(), render_mode="human")

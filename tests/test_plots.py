@@ -14,6 +14,7 @@ from matplotlib.collections import LineCollection, PolyCollection
 from evaluation import plots
 from evaluation.plots import Bars, Dots, Line, Marks, Panel, Points
 from mapopt import ScenarioConfig
+from mapopt.units import BPS_PER_GBPS, BPS_PER_MBPS
 
 T, M, K = 30, 3, 6
 CFG = ScenarioConfig()
@@ -152,7 +153,8 @@ def test_demand_bound_is_drawn(n):
     demand_mbps = slots["hover"]["demand_mbps_mean"]
     for ax in visible_axes(plots.sum_rate_figure(slots, 4, CFG)):
         dashed = [ln for ln in ax.get_lines() if ln.get_linestyle() == "--"]
-        assert any(np.allclose(ln.get_ydata(), demand_mbps) for ln in dashed), ax.get_title()
+        demand_gbps = demand_mbps * BPS_PER_MBPS / BPS_PER_GBPS  # stored Mbps, drawn in Gbps
+        assert any(np.allclose(ln.get_ydata(), demand_gbps) for ln in dashed), ax.get_title()
     fig = plots.sum_rate_figure(slots, 4, CFG)
     assert plots.DEMAND_LABEL in [t.get_text() for leg in legends(fig) for t in leg.get_texts()]
 

@@ -22,6 +22,7 @@ from evaluation.harness import run_sweep
 from evaluation.stats import BOOTSTRAP, MIN_MAX, bounded_interval
 from evaluation.store import load_run
 from mapopt import ScenarioConfig
+from mapopt.units import BPS_PER_GBPS, BPS_PER_MBPS
 
 ROOT = Path(__file__).resolve().parents[1]
 CFG = ScenarioConfig(area_size_m=100.0, max_altitude_m=60.0, n_ues=12).replace(
@@ -125,7 +126,8 @@ def test_the_table_names_the_best_mean_as_reference_and_pairs_by_seed(five):
     assert entry["difference_high_mbps"] == pytest.approx(diff.mean() + half, rel=1e-12)
     assert entry["separable"] == (diff.mean() + half < 0 or diff.mean() - half > 0)
     row = next(line for line in table.splitlines() if line.startswith(other))
-    assert f"{diff.mean():+.0f}" in row and f"[{diff.mean() - half:+.0f}," in row
+    d, h = diff.mean() * BPS_PER_MBPS / BPS_PER_GBPS, half * BPS_PER_MBPS / BPS_PER_GBPS  # shown
+    assert f"{d:+.3f}" in row and f"[{d - h:+.3f}," in row
     assert next(line for line in table.splitlines() if line.startswith(best)).count(" ref ") == 1
     assert "percentile bootstrap" in table.splitlines()[-1] and "sweep seed 7" in table
 
@@ -147,7 +149,8 @@ def test_few_runs_show_their_min_and_max(tmp_path):
         assert (entry["sum_rate_low_mbps"], entry["sum_rate_high_mbps"]) == (x.min(), x.max())
         mean = summary.policies[p].sum_rate_mbps
         row = next(line for line in summary.table().splitlines() if line.startswith(p))
-        assert f"{x.min() - mean:+.0f}/{x.max() - mean:+.0f}" in row
+        lo, hi = ((v - mean) * BPS_PER_MBPS / BPS_PER_GBPS for v in (x.min(), x.max()))  # Gbps
+        assert f"{lo:+.3f}/{hi:+.3f}" in row
     assert "min and max of the 2 runs" in summary.table().splitlines()[-1]
 
 

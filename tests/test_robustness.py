@@ -337,7 +337,8 @@ def test_claims_verdicts_on_synthetic_inputs():
     assert changed == {"sa_below_da", "da_no_drop"}
     # each cell names its verdict and the deciding test
     cell = results["sa_below_da"]["realistic"].describe()
-    assert cell.startswith(f"**{FAILS}**; DA-PPO (greedy) − SA-PPO (greedy): -60"), cell
+    assert cell.startswith(f"**{FAILS}**; DA-PPO (greedy) − SA-PPO (greedy): -0.060"), cell
+    assert " Gbps (" in cell and "Mbps" not in cell  # 60 Mbps below, shown in Gbps
     many = results["tau1_best"]["paper"]
     assert len(many.tests) == 4 and "(4 of 4 tests hold)" in many.describe()
 
@@ -512,7 +513,7 @@ def test_end_to_end_with_the_retrained_policy_and_a_paper_dir(
     assert Path(result.out_dir) == out and result.files["robustness_md"] == out / "robustness.md"
     assert "$" not in md and "<!--" not in md  # every field filled
     # (a) the side-by-side table: a row per planner and the demand bound
-    table = md[md.index("| planner | policy string | paper R [Mbps]") :].split("\n\n")[0]
+    table = md[md.index("| planner | policy string | paper R [Gbps]") :].split("\n\n")[0]
     policies = found["retrained"]["sides"]["paper"]["experiments"]["moving-long"]["policies"]
     assert table.count("\n| ") == len(policies) + 2  # + the retrained row + demand
     assert f"`{RETRAINED}` | not run |" in table

@@ -20,6 +20,7 @@ from evaluation import store, view
 from evaluation.harness import run_sweep, scenario_seed
 from mapopt.config import ScenarioConfig
 from mapopt.network import INACTIVE, MBS
+from mapopt.units import BPS_PER_GBPS
 
 POLICIES = ["hover", "random"]  # random's MAPs move every slot, hover's never
 STEPS = 10
@@ -77,8 +78,8 @@ def test_every_planner_has_a_panel_with_its_rate(sweep):
     assert scenes == {"scene", "scene2"}
     heads = [a["text"] for a in figure["frames"][4]["layout"]["annotations"][:2]]
     for policy, head in zip(POLICIES, heads, strict=True):
-        rate = store.load_run(sweep, policy, 0)["sum_rate_bps"][3] / 1e6
-        assert f"<b>{policy}</b>" in head and f"{rate:,.0f} Mbps" in head
+        rate = store.load_run(sweep, policy, 0)["sum_rate_bps"][3] / BPS_PER_GBPS
+        assert f"<b>{policy}</b>" in head and f"{rate:.3f} Gbps" in head
 
 
 def test_axes_are_titled_in_metres(sweep):

@@ -37,7 +37,7 @@ from mapopt.kinematics import apply_moves, as_displacements, random_deployment
 from mapopt.network import INACTIVE, MBS, NetworkModel, NetworkState, ShadowingField, draw_channel
 from mapopt.scenario import UEPopulation, deploy_ues, draw_demands, step_ues
 from mapopt.targets import assign_targets, cluster_ues, restarts_for, warm_targets
-from mapopt.units import BPS_PER_MBPS
+from mapopt.units import BPS_PER_GBPS
 from mapopt.validation import Boolean, InstanceOf, Integer, Optional, check_memory, validate
 
 # gompertz_delta is the reward's element-wise kernel, evaluated every slot by
@@ -430,8 +430,9 @@ def ansi_slot(
     core: VectorEnv, info: dict[str, Any] | None, render_mode: str | None, names: list[str]
 ) -> str | None:
     """The ``ansi`` render of scenario 0 of ``core`` that both adapters show: the slot, the
-    sum-rate and demand (Mbps), the UEs and the MAP coverage of the last step's ``info``
-    (None: no step yet), then one line per MAP (``names``) with its position and load.
+    sum-rate and demand (Gbps, the unit the CLI shows them in), the UEs and the MAP coverage
+    of the last step's ``info`` (None: no step yet), then one line per MAP (``names``) with
+    its position and load.
     Without a ``render_mode`` it warns as Gymnasium does and returns None."""
     if render_mode is None:
         import gymnasium  # the adapters' dependency, not the core's
@@ -447,10 +448,10 @@ def ansi_slot(
     if info is None:
         head += ", no step yet"
     else:
-        rate = float(info["sum_rate_bps"][0]) / BPS_PER_MBPS
-        demand = float(info["total_demand_bps"][0]) / BPS_PER_MBPS
+        rate = float(info["sum_rate_bps"][0]) / BPS_PER_GBPS
+        demand = float(info["total_demand_bps"][0]) / BPS_PER_GBPS
         head += (
-            f", sum-rate {rate:.1f} Mbps of {demand:.1f} Mbps demanded, "
+            f", sum-rate {rate:.3f} Gbps of {demand:.3f} Gbps demanded, "
             f"{int(info['n_active_ues'][0])} UEs, MAP coverage {float(info['coverage'][0]):.2f}"
         )
     lines = [head]

@@ -196,7 +196,7 @@ class MapoptGymEnv(gymnasium.Env):
 
     # -- rendering ---------------------------------------------------------------------
     def render(self) -> str | None:
-        """``ansi``: the slot, sum-rate (Mbps), each MAP's position and load (``ansi_slot``)."""
+        """``ansi``: the slot, sum-rate (Gbps), each MAP's position and load (``ansi_slot``)."""
         return ansi_slot(
             self.core,
             self._last_info,

@@ -287,7 +287,7 @@ class MAPParallelEnv(ParallelEnv):
         ).astype(np.float32)
 
     def render(self) -> str | None:
-        """``ansi``: the slot, sum-rate (Mbps), each MAP's position and load (``ansi_slot``)."""
+        """``ansi``: the slot, sum-rate (Gbps), each MAP's position and load (``ansi_slot``)."""
         return ansi_slot(self.core, self._last_info, self.render_mode, list(self._index))
 
     def close(self) -> None:
