@@ -13,7 +13,10 @@ relaxations, each an inequality proved in ``docs/optimality.md``:
    point (distance and elevation intervals; the LoS mixture is monotone in elevation;
    the cell can cover a UE if any of its points can);
 4. a mixed-integer programme over the cells (``scipy.optimize.milp``, HiGHS), whose dual
-   bound is the certificate.
+   bound is the certificate;
+5. optionally (``interference_rows``, boxes of one MAP each), rows that give back part of
+   step 1: per UE a lower bound on the other MAPs' interference (each cell's least
+   received power), and the rate capped by the concave envelope of its Shannon rate in it.
 
 The cells the programme's optimum uses are then split (branch and bound) and the
 programme solved again until the gap to the best placement found (evaluated exactly)
@@ -95,6 +98,9 @@ MIN_CELL_M = 0.05
 SLACK_DB = 1e-6
 SLACK_DEG = 1e-7
 SLACK_REL = 1e-6
+#: Interference lower bounds below this (in units of the MAP band's noise) are dropped from
+#: the interference rows (step 7): dropping a term only lowers the interference counted.
+INTERFERENCE_FLOOR = 1e-2
 #: A move may be this much longer than ``step_m`` (``mapopt.kinematics``' tolerance on C5,
 #: 1e-9, and rounding): the reachable boxes are widened by it.
 REACH_SLACK_REL = 1e-6
@@ -113,6 +119,7 @@ BOUND_CONSTRAINTS: dict[str, Constraint] = {
     "gap_target": Real(0, 1e6),
     "seed": Integer(0, MAX_SEED),
     "max_programmes": Optional(Integer(1, MAX_PROGRAMMES)),
+    "interference_rows": Boolean(),
 }
 
 #: The checks of :func:`bound_episode`'s scalar arguments (``slots`` is checked against
@@ -124,6 +131,7 @@ EPISODE_CONSTRAINTS: dict[str, Constraint] = {
     "time_budget_s": Real(0, 86_400, closed="right"),
     "gap_target": Real(0, 1e6),
     "max_programmes": Optional(Integer(1, MAX_PROGRAMMES)),
+    "interference_rows": Boolean(),
 }
 
 
@@ -164,6 +172,7 @@ def bound_snapshot(
     start_m: Any = None,
     draws: ChannelDraws | None = None,
     max_programmes: int | None = None,
+    interference_rows: bool = False,
 ) -> BoundResult:
     """Certified upper bound on ``max`` over placements of ``evaluate_snapshot``'s sum-rate.
 
@@ -177,7 +186,12 @@ def bound_snapshot(
     work limit instead of the time budget (which is then not read): at most that many
     programmes, each of at most :data:`NODE_LIMIT` branch-and-bound nodes, so the same call
     gives the same bound on any machine under any load (the time budget's bound depends on
-    how far the search got). Configs it cannot bound
+    how far the search got). ``interference_rows``: add the rows that count a lower bound
+    on the interference of the other MAPs (``docs/optimality.md``, step 7): sound, and they
+    lower the bound of a programme solved to the end, but they make each programme slower
+    and, at the zone's cells, lower nothing (measured there), so they are off by default;
+    they apply where each box holds one MAP (with draws, or a region of one box per MAP),
+    not to a box shared by several MAPs. Configs it cannot bound
     soundly are refused (``map_radio.air_to_ground_model`` other than ``al_hourani``).
 
     ``draws``: None bounds the mean channel (``evaluate_snapshot``, ``rng=None``); a
@@ -197,7 +211,8 @@ def bound_snapshot(
     """
     t0 = time.perf_counter()
     given = dict(config=config, n_maps=n_maps, time_budget_s=time_budget_s,
-                 gap_target=gap_target, seed=seed, max_programmes=max_programmes)  # fmt: skip
+                 gap_target=gap_target, seed=seed, max_programmes=max_programmes,
+                 interference_rows=interference_rows)  # fmt: skip
     args = {name: validate(name, given[name], c) for name, c in BOUND_CONSTRAINTS.items()}
     cfg = ScenarioConfig() if args["config"] is None else args["config"]
     m, budget, target = args["n_maps"], args["time_budget_s"], args["gap_target"]
@@ -210,7 +225,9 @@ def bound_snapshot(
     starts = _as_starts(start_m, m, boxes)
     if slot_draws is not None:  # the MAPs differ by their draws: one box (cells) per MAP
         boxes = np.repeat(boxes, m // boxes.shape[0], axis=0)
-    prob = _Problem(cfg, ues, demand, boxes, m, slot_draws)
+    # the interference rows count each MAP apart: boxes of one MAP (a shared box's MAPs
+    # are counted per cell, step 4, and go without them)
+    prob = _Problem(cfg, ues, demand, boxes, m, slot_draws, args["interference_rows"])
     incumbents = list(starts)
     if ues.shape[0] and boxes.shape[0] == 1:
         km = kmeans_placement(ues, m, cfg, args["seed"])
@@ -366,6 +383,7 @@ def bound_episode(
     time_budget_s: float = 2.0,
     gap_target: float = 0.01,
     max_programmes: int | None = None,
+    interference_rows: bool = False,
 ) -> EpisodeBound:
     """Certified upper bounds U(t) on the realised sum-rate of the slots of one episode.
 
@@ -378,7 +396,8 @@ def bound_episode(
     demands and draws, the per-MAP reachable boxes of :func:`reachable_region` from the
     env's start positions, ``time_budget_s`` per slot and ``gap_target``; the hover
     placement and the previous bounded slot's best are incumbents. ``max_programmes``: a
-    deterministic work limit per slot instead of the time budget (see :func:`bound_snapshot`).
+    deterministic work limit per slot instead of the time budget, ``interference_rows``
+    the rows of step 7 (both as in :func:`bound_snapshot`).
 
     U(t) bounds ``Rollout.sum_rate_bps[t]`` of ANY planner, causal or not, whose MAPs start
     at the env's start positions and obey C4 and C5 (every planner ``rollout`` drives: the
@@ -390,7 +409,8 @@ def bound_episode(
     ([2, 7], True)
     """
     given = dict(config=config, seed=seed, steps=steps, time_budget_s=time_budget_s,
-                 gap_target=gap_target, max_programmes=max_programmes)  # fmt: skip
+                 gap_target=gap_target, max_programmes=max_programmes,
+                 interference_rows=interference_rows)  # fmt: skip
     args = {name: validate(name, given[name], c) for name, c in EPISODE_CONSTRAINTS.items()}
     cfg = ScenarioConfig() if args["config"] is None else args["config"]
     check_memory(  # the replay keeps every slot, and slots=None lists them all
@@ -430,7 +450,7 @@ def bound_episode(
         res = bound_snapshot(
             ues, demand, m, cfg, region=region, draws=draws, start_m=incumbents,
             time_budget_s=args["time_budget_s"], gap_target=args["gap_target"],
-            max_programmes=args["max_programmes"],
+            max_programmes=args["max_programmes"], interference_rows=args["interference_rows"],
         )  # fmt: skip
         previous = res.best_placement_m
         values = (res.bound_bps, res.best_sum_rate_bps, res.gap, res.proven, res.elapsed_s)
@@ -597,6 +617,60 @@ def _as_starts(start: Any, m: int, boxes: np.ndarray) -> list[np.ndarray]:
 
 
 @dataclass(frozen=True)
+class _Interference:
+    """The data of step 7's rows over the live cells (see :meth:`_Problem.solve`)."""
+
+    jg: np.ndarray  # (n_i, 2) (UE, box) of each interference variable I_jg
+    i_max: np.ndarray  # (n_i,) its upper bound (noise units)
+    pairs: np.ndarray  # (Q,) the kept pairs (indices into ku, cu) with an envelope row
+    which: np.ndarray  # (Q,) each row's I_jg
+    rate_top: np.ndarray  # (Q,) the envelope at I_max (scaled rate, with a margin)
+    slope: np.ndarray  # (Q,) its slope: scaled rate per noise unit
+    top: np.ndarray  # (Q,) I_max of the row
+    member: np.ndarray  # (P,) per kept pair, its I_jg (-1: none)
+    inr: np.ndarray  # (K, C) interference lower bounds of the live cells (noise units)
+    grp: np.ndarray  # (C,) box of each live cell
+    cu: np.ndarray  # (P,) cell of each kept pair
+
+    def add_rows(self, add, rhs: list, eq_rows: list, r: int, iw: int, iy: int, ii: int,
+                 ix: int, it: int, c: int) -> int:  # fmt: skip
+        """Append the rows of step 7; returns the next row index. ``it``: the first of the
+        C transmit indicators t (idle MAPs silent), or 0: the counts n (idle MAPs transmit)."""
+        n_i, q, p = self.jg.shape[0], self.pairs.size, self.cu.size
+        # I_jg >= sum over the other boxes' cells c' of inr[j, c'] t_c'
+        for t, (j, g) in enumerate(self.jg):
+            cells = np.flatnonzero((self.grp != g) & (self.inr[j] > 0))
+            add(np.full(cells.size, r + t), it + cells, self.inr[j, cells])
+        add(r + np.arange(n_i), ii + np.arange(n_i), -np.ones(n_i))
+        rhs.append(np.zeros(n_i))
+        r += n_i
+        # y - g(I_max) w + slope I <= slope I_max (the envelope, McCormick in w)
+        rr = r + np.arange(q)
+        add(rr, iy + self.pairs, np.ones(q))
+        add(rr, iw + self.pairs, -self.rate_top)
+        add(rr, ii + self.which, self.slope)
+        rhs.append(self.slope * self.top)
+        r += q
+        # w_jc <= t_c (a MAP that serves transmits), t_c <= n_c
+        add(r + np.arange(p), iw + np.arange(p), np.ones(p))
+        add(r + np.arange(p), it + self.cu, -np.ones(p))
+        rhs.append(np.zeros(p))
+        r += p
+        if it:
+            add(r + np.arange(c), it + np.arange(c), np.ones(c))
+            add(r + np.arange(c), np.arange(c), -np.ones(c))
+            rhs.append(np.zeros(c))
+            r += c
+        # x_jg = the shares of UE j from box g's cells (binary: one MAP, all or nothing)
+        hit = np.flatnonzero(self.member >= 0)
+        add(r + self.member[hit], iw + hit, np.ones(hit.size))
+        add(r + np.arange(n_i), ix + np.arange(n_i), -np.ones(n_i))
+        eq_rows.append(r + np.arange(n_i))
+        rhs.append(np.zeros(n_i))
+        return r + n_i
+
+
+@dataclass(frozen=True)
 class _Solution:
     bound_bps: float
     counts: np.ndarray  # (C,) MAPs per cell
@@ -614,6 +688,7 @@ class _Problem:
         boxes: np.ndarray,
         m: int,
         draws: ChannelDraws | None = None,
+        interference: bool = False,
     ) -> None:
         self.cfg, self.ues, self.demand, self.boxes = cfg, ues, demand, boxes
         #: the slot's draws (1, K, M) / (1, K), or None (mean channel); with draws the
@@ -621,6 +696,8 @@ class _Problem:
         self.draws = draws
         #: the stability rows of deferred acceptance (step 5); off only to test the others
         self.stability = True
+        #: the interference rows (step 7), for boxes of one MAP each
+        self.interference = interference
         self.k = ues.shape[0]
         shared_box = boxes.shape[0] == 1
         #: MAPs per box, and the MAP indices of each box (its MAPs are interchangeable)
@@ -668,6 +745,13 @@ class _Problem:
 
         ``grp`` (C,): each cell's box, with draws its MAP, whose draws the link takes
         (needed then; ignored for the mean channel)."""
+        se, allowed, certain, _ = self._link_budget(lo, hi, grp)
+        return se, allowed, certain
+
+    def _link_budget(
+        self, lo: np.ndarray, hi: np.ndarray, grp: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`link_bounds` and the SNR bound (K, C, linear, 0 where not allowed)."""
         u = self.ues[:, None, :]  # (K, 1, 3)
         gap_lo, gap_hi = lo[None] - u, u - hi[None]  # (K, C, 3)
         near = np.maximum(np.maximum(gap_lo, gap_hi), 0.0)
@@ -700,18 +784,50 @@ class _Problem:
             )
         fspl = channel.free_space_path_loss_db(d_min, self.cfg.map_radio.carrier_hz)
         rx_dbm = self.cfg.map_radio.tx_power_dbm + gain - fspl - excess + SLACK_DB
-        if self.draws is None or self.draws.fading_map is None:
-            se = spectral_efficiency(db_to_linear(rx_dbm - self.noise_dbm))
-        else:  # fading does not depend on the position: the link's own gain
-            fade = self.draws.fading_map[0][:, grp]
-            se = spectral_efficiency(db_to_linear(rx_dbm - self.noise_dbm) * fade)
-        return np.where(allowed, se, 0.0), allowed, ~can_out
+        snr = db_to_linear(rx_dbm - self.noise_dbm)
+        if self.draws is not None and self.draws.fading_map is not None:
+            snr = snr * self.draws.fading_map[0][:, grp]  # fading: the link's own gain
+        snr = np.where(allowed, snr, 0.0)
+        return spectral_efficiency(snr), allowed, ~can_out, snr
+
+    def interference_lb(self, lo: np.ndarray, hi: np.ndarray, grp: np.ndarray) -> np.ndarray:
+        """(K, C) lower bound on the power a MAP anywhere in the cell delivers to each UE, in
+        units of the MAP band's noise (the step 3 interval arithmetic at the opposite ends:
+        the farthest point, the worst lobe any point can have, the worst LoS mixture end and
+        shadowing; with draws times the fading of the cell's MAP), minus :data:`SLACK_DB`."""
+        u = self.ues[:, None, :]  # (K, 1, 3)
+        far = np.maximum(np.abs(lo[None] - u), np.abs(hi[None] - u))
+        gap_lo, gap_hi = lo[None] - u, u - hi[None]
+        near = np.maximum(np.maximum(gap_lo, gap_hi), 0.0)
+        h_min = np.hypot(near[..., 0], near[..., 1])
+        h_max = np.hypot(far[..., 0], far[..., 1])
+        v_lo, v_hi = lo[None, :, 2] - u[..., 2], hi[None, :, 2] - u[..., 2]
+        d_max = np.maximum(np.hypot(h_max, v_hi), self.cfg.link.min_distance_m)
+        elev_hi = channel.elevation_deg(h_min, v_hi) + SLACK_DEG
+        elev_lo = channel.elevation_deg(h_max, v_lo) - SLACK_DEG
+        if self.draws is None:
+            excess = np.maximum(*(self.los_excess_db(e) for e in (elev_hi, elev_lo)))
+        else:
+            excess = self.draw_excess_lb(elev_lo, elev_hi, grp, worst=True)
+        aperture = self.cfg.map_radio.aperture_deg
+        can_in = channel.in_aperture(elev_hi, aperture)
+        can_out = ~channel.in_aperture(elev_lo, aperture)
+        # the gain at a point is the main lobe inside the cone, the side lobe outside
+        low_gain = min(self.main_dbi, self.side_dbi)
+        gain = np.where(can_out, np.where(can_in, low_gain, self.side_dbi), self.main_dbi)
+        fspl = channel.free_space_path_loss_db(d_max, self.cfg.map_radio.carrier_hz)
+        rx_dbm = self.cfg.map_radio.tx_power_dbm + gain - fspl - excess - SLACK_DB
+        inr = db_to_linear(rx_dbm - self.noise_dbm)
+        if self.draws is not None and self.draws.fading_map is not None:
+            inr = inr * self.draws.fading_map[0][:, grp]
+        return inr
 
     def draw_excess_lb(
-        self, elev_lo: np.ndarray, elev_hi: np.ndarray, grp: np.ndarray
+        self, elev_lo: np.ndarray, elev_hi: np.ndarray, grp: np.ndarray, worst: bool = False
     ) -> np.ndarray:
         """(K, C) lower bound on the excess loss beside the FSPL, shadowing included, of
-        each link at any elevation in [elev_lo, elev_hi], with the draws of the cell's MAP.
+        each link at any elevation in [elev_lo, elev_hi], with the draws of the cell's MAP
+        (``worst``: an upper bound instead, each least replaced by the most).
 
         Mean LoS mode: least mixture at an end (monotone) plus the least ``sigma z`` over
         sigma's range; random LoS mode: the better of the states the link can be in
@@ -726,17 +842,21 @@ class _Problem:
             (sl_min, sl_max), (sn_min, sn_max) = self._sigma_ranges(elev_lo, elev_hi)
 
         def least(sig_min: np.ndarray, sig_max: np.ndarray) -> np.ndarray | float:
-            """min over sigma in [sig_min, sig_max] of sigma z (0 without shadowing)."""
+            """min (``worst``: max) over sigma in [sig_min, sig_max] of sigma z (0 without
+            shadowing): linear in sigma, so at one end."""
             if z is None:
                 return 0.0
+            if worst:
+                return np.where(z >= 0, sig_max * z, sig_min * z)
             return np.where(z >= 0, sig_min * z, sig_max * z)
 
+        pick, never = (np.maximum, -np.inf) if worst else (np.minimum, np.inf)
         if draws.los_uniform_map is not None:
             u = draws.los_uniform_map[0][:, grp]
-            los = np.where(u < p_max, self.eta_los + least(sl_min, sl_max), np.inf)
-            nlos = np.where(u >= p_min, self.eta_nlos + least(sn_min, sn_max), np.inf)
-            return np.minimum(los, nlos)
-        excess = np.minimum(self.los_excess_db(elev_hi), self.los_excess_db(elev_lo))
+            los = np.where(u < p_max, self.eta_los + least(sl_min, sl_max), never)
+            nlos = np.where(u >= p_min, self.eta_nlos + least(sn_min, sn_max), never)
+            return pick(los, nlos)
+        excess = pick(self.los_excess_db(elev_hi), self.los_excess_db(elev_lo))
         if z is None:
             return excess
         # sigma = sqrt((p s_LoS)^2 + ((1 - p) s_NLoS)^2), non-decreasing in each (>= 0) term
@@ -792,8 +912,11 @@ class _Problem:
         cfg, k, c = self.cfg, self.k, lo.shape[0]
         d = self.demand
         scale = max(float(np.max(d)) if k else 0.0, 1.0)
-        se, allowed, certain = self.link_bounds(lo, hi, grp)
+        se, allowed, certain, snr = self._link_budget(lo, hi, grp)
         cap = np.minimum(d[:, None], cfg.map_radio.bandwidth_hz * se)  # (K, C) per-UE cap
+        # the interference rows (step 7 of the doc): MAPs in boxes of their own only
+        rows_on = self.interference and k > 0 and self.boxes.shape[0] > 1
+        rows_on = rows_on and bool(np.all(self.sizes == 1))
         base = np.where(self.mbs_shared, 0.0, self.mbs_cap)  # MBS value kept without a MAP
         gain = cap - (0.0 if self.mbs_shared else self.mbs_cap[:, None])
         stable = self.stability and self.coverage_rule
@@ -804,23 +927,36 @@ class _Problem:
             feats.append(np.where(keep, se, 0.0))
         if stable:  # a dominator must not be certain of more UEs (step 5 of the doc)
             feats.extend([keep.astype(float), -certain.astype(float)])
+        if rows_on:  # and must have a better signal and cause less interference (step 7)
+            inr = self.interference_lb(lo, hi, grp)
+            inr = np.where(inr >= INTERFERENCE_FLOOR, inr, 0.0)  # dropped terms: I only lower
+            if not self.map_shared:
+                feats.append(np.where(keep, se, 0.0))
+            feats.append(-inr)
         live = np.flatnonzero(_undominated(np.concatenate(feats).T, grp))
         c_all, c = c, live.size
-        se, cap, gain = se[:, live], cap[:, live], gain[:, live]
+        se, cap, gain, snr = se[:, live], cap[:, live], gain[:, live], snr[:, live]
         keep, certain, grp = keep[:, live], certain[:, live], grp[live]
         ku, cu = np.nonzero(keep)
         p = ku.size
-        n_y = p if self.map_shared else 0
+        inter = self._interference_rows(snr, inr[:, live], ku, cu, grp, scale) if rows_on else None
+        has_y = self.map_shared or inter is not None
+        n_y = p if has_y else 0
         mbs_k = np.flatnonzero((self.mbs_cap > 0) & self.mbs_shared)
         n_mbs = mbs_k.size
         n_st = c + c + k if stable else 0
-        # variables: [n (C, integer) | w (P) | y (n_y) | y_mbs (n_mbs) | u (C) f (C) z (K)]
-        # (u, f, z binary: cell used, cell full, UE served by a MAP); rates / scale
-        nv = c + p + n_y + n_mbs + n_st
+        n_i = 0 if inter is None else inter.jg.shape[0]
+        n_t = c if inter is not None and not cfg.link.interference_from_idle_maps else 0
+        # variables: [n (C, integer) | w (P) | y (n_y) | y_mbs (n_mbs) | u (C) f (C) z (K)
+        # | I (n_i) | x (n_i) | t (n_t)] (u, f, z binary: cell used, cell full, UE served by
+        # a MAP; I: interference on UE j if served by MAP g, in noise units; x binary: j on
+        # g; t: the cell's MAP transmits, when idle MAPs do not); rates / scale
+        nv = c + p + n_y + n_mbs + n_st + 2 * n_i + n_t
         iw, iy, im, iu = c, c + p, c + p + n_y, c + p + n_y + n_mbs
         i_f, iz = iu + c, iu + 2 * c
+        ii, ix = iu + n_st, iu + n_st + n_i
         obj = np.zeros(nv)
-        if self.map_shared:
+        if has_y:
             obj[iy : iy + p] = 1.0
             if not self.mbs_shared:
                 obj[iw : iw + p] = -self.mbs_cap[ku] / scale
@@ -832,6 +968,8 @@ class _Problem:
         upper[:c] = self.sizes[grp]
         upper[iy : iy + n_y] = cap[ku, cu][:n_y] / scale
         upper[im:iu] = self.mbs_cap[mbs_k] / scale
+        if inter is not None:
+            upper[ii:ix] = inter.i_max
         rows, cols, vals, rhs = [], [], [], []
         eq_rows: list[np.ndarray] = []
         r = 0
@@ -866,22 +1004,28 @@ class _Problem:
         add(r + np.arange(c), np.arange(c), np.full(c, -float(capacity)))
         rhs.append(np.zeros(c))
         r += c
-        if self.map_shared:  # y <= cap w, and each MAP's band: sum y / (B se) <= n
+        if has_y:  # y <= cap w
             add(r + np.arange(p), iy + np.arange(p), np.ones(p))
             add(r + np.arange(p), iw + np.arange(p), -cap[ku, cu] / scale)
             rhs.append(np.zeros(p))
             r += p
+        if self.map_shared:  # each MAP's band: sum y / (B se) <= n
             se_p = se[ku, cu]
             band = np.where(se_p > 0, scale / (cfg.map_radio.bandwidth_hz * se_p + 1e-300), 0.0)
             add(r + cu, iy + np.arange(p), band)
             add(r + np.arange(c), np.arange(c), -np.ones(c))
             rhs.append(np.zeros(c))
             r += c
-        # each box: at most its MAPs
+        # each box: at most its MAPs (with the rows: all of them, each MAP is somewhere)
         ng = self.boxes.shape[0]
         add(r + grp, np.arange(c), np.ones(c))
         rhs.append(self.sizes.astype(float))
+        if inter is not None:
+            eq_rows.append(r + np.arange(ng))
         r += ng
+        if inter is not None:
+            it = ix + n_i if n_t else 0  # idle MAPs transmit: every MAP placed, t = n
+            r = inter.add_rows(add, rhs, eq_rows, r, iw, iy, ii, ix, it, c)
         if stable:
             size = self.sizes[grp].astype(float)
             capacity_all = capacity * size
@@ -915,7 +1059,8 @@ class _Problem:
         )
         integrality = np.zeros(nv)
         integrality[:c] = 1
-        integrality[iu:] = 1
+        integrality[iu : iu + n_st] = 1
+        integrality[ix : ix + n_i] = 1
         ub = np.concatenate(rhs)
         lb = np.full(r, -np.inf)
         if eq_rows:
@@ -944,6 +1089,63 @@ class _Problem:
             hit = np.flatnonzero(w > 1e-6)
             shares = {(int(ku[j]), int(live[cu[j]])): float(w[j]) for j in hit}
         return _Solution(bound, counts, shares)
+
+    def _interference_rows(
+        self,
+        snr: np.ndarray,
+        inr: np.ndarray,
+        ku: np.ndarray,
+        cu: np.ndarray,
+        grp: np.ndarray,
+        scale: float,
+    ) -> _Interference | None:
+        """The rows of step 7 over the live cells (every box holds one MAP): for each kept
+        pair whose rate interference can push below its cap, the concave envelope of
+        ``min(D, B log2(1 + S / (1 + I)))`` on ``I`` in [0, I_max]; None where no pair
+        needs one. ``snr`` (K, C) the signal bounds, ``inr`` (K, C) the interference lower
+        bounds, both in noise units."""
+        k, ng = inr.shape[0], self.boxes.shape[0]
+        band = self.cfg.map_radio.bandwidth_hz
+        most = np.zeros((k, ng))  # the most a MAP of box g can cause at UE j
+        for g in range(ng):
+            if np.any(grp == g):
+                most[:, g] = np.max(inr[:, grp == g], axis=1)
+        # the interference on j when served by box g's MAP: at most every other MAP's most
+        i_max = (np.sum(most, axis=1, keepdims=True) - most) * (1.0 + 1e-9) + 1e-12
+        d, s, g_of = self.demand[ku], snr[ku, cu], grp[cu]
+        top = i_max[ku, g_of]
+        need = np.expm1(d / band * math.log(2.0))  # the SINR that carries the demand
+        with np.errstate(divide="ignore", invalid="ignore"):
+            knee = np.where(need > 0, s / need - 1.0, np.inf)  # I* (noise units)
+        binds = (d > 0) & (s > 0) & (top > np.maximum(knee, 0.0))
+        q = np.flatnonzero(binds)
+        if q.size == 0:
+            return None
+        d, s, top, knee = d[q], s[q], top[q], np.maximum(knee[q], 0.0)
+        at_top = np.minimum(d, band * spectral_efficiency(s / (1.0 + top)))
+        at_knee = np.minimum(d, band * spectral_efficiency(s / (1.0 + knee)))
+        slope = (at_knee - at_top) / (top - knee)  # the chord (knee, g(knee)) - (top, g(top))
+        # (UE, box) pairs with an I variable, and each row's index among them
+        key = ku[q] * ng + g_of[q]
+        jg_key, which = np.unique(key, return_inverse=True)
+        jg = np.stack([jg_key // ng, jg_key % ng], axis=1)
+        # every kept pair of those (UE, box) pairs: its share counts in x_jg
+        pos = np.full(k * ng, -1)
+        pos[jg_key] = np.arange(jg_key.size)
+        member = pos[ku * ng + grp[cu]]
+        return _Interference(
+            jg=jg,
+            i_max=i_max[jg[:, 0], jg[:, 1]],
+            pairs=q,
+            which=which,
+            rate_top=(at_top + 1e-9 * d) / scale,
+            slope=slope / scale,
+            top=top,
+            member=member,
+            inr=inr,
+            grp=grp,
+            cu=cu,
+        )
 
     # -- feasible placements -------------------------------------------------------------
     def best_of(self, placements: np.ndarray) -> tuple[np.ndarray, float]:

@@ -12,6 +12,8 @@ expectation under Rayleigh fading) summed over the horizon, subject to
 
 UE positions are predicted by constant-velocity extrapolation of the last two
 observations, demands by their mean (``traffic.demand_mean_bps``).
+:class:`ClairvoyantPlanner` is the offline variant: it reads them from the episode's known
+future instead (``foresee``), the reference for what foresight is worth.
 
 The NLP (CasADi Opti, IPOPT) is built once per (config, M, K_max, H); each
 slot only its parameters change (``opti.set_value``) and it is warm-started
@@ -117,7 +119,7 @@ from mapopt import energy
 from mapopt.config import MobilityConfig, ObservationConfig, RewardConfig, ScenarioConfig
 from mapopt.energy import RotaryWingConfig
 from mapopt.network import ChannelDraws, NetworkModel, draw_channel
-from mapopt.planning import PlannerState
+from mapopt.planning import EpisodeFuture, PlannerState
 from mapopt.targets import assign_targets, cluster_ues
 from mapopt.validation import (
     REJECT,
@@ -1192,6 +1194,9 @@ class RecedingHorizonPlanner:
         self._plan: np.ndarray | None = None  # (H, M, 3) waypoints; _plan[0] is next
         self._lam: np.ndarray | None = None
         self._prev_ues: np.ndarray | None = None
+        #: (demand (H, K), mask (H, K)) of the next H slots where they are known (the
+        #: clairvoyant's ``_predict`` sets them); None: the mean demand and today's mask
+        self._traffic: tuple[np.ndarray, np.ndarray] | None = None
         self._prev_mask: np.ndarray | None = None
         self._group_xy: np.ndarray | None = None  # (G, 2) centroids of the last grouping
         self._first = True
@@ -1329,7 +1334,10 @@ class RecedingHorizonPlanner:
             self._build(cfg, p0.shape[0], state.ue_positions_m.shape[0])
         nlp = self._nlp
         assert nlp is not None and self._projector is not None
-        demand = np.where(mask, cfg.traffic.demand_mean_bps, 0.0)
+        if self._traffic is None:
+            demand = np.where(mask, cfg.traffic.demand_mean_bps, 0.0)
+        else:  # one demand per UE in the NLP: its mean over the horizon's known ones
+            demand = np.where(mask, self._traffic[0].mean(axis=0), 0.0)
         if nlp.grouped:  # the NLP sees G demand-weighted groups; the scores see every UE
             nlp_pred, nlp_active, nlp_demand = self._grouped(ue_pred, mask, demand)
         else:
@@ -1606,14 +1614,17 @@ class RecedingHorizonPlanner:
         horizon = np.stack([p[:h] for p in plans])  # (N, h, M, 3)
         hover_v = line_v = np.zeros(n)
         if self.settings.score_draws:  # per-slot draws: every slot is its own placement
-            value = self._rates(horizon, ue_pred[:h], mask) @ (gamma ** np.arange(h))
+            steps = np.arange(h)
+            value = self._rates(horizon, ue_pred[:h], mask, steps) @ (gamma ** np.arange(h))
             if big_l:
                 w_c = gamma ** np.arange(h, h + big_l)
                 ue_end = ue_pred[h - 1][None]
                 ends = horizon[:, -1]
-                hover_v = self._rates(ends[:, None], ue_end, mask)[:, 0] * w_c.sum()
+                last = np.full(1, h - 1)
+                hover_v = self._rates(ends[:, None], ue_end, mask, last)[:, 0] * w_c.sum()
                 lines = np.stack([_line(e, goal, cfg.step_m, big_l) for e in ends])
-                line_v = self._rates(lines, np.repeat(ue_end, big_l, axis=0), mask) @ w_c
+                ue_line = np.repeat(ue_end, big_l, axis=0)
+                line_v = self._rates(lines, ue_line, mask, np.full(big_l, h - 1)) @ w_c
             return self._net_of_energy(value, hover_v, line_v, horizon, goal, p0)
         # mean channel: one batch of the distinct placements, each at its UE positions
         maps = [horizon.reshape(n * h, *horizon.shape[2:])]
@@ -1630,7 +1641,11 @@ class RecedingHorizonPlanner:
                 line_rows.append((row, distinct))
                 row += distinct
             ues.append(np.broadcast_to(ue_pred[h - 1], (row - n * h, *ue_pred.shape[1:])))
-        rates = self._rates_flat(np.concatenate(maps), np.concatenate(ues), mask)
+        # the horizon step whose demand and mask each row is scored with (the continuation
+        # holds the UEs at the last scored one, so its traffic too)
+        held = sum(a.shape[0] for a in maps) - n * h
+        steps = np.concatenate([np.tile(np.arange(h), n), np.full(held, h - 1)])
+        rates = self._rates_flat(np.concatenate(maps), np.concatenate(ues), mask, steps)
         value = rates[: n * h].reshape(n, h) @ (gamma ** np.arange(h))
         if big_l:
             w_c = gamma ** np.arange(h, h + big_l)
@@ -1694,15 +1709,33 @@ class RecedingHorizonPlanner:
         cost_line = price * (line_j.sum(-1) @ w_c)
         return cost_h, cost_hover, cost_line
 
-    def _rates_flat(self, maps: np.ndarray, ues: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        """(N,) mean-channel sum-rate of N placements ``maps`` (N, M, 3), UEs ``ues`` (N, K, 3)."""
-        demand = np.full(ues.shape[:2], self._config.traffic.demand_mean_bps)
-        state = self._model.evaluate(maps, ues, demand, np.broadcast_to(mask, demand.shape))
+    def _traffic_rows(
+        self, steps: np.ndarray | None, mask: np.ndarray, shape: tuple[int, int]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Demands and masks, each ``shape`` (R, K), of R scored rows, row r at horizon step
+        ``steps[r]`` (0: the next slot): the mean demand and today's ``mask`` (K,) without
+        foresight (or with ``steps`` None), else the known ones of that step."""
+        if steps is None or self._traffic is None:
+            demand = np.full(shape, self._config.traffic.demand_mean_bps)
+            return demand, np.broadcast_to(mask, shape)
+        known, active = self._traffic
+        return known[steps], active[steps]
+
+    def _rates_flat(
+        self, maps: np.ndarray, ues: np.ndarray, mask: np.ndarray, steps: np.ndarray | None = None
+    ) -> np.ndarray:
+        """(N,) mean-channel sum-rate of N placements ``maps`` (N, M, 3), UEs ``ues`` (N, K, 3);
+        ``steps`` (N,) the horizon step of each row, for its traffic (:meth:`_traffic_rows`)."""
+        demand, active = self._traffic_rows(steps, mask, ues.shape[:2])
+        state = self._model.evaluate(maps, ues, demand, active)
         return state.sum_rate_bps
 
-    def _rates(self, maps: np.ndarray, ues: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    def _rates(
+        self, maps: np.ndarray, ues: np.ndarray, mask: np.ndarray, steps: np.ndarray | None = None
+    ) -> np.ndarray:
         """(N, T) exact sum-rate of N placements over T slots: ``maps`` (N, T, M, 3), ``ues``
-        (T, K, 3); the mean over ``score_draws`` common channel draws (at least 1 draw)."""
+        (T, K, 3), ``steps`` (T,) the horizon step of each slot, for its traffic; the mean over
+        ``score_draws`` common channel draws (at least 1 draw)."""
         n, t, m = maps.shape[:3]
         s = max(self.settings.score_draws, 1)
         k = ues.shape[1]
@@ -1710,10 +1743,9 @@ class RecedingHorizonPlanner:
         draws = _tile_draws(one, n)
         flat_maps = np.repeat(maps, s, axis=1).reshape(n * t * s, m, 3)
         flat_ues = np.tile(np.repeat(ues, s, axis=0), (n, 1, 1))
-        demand = np.full(flat_ues.shape[:2], self._config.traffic.demand_mean_bps)
-        state = self._model.evaluate(
-            flat_maps, flat_ues, demand, np.broadcast_to(mask, demand.shape), draws
-        )
+        flat_steps = None if steps is None else np.tile(np.repeat(steps, s), n)
+        demand, active = self._traffic_rows(flat_steps, mask, flat_ues.shape[:2])
+        state = self._model.evaluate(flat_maps, flat_ues, demand, active, draws)
         return state.sum_rate_bps.reshape(n, t, s).mean(axis=2)
 
     def _record(
@@ -1729,17 +1761,131 @@ class RecedingHorizonPlanner:
         s["deadline_hits"] += bool(events)
 
 
-def _planner_signature() -> inspect.Signature:
+#: The clairvoyant's own defaults, over :class:`RecedingHorizonSettings`: a horizon of 15
+#: (what the known future is worth grows with it: level with the causal planner at 5, 3 %
+#: above it at 15 on the (3, 25) moving scenario; decisions about 2-3 times as long as at 5,
+#: docs/optimality.md, "The offline planner") and no deadline (it is offline: its numbers
+#: must not depend on the machine's load).
+CLAIRVOYANT_DEFAULTS: Mapping[str, Any] = MappingProxyType({"horizon": 15, "deadline_s": math.inf})
+
+
+class ClairvoyantPlanner(RecedingHorizonPlanner):
+    """The receding horizon with perfect foresight: an offline planner, not a causal one.
+
+    It is :class:`RecedingHorizonPlanner` whose prediction reads the episode's true future
+    (:class:`mapopt.planning.EpisodeFuture`, which :func:`mapopt.planning.rollout` hands it
+    through ``foresee`` before ``reset``) instead of extrapolating: the UE positions of the
+    next H slots, their masks and demands (the NLP takes each UE's mean demand over the
+    horizon; the exact scores each slot's demand and mask). The channel draws stay unknown
+    (the NLP's surrogate is their expectation). Its moves meet C4 and C5 as the causal
+    planner's do, so its sum-rate is that of a feasible trajectory: an achievable value,
+    at most the optimum and at most the certified bound U(t) (docs/optimality.md, "The
+    offline planner").
+
+    The settings are those of :class:`RecedingHorizonSettings` with
+    :data:`CLAIRVOYANT_DEFAULTS` for the fields not given (a settings object given is used
+    as it is). ``reset`` without a future, or with one of another episode, and ``act`` on a
+    state that is not the foreseen episode's are refused (``ValueError``).
+
+    >>> from mapopt import ScenarioConfig
+    >>> from mapopt.planning import rollout
+    >>> planner = ClairvoyantPlanner(horizon=2, n_random_starts=0)
+    >>> planner.settings.deadline_s
+    inf
+    >>> run = rollout(planner, ScenarioConfig(), seed=0, steps=2)
+    >>> int(run.violations.sum()), planner.deadline_hits
+    (0, 0)
+    """
+
+    name = "clairvoyant"
+
+    def __init__(self, settings: RecedingHorizonSettings | None = None, **overrides: Any) -> None:
+        defaults = {} if settings is not None else {
+            k: v for k, v in CLAIRVOYANT_DEFAULTS.items() if k not in overrides
+        }  # fmt: skip
+        super().__init__(settings, **defaults, **overrides)
+        # its defaults are not the caller's choice: the size rule may still change them
+        self._named = self._named - set(defaults)
+        self._future: EpisodeFuture | None = None
+
+    def foresee(self, future: EpisodeFuture) -> None:
+        """Take the coming episode's whole future (what :func:`mapopt.planning.rollout`
+        calls before ``reset``)."""
+        if not isinstance(future, EpisodeFuture):
+            raise invalid_type(
+                "future", future, "an EpisodeFuture (mapopt.planning.episode_future)"
+            )
+        self._future = future
+
+    def _need_future(self, call: str) -> EpisodeFuture:
+        if self._future is None:
+            raise ValueError(
+                f"ClairvoyantPlanner.{call} needs the episode's future: it is an offline "
+                "planner; call foresee(mapopt.planning.episode_future(config, seed, steps)) "
+                "first (mapopt.planning.rollout does)"
+            )
+        return self._future
+
+    def reset(self, initial_state: PlannerState, rng: np.random.Generator) -> None:
+        """Start the foreseen episode (see :meth:`RecedingHorizonPlanner.reset`); refuses a
+        start that is not the future's first row (a future of another seed or config)."""
+        future = self._need_future("reset")
+        check_reset(initial_state, rng)
+        self._check_row(future, initial_state)
+        super().reset(initial_state, rng)
+
+    def act(self, state: PlannerState) -> np.ndarray:
+        """Displacements (M, 3) for this slot, planned on the known future."""
+        self._need_future("act")
+        return super().act(state)
+
+    @staticmethod
+    def _check_row(future: EpisodeFuture, state: PlannerState) -> None:
+        t = int(state.t)
+        same = (
+            0 <= t < future.steps
+            and future.ue_positions_m.shape[1:] == np.shape(state.ue_positions_m)
+            and np.array_equal(future.ue_positions_m[t], state.ue_positions_m, equal_nan=True)
+            and np.array_equal(future.ue_mask[t], state.ue_mask)
+        )
+        if not same:
+            raise ValueError(
+                f"state (t={t}) is invalid: must be slot t of the foreseen episode (its UEs "
+                f"as the future's row t; the future has seed={future.seed}, "
+                f"{future.steps} slots): give foresee the future of this seed and config"
+            )
+
+    def _predict(self, state: PlannerState) -> np.ndarray:
+        """(H, K, 3) the true UE positions of the next H slots (the last row repeated past the
+        episode's end); sets their demands and masks for the NLP and the scores."""
+        future = self._need_future("act")
+        self._check_row(future, state)
+        t, h = int(state.t), self.settings.horizon
+        rows = np.minimum(np.arange(t + 1, t + 1 + h), future.steps)  # position rows
+        slots = np.minimum(np.arange(t, t + h), future.steps - 1)  # demand rows
+        pred = np.array(future.ue_positions_m[rows], dtype=float)
+        w = self._config.area_size_m
+        park = np.array([w / 2.0, w / 2.0, self._config.link.ue_height_m])
+        # inactive rows weigh 0, but NaN * 0 is NaN: park a non-finite placeholder
+        pred = np.where(np.isfinite(pred), pred, park)
+        self._traffic = (np.array(future.demand_bps[slots]), np.array(future.ue_mask[rows]))
+        return pred
+
+
+def _planner_signature(overrides: Mapping[str, Any] | None = None) -> inspect.Signature:
     """``(settings=None, *, horizon=5, ...)``: the keywords the planner accepts, for
-    ``help()`` and for the checks of policy strings (``**overrides`` would hide them)."""
+    ``help()`` and for the checks of policy strings (``**overrides`` would hide them);
+    ``overrides``: defaults of a subclass that differ from the settings'."""
     params = [inspect.Parameter("settings", inspect.Parameter.POSITIONAL_OR_KEYWORD, default=None)]
     for f in dataclasses.fields(RecedingHorizonSettings):
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        default = (overrides or {}).get(f.name, default)
         params.append(inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=default))
     return inspect.Signature(params)
 
 
 RecedingHorizonPlanner.__signature__ = _planner_signature()  # type: ignore[attr-defined]
+ClairvoyantPlanner.__signature__ = _planner_signature(CLAIRVOYANT_DEFAULTS)  # type: ignore[attr-defined]
 
 
 def _tile_draws(draws: ChannelDraws, reps: int) -> ChannelDraws:
@@ -1835,7 +1981,9 @@ def _untangle(plan: np.ndarray) -> np.ndarray:
 
 
 __all__ = [
+    "CLAIRVOYANT_DEFAULTS",
     "CLIMB_SMOOTHING_MPS",
+    "ClairvoyantPlanner",
     "SCALE_OPTIONS",
     "HorizonNLP",
     "RecedingHorizonPlanner",

@@ -151,6 +151,9 @@ _BUILT_IN: dict[str, Callable[..., Planner]] = {  # policy name -> factory(**opt
     "receding-horizon": LazyFactory(
         "baselines.receding_horizon", "RecedingHorizonPlanner", "RecedingHorizonSettings"
     ),
+    "clairvoyant": LazyFactory(
+        "baselines.receding_horizon", "ClairvoyantPlanner", "RecedingHorizonSettings"
+    ),
     "da-ppo": _learned("da-ppo"),
     "sa-ppo": _learned("sa-ppo"),
     "da-ppo-paper": _learned("da-ppo", "da-ppo-paper"),
@@ -162,6 +165,7 @@ DESCRIPTIONS: dict[str, str] = {  # one line per policy name, for mapopt compare
     "random": "uniform feasible moves",
     "centralized": "KMeans + Hungarian + Dijkstra, re-planned every tau slots (tau=1)",
     "receding-horizon": "receding-horizon optimisation over the next slots",
+    "clairvoyant": "offline: receding horizon that knows the episode's UEs and demands ahead",
     "da-ppo": "dual-attention PPO agents (link-state messages)",
     "sa-ppo": "single-attention PPO agents (link-state messages)",
     "da-ppo-paper": "DA-PPO as in the paper (position messages, static training)",

@@ -24,6 +24,12 @@ A planner whose agents sense a different neighbourhood than the scenario's
 fields to values (e.g. ``{"max_neighbour_ues": 20}``); :func:`rollout` then builds
 the observations with them. They change what the agents see, never the network:
 the realisation of a seed stays the same (see :func:`sensed_config`).
+
+Foresight is opt-in and explicit: a planner that defines ``foresee(future)`` (an offline
+planner, e.g. ``baselines.receding_horizon.ClairvoyantPlanner``) is handed the episode's
+:class:`EpisodeFuture` (every slot's UE positions, masks and demands,
+:func:`episode_future`) by :func:`rollout` before ``reset``; a causal planner defines no
+``foresee`` and never sees it.
 """
 
 from __future__ import annotations
@@ -137,6 +143,10 @@ class Planner(Protocol):
     """Plans the moves of the M MAPs of one scenario, slot by slot.
 
     ``act`` before the first ``reset`` raises :class:`PlannerNotReset`.
+
+    Optional, and no part of what :func:`check_planner` asks: ``foresee(future)``. Only an
+    offline planner defines it; :func:`rollout` then calls it once per episode, before
+    ``reset``, with the episode's :class:`EpisodeFuture`, so its rates are no causal result.
     """
 
     name: str
@@ -274,6 +284,100 @@ def planner_failures(planner: Any) -> int | None:
     return None
 
 
+@dataclass(frozen=True)
+class EpisodeFuture:
+    """The whole UE side of one seeded episode of T slots (K_max UE slots), known ahead: what
+    an offline planner is given (``foresee``), never a causal one.
+
+    Row ``t`` of the positions and mask is the state a planner sees at ``PlannerState.t ==
+    t`` (row 0 the start); slot ``t`` is evaluated at row ``t + 1`` with ``demand_bps[t]``.
+    The channel draws are not in it (see :func:`episode_future`).
+    """
+
+    seed: int
+    """The scenario seed (``rollout``'s ``seed``) it is the future of."""
+    ue_positions_m: np.ndarray
+    """(T + 1, K_max, 3) UE positions, the start included (inactive slots included)."""
+    ue_mask: np.ndarray
+    """(T + 1, K_max) bool: active UEs, the start included."""
+    demand_bps: np.ndarray
+    """(T, K_max) demand D_j(t) of slot t (0 for the inactive UE slots)."""
+
+    @property
+    def steps(self) -> int:
+        """T, the slots of the episode."""
+        return int(self.demand_bps.shape[0])
+
+
+def episode_future_bytes(config: ScenarioConfig, steps: int) -> int:
+    """Estimated memory (bytes) of :func:`episode_future`: its replay (:func:`rollout_bytes`)
+    and the :class:`EpisodeFuture` arrays.
+
+    >>> episode_future_bytes(ScenarioConfig(), 10) > rollout_bytes(ScenarioConfig(), 10)
+    True
+    """
+    validate("config", config, InstanceOf(ScenarioConfig))
+    steps = validate("steps", steps, Integer(1))
+    k = config.ue_capacity
+    return rollout_bytes(config, steps) + (steps + 1) * k * (3 * 8 + 1) + steps * k * 8
+
+
+class _Replay:
+    """Every MAP hovers, and the UE side of each slot is kept: :func:`episode_future`'s run."""
+
+    name = "hover"
+
+    def __init__(self) -> None:
+        self.positions: list[np.ndarray] = []
+        self.masks: list[np.ndarray] = []
+        self.demands: list[np.ndarray] = []
+
+    def reset(self, initial_state: PlannerState, rng: np.random.Generator) -> None:
+        self._m = initial_state.map_positions_m.shape[0]
+        self.positions.append(np.array(initial_state.ue_positions_m))
+        self.masks.append(np.array(initial_state.ue_mask))
+
+    def act(self, state: PlannerState) -> np.ndarray:
+        return np.zeros((self._m, 3))
+
+    def record(self, t: int, env: VectorEnv, info: dict[str, Any]) -> None:
+        self.positions.append(np.array(info["state"]["ue_positions_m"][0]))
+        self.masks.append(np.array(info["state"]["ue_mask"][0]))
+        self.demands.append(np.array(info["demand_bps"][0]))
+
+
+def episode_future(config: ScenarioConfig, seed: int, steps: int) -> EpisodeFuture:
+    """The :class:`EpisodeFuture` of ``rollout(planner, config, seed, steps)``, any planner.
+
+    The UEs (mobility, joins and leaves) and the demands come from their own random streams
+    of the seed (``ues``, ``traffic``: :mod:`mapopt.env.core`), advanced by nothing the MAPs
+    do, so one replay with every MAP hovering gives them for every planner (a test checks it
+    against another planner's record). The channel draws are left out: in
+    ``link.shadowing_correlation='distance'`` they depend on the paths flown, so no draws
+    would hold for every planner. Refuses ``steps`` whose arrays would not fit in memory.
+
+    >>> future = episode_future(ScenarioConfig(), seed=0, steps=3)
+    >>> future.ue_positions_m.shape, future.demand_bps.shape, future.steps
+    ((4, 25, 3), (3, 25), 3)
+    """
+    validate("config", config, InstanceOf(ScenarioConfig))
+    seed = validate("seed", seed, Integer(0))
+    steps = validate("steps", steps, Integer(1))
+    check_memory(
+        f"episode_future(steps={steps}) with n_maps={config.n_maps}, UE slots={config.ue_capacity}",
+        episode_future_bytes(config, steps),
+        "use fewer steps (the future keeps every slot's UEs) or UEs",
+    )
+    replay = _Replay()
+    rollout(replay, config, seed, steps, on_step=replay.record)
+    return EpisodeFuture(
+        seed=seed,
+        ue_positions_m=np.stack(replay.positions),
+        ue_mask=np.stack(replay.masks),
+        demand_bps=np.stack(replay.demands),
+    )
+
+
 def rollout(
     planner: Planner,
     config: ScenarioConfig,
@@ -298,6 +402,9 @@ def rollout(
     longer than ``step_m`` (or one leaving the zone) is shortened by the environment and
     counted in ``violations``, so stored paths can be replayed through this loop.
 
+    A planner that defines ``foresee`` (an offline one) gets the episode's
+    :class:`EpisodeFuture` (:func:`episode_future`) before ``reset``; no other does.
+
     ``on_step(t, env, info)``, when given, is called after the step of every slot ``t``
     with the single-episode :class:`~mapopt.env.VectorEnv` (already advanced: its
     ``map_positions_m``, ``targets_m``, ``ues`` are those after the step) and the
@@ -318,6 +425,9 @@ def rollout(
         "use fewer steps (the record keeps every slot's positions), UEs or MAPs",
     )
     steps = validate("steps", steps, Integer(1, MAX_SLOTS))  # where memory cannot be read
+    foresee = getattr(planner, "foresee", None)
+    if callable(foresee):  # an offline planner: the episode's future, before its reset
+        foresee(episode_future(config, seed, steps))
     config = sensed_config(planner, config)
     env = VectorEnv(config.replace(episode_length_slots=steps), num_envs=1, auto_reset=False)
     obs = env.reset(seed=seed)

@@ -1,14 +1,18 @@
 """Measure bound_snapshot on random snapshots, and bound_episode on seeded episodes, of the
 paper's scenario (docs/optimality.md).
 
-python3 studies/bound_gap.py [--snapshots 20] [--budget-s 2]
+python3 studies/bound_gap.py [--snapshots 20] [--budget-s 2] [--interference-rows]
 python3 studies/bound_gap.py --episode [--seeds 2] [--steps 200] [--slots 20] [--budget-s 1]
+    [--interference-rows]
 
 Snapshots (mean channel): per (M, K), the median and largest wall time per snapshot, the
 proven gap (bound / best found - 1) and the share of the bound that solve_snapshot's "nlp"
 placement reaches. ``--episode``: the (3, 25) moving scenario with the slots' channel
 draws; per bounded slot the time and the proven gap, and the share R(t) / U(t) of hover,
-centralized (tau_c = 1) and the receding horizon on those slots (median, least, mean).
+centralized (tau_c = 1) and the receding horizon on those slots (median, least, mean), and
+the time-averaged gap (sum of U(t) over the sum of the best found, minus 1).
+``--interference-rows`` adds step 7's rows (``interference_rows=True``; off by default, as
+in ``bound_snapshot``).
 """
 
 from __future__ import annotations
@@ -40,7 +44,8 @@ def snapshots(args: argparse.Namespace) -> None:
             ues = deploy_ues(rng, 1, cfg).positions_m(cfg.link.ue_height_m)[0]
             demand = draw_demands(rng, (k,), cfg)
             t0 = time.perf_counter()
-            res = bound_snapshot(ues, demand, m, cfg, time_budget_s=args.budget_s)
+            res = bound_snapshot(ues, demand, m, cfg, time_budget_s=args.budget_s,
+                                 interference_rows=args.rows)  # fmt: skip
             times.append(time.perf_counter() - t0)
             gaps.append(res.gap)
             proven += res.proven
@@ -66,10 +71,14 @@ def episodes(args: argparse.Namespace) -> None:
         "receding horizon": RecedingHorizonPlanner,
     }
     times, gaps, proven, shares = [], [], [], {name: [] for name in planners}
+    bounds, bests = [], []
     early = []  # slots whose reachable boxes are smaller than the zone
     for seed in range(args.seeds):
-        ep = bound_episode(cfg, seed, args.steps, slots=args.slots, time_budget_s=args.budget_s)
+        ep = bound_episode(cfg, seed, args.steps, slots=args.slots, time_budget_s=args.budget_s,
+                           interference_rows=args.rows)  # fmt: skip
         times.extend(ep.elapsed_s)
+        bounds.extend(ep.bound_bps)
+        bests.extend(ep.best_bps)
         gaps.extend(ep.gap)
         proven.extend(ep.proven)
         early.extend((ep.slots + 1) * cfg.step_m < cfg.area_size_m)
@@ -86,7 +95,8 @@ def episodes(args: argparse.Namespace) -> None:
         f"{t.max() * 1e3:.0f} ms; gap median {np.median(g):.4f}, max {g.max():.4f}, proven "
         f"(<= 1 %) {int(np.sum(proven))} / {g.size}; gap median where the boxes are smaller "
         f"than the zone {np.median(g[e]) if e.any() else float('nan'):.4f} ({int(e.sum())} slots),"
-        f" elsewhere {np.median(g[~e]) if (~e).any() else float('nan'):.4f}"
+        f" elsewhere {np.median(g[~e]) if (~e).any() else float('nan'):.4f}; time-averaged gap "
+        f"{np.sum(bounds) / np.sum(bests) - 1:.4f}"
     )
     for name, s in shares.items():
         s = np.array(s)
@@ -103,6 +113,8 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=2)
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--slots", type=int, default=20)
+    parser.add_argument("--interference-rows", dest="rows", action="store_true",
+                        help="bound with the interference rows (step 7)")  # fmt: skip
     args = parser.parse_args()
     if args.budget_s is None:
         args.budget_s = 1.0 if args.episode else 2.0

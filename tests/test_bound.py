@@ -173,6 +173,117 @@ def test_step5_stability_rows_only_lower_the_bound(name):
     assert with_rows <= without * (1 + 1e-9)
 
 
+# -- step 7: the interference rows -------------------------------------------------------
+IDLE = PAPER.replace(
+    **{"link.interference_from_idle_maps": True, "link.intra_cell_interference_factor": 0.5}
+)
+
+
+def _received_inr(cfg: ScenarioConfig, pt: np.ndarray, ues: np.ndarray, draws, i: int):
+    """(K,) power MAP i at ``pt`` delivers to each UE (fading included), in noise units."""
+    maps = np.tile(pt, (1, 2, 1))  # two MAPs (the draws' columns), both at the point
+    rx_dbm, _ = NetworkModel(cfg).map_links(maps, ues[None], draws)
+    noise = bound_mod._Problem(cfg, ues, np.ones(len(ues)), ZONE[None], 1).noise_dbm
+    inr = 10 ** ((rx_dbm[0, :, i] - noise) / 10)
+    if draws is not None and draws.fading_map is not None:
+        inr = inr * draws.fading_map[0][:, i]
+    return inr
+
+
+def _close_pair():
+    """Two MAPs over two UE pairs 16 m apart: their interference binds every rate."""
+    ues = np.array([[90.0, 100.0], [95.0, 100.0], [105.0, 100.0], [110.0, 100.0]])
+    pos = np.array([[92.0, 100.0, 20.0], [108.0, 100.0, 20.0]])
+    return ues, np.full(4, 5e9), pos
+
+
+def test_step7_dropping_the_interference_rows_only_raises_the_bound():
+    ues, demand, pos = _close_pair()
+    for half_m, draws in [(2.0, None), (2.0, _draws(PAPER, 3, 4, 2)), (20.0, None)]:
+        region = np.stack([pos - half_m, pos + half_m], axis=1)
+        wd = None if draws is None else bound_mod._as_draws(draws, 4, 2)
+        prob = bound_mod._Problem(PAPER, _u3(ues), demand, region, 2, wd, interference=True)
+        lo, hi, grp = prob.initial_cells()
+        with_rows = prob.solve(lo, hi, grp, 10.0).bound_bps
+        prob.interference = False
+        without = prob.solve(lo, hi, grp, 10.0).bound_bps
+        assert with_rows <= without * (1 + 1e-9), half_m
+
+
+def test_step7_rows_lower_the_bound_where_interference_binds_and_stay_sound():
+    """At boxes of +-0.5 m around the two MAPs the rows cut the bound (without them it is
+    the SNR's), and it stays above every placement tried in the boxes. Capacity 2: one MAP
+    cannot take all four UEs and leave the other silent (a relaxed association may)."""
+    ues, demand, pos = _close_pair()
+    region = np.stack([pos - 0.5, pos + 0.5], axis=1)
+    rng = np.random.default_rng(0)
+    tried = rng.uniform(region[:, 0], region[:, 1], (200, 2, 3))
+    two = {"map_radio.capacity_ues": 2}
+    for cfg in (PAPER.replace(**two), IDLE, CONFIGS["shared"]):
+        kw = dict(region=region, gap_target=0.0, max_programmes=3)
+        on = bound_snapshot(ues, demand, 2, cfg, interference_rows=True, **kw)
+        off = bound_snapshot(ues, demand, 2, cfg, **kw)
+        assert on.bound_bps < 0.9 * off.bound_bps, cfg.link
+        values = [evaluate_snapshot(x, ues, demand, cfg).sum_rate_bps for x in tried]
+        assert max(values) <= on.bound_bps and on.best_sum_rate_bps <= on.bound_bps
+    # at the two points the rows make the bound exact (without them: 6 times the value)
+    cfg = PAPER.replace(**two)
+    point = np.stack([pos, pos], axis=1)
+    exact = evaluate_snapshot(pos, ues, demand, cfg).sum_rate_bps
+    res = bound_snapshot(ues, demand, 2, cfg, region=point, interference_rows=True)
+    assert exact <= res.bound_bps <= exact * (1 + 1e-5)
+
+
+@pytest.mark.parametrize("name", ["paper", "random_los", "constant", "idle", "mean"])
+def test_step7_a_cell_bounds_the_interference_of_each_of_its_points(name):
+    """The least power of a cell (farthest point, worst lobe, worst LoS end and shadowing,
+    the MAP's fading) is below what a MAP at any of its points delivers to each UE."""
+    cfg = {**DRAW_CONFIGS, "idle": IDLE, "mean": CONFIGS["max_snr"]}[name]
+    rng = np.random.default_rng(3)
+    ues, demand = _snapshot(4, 6, spread_m=90.0)
+    draws = None if name == "mean" else bound_mod._as_draws(_draws(cfg, 7, 6, 2), 6, 2)
+    prob = bound_mod._Problem(cfg, _u3(ues), demand, np.repeat(ZONE[None], 2, 0), 2, draws)
+    lo = rng.uniform(ZONE[0], ZONE[1] - [30, 30, 30], (60, 3))
+    lo[:20, 2] = 10.0  # low cells: short links, the cone's edge inside the cell
+    hi = lo + rng.uniform(0, 30, (60, 3))
+    grp = rng.integers(0, 2, 60)
+    inr_lb = prob.interference_lb(lo, hi, grp)
+    assert np.all(inr_lb >= 0)
+    for c in range(60):
+        for pt in rng.uniform(lo[c], hi[c], (5, 3)):
+            got = _received_inr(cfg, pt, _u3(ues), draws, int(grp[c]))
+            assert np.all(inr_lb[:, c] <= got * (1 + 1e-9)), (c, pt)
+
+
+@settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 10**6),
+    k=st.integers(2, 6),
+    m=st.integers(2, 3),
+    half_m=st.sampled_from([0.5, 3.0, 15.0]),
+    name=st.sampled_from(["paper", "idle", "shared"]),
+)
+def test_bound_with_interference_rows_is_above_every_placement_in_small_boxes(
+    seed, k, m, half_m, name
+):
+    """Boxes of a few metres around random MAP positions near the UEs, where the rows bind:
+    the bound stays above random placements in the boxes, with and without draws."""
+    cfg = {"paper": PAPER, "idle": IDLE, "shared": CONFIGS["shared"]}[name]
+    ues, demand = _snapshot(seed, k, spread_m=30.0)
+    rng = np.random.default_rng(seed)
+    centre = np.concatenate([ues[rng.integers(0, k, m)], rng.uniform(12, 40, (m, 1))], 1)
+    region = np.stack([np.clip(centre - half_m, ZONE[0], ZONE[1]),
+                       np.clip(centre + half_m, ZONE[0], ZONE[1])], axis=1)  # fmt: skip
+    tried = rng.uniform(region[:, 0], region[:, 1], (60, m, 3))
+    kw = dict(region=region, max_programmes=3, gap_target=0.0, interference_rows=True)
+    res = bound_snapshot(ues, demand, m, cfg, **kw)
+    mean = [evaluate_snapshot(x, ues, demand, cfg).sum_rate_bps for x in tried]
+    assert max(mean) <= res.bound_bps
+    draws = _draws(cfg, seed, k, m)
+    res = bound_snapshot(ues, demand, m, cfg, draws=draws, **kw)
+    assert np.all(_realised(cfg, tried, ues, demand, draws).sum_rate_bps <= res.bound_bps)
+
+
 # -- tightness where the relaxation is exact ---------------------------------------------
 def test_exact_at_a_point_region_with_one_map():
     """One MAP at a fixed point, K <= capacity: only rounding margins separate the two."""
@@ -305,12 +416,14 @@ def test_env_sum_rate_is_evaluate_with_the_slots_draws():
     k=st.integers(1, 6),
     m=st.integers(1, 3),
     name=st.sampled_from(sorted(DRAW_CONFIGS)),
+    rows=st.booleans(),
 )
-def test_bound_with_draws_is_above_every_random_placement(seed, k, m, name):
+def test_bound_with_draws_is_above_every_random_placement(seed, k, m, name, rows):
     cfg = DRAW_CONFIGS[name]
     ues, demand = _snapshot(seed, k)
     draws = _draws(cfg, seed, k, m)
-    res = bound_snapshot(ues, demand, m, cfg, draws=draws, time_budget_s=0.3, gap_target=0.0)
+    res = bound_snapshot(ues, demand, m, cfg, draws=draws, time_budget_s=0.3, gap_target=0.0,
+                         interference_rows=rows)  # fmt: skip
     rng = np.random.default_rng(seed)
     low = _random_placements(rng, 40, m, ZONE[0], [200, 200, 40])
     anywhere = _random_placements(rng, 40, m, ZONE[0], ZONE[1])
@@ -476,11 +589,13 @@ def test_episode_bound_is_consistent():
 @pytest.mark.slow
 def test_episode_bound_is_above_every_planners_sum_rate():
     """U(t) >= R(t) of hover, random, centralized (tau_c = 1) and the receding horizon in
-    every bounded slot: 2 seeds x 20 slots of the paper's (3, 25) moving scenario."""
+    every bounded slot: 2 seeds x 20 slots of the paper's (3, 25) moving scenario (seed 0
+    with the interference rows of step 7, seed 1 without)."""
     planners = [HoverPlanner(), RandomPlanner(), CentralizedPlanner(tau_c=1), _Dash()]
     planners.append(RecedingHorizonPlanner(horizon=3, max_cpu_time_s=0.5))
     for seed in (0, 1):
-        ep = bound_episode(MOVING, seed, 40, slots=20, time_budget_s=0.3)
+        ep = bound_episode(MOVING, seed, 40, slots=20, time_budget_s=0.3,
+                           interference_rows=seed == 0)  # fmt: skip
         for planner in planners:
             rate = rollout(planner, MOVING, seed, 40).sum_rate_bps[ep.slots]
             assert np.all(rate <= ep.bound_bps), (planner.name, seed, rate / ep.bound_bps)
