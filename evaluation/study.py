@@ -93,6 +93,7 @@ _NAMED.update(seed=mv.Integer(0), preset=mv.Options(PRESETS), speeds=mv.Vector(N
 _NAMED.update(policy=_POLICY, policies=mv.Vector(None, _POLICY), figures=_FigureList())
 _NAMED.update(jobs=mv.AnyOf(mv.Integer(1), mv.Options((-1,))), path=_PATH)
 _NAMED["optional_path"] = mv.Optional(_PATH)
+_NAMED["bound_slots"] = mv.Integer(0, MAX_SLOTS)  # 0: no certified bound
 
 
 def _default(value: Any) -> Any:
@@ -274,8 +275,11 @@ def plan(s: StudySettings) -> list[Experiment]:
     return out
 
 
-def _estimate(experiments: Sequence[Experiment], root: Path, jobs: int) -> dict[str, Any]:
-    """Runs still to compute, their CPU seconds, and the wall seconds with ``jobs`` at once."""
+def _estimate(
+    experiments: Sequence[Experiment], root: Path, jobs: int, bound_slots: int = 0
+) -> dict[str, Any]:
+    """Runs still to compute, their CPU seconds (the certified bound's on ``bound_slots`` slots
+    of each run seed not bounded yet included), and the wall seconds with ``jobs`` at once."""
     cpu_s, pending, identities, total, cost = {}, {}, {}, 0, harness.COST_MODEL
     for e in experiments:
         cpu_s[e.name], pending[e.name], sweep = 0.0, 0, root / "sweeps" / e.name
@@ -294,6 +298,11 @@ def _estimate(experiments: Sequence[Experiment], root: Path, jobs: int) -> dict[
             stored = sum(store.run_is_stored(sweep, p, r, identities[p]) for r in ok)
             total, pending[e.name] = total + e.runs, pending[e.name] + e.runs - stored
             cpu_s[e.name] += one * (e.runs - stored)
+        if bound_slots:  # the harness's estimate per bounded slot, for each run seed not stored
+            kept = store.bound_paths(sweep, 0)[1].parent  # listed once, as the runs above
+            done = {q.stem for q in kept.glob("run_*.json")} if kept.is_dir() else set()
+            todo = e.runs - sum(q[4:].isdigit() and int(q[4:]) < e.runs for q in done)
+            cpu_s[e.name] += todo * min(bound_slots, e.steps) * harness.BOUND_CPU_S_PER_SLOT
     parallel = harness.cores() if jobs == -1 else min(jobs, harness.cores())
     wall = cost.reproduce_start_s  # one experiment at a time: a small one fills few cores
     wall += sum(c / max(1, min(parallel, pending[n] or 1)) + cost.sweep_s for n, c in cpu_s.items())
@@ -479,8 +488,21 @@ def _planner_rows(sm: harness.Summary, pols: Sequence[str], **more: Any) -> list
         row = {**dataclasses.asdict(sc), "planner": label(p), "policy": p, "steps": sm.steps}
         row["worst_run_sum_rate_mbps"] = min(sc.per_run_sum_rate_mbps)
         row["mbit_per_j"] = None if sc.bits_per_joule is None else sc.bits_per_joule / BITS_PER_MBIT
+        row["bound_pct"] = _bound_pct(sc.bound_share, sc.bound_share_low, sc.bound_share_high)
         rows.append({**row, **more})
     return rows
+
+
+def _bound_pct(share: float | None, low: float | None, high: float | None) -> str | None:
+    """A planner's share of the certified bound U(t) as "93.1 [92.8, 93.4]" (percent, its 95 %
+    interval); None where the sweep bounded no slot."""
+    if share is None:
+        return None
+    return (
+        f"{100 * share:.1f} [{100 * low:.1f}, {100 * high:.1f}]"
+        if low is not None
+        else f"{100 * share:.1f}"
+    )
 
 
 def _fig_planners_table(f, s, exps, done, fig_dir):
@@ -502,6 +524,7 @@ def _fig_grid(f, s, exps, done, fig_dir):
                 {**r, "ratio_to_centralized": r["sum_rate_mbps"] / base if base > 0 else None}
             )
         md_row = {**at, "demand": _gbps(sm.policies[ref].demand_mbps)}  # the cells in Gbps
+        md_row["bound"] = _gbps(sm.bound.bound_mbps) if sm.bound and sm.bound.available else None
         md_row["ratio"] = sm.policies[da].sum_rate_mbps / base if base > 0 else math.nan
         md_row.update({f"m{i}": _gbps(r["sum_rate_mbps"]) for i, r in enumerate(mine)})
         md_rows.append({**md_row, **{f"c{i}": _gbps(r["ci95_mbps"]) for i, r in enumerate(mine)}})
@@ -814,7 +837,7 @@ def estimate(study: str, s: StudySettings, out_dir: str | os.PathLike) -> dict[s
     out, est, text, rob = as_path("out_dir", out_dir), {}, [], _decl(study) is ROB
     why = _robustness_check(s) if rob else check(s)  # check: None, or a ValueError
     for side, (ss, root) in (_sides(s, out) if rob else {"": (s, out)}).items():
-        e = est[side] = _estimate(plan(ss), root, ss.jobs)
+        e = est[side] = _estimate(plan(ss), root, ss.jobs, ss.bound_slots)
         text += [_say("side", side=side, root=root)] if side else []
         for x in plan(ss):
             cpu = harness.format_duration(e["per_experiment_cpu_s"][x.name])
@@ -870,7 +893,7 @@ def _reproduce(s, out: Path, root: Path | None, progress: bool, command: str, sa
     r = StudyResult(out, s, root=root, plan=plan(s))
     for e in r.plan:  # a link planted at sweeps/ or sweeps/<name>: refused up front
         make_directory(r.sweep_dir(e.name), root=root)
-    est = r.estimate = _estimate(r.plan, root, s.jobs)
+    est = r.estimate = _estimate(r.plan, root, s.jobs, s.bound_slots)
     say(_say("start", sweeps=len(r.plan), **est, **_took(est)))
 
     def draw(ready: Callable[[list[Experiment]], bool]) -> None:
@@ -889,8 +912,7 @@ def _reproduce(s, out: Path, root: Path | None, progress: bool, command: str, sa
         say(_say("sweep", **dataclasses.asdict(e), planners=len(e.policies)))
         sweep_dir = make_directory(r.sweep_dir(e.name), root=root)  # checked again just before
         kw = dict(runs=e.runs, steps=e.steps, seed=e.seed, out_dir=sweep_dir, jobs=s.jobs)
-        # no certified bound yet in the studies' tables (issue 24): none computed for them
-        kw.update(progress=progress, plots=False, write_root=root, bound_slots=0)
+        kw.update(progress=progress, plots=False, write_root=root, bound_slots=s.bound_slots)
         r.summaries[e.name] = harness.run_sweep(e.config, list(e.policies), **kw)
         r.wall_s[e.name] = time.perf_counter() - t0
         draw(lambda exps: bool(exps) and all(x.name in r.summaries for x in exps))
@@ -982,6 +1004,8 @@ class Side:
     grid: dict[tuple[int, int, float], dict[str, np.ndarray]]
     demand_mbps: float = math.nan
     config: dict[str, Any] = field(default_factory=dict)
+    bound_pct: dict[str, str | None] = field(default_factory=dict)
+    """Per planner its share of the certified bound U(t) on the long runs (None: not bounded)."""
 
     def rate(self, p: str) -> np.ndarray:  # (N,) time-averaged sum-rate of each run
         return self.planners[p]["rate"].mean(axis=1)
@@ -1005,7 +1029,9 @@ def _side(r: StudyResult) -> Side:
         cell = {p: np.asarray(x.per_run_sum_rate_mbps) for p, x in scores}
         grid[(e.maps, e.ues, e.speed_mps)] = cell
     demand = next(iter(long.policies.values())).demand_mbps
-    return Side(r.settings.preset, planners, grid, demand, store.config_to_json(long.config))
+    bound = {p: _bound_pct(x.bound_share, x.bound_share_low, x.bound_share_high)
+             for p, x in long.policies.items()}  # fmt: skip
+    return Side(r.settings.preset, planners, grid, demand, store.config_to_json(long.config), bound)
 
 
 def ranking(side: Side) -> list[str]:
@@ -1283,6 +1309,7 @@ class _Compare:
             row = {"planner": label(p), "policy": p, "ratio": "", "mbs": ""}
             for n, x in self.sides.items():
                 row[n], row[f"{n}_rank"] = "not run", ""
+                row[f"{n}_bound"] = x.bound_pct.get(p) or "n/a"
                 if p in x.planners:
                     row[n], row[f"{n}_rank"] = _iv(interval(x.rate(p))), rank[n].index(p) + 1
             if p in self.common:

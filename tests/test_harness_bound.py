@@ -21,6 +21,7 @@ from evaluation.harness import (
 )
 from evaluation.store import load_run
 from mapopt import ScenarioConfig
+from mapopt.units import BPS_PER_GBPS, BPS_PER_MBPS
 
 # small (a 100 m x 100 m x 60 m zone, 12 UEs), moving UEs: slots differ, some are not proven
 CFG = ScenarioConfig(area_size_m=100.0, max_altitude_m=60.0, n_ues=12).replace(
@@ -116,8 +117,10 @@ def test_the_figure_draws_the_bound(bounded):
     lines = [ln for ax in fig.axes for ln in ax.get_lines() if ln.get_label() == plots.BOUND_LABEL]
     assert len(lines) == 1
     np.testing.assert_array_equal(lines[0].get_xdata(), b.slots)
-    np.testing.assert_allclose(lines[0].get_ydata(), b.slot_bound_mbps)
-    u = np.stack([b.per_run[r]["bound_bps"] for r in range(RUNS)]) / 1e6
+    # drawn in Gbps, the figure's unit for sum-rates (stored in Mbps)
+    drawn_gbps = np.asarray(b.slot_bound_mbps) * BPS_PER_MBPS / BPS_PER_GBPS
+    np.testing.assert_allclose(lines[0].get_ydata(), drawn_gbps)
+    u = np.stack([b.per_run[r]["bound_bps"] for r in range(RUNS)]) / BPS_PER_MBPS
     np.testing.assert_allclose(b.slot_bound_mbps, u.mean(axis=0))
     with pytest.raises(ValueError, match=r"bound\[1\]"):
         plots.sum_rate_figure(summary.per_slot, RUNS, CFG, (b.slots, b.slot_bound_mbps[:-1]))

@@ -17,7 +17,7 @@ import pytest
 
 from baselines.receding_horizon import SCALE_OPTIONS
 from evaluation import cli, study
-from evaluation.harness import COST_MODEL, CostModel
+from evaluation.harness import BOUND_CPU_S_PER_SLOT, COST_MODEL, CostModel
 from evaluation.policies import PolicySpec, parse_policy
 from evaluation.stats import FAILS, HOLDS, UNSEPARATED
 from evaluation.store import load_run, loads_json, run_paths
@@ -336,13 +336,19 @@ def test_full_plan_has_the_papers_sizes_and_an_estimate(full_estimate, tmp_path)
 
 
 def test_the_estimate_prices_each_run_with_the_cost_model(tmp_path):
-    """The estimate's CPU seconds are the harness's cost model over the planned runs."""
+    """The estimate's CPU seconds are the harness's cost model over the planned runs, plus the
+    certified bound's per bounded slot of each run seed (none when ``bound_slots=0``)."""
     s = TINY.replace(figures=("scale",))
     est = study.estimate("reproduce", s, tmp_path)
     policies = ("hover", "centralized", s.da_policy, s.scale_rh_policy)
     cost = sum(COST_MODEL.run_cpu_s(p, 2, 12, 4, 0.8, False) for p in policies)
-    assert est["per_experiment_cpu_s"]["scale-M2-K12"] == pytest.approx(s.scale_runs * cost)
+    bound = min(s.bound_slots, 4) * BOUND_CPU_S_PER_SLOT
+    assert s.bound_slots > 0
+    scale = est["per_experiment_cpu_s"]["scale-M2-K12"]
+    assert scale == pytest.approx(s.scale_runs * (cost + bound))
     assert est["runs_total"] == est["runs_pending"] == len(policies) * s.scale_runs
+    unbounded = study.estimate("reproduce", s.replace(bound_slots=0), tmp_path)
+    assert unbounded["per_experiment_cpu_s"]["scale-M2-K12"] == pytest.approx(s.scale_runs * cost)
 
 
 @pytest.mark.parametrize(
