@@ -47,7 +47,7 @@ from mapopt import validation as v
 from mapopt.config import MAX_SLOTS, ScenarioConfig
 from mapopt.energy import RotaryWingConfig, slot_energy_j
 from mapopt.env.core import env_bytes
-from mapopt.planning import Planner, Rollout, rollout
+from mapopt.planning import Planner, Rollout, episode_future_bytes, rollout
 from mapopt.storage import as_path, make_directory
 from mapopt.units import BITS_PER_MBIT, BPS_PER_GBPS, BPS_PER_MBPS, J_PER_KJ, MS_PER_S
 from mapopt.validation import available_memory_bytes, validate
@@ -81,7 +81,8 @@ _RANKING = _TABLE["ranking"]
 TABLE_UNITS = {"Gbps": ("_mbps", BPS_PER_GBPS / BPS_PER_MBPS), "Mbit/J": ("bits_per_joule",
                BITS_PER_MBIT)}  # fmt: skip
 TABLE_HELP = "\n".join([_TABLE["title"], *_LINES, *("  " + t for t in _RANKING["help"]),
-                        *("  " + t for t in _TABLE["bound"]["help"])])  # fmt: skip
+                        *("  " + t for t in _TABLE["bound"]["help"]),
+                        *("  " + t for t in _TABLE["deadline"]["help"])])  # fmt: skip
 """The description of :meth:`Summary.table`'s columns (``mapopt compare --help``)."""
 PARENT_POLL_S = 0.5  # how often a local worker checks that its parent is alive
 RAY_WATCH_POLL_S = 0.5  # how often the Ray watchdog notes the processes of its Ray instance
@@ -196,6 +197,7 @@ def _task(job: _Sweep, policy: str, run: int) -> tuple[dict[str, Any], dict[str,
               "sum_rate_mbps": float(out.sum_rate_bps.mean()) / BPS_PER_MBPS,
               "served_fraction": float(out.sum_rate_bps.sum()) / demand if demand > 0 else None,
               "violations": int(out.violations.sum()), "failures": out.failures,
+              "deadline_hits": out.deadline_hits,
               "decision_ms_mean": float(out.decision_s.mean()) * MS_PER_S, "wall_s": wall,
               "planner": str(getattr(planner, "name", policy)),
               "planner_identity": planner_identity(planner)}  # fmt: skip
@@ -329,6 +331,7 @@ def _score(
     per_run, per_run_kj = rate.mean(axis=1), map_kj.mean(axis=1)
     served = [rec["served_fraction"] for rec in records if rec["served_fraction"] is not None]
     failures = [rec["failures"] for rec in records if rec.get("failures") is not None]
+    hits = [rec["deadline_hits"] for rec in records if rec.get("deadline_hits") is not None]
     scores = Scores(
         sum_rate_mbps=float(per_run.mean()), ci95_mbps=ci(per_run),
         served_fraction=float(np.mean(served)) if served else None, load=float(load.mean()),
@@ -344,6 +347,7 @@ def _score(
         per_run_sum_rate_mbps=tuple(per_run.tolist()),
         energy_by_map_kj=tuple(map_kj.mean(axis=0).tolist()),
         **_bound_share(runs, bound, seed),
+        deadline_hits=int(sum(hits)) if hits else None,
     )  # fmt: skip
     slot_j = energy_j.sum(axis=2)  # (N, T): all MAPs together
     # per_slot.csv's columns, then the figures' bands and demand bound
@@ -556,8 +560,11 @@ class Summary:
         rows = [line.format(name, *(text(name, s, c) for c in cols))
                 for name, s in self.policies.items()]  # fmt: skip
         bound = [] if self.bound is None else [_bound_line(self.bound)]  # under the rows
+        cut = [_TABLE["deadline"]["line"].format(policy=name, hits=s.deadline_hits,
+                                                 decisions=s.runs * self.steps)
+               for name, s in self.policies.items() if s.deadline_hits]  # fmt: skip
         return "\n".join([_RANKING["reference"].format(reference=ref, why=why), head,
-                          "-" * len(head), *rows, *bound, *_ranking_lines(rank)])  # fmt: skip
+                          "-" * len(head), *rows, *bound, *cut, *_ranking_lines(rank)])  # fmt: skip
 
 
 def _bound_line(b: BoundSummary) -> str:
@@ -949,10 +956,12 @@ class CostModel(v.Validated):
                 growth = (tau_c / 10) ** self.centralized_replan_exponent
                 later = min(far, self.centralized_replan_s_per_map_at_10 * growth)
             return seconds + maps * (far + (math.ceil(steps / tau_c) - 1) * later)
-        if spec.name == "receding-horizon":
+        if spec.name in ("receding-horizon", "clairvoyant"):  # the same NLP, its own defaults
+            from baselines.receding_horizon import CLAIRVOYANT_DEFAULTS
             from baselines.receding_horizon import RecedingHorizonSettings as defaults
 
-            horizon = int(opts.get("horizon", defaults.horizon))
+            own = CLAIRVOYANT_DEFAULTS if spec.name == "clairvoyant" else {}
+            horizon = int(opts.get("horizon", own.get("horizon", defaults.horizon)))
             every = max(1, int(opts.get("replan_every", defaults.replan_every)))
             groups = opts.get("max_ue_groups", defaults.max_ue_groups)
             columns = ues if groups is None else min(ues, int(groups))
@@ -992,12 +1001,19 @@ RH_BYTES_PER_UE_MAP_STEP = 230_000  # receding horizon's NLP (3.4 MB per UE at M
 CENTRALIZED_BYTES_PER_UE = 8_000  # centralized clustering and path search (at K = 10^4)
 
 
-def planner_bytes(policy: str, config: ScenarioConfig) -> int:
-    """Working memory of one built and used planner of ``policy`` (kept all the sweep); 0 for
-    those whose memory does not grow with K."""
+def planner_bytes(policy: str, config: ScenarioConfig, steps: int = 1) -> int:
+    """Working memory of one built and used planner of ``policy`` (kept all the sweep; the
+    clairvoyant one also holds the future of its ``steps``-slot episode); 0 for those whose
+    memory does not grow with K."""
     spec, k = parse_policy(policy), config.mobility.max_ues or config.n_ues
     if spec.name == "receding-horizon":
         return RH_BYTES_PER_UE_MAP_STEP * k * config.n_maps * int(spec.options.get("horizon", 5))
+    if spec.name == "clairvoyant":
+        from baselines.receding_horizon import CLAIRVOYANT_DEFAULTS
+
+        horizon = int(spec.options.get("horizon", CLAIRVOYANT_DEFAULTS["horizon"]))
+        nlp = RH_BYTES_PER_UE_MAP_STEP * k * config.n_maps * horizon
+        return nlp + episode_future_bytes(config, steps)
     return CENTRALIZED_BYTES_PER_UE * k if spec.name == "centralized" else 0
 
 
@@ -1059,7 +1075,7 @@ def estimate_sweep(
     # dominate at many MAPs (100 000 MAPs: 671 GiB, refused here, not inside run 0)
     links = ENV_BYTES_PER_LINK * (config.n_maps + 1) * k
     episode = max(links, env_bytes(config, 1)) + 2 * stored
-    episode += sum(planner_bytes(p, config) for p in policies)
+    episode += sum(planner_bytes(p, config, steps) for p in policies)
     driver = PROCESS_BYTES + (runs + len(policies)) * stored
     workers = episode if in_process else parallel * (PROCESS_BYTES + episode)
     cpu = sum(_run_cpu_s(config, p, steps) for p in policies) * runs

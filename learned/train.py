@@ -202,8 +202,14 @@ DEFAULT_ROLLOUT_BLOCK = 8
 
 
 def derived_seed(seed: int, stream: int, index: int = 0, *more: int) -> int:
-    """A 63-bit seed for one purpose, independent across ``(stream, index, *more)``."""
-    entropy = [seed, stream, index, *more]
+    """A 63-bit seed for one purpose, independent across ``(stream, index, *more)`` (each a
+    non-negative integer).
+
+    >>> derived_seed(0, 1) == derived_seed(0, 1) != derived_seed(0, 2)
+    True
+    """
+    entropy = [validate(n, x, Integer(0)) for n, x in (("seed", seed), ("stream", stream),
+               ("index", index), *((f"more[{i}]", x) for i, x in enumerate(more)))]  # fmt: skip
     return int(np.random.SeedSequence(entropy).generate_state(1, np.uint64)[0] >> 1)
 
 

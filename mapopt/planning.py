@@ -240,6 +240,10 @@ class Rollout:
     """(T, M) training rewards, for reference."""
     failures: int | None
     """The planner's ``stats["failures"]`` at the end (see :func:`planner_failures`)."""
+    deadline_hits: int | None = None
+    """Slots where the planner's own per-slot deadline cut its work (its
+    ``stats["deadline_hits"]`` at the end; None: it keeps no such count). Those slots' moves
+    depend on the machine's load."""
 
     @property
     def mean_sum_rate_bps(self) -> float:
@@ -269,10 +273,22 @@ def planner_failures(planner: Any) -> int | None:
     ``stats["failures"]`` (or ``"solver_failures"``) may be a count or a
     sequence of failures.
     """
+    return planner_count(planner, "failures", "solver_failures")
+
+
+def planner_count(planner: Any, *keys: str) -> int | None:
+    """The first of ``keys`` in ``planner.stats`` as a count (a sequence counts its items);
+    None if the planner keeps none of them.
+
+    >>> class P:
+    ...     stats = {"deadline_hits": 2}
+    >>> planner_count(P(), "deadline_hits"), planner_count(P(), "failures")
+    (2, None)
+    """
     stats = getattr(planner, "stats", None)
     if not isinstance(stats, Mapping):
         return None
-    for key in ("failures", "solver_failures"):
+    for key in keys:
         if key in stats:
             value = stats[key]
             if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
@@ -477,4 +493,5 @@ def rollout(
         ue_mask=ue_mask,
         rewards=rewards,
         failures=planner_failures(planner),
+        deadline_hits=planner_count(planner, "deadline_hits"),
     )

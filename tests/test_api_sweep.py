@@ -85,6 +85,7 @@ NOT_SWEPT: dict[str, str] = {
     "mapopt.network.NetworkState": _RECORD,
     "mapopt.network.ChannelDraws": _RECORD,
     "mapopt.planning.Rollout": _RECORD,
+    "mapopt.planning.EpisodeFuture": _RECORD,  # made by episode_future, which is swept
     "mapopt.scenario.UEPopulation": _RECORD,
     "learned.train.TrainResult": _RECORD,
     "evaluation.stats.Interval": _RECORD,
@@ -597,6 +598,7 @@ MODULE_SAMPLES: dict[str, dict[str, Callable[[], Any]]] = {
 #: Whole calls where the per-name samples do not fit (qualified name -> {param: factory}).
 CALL_SAMPLES: dict[str, dict[str, Callable[[], Any]]] = {
     "mapopt.validation.as_demands": {"value": lambda: np.full(6, 1e8)},
+    "learned.train.derived_seed": {"stream": _const(1)},
     # gae's gamma is a discount in [0, 1], not the ABG model's exponent of SAMPLES
     "learned.ppo.gae": {"gamma": _const(0.6), "lam": _const(0.95)},
     "evaluation.stats.at_least": {"low": _const(1.02), "high": _const(1.04), "target": _const(1.0)},

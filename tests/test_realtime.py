@@ -96,6 +96,30 @@ def test_a_tiny_deadline_still_flies_feasible_moves_and_counts_every_slot(deadli
     assert set(planner.stats["choice"]) <= {"target", "hover"}
     assert planner.stats["failures"] == 0  # the deadline is not a solver failure
     assert np.abs(np.diff(run.map_positions_m, axis=0)).max() > 0  # it flies, not only hovers
+    assert run.deadline_hits == 6  # the rollout record says so
+
+
+def test_a_sweep_stores_and_reports_the_deadline_hits(tmp_path):
+    """Each run record carries the planner's deadline hits, the scores sum them, and the
+    compare table says under its rows which planner's deadline cut how many decisions."""
+    from evaluation.harness import run_sweep
+    from evaluation.store import read_run
+
+    cfg = ScenarioConfig().replace(**MOVING)
+    cut = "receding-horizon:horizon=2,n_random_starts=0,deadline_s=1e-06"
+    policies = ["hover", cut, "receding-horizon:horizon=2,n_random_starts=0,deadline_s=inf"]
+    kw = dict(runs=2, steps=3, seed=0, jobs=1, progress=False, plots=False, bound_slots=0)
+    summary = run_sweep(cfg, policies, out_dir=tmp_path, **kw)
+    records = [read_run(tmp_path, cut, r)[0] for r in range(2)]
+    assert [r["deadline_hits"] for r in records] == [3, 3]
+    assert read_run(tmp_path, "hover", 0)[0]["deadline_hits"] is None  # keeps no such count
+    assert summary.policies[cut].deadline_hits == 6
+    assert summary.policies[policies[2]].deadline_hits == 0
+    lines = [ln for ln in summary.table().splitlines() if "per-slot deadline cut" in ln]
+    assert lines == [
+        f"{cut}: its per-slot deadline cut 6 of 6 decisions (those moves depend"
+        " on the machine's load; deadline_s=inf gives the same moves on any machine)"
+    ]
 
 
 def test_a_tiny_deadline_at_a_grouped_size_keeps_the_constraints():

@@ -92,6 +92,7 @@ FIELDS = sorted(
         "served_fraction",
         "violations",
         "failures",
+        "deadline_hits",
         "decision_ms_mean",
         "wall_s",
         "planner",
