@@ -505,6 +505,13 @@ def _check_supported(cfg: ScenarioConfig, with_draws: bool) -> None:
             "'al_hourani' for bound_snapshot (the TR 36.777 laws' interval bounds over a "
             "cell are not written yet)",
         )
+    if cfg.link.los_mode == "geometry":
+        raise invalid(
+            "config.link.los_mode",
+            cfg.link.los_mode,
+            "'mean' or 'random' for bound_snapshot (with 'geometry' a link's LoS state is set "
+            "by the city's buildings, which the cells' interval bounds do not model yet)",
+        )
     correlation = cfg.link.shadowing_correlation
     if with_draws and correlation != "independent":
         raise invalid(

@@ -1,6 +1,7 @@
 """Time of mapopt.city.los_mask for 20 MAPs x 1000 UEs (20 000 links) on one core.
 
 python3 benchmarks/city_los.py [--repeats 30] [--backends numba numpy]
+python3 benchmarks/city_los.py --env [--rounds 7] [--steps 200]
 
 For each environment (ITU-R P.1410's generated city, seed 0) over a 200 m and a 1000 m
 square: 20 MAPs uniform over the area at altitudes uniform in [10, 120] m (the zone of
@@ -9,6 +10,14 @@ square: 20 MAPs uniform over the area at altitudes uniform in [10, 120] m (the z
 ``--repeats`` calls (after one warm-up call, which compiles or loads the numba kernel) in
 ms and the median's ratio to issue 26's 5 ms target. Threads are limited to one before
 numpy and numba load. Compare only numbers of one run: the machine's load moves them.
+
+``--env``: the environment's batched step instead, at (M, K) = (3, 25) and 256
+environments, the ``paper`` preset against the ``city`` preset (the same with the generated
+city: LoS by geometry, MAP moves checked against the buildings), each also with moving UEs
+(group random waypoint: every UE step checked too). The configurations are timed in
+alternation, ``--rounds`` times (one reset, 10 warm-up steps, then ``--steps`` timed steps
+of seeded random moves each); it prints the median agent-steps per second of each and the
+city's ratio to the paper's, against issue 26's target of at least 0.5.
 """
 
 from __future__ import annotations
@@ -26,6 +35,8 @@ import numpy as np  # noqa: E402
 from mapopt.city import CITY_ENVIRONMENTS, generate_city, inside_buildings, los_mask  # noqa: E402
 
 TARGET_MS = 5.0
+#: Issue 26: the city preset's environment step keeps at least this share of the paper's.
+TARGET_ENV_RATIO = 0.5
 
 
 def links(city, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -39,11 +50,60 @@ def links(city, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     return maps[:, None, :], ues[None, :, :]
 
 
+def env_rate(config, num_envs: int, steps: int) -> float:
+    """Agent-steps per second of one timed stretch of ``VectorEnv(config, num_envs)``."""
+    from mapopt.env import VectorEnv
+
+    env = VectorEnv(config, num_envs=num_envs)
+    env.reset(seed=0)
+    moves = np.random.default_rng(0).integers(0, 7, (steps + 10, num_envs, config.n_maps))
+    for action in moves[:10]:  # warm-up: the numba kernels, the caches
+        env.step(action)
+    start = time.perf_counter()
+    for action in moves[10:]:
+        env.step(action)
+    return steps * num_envs * config.n_maps / (time.perf_counter() - start)
+
+
+def bench_env(rounds: int, steps: int, num_envs: int = 256) -> None:
+    from mapopt import ScenarioConfig
+
+    moving = {"mobility.model": "group_random_waypoint"}
+    configs = {
+        "paper": ScenarioConfig.preset("paper"),
+        "city": ScenarioConfig.preset("city"),
+        "paper, moving UEs": ScenarioConfig.preset("paper").replace(**moving),
+        "city, moving UEs": ScenarioConfig.preset("city").replace(**moving),
+    }
+    rates: dict[str, list[float]] = {name: [] for name in configs}
+    for _ in range(rounds):
+        for name, cfg in configs.items():
+            rates[name].append(env_rate(cfg, num_envs, steps))
+    median = {name: float(np.median(r)) for name, r in rates.items()}
+    print(
+        f"VectorEnv step, (M, K) = (3, 25), num_envs = {num_envs}, {steps} steps, "
+        f"median of {rounds} alternating rounds; load average {os.getloadavg()[0]:.2f}"
+    )
+    for name, rate in median.items():
+        step_ms = 1e3 * num_envs * 3 / rate
+        print(f"{name:18s} {rate:10.0f} agent-steps/s ({step_ms:6.2f} ms per batched step)")
+    for base, city in (("paper", "city"), ("paper, moving UEs", "city, moving UEs")):
+        ratio = median[city] / median[base]
+        verdict = "meets" if ratio >= TARGET_ENV_RATIO else "misses"
+        print(f"{city} / {base}: {ratio:.3f} ({verdict} the target >= {TARGET_ENV_RATIO:g})")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=30)
     parser.add_argument("--backends", nargs="+", default=["numba", "numpy"])
+    parser.add_argument("--env", action="store_true", help="the environment step instead")
+    parser.add_argument("--rounds", type=int, default=7, help="alternations of --env")
+    parser.add_argument("--steps", type=int, default=200, help="timed steps per --env round")
     args = parser.parse_args()
+    if args.env:
+        bench_env(args.rounds, args.steps)
+        return
     print(f"load average {os.getloadavg()[0]:.2f}; {args.repeats} calls each")
     print(
         f"{'environment':12s} {'area':>6s} {'backend':7s} {'median ms':>9s} {'min ms':>7s} "

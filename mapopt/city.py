@@ -6,8 +6,10 @@ a prism. It comes from :func:`generate_city` (ITU-R P.1410's standard city for a
 ``(alpha, beta, gamma)``) or from :func:`read_footprints` (a GeoJSON FeatureCollection, so
 a user can bring a district of their own). :func:`los_mask` says, for a whole batch of
 links at once, whether each segment clears every building; :func:`inside_buildings` says
-whether points lie inside a building. The network model, the environment, the presets and
-the planners do not use this module yet (``docs/city.md``).
+whether points lie inside a building. :func:`scenario_city` is the city of a
+``ScenarioConfig`` (its ``city`` section): the network model decides LoS by it in
+``link.los_mode='geometry'``, the scenario keeps the UEs in its streets and the environment
+the MAPs out of its buildings; the planners do not know of it yet (``docs/city.md``).
 
 Line of sight is decided on the **open interior** of the prisms: a segment is blocked
 exactly when it passes through the inside of some building (footprint interior and below
@@ -34,27 +36,41 @@ True
 
 from __future__ import annotations
 
+import functools
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mapopt.validation import MAX_COORDINATE_M, Integer, Real, as_float_array, invalid, validate
+from mapopt.validation import (
+    MAX_COORDINATE_M,
+    InstanceOf,
+    Integer,
+    Real,
+    as_float_array,
+    invalid,
+    invalid_type,
+    validate,
+)
 
 __all__ = [
     "CITY_ENVIRONMENTS",
     "MAX_BUILDING_HEIGHT_M",
     "MAX_PIECE_VERTICES",
     "MIN_STREET_WIDTH_M",
+    "MAX_REDRAWS",
+    "MIN_FREE_SHARE",
     "City",
     "generate_city",
     "inside_buildings",
     "los_mask",
     "read_footprints",
+    "redraw_inside",
+    "scenario_city",
 ]
 
 #: ITU-R P.1410's statistical parameters of four built-up environments, as Al-Hourani,
@@ -80,6 +96,20 @@ MIN_STREET_WIDTH_M = 1.0
 #: A convex footprint with more vertices than this is split into triangles, so that the
 #: kernel's per-pair arrays stay narrow (one column per half-plane).
 MAX_PIECE_VERTICES = 8
+
+#: Rounds of rejection sampling before a point that keeps falling inside a building is
+#: given up (:func:`redraw_inside`). With at least :data:`MIN_FREE_SHARE` of the ground
+#: free, a point is still inside after all of them with probability under 0.99^10000, about
+#: 2e-44: only a city that leaves (locally) almost no room reaches the limit.
+MAX_REDRAWS = 10_000
+
+#: Least share of the ground where UE clusters are centred (streets), and of the MAPs'
+#: lattice (outside the prisms), that :func:`scenario_city` accepts: below it the rejection
+#: sampling of the deployments would draw on and on, or give up.
+MIN_FREE_SHARE = 0.01
+
+#: Probe points per axis of the deterministic share estimates of :func:`scenario_city`.
+_PROBES_PER_AXIS = 128
 
 
 def _frozen(array: np.ndarray) -> np.ndarray:
@@ -400,7 +430,7 @@ def _building_name(index: int, feature: Any) -> str:
 
 
 def _bad(name: str, reason: str) -> ValueError:
-    return ValueError(f"footprints: {name} is invalid: {reason}")
+    return ValueError(f"source: {name} is invalid: {reason}")
 
 
 def _ring(name: str, ring: Any, area: float) -> np.ndarray:
@@ -465,21 +495,23 @@ def read_footprints(
 
     ``cell_size_m`` sets the acceleration grid; by default about one building per cell.
     """
-    area = float(validate("area_size_m", area_size_m, Real(0, MAX_COORDINATE_M, closed="right")))
+    area = float(validate("area_size_m", area_size_m, Real(1.0, MAX_COORDINATE_M)))
+    if not isinstance(height_key, str) or not height_key:
+        raise invalid_type("height_key", height_key, "a non-empty property name (str)")
     if isinstance(source, str | Path):
         try:
             data = json.loads(Path(source).read_text())
         except OSError as error:
-            raise ValueError(f"footprints: cannot read {str(source)!r}: {error}") from None
+            raise ValueError(f"source: cannot read {str(source)!r}: {error}") from None
         except json.JSONDecodeError as error:
-            raise ValueError(f"footprints: {str(source)!r} is not JSON: {error}") from None
+            raise ValueError(f"source: {str(source)!r} is not JSON: {error}") from None
     else:
         data = source
     if not isinstance(data, Mapping) or data.get("type") != "FeatureCollection":
-        raise ValueError("footprints: must be a GeoJSON FeatureCollection (type FeatureCollection)")
+        raise ValueError("source: must be a GeoJSON FeatureCollection (type FeatureCollection)")
     features = data.get("features")
     if not isinstance(features, Sequence) or isinstance(features, str):
-        raise ValueError("footprints: the FeatureCollection's features must be a list")
+        raise ValueError("source: the FeatureCollection's features must be a list")
     footprints: list[np.ndarray] = []
     heights: list[float] = []
     names: list[str] = []
@@ -500,7 +532,7 @@ def read_footprints(
         props = feature.get("properties")
         height = props.get(height_key) if isinstance(props, Mapping) else None
         if height is None:
-            raise _bad(name, f"no height: properties.{height_key} is missing")
+            raise _bad(name, f"no height: properties[{height_key!r}] is missing (height_key)")
         if not isinstance(height, int | float) or isinstance(height, bool):
             raise _bad(name, f"height {height!r} is not a number")
         if not math.isfinite(height) or not 0 < height <= MAX_BUILDING_HEIGHT_M:
@@ -511,7 +543,7 @@ def read_footprints(
     covered = sum(_area(f) for f in footprints)
     if covered >= area**2:
         raise ValueError(
-            f"footprints: the buildings cover {covered:g} m^2 of the {area**2:g} m^2 area, "
+            f"source: the buildings cover {covered:g} m^2 of the {area**2:g} m^2 area, "
             "leaving no street for the UEs and the MAPs"
         )
     if cell_size_m is None:
@@ -523,6 +555,11 @@ def read_footprints(
 
 
 # -- queries ----------------------------------------------------------------------------
+
+
+def _check_city(city: Any) -> None:
+    if not isinstance(city, City):
+        raise invalid_type("city", city, "a City (generate_city or read_footprints)")
 
 
 def _points(name: str, value: Any) -> np.ndarray:
@@ -562,11 +599,16 @@ def los_mask(city: City, tx_m: Any, rx_m: Any, *, backend: str = "numba") -> np.
     runs the same test as whole-batch arrays, some 10 to 60 times slower (``docs/city.md``),
     and serves as the cross-check of the compiled one.
     """
+    _check_city(city)
     if backend not in ("numba", "numpy"):
         raise invalid("backend", backend, "'numba' or 'numpy'")
     tx = _points("tx_m", tx_m)
     rx = _points("rx_m", rx_m)
-    shape = np.broadcast_shapes(tx.shape[:-1], rx.shape[:-1])
+    try:
+        shape = np.broadcast_shapes(tx.shape[:-1], rx.shape[:-1])
+    except ValueError:
+        why = f"tx_m {tx.shape} and rx_m {rx.shape} must broadcast against each other"
+        raise ValueError(why) from None
     a = np.ascontiguousarray(np.broadcast_to(tx, (*shape, 3)).reshape(-1, 3))
     b = np.ascontiguousarray(np.broadcast_to(rx, (*shape, 3)).reshape(-1, 3))
     if not city.piece_building.size or not a.shape[0]:
@@ -684,6 +726,7 @@ def inside_buildings(city: City, points_m: Any) -> np.ndarray:
     ``points_m`` is ``(..., 2)`` (footprints only: a UE standing in a street is False) or
     ``(..., 3)`` (prisms: also below the roof, so a MAP above a roof is False).
     """
+    _check_city(city)
     arr = as_float_array("points_m", points_m)
     if arr.ndim < 1 or arr.shape[-1] not in (2, 3):
         raise ValueError(f"points_m must have shape (..., 2) or (..., 3), got {arr.shape}")
@@ -702,3 +745,150 @@ def inside_buildings(city: City, points_m: Any) -> np.ndarray:
         ok &= p[:, 2] < city.piece_height_m[piece]
     inside[over[row[ok]]] = True
     return inside.reshape(arr.shape[:-1])
+
+
+# -- the city of a scenario ---------------------------------------------------------------
+
+
+def redraw_inside(
+    city: City,
+    values: np.ndarray,
+    anchors: np.ndarray | float,
+    draw: Callable[[int], np.ndarray],
+    max_rounds: int = MAX_REDRAWS,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rejection sampling: ``values`` (N, D) with every row whose point ``anchors + value``
+    lies inside a building (``D = 2``: a footprint; ``D = 3``: a prism) replaced by fresh
+    rows of ``draw(n)`` ((n, D)), round after round, for at most ``max_rounds`` rounds.
+
+    Returns ``(values, still_inside)``, a new array and the indices of the rows still
+    inside after the last round (empty unless the city leaves next to no room). Only the
+    rows inside are redrawn, in index order, so the result is deterministic for the
+    generator behind ``draw``.
+    """
+    _check_city(city)
+    values = np.array(as_float_array("values", values), dtype=float)
+    if values.ndim != 2 or values.shape[1] not in (2, 3):
+        raise ValueError(f"values must have shape (N, 2) or (N, 3), got {values.shape}")
+    try:
+        anchors = np.broadcast_to(as_float_array("anchors", anchors), values.shape)
+    except ValueError as err:
+        if "anchors" in str(err):
+            raise
+        raise ValueError(f"anchors must broadcast to values' shape {values.shape}") from None
+    if not callable(draw):
+        raise invalid("draw", draw, "a callable draw(n) -> (n, D) array")
+    max_rounds = validate("max_rounds", max_rounds, Integer(0))
+    bad = np.flatnonzero(inside_buildings(city, anchors + values))
+    for _ in range(max_rounds):
+        if not bad.size:
+            break
+        values[bad] = draw(bad.size)
+        bad = bad[inside_buildings(city, anchors[bad] + values[bad])]
+    return values, bad
+
+
+@functools.lru_cache(maxsize=16)
+def _built(model: str, environment: str, seed: int, path: str | None, stamp: Any, area: float):
+    """A city, built once per distinct description (``stamp``: the file's mtime and size)."""
+    if model == "generated":
+        return generate_city(environment, area, seed)
+    return read_footprints(path, area)  # type: ignore[arg-type]
+
+
+@functools.lru_cache(maxsize=64)
+def _checked(key: tuple, room: tuple[float, float, float, float, float]) -> City:
+    """:func:`_built`, checked once per scenario geometry ``room`` (area, cluster radius,
+    step, lowest and highest altitude) by :func:`_check_room`."""
+    city = _built(*key)
+    _check_room(city, *room, key[1] if key[0] == "generated" else None)
+    return city
+
+
+def scenario_city(config: Any) -> City | None:
+    """The city of a ``ScenarioConfig`` (its ``city`` section), or None for ``model='none'``.
+
+    Built once per distinct section and area (cached; a footprints file is read again when
+    its modification time or size changes) and checked to leave room, else ``ValueError``
+    naming the reason:
+
+    * the UEs: at least :data:`MIN_FREE_SHARE` of the square where cluster centres are
+      drawn (``cluster_radius_m`` from the border) must be street;
+    * the MAPs: at least :data:`MIN_FREE_SHARE` of the zone's step lattice (C4's box,
+      where MAPs start; its points on the area's rim left out) must lie outside the
+      prisms.
+
+    Both shares are measured on fixed probe grids, so the verdict is deterministic.
+    """
+    from mapopt.config import ScenarioConfig  # here: the config module imports this one
+
+    validate("config", config, InstanceOf(ScenarioConfig))
+    section = config.city
+    if section.model == "none":
+        return None
+    area = float(config.area_size_m)
+    environment = section.environment or config.map_radio.environment
+    stamp = path = None
+    if section.model == "footprints":
+        path = str(Path(section.footprints_path).resolve())  # the key outlives a chdir
+        try:
+            info = Path(path).stat()
+            stamp = (info.st_mtime_ns, info.st_size)
+        except OSError as error:
+            raise ValueError(
+                f"city.footprints_path={section.footprints_path!r} is invalid: cannot read "
+                f"it ({error.strerror})"
+            ) from None
+    key = (section.model, environment, int(section.seed), path, stamp, area)
+    room = (area, float(config.cluster_radius_m), float(config.step_m))
+    room += (float(config.min_altitude_m), float(config.max_altitude_m))
+    return _checked(key, room)
+
+
+def _describe(city: City, environment: str | None) -> str:
+    what = f"the generated {environment!r} city" if environment else "the footprints' city"
+    return f"{what} ({len(city.heights_m)} buildings, {city.built_up_ratio:.1%} built up)"
+
+
+def _check_room(
+    city: City,
+    area_m: float,
+    r: float,
+    step: float,
+    min_altitude_m: float,
+    max_altitude_m: float,
+    environment: str | None,
+) -> None:
+    n = _PROBES_PER_AXIS
+    side = area_m - 2 * r
+    axis = r + (np.arange(n) + 0.5) * side / n
+    gx, gy = np.meshgrid(axis, axis, indexing="ij")
+    street = 1.0 - float(inside_buildings(city, np.stack([gx, gy], axis=-1)).mean())
+    if street < MIN_FREE_SHARE:
+        raise ValueError(
+            f"city: {_describe(city, environment)} leaves no room for the UEs: "
+            f"{street:.2%} of the square where cluster centres are drawn "
+            f"([{r:g}, {r + side:g}] m squared) is street, under MIN_FREE_SHARE = "
+            f"{MIN_FREE_SHARE:.0%}"
+        )
+    # the zone's step lattice (kinematics.lattice_axes), a subsample of each axis
+    lo = np.array([0.0, 0.0, min_altitude_m])
+    hi = np.array([area_m, area_m, max_altitude_m])
+    axes = []
+    for a in range(3):
+        count = int(np.floor((hi[a] - lo[a]) / step + 1e-9)) + 1
+        pick = np.unique(np.linspace(0, count - 1, min(count, n if a < 2 else 32)).round())
+        axes.append(lo[a] + step * pick)
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+    # the rim x or y in {0, L} is left out: a footprint's wall may run along it (its points
+    # are then outside by the touching rule), but a MAP there has nowhere to fly
+    rim = np.any((grid[..., :2] <= 0.0) | (grid[..., :2] >= area_m), axis=-1)
+    free = 1.0 - float(inside_buildings(city, grid[~rim]).mean()) if (~rim).any() else 1.0
+    if free < MIN_FREE_SHARE:
+        raise ValueError(
+            f"city: {_describe(city, environment)} leaves no room for the MAPs: "
+            f"{free:.2%} of the zone's lattice (altitudes {lo[2]:g} to {hi[2]:g} m, the "
+            f"area's rim left out) lies outside the buildings, under MIN_FREE_SHARE = "
+            f"{MIN_FREE_SHARE:.0%} (the "
+            f"roofs reach {float(city.heights_m.max()) if city.heights_m.size else 0.0:.1f} m)"
+        )

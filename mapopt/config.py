@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from mapopt.city import CITY_ENVIRONMENTS, scenario_city
 from mapopt.validation import (
     MAX_COORDINATE_M,
     MAX_DEMAND_BPS,
@@ -55,7 +56,7 @@ ENVIRONMENT_PRESETS: dict[str, dict[str, float]] = {
 
 ASSOCIATION_RULES = ("coverage_max_snr", "max_snr", "max_rate")
 BANDWIDTH_MODES = ("full", "shared")
-LOS_MODES = ("mean", "random")
+LOS_MODES = ("mean", "random", "geometry")
 SHADOWING_MODES = ("elevation", "constant", "none")
 G2G_LOS_MODELS = ("3gpp_umi", "los", "nlos")
 MOBILITY_MODELS = ("static", "group_random_waypoint")
@@ -71,8 +72,9 @@ AIR_TO_GROUND_MODELS = ("al_hourani", "tr36777_uma_av", "tr36777_umi_av")
 TR36777_MIN_HEIGHT_M = 22.5
 #: Highest aerial-node height of the TR 36.777 Annex B aerial models.
 TR36777_MAX_HEIGHT_M = 300.0
+CITY_MODELS = ("none", "generated", "footprints")
 #: Names accepted by :meth:`ScenarioConfig.preset`.
-PRESETS = ("paper", "realistic")
+PRESETS = ("paper", "realistic", "city")
 
 
 # Every reset deploys the MAPs on the zone's step_m lattice (kinematics.lattice_axes), which
@@ -308,7 +310,11 @@ class LinkConfig(_Section):
     """Draw small-scale fading when a generator is given."""
     los_mode: str = "mean"
     """``mean``: the paper's Eq. (2), PL = p PL_LoS + (1 - p) PL_NLoS with a
-    shadowing draw per state; ``random``: a Bernoulli(p) LoS state per link."""
+    shadowing draw per state; ``random``: a Bernoulli(p) LoS state per link;
+    ``geometry``: each MAP link is LoS exactly when its segment clears every building of
+    the city (``city.model``, required; ``mapopt.city.los_mask``), and takes the LoS or
+    the NLoS excess loss and shadowing sigma of ``map_radio.air_to_ground_model``. The
+    MBS links keep the ``mean`` mixture of their ground law in ``geometry``."""
     association_rule: str = "coverage_max_snr"
     """``coverage_max_snr``: a UE inside some MAP's aperture joins the max-SNR
     MAP with room, else the MBS (recommended); ``max_snr``: literal cross-tier
@@ -489,6 +495,52 @@ class RewardConfig(_Section):
     }
 
 
+@dataclass(frozen=True)
+class CityConfig(_Section):
+    """The buildings of the area (issue 26, ``docs/city.md``): none unless configured.
+
+    With a city, UEs are deployed and walk in its streets only and MAPs keep out of its
+    buildings (a move into one is held, a violation as under C4/C5); with
+    ``link.los_mode='geometry'`` it also decides each MAP link's LoS state.
+    """
+
+    model: str = "none"
+    """``none``: open ground, the paper; ``generated``: ITU-R P.1410's standard city of
+    ``environment`` (``mapopt.city.generate_city``: square buildings on a lattice,
+    Rayleigh heights); ``footprints``: the GeoJSON of ``footprints_path``
+    (``mapopt.city.read_footprints``)."""
+    environment: str | None = None
+    """ITU-R P.1410 environment of a generated city, one of
+    ``mapopt.city.CITY_ENVIRONMENTS`` (its alpha, beta, gamma); None takes
+    ``map_radio.environment``, so that the buildings and the LoS / NLoS excess losses
+    describe one kind of place."""
+    seed: int = 0
+    """Seed of a generated city's building heights. The city's own, apart from the run
+    seed: every run of a study flies over the same district, as over the same area (vary
+    it to average over cities)."""
+    footprints_path: str | None = None
+    """GeoJSON FeatureCollection of building footprints for ``model='footprints'``:
+    Polygons in metres in the area's frame ``[0, area_size_m]^2``, a ``height_m``
+    property each; a relative path is read from the working directory."""
+
+    _parameter_constraints = {
+        "model": Options(CITY_MODELS),
+        "environment": Optional(Options(tuple(CITY_ENVIRONMENTS))),
+        "seed": Integer(0, None),
+        "footprints_path": Optional(InstanceOf(str, "a path (a string)")),
+    }
+
+    def _check(self) -> None:
+        if self.model == "footprints" and self.footprints_path is None:
+            raise invalid("footprints_path", None, "a GeoJSON path with model='footprints'")
+        if self.model != "footprints" and self.footprints_path is not None:
+            raise invalid(
+                "footprints_path",
+                self.footprints_path,
+                f"None with model={self.model!r} (only model='footprints' reads it)",
+            )
+
+
 _SECTIONS: dict[str, type[_Section]] = {
     "mbs": MBSConfig,
     "map_radio": MAPRadioConfig,
@@ -497,6 +549,7 @@ _SECTIONS: dict[str, type[_Section]] = {
     "mobility": MobilityConfig,
     "observation": ObservationConfig,
     "reward": RewardConfig,
+    "city": CityConfig,
 }
 """The nested sections of :class:`ScenarioConfig`, by field name."""
 
@@ -553,6 +606,8 @@ class ScenarioConfig(_Section):
     """Agent observations."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """Training reward."""
+    city: CityConfig = field(default_factory=CityConfig)
+    """Buildings of the area (none by default: the paper's open ground)."""
 
     _parameter_constraints = {
         # the sections first: the checks across fields below read them
@@ -620,6 +675,15 @@ class ScenarioConfig(_Section):
                     "(TR 36.777 Annex B aerial models hold for 22.5 m < h <= 300 m)",
                 )
 
+        if self.link.los_mode == "geometry" and self.city.model == "none":
+            raise invalid(
+                "link.los_mode",
+                "geometry",
+                "'mean' or 'random' with city.model='none' (the geometry needs a city)",
+            )
+        # builds the city once (cached) and refuses one whose streets leave no room
+        scenario_city(self)
+
     # -- named presets -------------------------------------------------------
     @classmethod
     def preset(cls, name: str) -> ScenarioConfig:
@@ -629,17 +693,24 @@ class ScenarioConfig(_Section):
         distance-correlated shadowing (``link.shadowing_correlation='distance'``), an
         MBS band shared among its UEs (``mbs.bandwidth_mode='shared'``) and the
         TR 36.777 UMi-AV air-to-ground model, with the MAPs' lowest altitude raised to
-        25 m (the TR's aerial models start above 22.5 m); see docs/model.md.
+        25 m (the TR's aerial models start above 22.5 m); see docs/model.md. ``city`` is
+        the paper's model over ITU-R P.1410's generated city of its own environment
+        (``urban``, city seed 0) with each MAP link's LoS state decided by the buildings
+        (``link.los_mode='geometry'``; docs/city.md).
 
         >>> ScenarioConfig.preset("paper") == ScenarioConfig()
         True
         >>> ScenarioConfig.preset("realistic").map_radio.air_to_ground_model
         'tr36777_umi_av'
+        >>> ScenarioConfig.preset("city").city.model
+        'generated'
         """
         name = validate("preset", name, Options(PRESETS))
         paper = cls()
         if name == "paper":
             return paper
+        if name == "city":
+            return paper.replace(**{"city.model": "generated", "link.los_mode": "geometry"})
         return paper.replace(
             **{
                 "min_altitude_m": 25.0,

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mapopt import channel
+from mapopt.city import los_mask, scenario_city
 from mapopt.config import ScenarioConfig
 from mapopt.units import thermal_noise_dbm
 from mapopt.validation import InstanceOf, validate
@@ -100,6 +101,11 @@ class ChannelDraws:
     """Nakagami-m power gains (Gamma(m, 1/m), mean 1) of each MAP link."""
     fading_mbs: np.ndarray | None = None
     """Nakagami-m power gains of each MBS link."""
+    los_map: np.ndarray | None = None
+    """(B, K, M) bool LoS state of each MAP link, given rather than drawn: in
+    ``los_mode='geometry'`` :meth:`NetworkModel.evaluate` fills it from the city once per
+    slot (its chunks of scenarios then slice it); None: :meth:`NetworkModel.map_links`
+    decides it from the geometry itself. Ignored in the other modes."""
 
 
 def draw_channel(
@@ -277,6 +283,9 @@ class NetworkState:
     """(B, M) L_i(t): fraction of the active UEs served by MAP i."""
     in_aperture: np.ndarray
     """(B, K, M) bool: UE inside MAP i's antenna aperture."""
+    los: np.ndarray | None = None
+    """(B, K, M) bool: MAP link clear of every building, in ``los_mode='geometry'``
+    (:func:`mapopt.city.los_mask` of the positions); None in the other modes."""
 
     @property
     def snr_db(self) -> np.ndarray:
@@ -328,6 +337,16 @@ class NetworkModel:
         #: TR 36.777 scenario of the MAP links ("uma_av", "umi_av"), None for Al-Hourani
         self._tr36777 = None if model == "al_hourani" else model.removeprefix("tr36777_")
         self._bandwidth_modes = cfg.bandwidth_modes
+        #: the buildings of ``config.city`` (:func:`mapopt.city.scenario_city`), None without
+        self.city = scenario_city(cfg)
+        self._geometric = link.los_mode == "geometry"
+
+    def los_state(self, map_pos: np.ndarray, ue_pos: np.ndarray) -> np.ndarray | None:
+        """(B, K, M) bool: which MAP links clear every building (``los_mode='geometry'``),
+        else None. ``map_pos`` (B, M, 3), ``ue_pos`` (B, K, 3)."""
+        if not self._geometric or self.city is None:  # geometry always has a city (config)
+            return None
+        return los_mask(self.city, map_pos[:, None, :, :], ue_pos[:, :, None, :])
 
     # -- link budgets --------------------------------------------------------
     def map_links(
@@ -348,16 +367,25 @@ class NetworkModel:
         np.maximum(dist, self._min_d, out=dist)
         horiz = np.sqrt(horiz_sq)
         elev = channel.elevation_deg(horiz, vert)
+        # one LoS state per link (geometry, or a Bernoulli draw), else Eq. (2)'s mixture
+        geometric = self._geometric
         random_state = draws is not None and draws.los_uniform_map is not None
+        per_link = geometric or random_state
         tr = self._tr36777
         if tr is None:  # Al-Hourani: FSPL plus the excess loss of the LoS state
-            p_los = channel.los_probability(elev, self._a, self._b)
+            if not geometric:
+                p_los = channel.los_probability(elev, self._a, self._b)
             los_db, nlos_db = self._eta_los, self._eta_nlos
         else:  # TR 36.777 Annex B: the whole loss of each state, the MAP the aerial node
             height = map_pos[:, None, :, 2]  # (B, 1, M) MAP altitude above the ground
-            p_los = channel.aerial_los_probability(horiz, height, tr)
+            if not geometric:
+                p_los = channel.aerial_los_probability(horiz, height, tr)
             los_db, nlos_db = channel.aerial_path_loss_db(dist, height, radio.carrier_hz, tr)
-        if random_state:  # a Bernoulli(p) LoS state per link
+        if geometric:  # the buildings decide: LoS exactly when the segment clears them
+            given = None if draws is None else draws.los_map
+            los = self.los_state(map_pos, ue_pos) if given is None else given
+            excess = np.where(los, los_db, nlos_db)
+        elif random_state:  # a Bernoulli(p) LoS state per link
             los = draws.los_uniform_map < p_los
             excess = np.where(los, los_db, nlos_db)
         else:  # Eq. (2): the p-weighted mix of the LoS and NLoS losses
@@ -375,7 +403,7 @@ class NetworkModel:
                 sig_nlos = channel.aerial_nlos_shadowing_std_db(height, tr)
             else:
                 sig_los = sig_nlos = radio.constant_shadowing_std_db
-            if random_state:
+            if per_link:
                 sigma = np.where(los, sig_los, sig_nlos)
             else:
                 sigma = channel.los_mixture_shadowing_std_db(p_los, sig_los, sig_nlos)
@@ -549,6 +577,10 @@ class NetworkModel:
         link = cfg.link
         bsz, k = ue_pos.shape[:2]
         m = map_pos.shape[1]
+        # geometry: the LoS state of the whole batch in one call, handed to the chunks
+        los = self.los_state(map_pos, ue_pos)
+        if los is not None:
+            draws = ChannelDraws(los_map=los) if draws is None else _with_los(draws, los)
         inst_map, snr_map, inside = self._map_powers(map_pos, ue_pos, draws)
         rx_mbs_dbm = self.mbs_links(ue_pos, draws)
         rx_mbs = np.exp(rx_mbs_dbm * _LN10_OVER_10)
@@ -615,4 +647,10 @@ class NetworkModel:
             n_served=n_served,
             load=load,
             in_aperture=inside,
+            los=los,
         )
+
+
+def _with_los(draws: ChannelDraws, los: np.ndarray) -> ChannelDraws:
+    """``draws`` carrying the slot's geometric LoS state (a copy; the caller's is kept)."""
+    return dataclasses.replace(draws, los_map=los)

@@ -86,6 +86,7 @@ NOT_SWEPT: dict[str, str] = {
     "mapopt.network.ChannelDraws": _RECORD,
     "mapopt.planning.Rollout": _RECORD,
     "mapopt.planning.EpisodeFuture": _RECORD,  # made by episode_future, which is swept
+    "mapopt.city.City": _RECORD,  # made by generate_city and read_footprints, both swept
     "mapopt.scenario.UEPopulation": _RECORD,
     "learned.train.TrainResult": _RECORD,
     "evaluation.stats.Interval": _RECORD,
@@ -571,8 +572,34 @@ SAMPLES: dict[str, Callable[[], Any]] = {
     "height_in": _const(3.0),
 }
 
+
 #: Module-specific samples where a name means something else there.
+def _city() -> Any:
+    from mapopt.city import generate_city
+
+    return generate_city("urban", 200.0, 0)
+
+
+def _footprints() -> dict[str, Any]:
+    square = [[[20.0, 20.0], [40.0, 20.0], [40.0, 40.0], [20.0, 40.0], [20.0, 20.0]]]
+    feature = {"type": "Feature", "properties": {"height_m": 12.0},
+               "geometry": {"type": "Polygon", "coordinates": square}}  # fmt: skip
+    return {"type": "FeatureCollection", "features": [feature]}
+
+
 MODULE_SAMPLES: dict[str, dict[str, Callable[[], Any]]] = {
+    "mapopt.city": {
+        "city": _city,
+        "environment": _const("urban"),
+        "area_size_m": _const(200.0),
+        "source": _footprints,
+        "tx_m": _positions,
+        "rx_m": lambda: _ues(dims=3)[:2],
+        "points_m": lambda: _ues(dims=3),
+        "values": _array([[10.0, 10.0], [30.0, 30.0]]),
+        "anchors": _const(0.0),
+        "draw": _const(lambda n: np.full((n, 2), 5.0)),
+    },
     "mapopt.energy": {"positions_m": _trajectory, "config": _rotary},
     "mapopt.units": {"value": _array([0.1, 1.0, 1000.0])},
     "mapopt.targets": {

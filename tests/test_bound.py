@@ -21,7 +21,7 @@ from baselines import (
     solve_snapshot,
 )
 from baselines import bound as bound_mod
-from baselines.bound import episode_slots, reachable_region
+from baselines.bound import episode_slots, reachable_region, unsupported
 from mapopt import ScenarioConfig, evaluate_snapshot
 from mapopt.env import VectorEnv
 from mapopt.network import ChannelDraws, NetworkModel, draw_channel, spectral_efficiency
@@ -361,6 +361,17 @@ def test_unsupported_model_is_refused():
     cfg = ScenarioConfig.preset("realistic")
     with pytest.raises(ValueError, match="air_to_ground_model"):
         bound_snapshot(UES, DEMAND, 1, cfg)
+
+
+def test_the_city_is_refused_everywhere_the_bound_is_asked():
+    """LoS by geometry is not what the cells' interval bounds model: refused, not bounded."""
+    city = ScenarioConfig.preset("city")
+    assert "config.link.los_mode" in unsupported(city)
+    assert "config.link.los_mode" in unsupported(city, with_draws=False)
+    with pytest.raises(ValueError, match=r"config\.link\.los_mode='geometry'"):
+        bound_snapshot(UES, DEMAND, 1, city)
+    with pytest.raises(ValueError, match=r"config\.link\.los_mode='geometry'"):
+        bound_episode(city, 0, 5)
 
 
 # -- with the slot's channel draws (issue 24, step 2) ------------------------------------

@@ -35,7 +35,7 @@ DISTANCE = {"link.shadowing_correlation": "distance"}
 # -- presets -------------------------------------------------------------------------------
 def test_paper_preset_is_the_default_configuration():
     assert ScenarioConfig.preset("paper") == ScenarioConfig()
-    assert PRESETS == ("paper", "realistic")
+    assert PRESETS == ("paper", "realistic", "city")
     assert mapopt.PRESETS is PRESETS and "PRESETS" in mapopt.__all__
 
 

@@ -3,8 +3,10 @@
 One :class:`VectorEnv` simulates ``num_envs`` independent copies of the
 scenario in lockstep; each MAP is an agent. Per slot:
 
-1. the agents' moves are applied under C5 and C4 (:func:`mapopt.kinematics.apply_moves`);
-2. the UEs move (group random waypoint), join or leave;
+1. the agents' moves are applied under C5 and C4 (:func:`mapopt.kinematics.apply_moves`)
+   and, with a city (``config.city``), kept out of its buildings: a move whose path meets
+   a building's prism is not made (the MAP holds), flagged as a violation as C4/C5 are;
+2. the UEs move (group random waypoint; in the city's streets), join or leave;
 3. the clustering targets are refreshed if the UEs can move (``reward.target_refresh``:
    warm-started Lloyd iterations, or a full re-clustering);
 4. demands and channel randomness are drawn (in ``link.shadowing_correlation='distance'``
@@ -32,10 +34,11 @@ from typing import Any
 import numpy as np
 
 from mapopt.channel import elevation_deg, in_aperture
+from mapopt.city import los_mask
 from mapopt.config import MAX_COUNT, ScenarioConfig
-from mapopt.kinematics import apply_moves, as_displacements, random_deployment
+from mapopt.kinematics import apply_moves, as_displacements
 from mapopt.network import INACTIVE, MBS, NetworkModel, NetworkState, ShadowingField, draw_channel
-from mapopt.scenario import UEPopulation, deploy_ues, draw_demands, step_ues
+from mapopt.scenario import UEPopulation, deploy_maps, deploy_ues, draw_demands, step_ues
 from mapopt.targets import assign_targets, cluster_ues, restarts_for, warm_targets
 from mapopt.units import BPS_PER_GBPS
 from mapopt.validation import Boolean, InstanceOf, Integer, Optional, check_memory, validate
@@ -126,8 +129,10 @@ class VectorEnv:
     :data:`mapopt.kinematics.ACTION_NAMES`) or finite displacements (B, M, 3)
     in metres (the rule of :func:`mapopt.kinematics.as_displacements`), and
     returns ``(obs, rewards (B, M), terminated (B,), truncated (B,), info)``.
-    ``info["violations"]`` (B, M) flags the moves that C4/C5 made the
-    environment change; ``info["draws"]`` is the slot's
+    ``info["violations"]`` (B, M) flags the moves that C4/C5, or a city's buildings
+    (a move whose path meets a prism is held), made the environment change;
+    ``info["network"].los`` is each MAP link's LoS state in ``link.los_mode='geometry'``;
+    ``info["draws"]`` is the slot's
     :class:`~mapopt.network.ChannelDraws` (arrays (B, K_max, M) and (B, K_max), the
     shadowing already advanced in ``link.shadowing_correlation='distance'``): with the
     MAP and UE positions, the demands and the mask it gives ``info["sum_rate_bps"]``
@@ -209,9 +214,7 @@ class VectorEnv:
         if n == 0:
             return
         self.map_positions_m = self.map_positions_m.copy()
-        self.map_positions_m[which] = random_deployment(
-            self._rngs["deployment"], n, self.n_agents, cfg
-        )
+        self.map_positions_m[which] = deploy_maps(self._rngs["deployment"], n, self.n_agents, cfg)
         fresh = deploy_ues(self._rngs["ues"], n, cfg)
         if self.ues is None or n == self.num_envs:
             self.ues = fresh
@@ -329,7 +332,14 @@ class VectorEnv:
             raise RuntimeError("call reset() before step()")
         cfg = self.config
         disp = as_displacements(actions, self.n_agents, cfg.step_m, (self.num_envs,))
-        self.map_positions_m, violations = apply_moves(self.map_positions_m, disp, cfg)
+        moved, violations = apply_moves(self.map_positions_m, disp, cfg)
+        city = self.model.city
+        if city is not None:  # the MAPs start and stay outside, so a blocked path holds
+            blocked = ~los_mask(city, self.map_positions_m, moved)
+            if blocked.any():
+                moved = np.where(blocked[..., None], self.map_positions_m, moved)
+                violations = violations | blocked
+        self.map_positions_m = moved
         was_active = self.ues.active.copy()
         step_ues(self._rngs["ues"], self.ues, cfg)
         ue_pos = self.ue_positions_m()
