@@ -18,6 +18,7 @@ nav:
   - Results: results.md
   - Robustness: robustness.md
   - Optimality: optimality.md
+  - City: city.md
   - Performance: performance.md
   - Architecture: architecture.md
   - API reference:

@@ -6,6 +6,7 @@ scenario and the multi-agent environment. See ``docs/model.md``.
 
 from mapopt.config import (
     PRESETS,
+    CityConfig,
     LinkConfig,
     MAPRadioConfig,
     MBSConfig,
@@ -19,6 +20,7 @@ from mapopt.snapshot import SnapshotResult, evaluate_snapshot
 
 __all__ = [
     "PRESETS",
+    "CityConfig",
     "LinkConfig",
     "MAPRadioConfig",
     "MBSConfig",

@@ -503,7 +503,7 @@ def read_footprints(
             data = json.loads(Path(source).read_text())
         except OSError as error:
             raise ValueError(f"source: cannot read {str(source)!r}: {error}") from None
-        except json.JSONDecodeError as error:
+        except (json.JSONDecodeError, UnicodeDecodeError) as error:
             raise ValueError(f"source: {str(source)!r} is not JSON: {error}") from None
     else:
         data = source
