@@ -14,6 +14,13 @@ and C5 by construction. Dijkstra's path on this graph has a closed form (x
 moves, then y, then z; proof in :func:`lattice_path`), so the default costs no
 graph search: at M = 20, K = 1000 a slot's decision is the KMeans alone
 (``benchmarks/scale_planners.py``).
+
+With ``map_aware=True`` and a scenario that has a city (``config.city``), the planner reads
+the map: each target is the candidate near its cluster's that sees most of the cluster
+(:func:`mapopt.targets.map_aware_targets`), and the paths avoid the buildings (a lattice
+edge whose segment meets a building is removed from the graph; the closed-form path is
+kept where it is clear, else a breadth-first search finds a shortest clear one). Without
+a city, or with ``map_aware=False`` (the default), it is the paper's planner, bit for bit.
 """
 
 from __future__ import annotations
@@ -26,13 +33,23 @@ from typing import Any, Literal
 
 import networkx as nx
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import breadth_first_order
 
 from baselines.checks import MAX_KMEANS_INIT, Episode, check_act, check_reset
+from mapopt.city import City, los_mask, scenario_city
 from mapopt.config import ScenarioConfig
 from mapopt.kinematics import HOVER, lattice_axes, unit_moves
 from mapopt.planning import PlannerState
-from mapopt.targets import assign_targets, centroid_targets, kmeans_batched, kmeans_sklearn
+from mapopt.targets import (
+    assign_targets,
+    centroid_targets,
+    kmeans_batched,
+    kmeans_sklearn,
+    map_aware_targets,
+)
 from mapopt.validation import (
+    Boolean,
     InstanceOf,
     Integer,
     Options,
@@ -322,12 +339,17 @@ class CentralizedSettings(Validated):
     Dijkstra's path, node for node, in closed form: :func:`lattice_path`), or
     ``"astar"``, networkx A* with the L1 heuristic (equally short paths, possibly
     other ones among the ties, and slower)."""
+    map_aware: bool = False
+    """Read the scenario's city (when it has one): targets that see their clusters
+    (mapopt.targets.map_aware_targets) and lattice paths around the buildings; False: the
+    paper's planner, blind to the buildings."""
 
     _parameter_constraints = {
         "tau_c": Integer(1),
         "kmeans_backend": Options(KMEANS_BACKENDS),
         "n_init": Integer(1, MAX_KMEANS_INIT),
         "search": Options(SEARCHES),
+        "map_aware": Boolean(),
     }
 
 
@@ -375,6 +397,16 @@ class CentralizedPlanner:
     that may differ among the ties. ``reset`` pays the one-off set-up (the
     graph for ``"astar"``, scikit-learn's first KMeans) outside the timed slots.
 
+    ``map_aware=True`` on a scenario with a city: each snapped target is replaced by the
+    lattice node near it that sees most of its cluster in LoS and in the aperture
+    (:func:`~mapopt.targets.map_aware_targets`, anchored at the paper's target), and each
+    path is the paper's where every edge of it is clear of the buildings, else a shortest
+    clear path (breadth first on the lattice less the edges that meet a building; a goal it
+    cannot reach is replaced by the reachable node nearest to it). ``reset`` then also
+    builds the table of clear edges (one :func:`~mapopt.city.los_mask` call over the
+    lattice, cached per config). Its moves never meet a building, so the environment holds
+    none of them. Without a city the option changes nothing.
+
     >>> from mapopt import ScenarioConfig
     >>> from mapopt.planning import rollout
     >>> planner = CentralizedPlanner(tau_c=10)
@@ -389,10 +421,13 @@ class CentralizedPlanner:
         kmeans_backend: Literal["sklearn", "batched"] = "sklearn",
         n_init: int = 10,
         search: Literal["dijkstra", "astar"] = "dijkstra",
+        map_aware: bool = False,
     ) -> None:
-        self.settings = CentralizedSettings(tau_c, kmeans_backend, n_init, search)
+        self.settings = CentralizedSettings(tau_c, kmeans_backend, n_init, search, map_aware)
         self._episode: Episode | None = None
         self.name = f"centralized:tau={self.settings.tau_c}"
+        if self.settings.map_aware:
+            self.name += ",map_aware=true"
         self.stats: dict[str, Any] = {"decision_s": [], "replans": 0, "repaths": 0}
         self.targets_m: np.ndarray | None = None
         self.assignment: np.ndarray | None = None
@@ -403,10 +438,17 @@ class CentralizedPlanner:
         episode = check_reset(initial_state, rng)
         shape = lattice_shape(initial_state.config)
         _check_lattice_size(initial_state.config, shape, episode.n_maps, self.settings.search)
+        if self.settings.map_aware and initial_state.config.city.model != "none":
+            _check_clear_lattice_size(shape)
         self._episode = episode
         self._rng = rng
         self._config = initial_state.config
         self._shape = shape
+        # the map, when asked for and there is one; its clear edges are the one-off set-up
+        self._city = scenario_city(initial_state.config) if self.settings.map_aware else None
+        self._clear: _ClearLattice | None = None
+        if self._city is not None:
+            self._clear = _clear_lattice(initial_state.config)
         # one-off set-up outside the timed slots, not decision time: the graph
         # of the networkx search, and scikit-learn's first KMeans (imports and
         # thread-pool discovery, about a second), run on dummy points with a
@@ -471,7 +513,10 @@ class CentralizedPlanner:
 
     # -- planning ----------------------------------------------------------------
     def _path(self, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
-        return lattice_path(start, goal, self._shape, self.settings.search)
+        path = lattice_path(start, goal, self._shape, self.settings.search)
+        if self._clear is None or self._clear.clear_path(path):
+            return path
+        return self._clear.search(start, goal)
 
     def _replan(self, state: PlannerState, node: np.ndarray) -> None:
         cfg = self._config
@@ -490,6 +535,10 @@ class CentralizedPlanner:
         lo_z = cfg.zone_low_m[2]
         up = np.ceil((targets[:, 2] - lo_z) / cfg.step_m - 1e-9).astype(np.int64)
         goal[:, 2] = np.clip(up, 0, self._shape[2] - 1)
+        if self._city is not None:  # the candidate near each target that sees its cluster
+            ues = np.asarray(state.ue_positions_m)[np.asarray(state.ue_mask, bool)]
+            seen = map_aware_targets(self._city, ues, labels, lattice_positions(goal, cfg), cfg)
+            goal = snap_to_lattice(seen, cfg)  # lattice nodes already: snapping is exact
         goal_m = lattice_positions(goal, cfg)
         # assign from the MAPs' lattice nodes: the paths start there
         assignment = assign_targets(lattice_positions(node, cfg)[None], goal_m[None])[0]
@@ -500,6 +549,78 @@ class CentralizedPlanner:
         self.targets_m = goal_m
         self.assignment = assignment
         self.stats["replans"] += 1
+
+
+class _ClearLattice:
+    """The zone's lattice with every edge whose segment meets a building removed.
+
+    ``free[a]`` (shape less one along axis ``a``) says whether the edge from node ``i`` to
+    ``i + e_a`` is clear (:func:`mapopt.city.los_mask` of its two ends: the test the
+    environment applies to a move). ``graph`` is the symmetric CSR adjacency of the clear
+    edges, searched breadth first (unit weights: a shortest path in slots).
+    """
+
+    def __init__(self, config: ScenarioConfig, city: City) -> None:
+        shape = lattice_shape(config)
+        self.shape = shape
+        idx = np.arange(math.prod(shape)).reshape(shape)
+        pos = lattice_positions(np.stack(np.unravel_index(idx, shape), axis=-1), config)
+        self.free: list[np.ndarray] = []
+        rows, cols = [], []
+        for axis in range(3):
+            lo = [slice(None)] * 3
+            hi = [slice(None)] * 3
+            lo[axis], hi[axis] = slice(None, -1), slice(1, None)
+            ok = los_mask(city, pos[tuple(lo)], pos[tuple(hi)])
+            self.free.append(ok)
+            rows.append(idx[tuple(lo)][ok])
+            cols.append(idx[tuple(hi)][ok])
+        u, v = np.concatenate(rows), np.concatenate(cols)
+        n = idx.size
+        data = np.ones(2 * u.size, dtype=np.int8)
+        both = (np.concatenate([u, v]), np.concatenate([v, u]))
+        self.graph = coo_matrix((data, both), shape=(n, n)).tocsr()
+
+    def clear_path(self, path: np.ndarray) -> bool:
+        """Whether every edge of ``path`` (P + 1, 3) is clear."""
+        if path.shape[0] < 2:
+            return True
+        low = np.minimum(path[:-1], path[1:])
+        axis = np.argmax(path[1:] != path[:-1], axis=1)
+        return all(bool(self.free[a][tuple(n)]) for a, n in zip(axis, low, strict=True))
+
+    def search(self, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """A shortest clear path from ``start`` to ``goal``; with none, to the reachable node
+        nearest to ``goal`` (L1 in steps, then the first reached): never through a wall."""
+        s = int(np.ravel_multi_index(tuple(start.tolist()), self.shape))
+        g = int(np.ravel_multi_index(tuple(goal.tolist()), self.shape))
+        order, pred = breadth_first_order(self.graph, s, directed=False, return_predecessors=True)
+        if pred[g] < 0 and g != s:
+            reached = np.stack(np.unravel_index(order, self.shape), axis=-1)
+            g = int(order[np.argmin(np.abs(reached - goal).sum(axis=1))])
+        nodes = [g]
+        while nodes[-1] != s:
+            nodes.append(int(pred[nodes[-1]]))
+        return np.stack(np.unravel_index(np.asarray(nodes[::-1]), self.shape), axis=-1)
+
+
+@lru_cache(maxsize=4)
+def _clear_lattice(config: ScenarioConfig) -> _ClearLattice:
+    """:class:`_ClearLattice` of a config with a city, built once per config."""
+    return _ClearLattice(config, scenario_city(config))
+
+
+def _check_clear_lattice_size(shape: tuple[int, int, int]) -> None:
+    """Refuse a lattice too large for the map-aware planner's table of clear edges."""
+    nodes = math.prod(shape)
+    if nodes > MAX_ASTAR_NODES:
+        raise invalid(
+            "map_aware",
+            True,
+            f"False on a lattice of {shape[0]} x {shape[1]} x {shape[2]} = {nodes:.3g} nodes: "
+            f"its clear edges are checked and searched on at most MAX_ASTAR_NODES="
+            f"{MAX_ASTAR_NODES:g} nodes (or a coarser step_m)",
+        )
 
 
 def _check_lattice_size(

@@ -16,6 +16,14 @@ mean channel). Three methods:
   :meth:`mapopt.network.NetworkModel.evaluate` in chunks: the exact optimum on
   that lattice, a reference for the other two.
 
+With a city (``config.city``) the candidates are scored on the city's links (the network
+model decides LoS by its buildings when ``link.los_mode='geometry'``) and every placement
+is outside the buildings: a MAP that a method would put inside one is moved to the
+nearest free point (:func:`repair_placement`), and the grid leaves out its points inside
+buildings. ``map_aware=True`` makes ``"kmeans"`` place each MAP by the map-aware target
+rule (:func:`mapopt.targets.map_aware_targets`), ``"nlp"`` start from that placement too
+and ``"grid"`` add its targets to the lattice; without a city it changes nothing.
+
 >>> import numpy as np
 >>> ues = np.array([[40.0, 40.0], [45.0, 50.0], [150.0, 160.0], [160.0, 150.0]])
 >>> pos, res = solve_snapshot(ues, np.full(4, 1e9), n_maps=2, method="kmeans")
@@ -43,13 +51,16 @@ from baselines.checks import (
     check_nlp_terms,
 )
 from baselines.surrogate import SurrogateModel, SurrogateSettings
+from mapopt.city import inside_buildings, scenario_city
 from mapopt.config import ScenarioConfig
+from mapopt.kinematics import lattice_axes
 from mapopt.network import NetworkModel
 from mapopt.snapshot import SnapshotResult, evaluate_snapshot
-from mapopt.targets import centroid_targets, kmeans_sklearn
+from mapopt.targets import centroid_targets, kmeans_sklearn, map_aware_targets
 from mapopt.validation import (
     MAX_COORDINATE_M,
     REJECT,
+    Boolean,
     Constraint,
     InstanceOf,
     Integer,
@@ -58,6 +69,7 @@ from mapopt.validation import (
     Real,
     Vector,
     as_demands,
+    as_float_array,
     as_positions,
     invalid,
     validate,
@@ -117,6 +129,7 @@ SOLVE_CONSTRAINTS: dict[str, Constraint] = {
     "n_random_starts": Integer(0, MAX_RANDOM_STARTS),
     "grid_spacing_m": Real(0, closed="right"),
     "grid_altitudes_m": Optional(_NonEmptyVector(Real())),
+    "map_aware": Boolean(),
 }
 
 
@@ -147,6 +160,7 @@ def solve_snapshot(
     n_random_starts: int = 6,
     grid_spacing_m: float = 20.0,
     grid_altitudes_m: Sequence[float] | None = None,
+    map_aware: bool = False,
 ) -> tuple[np.ndarray, SnapshotResult]:
     """MAP positions (M, 3) maximising the mean-channel sum-rate, and their evaluation.
 
@@ -164,7 +178,8 @@ def solve_snapshot(
     placement (``MAX_SCORE_ELEMENTS``), the grid's points (``MAX_GRID_POINTS``) and
     its placements x K (``MAX_GRID_WORK``). With no UE
     (K = 0), ``"kmeans"`` and ``"nlp"`` park the MAPs at the zone's centre, lowest
-    altitude.
+    altitude. With a city every placement lies outside its buildings (the module's
+    docstring); ``map_aware`` (a bool) uses the map-aware target rule there.
     Returns ``(positions, result)``, ``result`` being
     :func:`mapopt.evaluate_snapshot` at ``positions`` (mean channel).
     """
@@ -176,6 +191,7 @@ def solve_snapshot(
         n_random_starts=n_random_starts,
         grid_spacing_m=grid_spacing_m,
         grid_altitudes_m=grid_altitudes_m,
+        map_aware=map_aware,
     )
     args = {name: validate(name, given[name], c) for name, c in SOLVE_CONSTRAINTS.items()}
     cfg = ScenarioConfig() if args["config"] is None else args["config"]
@@ -205,41 +221,111 @@ def solve_snapshot(
     elif method == "grid":
         _check_grid_size(cfg, m, k, args["grid_spacing_m"], args["grid_altitudes_m"])
 
+    aware = args["map_aware"]
     if method == "kmeans":
-        pos = _kmeans_placement(ues, m, cfg, seed)
+        pos = _kmeans_placement(ues, m, cfg, seed, aware)
     elif method == "grid":
-        pos = _grid_search(ues, demand, m, cfg, args["grid_spacing_m"], args["grid_altitudes_m"])
+        spacing, alts = args["grid_spacing_m"], args["grid_altitudes_m"]
+        pos = _grid_search(ues, demand, m, cfg, spacing, alts, aware, seed)
     else:
-        pos = _nlp(ues, demand, m, cfg, seed, args["n_random_starts"])
+        pos = _nlp(ues, demand, m, cfg, seed, args["n_random_starts"], aware)
     return pos, evaluate_snapshot(pos, ues, demand, cfg)
 
 
-def kmeans_placement(ues: np.ndarray, n_maps: int, config: ScenarioConfig, seed: int = 0):
+def kmeans_placement(
+    ues: np.ndarray,
+    n_maps: int,
+    config: ScenarioConfig,
+    seed: int = 0,
+    map_aware: bool = False,
+):
     """(M, 3) KMeans centroids of the UEs' xy at their covering altitude, in the zone.
 
     ``ues`` (K, 3) positions, or (K, 2) at the config's UE height (as
     :func:`solve_snapshot` takes them); ``seed`` an int in [0, 2**32 - 1]. The same
-    placement as ``solve_snapshot(..., method="kmeans")``, without its evaluation.
+    placement as ``solve_snapshot(..., method="kmeans")``, without its evaluation: with a
+    city, outside its buildings, and by the map-aware target rule with ``map_aware``.
     """
     validate("config", config, _CONFIG)
     ues = as_positions("ues", ues, default_height_m=config.link.ue_height_m)
     n_maps = validate("n_maps", n_maps, Integer(1))
     seed = validate("seed", seed, SOLVE_CONSTRAINTS["seed"])
+    map_aware = validate("map_aware", map_aware, SOLVE_CONSTRAINTS["map_aware"])
     if n_maps * max(ues.shape[0], 1) > MAX_SCORE_ELEMENTS:
         raise invalid(
             "n_maps", n_maps, f"at most MAX_SCORE_ELEMENTS={MAX_SCORE_ELEMENTS:g} / max(K, 1)"
         )
-    return _kmeans_placement(ues, n_maps, config, seed)
+    return _kmeans_placement(ues, n_maps, config, seed, map_aware)
 
 
-def _kmeans_placement(ues: np.ndarray, n_maps: int, config: ScenarioConfig, seed: int):
+def _kmeans_placement(
+    ues: np.ndarray, n_maps: int, config: ScenarioConfig, seed: int, map_aware: bool = False
+):
     lo, hi = np.asarray(config.zone_low_m), np.asarray(config.zone_high_m)
     if ues.shape[0] == 0:  # nothing to serve: park at the zone's centre, lowest altitude
-        return np.tile([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]], (n_maps, 1))
+        return _outside(
+            config, np.tile([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]], (n_maps, 1))
+        )
     xy = ues[:, :2]
     cent, lab = kmeans_sklearn(xy, n_maps, seed=seed)
-    targets = centroid_targets(cent[None], lab[None], xy[None], config)[0]
-    return np.clip(targets, lo, hi)
+    targets = np.clip(centroid_targets(cent[None], lab[None], xy[None], config)[0], lo, hi)
+    city = scenario_city(config)
+    if map_aware and city is not None:  # its candidates are outside the buildings already
+        targets = map_aware_targets(city, ues, lab, targets, config)
+    return _outside(config, targets)
+
+
+def _outside(config: ScenarioConfig, positions: np.ndarray) -> np.ndarray:
+    """``positions`` (..., 3), those inside the config's buildings repaired (none: as is)."""
+    city = scenario_city(config)
+    if city is None or not inside_buildings(city, positions).any():
+        return positions
+    return repair_placement(positions, config)
+
+
+def repair_placement(positions_m: Any, config: ScenarioConfig) -> np.ndarray:
+    """``positions_m`` (..., 3) with each point inside a building of the config's city moved
+    to the nearest point outside every building, in the zone.
+
+    The replacements are searched on the zone's ``step_m`` lattice (its points inside a
+    building left out), the nearest in 3D first, then the lowest index of the lattice; a
+    point outside the buildings, or every point without a city, is kept as it is. The
+    city's room check leaves at least ``MIN_FREE_SHARE`` of that lattice free.
+
+    >>> cfg = ScenarioConfig.preset("city")
+    >>> from mapopt.city import inside_buildings, scenario_city
+    >>> city = scenario_city(cfg)
+    >>> corner = city.footprints_m[0].min(axis=0)  # a building's corner, just inside it
+    >>> inside = np.array([[corner[0] + 1.0, corner[1] + 1.0, 10.0]])
+    >>> bool(inside_buildings(city, inside)[0])
+    True
+    >>> bool(inside_buildings(city, repair_placement(inside, cfg))[0])
+    False
+    """
+    validate("config", config, _CONFIG)
+    pos = np.array(as_float_array("positions_m", positions_m, shape_tail=(3,)), dtype=float)
+    city = scenario_city(config)
+    if city is None:
+        return pos
+    flat = pos.reshape(-1, 3)
+    bad = np.flatnonzero(inside_buildings(city, flat))
+    if bad.size:
+        free = _free_lattice(config)
+        # one point at a time: a (bad x lattice) table could be large, few are inside
+        for i in bad:
+            d2 = ((free - flat[i]) ** 2).sum(axis=1)
+            flat[i] = free[int(np.argmin(d2))]
+    return flat.reshape(pos.shape)
+
+
+@lru_cache(maxsize=8)
+def _free_lattice(config: ScenarioConfig) -> np.ndarray:
+    """(N, 3) the zone's step lattice outside the config's buildings (read-only)."""
+    xs, ys, zs = lattice_axes(config)
+    grid = np.stack(np.meshgrid(xs, ys, zs, indexing="ij"), axis=-1).reshape(-1, 3)
+    free = grid[~inside_buildings(scenario_city(config), grid)]
+    free.flags.writeable = False
+    return free
 
 
 # -- nlp ----------------------------------------------------------------------------
@@ -324,12 +410,17 @@ def _snapshot_nlp(config: ScenarioConfig, n_maps: int, n_ues: int) -> SnapshotNL
 snapshot_nlp.cache_clear = _snapshot_nlp.cache_clear  # type: ignore[attr-defined]
 
 
-def _starts(ues: np.ndarray, m: int, cfg: ScenarioConfig, seed: int, n_random: int):
-    """Structured starts (kmeans, its altitude variants, sub-clusterings) and random ones."""
+def _starts(
+    ues: np.ndarray, m: int, cfg: ScenarioConfig, seed: int, n_random: int, map_aware: bool
+):
+    """Structured starts (kmeans, its altitude variants, sub-clusterings) and random ones;
+    with ``map_aware`` the map-aware kmeans placement comes first."""
     lo, hi = np.asarray(cfg.zone_low_m), np.asarray(cfg.zone_high_m)
     rng = np.random.default_rng(seed)
     base = _kmeans_placement(ues, m, cfg, seed)
     starts = [base]
+    if map_aware and scenario_city(cfg) is not None:
+        starts.insert(0, _kmeans_placement(ues, m, cfg, seed, map_aware=True))
     for scale in (0.7, 1.4):  # lower (less loss) and higher (more coverage)
         alt = base.copy()
         alt[:, 2] = cfg.link.ue_height_m + scale * (base[:, 2] - cfg.link.ue_height_m)
@@ -370,10 +461,10 @@ def _exact_rates(cfg: ScenarioConfig, cands: np.ndarray, ues: np.ndarray, demand
     return state.sum_rate_bps
 
 
-def _nlp(ues, demand, m, cfg, seed, n_random) -> np.ndarray:
+def _nlp(ues, demand, m, cfg, seed, n_random, map_aware=False) -> np.ndarray:
     if ues.shape[0] == 0:  # nothing to serve: the kmeans answer (parked), no random starts
         return _kmeans_placement(ues, m, cfg, seed)
-    starts = _starts(ues, m, cfg, seed, n_random)
+    starts = _starts(ues, m, cfg, seed, n_random, map_aware)
     nlp = snapshot_nlp(cfg, m, ues.shape[0])
     nlp.set_snapshot(ues, demand)
     cands = list(starts)
@@ -383,7 +474,8 @@ def _nlp(ues, demand, m, cfg, seed, n_random) -> np.ndarray:
             x = nlp.solve(x, stage)
             cands.append(x)
     lo, hi = np.asarray(cfg.zone_low_m), np.asarray(cfg.zone_high_m)
-    cands_arr = np.clip(np.stack(cands), lo, hi)
+    # the surrogate knows no buildings: a local optimum inside one is repaired, then scored
+    cands_arr = _outside(cfg, np.clip(np.stack(cands), lo, hi))
     rates = _exact_rates(cfg, cands_arr, ues, demand)
     return cands_arr[int(np.argmax(rates))]  # first best: the kmeans start wins ties
 
@@ -479,10 +571,15 @@ class _TabulatedLinks(NetworkModel):
     """
 
     def tabulate(self, points: np.ndarray, ues: np.ndarray) -> None:
+        self.chunk = None
         rx, inside = NetworkModel.map_links(self, points[None], ues[None])  # (1, K, N)
         self._rx, self._inside = rx[0].T, inside[0].T  # (N, K)
         self._mbs = NetworkModel.mbs_links(self, ues[None])  # (1, K)
         self.chunk: np.ndarray | None = None
+
+    def los_state(self, map_pos, ue_pos):
+        # the table holds the links' LoS states already: none to recompute per chunk
+        return None if self.chunk is not None else NetworkModel.los_state(self, map_pos, ue_pos)
 
     def map_links(self, map_pos, ue_pos, draws=None):
         idx = self.chunk  # (B, M) lattice indices of the placements being evaluated
@@ -496,8 +593,15 @@ class _TabulatedLinks(NetworkModel):
         return self._map_powers_chunk(map_pos, ue_pos, draws)
 
 
-def _grid_search(ues, demand, m, cfg, spacing_m, altitudes_m) -> np.ndarray:
+def _grid_search(
+    ues, demand, m, cfg, spacing_m, altitudes_m, map_aware=False, seed=0
+) -> np.ndarray:
     pts = grid_points(cfg, spacing_m, altitudes_m)
+    city = scenario_city(cfg)
+    if city is not None:  # no placement inside a building; the map-aware targets join
+        pts = pts[~inside_buildings(city, pts)]
+        if map_aware and ues.shape[0]:
+            pts = np.concatenate([pts, _kmeans_placement(ues, m, cfg, seed, map_aware=True)])
     if m == 1:
         combos = np.arange(pts.shape[0])[:, None]
     else:  # MAPs are interchangeable: unordered pairs, a shared point included
@@ -531,5 +635,6 @@ __all__ = [
     "grid_points",
     "grid_points_count",
     "kmeans_placement",
+    "repair_placement",
     "solve_snapshot",
 ]

@@ -435,9 +435,79 @@ def load_figure(per_slot: dict[str, dict[str, np.ndarray]], runs: int, config: A
     return _compare(per_slot, runs, config, rate=False)
 
 
+#: Grey shades of the buildings: the lowest roof light, the tallest dark, none white.
+_ROOF_SHADES = (0.2, 0.7)
+BUILDINGS_LABEL = "buildings (shade: roof height)"
+ROOF_LABEL = "roof under the MAP (shaded in its colour)"
+ROOFS_LABEL = "roof heights of the city"
+
+
+def _city(config: Any) -> Any:
+    """The city of ``config`` (:func:`mapopt.city.scenario_city`), None without one or for an
+    object that is no ScenarioConfig (figures of synthetic data)."""
+    from mapopt.city import scenario_city
+    from mapopt.config import ScenarioConfig
+
+    return scenario_city(config) if isinstance(config, ScenarioConfig) else None
+
+
+def _roof_colourmap() -> Any:
+    from matplotlib import colormaps
+    from matplotlib.colors import ListedColormap
+
+    return ListedColormap(colormaps["Greys"](np.linspace(*_ROOF_SHADES, 256)), name="roofs")
+
+
+def _draw_buildings(ax: Any, city: Any, *, colourbar: bool = True) -> Any:
+    """The footprints of ``city`` filled in grey by roof height (``colourbar``: a small colour
+    bar beside ``ax`` in metres), under every track; the PolyCollection, labelled."""
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.collections import PolyCollection
+    from matplotlib.colors import Normalize
+
+    heights = np.asarray(city.heights_m, dtype=float)
+    shades = ScalarMappable(Normalize(0.0, float(heights.max()) if heights.size else 1.0),
+                            _roof_colourmap())  # fmt: skip
+    # fixed face colours, not a mapped array: the legend's key then shows a building's grey
+    polys = PolyCollection([np.asarray(f) for f in city.footprints_m],
+                           facecolors=shades.to_rgba(heights), edgecolors="0.45", linewidths=0.4,
+                           zorder=0.5, label=BUILDINGS_LABEL)  # fmt: skip
+    ax.add_collection(polys)
+    if colourbar:
+        bar = ax.figure.colorbar(shades, ax=ax, fraction=0.04, pad=0.02, aspect=25)
+        bar.set_label("roof height [m]", fontsize="small")
+        bar.ax.tick_params(labelsize="x-small")
+    return polys
+
+
+def _roof_under(city: Any, xy_m: Any) -> np.ndarray:
+    """The tallest roof (metres) whose footprint's open interior holds each point of ``xy_m``
+    (..., 2), else 0: a point on a wall is in the street, as the city's kernel has it (a MAP
+    flying along a wall below its roof is no violation)."""
+    xy = np.asarray(xy_m, dtype=float)
+    flat = xy.reshape(-1, 2)
+    roof = np.zeros(flat.shape[0])
+    for footprint, h in zip(city.footprints_m, city.heights_m, strict=True):
+        a, b = footprint, np.roll(footprint, -1, axis=0)  # edges a -> b
+        x, y = flat[:, None, 0], flat[:, None, 1]
+        crosses = (a[:, 1] > y) != (b[:, 1] > y)  # even-odd ray casting towards +x
+        with np.errstate(divide="ignore", invalid="ignore"):
+            at_x = a[:, 0] + (y - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
+        inside = (np.sum(crosses & (x < at_x), axis=1) % 2).astype(bool)
+        e = b - a  # on an edge: the distance to its segment is (about) zero
+        u = np.clip(((x - a[:, 0]) * e[:, 0] + (y - a[:, 1]) * e[:, 1]) / np.sum(e * e, 1), 0, 1)
+        gap = np.hypot(a[:, 0] + u * e[:, 0] - x, a[:, 1] + u * e[:, 1] - y).min(axis=1)
+        inside &= gap > 1e-9 * max(1.0, float(city.area_size_m))
+        roof[inside] = np.maximum(roof[inside], float(h))
+    return roof.reshape(xy.shape[:-1])
+
+
 def top_view(ax: Any, config: Any, maps_m: Any, ue_xy_m: Any = None, ue_mask: Any = None) -> None:
-    """The zone from above, its artists labelled for a legend: UE tracks (last positions
-    dotted), each MAP's path in colour ``C<i>`` from start (o) to end (^), the MBS."""
+    """The zone from above, its artists labelled for a legend: the city's buildings where the
+    config has one (grey by roof height, with a colour bar), UE tracks (last positions dotted),
+    each MAP's path in colour ``C<i>`` from start (o) to end (^), the MBS."""
+    if (city := _city(config)) is not None:
+        _draw_buildings(ax, city)
     for j in range(0 if ue_xy_m is None else ue_xy_m.shape[1]):
         xy = np.where(ue_mask[:, j, None], ue_xy_m[:, j], np.nan)
         ax.plot(*xy.T, ".-", color="0.75", lw=0.6, ms=0, label="UE tracks", zorder=1)
@@ -452,10 +522,25 @@ def top_view(ax: Any, config: Any, maps_m: Any, ue_xy_m: Any = None, ue_mask: An
     ax.grid(alpha=0.2)
 
 
+def _draw_roofs(ax: Any, city: Any, maps_m: np.ndarray) -> None:
+    """The band of the city's roof heights (lowest to tallest) and the roof under each MAP."""
+    if city.heights_m.size:
+        low, tall = float(np.min(city.heights_m)), float(np.max(city.heights_m))
+        ax.axhspan(low, tall, color="0.55", alpha=0.18, lw=0, zorder=0.5, label=ROOFS_LABEL)
+    roofs = _roof_under(city, maps_m[:, :, :2])
+    t = np.arange(roofs.shape[0])
+    for i in range(maps_m.shape[1]):  # shaded, not a line: it must not read as a MAP's path
+        ax.fill_between(t, 0.0, roofs[:, i], where=roofs[:, i] > 0, step="mid", color=f"C{i}",
+                        alpha=0.3, lw=0, zorder=1, gid=f"roof under MAP {i}",
+                        label=ROOF_LABEL if i == 0 else None)  # fmt: skip
+
+
 def trajectories_figure(tracks: dict[str, dict[str, np.ndarray]], config: Any, run: int = 0):
     """Per policy (run ``run``): the top view of the MAP paths over the UE tracks and beside
     it each MAP's altitude over time within the allowed range, each panel titled with its
-    policy (a title over the pair would sit between the two panels, owned by neither)."""
+    policy (a title over the pair would sit between the two panels, owned by neither). With a
+    city: the buildings in the top view, and in the altitude panel the city's roof heights as
+    a grey band and the roof under each MAP at each slot shaded in its colour."""
     cols = min(len(tracks), 2)
     rows = math.ceil(len(tracks) / cols)
     fig = new_figure(6.6 * cols, 3.4 * rows + 0.9)
@@ -463,20 +548,25 @@ def trajectories_figure(tracks: dict[str, dict[str, np.ndarray]], config: Any, r
     lo, hi = config.min_altitude_m, config.max_altitude_m
     bounds = [Line("altitude range", z, colour="0.5", style="--") for z in (lo, hi)]
     found: dict[str, Any] = {}
+    city = _city(config)
     for sub, (policy, arr) in zip(subs, tracks.items(), strict=False):
         ax, ax_z = sub.subplots(1, 2, width_ratios=(1.0, 0.85))
         top_view(ax, config, maps := arr["map_positions_m"], arr["ue_xy_m"], arr["ue_mask"])
         z = [Line(None, maps[:, i, 2], colour=f"C{i}") for i in range(maps.shape[1])]
-        title = f"{policy}: altitude over time"
+        # the altitude panel is the narrower one: a long policy string takes a line of its own
+        title = f"{policy}:{chr(10) if len(policy) > 14 else ' '}altitude over time"
         _draw_panel(ax_z, Panel(title, time_label(config), "altitude z [m]", items=[*z, *bounds]))
         ax_z.axhspan(lo, hi, color="0.93", zorder=0)
+        if city is not None:  # each MAP's line must stay above its own shading
+            _draw_roofs(ax_z, city, maps)
         ax_z.set_ylim(0, hi * 1.08)
         ax.set_title(f"{policy}: top view", fontsize="medium")
         for a in (ax, ax_z):
             found |= dict(zip(*reversed(a.get_legend_handles_labels()), strict=True))
     for sub in subs[len(tracks) :]:
         sub.set_visible(False)
-    legend_below(fig, list(found.values()), list(found), ncol=5)
+    ncol = 3 if city is not None and cols == 1 else 5  # the city's 3 entries more: narrower
+    legend_below(fig, list(found.values()), list(found), ncol=ncol)
     fig.suptitle(f"Run {run}: MAP trajectories, top view and altitude over time")
     return fig
 

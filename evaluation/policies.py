@@ -897,7 +897,7 @@ def describe_policies(policies: list[str] | tuple[str, ...] | None = None) -> li
     (its constraint, None where the factory checks it) and a one-line ``help``. Nothing is built.
 
     >>> [o["name"] for o in describe_policies(["centralized"])[0]["options"]]
-    ['tau_c', 'kmeans_backend', 'n_init', 'search']
+    ['tau_c', 'kmeans_backend', 'n_init', 'search', 'map_aware']
     """
     _need("policies", policies, list | tuple | None, "None or a list or tuple of policy names")
     if policies is None:

@@ -1,5 +1,6 @@
 """The flight viewer: one self-contained HTML page of a stored sweep's deployment, every planner
-side by side in 3D (MAP paths, UEs, who serves whom, the MBS, the zone) under one time slider.
+side by side in 3D (MAP paths, UEs, who serves whom, the MBS, the zone and, where the sweep's
+config has a city, its buildings as prisms) under one time slider.
 
 Serving links are not stored with a run: each planner's stored MAP path is flown again through
 :func:`mapopt.planning.rollout` (the one episode loop) on the run's scenario seed, and its
@@ -21,6 +22,7 @@ import numpy as np
 from evaluation import store
 from evaluation.harness import scenario_seed
 from evaluation.policies import parse_policy, split_policy_list
+from mapopt.city import scenario_city
 from mapopt.config import ScenarioConfig
 from mapopt.kinematics import unit_moves
 from mapopt.network import MBS
@@ -243,6 +245,27 @@ def _fixed(scene: str, first: bool, config: ScenarioConfig) -> list[dict]:
     ]  # fmt: skip
 
 
+def _buildings(city: Any, scene: str, first: bool) -> dict:
+    """Every building of ``city`` as a prism (walls and roof, no floor: the ground hides it) in
+    one Mesh3d trace of ``scene``, light grey and see-through so that MAPs and links behind
+    a building stay visible."""
+    points, faces, at = [], [], 0
+    for b, (footprint, h) in enumerate(zip(city.footprints_m, city.heights_m, strict=True)):
+        n = len(footprint)
+        points += [np.column_stack([footprint, np.full(n, z)]) for z in (0.0, float(h))]
+        k = np.arange(n)
+        nxt = (k + 1) % n  # wall k: ground k, k+1 and roof k, k+1 (roof vertex j is n + j)
+        faces += [np.column_stack([k, nxt, n + nxt]), np.column_stack([k, n + nxt, n + k])]
+        faces.append(n + city.footprint_triangles(b))  # the kernel's triangulation
+        faces[-3:] = [f + at for f in faces[-3:]]
+        at += 2 * n
+    xyz = _xyz(np.concatenate(points)) if points else {"x": [], "y": [], "z": []}
+    ijk = np.concatenate(faces).T.tolist() if faces else [[], [], []]
+    return {"type": "mesh3d", "scene": scene, "name": "buildings", "legendgroup": "buildings",
+            "showlegend": first, "color": "#bdbdbd", "opacity": 0.45, "flatshading": True,
+            "hoverinfo": "skip", **xyz, **dict(zip("ijk", ijk, strict=True))}  # fmt: skip
+
+
 def _notes(planners: list[dict], f: int, stride: int) -> list[dict]:
     """Each panel's heading (the policy, slot f's sum-rate) and the page's footnote."""
     paper = {"xref": "paper", "yref": "paper", "showarrow": False}
@@ -284,9 +307,11 @@ def flight_figure(
     stride = max(1, math.ceil(steps / MAX_FRAMES))
     shown = sorted({*range(0, steps + 1, stride), steps})
     scenes = ["scene"] + [f"scene{i + 1}" for i in range(1, len(planners))]
-    fixed, paths = [], {}
+    fixed, paths, city = [], {}, scenario_city(config)
     for i, (p, s) in enumerate(zip(planners, scenes, strict=True)):
         fixed += _fixed(s, i == 0, config)
+        if city is not None and city.heights_m.size:
+            fixed.append(_buildings(city, s, i == 0))
         for j, trace in enumerate(_paths(p, s, i == 0)):  # MAP j's whole path, for the script
             paths[str(len(fixed))] = list(_xyz(p["map_positions_m"][:, j]).values())
             fixed.append(trace)

@@ -173,6 +173,13 @@ class City:
         """Buildings per square kilometre (ITU-R P.1410's ``beta``)."""
         return float(len(self.footprints_m) / (self.area_size_m / 1000.0) ** 2)
 
+    def footprint_triangles(self, index: int) -> np.ndarray:
+        """``(V - 2, 3)`` int64 vertex indices of a triangulation of building ``index``'s
+        footprint (ear clipping, the kernel's own, so a roof drawn from it covers exactly
+        what ``los_mask`` treats as the building)."""
+        index = validate("index", index, Integer(0, len(self.footprints_m) - 1))
+        return np.asarray(_ear_clip(self.footprints_m[index]), dtype=np.int64).reshape(-1, 3)
+
 
 # -- geometry helpers -------------------------------------------------------------------
 

@@ -7,7 +7,9 @@ zone); centroids are assigned one-to-one to MAPs by minimum total distance
 for single snapshots, and a batched numpy Lloyd with k-means++ seeding for the
 environment's hot path (many scenarios at once, no Python loop over them).
 When UEs move, :func:`warm_targets` follows the previous slot's centroids with
-a few Lloyd iterations instead of re-clustering from scratch.
+a few Lloyd iterations instead of re-clustering from scratch. With a city,
+:func:`map_aware_targets` moves each target to a nearby point that sees its cluster
+through the buildings (the map-aware planners' rule).
 
 The batched functions (:func:`kmeans_batched`, :func:`lloyd`, :func:`inertia`,
 :func:`cluster_counts`, :func:`centroid_targets`, :func:`cluster_ues`,
@@ -26,15 +28,33 @@ import itertools
 import math
 import warnings
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from mapopt.channel import covering_altitude_m
+from mapopt.channel import covering_altitude_m, elevation_deg, in_aperture
+from mapopt.city import City, inside_buildings, los_mask
 from mapopt.config import MAX_COUNT, ScenarioConfig
-from mapopt.validation import MAX_COORDINATE_M, Integer, as_float_array, invalid, validate
+from mapopt.kinematics import lattice_axes
+from mapopt.validation import (
+    MAX_COORDINATE_M,
+    InstanceOf,
+    Integer,
+    Real,
+    as_float_array,
+    invalid,
+    invalid_type,
+    validate,
+)
 
-__all__ = ["MAX_KMEANS_WORK", "MAX_SKLEARN_SEED", "kmeans_sklearn"]
+__all__ = [
+    "MAX_KMEANS_WORK",
+    "MAX_MAP_AWARE_SEGMENTS",
+    "MAX_SKLEARN_SEED",
+    "kmeans_sklearn",
+    "map_aware_targets",
+]
 
 _MAX_LLOYD_ITERATIONS = 100
 #: Largest seed of :func:`kmeans_sklearn`: scikit-learn's ``random_state`` is an int in
@@ -399,4 +419,158 @@ def assign_targets(map_positions_m: np.ndarray, targets_m: np.ndarray) -> np.nda
     for b in range(bsz):
         rows, cols = linear_sum_assignment(dist[b])
         out[b, rows] = cols
+    return out
+
+
+#: Largest candidates x UEs :func:`map_aware_targets` checks in its one ``los_mask`` call
+#: (a few tens of bytes a segment: about 1 GB here; 2783 x 25 = 7e4 by default).
+MAX_MAP_AWARE_SEGMENTS = 2 * 10**7
+
+
+def map_aware_targets(
+    city: City,
+    ue_positions_m: Any,
+    labels: Any,
+    anchors_m: Any,
+    config: ScenarioConfig,
+    *,
+    weights: Any = None,
+    offsets_m: Any = None,
+    altitudes_m: Any = None,
+) -> np.ndarray:
+    """(C, 3) targets that see their clusters through the city: the map-aware target rule.
+
+    Each cluster ``c`` (the UEs with ``labels == c``) gets, among its candidates, the one
+    of highest **score**: the ``weights``-weighted count of its UEs that the candidate sees
+    in LoS (:func:`mapopt.city.los_mask`) *and* inside the MAP's aperture (the rate of a
+    UE outside it takes the sidelobe gain, LoS or not). Ties go to the candidate nearest
+    (3D) to the cluster's anchor, then to the first in candidate order: deterministic.
+
+    ``anchors_m`` (C, 3) are the blind targets (e.g. :func:`centroid_targets`: centroid xy,
+    covering altitude). A cluster's candidates are its anchor's xy plus each of
+    ``offsets_m`` ((N, 2) metres; None: the ``step_m`` lattice offsets within
+    +-``cluster_radius_m`` per axis, 11 x 11 by default), at each of ``altitudes_m``
+    (None: the zone's ``step_m`` levels, :func:`mapopt.kinematics.lattice_axes`) and at the
+    anchor itself; those outside the zone (C4) or inside a building are dropped. A
+    cluster with no member, or whose candidates all lie in buildings, keeps its anchor.
+    With an anchor on the zone's lattice and the default offsets and altitudes every
+    candidate is a lattice node. All candidates of all clusters are checked against all
+    UEs in one ``los_mask`` call.
+
+    ``ue_positions_m`` (K, 3); ``labels`` (K,) ints in [-1, C) (-1: not in a cluster);
+    ``weights`` (K,) non-negative (e.g. the demands; None: 1 each). Invalid inputs raise
+    ``ValueError`` naming the argument.
+
+    >>> from mapopt.city import read_footprints
+    >>> wall = {"type": "Polygon", "coordinates": [[[90, 0], [95, 0], [95, 200], [90, 200]]]}
+    >>> city = read_footprints({"type": "FeatureCollection", "features": [
+    ...     {"type": "Feature", "geometry": wall, "properties": {"height_m": 80.0}}]}, 200.0)
+    >>> cfg = ScenarioConfig()
+    >>> ues = np.array([[100.0, 100.0, 1.5], [110.0, 100.0, 1.5]])
+    >>> anchor = np.array([[80.0, 100.0, 30.0]])  # behind the wall: neither UE in sight
+    >>> bool(los_mask(city, anchor, ues).any())
+    False
+    >>> target = map_aware_targets(city, ues, np.array([0, 0]), anchor, cfg)
+    >>> target.tolist(), bool(los_mask(city, target, ues).all())  # on the wall's face: outside
+    ([[95.0, 100.0, 30.0]], True)
+    """
+    if not isinstance(city, City):
+        raise invalid_type("city", city, "a City (generate_city, read_footprints)")
+    validate("config", config, InstanceOf(ScenarioConfig))
+    ues = as_float_array("ue_positions_m", ue_positions_m)
+    if ues.ndim != 2 or ues.shape[1] != 3:
+        raise invalid("ue_positions_m", ues.shape, "the shape (K, 3) of K UE positions")
+    k = ues.shape[0]
+    anchors = as_float_array("anchors_m", anchors_m)
+    if anchors.ndim != 2 or anchors.shape[1] != 3:
+        raise invalid("anchors_m", anchors.shape, "the shape (C, 3) of C anchor positions")
+    c = anchors.shape[0]
+    for name, arr in (("ue_positions_m", ues), ("anchors_m", anchors)):
+        if arr.size and float(np.abs(arr).max()) > MAX_COORDINATE_M:
+            i = int(np.flatnonzero(np.any(np.abs(arr) > MAX_COORDINATE_M, axis=1))[0])
+            within = f"within +-{MAX_COORDINATE_M:g} m on every axis (MAX_COORDINATE_M)"
+            raise invalid(f"{name}[{i}]", tuple(arr[i].tolist()), within)
+    try:
+        lab = np.asarray(labels)
+    except (TypeError, ValueError):  # ragged nested lists
+        raise invalid("labels", labels, f"(K,) = ({k},) integers") from None
+    if lab.shape != (k,) or (k and lab.dtype.kind not in "iu"):
+        raise invalid(
+            "labels",
+            f"<array {lab.dtype} {lab.shape}>",
+            f"(K,) = ({k},) integers, one per row of ue_positions_m",
+        )
+    lab = lab.astype(np.int64)
+    if k and (lab.min() < -1 or lab.max() >= c):
+        bad = int(np.flatnonzero((lab < -1) | (lab >= c))[0])
+        raise invalid(
+            f"labels[{bad}]", int(lab[bad]), f"a cluster in [-1, {c}) (C = {c} rows of anchors_m)"
+        )
+    if weights is None:
+        w = np.ones(k)
+    else:
+        w = as_float_array("weights", weights)
+        if w.shape != (k,) or np.any(w < 0):
+            raise invalid("weights", f"<array {w.shape}>", f"(K,) = ({k},) non-negative values")
+    lo, hi = np.asarray(config.zone_low_m), np.asarray(config.zone_high_m)
+    if offsets_m is None:
+        reach = int(np.floor(config.cluster_radius_m / config.step_m + 1e-9))
+        grid = config.step_m * np.arange(-reach, reach + 1)
+        gx, gy = np.meshgrid(grid, grid, indexing="ij")
+        offsets = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    else:
+        offsets = as_float_array("offsets_m", offsets_m)
+        if offsets.ndim != 2 or offsets.shape[1] != 2 or offsets.shape[0] < 1:
+            raise invalid("offsets_m", offsets.shape, "the shape (N, 2), N >= 1, of xy offsets")
+    if altitudes_m is None:
+        alts = lattice_axes(config)[2]
+    else:
+        alts = np.atleast_1d(as_float_array("altitudes_m", altitudes_m))
+        if alts.ndim != 1 or alts.size < 1:
+            raise invalid("altitudes_m", alts.shape, "a non-empty (L,) array of altitudes")
+        alts = np.array([validate("altitudes_m", a, Real(lo[2], hi[2])) for a in alts])
+    n_cand = offsets.shape[0] * alts.size + 1
+    if n_cand * k > MAX_MAP_AWARE_SEGMENTS:
+        raise invalid(
+            "offsets_m",
+            f"<{offsets.shape[0]} offsets x {alts.size} altitudes>",
+            f"few enough that candidates x K = {n_cand} x {k} fits "
+            f"MAX_MAP_AWARE_SEGMENTS = {MAX_MAP_AWARE_SEGMENTS:.0e} link checks",
+        )
+    out = anchors.copy()
+    if k == 0 or c == 0:
+        return out
+    # (C, N, 3) candidates: the anchor first, then every offset at every altitude
+    xy = anchors[:, None, :2] + offsets[None]  # (C, n_off, 2)
+    grid_xyz = np.concatenate(
+        [
+            np.repeat(xy, alts.size, axis=1),
+            np.broadcast_to(
+                np.tile(alts, offsets.shape[0])[None, :, None], (c, xy.shape[1] * alts.size, 1)
+            ),
+        ],
+        axis=2,
+    )
+    cand = np.concatenate([anchors[:, None, :], grid_xyz], axis=1)
+    usable = np.all((cand >= lo - 1e-9) & (cand <= hi + 1e-9), axis=2)
+    usable &= ~inside_buildings(city, cand)
+    # each member against its own cluster's usable candidates, in the aperture first: only
+    # those pairs go to the one los_mask call (a UE outside the aperture scores nothing)
+    n = cand.shape[1]
+    ue = np.flatnonzero(lab >= 0)
+    flat = (lab[ue, None] * n + np.arange(n)[None, :]).ravel()  # (members x N) candidates
+    ue = np.repeat(ue, n)
+    pts = cand.reshape(-1, 3)[flat]
+    horiz = np.hypot(pts[:, 0] - ues[ue, 0], pts[:, 1] - ues[ue, 1])
+    keep = usable.ravel()[flat]
+    keep &= in_aperture(elevation_deg(horiz, pts[:, 2] - ues[ue, 2]), config.map_radio.aperture_deg)
+    keep[keep] = los_mask(city, pts[keep], ues[ue[keep]])
+    score = np.bincount(flat[keep], weights=w[ue[keep]], minlength=c * n).reshape(c, n)
+    member = np.bincount(lab[lab >= 0], minlength=c) > 0
+    dist = np.linalg.norm(cand - anchors[:, None, :], axis=2)
+    for j in np.flatnonzero(member & usable.any(axis=1)):
+        ok = np.flatnonzero(usable[j])
+        # lexsort: the last key sorts first (highest score, then nearest, then index)
+        order = np.lexsort((ok, dist[j, ok], -score[j, ok]))
+        out[j] = cand[j, ok[order[0]]]
     return out

@@ -346,3 +346,92 @@ def test_main_draws_the_figure_and_exits_2_on_bad_input(tmp_path, capsys):
         err = capsys.readouterr().err
         assert err.startswith("evaluation.plots: error: ") and err.count("\n") == 1, err
     assert not (tmp_path / "h.png").exists()
+
+
+# -- the city on the trajectories figure ----------------------------------------------------
+
+CITY_CFG = ScenarioConfig.preset("city")
+
+
+def top_views(fig):
+    return [ax for ax in visible_axes(fig) if ax.get_title().endswith("top view")]
+
+
+def altitude_axes(fig):
+    return [ax for ax in visible_axes(fig) if ax.get_ylabel() == "altitude z [m]"]
+
+
+def test_without_a_city_the_figures_draw_no_buildings():
+    tr = tracks(["hover", "random"])
+    fig = plots.trajectories_figure(tr, CFG)
+    assert len(visible_axes(fig)) == 4  # two panels a policy, no colour bar
+    for ax in top_views(fig):
+        assert len(ax.collections) == 0
+        assert len(ax.get_lines()) == 2 * K + 3 * M + 1  # UE tracks and ends, MAPs, the MBS
+    for ax in altitude_axes(fig):
+        assert plots.ROOF_LABEL not in ax.get_legend_handles_labels()[1]
+        assert plots.ROOFS_LABEL not in ax.get_legend_handles_labels()[1]
+
+
+def test_top_view_draws_the_buildings_grey_by_height_under_the_tracks():
+    from mapopt.city import scenario_city
+
+    city = scenario_city(CITY_CFG)
+    fig = plots.trajectories_figure(tracks(["hover"]), CITY_CFG)
+    (ax,) = top_views(fig)
+    (polys,) = [c for c in ax.collections if isinstance(c, PolyCollection)]
+    assert len(polys.get_paths()) == len(city.heights_m)
+    for path, footprint in zip(polys.get_paths(), city.footprints_m, strict=True):
+        assert np.allclose(path.vertices[: len(footprint)], footprint)
+    grey = polys.get_facecolors()[:, :3].mean(axis=1)  # lighter: higher value
+    order = np.argsort(city.heights_m)
+    assert np.all(np.diff(grey[order]) <= 1e-12) and grey[order[0]] > grey[order[-1]]
+    assert polys.get_zorder() < min(line.get_zorder() for line in ax.get_lines())
+    bars = [a for a in fig.get_axes() if a.get_ylabel() == "roof height [m]"]
+    assert len(bars) == 1 and bars[0].get_ylim()[1] == pytest.approx(city.heights_m.max())
+    labels = [t.get_text() for leg in legends(fig) for t in leg.get_texts()]
+    assert plots.BUILDINGS_LABEL in labels
+    assert_legends_outside(fig)
+    assert_units(fig)
+
+
+def test_altitude_panel_shows_the_roof_under_each_map():
+    from mapopt.city import scenario_city
+
+    city = scenario_city(CITY_CFG)
+    tr = tracks(["hover", "random"])
+    fig = plots.trajectories_figure(tr, CITY_CFG)
+    for ax, arr in zip(altitude_axes(fig), tr.values(), strict=True):
+        roofs = plots._roof_under(city, arr["map_positions_m"][:, :, :2])
+        assert (roofs > 0).any() and (roofs == 0).any()  # over roofs and streets both
+        for i, roof in enumerate(roofs.T):
+            (shade,) = [c for c in ax.collections if c.get_gid() == f"roof under MAP {i}"]
+            tops = {float(y) for path in shade.get_paths() for y in path.vertices[:, 1] if y > 0}
+            assert tops == set(roof[roof > 0].tolist())  # the roofs under MAP i, only those
+        band = [p for p in ax.patches if p.get_label() == plots.ROOFS_LABEL]
+        assert len(band) == 1
+        lo, hi = band[0].get_extents().transformed(ax.transData.inverted()).intervaly
+        assert (lo, hi) == pytest.approx((city.heights_m.min(), city.heights_m.max()))
+    assert_legends_outside(fig)
+
+
+def test_roof_under_is_the_tallest_roof_over_open_interiors():
+    from mapopt.city import inside_buildings, read_footprints, scenario_city
+
+    city = scenario_city(CITY_CFG)
+    xy = np.random.default_rng(2).uniform(0, CITY_CFG.area_size_m, (4000, 2))
+    roof = plots._roof_under(city, xy)
+    assert np.array_equal(roof > 0, inside_buildings(city, xy))
+    assert set(np.unique(roof[roof > 0])) <= set(city.heights_m)
+    corner = city.footprints_m[0][0]  # on a wall or corner: the street, as the kernel says
+    mid = city.footprints_m[0].mean(axis=0)
+    assert plots._roof_under(city, [corner, mid]).tolist() == [0.0, city.heights_m[0]]
+    # an overlapping pair and a concave L: the taller roof wins, the notch is a street
+    square = [[0, 0], [10, 0], [10, 10], [0, 10]]
+    ell = [[5, 5], [30, 5], [30, 15], [15, 15], [15, 30], [5, 30]]
+    feats = [{"type": "Feature", "properties": {"height_m": h},
+              "geometry": {"type": "Polygon", "coordinates": [[*ring, ring[0]]]}}
+             for ring, h in ((square, 8.0), (ell, 20.0))]  # fmt: skip
+    two = read_footprints({"type": "FeatureCollection", "features": feats}, 50.0)
+    got = plots._roof_under(two, [[2, 2], [7, 7], [25, 25], [20, 10], [12, 20], [40, 40]])
+    assert got.tolist() == [8.0, 20.0, 0.0, 20.0, 20.0, 0.0]

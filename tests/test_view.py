@@ -277,3 +277,71 @@ def test_browser_screenshot_is_not_blank(loaded, tmp_path):
     tab10 = np.array([[0x1F, 0x77, 0xB4], [0xFF, 0x7F, 0x0E], [0x2C, 0xA0, 0x2C]])
     near = np.abs(pixels[:, None].astype(int) - tab10[None]).max(axis=-1) < 12
     assert near.any(axis=0).all()  # each MAP's colour is drawn (the 3D view rendered)
+
+
+# -- a city ------------------------------------------------------------------------------------
+
+CITY = ScenarioConfig.preset("city")
+
+
+@pytest.fixture(scope="module")
+def city_sweep(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("view-city") / "sweep"
+    run_sweep(CITY, POLICIES, runs=1, steps=4, seed=3, out_dir=out, progress=False, plots=False)
+    return out
+
+
+def _meshes(figure) -> list[dict]:
+    return [t for t in figure["data"] if t["type"] == "mesh3d"]
+
+
+def test_a_page_without_a_city_has_no_buildings(sweep):
+    assert _meshes(view.flight_figure(sweep)) == []
+
+
+def test_city_buildings_are_one_prism_trace_a_panel(city_sweep):
+    from mapopt.city import scenario_city
+
+    city = scenario_city(CITY)
+    figure = view.flight_figure(city_sweep)
+    meshes = _meshes(figure)
+    assert [m["scene"] for m in meshes] == ["scene", "scene2"]
+    assert [m["showlegend"] for m in meshes] == [True, False]  # one legend key
+    assert not any(m in f["data"] for f in figure["frames"] for m in meshes)  # drawn once
+    mesh = meshes[0]
+    assert mesh["name"] == "buildings" and 0 < mesh["opacity"] < 1
+    xyz = np.column_stack([mesh[k] for k in "xyz"])
+    corners = sum(len(f) for f in city.footprints_m)
+    assert xyz.shape == (2 * corners, 3)  # every corner on the ground and on its roof
+    roofs = xyz[xyz[:, 2] > 0]
+    assert set(np.round(roofs[:, 2], 2)) == set(np.round(city.heights_m, 2))
+    assert np.allclose(roofs[:, :2], np.concatenate(city.footprints_m), atol=0.006)
+    ijk = np.column_stack([mesh[k] for k in "ijk"])
+    assert ijk.min() == 0 and ijk.max() == len(xyz) - 1
+    # per building: 2 triangles a wall, V - 2 for its roof, whose area is the footprint's
+    assert len(ijk) == sum(3 * len(f) - 2 for f in city.footprints_m)
+    top = ijk[np.all(xyz[ijk, 2] > 0, axis=1)]
+    a, b, c = (xyz[top[:, k], :2] for k in range(3))
+    (ux, uy), (vx, vy) = (b - a).T, (c - a).T
+    area = 0.5 * np.abs(ux * vy - uy * vx).sum()
+    assert area == pytest.approx(city.built_up_ratio * CITY.area_size_m**2, rel=1e-3)
+
+
+@pytest.fixture(scope="module")
+def city_loaded(browser, city_sweep):
+    tab = browser.new_page(viewport={"width": 1600, "height": 800})
+    errors = []
+    tab.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    tab.on("pageerror", lambda e: errors.append(str(e)))
+    tab.goto(view.flight_page(city_sweep).as_uri(), timeout=180_000)
+    tab.wait_for_selector("#flight .main-svg", timeout=60_000)
+    yield tab, errors
+    tab.close()
+
+
+def test_browser_city_page_loads_with_its_buildings(city_loaded):
+    tab, errors = city_loaded
+    assert errors == []
+    kinds = tab.evaluate("document.getElementById('flight')._fullData.map(t => t.type)")
+    assert kinds.count("mesh3d") == 2  # the buildings of each panel, as plotly drew them
+    assert tab.evaluate("document.querySelectorAll('#flight .gl-container canvas').length") > 0
