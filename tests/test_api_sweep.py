@@ -699,6 +699,13 @@ CALL_SAMPLES: dict[str, dict[str, Callable[[], Any]]] = {
         "needed_bytes": _const(1e3),
         "hint": _const("use a smaller n"),
     },
+    # one snapshot (K, 3), not the batched kernels' (B, K, 3): two clusters, their anchors
+    "mapopt.targets.map_aware_targets": {
+        "city": _city,
+        "ue_positions_m": lambda: _ues(dims=3),
+        "labels": _array([0, 0, 0, 1, 1, 1], dtype=np.int64),
+        "anchors_m": _positions,
+    },
 }
 
 
