@@ -114,8 +114,9 @@ from baselines.checks import (
     check_nlp_terms,
     check_reset,
 )
-from baselines.surrogate import SurrogateModel, SurrogateSettings
+from baselines.surrogate import MAP_LOS_HARMONICS, SurrogateModel, SurrogateSettings
 from mapopt import energy
+from mapopt.city import los_mask
 from mapopt.config import MobilityConfig, ObservationConfig, RewardConfig, ScenarioConfig
 from mapopt.energy import RotaryWingConfig
 from mapopt.network import ChannelDraws, NetworkModel, draw_channel
@@ -260,6 +261,10 @@ class HorizonNLP:
     and the squared horizontal step floored (``_ENERGY_HORIZ_EPS_M2``). Without
     an ``energy_model`` (the planner's weight 0) no such term exists, so the NLP
     is today's, bit for bit.
+
+    ``map_aware=True`` (a config with a city): the surrogate's LoS probability follows the
+    buildings (``SurrogateModel(map_aware=True)``), the UE columns' skylines one more
+    parameter per step (``set_parameters(skyline_deg=...)``); False builds today's NLP.
     """
 
     def __init__(
@@ -273,6 +278,7 @@ class HorizonNLP:
         fading: bool = False,
         grouped: bool = False,
         energy_model: RotaryWingConfig | None = None,
+        map_aware: bool = False,
     ) -> None:
         validate("config", config, _CONFIG)
         n_maps = validate("n_maps", n_maps, Integer(1))
@@ -284,10 +290,11 @@ class HorizonNLP:
         fading = validate("fading", fading, Boolean())
         grouped = validate("grouped", grouped, Boolean())
         energy_model = validate("energy_model", energy_model, _ENERGY_MODEL)
+        map_aware = validate("map_aware", map_aware, Boolean())
         self.config, self.m, self.k, self.h = config, n_maps, n_ues, horizon
         self.grouped = grouped
         self.energy_model = energy_model
-        self.surrogate = SurrogateModel(config, fading=fading)
+        self.surrogate = SurrogateModel(config, fading=fading, map_aware=map_aware)
         f = self.surrogate.casadi_function(n_maps, n_ues, grouped=grouped)
         m, k, H = n_maps, n_ues, horizon
         self.pairs = [(i, j) for i in range(m) for j in range(i + 1, m)]
@@ -305,6 +312,9 @@ class HorizonNLP:
         self.norm = opti.parameter()
         #: bits per joule of propulsion energy (None: built without the energy term)
         self.energy_weight = None if energy_model is None else opti.parameter()
+        #: per step, the (2N + 1, K) skyline coefficients of the UE columns (``map_aware``)
+        n_coef = 2 * MAP_LOS_HARMONICS + 1
+        self.skyline = [opti.parameter(n_coef, k) for _ in range(H)] if map_aware else []
         #: per step, the (1, M) smooth slot power (W) of each MAP's move (energy term only)
         self.power_w: list[Any] = []
         lo, hi = np.asarray(config.zone_low_m), np.asarray(config.zone_high_m)
@@ -324,6 +334,7 @@ class HorizonNLP:
                 self.served_mbs[h],
                 self.settings,
                 self.norm,
+                *self.skyline[h : h + 1],
             )
             move2 = ca.sum1((x - prev) ** 2)
             objective += move_weight * ca.sum2(move2) / step2
@@ -378,13 +389,22 @@ class HorizonNLP:
         settings: SurrogateSettings,
         norm_bps: float | None = None,
         energy_weight_bits_per_j: float = 0.0,
+        skyline: np.ndarray | None = None,
     ) -> None:
         """Load one slot: ``p0`` (M, 3), ``ue_pred`` (H, K, 3), ``active``/``demand`` (K,),
         ``snr``/``se`` (H, K), ``sep_lb`` (pairs, H) metres; ``norm_bps`` the objective's
         scale (None: the total demand ``demand.sum()``; a grouped NLP passes the UEs');
         ``energy_weight_bits_per_j`` the price of a joule in bits (nonzero only for an
-        NLP built with an ``energy_model``; a parameter: changing it rebuilds nothing)."""
+        NLP built with an ``energy_model``; a parameter: changing it rebuilds nothing);
+        ``skyline`` (H, K, 2N + 1) the UE columns' skyline coefficients per step
+        (``SurrogateModel.skyline_inputs``; a ``map_aware`` NLP needs them, any other
+        refuses them)."""
         o = self.opti
+        if bool(self.skyline) != (skyline is not None):
+            need = "needs" if self.skyline else "takes no"
+            raise ValueError(f"skyline is invalid: this NLP {need} skylines (map_aware)")
+        for h, sky in enumerate(self.skyline):
+            o.set_value(sky, np.asarray(skyline[h], float).T)
         o.set_value(self.P0, p0.T)
         for h in range(self.h):
             o.set_value(self.U[h], ue_pred[h].T)
@@ -485,6 +505,7 @@ class HorizonNLP:
             np.zeros((len(self.pairs), self.h)),
             settings,
             norm_bps=1.0,
+            skyline=np.zeros((self.h, self.k, 2 * MAP_LOS_HARMONICS + 1)) if self.skyline else None,
         )
         _, _, info = self.solve(np.repeat(p0[None], self.h, axis=0), None)
         return info
@@ -785,6 +806,14 @@ class RecedingHorizonSettings(Validated):
     iterate, made feasible, is a candidate); when the scores do not fit either, the
     planner flies the step towards the KMeans targets unscored. Slots it changed are
     counted in ``deadline_hits``; in the others the moves are those of inf, bit for bit."""
+    map_aware: bool = False
+    """Optimise the LoS of the city's buildings (a config with a city only): the NLP's
+    surrogate takes each link's LoS probability from the UEs' skylines (smoothed,
+    ``SurrogateModel(map_aware=True)``, recomputed as the UEs move) instead of the
+    S-curve; and a candidate MAP's first move that would meet a building (a move the
+    environment holds, a violation) is scored, and flown, as the hover it would be.
+    The exact scores use the config's own LoS either way. False: today's planner, bit
+    for bit (docs/city.md, "The receding horizon on the map")."""
     size_rule: bool = True
     """Fit the structure to the size: from SCALE_RULE_MIN_LINKS MAP-UE links (M x K UE
     slots) on, the fields of SCALE_OPTIONS (horizon, max_ue_groups, n_random_starts) that
@@ -816,6 +845,7 @@ class RecedingHorizonSettings(Validated):
         "energy_model": InstanceOf(RotaryWingConfig),
         "deadline_s": Optional(Real(0, None, closed="neither", allow_inf=True)),
         "size_rule": Boolean(),
+        "map_aware": Boolean(),
     }
 
     def _check(self) -> None:
@@ -1088,6 +1118,7 @@ class RecedingHorizonPlanner:
             fading=self.settings.fading_aware,
             grouped=grouped,
             energy_model=self._energy_model(),
+            map_aware=self.settings.map_aware,
         )
         # build the solver, the QP and the exact model's first call now rather than in the
         # first decision (2.5 s of slot 0 at the paper scale, seconds at scale), and measure
@@ -1126,7 +1157,7 @@ class RecedingHorizonPlanner:
         between episodes) and whether (and with what model) the NLP charges energy; the
         weight itself is a parameter, so it is not part of it."""
         key = _build_key(config, m, k, self.settings.max_ue_groups)
-        return (*key, self.settings.horizon, self._energy_model())
+        return (*key, self.settings.horizon, self._energy_model(), self.settings.map_aware)
 
     def _check_size(self, m: int, k: int) -> None:
         """Refuse an NLP or an exact scoring too large for M MAPs and K UE slots."""
@@ -1180,6 +1211,11 @@ class RecedingHorizonPlanner:
         cfg = initial_state.config
         m, k = episode.n_maps, episode.n_ue_slots
         self._settings = self.settings_for(m, k)
+        if self._settings.map_aware and cfg.city.model == "none":
+            raise ValueError(
+                "map_aware=True is invalid: the LoS on the map needs a city in the config "
+                "(city.model='none'; set city.model, or use ScenarioConfig.preset('city'))"
+            )
         self._check_size(m, k)
         self._deadline_s = self._resolve_deadline(cfg)
         self._episode = episode
@@ -1199,6 +1235,8 @@ class RecedingHorizonPlanner:
         self._traffic: tuple[np.ndarray, np.ndarray] | None = None
         self._prev_mask: np.ndarray | None = None
         self._group_xy: np.ndarray | None = None  # (G, 2) centroids of the last grouping
+        #: (UE columns (H, K, 3), their skyline coefficients) of the last slot (map_aware)
+        self._skylines: tuple[np.ndarray, np.ndarray] | None = None
         self._first = True
         self._pending = None
         if k > 0 and self.settings.warm_start:  # the first slot's solves, before it starts
@@ -1278,6 +1316,20 @@ class RecedingHorizonPlanner:
         dem = np.bincount(label, weights=demand[mask], minlength=g) / np.maximum(size, 1.0)
         return pred, size, dem
 
+    def _skyline(self, nlp: HorizonNLP, pred: np.ndarray) -> np.ndarray:
+        """(H, K, 2N + 1) skyline coefficients of the NLP's UE columns ``pred`` (H, K, 3),
+        recomputed only where a column moved since the last slot (static UEs: once)."""
+        if self._skylines is None or self._skylines[0].shape != pred.shape:
+            table = nlp.surrogate.skyline_inputs(pred)
+        else:
+            last, table = self._skylines
+            moved = np.any(pred != last, axis=-1)
+            table = table.copy()
+            if moved.any():
+                table[moved] = nlp.surrogate.skyline_inputs(pred[moved])
+        self._skylines = (pred.copy(), table)
+        return table
+
     def _separation_bounds(self, p0: np.ndarray) -> np.ndarray:
         """(pairs, H) separation lower bound per pair and step (relaxed if they start close)."""
         assert self._nlp is not None
@@ -1355,6 +1407,7 @@ class RecedingHorizonPlanner:
             self.settings.surrogate,
             norm_bps=float(demand.sum()) if nlp.grouped else None,
             energy_weight_bits_per_j=self.settings.energy_weight_bits_per_j,
+            skyline=self._skyline(nlp, nlp_pred) if self.settings.map_aware else None,
         )
         previous = self._shifted_previous(p0)
         goal = self._goal(p0, ue_pred[-1], mask)
@@ -1431,7 +1484,7 @@ class RecedingHorizonPlanner:
             return move
         firsts, feasible = [], []
         for _, plan, _ in cands:
-            d = self._projector.project(p0, plan[0] - p0)
+            d = self._held(p0, self._projector.project(p0, plan[0] - p0))
             firsts.append(d)
             feasible.append(self._separated(p0, p0 + d))
         t_scores = time.perf_counter()
@@ -1504,7 +1557,7 @@ class RecedingHorizonPlanner:
         """The deadline's fallback: the first step of the straight flight to the KMeans
         targets ``line`` (H, M, 3), unscored, or hover if it breaks the separation."""
         assert self._projector is not None
-        d = self._projector.project(p0, line[0] - p0)
+        d = self._held(p0, self._projector.project(p0, line[0] - p0))
         if self._separated(p0, p0 + d):
             plan, choice = line, "target"
         else:
@@ -1520,7 +1573,7 @@ class RecedingHorizonPlanner:
             self._plan = None
             return np.zeros_like(p0)
         target = self._plan[0]
-        d = self._projector.project(p0, target - p0)
+        d = self._held(p0, self._projector.project(p0, target - p0))
         if self._separated(p0, p0 + d):
             d = self._final_move(p0, target - p0, d)
         else:
@@ -1535,7 +1588,7 @@ class RecedingHorizonPlanner:
         assert self._projector is not None
         if not self.settings.osqp_projection:
             return screened
-        d = self._projector.solve_qp(p0, target)
+        d = self._held(p0, self._projector.solve_qp(p0, target))
         return d if self._separated(p0, p0 + d) else screened
 
     def _shifted_previous(self, p0: np.ndarray) -> np.ndarray | None:
@@ -1566,6 +1619,16 @@ class RecedingHorizonPlanner:
         cfg = self._config
         targets = cluster_ues(ue_final[None], mask[None], cfg, self._rng)[0]
         return targets[assign_targets(p0[None], targets[None])[0]]
+
+    def _held(self, p0: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """With ``map_aware``: ``d`` (M, 3) with the move of each MAP whose straight path
+        meets a building set to 0, as the environment would hold it (a violation there);
+        otherwise ``d`` itself. The candidates are scored, and flown, as they would end."""
+        city = self._model.city
+        if not self.settings.map_aware or city is None:
+            return d
+        clear = los_mask(city, p0, p0 + d)
+        return d if clear.all() else np.where(clear[:, None], d, 0.0)
 
     def _separated(self, p_old: np.ndarray, p_new: np.ndarray) -> bool:
         """Every pair at least ``separation_m`` apart, or no closer than before."""

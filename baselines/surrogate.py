@@ -15,6 +15,18 @@ switch by a smooth stand-in, so IPOPT gets useful first and second derivatives:
   Distances are not floored at ``link.min_distance_m``: in the zone every MAP
   flies above ``min_altitude_m > ue_height_m``, so they never fall below it
   unless ``min_altitude_m - ue_height_m < min_distance_m``.
+* **LoS on the map** (``map_aware=True``, a scenario with a city): the LoS probability
+  of the mixture above is read from the buildings instead of the S-curve (or the TR's
+  law): per UE a *skyline*, the lowest elevation at which a ray from the UE clears every
+  roof, sampled at :data:`MAP_LOS_AZIMUTHS` azimuths by bisection on
+  :func:`mapopt.city.los_mask`, blurred over the azimuth by a Gaussian of width
+  :data:`MAP_LOS_AZIMUTH_WIDTH_DEG` and kept as its first :data:`MAP_LOS_HARMONICS`
+  Fourier harmonics (cheap and smooth in CasADi: ``cos(n az)`` and ``sin(n az)`` follow
+  from the link's ``dx / h`` and ``dy / h`` by a recursion); the link is LoS with
+  probability ``sigmoid((elev - skyline(azimuth)) / MAP_LOS_ELEVATION_WIDTH_DEG)``. The
+  coefficients are inputs (NLP parameters), recomputed as the UEs move. A surrogate: the
+  network model keeps the exact segment test (the skyline ignores that a building beyond
+  a MAP below its roof does not block it); see docs/city.md.
 * **aperture**: the indicator :func:`mapopt.channel.in_aperture`,
   ``elev >= elev_min = 90 - aperture / 2``, becomes
   ``c = sigmoid((elev - elev_min) / w)`` with a width ``w`` in degrees; the
@@ -79,6 +91,7 @@ import numpy as np
 from baselines import casadi_ops
 from baselines.checks import check_nlp_terms
 from mapopt import channel
+from mapopt.city import City, los_mask
 from mapopt.config import ScenarioConfig
 from mapopt.network import NetworkModel
 from mapopt.units import thermal_noise_dbm
@@ -103,6 +116,23 @@ _CAP_EPS = 0.05
 _LN10_OVER_10 = math.log(10.0) / 10.0
 #: Gauss-Legendre nodes of the expected served rate under fading (``fading=True``).
 _GL_X, _GL_W = (tuple(float(v) for v in a) for a in np.polynomial.legendre.leggauss(5))
+#: Azimuths (evenly spaced from 0, east, counter-clockwise) at which ``map_aware``
+#: samples each UE's skyline: 5 degrees apart.
+MAP_LOS_AZIMUTHS = 72
+#: Standard deviation (degrees of azimuth) of the Gaussian blur of a skyline: one sample
+#: spacing, so a street's opening a few degrees wide is kept while the field stays smooth
+#: for IPOPT (7.5 degrees agreed less with the geometry, 0.94-0.96 of the links against
+#: 0.96-0.97 thresholded at 0.5 in the urban and dense urban presets; a development
+#: measurement, docs/city.md).
+MAP_LOS_AZIMUTH_WIDTH_DEG = 5.0
+#: Fourier harmonics kept of a blurred skyline: the blur leaves 0.38 of the 16th (the
+#: truncation cost 0.004 of agreement against all 36; 12 harmonics 0.008), and the NLP's
+#: cost grows with them.
+MAP_LOS_HARMONICS = 16
+#: Width (degrees of elevation) of the sigmoid from a blocked to a clear link at the skyline.
+MAP_LOS_ELEVATION_WIDTH_DEG = 3.0
+#: Bisection rounds of a skyline sample in [0, 90] degrees: 90 / 2^9 = 0.18 degrees.
+_SKYLINE_BISECTIONS = 9
 
 
 @dataclass(frozen=True)
@@ -156,6 +186,98 @@ def _batch_positions(name: str, value: Any, batch: int | None = None) -> np.ndar
     return arr
 
 
+def _city_skyline_deg(city: City, ue_pos: Any, n_azimuths: int = MAP_LOS_AZIMUTHS) -> np.ndarray:
+    """(..., A) skyline of each ground point ``ue_pos`` (..., 3): per azimuth ``2 pi j / A``
+    (from the x axis, counter-clockwise), the lowest elevation in degrees at which a ray
+    from the point clears every building (:func:`mapopt.city.los_mask`), to 0.18 degrees.
+
+    A ray rising higher is higher over every point of the ground, so clearance is monotone
+    in the elevation and a bisection finds the edge (each round one ``los_mask`` call over
+    every point and azimuth). A ray is followed up to the tallest roof or out of the area,
+    which is what decides it. A point inside a building has the skyline 90 (never clear).
+
+    >>> from mapopt.city import generate_city
+    >>> city = generate_city("urban", 200.0, 0)
+    >>> sky = _city_skyline_deg(city, [[100.0, 100.0, 1.5]])
+    >>> sky.shape, bool(0.0 < sky.min() <= sky.max() <= 90.0)
+    ((1, 72), True)
+    """
+    if not isinstance(city, City):
+        raise ValueError(f"city={city!r} is invalid: must be a City (mapopt.city)")
+    a = validate("n_azimuths", n_azimuths, Integer(1, 3600))
+    pts = as_float_array("ue_pos", ue_pos, shape_tail=(3,))
+    if pts.ndim < 1 or np.any(np.abs(pts) > MAX_COORDINATE_M):
+        raise ValueError(f"ue_pos must have shape (..., 3) within +-{MAX_COORDINATE_M:g} m")
+    az = 2.0 * math.pi * np.arange(a) / a
+    roof = float(city.heights_m.max()) if city.heights_m.size else 0.0
+    top = max(roof, float(pts[..., 2].max(initial=0.0))) + 1.0
+    diagonal = math.sqrt(2.0) * city.area_size_m  # past it a ray has left the area
+    start = np.broadcast_to(pts[..., None, :], (*pts.shape[:-1], a, 3))
+    lo = np.zeros(start.shape[:-1])
+    hi = np.full(start.shape[:-1], 90.0)
+    rise = top - start[..., 2]
+    for _ in range(_SKYLINE_BISECTIONS):
+        mid = 0.5 * (lo + hi)
+        slope = np.tan(np.radians(mid))
+        run = np.minimum(rise / np.maximum(slope, 1e-12), diagonal)
+        end = np.stack(
+            [
+                start[..., 0] + run * np.cos(az),
+                start[..., 1] + run * np.sin(az),
+                start[..., 2] + np.minimum(run * slope, rise),
+            ],
+            axis=-1,
+        )
+        clear = los_mask(city, start, end)
+        hi = np.where(clear, mid, hi)
+        lo = np.where(clear, lo, mid)
+    return hi
+
+
+def _skyline_coefficients(skyline_deg: Any) -> np.ndarray:
+    """(..., 2N + 1) Fourier coefficients of skylines ``skyline_deg`` (..., A) sampled at
+    the azimuths ``2 pi j / A``, blurred by a Gaussian of :data:`MAP_LOS_AZIMUTH_WIDTH_DEG`
+    and cut at N = :data:`MAP_LOS_HARMONICS`: ``[a_0, a_1..a_N, b_1..b_N]`` with
+    ``skyline(az) = a_0 + sum_n a_n cos(n az) + b_n sin(n az)`` (degrees).
+
+    >>> c = _skyline_coefficients(np.full(72, 30.0))
+    >>> c.shape, round(float(c[0]), 6), float(np.abs(c[1:]).max()) < 1e-12
+    ((33,), 30.0, True)
+    """
+    sky = np.asarray(skyline_deg, float)
+    a, n = sky.shape[-1], MAP_LOS_HARMONICS
+    if a < 2 * n + 1:
+        raise ValueError(f"skyline_deg must have at least {2 * n + 1} azimuths, got {a}")
+    spec = np.fft.rfft(sky, axis=-1)[..., : n + 1] / a
+    blur = np.exp(-0.5 * (np.arange(n + 1) * math.radians(MAP_LOS_AZIMUTH_WIDTH_DEG)) ** 2)
+    cos_c = 2.0 * spec.real * blur
+    cos_c[..., 0] /= 2.0
+    sin_c = -2.0 * spec.imag[..., 1:] * blur[1:]
+    return np.concatenate([cos_c, sin_c], axis=-1)
+
+
+def _map_los_sx(dx: Any, dy: Any, horiz: Any, elev: Any, coef: Any) -> Any:
+    """(K, M) smoothed LoS probability of the links: ``dx``, ``dy``, ``horiz`` (K, M) the
+    MAP minus UE offsets and their horizontal distance (m), ``elev`` (K, M) degrees,
+    ``coef`` (2N + 1, K) each UE's skyline coefficients (:func:`_skyline_coefficients`).
+    The skyline at the link's azimuth is their series (``cos(n az)``, ``sin(n az)`` by the
+    angle-addition recursion from ``dx / horiz``, ``dy / horiz``), then a sigmoid of the
+    elevation above it."""
+    k, m = dx.shape
+    n = MAP_LOS_HARMONICS
+    if k == 0:
+        return ca.SX(0, m)
+    c1, s1 = dx / horiz, dy / horiz
+    edge = ca.repmat(coef[0, :].T, 1, m)
+    c, s_ = c1, s1
+    for j in range(1, n + 1):
+        edge = edge + ca.repmat(coef[j, :].T, 1, m) * c + ca.repmat(coef[n + j, :].T, 1, m) * s_
+        if j < n:
+            c, s_ = c * c1 - s_ * s1, s_ * c1 + c * s1
+    x = (elev - edge) / MAP_LOS_ELEVATION_WIDTH_DEG
+    return ca.exp(x - _softplus_ca(x))  # the sigmoid, overflow-free
+
+
 class SurrogateModel:
     """Smooth sum-rate of one :class:`ScenarioConfig`: a CasADi function, evaluated or optimised.
 
@@ -166,9 +288,15 @@ class SurrogateModel:
     Constants (S-curve, gains, noise, powers) are those of :class:`NetworkModel`,
     the laws those of :mod:`mapopt.channel`; :meth:`mbs_terms` calls
     ``NetworkModel.mbs_links``.
+
+    ``map_aware=True`` (a config with a city only): the LoS probability of each MAP link
+    follows the buildings (the UEs' skylines, :meth:`skyline_deg`, an extra input of
+    :meth:`casadi_function`) instead of the S-curve; the mixture law is unchanged.
     """
 
-    def __init__(self, config: ScenarioConfig | None = None, *, fading: bool = False) -> None:
+    def __init__(
+        self, config: ScenarioConfig | None = None, *, fading: bool = False, map_aware: bool = False
+    ) -> None:
         cfg = ScenarioConfig() if config is None else config
         if not isinstance(cfg, ScenarioConfig):
             raise ValueError(f"config={cfg!r} is invalid: must be a ScenarioConfig")
@@ -179,6 +307,8 @@ class SurrogateModel:
                 f"link.nakagami_m={cfg.link.nakagami_m} is not supported with fading=True "
                 "(the closed form is Rayleigh's, m = 1)"
             )
+        if not isinstance(map_aware, bool):
+            raise ValueError(f"map_aware={map_aware!r} is invalid: must be True or False")
         self.config = cfg
         #: expected rate under Rayleigh fading (True) or the mean channel's rate (False)
         self.fading = fading and cfg.link.fading
@@ -209,7 +339,45 @@ class SurrogateModel:
         self.xi = link.intra_cell_interference_factor
         self.idle_interferes = link.interference_from_idle_maps
         self.demand_mean = cfg.traffic.demand_mean_bps
+        #: the scenario's buildings (:func:`mapopt.city.scenario_city`), or None
+        self.city = self.network.city
+        if map_aware and self.city is None:
+            raise ValueError(
+                "map_aware=True is invalid: the LoS on the map needs a city in the config "
+                f"(city.model={cfg.city.model!r}; 'generated' or 'footprints')"
+            )
+        #: the LoS probability read from the city's skylines rather than the S-curve
+        self.map_aware = map_aware
         self._functions: dict[tuple[int, int], ca.Function] = {}
+
+    # -- LoS on the map ------------------------------------------------------------------
+    def skyline_deg(self, ue_pos: np.ndarray) -> np.ndarray:
+        """(..., K, A) skylines (degrees) of UEs ``ue_pos`` (..., K, 3) in this scenario's
+        city (:func:`_city_skyline_deg`, A = :data:`MAP_LOS_AZIMUTHS`); needs a city."""
+        if self.city is None:
+            raise ValueError("skyline_deg needs a city in the config (city.model)")
+        return _city_skyline_deg(self.city, ue_pos)
+
+    def skyline_inputs(self, ue_pos: np.ndarray) -> np.ndarray:
+        """(..., K, 2N + 1) what ``map_aware`` takes of UEs ``ue_pos`` (..., K, 3): the
+        :func:`_skyline_coefficients` of their :meth:`skyline_deg`."""
+        return _skyline_coefficients(self.skyline_deg(ue_pos))
+
+    def map_los_function(self, n_maps: int, n_ues: int) -> ca.Function:
+        """SX function ``(P (3, M), U (3, K), skyline (2N + 1, K)) -> p_los (K, M)``: the
+        smoothed LoS probability that ``map_aware`` puts in the mixture (``skyline``: the
+        transposed :meth:`skyline_inputs`; for checks and figures)."""
+        m = validate("n_maps", n_maps, Integer(1))
+        k = validate("n_ues", n_ues, Integer(0))
+        P, U = ca.SX.sym("P", 3, m), ca.SX.sym("U", 3, k)
+        sky = ca.SX.sym("skyline", 2 * MAP_LOS_HARMONICS + 1, k)
+        dx = ca.repmat(P[0, :], k, 1) - ca.repmat(U[0, :].T, 1, m)
+        dy = ca.repmat(P[1, :], k, 1) - ca.repmat(U[1, :].T, 1, m)
+        dz = ca.repmat(P[2, :], k, 1) - ca.repmat(U[2, :].T, 1, m)
+        horiz = ca.sqrt(dx * dx + dy * dy + _HORIZ_EPS_M2)
+        elev = channel.elevation_deg(horiz, dz, xp=casadi_ops)
+        p = _map_los_sx(dx, dy, horiz, elev, sky)
+        return ca.Function("map_los", [P, U, sky], [p], ["P", "U", "skyline"], ["p_los"])
 
     # -- MBS constants -----------------------------------------------------------
     def mbs_terms(
@@ -281,6 +449,10 @@ class SurrogateModel:
                 )
             active = np.asarray(mask, float)
         snr_mbs_db, se_mbs, served_mbs = self.mbs_terms(ue_pos, demand)
+        # the skylines of each scenario's UEs, (A, K) a scenario, side by side
+        extra = []
+        if self.map_aware:
+            extra = [self.skyline_inputs(ue_pos).transpose(2, 0, 1).reshape(-1, bsz * k)]
         if (m, k) not in self._functions:
             self._functions[(m, k)] = self.casadi_function(m, k)
         batched = self._functions[(m, k)].map(bsz)
@@ -298,6 +470,7 @@ class SurrogateModel:
             served_mbs.T,
             s.as_vector(),  # inputs of the unbatched size are shared by every scenario
             1.0,
+            *extra,
         )
         return np.asarray(out, float).reshape(bsz)
 
@@ -315,7 +488,8 @@ class SurrogateModel:
         ``active`` (K,) 0/1, ``demand`` (K,) bps, ``snr_mbs_db``, ``se_mbs``,
         ``served_mbs`` (K,) each (from :meth:`mbs_terms`), ``settings`` (3,)
         (:meth:`SurrogateSettings.as_vector`), ``norm`` (1,) a scale in bps
-        (the objective should be O(1) for IPOPT). Output: sum-rate / norm.
+        (the objective should be O(1) for IPOPT); with ``map_aware`` one more, ``skyline``
+        (2N + 1, K) (:meth:`skyline_inputs`, transposed). Output: sum-rate / norm.
 
         >>> import numpy as np
         >>> sur = SurrogateModel()
@@ -353,13 +527,20 @@ class SurrogateModel:
         h2 = dx * dx + dy * dy + _HORIZ_EPS_M2
         elev = channel.elevation_deg(ca.sqrt(h2), dz, xp=cx)
         dist = ca.sqrt(h2 + dz * dz)
+        # map_aware: the buildings give p_los, the mixture law below is channel's either way
+        skyline = los_map = None
+        if self.map_aware:
+            skyline = sx.sym("skyline", 2 * MAP_LOS_HARMONICS + 1, k)
+            los_map = _map_los_sx(dx, dy, ca.sqrt(h2), elev, skyline)
         if self.tr36777 is None:  # Al-Hourani: FSPL plus the mixed excess loss
             p_los = channel.los_probability(elev, self.a, self.b, xp=cx)
+            p_los = p_los if los_map is None else los_map
             fspl = channel.free_space_path_loss_db(dist, self.carrier_hz, xp=cx)
             pl = fspl + channel.los_mixture_db(p_los, self.eta_los, self.eta_nlos, xp=cx)
         else:  # TR 36.777 Annex B, as NetworkModel.map_links: the MAP is the aerial node
             height = ca.repmat(P[2, :], k, 1)
             p_los = channel.aerial_los_probability(ca.sqrt(h2), height, self.tr36777, xp=cx)
+            p_los = p_los if los_map is None else los_map
             pl_los, pl_nlos = channel.aerial_path_loss_db(
                 dist, height, self.carrier_hz, self.tr36777, xp=cx
             )
@@ -432,23 +613,20 @@ class SurrogateModel:
             scale = min_scale * self.demand_mean
             served = dem - scale * _softplus_ca((dem - rate) / scale)
         total = ca.sum1(ca.sum2(w_map * served) + w_mbs * mbs_served)
-        return ca.Function(
-            "surrogate_sum_rate",
-            [P, U, active, demand, snr_mbs_db, se_mbs, served_mbs, settings, norm],
-            [total / norm],
-            [
-                "P",
-                "U",
-                "active",
-                "demand",
-                "snr_mbs_db",
-                "se_mbs",
-                "served_mbs",
-                "settings",
-                "norm",
-            ],
-            ["rate"],
-        )
+        inputs = [P, U, active, demand, snr_mbs_db, se_mbs, served_mbs, settings, norm]
+        names = ["P", "U", "active", "demand", "snr_mbs_db", "se_mbs", "served_mbs"]
+        names += ["settings", "norm"]
+        if self.map_aware:
+            inputs.append(skyline)
+            names.append("skyline")
+        return ca.Function("surrogate_sum_rate", inputs, [total / norm], names, ["rate"])
 
 
-__all__ = ["SurrogateModel", "SurrogateSettings"]
+__all__ = [
+    "MAP_LOS_AZIMUTHS",
+    "MAP_LOS_AZIMUTH_WIDTH_DEG",
+    "MAP_LOS_ELEVATION_WIDTH_DEG",
+    "MAP_LOS_HARMONICS",
+    "SurrogateModel",
+    "SurrogateSettings",
+]
