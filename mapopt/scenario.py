@@ -101,14 +101,29 @@ def _street_offsets(
     )
 
 
+#: The ``city`` default of the kernels below: the config's own (:func:`scenario_city`). The
+#: environment passes the one its network model holds, so that the walls the UEs and MAPs
+#: keep to are the ones the links see for the whole episode.
+_CONFIGS_CITY = object()
+
+
+def _city(cfg: ScenarioConfig, city: City | None | object) -> City | None:
+    return scenario_city(cfg) if city is _CONFIGS_CITY else city  # type: ignore[return-value]
+
+
 def deploy_maps(
-    rng: np.random.Generator, batch: int, n_maps: int, cfg: ScenarioConfig
+    rng: np.random.Generator,
+    batch: int,
+    n_maps: int,
+    cfg: ScenarioConfig,
+    *,
+    city: City | None | object = _CONFIGS_CITY,
 ) -> np.ndarray:
     """(B, M, 3) MAP start positions uniform on the zone's lattice (Algorithm 1,
     :func:`mapopt.kinematics.random_deployment`); with a city, those inside a building's
     prism are drawn again from the lattice."""
     positions = random_deployment(rng, batch, n_maps, cfg)
-    city = scenario_city(cfg)
+    city = _city(cfg, city)
     if city is None:
         return positions
     xs, ys, zs = lattice_axes(cfg)
@@ -123,11 +138,17 @@ def deploy_maps(
     return flat.reshape(positions.shape)
 
 
-def deploy_ues(rng: np.random.Generator, batch: int, cfg: ScenarioConfig) -> UEPopulation:
+def deploy_ues(
+    rng: np.random.Generator,
+    batch: int,
+    cfg: ScenarioConfig,
+    *,
+    city: City | None | object = _CONFIGS_CITY,
+) -> UEPopulation:
     """Draw B fresh deployments of the config's clustered UEs (in the streets of its
     city, if any)."""
     c, k_max = cfg.clusters, cfg.ue_capacity
-    city = scenario_city(cfg)
+    city = _city(cfg, city)
     centres = _uniform_in_area(rng, (batch, c), cfg)
     if city is not None:
         centres = _street_points(rng, centres, cfg, city, "cluster centres")
@@ -187,11 +208,17 @@ def _walk_in_streets(city: City, pop: UEPopulation, before: np.ndarray, side_m: 
     pop.offsets_m = offsets.reshape(pop.offsets_m.shape)
 
 
-def step_ues(rng: np.random.Generator, pop: UEPopulation, cfg: ScenarioConfig) -> None:
+def step_ues(
+    rng: np.random.Generator,
+    pop: UEPopulation,
+    cfg: ScenarioConfig,
+    *,
+    city: City | None | object = _CONFIGS_CITY,
+) -> None:
     """Advance the UEs of every scenario by one slot, in place (in the streets of the
     config's city, if any: see the module's docstring)."""
     mob = cfg.mobility
-    city = scenario_city(cfg)
+    city = _city(cfg, city)
     if mob.model == "group_random_waypoint" and mob.ue_speed_mps > 0:
         if city is not None:
             before = pop.positions_m(0.0)[..., :2]

@@ -214,8 +214,10 @@ class VectorEnv:
         if n == 0:
             return
         self.map_positions_m = self.map_positions_m.copy()
-        self.map_positions_m[which] = deploy_maps(self._rngs["deployment"], n, self.n_agents, cfg)
-        fresh = deploy_ues(self._rngs["ues"], n, cfg)
+        city = self.model.city  # built once with the model: one city for the whole episode
+        deployed = deploy_maps(self._rngs["deployment"], n, self.n_agents, cfg, city=city)
+        self.map_positions_m[which] = deployed
+        fresh = deploy_ues(self._rngs["ues"], n, cfg, city=city)
         if self.ues is None or n == self.num_envs:
             self.ues = fresh
         else:
@@ -341,7 +343,7 @@ class VectorEnv:
                 violations = violations | blocked
         self.map_positions_m = moved
         was_active = self.ues.active.copy()
-        step_ues(self._rngs["ues"], self.ues, cfg)
+        step_ues(self._rngs["ues"], self.ues, cfg, city=city)
         ue_pos = self.ue_positions_m()
         mask = self.ues.active
         if self._moving_ues:
