@@ -104,6 +104,14 @@ machine and under any load (a time budget's bound depends on how far the search 
 (3, 25) two programmes cost about what the 0.5 s budget measured before did)."""
 BOUND_GAP_TARGET = 0.01  # the gap a slot's certificate stops at ("proven")
 BOUND_CPU_S_PER_SLOT = 0.4  # the estimate's CPU s per bounded slot: 6.9 s / 16 at (3, 25)
+
+
+def bound_cpu_s(steps: int, bound_slots: int) -> float:
+    """Estimated CPU seconds of one run seed's certified bound: ``bound_slots`` slots of a
+    ``steps``-slot episode (at most ``steps``), :data:`BOUND_CPU_S_PER_SLOT` each."""
+    return min(bound_slots, steps) * BOUND_CPU_S_PER_SLOT
+
+
 BOUND_COLUMNS = ("run", "slot", "bound_bps", "best_bps", "gap", "proven")
 """Columns of ``bound.csv``: one row per run and bounded slot (0-based, as ``per_slot.csv``'s
 t), U(t), the best realised sum-rate found in the slot's reachable boxes, the gap the
@@ -1079,7 +1087,7 @@ def estimate_sweep(
     driver = PROCESS_BYTES + (runs + len(policies)) * stored
     workers = episode if in_process else parallel * (PROCESS_BYTES + episode)
     cpu = sum(_run_cpu_s(config, p, steps) for p in policies) * runs
-    cpu += runs * min(bound_slots, steps) * BOUND_CPU_S_PER_SLOT
+    cpu += runs * bound_cpu_s(steps, bound_slots)
     return SweepEstimate(tasks, cpu, cpu / parallel, parallel, int(driver + workers),
                          available_memory_bytes())  # fmt: skip
 
@@ -1202,7 +1210,7 @@ def run_sweep(
         bar = tqdm(total=len(every), initial=len(every) - len(pending), desc="runs", unit="run",
                    disable=not progress, file=sys.stderr, dynamic_ncols=True)  # fmt: skip
         model_s = {p: _run_cpu_s(config, p, steps) for p in names}
-        model_s[_BOUND_KEY] = min(bounded, steps) * BOUND_CPU_S_PER_SLOT
+        model_s[_BOUND_KEY] = bound_cpu_s(steps, bounded)
         left = [_BOUND_KEY if isinstance(t[1], _BoundJob) else t[1] for t in pending]
         measured = {p: [] for p in [*names, _BOUND_KEY]}
 

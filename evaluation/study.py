@@ -302,7 +302,7 @@ def _estimate(
             kept = store.bound_paths(sweep, 0)[1].parent  # listed once, as the runs above
             done = {q.stem for q in kept.glob("run_*.json")} if kept.is_dir() else set()
             todo = e.runs - sum(q[4:].isdigit() and int(q[4:]) < e.runs for q in done)
-            cpu_s[e.name] += todo * min(bound_slots, e.steps) * harness.BOUND_CPU_S_PER_SLOT
+            cpu_s[e.name] += todo * harness.bound_cpu_s(e.steps, bound_slots)
     parallel = harness.cores() if jobs == -1 else min(jobs, harness.cores())
     wall = cost.reproduce_start_s  # one experiment at a time: a small one fills few cores
     wall += sum(c / max(1, min(parallel, pending[n] or 1)) + cost.sweep_s for n, c in cpu_s.items())
