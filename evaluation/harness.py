@@ -965,11 +965,9 @@ class CostModel(v.Validated):
                 later = min(far, self.centralized_replan_s_per_map_at_10 * growth)
             return seconds + maps * (far + (math.ceil(steps / tau_c) - 1) * later)
         if spec.name in ("receding-horizon", "clairvoyant"):  # the same NLP, its own defaults
-            from baselines.receding_horizon import CLAIRVOYANT_DEFAULTS
             from baselines.receding_horizon import RecedingHorizonSettings as defaults
 
-            own = CLAIRVOYANT_DEFAULTS if spec.name == "clairvoyant" else {}
-            horizon = int(opts.get("horizon", own.get("horizon", defaults.horizon)))
+            horizon = _horizon(spec)
             every = max(1, int(opts.get("replan_every", defaults.replan_every)))
             groups = opts.get("max_ue_groups", defaults.max_ue_groups)
             columns = ues if groups is None else min(ues, int(groups))
@@ -1014,15 +1012,22 @@ def planner_bytes(policy: str, config: ScenarioConfig, steps: int = 1) -> int:
     clairvoyant one also holds the future of its ``steps``-slot episode); 0 for those whose
     memory does not grow with K."""
     spec, k = parse_policy(policy), config.mobility.max_ues or config.n_ues
-    if spec.name == "receding-horizon":
-        return RH_BYTES_PER_UE_MAP_STEP * k * config.n_maps * int(spec.options.get("horizon", 5))
-    if spec.name == "clairvoyant":
-        from baselines.receding_horizon import CLAIRVOYANT_DEFAULTS
-
-        horizon = int(spec.options.get("horizon", CLAIRVOYANT_DEFAULTS["horizon"]))
-        nlp = RH_BYTES_PER_UE_MAP_STEP * k * config.n_maps * horizon
-        return nlp + episode_future_bytes(config, steps)
+    if spec.name in ("receding-horizon", "clairvoyant"):
+        nlp = RH_BYTES_PER_UE_MAP_STEP * k * config.n_maps * _horizon(spec)
+        future = episode_future_bytes(config, steps) if spec.name == "clairvoyant" else 0
+        return nlp + future
     return CENTRALIZED_BYTES_PER_UE * k if spec.name == "centralized" else 0
+
+
+def _horizon(spec: Any) -> int:
+    """The horizon of a receding-horizon or clairvoyant policy: its option, else the planner's
+    own default (the clairvoyant one's is longer)."""
+    from baselines.receding_horizon import CLAIRVOYANT_DEFAULTS, RecedingHorizonSettings
+
+    default = RecedingHorizonSettings.horizon
+    if spec.name == "clairvoyant":
+        default = CLAIRVOYANT_DEFAULTS["horizon"]
+    return int(spec.options.get("horizon", default))
 
 
 def run_bytes(config: ScenarioConfig, steps: int) -> int:
