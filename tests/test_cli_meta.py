@@ -4,6 +4,7 @@ error, and the package's metadata files (LICENSE, CHANGELOG, py.typed)."""
 from __future__ import annotations
 
 import json
+import re
 import tomllib
 from importlib.metadata import version
 from pathlib import Path
@@ -143,9 +144,15 @@ def test_the_readme_has_the_same_glossary_and_the_test_time():
     section = readme[readme.index("## Glossary") :]
     for term in GLOSSARY:
         assert term in section, term
-    assert "about 11.5 minutes on 2 idle cores (a clean-clone `.ci/run` measured 687 s" in " ".join(
-        readme.split()
+    # the time is a measurement the README restates when the suite grows; what must hold is
+    # that it is stated, and that its minutes are the measured seconds
+    said = re.search(
+        r"about (\d+(?:\.\d+)?) minutes on 2 idle cores \(a clean-clone `\.ci/run` measured "
+        r"(\d+) s",
+        " ".join(readme.split()),
     )
+    assert said, "README: the suite's measured time"
+    assert abs(float(said[1]) - int(said[2]) / 60) <= 0.5, said.group(0)
     assert 'python3 -m pytest -m "not slow"' in readme
     assert "## Your own planner" in readme and "mapopt policies" in readme
 
