@@ -65,7 +65,7 @@ DEMAND_DISTRIBUTIONS = ("poisson", "constant")
 DELTA_MODES = ("gompertz", "step", "none")
 RATE_NORMALISATIONS = ("total_demand", "fixed")
 TARGET_REFRESHES = ("warm", "full")
-SHADOWING_CORRELATIONS = ("independent", "distance")
+SHADOWING_CORRELATIONS = ("independent", "distance", "field")
 AIR_TO_GROUND_MODELS = ("al_hourani", "tr36777_uma_av", "tr36777_umi_av")
 #: Lowest aerial-node height of the TR 36.777 Annex B aerial models (Tables B-1 to B-3:
 #: 22.5 m < h <= 300 m); below it the TR hands over to TR 38.901's terrestrial models.
@@ -164,9 +164,10 @@ class MBSConfig(_Section):
     """Log-normal shadowing standard deviation. Table I gives a 'variance' of
     3 dB; read as sigma^2 = 3 dB^2, so sigma = sqrt(3) dB."""
     shadowing_decorrelation_m: float = 13.0
-    """d_corr of the MBS links' shadowing in ``link.shadowing_correlation='distance'``:
-    rho = exp(-delta_d / d_corr) per slot. 13 m: TR 38.901 Table 7.5-6, UMi street
-    canyon, SF correlation distance, NLoS (the UMi law of ``los_probability_model``;
+    """d_corr of the MBS links' shadowing in ``link.shadowing_correlation='distance'``
+    (rho = exp(-delta_d / d_corr) per slot) and ``'field'`` (the field's correlation
+    length). 13 m: TR 38.901 Table 7.5-6, UMi street canyon, SF correlation distance,
+    NLoS (the UMi law of ``los_probability_model``;
     most MBS links of the area are NLoS)."""
     bandwidth_mode: str | None = None
     """How the MBS band is used: ``full`` (every MBS link gets the whole band B),
@@ -246,9 +247,10 @@ class MAPRadioConfig(_Section):
     capacity_ues: int = 10
     """P of constraint C3: most UEs one MAP serves at once (assumption)."""
     shadowing_decorrelation_m: float = 10.0
-    """d_corr of the MAP links' shadowing in ``link.shadowing_correlation='distance'``:
-    rho = exp(-delta_d / d_corr) per slot. 10 m: TR 38.901 Table 7.5-6, UMi street
-    canyon, SF correlation distance, LoS (the MAP links are mostly LoS)."""
+    """d_corr of the MAP links' shadowing in ``link.shadowing_correlation='distance'``
+    (rho = exp(-delta_d / d_corr) per slot) and ``'field'`` (the field's correlation
+    length). 10 m: TR 38.901 Table 7.5-6, UMi street canyon, SF correlation distance,
+    LoS (the MAP links are mostly LoS)."""
 
     _parameter_constraints = {
         "carrier_hz": _CARRIER,
@@ -337,7 +339,15 @@ class LinkConfig(_Section):
     ``distance``: each link's standardised shadowing follows the AR(1)
     s' = rho s + sqrt(1 - rho^2) n, rho = exp(-delta_d / d_corr), with delta_d the sum of
     the distances its two ends moved in the slot and d_corr the tier's
-    ``shadowing_decorrelation_m`` (Gudmundson 1991; TR 38.901 Sec. 7.6.3)."""
+    ``shadowing_decorrelation_m`` (Gudmundson 1991; TR 38.901 Sec. 7.6.3): each link's
+    memory of its own path, not a field over positions (two MAPs at one point see
+    independent values); ``field``: a Gaussian random field over the link's two end
+    positions, covariance exp(-|da| / d_corr) exp(-|du| / d_corr), one realisation per
+    episode (``mapopt.network.SpatialShadowingField``): the same point, the same value."""
+    shadowing_field_features: int = 64
+    """Random Fourier features N of each tier's field in ``shadowing_correlation='field'``:
+    the cost grows as N per link, the marginal's distance from normal as 1 / N (excess
+    kurtosis -1.5 / N)."""
 
     _parameter_constraints = {
         "noise_psd_dbm_per_hz": Real(-250, 0),
@@ -353,6 +363,7 @@ class LinkConfig(_Section):
         "interference_from_idle_maps": Boolean(),
         "min_distance_m": Real(0, 100, closed="right"),
         "shadowing_correlation": Options(SHADOWING_CORRELATIONS),
+        "shadowing_field_features": Integer(1, 1 << 16),
     }
 
 

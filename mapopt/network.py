@@ -48,6 +48,7 @@ __all__ = [
     "NetworkModel",
     "NetworkState",
     "ShadowingField",
+    "SpatialShadowingField",
 ]
 
 #: ``serving`` value of a UE slot that holds no active UE.
@@ -140,9 +141,14 @@ def draw_channel(
 
 
 class ShadowingField:
-    """Spatially consistent shadowing of ``B`` scenarios (``shadowing_correlation='distance'``).
+    """Path-correlated shadowing of ``B`` scenarios (``shadowing_correlation='distance'``).
 
-    Holds the standardised shadowing of every link, ``map_state`` (B, K, M) and
+    Each link carries its own memory of the path its ends flew and walked; this is not a
+    field over positions: two MAPs at one point see independent values, and a MAP that
+    flies out and back does not find the value it left (a 5 m round trip at ``d_corr`` =
+    10 m keeps a correlation of ``exp(-1)`` = 0.37 with it);
+    :class:`SpatialShadowingField` (``'field'``) is the field. Holds the standardised
+    shadowing of every link, ``map_state`` (B, K, M) and
     ``mbs_state`` (B, K), and advances it once per slot by the AR(1) in the distance the
     link's ends moved (Gudmundson's exponential autocorrelation):
 
@@ -235,6 +241,124 @@ class ShadowingField:
                     )
         self._map_pos, self._ue_pos = map_pos.copy(), ue_pos.copy()
         self._fresh = np.zeros(bsz, bool)
+        return dataclasses.replace(draws, **changes)
+
+
+class SpatialShadowingField:
+    """Shadowing as a Gaussian random field over positions (``shadowing_correlation='field'``).
+
+    The standardised shadowing of the link between a MAP at ``a`` and a UE at ``u`` is a
+    function of the two positions alone, one realisation per scenario drawn at reset:
+
+    ``s(a, u) = sqrt(2 / N) sum_n cos(w_n . a + v_n . u + phi_n)``,
+
+    random Fourier features (Rahimi and Recht 2007) of the covariance
+    ``exp(-|a - a'| / d) exp(-|u - u'| / d)``: Gudmundson's exponential law in each end,
+    the same ``rho`` as the ``distance`` mode's for one move. ``w_n`` and ``v_n`` are
+    independent draws of the 3D exponential kernel's spectral density (a multivariate
+    Cauchy scaled by ``1 / d``: ``z / (|g| d)``, ``z`` ~ N(0, I_3), ``g`` ~ N(0, 1)),
+    ``phi_n`` ~ U(0, 2 pi), ``N`` = ``link.shadowing_field_features`` and ``d`` the MAP
+    tier's ``shadowing_decorrelation_m``. An MBS link's is ``s(u)``, with its own features
+    and the MBS tier's ``d``. So every point has N(0, 1) shadowing over realisations (up to
+    the features' finite sum), two MAPs at one point see the same value, a MAP that flies
+    away and back finds the value it left, and two planners given one seed see one field.
+    The sigma of each link is applied afterwards, where it is in the other modes.
+
+    >>> import numpy as np
+    >>> from mapopt import ScenarioConfig
+    >>> cfg = ScenarioConfig().replace(**{"link.shadowing_correlation": "field"})
+    >>> field = SpatialShadowingField(cfg)
+    >>> field.reset(np.ones(1, bool), np.random.default_rng(0))
+    >>> rng = np.random.default_rng(1)
+    >>> maps = np.array([[[10.0, 10.0, 50.0], [10.0, 10.0, 50.0], [90.0, 10.0, 50.0]]])
+    >>> ues = np.array([[[30.0, 40.0, 1.5]]])
+    >>> s = field.advance(draw_channel(rng, 1, 1, 3, cfg), maps, ues).shadow_map
+    >>> bool(s[0, 0, 0] == s[0, 0, 1]), bool(s[0, 0, 0] != s[0, 0, 2])  # same point, same value
+    (True, True)
+    """
+
+    def __init__(self, config: ScenarioConfig) -> None:
+        validate("config", config, InstanceOf(ScenarioConfig))
+        self.config = config
+        self.n_features = config.link.shadowing_field_features
+        self._d_map = config.map_radio.shadowing_decorrelation_m
+        self._d_mbs = config.mbs.shadowing_decorrelation_m
+        self.map_freq: np.ndarray | None = None
+        """(B, N, 3) rad/m: the MAP end's frequencies ``w_n`` of every scenario."""
+        self.ue_freq: np.ndarray | None = None
+        """(B, N, 3) rad/m: the UE end's frequencies ``v_n`` of the MAP links."""
+        self.phase: np.ndarray | None = None
+        """(B, N) rad: the MAP links' phases ``phi_n``."""
+        self.mbs_freq: np.ndarray | None = None
+        """(B, N, 3) rad/m: the frequencies of the MBS links' field."""
+        self.mbs_phase: np.ndarray | None = None
+        """(B, N) rad: the MBS links' phases."""
+
+    def _frequencies(self, rng: np.random.Generator, n: int, d_corr_m: float) -> np.ndarray:
+        z = rng.standard_normal((n, self.n_features, 3))
+        g = np.abs(rng.standard_normal((n, self.n_features, 1)))
+        # g = 0 has probability 0 but would give an infinite frequency: floor it far below
+        # any draw's scale, so a frequency stays finite
+        return z / (np.maximum(g, 1e-300) * d_corr_m)
+
+    def reset(self, which: np.ndarray, rng: np.random.Generator) -> None:
+        """Draw a new field for the scenarios ``which`` (B,) bool from ``rng``."""
+        which = np.asarray(which, dtype=bool)
+        bsz, n, nf = which.shape[0], int(which.sum()), self.n_features
+        if self.phase is None or self.phase.shape[0] != bsz:
+            self.map_freq, self.ue_freq = np.zeros((bsz, nf, 3)), np.zeros((bsz, nf, 3))
+            self.mbs_freq = np.zeros((bsz, nf, 3))
+            self.phase, self.mbs_phase = np.zeros((bsz, nf)), np.zeros((bsz, nf))
+        assert self.map_freq is not None and self.ue_freq is not None
+        assert self.mbs_freq is not None and self.mbs_phase is not None
+        # always the same draws in the same order, whatever the config's sigmas
+        self.map_freq[which] = self._frequencies(rng, n, self._d_map)
+        self.ue_freq[which] = self._frequencies(rng, n, self._d_map)
+        self.phase[which] = rng.uniform(0.0, 2.0 * math.pi, (n, nf))
+        self.mbs_freq[which] = self._frequencies(rng, n, self._d_mbs)
+        self.mbs_phase[which] = rng.uniform(0.0, 2.0 * math.pi, (n, nf))
+
+    def map_shadowing(self, map_pos: np.ndarray, ue_pos: np.ndarray) -> np.ndarray:
+        """(B, K, M) standardised shadowing of the MAP links at ``map_pos`` (B, M, 3) and
+        ``ue_pos`` (B, K, 3)."""
+        if self.phase is None:
+            raise RuntimeError("call reset() before map_shadowing()")
+        # cos(x + y) = cos x cos y - sin x sin y: two batched (K, N) @ (N, M) products
+        # instead of a (B, K, M, N) tensor. The phases are formed in float64 and their
+        # sines taken in float32, about 15 times faster than float64's: the phase error
+        # (1e-7 of it) moves a value by about 1e-6 of sigma, and one point still gets one value
+        x = map_pos @ self.map_freq.transpose(0, 2, 1) + self.phase[:, None, :]
+        y = (ue_pos @ self.ue_freq.transpose(0, 2, 1)).astype(np.float32)
+        x32 = x.astype(np.float32)
+        cross = np.cos(y) @ np.cos(x32).transpose(0, 2, 1)
+        cross -= np.sin(y) @ np.sin(x32).transpose(0, 2, 1)
+        return cross.astype(np.float64) * math.sqrt(2.0 / self.n_features)
+
+    def mbs_shadowing(self, ue_pos: np.ndarray) -> np.ndarray:
+        """(B, K) standardised shadowing of the MBS links of the UEs at ``ue_pos`` (B, K, 3)."""
+        if self.mbs_phase is None:
+            raise RuntimeError("call reset() before mbs_shadowing()")
+        arg = ue_pos @ self.mbs_freq.transpose(0, 2, 1) + self.mbs_phase[:, None, :]
+        total = np.cos(arg.astype(np.float32)).sum(axis=-1)
+        return total.astype(np.float64) * math.sqrt(2.0 / self.n_features)
+
+    def advance(
+        self,
+        draws: ChannelDraws,
+        map_pos: np.ndarray,
+        ue_pos: np.ndarray,
+        ue_new: np.ndarray | None = None,
+    ) -> ChannelDraws:
+        """``draws`` with its shadowing replaced by the field at this slot's positions.
+
+        The interface of :meth:`ShadowingField.advance`; the field has no memory of the
+        paths, so ``ue_new`` (a UE that joined) needs nothing and is ignored.
+        """
+        changes: dict[str, np.ndarray] = {}
+        if draws.shadow_map is not None:
+            changes["shadow_map"] = self.map_shadowing(map_pos, ue_pos)
+        if draws.shadow_mbs is not None:
+            changes["shadow_mbs"] = self.mbs_shadowing(ue_pos)
         return dataclasses.replace(draws, **changes)
 
 

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from mapopt.config import ScenarioConfig
-from mapopt.network import NetworkModel, draw_channel
+from mapopt.network import NetworkModel, SpatialShadowingField, draw_channel
 from mapopt.validation import InstanceOf, as_demands, as_generator, as_positions, validate
 
 
@@ -54,7 +54,8 @@ def evaluate_snapshot(
     MAP's capacity go to the larger demand (then the larger x, y, z).
     ``rng=None`` evaluates the mean channel (no shadowing, no fading:
     deterministic); a ``numpy.random.Generator`` draws shadowing and fading for
-    this one slot.
+    this one slot (in ``link.shadowing_correlation='field'`` a field, drawn after the
+    slot's other draws, gives the shadowing of these positions).
 
     >>> import numpy as np
     >>> res = evaluate_snapshot([[50, 50, 30]], [[50, 50], [55, 45], [180, 20]], [1e9, 1e9, 1e9])
@@ -75,6 +76,10 @@ def evaluate_snapshot(
     gen = as_generator("rng", rng)
     model = _model_for(cfg)
     draws = None if gen is None else draw_channel(gen, 1, ues.shape[0], maps.shape[0], cfg)
+    if draws is not None and cfg.link.shadowing_correlation == "field":
+        field = SpatialShadowingField(cfg)  # the shadowing of these positions in a new field
+        field.reset(np.ones(1, bool), gen)
+        draws = field.advance(draws, maps[None], ues[None])
     state = model.evaluate(maps[None], ues[None], demand[None], None, draws)
     return SnapshotResult(
         serving=state.serving[0],

@@ -10,13 +10,15 @@ scenario in lockstep; each MAP is an agent. Per slot:
 3. the clustering targets are refreshed if the UEs can move (``reward.target_refresh``:
    warm-started Lloyd iterations, or a full re-clustering);
 4. demands and channel randomness are drawn (in ``link.shadowing_correlation='distance'``
-   the shadowing draws advance each link's AR(1) field, :class:`mapopt.network.ShadowingField`,
-   reset with the episode), and the network is evaluated (association, SINR, sum-rate R(t));
+   the shadowing draws advance each link's AR(1), :class:`mapopt.network.ShadowingField`;
+   in ``'field'`` the shadowing is the episode's field at the slot's positions,
+   :class:`mapopt.network.SpatialShadowingField`), and the network is evaluated
+   (association, SINR, sum-rate R(t));
 5. each agent is rewarded per the paper's reward equation and Remark 1;
 6. each agent observes itself and its nearest UEs and MAPs (Section III-B).
 
-Randomness comes from five independent streams spawned from the seed (MAP
-deployment, UEs, traffic, channel, clustering), so the UEs, demands and channel
+Randomness comes from six independent streams spawned from the seed (MAP
+deployment, UEs, traffic, channel, clustering, the shadowing field), so the UEs, demands and channel
 draws of a seeded episode do not depend on what the agents do.
 
 An episode lasts ``episode_length_slots``; with ``auto_reset=True`` (default)
@@ -37,7 +39,15 @@ from mapopt.channel import elevation_deg, in_aperture
 from mapopt.city import los_mask
 from mapopt.config import MAX_COUNT, ScenarioConfig
 from mapopt.kinematics import apply_moves, as_displacements
-from mapopt.network import INACTIVE, MBS, NetworkModel, NetworkState, ShadowingField, draw_channel
+from mapopt.network import (
+    INACTIVE,
+    MBS,
+    NetworkModel,
+    NetworkState,
+    ShadowingField,
+    SpatialShadowingField,
+    draw_channel,
+)
 from mapopt.scenario import UEPopulation, deploy_maps, deploy_ues, draw_demands, step_ues
 from mapopt.targets import assign_targets, cluster_ues, restarts_for, warm_targets
 from mapopt.units import BPS_PER_GBPS
@@ -48,7 +58,9 @@ from mapopt.validation import Boolean, InstanceOf, Integer, Optional, check_memo
 # (tests/test_kernels.py checks it maps finite in-range inputs to finite outputs).
 __all__ = ["VectorEnv", "env_bytes"]
 
-_STREAMS = ("deployment", "ues", "traffic", "channel", "clustering")
+# "shadowing" last: SeedSequence.spawn gives the first five streams the same seeds as
+# before it was added, so every other mode's episodes are unchanged
+_STREAMS = ("deployment", "ues", "traffic", "channel", "clustering", "shadowing")
 #: (agent, other) pairs per chunk of :func:`_nearest` (about 0.5 MB per float temporary).
 _CHUNK_PAIRS = 1 << 16
 #: Fewest distances for which :func:`_smallest_first` partitions instead of sorting (its
@@ -77,6 +89,9 @@ _ENV_BYTES_PER_UE = 40 * 8
 _ENV_BYTES_PER_NEIGHBOUR = 20 * 8
 _ENV_BYTES_PER_RESTART_UE = 12 * 8
 _ENV_BYTES_PER_MAP_TARGET = 6 * 8
+#: per (feature, end) of the shadowing field: the parameters, the float64 phases, their
+#: float32 copies, sines and cosines
+_ENV_BYTES_PER_FIELD_FEATURE = 8 * 8
 _ENV_BYTES_FIXED = 1 << 20  # a few cache-sized chunks (_CHUNK_PAIRS, _CHUNK_LINKS)
 
 
@@ -104,6 +119,9 @@ def env_bytes(config: ScenarioConfig, num_envs: int) -> int:
         + 8 * perms
         + 8 * 3 * m * m  # the MAP-to-MAP distances of the observation
     )
+    if config.link.shadowing_correlation == "field":  # its features and their phases
+        n_feat = config.link.shadowing_field_features
+        per_env += _ENV_BYTES_PER_FIELD_FEATURE * n_feat * (k + m + 1)
     return int(b * per_env + _ENV_BYTES_FIXED)
 
 
@@ -132,11 +150,11 @@ class VectorEnv:
     ``info["violations"]`` (B, M) flags the moves that C4/C5, or a city's buildings
     (a move whose path meets a prism is held), made the environment change;
     ``info["network"].los`` is each MAP link's LoS state in ``link.los_mode='geometry'``;
-    ``info["draws"]`` is the slot's
-    :class:`~mapopt.network.ChannelDraws` (arrays (B, K_max, M) and (B, K_max), the
-    shadowing already advanced in ``link.shadowing_correlation='distance'``): with the
-    MAP and UE positions, the demands and the mask it gives ``info["sum_rate_bps"]``
-    again through :meth:`mapopt.network.NetworkModel.evaluate`.
+    ``info["draws"]`` is the slot's :class:`~mapopt.network.ChannelDraws` (arrays
+    (B, K_max, M) and (B, K_max), the shadowing already replaced in
+    ``link.shadowing_correlation`` ``'distance'`` and ``'field'``): with the MAP and UE
+    positions, the demands and the mask it gives ``info["sum_rate_bps"]`` again through
+    :meth:`mapopt.network.NetworkModel.evaluate`.
 
     >>> env = VectorEnv(num_envs=2)
     >>> obs = env.reset(seed=0)
@@ -165,10 +183,13 @@ class VectorEnv:
         self.n_agents = cfg.n_maps
         self.auto_reset = validate("auto_reset", auto_reset, Boolean())
         self.model = NetworkModel(cfg)
-        #: the links' shadowing field in ``link.shadowing_correlation='distance'``, else None
-        self.shadowing: ShadowingField | None = (
-            ShadowingField(cfg) if cfg.link.shadowing_correlation == "distance" else None
-        )
+        #: the links' shadowing state: ``link.shadowing_correlation='distance'`` each link's
+        #: AR(1), ``'field'`` the field over positions; None in ``'independent'``
+        self.shadowing: ShadowingField | SpatialShadowingField | None = None
+        if cfg.link.shadowing_correlation == "distance":
+            self.shadowing = ShadowingField(cfg)
+        elif cfg.link.shadowing_correlation == "field":
+            self.shadowing = SpatialShadowingField(cfg)
         self._rngs: dict[str, np.random.Generator] | None = None
         self._moving_ues = cfg.mobility.model != "static" or (
             cfg.mobility.join_probability > 0 or cfg.mobility.leave_probability > 0
@@ -237,7 +258,9 @@ class VectorEnv:
         else:
             self.last_serving = self.last_serving.copy()
             self.last_serving[which] = INACTIVE
-        if self.shadowing is not None:
+        if isinstance(self.shadowing, SpatialShadowingField):
+            self.shadowing.reset(which, self._rngs["shadowing"])
+        elif self.shadowing is not None:
             self.shadowing.reset(which)
         ue_pos = fresh.positions_m(cfg.link.ue_height_m)
         self.targets_m = self.targets_m.copy()
@@ -351,7 +374,7 @@ class VectorEnv:
         k_max = ue_pos.shape[1]
         demand = draw_demands(self._rngs["traffic"], (self.num_envs, k_max), cfg)
         draws = draw_channel(self._rngs["channel"], self.num_envs, k_max, self.n_agents, cfg)
-        if self.shadowing is not None:  # spatially consistent: the same normals, an AR(1)
+        if self.shadowing is not None:  # the same normals drawn, replaced by the state's
             draws = self.shadowing.advance(draws, self.map_positions_m, ue_pos, mask & ~was_active)
         net = self.model.evaluate(self.map_positions_m, ue_pos, demand, mask, draws)
         rewards, delta, dist, assignment = self._rewards(net, mask)
