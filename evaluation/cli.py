@@ -24,6 +24,7 @@ import numpy as np
 from evaluation.policies import parse_value, split_policy_list
 from evaluation.store import dumps_json
 from mapopt import ScenarioConfig
+from mapopt.city import scenario_city
 from mapopt.config import PRESETS
 from mapopt.energy import VERTICAL_MODELS, RotaryWingConfig
 from mapopt.units import BPS_PER_GBPS, BPS_PER_MBPS
@@ -445,10 +446,13 @@ def _cmd_snapshot(args: argparse.Namespace) -> int:
     cfg = _config_from(args)
     ues, demand = _read_ues(args.file, cfg.area_size_m)
     demand = np.full(len(ues), cfg.traffic.demand_mean_bps) if demand is None else demand
+    if args.map_aware and scenario_city(cfg) is None:
+        raise ValueError("--map-aware needs a city: --preset city, or --set city.model=...")
     pos, res = solve_snapshot(ues, demand, cfg, n_maps=cfg.n_maps, method=args.method,
-                              seed=args.seed)  # fmt: skip
+                              seed=args.seed, map_aware=args.map_aware)  # fmt: skip
     serving, total, rate = np.asarray(res.serving), float(np.sum(demand)), float(res.sum_rate_bps)
-    out = {"method": args.method, "preset": args.preset, "n_maps": len(pos), "n_ues": len(ues),
+    out = {"method": args.method, "map_aware": args.map_aware, "preset": args.preset,
+           "n_maps": len(pos), "n_ues": len(ues),
            "map_positions_m": pos.tolist(), "sum_rate_mbps": rate / BPS_PER_MBPS,
            "total_demand_mbps": total / BPS_PER_MBPS,
            "served_fraction": rate / total if total > 0 else None,
@@ -467,7 +471,7 @@ def _cmd_snapshot(args: argparse.Namespace) -> int:
     if args.json:
         print(dumps_json(out))
         return 0
-    print(_TEXT["snapshot"].format(**out))
+    print(_TEXT["snapshot"].format(**out, aware=", map-aware" if args.map_aware else ""))
     shown = _in_gbps(out)
     for i, ((x, y, z), ues) in enumerate(zip(pos, out["ues_per_map"], strict=True)):
         print(_TEXT["snapshot_map"].format(i=i, x=x, y=y, z=z, ues=ues))

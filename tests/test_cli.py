@@ -192,6 +192,30 @@ def test_snapshot_bound_certifies_the_solution(capsys, ue_csv):
     _fails_cleanly(capsys, [*argv, "--preset", "realistic"])  # TR 36.777: refused, not bounded
 
 
+def test_snapshot_map_aware_needs_a_city_and_reaches_the_solver(capsys, monkeypatch, ue_csv):
+    import baselines.snapshot
+    from mapopt import ScenarioConfig
+    from mapopt.city import inside_buildings, scenario_city
+
+    _fails_cleanly(capsys, ["snapshot", str(ue_csv), "--map-aware"])  # open ground: refused
+    seen: dict = {}
+    real = baselines.snapshot.solve_snapshot
+
+    def spy(*args, **kwargs):
+        seen.update(kwargs)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(baselines.snapshot, "solve_snapshot", spy)
+    argv = ["snapshot", str(ue_csv), "--maps", "2", "--method", "kmeans", "--preset", "city"]
+    assert cli.main([*argv, "--map-aware", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["map_aware"] is True and seen["map_aware"] is True
+    city = scenario_city(ScenarioConfig.preset("city"))
+    assert not inside_buildings(city, np.array(res["map_positions_m"])).any()
+    assert cli.main(argv) == 0 and seen["map_aware"] is False
+    assert "map-aware" not in capsys.readouterr().out
+
+
 @pytest.mark.parametrize(
     ("name", "content"),
     [
