@@ -16,11 +16,15 @@ relaxations, each an inequality proved in ``docs/optimality.md``:
    bound is the certificate;
 5. optionally (``interference_rows``, boxes of one MAP each), rows that give back part of
    step 1: per UE a lower bound on the other MAPs' interference (each cell's least
-   received power), and the rate capped by the concave envelope of its Shannon rate in it.
+   received power), and the rate capped by the concave envelope of its Shannon rate in it;
+6. with a city and ``link.los_mode='geometry'`` (step 8 of the doc), each MAP link over a
+   cell in the better of the LoS and NLoS states, unless one building provably blocks
+   every segment from the UE to the cell (then NLoS): sound for every placement in the
+   region, those inside buildings included, so for the feasible ones.
 
 The cells the programme's optimum uses are then split (branch and bound) and the
-programme solved again until the gap to the best placement found (evaluated exactly)
-is below ``gap_target`` or the time budget ends.
+programme solved again until the gap to the best placement found (evaluated exactly, and
+with a city outside its buildings) is below ``gap_target`` or the time budget ends.
 
 :func:`bound_episode` bounds every (or a stated subsample of the) slot(s) of a seeded
 episode: the slot's UEs, demands and draws, and per MAP the box it can have reached from
@@ -44,6 +48,7 @@ from baselines.checks import MAX_SEED
 from baselines.simple import HoverPlanner
 from baselines.snapshot import kmeans_placement, network_model, solve_snapshot
 from mapopt import channel
+from mapopt.city import inside_buildings, scenario_city
 from mapopt.config import MAX_SLOTS, ScenarioConfig
 from mapopt.network import ChannelDraws, spectral_efficiency
 from mapopt.planning import rollout, rollout_bytes
@@ -107,6 +112,13 @@ REACH_SLACK_REL = 1e-6
 #: With draws the MAPs differ: the KMeans and NLP incumbents are tried in every order of
 #: the MAPs up to this many MAPs (M! orders), beyond it in one order (nearest boxes).
 MAX_PERMUTED_MAPS = 5
+
+#: Depth (m) a point must lie inside a building's prism (and inside the area) for the
+#: geometric NLoS proof of step 8 to count it: far above the rounding of ``los_mask``.
+GEOMETRY_SLACK_M = 1e-6
+#: Lattice points per axis of a MAP's box where a placement inside a building that cannot
+#: be lifted onto the roof within the box is moved to (the nearest one outside).
+FREE_LATTICE_POINTS = 9
 
 #: The fields of :class:`ChannelDraws` that are (K, M) (one per MAP link); the rest (K,).
 _MAP_DRAWS = ("shadow_map", "los_uniform_map", "fading_map")
@@ -193,6 +205,11 @@ def bound_snapshot(
     they apply where each box holds one MAP (with draws, or a region of one box per MAP),
     not to a box shared by several MAPs. Configs it cannot bound
     soundly are refused (``map_radio.air_to_ground_model`` other than ``al_hourani``).
+    With a city (``config.city``) every placement scored, ``best_placement_m`` included,
+    lies outside its buildings (one inside is lifted onto the roof, or moved to a free
+    point of its box; a region with no free point found is refused), and with
+    ``link.los_mode='geometry'`` the exact model decides each link's LoS by the buildings;
+    the bound covers every placement of the region (step 8 of ``docs/optimality.md``).
 
     ``draws``: None bounds the mean channel (``evaluate_snapshot``, ``rng=None``); a
     :class:`mapopt.network.ChannelDraws` of ONE scenario (arrays (K, M) for the MAP links
@@ -201,7 +218,8 @@ def bound_snapshot(
     draws)``, what ``VectorEnv.step`` reports for a slot with these draws. The MAPs then
     differ (MAP i has the draws of column i): each gets its own copy of the cells, and
     ``link.shadowing_correlation='distance'`` (draws that depend on the MAP's path) is
-    refused.
+    refused. A ``draws.los_map`` (the LoS states of the slot's own placement) is ignored:
+    every other placement gets its states from the city.
 
     >>> import numpy as np
     >>> ues = np.array([[40.0, 40.0], [45.0, 50.0], [150.0, 160.0], [160.0, 150.0]])
@@ -229,13 +247,23 @@ def bound_snapshot(
     # are counted per cell, step 4, and go without them)
     prob = _Problem(cfg, ues, demand, boxes, m, slot_draws, args["interference_rows"])
     incumbents = list(starts)
-    if ues.shape[0] and boxes.shape[0] == 1:
-        km = kmeans_placement(ues, m, cfg, args["seed"])
-        incumbents.append(np.clip(km, boxes[0, 0], boxes[0, 1]))
-    elif ues.shape[0] and slot_draws is not None:
-        incumbents.extend(_orders(kmeans_placement(ues, m, cfg, args["seed"]), boxes))
+    # KMeans, and with a city the map-aware target rule too (each outside the buildings)
+    aware = (False, True) if prob.city is not None else (False,)
+    kms = [kmeans_placement(ues, m, cfg, args["seed"], map_aware=a) for a in aware]
+    for km in kms if ues.shape[0] else []:  # (no UE: no clusters to place)
+        if boxes.shape[0] == 1:
+            incumbents.append(np.clip(km, boxes[0, 0], boxes[0, 1]))
+        elif slot_draws is not None:
+            incumbents.extend(_orders(km, boxes))
     incumbents.append(np.broadcast_to(boxes[:, 0], (m, 3)).copy())  # the lowest corner
-    best_pos, best = prob.best_of(np.stack(incumbents))
+    best_pos, best = prob.best_of(np.stack(incumbents))  # moved out of the buildings
+    if not math.isfinite(best):
+        raise invalid(
+            "region",
+            boxes.tolist(),
+            "boxes with room outside the buildings of the config's city (no placement "
+            "found outside them: the MAPs cannot be anywhere in it)",
+        )
 
     lo, hi, grp = prob.initial_cells()
     bound = prob.demand_cap()
@@ -505,13 +533,6 @@ def _check_supported(cfg: ScenarioConfig, with_draws: bool) -> None:
             "'al_hourani' for bound_snapshot (the TR 36.777 laws' interval bounds over a "
             "cell are not written yet)",
         )
-    if cfg.link.los_mode == "geometry":
-        raise invalid(
-            "config.link.los_mode",
-            cfg.link.los_mode,
-            "'mean' or 'random' for bound_snapshot (with 'geometry' a link's LoS state is set "
-            "by the city's buildings, which the cells' interval bounds do not model yet)",
-        )
     correlation = cfg.link.shadowing_correlation
     if with_draws and correlation != "independent":
         raise invalid(
@@ -531,7 +552,9 @@ def _as_draws(draws: Any, k: int, m: int) -> ChannelDraws | None:
     out: dict[str, np.ndarray] = {}
     for f in dataclasses.fields(ChannelDraws):
         value = getattr(draws, f.name)
-        if value is None:
+        if value is None or f.name == "los_map":
+            # the slot's geometric LoS holds for the slot's own placement only: every other
+            # placement gets its state from the city (NetworkModel.evaluate computes it)
             continue
         name = f"draws.{f.name}"
         arr = as_float_array(name, value)
@@ -717,6 +740,12 @@ class _Problem:
             radio.bandwidth_hz, link.noise_psd_dbm_per_hz, link.noise_figure_db
         )
         self.coverage_rule = link.association_rule == "coverage_max_snr"
+        #: the config's buildings (None without): every placement scored is outside them,
+        #: and with ``los_mode='geometry'`` they set each MAP link's state (step 8)
+        self.city = scenario_city(cfg)
+        self.geometric = link.los_mode == "geometry" and self.city is not None
+        #: (M, 2, 3) the box of each MAP
+        self.map_boxes = np.broadcast_to(boxes, (m, 2, 3)) if shared_box else boxes
         self.map_shared, self.mbs_shared = (mode == "shared" for mode in cfg.bandwidth_modes)
         # the MBS tier does not depend on the placement: its SNR from any valid one
         top = np.broadcast_to(boxes[:, 1], (m, 3))
@@ -769,13 +798,17 @@ class _Problem:
         d_min = np.maximum(np.hypot(h_min, v_lo), self.cfg.link.min_distance_m)
         elev_hi = channel.elevation_deg(h_min, v_hi) + SLACK_DEG
         elev_lo = channel.elevation_deg(h_max, v_lo) - SLACK_DEG
-        if self.draws is None:
+        # geometry: the states each link can take somewhere in the cell (step 8)
+        states = self.link_states(lo, hi) if self.geometric else None
+        if self.draws is None and states is not None:  # the better possible state
+            excess = self.state_excess_db(*states)
+        elif self.draws is None:
             # the LoS excess is monotone in elevation: the least at one end of the interval
             excess = np.minimum(*(self.los_excess_db(e) for e in (elev_hi, elev_lo)))
         else:
             if grp is None:
                 raise ValueError("link_bounds needs grp (each cell's MAP) with draws")
-            excess = self.draw_excess_lb(elev_lo, elev_hi, grp)
+            excess = self.draw_excess_lb(elev_lo, elev_hi, grp, states=states)
         aperture = self.cfg.map_radio.aperture_deg
         can_in = channel.in_aperture(elev_hi, aperture)
         can_out = ~channel.in_aperture(elev_lo, aperture)
@@ -812,10 +845,14 @@ class _Problem:
         d_max = np.maximum(np.hypot(h_max, v_hi), self.cfg.link.min_distance_m)
         elev_hi = channel.elevation_deg(h_min, v_hi) + SLACK_DEG
         elev_lo = channel.elevation_deg(h_max, v_lo) - SLACK_DEG
-        if self.draws is None:
+        # geometry: no LoS proof, so either state (step 8); the worse of the two
+        either = (np.ones(elev_lo.shape, bool),) * 2 if self.geometric else None
+        if self.draws is None and either is not None:
+            excess = self.state_excess_db(*either, worst=True)
+        elif self.draws is None:
             excess = np.maximum(*(self.los_excess_db(e) for e in (elev_hi, elev_lo)))
         else:
-            excess = self.draw_excess_lb(elev_lo, elev_hi, grp, worst=True)
+            excess = self.draw_excess_lb(elev_lo, elev_hi, grp, worst=True, states=either)
         aperture = self.cfg.map_radio.aperture_deg
         can_in = channel.in_aperture(elev_hi, aperture)
         can_out = ~channel.in_aperture(elev_lo, aperture)
@@ -830,7 +867,12 @@ class _Problem:
         return inr
 
     def draw_excess_lb(
-        self, elev_lo: np.ndarray, elev_hi: np.ndarray, grp: np.ndarray, worst: bool = False
+        self,
+        elev_lo: np.ndarray,
+        elev_hi: np.ndarray,
+        grp: np.ndarray,
+        worst: bool = False,
+        states: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> np.ndarray:
         """(K, C) lower bound on the excess loss beside the FSPL, shadowing included, of
         each link at any elevation in [elev_lo, elev_hi], with the draws of the cell's MAP
@@ -839,7 +881,8 @@ class _Problem:
         Mean LoS mode: least mixture at an end (monotone) plus the least ``sigma z`` over
         sigma's range; random LoS mode: the better of the states the link can be in
         somewhere in the cell (LoS iff ``u < p`` at some elevation, i.e. ``u < p(hi)``;
-        NLoS iff ``u >= p(lo)``), each with its own sigma range."""
+        NLoS iff ``u >= p(lo)``), each with its own sigma range; geometry (``states``, the
+        (can be LoS, can be NLoS) of :meth:`link_states`): the same over those states."""
         draws = self.draws
         assert draws is not None
         p_ends = [channel.los_probability(e, self.a, self.b) for e in (elev_lo, elev_hi)]
@@ -858,10 +901,12 @@ class _Problem:
             return np.where(z >= 0, sig_min * z, sig_max * z)
 
         pick, never = (np.maximum, -np.inf) if worst else (np.minimum, np.inf)
-        if draws.los_uniform_map is not None:
+        if states is None and draws.los_uniform_map is not None:
             u = draws.los_uniform_map[0][:, grp]
-            los = np.where(u < p_max, self.eta_los + least(sl_min, sl_max), never)
-            nlos = np.where(u >= p_min, self.eta_nlos + least(sn_min, sn_max), never)
+            states = (u < p_max, u >= p_min)
+        if states is not None:  # one state per link: the best (worst) of those possible
+            los = np.where(states[0], self.eta_los + least(sl_min, sl_max), never)
+            nlos = np.where(states[1], self.eta_nlos + least(sn_min, sn_max), never)
             return pick(los, nlos)
         excess = pick(self.los_excess_db(elev_hi), self.los_excess_db(elev_lo))
         if z is None:
@@ -870,6 +915,97 @@ class _Problem:
         sig_min = np.hypot(p_min * sl_min, (1.0 - p_max) * sn_min)
         sig_max = np.hypot(p_max * sl_max, (1.0 - p_min) * sn_max)
         return excess + least(sig_min, sig_max)
+
+    def state_excess_db(
+        self, can_los: np.ndarray, can_nlos: np.ndarray, worst: bool = False
+    ) -> np.ndarray:
+        """(K, C) the least (``worst``: the most) excess loss of the states each link can be
+        in (mean channel, geometry: the state's eta, no shadowing)."""
+        pick, never = (np.maximum, -np.inf) if worst else (np.minimum, np.inf)
+        los = np.where(can_los, self.eta_los, never)
+        return pick(los, np.where(can_nlos, self.eta_nlos, never))
+
+    def link_states(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(K, C) bool each, ``los_mode='geometry'``: whether the link of each UE to a MAP
+        somewhere in each cell can be LoS, and whether it can be NLoS (step 8). Both,
+        unless every segment from the UE to the cell is proven blocked
+        (:meth:`nlos_proven`): then NLoS only. No LoS proof is made (the LoS state is the
+        better one wherever shadowing does not reverse them, so one would rarely lower U)."""
+        nlos = self.nlos_proven(lo, hi)
+        return ~nlos, np.ones(nlos.shape, bool)
+
+    def nlos_proven(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """(K, C) bool: True where one convex piece of a building blocks the segment from UE
+        k to EVERY point of cell c, by a proof (step 8): for some t in (0, 1] the box
+        ``u + t (cell - u)`` (the points at fraction t of all those segments) lies inside
+        the piece's open prism and the area, :data:`GEOMETRY_SLACK_M` deep. Each corner of
+        that box and each face of the prism is a linear condition on t, so the t that work
+        are an interval, computed exactly; False where no piece gives one (not proven)."""
+        k, c = self.k, lo.shape[0]
+        out = np.zeros((k, c), bool)
+        city = self.city
+        if not self.geometric or city is None or k == 0 or c == 0:
+            return out
+        n_pc = city.piece_building.size
+        if n_pc == 0:
+            return out
+        area, slack = city.area_size_m, GEOMETRY_SLACK_M
+        # each piece's half-planes n . x < off, and the area's four (0 < x, y < L)
+        ax = np.broadcast_to([1.0, -1.0, 0.0, 0.0], (n_pc, 4))
+        ay = np.broadcast_to([0.0, 0.0, 1.0, -1.0], (n_pc, 4))
+        aoff = np.broadcast_to([area, 0.0, area, 0.0], (n_pc, 4))
+        nx = np.concatenate([city.piece_normal_x, ax], axis=1)  # (P, V + 4)
+        ny = np.concatenate([city.piece_normal_y, ay], axis=1)
+        off = np.concatenate([city.piece_offset_m, aoff], axis=1)
+        roof = city.piece_height_m
+        # a prefilter (it only skips proofs): the footprint's box must overlap the box of
+        # the segments' ground tracks, and the roof must be above the UE
+        fp = [city.footprints_m[b] for b in city.piece_building]
+        p_lo = np.array([f.min(axis=0) for f in fp])  # (P, 2)
+        p_hi = np.array([f.max(axis=0) for f in fp])
+        u = self.ues
+        step = max(1, 2**16 // max(k * n_pc, 1))  # (UE, cell, piece) triples per chunk
+        for c0 in range(0, c, step):
+            cl, ch = lo[c0 : c0 + step], hi[c0 : c0 + step]
+            track_lo = np.minimum(u[:, None, :2], cl[None, :, :2])  # (K, Cc, 2)
+            track_hi = np.maximum(u[:, None, :2], ch[None, :, :2])
+            overlap = (track_lo[:, :, None] < p_hi) & (track_hi[:, :, None] > p_lo)
+            near = np.all(overlap, axis=3)  # (K, Cc, P)
+            near &= roof[None, None] > u[:, None, None, 2] + slack
+            kk, cc, pp = np.nonzero(near)
+            if kk.size == 0:
+                continue
+            uu, bl, bh = u[kk], cl[cc], ch[cc]  # (T, 3)
+            # the four ground corners of the cell, (T, 4, 2)
+            corners = np.stack(
+                [np.stack([bl[:, 0], bl[:, 1]], -1), np.stack([bh[:, 0], bl[:, 1]], -1),
+                 np.stack([bl[:, 0], bh[:, 1]], -1), np.stack([bh[:, 0], bh[:, 1]], -1)],
+                axis=1,
+            )  # fmt: skip
+            n_x, n_y, o = nx[pp], ny[pp], off[pp]  # (T, V + 4)
+            # n . (u + t (r - u)) < off - slack: s + t d < 0
+            s_xy = n_x * uu[:, :1] + n_y * uu[:, 1:2] - o + slack  # (T, V + 4)
+            rel = corners - uu[:, None, :2]  # (T, 4, 2)
+            d_xy = n_x[:, None] * rel[..., :1] + n_y[:, None] * rel[..., 1:2]  # (T, 4, V + 4)
+            s_all = np.concatenate(
+                [np.broadcast_to(s_xy[:, None], d_xy.shape).reshape(kk.size, -1),
+                 # below the roof at the box's top, above the ground at its bottom
+                 (uu[:, 2] - roof[pp] + slack)[:, None], (slack - uu[:, 2])[:, None]],
+                axis=1,
+            )  # fmt: skip
+            d_all = np.concatenate(
+                [d_xy.reshape(kk.size, -1), (bh[:, 2] - uu[:, 2])[:, None],
+                 (uu[:, 2] - bl[:, 2])[:, None]],
+                axis=1,
+            )  # fmt: skip
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ratio = -s_all / d_all
+            t_lo = np.max(np.where(d_all < 0, ratio, 0.0), axis=1, initial=0.0)
+            t_hi = np.min(np.where(d_all > 0, ratio, 1.0), axis=1, initial=1.0)
+            fixed = np.all((d_all != 0) | (s_all < 0), axis=1)  # t-free conditions hold
+            proven = (t_lo < t_hi) & fixed
+            out[kk[proven], c0 + cc[proven]] = True
+        return out
 
     def _sigma_ranges(self, elev_lo: np.ndarray, elev_hi: np.ndarray):
         """((min, max) LoS sigma, (min, max) NLoS sigma) in dB over the elevation interval:
@@ -1159,6 +1295,7 @@ class _Problem:
         """The best of (B, M, 3) placements by the exact model (mean channel, or the
         realised sum-rate with the draws)."""
         model = network_model(self.cfg)
+        placements, ok = self.outside(placements)
         b = placements.shape[0]
         ues = np.broadcast_to(self.ues, (b,) + self.ues.shape)
         dem = np.broadcast_to(self.demand, (b, self.k))
@@ -1167,8 +1304,41 @@ class _Problem:
         else:
             draws = _broadcast_draws(self.draws, b)
             rates = model.evaluate(placements, ues, dem, None, draws).sum_rate_bps
+        rates = np.where(ok, rates, -np.inf)  # a MAP inside a building: not a placement
         i = int(np.argmax(rates))
         return placements[i].copy(), float(rates[i])
+
+    def outside(self, placements: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(B, M, 3) ``placements`` with each MAP inside a building of the city moved out
+        within its box: up onto the lowest roof that frees it, else to the nearest of
+        :data:`FREE_LATTICE_POINTS` ^ 3 lattice points of the box outside every building;
+        and (B,) whether every MAP of each is outside now. Without a city: as they are."""
+        b = placements.shape[0]
+        if self.city is None:
+            return placements, np.ones(b, bool)
+        m = placements.shape[1]
+        pos = np.array(placements, dtype=float)
+        flat = pos.reshape(-1, 3)
+        bad = np.flatnonzero(inside_buildings(self.city, flat))
+        if bad.size == 0:
+            return pos, np.ones(b, bool)
+        box = self.map_boxes[bad % m]  # (N, 2, 3) each bad MAP's box
+        roofs = np.unique(self.city.heights_m)  # ascending
+        lifted = np.repeat(flat[bad][:, None], roofs.size, axis=1)  # (N, H, 3)
+        lifted[..., 2] = roofs[None]
+        free = (roofs[None] > flat[bad, 2:3]) & (roofs[None] <= box[:, 1, 2:3])
+        free &= ~inside_buildings(self.city, lifted)
+        up = free.any(axis=1)
+        flat[bad[up]] = lifted[up, np.argmax(free[up], axis=1)]
+        for j in np.flatnonzero(~up):  # under a roof above the box: the box's lattice
+            lo_j, hi_j = box[j]
+            axes = [np.linspace(lo_j[a], hi_j[a], FREE_LATTICE_POINTS) for a in range(3)]
+            grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+            grid = grid[~inside_buildings(self.city, grid)]
+            if grid.size:
+                flat[bad[j]] = grid[int(np.argmin(((grid - flat[bad[j]]) ** 2).sum(axis=1)))]
+        ok = ~inside_buildings(self.city, pos).any(axis=1)
+        return pos, ok
 
     def primal(
         self, sol: _Solution, lo: np.ndarray, hi: np.ndarray, grp: np.ndarray, incumbent: np.ndarray

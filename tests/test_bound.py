@@ -363,15 +363,10 @@ def test_unsupported_model_is_refused():
         bound_snapshot(UES, DEMAND, 1, cfg)
 
 
-def test_the_city_is_refused_everywhere_the_bound_is_asked():
-    """LoS by geometry is not what the cells' interval bounds model: refused, not bounded."""
+def test_the_city_is_bounded_not_refused():
+    """LoS by geometry is bounded (step 8; tests/test_bound_city.py checks it)."""
     city = ScenarioConfig.preset("city")
-    assert "config.link.los_mode" in unsupported(city)
-    assert "config.link.los_mode" in unsupported(city, with_draws=False)
-    with pytest.raises(ValueError, match=r"config\.link\.los_mode='geometry'"):
-        bound_snapshot(UES, DEMAND, 1, city)
-    with pytest.raises(ValueError, match=r"config\.link\.los_mode='geometry'"):
-        bound_episode(city, 0, 5)
+    assert unsupported(city) is None and unsupported(city, with_draws=False) is None
 
 
 # -- with the slot's channel draws (issue 24, step 2) ------------------------------------
