@@ -78,6 +78,11 @@ OBS_KEYS = ("position_m", "ue_relative_m", "ue_mask", "map_relative_m", "map_mas
 LINK_OBS_KEYS = ("ue_link", "map_load", "own_load")
 #: Features per UE message / per MAP message / of the agent itself in ``link_features``.
 UE_LINK_FEATURES, MAP_LINK_FEATURES, OWN_LINK_FEATURES = 4, 1, 1
+#: The map observation (``VectorEnv(..., map_observation=True)``) a ``map_features``
+#: network reads.
+MAP_OBS_KEYS = ("ue_clearance",)
+#: Features per UE message in ``map_features``: the clearance after each of the 7 moves.
+UE_MAP_FEATURES = N_ACTIONS
 
 
 #: Most weights a :class:`ModelConfig` may have: 1e9 float32 parameters take 16 GB to
@@ -134,6 +139,13 @@ class ModelConfig(Validated):
     enters the queries and the actor-critic input. All of it a MAP knows or hears
     from its neighbours, so execution stays decentralised (learned/README.md says
     which deficit each field addresses). False: the paper's messages (positions)."""
+    map_features: bool = False
+    """Also read the map observation (not in the paper): each UE message carries the
+    ``ue_clearance`` of ``VectorEnv(..., map_observation=True)``, whether the segment from
+    where each of the 7 moves would put the MAP to that UE clears every building (after
+    the link features when both are on). What a MAP can compute from a map it carries and
+    the UEs it senses, so execution stays decentralised; the planner asks its
+    environment for it (``LearnedPlanner.map_observation``). False: no map."""
 
     _parameter_constraints = {
         "use_map_attention": Boolean(),
@@ -149,12 +161,24 @@ class ModelConfig(Validated):
         "shared_parameters": Boolean(),
         "n_agents": Optional(Integer(1)),
         "link_features": Boolean(),
+        "map_features": Boolean(),
     }
 
     @property
     def obs_keys(self) -> tuple[str, ...]:
         """The observation keys this network reads."""
-        return OBS_KEYS + (LINK_OBS_KEYS if self.link_features else ())
+        return (
+            OBS_KEYS
+            + (LINK_OBS_KEYS if self.link_features else ())
+            + (MAP_OBS_KEYS if self.map_features else ())
+        )
+
+    @property
+    def ue_message_features(self) -> int:
+        """Features of each UE message beyond its 3 scaled relative coordinates."""
+        return (UE_LINK_FEATURES if self.link_features else 0) + (
+            UE_MAP_FEATURES if self.map_features else 0
+        )
 
     @property
     def parameter_count(self) -> int:
@@ -168,8 +192,7 @@ class ModelConfig(Validated):
         def mlp(sizes: list[int]) -> int:
             return sum(a * b + b for a, b in zip(sizes[:-1], sizes[1:], strict=True))
 
-        ue = UE_LINK_FEATURES if self.link_features else 0
-        count = encoder(3 + own) + 2 * encoder(3 + ue)
+        count = encoder(3 + own) + 2 * encoder(3 + self.ue_message_features)
         if self.use_map_attention:
             mp = MAP_LINK_FEATURES if self.link_features else 0
             count += encoder(3 + own) + 2 * encoder(3 + mp)
@@ -342,7 +365,7 @@ class AgentNetwork(nn.Module):
         self.cfg = validate("cfg", cfg, InstanceOf(ModelConfig))
         link = cfg.link_features
         own_extra = OWN_LINK_FEATURES if link else 0
-        self.ue_encoder = MessageEncoder(cfg, UE_LINK_FEATURES if link else 0, own_extra)
+        self.ue_encoder = MessageEncoder(cfg, cfg.ue_message_features, own_extra)
         self.map_encoder = (
             MessageEncoder(cfg, MAP_LINK_FEATURES if link else 0, own_extra)
             if cfg.use_map_attention
@@ -367,6 +390,8 @@ class AgentNetwork(nn.Module):
             query = torch.cat([own, own_load], dim=-1)
             ues = torch.cat([ues, obs["ue_link"]], dim=-1)
             maps = torch.cat([maps, obs["map_load"].unsqueeze(-1)], dim=-1)
+        if self.cfg.map_features:
+            ues = torch.cat([ues, obs["ue_clearance"]], dim=-1)
         parts = [self.ue_encoder(query, ues, obs["ue_mask"])]
         if self.map_encoder is not None:
             parts.append(self.map_encoder(query, maps, obs["map_mask"]))
@@ -451,10 +476,11 @@ OBS_SHAPES: dict[str, tuple[int | str, ...]] = {
     "ue_link": ("K", UE_LINK_FEATURES),
     "map_load": ("J",),
     "own_load": (),
+    "ue_clearance": ("K", UE_MAP_FEATURES),
 }
 #: Largest |value| of an observation entry the network is given: positions within
-#: ``MAX_COORDINATE_M`` (1000 km), relative positions within twice that, link and load
-#: features (shares and flags, O(1)) within 1e6. Beyond, float32 inputs divided by a
+#: ``MAX_COORDINATE_M`` (1000 km), relative positions within twice that, link, load and
+#: clearance features (shares and flags, O(1)) within 1e6. Beyond, float32 inputs divided by a
 #: 200 m ``length_scale_m`` stay far inside the float32 range, so the scores stay finite.
 OBS_LIMITS: dict[str, float] = {
     "position_m": MAX_COORDINATE_M,
@@ -463,6 +489,7 @@ OBS_LIMITS: dict[str, float] = {
     "ue_link": 1e6,
     "map_load": 1e6,
     "own_load": 1e6,
+    "ue_clearance": 1e6,
 }
 
 

@@ -91,10 +91,11 @@ _TUNE = (
 )
 
 
-def _tuned(algo: str, base_out: str, tuned_out: str, first_threads: int, preset: str = "") -> str:
-    """The shipped recipe's two stages: the shaped run, then the tuning run from its weights."""
-    first = f"mapopt train --algo {algo}{preset} {_PAPER_SCALE} --threads {first_threads}"
-    then = f"mapopt train --algo {algo}{preset} {_TUNE}"
+def _tuned(algo: str, base_out: str, tuned_out: str, first_threads: int, extra: str = "") -> str:
+    """The shipped recipe's two stages: the shaped run, then the tuning run from its weights;
+    ``extra``: options both stages add (a preset, the map features)."""
+    first = f"mapopt train --algo {algo}{extra} {_PAPER_SCALE} --threads {first_threads}"
+    then = f"mapopt train --algo {algo}{extra} {_TUNE}"
     return (
         f"{first} {_SHIPPED_RECIPE} --out {base_out} && {then} "
         f"--init-from {base_out}/{algo}-seed0/policy.pt --out {tuned_out}"
@@ -112,11 +113,22 @@ SHIPPED_COMMANDS: dict[str, str] = {
         "runs/realistic",
         "runs/realistic-tuned",
         first_threads=2,
-        preset=" --preset realistic",
+        extra=" --preset realistic",
+    ),
+    # the recipe on the city, reading the map (ModelConfig.map_features); not trained yet,
+    # so not in SHIPPED (whose every file the tests and benchmarks open)
+    "da-ppo-city": _tuned(
+        "da-ppo",
+        "runs/city",
+        "runs/city-tuned",
+        first_threads=2,
+        extra=" --preset city --map-features",
     ),
 }
 """How a shipped policy that may be missing from a checkout is made (then copy the last
-command's ``policy.pt`` to the file of :data:`SHIPPED`)."""
+command's ``policy.pt`` to the file of :data:`SHIPPED`). ``da-ppo-city`` (the recipe on
+``ScenarioConfig.preset("city")`` with the map observation) has a command but no file yet,
+so it is not in :data:`SHIPPED`."""
 SHIPPED_NEIGHBOUR_UES: dict[str, int] = {"da-ppo": 18, "sa-ppo": 18, "da-ppo-realistic": 18}
 """UEs each MAP of a shipped policy senses when deployed, where it is not the scenario's
 (the paper's 15, which every policy trains on): the shipped recipe's ``da-ppo``,
@@ -594,6 +606,12 @@ class LearnedPlanner:
         }
 
     @property
+    def map_observation(self) -> bool:
+        """Whether the network reads ``ue_clearance`` (``ModelConfig.map_features``): read by
+        :func:`mapopt.planning.rollout`, which then asks its ``VectorEnv`` for it."""
+        return self.model.cfg.map_features
+
+    @property
     def observation_overrides(self) -> dict[str, Any]:
         """What the MAPs sense beyond the scenario's observation (read by ``rollout``)."""
         return {} if self.neighbour_ues is None else {"max_neighbour_ues": self.neighbour_ues}
@@ -825,6 +843,11 @@ def load_policy(
             )
         if neighbour_ues is None:
             neighbour_ues = SHIPPED_NEIGHBOUR_UES.get(text)
+    elif text in SHIPPED_COMMANDS and not Path(text).exists():  # a recipe, no checkpoint yet
+        raise CheckpointNotFoundError(
+            f"the policy {text!r} is not trained yet (no checkpoint is shipped); make it with "
+            f"`{SHIPPED_COMMANDS[text]}` and load the last run's policy.pt"
+        )
     else:
         path = Path(text)
     ckpt, model = _read_checkpoint(path, name="name_or_path")  # read and build once

@@ -70,7 +70,14 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from learned.model import ALGORITHMS, ActorCritic, ModelConfig, flatten_obs, masked_logits
+from learned.model import (
+    ALGORITHMS,
+    UE_MAP_FEATURES,
+    ActorCritic,
+    ModelConfig,
+    flatten_obs,
+    masked_logits,
+)
 from learned.policy import (
     CheckpointNotFoundError,
     git_commit,
@@ -172,6 +179,7 @@ def rollout_memory_bytes(config: TrainConfig) -> int:
     k = scen.observation.max_neighbour_ues
     j = scen.observation.max_neighbour_maps
     floats = 3 + 3 * k + 3 * j + (4 * k + j + 1 if model.link_features else 0)
+    floats += UE_MAP_FEATURES * k if model.map_features else 0  # ue_clearance
     per_step = 2 * (4 * floats + k + j) + 200
     batch = min(config.num_envs, config.runs)
     steps = scen.episode_length_slots * batch * scen.n_maps
@@ -770,7 +778,12 @@ class _BlockPlayer:
         for block, size in blocks:
             env = self._envs.get(size)
             if env is None:
-                env = self._envs[size] = VectorEnv(self.scenario, size, auto_reset=False)
+                env = self._envs[size] = VectorEnv(
+                    self.scenario,
+                    size,
+                    auto_reset=False,
+                    map_observation=self.model.cfg.map_features,
+                )
             env_seed = derived_seed(self.seed, _STREAM_BLOCK_ENV, update, block)
             gen = torch.Generator().manual_seed(
                 derived_seed(self.seed, _STREAM_BLOCK_SAMPLING, update, block)
@@ -928,8 +941,9 @@ def _initialise_from(model: ActorCritic, config: TrainConfig) -> TrainConfig:
     """Load ``config.init_from``'s weights into ``model``; the config with their checksum."""
     assert config.init_from is not None
     ckpt = load_checkpoint(config.init_from)
-    theirs = ckpt["model_config"]
-    if theirs != config.model.to_dict():  # type: ignore[union-attr]
+    # as configs, not dicts: a checkpoint older than a field (map_features) lacks its key
+    theirs = ModelConfig.from_dict(ckpt["model_config"])
+    if theirs != config.model:
         raise ValueError(
             f"init_from={config.init_from!r}: its model_config differs from this run's "
             "(fine-tuning keeps the architecture)"
@@ -1033,7 +1047,9 @@ def train(config: TrainConfig) -> TrainResult:
         while runs_done < config.runs:
             batch = min(config.num_envs, config.runs - runs_done)
             if config.rollout_block is None and (env is None or env.num_envs != batch):
-                env = VectorEnv(scen, batch, auto_reset=False)
+                env = VectorEnv(
+                    scen, batch, auto_reset=False, map_observation=model.cfg.map_features
+                )
             if ppo.anneal_lr:  # linear decay over the run's updates (CleanRL)
                 frac = max(1.0 - updates_done / config.updates, 1.0 / config.updates)
                 for group in optimizer.param_groups:

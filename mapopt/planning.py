@@ -23,7 +23,10 @@ A planner whose agents sense a different neighbourhood than the scenario's
 ``observation_overrides``, a mapping of :class:`~mapopt.config.ObservationConfig`
 fields to values (e.g. ``{"max_neighbour_ues": 20}``); :func:`rollout` then builds
 the observations with them. They change what the agents see, never the network:
-the realisation of a seed stays the same (see :func:`sensed_config`).
+the realisation of a seed stays the same (see :func:`sensed_config`). One whose agents
+read the map's per-move clearance of their UEs (``ue_clearance``) sets an optional
+attribute ``map_observation = True``, and :func:`rollout` builds its environment with
+``VectorEnv(..., map_observation=True)``.
 
 Foresight is opt-in and explicit: a planner that defines ``foresee(future)`` (an offline
 planner, e.g. ``baselines.receding_horizon.ClairvoyantPlanner``) is handed the episode's
@@ -445,7 +448,14 @@ def rollout(
     if callable(foresee):  # an offline planner: the episode's future, before its reset
         foresee(episode_future(config, seed, steps))
     config = sensed_config(planner, config)
-    env = VectorEnv(config.replace(episode_length_slots=steps), num_envs=1, auto_reset=False)
+    # a planner whose agents read the map says so (``map_observation``, e.g. a LearnedPlanner)
+    map_obs = getattr(planner, "map_observation", False)
+    env = VectorEnv(
+        config.replace(episode_length_slots=steps),
+        num_envs=1,
+        auto_reset=False,
+        map_observation=map_obs,
+    )
     obs = env.reset(seed=seed)
     rng = np.random.default_rng(seed if planner_seed is None else planner_seed)
     planner.reset(planner_state(env, 0, obs), rng)

@@ -1015,7 +1015,9 @@ def test_shipped_commands_make_the_shipped_configs(name):
         assert saved[key] == getattr(last, key), key
     assert saved["init_from"] == last.init_from
     assert ScenarioConfig.from_dict(saved["scenario"]) == last.scenario
-    assert saved["model"] == last.model.to_dict() and saved["ppo"] == last.ppo.to_dict()
+    # as configs: the shipped files predate ModelConfig.map_features (no key, default False)
+    assert ModelConfig.from_dict(saved["model"]) == last.model
+    assert saved["ppo"] == last.ppo.to_dict()
 
 
 @pytest.mark.parametrize("name", ["da-ppo", "da-ppo-paper"])

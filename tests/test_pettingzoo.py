@@ -25,6 +25,8 @@ CHURN = {
     "mobility.max_ues": 40,
     "n_ues": 10,
 }
+#: ScenarioConfig.preset("city")'s changes, whose buildings make ue_clearance vary
+CITY = {**MOVING, "city.model": "generated", "link.los_mode": "geometry"}
 OBS_KEYS = (
     "position_m",
     "ue_relative_m",
@@ -117,23 +119,30 @@ def _core_agent_obs(obs, i):
         "ue_link": obs["ue_link"][0, i].astype(np.float32),
         "map_load": obs["map_load"][0, i].astype(np.float32),
         "own_load": obs["own_load"][0, i].astype(np.float32),
+        **({"ue_clearance": obs["ue_clearance"][0, i]} if "ue_clearance" in obs else {}),
     }
 
 
 def _assert_obs_equal(got, want):
-    assert set(got) == set(OBS_KEYS)
-    for key in OBS_KEYS:
+    assert set(got) == set(want) >= set(OBS_KEYS)
+    for key in want:
         assert got[key].dtype == want[key].dtype, key
         np.testing.assert_array_equal(got[key], want[key], err_msg=key)
 
 
-@pytest.mark.parametrize("changes", [{}, MOVING, CHURN], ids=["static", "moving", "joins_leaves"])
-def test_parity_with_the_vector_env_over_a_full_episode(changes):
+@pytest.mark.parametrize(
+    ("changes", "map_observation"),
+    [({}, False), (MOVING, False), (CHURN, False), (CITY, True), (CHURN, True)],
+    ids=["static", "moving", "joins_leaves", "city_map_observation", "open_map_observation"],
+)
+def test_parity_with_the_vector_env_over_a_full_episode(changes, map_observation):
     cfg = _cfg(**changes)
     m, steps = cfg.n_maps, cfg.episode_length_slots
     moves = np.random.default_rng(42).integers(0, N_ACTIONS, (steps, m))
-    env = MAPParallelEnv(cfg)
-    core = VectorEnv(cfg, num_envs=1)
+    env = MAPParallelEnv(cfg, map_observation=map_observation)
+    core = VectorEnv(cfg, num_envs=1, map_observation=map_observation)
+    space = env.observation_space(env.possible_agents[0])
+    assert ("ue_clearance" in space.spaces) == map_observation
     obs, infos = env.reset(seed=2024)
     core_obs = core.reset(seed=2024)
     assert set(obs) == set(infos) == set(env.possible_agents)

@@ -36,9 +36,9 @@ from typing import Any
 import numpy as np
 
 from mapopt.channel import elevation_deg, in_aperture
-from mapopt.city import los_mask
+from mapopt.city import City, los_mask
 from mapopt.config import MAX_COUNT, ScenarioConfig
-from mapopt.kinematics import apply_moves, as_displacements
+from mapopt.kinematics import N_ACTIONS, apply_moves, as_displacements, unit_moves
 from mapopt.network import (
     INACTIVE,
     MBS,
@@ -92,18 +92,25 @@ _ENV_BYTES_PER_MAP_TARGET = 6 * 8
 #: per (feature, end) of the shadowing field: the parameters, the float64 phases, their
 #: float32 copies, sines and cosines
 _ENV_BYTES_PER_FIELD_FEATURE = 8 * 8
+#: per (listed UE row, move) of ``map_observation``: the two float64 segment ends that
+#: :func:`mapopt.city.los_mask` makes contiguous, its bool result and the float32 output
+_ENV_BYTES_PER_CLEARANCE = 8 * 8
+#: per (agent, move) of ``map_observation``: the move positions and apply_moves' temporaries
+_ENV_BYTES_PER_MOVE = 32 * 8
 _ENV_BYTES_FIXED = 1 << 20  # a few cache-sized chunks (_CHUNK_PAIRS, _CHUNK_LINKS)
 
 
-def env_bytes(config: ScenarioConfig, num_envs: int) -> int:
-    """Estimated peak working memory (bytes) of ``VectorEnv(config, num_envs)``: the arrays
-    of a reset and a step, which grow as ``num_envs (K (M + 1) + ...)``.
+def env_bytes(config: ScenarioConfig, num_envs: int, *, map_observation: bool = False) -> int:
+    """Estimated peak working memory (bytes) of ``VectorEnv(config, num_envs,
+    map_observation=...)``: the arrays of a reset and a step, which grow as ``num_envs (K
+    (M + 1) + ...)``.
 
     >>> env_bytes(ScenarioConfig(), 1) < 2 * 2**20
     True
     """
     validate("config", config, InstanceOf(ScenarioConfig))
     b = validate("num_envs", num_envs, Integer(1))
+    map_observation = validate("map_observation", map_observation, Boolean())
     k, m, c = config.ue_capacity, config.n_maps, config.clusters
     obs = config.observation
     neighbours = m * (obs.max_neighbour_ues + obs.max_neighbour_maps)
@@ -122,6 +129,10 @@ def env_bytes(config: ScenarioConfig, num_envs: int) -> int:
     if config.link.shadowing_correlation == "field":  # its features and their phases
         n_feat = config.link.shadowing_field_features
         per_env += _ENV_BYTES_PER_FIELD_FEATURE * n_feat * (k + m + 1)
+    if map_observation:  # ue_clearance: one segment per (agent, listed UE, move)
+        per_env += (
+            N_ACTIONS * m * (_ENV_BYTES_PER_CLEARANCE * obs.max_neighbour_ues + _ENV_BYTES_PER_MOVE)
+        )
     return int(b * per_env + _ENV_BYTES_FIXED)
 
 
@@ -141,7 +152,17 @@ class VectorEnv:
       me, served by another MAP, served by the MBS]`` (zeros for padded rows; the
       serving flags are zero before the first slot, when no association exists yet);
       ``map_load`` (B, M, Nm) the listed MAPs' served UEs over their capacity C3;
-      ``own_load`` (B, M) the agent's own.
+      ``own_load`` (B, M) the agent's own;
+    * map observation, only with ``map_observation=True`` (not in the paper; read by
+      policies with ``map_features``): ``ue_clearance`` (B, M, Nu, 7) float32 0/1, per
+      listed UE and per move of :data:`mapopt.kinematics.ACTION_NAMES`, whether the
+      segment from where that move would put the agent (:func:`move_positions_m`: the
+      step's own rule) to the UE clears every building of the city (``config.city``); 1 on
+      every real row without a city (open ground), 0 on padded rows.
+
+    ``map_observation`` is off by default, so a step pays nothing for it; it is a keyword
+    of the environment, not a config field, because it changes what the agents are told,
+    not the scenario (a config field would change every stored sweep's fingerprint).
 
     ``step(actions)`` takes integer move indices (B, M) in ``range(7)`` (see
     :data:`mapopt.kinematics.ACTION_NAMES`) or finite displacements (B, M, 3)
@@ -166,16 +187,23 @@ class VectorEnv:
     """
 
     def __init__(
-        self, config: ScenarioConfig | None = None, num_envs: int = 1, *, auto_reset: bool = True
+        self,
+        config: ScenarioConfig | None = None,
+        num_envs: int = 1,
+        *,
+        auto_reset: bool = True,
+        map_observation: bool = False,
     ) -> None:
         cfg = validate(
             "config", ScenarioConfig() if config is None else config, InstanceOf(ScenarioConfig)
         )
         self.config = cfg
         num_envs = validate("num_envs", num_envs, Integer(1))
+        #: whether :meth:`observe` adds ``ue_clearance`` (see the class docstring)
+        self.map_observation = validate("map_observation", map_observation, Boolean())
         check_memory(
             f"VectorEnv(num_envs={num_envs}) with n_maps={cfg.n_maps}, UE slots={cfg.ue_capacity}",
-            env_bytes(cfg, num_envs),
+            env_bytes(cfg, num_envs, map_observation=self.map_observation),
             "use fewer environments, UEs, MAPs or observed neighbours",
         )
         # where the memory cannot be read, still no count beyond the config's bound
@@ -290,7 +318,7 @@ class VectorEnv:
             maps, maps, None, obs_cfg.max_neighbour_maps, obs_cfg.sensing_range_m, True
         )
         ue_link, map_load, own_load = self._link_state(ue_rel, ue_mask, ue_index, map_index)
-        return {
+        obs = {
             "position_m": maps.copy(),
             "ue_relative_m": ue_rel,
             "ue_mask": ue_mask,
@@ -300,6 +328,16 @@ class VectorEnv:
             "map_load": map_load,
             "own_load": own_load,
         }
+        if self.map_observation:
+            # the listed UEs' own positions (not l_i minus the relative rows, which rounds)
+            rows = np.arange(maps.shape[0])[:, None, None]
+            if ue_pos.shape[1]:
+                listed = ue_pos[rows, np.maximum(ue_index, 0)]  # (B, M, Nu, 3)
+            else:  # no UE slot at all: every row is padding
+                listed = np.zeros((*ue_mask.shape, 3))
+            moves = move_positions_m(maps, self.config, self.model.city)
+            obs["ue_clearance"] = segment_clearance(self.model.city, moves, listed, ue_mask)
+        return obs
 
     def _link_state(
         self,
@@ -459,6 +497,39 @@ class VectorEnv:
         d0_norm = 0.0 if rcfg.delta_mode == "none" else rcfg.d0_m / self._d_max
         rewards = (delta - 1.0) * d_norm + delta * (rate - d0_norm)
         return rewards, delta, dist, assignment
+
+
+def move_positions_m(
+    positions_m: np.ndarray, config: ScenarioConfig, city: City | None
+) -> np.ndarray:
+    """(..., 7, 3) where each move of :data:`mapopt.kinematics.ACTION_NAMES` would put each
+    MAP at ``positions_m`` (..., 3): the rule of :meth:`VectorEnv.step`, C5 and C4 by
+    :func:`mapopt.kinematics.apply_moves` (a move out of the zone is clipped to it), then,
+    with a ``city``, a move whose path meets a building is held (the MAP stays put)."""
+    start = np.broadcast_to(positions_m[..., None, :], (*positions_m.shape[:-1], N_ACTIONS, 3))
+    disp = np.broadcast_to(unit_moves() * config.step_m, start.shape)
+    moved, _ = apply_moves(start, disp, config)
+    if city is not None:
+        blocked = ~los_mask(city, start, moved)
+        if blocked.any():
+            moved = np.where(blocked[..., None], start, moved)
+    return moved
+
+
+def segment_clearance(
+    city: City | None, move_positions_m: np.ndarray, ue_positions_m: np.ndarray, mask: np.ndarray
+) -> np.ndarray:
+    """(B, M, N, 7) float32: whether the segment from each move position (B, M, 7, 3) to
+    each UE (B, M, N, 3) clears every building (:func:`mapopt.city.los_mask`, MAP end first as
+    :class:`mapopt.network.NetworkModel` tests its links); 0 where ``mask`` (B, M, N) is
+    False, 1 on every real row without a ``city``. Only the real rows are tested."""
+    out = np.zeros((*mask.shape, N_ACTIONS), np.float32)
+    if city is None:
+        out[mask] = 1.0
+        return out
+    b, i, _ = np.nonzero(mask)
+    out[mask] = los_mask(city, move_positions_m[b, i], ue_positions_m[mask][:, None, :])
+    return out
 
 
 def ansi_slot(

@@ -33,10 +33,10 @@ import numpy as np
 from gymnasium import spaces
 
 from mapopt.config import ScenarioConfig
-from mapopt.env.core import VectorEnv, ansi_slot
+from mapopt.env.core import VectorEnv, ansi_slot, move_positions_m, segment_clearance
 from mapopt.kinematics import ACTION_NAMES, N_ACTIONS, check_move_indices
 from mapopt.units import BPS_PER_MBPS
-from mapopt.validation import InstanceOf, Optional, Options, validate
+from mapopt.validation import Boolean, InstanceOf, Optional, Options, validate
 
 __all__ = ["ENV_ID", "MapoptGymEnv"]
 
@@ -66,7 +66,11 @@ class MapoptGymEnv(gymnasium.Env):
       area, zeros for vacant UE slots; ``ue_mask`` (K_max,); ``targets_m`` (C, 3), the
       clustering targets, inside the zone; ``demand_bps`` (K_max,), the demands D_j of the
       slot just played (zeros before the first step and for vacant slots; demands are
-      drawn afresh every slot); ``t`` (), the slots elapsed;
+      drawn afresh every slot); ``t`` (), the slots elapsed; with ``map_observation=True``
+      also ``ue_clearance`` (M, K_max, 7) in [0, 1]: per MAP, UE slot and move, whether the
+      segment from where the move would put the MAP to the UE clears every building (the
+      rule of :class:`~mapopt.env.VectorEnv`'s ``ue_clearance``, over every UE slot instead
+      of a MAP's nearest; zeros for vacant slots, ones for the rest without a city);
     * reward: the slot's sum-rate R(t) in **Mbps**;
     * ``terminated`` is always False; ``truncated`` is True after ``episode_length_slots``
       slots, and the next :meth:`step` needs a :meth:`reset`;
@@ -83,11 +87,17 @@ class MapoptGymEnv(gymnasium.Env):
     metadata = {"render_modes": ["ansi"], "render_fps": 1.0}
 
     def __init__(
-        self, config: ScenarioConfig | None = None, render_mode: str | None = None
+        self,
+        config: ScenarioConfig | None = None,
+        render_mode: str | None = None,
+        *,
+        map_observation: bool = False,
     ) -> None:
         self.render_mode = validate(
             "render_mode", render_mode, Optional(Options(tuple(self.metadata["render_modes"])))
         )
+        self.map_observation = validate("map_observation", map_observation, Boolean())
+        # the core's own ue_clearance is per listed neighbour: this view computes its own
         self.core = VectorEnv(config, num_envs=1, auto_reset=False)
         self.config: ScenarioConfig = self.core.config
         cfg = self.config
@@ -109,27 +119,36 @@ class MapoptGymEnv(gymnasium.Env):
             np.float32,
         )
         t_max = cfg.episode_length_slots
-        return spaces.Dict(
-            {
-                "map_positions_m": spaces.Box(
-                    np.tile(zone_lo, (m, 1)), np.tile(zone_hi, (m, 1)), dtype=np.float32
-                ),
-                "ue_positions_m": spaces.Box(
-                    np.tile(ue_lo, (k, 1)), np.tile(ue_hi, (k, 1)), dtype=np.float32
-                ),
-                "ue_mask": _mask_space(k),
-                "targets_m": spaces.Box(
-                    np.tile(zone_lo, (c, 1)), np.tile(zone_hi, (c, 1)), dtype=np.float32
-                ),
-                "demand_bps": spaces.Box(0.0, _F32_MAX, (k,), np.float32),
-                "t": spaces.Box(0, t_max, (), np.int64),
-            }
-        )
+        boxes: dict[str, spaces.Space] = {
+            "map_positions_m": spaces.Box(
+                np.tile(zone_lo, (m, 1)), np.tile(zone_hi, (m, 1)), dtype=np.float32
+            ),
+            "ue_positions_m": spaces.Box(
+                np.tile(ue_lo, (k, 1)), np.tile(ue_hi, (k, 1)), dtype=np.float32
+            ),
+            "ue_mask": _mask_space(k),
+            "targets_m": spaces.Box(
+                np.tile(zone_lo, (c, 1)), np.tile(zone_hi, (c, 1)), dtype=np.float32
+            ),
+            "demand_bps": spaces.Box(0.0, _F32_MAX, (k,), np.float32),
+            "t": spaces.Box(0, t_max, (), np.int64),
+        }
+        if self.map_observation:
+            boxes["ue_clearance"] = spaces.Box(0.0, 1.0, (m, k, N_ACTIONS), np.float32)
+        return spaces.Dict(boxes)
+
+    def _clearance(self, g: dict[str, np.ndarray]) -> np.ndarray:
+        """(M, K_max, 7) ``ue_clearance`` of the global state ``g`` (see the class docstring)."""
+        city, m = self.core.model.city, self.config.n_maps
+        moves = move_positions_m(g["map_positions_m"], self.config, city)  # (1, M, 7, 3)
+        ues = np.broadcast_to(g["ue_positions_m"][:, None], (1, m, *g["ue_positions_m"].shape[1:]))
+        mask = np.broadcast_to(g["ue_mask"][:, None], (1, m, g["ue_mask"].shape[1]))
+        return segment_clearance(city, moves, ues, mask)[0]
 
     def _observation(self) -> dict[str, np.ndarray]:
         g = self.core.global_state()
         mask = g["ue_mask"][0]
-        return {
+        obs = {
             "map_positions_m": g["map_positions_m"][0].astype(np.float32),
             "ue_positions_m": np.where(mask[:, None], g["ue_positions_m"][0], 0.0).astype(
                 np.float32
@@ -139,6 +158,9 @@ class MapoptGymEnv(gymnasium.Env):
             "demand_bps": self._demand_bps.astype(np.float32),
             "t": np.asarray(g["t"][0], np.int64),
         }
+        if self.map_observation:
+            obs["ue_clearance"] = self._clearance(g)
+        return obs
 
     # -- episode -------------------------------------------------------------------
     def reset(

@@ -68,7 +68,10 @@ class MAPParallelEnv(ParallelEnv):
       within +/- the largest MAP-to-UE distance (the diagonal of the box from
       UE height to the top altitude); ``ue_mask`` (Nu,); ``map_relative_m``
       (Nm, 3) within +/- the zone diagonal; ``map_mask`` (Nm,). Masked rows
-      are zero;
+      are zero; the link state ``ue_link`` (Nu, 4), ``map_load`` (Nm,) and ``own_load``
+      (); with ``map_observation=True`` also ``ue_clearance`` (Nu, 7) in [0, 1], per
+      listed UE and move whether the segment from the move's position to the UE clears
+      every building (:class:`~mapopt.env.VectorEnv`);
     * rewards: the core's per-agent reward (Eq. (reward), Remark 1) as floats;
     * infos (per agent, after a step): ``sum_rate_bps`` R(t) and ``coverage``
       (shared), the agent's ``load`` L_i(t), ``delta``, ``target_distance_m``,
@@ -88,12 +91,16 @@ class MAPParallelEnv(ParallelEnv):
     metadata = {"name": "mapopt_v0", "render_modes": ["ansi"], "is_parallelizable": True}
 
     def __init__(
-        self, config: ScenarioConfig | None = None, render_mode: str | None = None
+        self,
+        config: ScenarioConfig | None = None,
+        render_mode: str | None = None,
+        *,
+        map_observation: bool = False,
     ) -> None:
         validate(
             "render_mode", render_mode, Optional(Options(tuple(self.metadata["render_modes"])))
         )
-        self.core = VectorEnv(config, num_envs=1, auto_reset=False)
+        self.core = VectorEnv(config, num_envs=1, auto_reset=False, map_observation=map_observation)
         self.config: ScenarioConfig = self.core.config
         self.render_mode = render_mode
         cfg = self.config
@@ -138,22 +145,23 @@ class MAPParallelEnv(ParallelEnv):
         nm = cfg.observation.max_neighbour_maps
         ue_reach = self._ue_reach_m()
         map_reach = cfg.zone_diagonal_m
-        return spaces.Dict(
-            {
-                "position_m": spaces.Box(
-                    low=np.asarray(cfg.zone_low_m, np.float32),
-                    high=np.asarray(cfg.zone_high_m, np.float32),
-                    dtype=np.float32,
-                ),
-                "ue_relative_m": spaces.Box(-ue_reach, ue_reach, (nu, 3), np.float32),
-                "ue_mask": _mask_space(nu),
-                "map_relative_m": spaces.Box(-map_reach, map_reach, (nm, 3), np.float32),
-                "map_mask": _mask_space(nm),
-                "ue_link": spaces.Box(0.0, 1.0, (nu, 4), np.float32),
-                "map_load": spaces.Box(0.0, 1.0, (nm,), np.float32),
-                "own_load": spaces.Box(0.0, 1.0, (), np.float32),
-            }
-        )
+        boxes: dict[str, spaces.Space] = {
+            "position_m": spaces.Box(
+                low=np.asarray(cfg.zone_low_m, np.float32),
+                high=np.asarray(cfg.zone_high_m, np.float32),
+                dtype=np.float32,
+            ),
+            "ue_relative_m": spaces.Box(-ue_reach, ue_reach, (nu, 3), np.float32),
+            "ue_mask": _mask_space(nu),
+            "map_relative_m": spaces.Box(-map_reach, map_reach, (nm, 3), np.float32),
+            "map_mask": _mask_space(nm),
+            "ue_link": spaces.Box(0.0, 1.0, (nu, 4), np.float32),
+            "map_load": spaces.Box(0.0, 1.0, (nm,), np.float32),
+            "own_load": spaces.Box(0.0, 1.0, (), np.float32),
+        }
+        if self.core.map_observation:
+            boxes["ue_clearance"] = spaces.Box(0.0, 1.0, (nu, N_ACTIONS), np.float32)
+        return spaces.Dict(boxes)
 
     def _build_state_space(self) -> spaces.Box:
         cfg = self.config
@@ -253,8 +261,13 @@ class MAPParallelEnv(ParallelEnv):
         ue_link = obs["ue_link"][0].astype(np.float32)
         map_load = obs["map_load"][0].astype(np.float32)
         own_load = obs["own_load"][0].astype(np.float32)
-        return {
-            agent: {
+        # (the core's ue_clearance is float32 already; a copy, as the other entries are)
+        clearance = obs["ue_clearance"][0].copy() if "ue_clearance" in obs else None
+        out = {}
+        for agent, i in self._index.items():
+            if agent not in self.agents:
+                continue
+            out[agent] = {
                 "position_m": pos[i],
                 "ue_relative_m": ue_rel[i],
                 "ue_mask": ue_mask[i],
@@ -264,9 +277,9 @@ class MAPParallelEnv(ParallelEnv):
                 "map_load": map_load[i],
                 "own_load": own_load[i],
             }
-            for agent, i in self._index.items()
-            if agent in self.agents
-        }
+            if clearance is not None:
+                out[agent]["ue_clearance"] = clearance[i]
+        return out
 
     # -- global view and rendering ---------------------------------------------------
     def state(self) -> np.ndarray:
