@@ -324,5 +324,8 @@ def test_parallel_env_factory_and_config_validation():
     env = parallel_env(_cfg(n_maps=2), render_mode="ansi")
     assert isinstance(env, MAPParallelEnv) and env.possible_agents == ["map_0", "map_1"]
     assert parallel_env().config == ScenarioConfig()
+    assert "ue_clearance" not in env.observation_space("map_0").spaces
+    seeing = parallel_env(_cfg(n_maps=2), map_observation=True)
+    assert "ue_clearance" in seeing.observation_space("map_0").spaces
     with pytest.raises(ValueError, match="ScenarioConfig"):
         parallel_env({"n_maps": 2})

@@ -20,11 +20,12 @@ if ENV_ID not in gymnasium.registry:
     gymnasium.register(id=ENV_ID, entry_point="mapopt.env.gym:MapoptGymEnv")
 
 
-def parallel_env(config=None, render_mode=None):
-    """PettingZoo ``ParallelEnv`` over one copy of the batched core.
+def parallel_env(config=None, render_mode=None, map_observation=False):
+    """PettingZoo ``ParallelEnv`` over one copy of the batched core; ``map_observation``
+    adds each agent's ``ue_clearance`` (see :class:`VectorEnv`).
 
     See :mod:`mapopt.env.pettingzoo`.
     """
     from mapopt.env.pettingzoo import MAPParallelEnv
 
-    return MAPParallelEnv(config, render_mode=render_mode)
+    return MAPParallelEnv(config, render_mode=render_mode, map_observation=map_observation)
