@@ -214,8 +214,9 @@ def _check_size(
     cfg, policies: list[str], runs: int, steps: int, jobs: int, backend: str, bound_slots: int = 0
 ) -> None:
     """Refuse a sweep that does not fit in memory; print the estimate of a large one."""
-    from evaluation.harness import check_fits, estimate_sweep
+    from evaluation.harness import check_fits, estimate_sweep, fitting_jobs
 
+    jobs = fitting_jobs(cfg, policies, runs, steps, jobs, backend, bound_slots)
     est = estimate_sweep(cfg, policies, runs, steps, jobs, backend, bound_slots)
     check_fits(est)
     if est.wall_s > LARGE_SWEEP_S or est.memory_bytes > LARGE_SWEEP_BYTES:

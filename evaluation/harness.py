@@ -55,7 +55,8 @@ from mapopt.validation import available_memory_bytes, validate
 __all__ = ["BACKENDS", "COST_MODEL", "PER_SLOT_COLUMNS", "SUMMARY_KEYS", "CostModel", "Scores"]
 __all__ += ["BOUND_COLUMNS", "BOUND_GAP_TARGET", "BOUND_MAX_PROGRAMMES", "DEFAULT_BOUND_SLOTS"]
 __all__ += ["BoundSummary"]
-__all__ += ["PlannerRunError", "Summary", "SweepEstimate", "check_fits", "cores", "run_sweep"]
+__all__ += ["PlannerRunError", "Summary", "SweepEstimate", "check_fits", "cores", "fitting_jobs"]
+__all__ += ["run_sweep"]
 __all__ += ["energy_model_to_json", "estimate_sweep", "format_duration", "planner_identity"]
 __all__ += ["planner_seed", "run_energy_j", "run_episode", "scenario_seed", "summarise"]
 __all__ += ["write_outputs"]
@@ -1127,6 +1128,30 @@ def _remaining_wall_s(
     return max(sum(each) / parallel, max(each, default=0.0)), bool(seen)
 
 
+def fitting_jobs(
+    config: ScenarioConfig,
+    policies: list[str],
+    runs: int,
+    steps: int,
+    jobs=1,
+    backend="local",
+    bound_slots: int = 0,
+) -> int:
+    """``jobs`` itself, except that ``-1`` (all cores) with the local back-end becomes the
+    most runs at once whose estimated memory fits (:func:`estimate_sweep`), when all cores
+    would not: a large sweep then runs on fewer cores instead of being refused. An explicit
+    count is the caller's choice and is kept (:func:`check_fits` refuses it if it does not
+    fit), and so is ``-1`` when even one run at a time does not fit."""
+    if jobs != -1 or backend != "local":
+        return jobs
+    if estimate_sweep(config, policies, runs, steps, -1, backend, bound_slots).fits:
+        return -1
+    for fewer in range(cores() - 1, 0, -1):
+        if estimate_sweep(config, policies, runs, steps, fewer, backend, bound_slots).fits:
+            return fewer
+    return -1
+
+
 def check_fits(estimate: SweepEstimate) -> None:
     """Refuse (``ValueError``) a sweep whose estimated memory exceeds what is available."""
     validate("estimate", estimate, v.InstanceOf(SweepEstimate))
@@ -1187,6 +1212,11 @@ def run_sweep(
 
         bounded = bound_slots if unsupported(config) is None else 0
     bound_job = _BoundJob(bounded, BOUND_MAX_PROGRAMMES, BOUND_GAP_TARGET)
+    fitting = fitting_jobs(config, names, runs, steps, jobs, backend, bounded)
+    if fitting != jobs:
+        print(f"mapopt: {fitting} runs at once of {cores()} cores: all would not fit in memory",
+              file=sys.stderr, flush=True)  # fmt: skip
+        jobs = fitting
     estimate = estimate_sweep(config, names, runs, steps, jobs, backend, bounded)
     check_fits(estimate)
     sweep = uuid.uuid4().hex  # fail fast on a planner, before any run; the runs here reuse it

@@ -39,7 +39,7 @@ from evaluation.policies import (
     render_policy,
     split_policy_list,
 )
-from evaluation.store import load_record, load_run, run_paths
+from evaluation.store import load_record, load_run, load_runs, run_paths
 from mapopt import ScenarioConfig
 from mapopt.planning import Rollout, rollout
 
@@ -996,3 +996,30 @@ def test_a_record_without_an_identity_is_played_again(monkeypatch, tmp_path, cap
                    "planner without an identity); recomputing"], err  # fmt: skip
     assert _Versioned.played == ["v1", "v2"]
     assert load_record(tmp_path, "versioned", 0)["planner_identity"] == {"weights": "v2"}
+
+
+def test_all_cores_become_the_most_runs_that_fit_in_memory(tmp_path, monkeypatch, capsys):
+    """jobs=-1 on a machine whose memory holds two runs at once but not four: the sweep runs
+    two at a time (and says so) instead of being refused; an explicit 4 is still refused."""
+    args = (CFG, ["hover"], 4, 4)  # runs, steps; no bound (its estimate is the same per job)
+    two = harness.estimate_sweep(*args, jobs=2).memory_bytes
+    three = harness.estimate_sweep(*args, jobs=3).memory_bytes
+    monkeypatch.setattr(harness, "cores", lambda: 4)
+    monkeypatch.setattr(harness, "available_memory_bytes", lambda: (two + three) // 2)
+    assert harness.fitting_jobs(*args, jobs=-1) == 2
+    assert harness.fitting_jobs(*args, jobs=4) == 4  # the caller's count is kept...
+    with pytest.raises(ValueError, match="fewer jobs"):  # ...and refused
+        _sweep(tmp_path / "four", ["hover"], runs=4, steps=4, jobs=4)
+    given = []
+
+    def in_process(tasks, jobs, done):  # the pool the sweep asks for, played here
+        given.append(jobs)
+        for task in tasks:
+            done(harness._task(*task))
+
+    monkeypatch.setattr(harness, "_execute_loky", in_process)
+    _sweep(tmp_path / "all", ["hover"], runs=4, steps=4, jobs=-1, bound_slots=0)
+    assert given == [2] and "2 runs at once of 4 cores" in capsys.readouterr().err
+    assert len(load_runs(tmp_path / "all").records) == 4
+    monkeypatch.setattr(harness, "available_memory_bytes", lambda: 1)
+    assert harness.fitting_jobs(*args, jobs=-1) == -1  # nothing fits: refused as before
