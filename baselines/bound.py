@@ -11,7 +11,9 @@ relaxations, each an inequality proved in ``docs/optimality.md``:
    aperture) instead of deferred acceptance, fractional shares allowed;
 3. the region cut into boxes (cells), each UE-cell link budget bounded by its best
    point (distance and elevation intervals; the LoS mixture is monotone in elevation;
-   the cell can cover a UE if any of its points can);
+   the cell can cover a UE if any of its points can; under the TR 36.777 laws, step 9
+   of the doc, each state's least loss and the LoS probability's range over the box of
+   distances and heights, from the laws' monotonicity);
 4. a mixed-integer programme over the cells (``scipy.optimize.milp``, HiGHS), whose dual
    bound is the certificate;
 5. optionally (``interference_rows``, boxes of one MAP each), rows that give back part of
@@ -49,7 +51,7 @@ from baselines.simple import HoverPlanner
 from baselines.snapshot import kmeans_placement, network_model, solve_snapshot
 from mapopt import channel
 from mapopt.city import inside_buildings, scenario_city
-from mapopt.config import MAX_SLOTS, ScenarioConfig
+from mapopt.config import MAX_SLOTS, TR36777_MAX_HEIGHT_M, TR36777_MIN_HEIGHT_M, ScenarioConfig
 from mapopt.network import ChannelDraws, spectral_efficiency
 from mapopt.planning import rollout, rollout_bytes
 from mapopt.snapshot import evaluate_snapshot
@@ -112,6 +114,10 @@ REACH_SLACK_REL = 1e-6
 #: With draws the MAPs differ: the KMeans and NLP incumbents are tried in every order of
 #: the MAPs up to this many MAPs (M! orders), beyond it in one order (nearest boxes).
 MAX_PERMUTED_MAPS = 5
+
+#: A TR 36.777 LoS probability range is widened by this much on each side (rounding of the
+#: law at the cell's corners against its value at a point inside).
+TR_PROBABILITY_SLACK = 1e-12
 
 #: Depth (m) a point must lie inside a building's prism (and inside the area) for the
 #: geometric NLoS proof of step 8 to count it: far above the rounding of ``los_mask``.
@@ -203,8 +209,10 @@ def bound_snapshot(
     lower the bound of a programme solved to the end, but they make each programme slower
     and, at the zone's cells, lower nothing (measured there), so they are off by default;
     they apply where each box holds one MAP (with draws, or a region of one box per MAP),
-    not to a box shared by several MAPs. Configs it cannot bound
-    soundly are refused (``map_radio.air_to_ground_model`` other than ``al_hourani``).
+    not to a box shared by several MAPs. Both air-to-ground models are bounded; under
+    the TR 36.777 laws (``map_radio.air_to_ground_model`` ``tr36777_*``, step 9 of
+    ``docs/optimality.md``) a region with heights outside their domain (22.5, 300] m is
+    refused.
     With a city (``config.city``) every placement scored, ``best_placement_m`` included,
     lies outside its buildings (one inside is lifted onto the roof, or moved to a free
     point of its box; a region with no free point found is refused), and with
@@ -525,14 +533,6 @@ def unsupported(config: ScenarioConfig, with_draws: bool = True) -> str | None:
 
 def _check_supported(cfg: ScenarioConfig, with_draws: bool) -> None:
     """Refuse what the relaxation cannot bound soundly yet."""
-    model = cfg.map_radio.air_to_ground_model
-    if model != "al_hourani":
-        raise invalid(
-            "config.map_radio.air_to_ground_model",
-            model,
-            "'al_hourani' for bound_snapshot (the TR 36.777 laws' interval bounds over a "
-            "cell are not written yet)",
-        )
     correlation = cfg.link.shadowing_correlation
     if with_draws and correlation != "independent":
         raise invalid(
@@ -621,6 +621,17 @@ def _as_region(region: Any, m: int, cfg: ScenarioConfig, ues: np.ndarray) -> np.
         raise invalid("region", arr.tolist(), f"within +-{MAX_COORDINATE_M:g} m on every axis")
     if np.any(arr[:, 0] > arr[:, 1]):
         raise invalid("region", arr.tolist(), "boxes [low, high] with low <= high on every axis")
+    model = cfg.map_radio.air_to_ground_model
+    if model != "al_hourani" and (
+        np.min(arr[:, 0, 2]) <= TR36777_MIN_HEIGHT_M or np.max(arr[:, 1, 2]) > TR36777_MAX_HEIGHT_M
+    ):
+        raise invalid(
+            "region",
+            arr.tolist(),
+            f"heights in ({TR36777_MIN_HEIGHT_M:g}, {TR36777_MAX_HEIGHT_M:g}] m with "
+            f"map_radio.air_to_ground_model={model!r} (the TR 36.777 laws' domain, where "
+            "their interval bounds are proven)",
+        )
     if ues.shape[0] and np.min(arr[:, 0, 2]) <= np.max(ues[:, 2]):
         raise invalid(
             "region",
@@ -701,6 +712,69 @@ class _Interference:
 
 
 @dataclass(frozen=True)
+class _CellGeometry:
+    """Intervals (K, C) over the points of each cell, per UE (step 3; the MAP's height for
+    the TR 36.777 laws of step 9)."""
+
+    h_min: np.ndarray  # horizontal distance (m): least
+    h_max: np.ndarray  # and largest
+    d_min: np.ndarray  # 3D distance (m), clipped at min_distance_m as the model does
+    d_max: np.ndarray
+    elev_lo: np.ndarray  # elevation (deg), widened by SLACK_DEG
+    elev_hi: np.ndarray
+    z_lo: np.ndarray  # the MAP's height above the ground (m): the TR's h
+    z_hi: np.ndarray
+
+
+def _tr_los_range(
+    d2_lo: np.ndarray, d2_hi: np.ndarray, h_lo: np.ndarray, h_hi: np.ndarray, scenario: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """The least and the largest TR 36.777 Table B-1 LoS probability over the box
+    ``[d2_lo, d2_hi] x [h_lo, h_hi]`` (horizontal distance, height; 22.5 < h <= 300 m):
+    ``P = 1 - (1 - r)(1 - e)``, ``r = min(d1(h) / d2, 1)``, ``e = exp(-d2 / p1(h))``, is
+    non-increasing in d2 and non-decreasing in h (the UMa-AV step to 1 above 100 m too;
+    ``docs/optimality.md``, step 9), so the two corners; widened by
+    :data:`TR_PROBABILITY_SLACK` against rounding."""
+    p_min = channel.aerial_los_probability(d2_hi, h_lo, scenario)
+    p_max = channel.aerial_los_probability(d2_lo, h_hi, scenario)
+    return (
+        np.clip(p_min - TR_PROBABILITY_SLACK, 0.0, 1.0),
+        np.clip(p_max + TR_PROBABILITY_SLACK, 0.0, 1.0),
+    )
+
+
+def _tr_loss_range(
+    d3_lo: np.ndarray,
+    d3_hi: np.ndarray,
+    h_lo: np.ndarray,
+    h_hi: np.ndarray,
+    carrier_hz: float,
+    scenario: str,
+) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+    """((least, most) LoS, (least, most) NLoS) TR 36.777 Table B-2 path loss (dB) over the
+    box ``[d3_lo, d3_hi] x [h_lo, h_hi]`` (3D distance, height; 22.5 < h <= 300 m): each
+    row is non-decreasing in d3 at every such h and, at every d3, monotone in h (the
+    direction the sign of log10 d3 sets, the same for every row of a ``max``), so the least
+    lies at ``(d3_lo, h_lo)`` or ``(d3_lo, h_hi)``, the most at ``d3_hi`` (step 9)."""
+    lo = [channel.aerial_path_loss_db(d3_lo, h, carrier_hz, scenario) for h in (h_lo, h_hi)]
+    hi = [channel.aerial_path_loss_db(d3_hi, h, carrier_hz, scenario) for h in (h_lo, h_hi)]
+    los = (np.minimum(lo[0][0], lo[1][0]), np.maximum(hi[0][0], hi[1][0]))
+    nlos = (np.minimum(lo[0][1], lo[1][1]), np.maximum(hi[0][1], hi[1][1]))
+    return los, nlos
+
+
+def _tr_sigma_range(
+    h_lo: np.ndarray, h_hi: np.ndarray, scenario: str
+) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+    """((min, max) LoS, (min, max) NLoS) TR 36.777 Table B-3 shadowing sigma (dB) over the
+    heights ``[h_lo, h_hi]``: the LoS law (``max(5 exp(-0.01 h), 2)``, ``4.64 exp(-0.0066
+    h)``) is non-increasing in h, so at the ends; the NLoS one is a constant."""
+    los = [channel.aerial_los_shadowing_std_db(h, scenario) for h in (h_lo, h_hi)]
+    nlos = [channel.aerial_nlos_shadowing_std_db(h, scenario) for h in (h_lo, h_hi)]
+    return (np.minimum(*los), np.maximum(*los)), (np.minimum(*nlos), np.maximum(*nlos))
+
+
+@dataclass(frozen=True)
 class _Solution:
     bound_bps: float
     counts: np.ndarray  # (C,) MAPs per cell
@@ -735,6 +809,9 @@ class _Problem:
         self.members = [list(range(m))] if shared_box else [[i] for i in range(m)]
         radio, link = cfg.map_radio, cfg.link
         self.a, self.b, self.eta_los, self.eta_nlos = radio.s_curve()
+        #: the TR 36.777 scenario of the MAP links ("uma_av", "umi_av"), None: Al-Hourani
+        model = radio.air_to_ground_model
+        self.tr = None if model == "al_hourani" else model.removeprefix("tr36777_")
         self.main_dbi, self.side_dbi = radio.mainlobe_gain(), radio.sidelobe_gain_dbi
         self.noise_dbm = thermal_noise_dbm(
             radio.bandwidth_hz, link.noise_psd_dbm_per_hz, link.noise_figure_db
@@ -767,11 +844,6 @@ class _Problem:
         self.mbs_cap = np.minimum(demand, cfg.mbs.bandwidth_hz * self.mbs_se)
 
     # -- link budgets over a cell ---------------------------------------------------
-    def los_excess_db(self, elevation_deg: np.ndarray) -> np.ndarray:
-        """The mean LoS/NLoS excess loss at ``elevation_deg`` (Eq. (2) beside the FSPL)."""
-        p_los = channel.los_probability(elevation_deg, self.a, self.b)
-        return channel.los_mixture_db(p_los, self.eta_los, self.eta_nlos)
-
     def link_bounds(
         self, lo: np.ndarray, hi: np.ndarray, grp: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -788,30 +860,21 @@ class _Problem:
         self, lo: np.ndarray, hi: np.ndarray, grp: np.ndarray | None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`link_bounds` and the SNR bound (K, C, linear, 0 where not allowed)."""
-        u = self.ues[:, None, :]  # (K, 1, 3)
-        gap_lo, gap_hi = lo[None] - u, u - hi[None]  # (K, C, 3)
-        near = np.maximum(np.maximum(gap_lo, gap_hi), 0.0)
-        far = np.maximum(np.abs(lo[None] - u), np.abs(hi[None] - u))
-        h_min = np.hypot(near[..., 0], near[..., 1])
-        h_max = np.hypot(far[..., 0], far[..., 1])
-        v_lo, v_hi = lo[None, :, 2] - u[..., 2], hi[None, :, 2] - u[..., 2]
-        d_min = np.maximum(np.hypot(h_min, v_lo), self.cfg.link.min_distance_m)
-        elev_hi = channel.elevation_deg(h_min, v_hi) + SLACK_DEG
-        elev_lo = channel.elevation_deg(h_max, v_lo) - SLACK_DEG
+        geo = self.geometry(lo, hi)
         # geometry: the states each link can take somewhere in the cell (step 8)
         states = self.link_states(lo, hi) if self.geometric else None
         if self.draws is None and states is not None:  # the better possible state
-            excess = self.state_excess_db(*states)
+            excess = self.state_excess_db(geo, *states)
         elif self.draws is None:
-            # the LoS excess is monotone in elevation: the least at one end of the interval
-            excess = np.minimum(*(self.los_excess_db(e) for e in (elev_hi, elev_lo)))
+            # the mixture is linear in p and p lies in its range: the least at one end
+            excess = self.mixture_db(geo)
         else:
             if grp is None:
                 raise ValueError("link_bounds needs grp (each cell's MAP) with draws")
-            excess = self.draw_excess_lb(elev_lo, elev_hi, grp, states=states)
+            excess = self.draw_excess_lb(geo, grp, states=states)
         aperture = self.cfg.map_radio.aperture_deg
-        can_in = channel.in_aperture(elev_hi, aperture)
-        can_out = ~channel.in_aperture(elev_lo, aperture)
+        can_in = channel.in_aperture(geo.elev_hi, aperture)
+        can_out = ~channel.in_aperture(geo.elev_lo, aperture)
         if self.coverage_rule:  # served only from inside the cone, at the main-lobe gain
             allowed = can_in
             gain = np.full(can_in.shape, self.main_dbi)
@@ -822,45 +885,101 @@ class _Problem:
                 max(self.main_dbi, self.side_dbi),
                 np.where(can_in, self.main_dbi, self.side_dbi),
             )
-        fspl = channel.free_space_path_loss_db(d_min, self.cfg.map_radio.carrier_hz)
-        rx_dbm = self.cfg.map_radio.tx_power_dbm + gain - fspl - excess + SLACK_DB
+        rx_dbm = self.cfg.map_radio.tx_power_dbm + gain - self.spreading_db(geo.d_min)
+        rx_dbm = rx_dbm - excess + SLACK_DB
         snr = db_to_linear(rx_dbm - self.noise_dbm)
         if self.draws is not None and self.draws.fading_map is not None:
             snr = snr * self.draws.fading_map[0][:, grp]  # fading: the link's own gain
         snr = np.where(allowed, snr, 0.0)
         return spectral_efficiency(snr), allowed, ~can_out, snr
 
+    def geometry(self, lo: np.ndarray, hi: np.ndarray) -> _CellGeometry:
+        """The intervals of step 3 over each UE-cell pair: horizontal distance, height above
+        the UE, 3D distance (clipped at ``min_distance_m``, as the model does), elevation
+        (widened by :data:`SLACK_DEG`) and the MAP's own height (the TR's ``h``)."""
+        u = self.ues[:, None, :]  # (K, 1, 3)
+        gap_lo, gap_hi = lo[None] - u, u - hi[None]  # (K, C, 3)
+        near = np.maximum(np.maximum(gap_lo, gap_hi), 0.0)
+        far = np.maximum(np.abs(lo[None] - u), np.abs(hi[None] - u))
+        h_min = np.hypot(near[..., 0], near[..., 1])
+        h_max = np.hypot(far[..., 0], far[..., 1])
+        v_lo, v_hi = lo[None, :, 2] - u[..., 2], hi[None, :, 2] - u[..., 2]
+        d_floor = self.cfg.link.min_distance_m
+        shape = h_min.shape
+        return _CellGeometry(
+            h_min=h_min,
+            h_max=h_max,
+            d_min=np.maximum(np.hypot(h_min, v_lo), d_floor),
+            d_max=np.maximum(np.hypot(h_max, v_hi), d_floor),
+            elev_lo=channel.elevation_deg(h_max, v_lo) - SLACK_DEG,
+            elev_hi=channel.elevation_deg(h_min, v_hi) + SLACK_DEG,
+            z_lo=np.broadcast_to(lo[None, :, 2], shape),
+            z_hi=np.broadcast_to(hi[None, :, 2], shape),
+        )
+
+    def spreading_db(self, distance_m: np.ndarray) -> np.ndarray | float:
+        """The loss the state losses of :meth:`state_losses` leave out: Al-Hourani's FSPL
+        (increasing in the distance); none under TR 36.777 (its rows are the whole loss)."""
+        if self.tr is not None:
+            return 0.0
+        return channel.free_space_path_loss_db(distance_m, self.cfg.map_radio.carrier_hz)
+
+    def los_range(self, geo: _CellGeometry) -> tuple[np.ndarray, np.ndarray]:
+        """(K, C) each: the least and the largest LoS probability of a point of the cell.
+        Al-Hourani: the S-curve is monotone in the elevation, so at the interval's ends;
+        TR 36.777: :func:`_tr_los_range` (step 9)."""
+        if self.tr is not None:
+            return _tr_los_range(geo.h_min, geo.h_max, geo.z_lo, geo.z_hi, self.tr)
+        ends = [channel.los_probability(e, self.a, self.b) for e in (geo.elev_lo, geo.elev_hi)]
+        return np.minimum(*ends), np.maximum(*ends)
+
+    def state_losses(
+        self, geo: _CellGeometry, worst: bool = False
+    ) -> tuple[np.ndarray | float, np.ndarray | float]:
+        """(LoS, NLoS) loss beside :meth:`spreading_db` of a point of the cell: at most
+        (``worst``: at least) the value at every point. Al-Hourani: the constants eta;
+        TR 36.777: each state's whole path loss, least (most) over the cell
+        (:func:`_tr_loss_range`, step 9)."""
+        if self.tr is None:
+            return self.eta_los, self.eta_nlos
+        carrier = self.cfg.map_radio.carrier_hz
+        los, nlos = _tr_loss_range(geo.d_min, geo.d_max, geo.z_lo, geo.z_hi, carrier,
+                                       self.tr)  # fmt: skip
+        return (los[1], nlos[1]) if worst else (los[0], nlos[0])
+
+    def mixture_db(self, geo: _CellGeometry, worst: bool = False) -> np.ndarray:
+        """(K, C) the least (``worst``: the most) mean-mode loss ``p L + (1 - p) N`` beside
+        :meth:`spreading_db` over the cell: with L, N at their bounds (the weights p and
+        1 - p are >= 0) the mixture is linear in p, so its extreme over p's range is at an
+        end."""
+        los, nlos = self.state_losses(geo, worst)
+        p_lo, p_hi = self.los_range(geo)
+        pick = np.maximum if worst else np.minimum
+        return pick(*(channel.los_mixture_db(p, los, nlos) for p in (p_hi, p_lo)))
+
     def interference_lb(self, lo: np.ndarray, hi: np.ndarray, grp: np.ndarray) -> np.ndarray:
         """(K, C) lower bound on the power a MAP anywhere in the cell delivers to each UE, in
         units of the MAP band's noise (the step 3 interval arithmetic at the opposite ends:
         the farthest point, the worst lobe any point can have, the worst LoS mixture end and
         shadowing; with draws times the fading of the cell's MAP), minus :data:`SLACK_DB`."""
-        u = self.ues[:, None, :]  # (K, 1, 3)
-        far = np.maximum(np.abs(lo[None] - u), np.abs(hi[None] - u))
-        gap_lo, gap_hi = lo[None] - u, u - hi[None]
-        near = np.maximum(np.maximum(gap_lo, gap_hi), 0.0)
-        h_min = np.hypot(near[..., 0], near[..., 1])
-        h_max = np.hypot(far[..., 0], far[..., 1])
-        v_lo, v_hi = lo[None, :, 2] - u[..., 2], hi[None, :, 2] - u[..., 2]
-        d_max = np.maximum(np.hypot(h_max, v_hi), self.cfg.link.min_distance_m)
-        elev_hi = channel.elevation_deg(h_min, v_hi) + SLACK_DEG
-        elev_lo = channel.elevation_deg(h_max, v_lo) - SLACK_DEG
+        geo = self.geometry(lo, hi)
+        elev_lo, elev_hi = geo.elev_lo, geo.elev_hi
         # geometry: no LoS proof, so either state (step 8); the worse of the two
         either = (np.ones(elev_lo.shape, bool),) * 2 if self.geometric else None
         if self.draws is None and either is not None:
-            excess = self.state_excess_db(*either, worst=True)
+            excess = self.state_excess_db(geo, *either, worst=True)
         elif self.draws is None:
-            excess = np.maximum(*(self.los_excess_db(e) for e in (elev_hi, elev_lo)))
+            excess = self.mixture_db(geo, worst=True)
         else:
-            excess = self.draw_excess_lb(elev_lo, elev_hi, grp, worst=True, states=either)
+            excess = self.draw_excess_lb(geo, grp, worst=True, states=either)
         aperture = self.cfg.map_radio.aperture_deg
         can_in = channel.in_aperture(elev_hi, aperture)
         can_out = ~channel.in_aperture(elev_lo, aperture)
         # the gain at a point is the main lobe inside the cone, the side lobe outside
         low_gain = min(self.main_dbi, self.side_dbi)
         gain = np.where(can_out, np.where(can_in, low_gain, self.side_dbi), self.main_dbi)
-        fspl = channel.free_space_path_loss_db(d_max, self.cfg.map_radio.carrier_hz)
-        rx_dbm = self.cfg.map_radio.tx_power_dbm + gain - fspl - excess - SLACK_DB
+        rx_dbm = self.cfg.map_radio.tx_power_dbm + gain - self.spreading_db(geo.d_max)
+        rx_dbm = rx_dbm - excess - SLACK_DB
         inr = db_to_linear(rx_dbm - self.noise_dbm)
         if self.draws is not None and self.draws.fading_map is not None:
             inr = inr * self.draws.fading_map[0][:, grp]
@@ -868,28 +987,27 @@ class _Problem:
 
     def draw_excess_lb(
         self,
-        elev_lo: np.ndarray,
-        elev_hi: np.ndarray,
+        geo: _CellGeometry,
         grp: np.ndarray,
         worst: bool = False,
         states: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> np.ndarray:
-        """(K, C) lower bound on the excess loss beside the FSPL, shadowing included, of
-        each link at any elevation in [elev_lo, elev_hi], with the draws of the cell's MAP
+        """(K, C) lower bound on the loss beside :meth:`spreading_db`, shadowing included,
+        of each link at any point of the cell (``geo``), with the draws of the cell's MAP
         (``worst``: an upper bound instead, each least replaced by the most).
 
-        Mean LoS mode: least mixture at an end (monotone) plus the least ``sigma z`` over
-        sigma's range; random LoS mode: the better of the states the link can be in
-        somewhere in the cell (LoS iff ``u < p`` at some elevation, i.e. ``u < p(hi)``;
-        NLoS iff ``u >= p(lo)``), each with its own sigma range; geometry (``states``, the
-        (can be LoS, can be NLoS) of :meth:`link_states`): the same over those states."""
+        Mean LoS mode: least mixture at an end of p's range (:meth:`mixture_db`) plus the
+        least ``sigma z`` over sigma's range; random LoS mode: the better of the states the
+        link can be in somewhere in the cell (LoS iff ``u < p`` at some point, i.e.
+        ``u < p_max``; NLoS iff ``u >= p_min``), each with its own loss and sigma range;
+        geometry (``states``, the (can be LoS, can be NLoS) of :meth:`link_states`): the
+        same over those states."""
         draws = self.draws
         assert draws is not None
-        p_ends = [channel.los_probability(e, self.a, self.b) for e in (elev_lo, elev_hi)]
-        p_min, p_max = np.minimum(*p_ends), np.maximum(*p_ends)
+        p_min, p_max = self.los_range(geo)
         z = None if draws.shadow_map is None else draws.shadow_map[0][:, grp]
         if z is not None:
-            (sl_min, sl_max), (sn_min, sn_max) = self._sigma_ranges(elev_lo, elev_hi)
+            (sl_min, sl_max), (sn_min, sn_max) = self._sigma_ranges(geo)
 
         def least(sig_min: np.ndarray, sig_max: np.ndarray) -> np.ndarray | float:
             """min (``worst``: max) over sigma in [sig_min, sig_max] of sigma z (0 without
@@ -905,10 +1023,11 @@ class _Problem:
             u = draws.los_uniform_map[0][:, grp]
             states = (u < p_max, u >= p_min)
         if states is not None:  # one state per link: the best (worst) of those possible
-            los = np.where(states[0], self.eta_los + least(sl_min, sl_max), never)
-            nlos = np.where(states[1], self.eta_nlos + least(sn_min, sn_max), never)
+            los_db, nlos_db = self.state_losses(geo, worst)
+            los = np.where(states[0], los_db + least(sl_min, sl_max), never)
+            nlos = np.where(states[1], nlos_db + least(sn_min, sn_max), never)
             return pick(los, nlos)
-        excess = pick(self.los_excess_db(elev_hi), self.los_excess_db(elev_lo))
+        excess = self.mixture_db(geo, worst)
         if z is None:
             return excess
         # sigma = sqrt((p s_LoS)^2 + ((1 - p) s_NLoS)^2), non-decreasing in each (>= 0) term
@@ -917,13 +1036,15 @@ class _Problem:
         return excess + least(sig_min, sig_max)
 
     def state_excess_db(
-        self, can_los: np.ndarray, can_nlos: np.ndarray, worst: bool = False
+        self, geo: _CellGeometry, can_los: np.ndarray, can_nlos: np.ndarray, worst: bool = False
     ) -> np.ndarray:
-        """(K, C) the least (``worst``: the most) excess loss of the states each link can be
-        in (mean channel, geometry: the state's eta, no shadowing)."""
+        """(K, C) the least (``worst``: the most) loss beside :meth:`spreading_db` of the
+        states each link can be in (mean channel, geometry: the state's loss, no
+        shadowing)."""
         pick, never = (np.maximum, -np.inf) if worst else (np.minimum, np.inf)
-        los = np.where(can_los, self.eta_los, never)
-        return pick(los, np.where(can_nlos, self.eta_nlos, never))
+        los_db, nlos_db = self.state_losses(geo, worst)
+        los = np.where(can_los, los_db, never)
+        return pick(los, np.where(can_nlos, nlos_db, never))
 
     def link_states(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(K, C) bool each, ``los_mode='geometry'``: whether the link of each UE to a MAP
@@ -1007,20 +1128,26 @@ class _Problem:
             out[kk[proven], c0 + cc[proven]] = True
         return out
 
-    def _sigma_ranges(self, elev_lo: np.ndarray, elev_hi: np.ndarray):
-        """((min, max) LoS sigma, (min, max) NLoS sigma) in dB over the elevation interval:
-        the law of ``NetworkModel.map_links`` (Al-Hourani's exponential, monotone, at the
-        ends; else the constant)."""
+    def _sigma_ranges(self, geo: _CellGeometry):
+        """((min, max) LoS sigma, (min, max) NLoS sigma) in dB over the cell: the law of
+        ``NetworkModel.map_links`` (Al-Hourani's exponential in the elevation, monotone, at
+        the interval's ends; TR 36.777's laws of the height, :func:`_tr_sigma_range`; else
+        the constant)."""
         radio = self.cfg.map_radio
         if radio.shadowing_mode != "elevation":
-            c = np.full(elev_lo.shape, radio.constant_shadowing_std_db)
+            c = np.full(geo.elev_lo.shape, radio.constant_shadowing_std_db)
             return (c, c), (c, c)
+        if self.tr is not None:
+            return _tr_sigma_range(geo.z_lo, geo.z_hi, self.tr)
         out = []
         for alpha, beta in (
             (radio.shadow_los_alpha_db, radio.shadow_los_beta_per_deg),
             (radio.shadow_nlos_alpha_db, radio.shadow_nlos_beta_per_deg),
         ):
-            ends = [channel.elevation_shadowing_std_db(e, alpha, beta) for e in (elev_lo, elev_hi)]
+            ends = [
+                channel.elevation_shadowing_std_db(e, alpha, beta)
+                for e in (geo.elev_lo, geo.elev_hi)
+            ]
             out.append((np.minimum(*ends), np.maximum(*ends)))
         return out[0], out[1]
 

@@ -358,9 +358,9 @@ def test_bad_arrays_are_refused():
 
 
 def test_unsupported_model_is_refused():
-    cfg = ScenarioConfig.preset("realistic")
-    with pytest.raises(ValueError, match="air_to_ground_model"):
-        bound_snapshot(UES, DEMAND, 1, cfg)
+    cfg = ScenarioConfig.preset("realistic")  # TR 36.777: bounded; its 'distance' shadowing
+    with pytest.raises(ValueError, match="shadowing_correlation"):  # with draws: refused
+        bound_snapshot(UES, DEMAND, 1, cfg, draws=GOOD)
 
 
 def test_the_city_is_bounded_not_refused():
@@ -641,7 +641,7 @@ def test_draws_of_the_wrong_type_and_path_dependent_shadowing_are_refused():
     bound_snapshot(UES, DEMAND, 1, cfg, time_budget_s=0.1)  # the mean channel: no draws
     with pytest.raises(ValueError, match="link.shadowing_correlation"):
         bound_episode(cfg, 0, 5)
-    with pytest.raises(ValueError, match="air_to_ground_model"):
+    with pytest.raises(ValueError, match="link.shadowing_correlation"):
         bound_episode(ScenarioConfig.preset("realistic"), 0, 5)
 
 

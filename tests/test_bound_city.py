@@ -69,10 +69,8 @@ def _realised(cfg, placements, ues, demand, draws) -> np.ndarray:
 def test_the_city_is_bounded_everywhere_the_bound_is_asked():
     assert unsupported(CITY) is None and unsupported(CITY, with_draws=False) is None
     # what stays refused still is, with its reason
-    realistic = CITY.replace(
-        **{"map_radio.air_to_ground_model": "tr36777_uma_av", "min_altitude_m": 25.0}
-    )
-    assert "air_to_ground_model" in unsupported(realistic)
+    realistic = CITY.replace(**{"link.shadowing_correlation": "distance"})
+    assert "shadowing_correlation" in unsupported(realistic)
 
 
 @pytest.mark.parametrize("seed, k, m", [(0, 6, 1), (1, 5, 2), (2, 6, 2)])

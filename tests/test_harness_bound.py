@@ -255,14 +255,14 @@ def test_the_realistic_preset_has_no_bound_and_says_why(tmp_path, monkeypatch):
                   plots=True, preset="realistic")  # fmt: skip
     assert [c for c in calls if c[0] == "bound"] == []  # refused up front, nothing computed
     assert not s.bound.available and s.bound.slots == () and s.bound.bound_mbps is None
-    assert "config.map_radio.air_to_ground_model='tr36777_umi_av'" in s.bound.note
+    assert "config.link.shadowing_correlation='distance'" in s.bound.note
     assert s.policies["hover"].bound_share is None
     data = json.loads((tmp_path / "summary.json").read_text())
     assert data["bound"]["available"] is False and data["bound"]["note"] == s.bound.note
     assert not (tmp_path / "bound.csv").exists() and not (tmp_path / "bound").exists()
     table = s.table().splitlines()
     assert "% of bound" in table[1] and "n/a" in table[3]
-    assert table[4].startswith("U(t): not available for this config (config.map_radio.")
+    assert table[4].startswith("U(t): not available for this config (config.link.")
     assert table[4].endswith("; docs/optimality.md")
 
 
