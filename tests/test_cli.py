@@ -189,9 +189,9 @@ def test_snapshot_bound_certifies_the_solution(capsys, ue_csv):
     out = capsys.readouterr().out
     assert "certified bound" in out and "proven gap" in out
     _fails_cleanly(capsys, [*argv, "--bound-time", "0"])
-    assert cli.main([*argv, "--preset", "realistic", "--json"]) == 0 and (  # TR 36.777: bounded
-        (r := json.loads(capsys.readouterr().out))["sum_rate_mbps"] <= r["bound_mbps"]
-    )
+    assert cli.main([*argv, "--preset", "realistic", "--json"]) == 0  # TR 36.777: bounded
+    realistic = json.loads(capsys.readouterr().out)
+    assert realistic["sum_rate_mbps"] <= realistic["bound_mbps"]
 
 
 def test_snapshot_map_aware_needs_a_city_and_reaches_the_solver(capsys, monkeypatch, ue_csv):
