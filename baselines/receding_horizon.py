@@ -13,7 +13,8 @@ expectation under Rayleigh fading) summed over the horizon, subject to
 UE positions are predicted by constant-velocity extrapolation of the last two
 observations, demands by their mean (``traffic.demand_mean_bps``).
 :class:`ClairvoyantPlanner` is the offline variant: it reads them from the episode's known
-future instead (``foresee``), the reference for what foresight is worth.
+future instead (``foresee``), and scores its candidates on the future's true channel draws
+where it carries them (``true_draws``), the reference for what foresight is worth.
 
 The NLP (CasADi Opti, IPOPT) is built once per (config, M, K_max, H); each
 slot only its parameters change (``opti.set_value``) and it is warm-started
@@ -1062,6 +1063,12 @@ class RecedingHorizonPlanner:
         candidates unscored (``stats["deadline_hits"]``; 0: every decision as with none)."""
         return int(self.stats["deadline_hits"])
 
+    @property
+    def scores_on_true_draws(self) -> bool:
+        """Whether the candidates are scored on the true channel draws of their slots:
+        never for this causal planner (:class:`ClairvoyantPlanner` may)."""
+        return False
+
     # -- options and building -------------------------------------------------------------
     def _hessian_for(self, n_maps: int) -> str:
         if self.settings.hessian != "auto":
@@ -1170,6 +1177,8 @@ class RecedingHorizonPlanner:
         )
         cands = s.n_random_starts + 5  # the starts' plans, previous, target, hover
         slots = s.scored_steps + s.continuation_slots
+        if self.scores_on_true_draws:  # hover scored slot by slot too, on each slot's draws
+            slots += s.continuation_slots
         elements = cands * slots * max(s.score_draws, 1) * k * m
         if elements > MAX_SCORE_ELEMENTS:
             raise invalid(
@@ -1233,6 +1242,10 @@ class RecedingHorizonPlanner:
         #: (demand (H, K), mask (H, K)) of the next H slots where they are known (the
         #: clairvoyant's ``_predict`` sets them); None: the mean demand and today's mask
         self._traffic: tuple[np.ndarray, np.ndarray] | None = None
+        #: the true channel draws of the next H + continuation_slots slots, row r that of
+        #: the slot r after this one's start (the clairvoyant's ``_predict`` sets them, with
+        #: ``true_draws``); None: the mean channel, or ``score_draws`` random draws
+        self._draws: ChannelDraws | None = None
         self._prev_mask: np.ndarray | None = None
         self._group_xy: np.ndarray | None = None  # (G, 2) centroids of the last grouping
         #: (UE columns (H, K, 3), their skyline coefficients) of the last slot (map_aware)
@@ -1533,6 +1546,8 @@ class RecedingHorizonPlanner:
         """Placements :meth:`_exact_scores` evaluates for ``plans`` (each (H, M, 3))."""
         s = self.settings
         h, big_l, n = s.scored_steps, s.continuation_slots, len(plans)
+        if self._draws is not None:  # every slot its own draws: hover and line, L rows each
+            return n * (h + 2 * big_l)
         if s.score_draws:
             return s.score_draws * n * (h + (1 + big_l if big_l else 0))
         rows = n * h
@@ -1656,7 +1671,9 @@ class RecedingHorizonPlanner:
         targets ``goal`` (M, 3). The continuation (a rollout of a base policy)
         is what lets a plan that leaves a poor local optimum beat one that stays.
         Rates are the mean channel's, or with ``score_draws`` the average over
-        that many shadowing/fading draws (common to all plans).
+        that many shadowing/fading draws (common to all plans), or, where the draws of
+        the coming slots are known (the clairvoyant's ``true_draws``), the rate on those
+        draws: :meth:`_scores_on_known_draws`.
 
         With the mean channel a placement's rate is a function of the placement
         alone, so the straight flight is scored only up to the slot where every
@@ -1675,6 +1692,8 @@ class RecedingHorizonPlanner:
         gamma = self.settings.discount
         n = len(plans)
         horizon = np.stack([p[:h] for p in plans])  # (N, h, M, 3)
+        if self._draws is not None:
+            return self._scores_on_known_draws(horizon, ue_pred, mask, goal, p0)
         hover_v = line_v = np.zeros(n)
         if self.settings.score_draws:  # per-slot draws: every slot is its own placement
             steps = np.arange(h)
@@ -1717,6 +1736,52 @@ class RecedingHorizonPlanner:
             for i, (row, distinct) in enumerate(line_rows):
                 r = rates[row : row + distinct]
                 line_v[i] = r[:-1] @ w_c[: distinct - 1] + r[-1] * w_c[distinct - 1 :].sum()
+        return self._net_of_energy(value, hover_v, line_v, horizon, goal, p0)
+
+    def _scores_on_known_draws(
+        self,
+        horizon: np.ndarray,
+        ue_pred: np.ndarray,
+        mask: np.ndarray,
+        goal: np.ndarray,
+        p0: np.ndarray | None,
+    ) -> np.ndarray:
+        """(N,) :meth:`_exact_scores` of the plans ``horizon`` (N, h, M, 3) on the known
+        draws ``self._draws``: every scored slot, horizon and continuation, is evaluated on
+        the draws of the slot it stands for (horizon step i: row i, the slot the MAPs arrive
+        at waypoint i in; continuation slot j: row h + j), with the UEs and the traffic as
+        in the mean-channel scores (held at the last scored step through the
+        continuation). With per-slot draws a placement's rate is no longer one number, so
+        hovering and the straight flight are scored slot by slot, all in one batch."""
+        assert self._draws is not None
+        h, big_l = self.settings.scored_steps, self.settings.continuation_slots
+        gamma = self.settings.discount
+        n = horizon.shape[0]
+        maps = [horizon.reshape(n * h, *horizon.shape[2:])]
+        ues = [np.tile(ue_pred[:h], (n, 1, 1))]
+        steps = [np.tile(np.arange(h), n)]  # the traffic's horizon step of each row
+        rows = [np.tile(np.arange(h), n)]  # its draws' row
+        if big_l:
+            ends = horizon[:, -1]  # (N, M, 3)
+            hover = np.repeat(ends[:, None], big_l, axis=1)  # (N, L, M, 3)
+            lines = np.stack([_line(e, goal, self._config.step_m, big_l) for e in ends])
+            cont = np.concatenate([hover, lines])  # (2N, L, M, 3)
+            maps.append(cont.reshape(2 * n * big_l, *cont.shape[2:]))
+            ues.append(np.broadcast_to(ue_pred[h - 1], (2 * n * big_l, *ue_pred.shape[1:])))
+            steps.append(np.full(2 * n * big_l, h - 1))
+            rows.append(np.tile(np.arange(h, h + big_l), 2 * n))
+        flat_steps, flat_rows = np.concatenate(steps), np.concatenate(rows)
+        flat_ues = np.concatenate(ues)
+        demand, active = self._traffic_rows(flat_steps, mask, flat_ues.shape[:2])
+        draws = _take_draws(self._draws, flat_rows)
+        state = self._model.evaluate(np.concatenate(maps), flat_ues, demand, active, draws)
+        rates = state.sum_rate_bps
+        value = rates[: n * h].reshape(n, h) @ (gamma ** np.arange(h))
+        hover_v = line_v = np.zeros(n)
+        if big_l:
+            w_c = gamma ** np.arange(h, h + big_l)
+            cont_v = rates[n * h :].reshape(2 * n, big_l) @ w_c
+            hover_v, line_v = cont_v[:n], cont_v[n:]
         return self._net_of_energy(value, hover_v, line_v, horizon, goal, p0)
 
     def _net_of_energy(
@@ -1839,16 +1904,23 @@ class ClairvoyantPlanner(RecedingHorizonPlanner):
     (:class:`mapopt.planning.EpisodeFuture`, which :func:`mapopt.planning.rollout` hands it
     through ``foresee`` before ``reset``) instead of extrapolating: the UE positions of the
     next H slots, their masks and demands (the NLP takes each UE's mean demand over the
-    horizon; the exact scores each slot's demand and mask). The channel draws stay unknown
-    (the NLP's surrogate is their expectation). Its moves meet C4 and C5 as the causal
-    planner's do, so its sum-rate is that of a feasible trajectory: an achievable value,
-    at most the optimum and at most the certified bound U(t) (docs/optimality.md, "The
-    offline planner").
+    horizon; the exact scores each slot's demand and mask). With ``true_draws`` (the
+    default) and a future that carries the channel draws (``EpisodeFuture.draws``:
+    ``link.shadowing_correlation='independent'``), the candidates' exact scores are the
+    rates on the true draws of the slots they score (the move planned at slot t on slot t's
+    draws, those of the slot the MAPs arrive in), in place of the mean channel (and of
+    ``score_draws``' random draws); the NLP keeps the surrogate, their expectation, either
+    way. ``true_draws=False``, or a future without draws (``'distance'``, ``'field'``: the
+    draws there depend on the paths flown), scores on the mean channel as the causal
+    planner does. Its moves meet C4 and C5 as the causal planner's do, so its sum-rate is
+    that of a feasible trajectory: an achievable value, at most the optimum and at most the
+    certified bound U(t) (docs/optimality.md, "The offline planner").
 
     The settings are those of :class:`RecedingHorizonSettings` with
     :data:`CLAIRVOYANT_DEFAULTS` for the fields not given (a settings object given is used
-    as it is). ``reset`` without a future, or with one of another episode, and ``act`` on a
-    state that is not the foreseen episode's are refused (``ValueError``).
+    as it is); ``true_draws`` is the clairvoyant's own keyword, not a setting. ``reset``
+    without a future, or with one of another episode, and ``act`` on a state that is not
+    the foreseen episode's are refused (``ValueError``).
 
     >>> from mapopt import ScenarioConfig
     >>> from mapopt.planning import rollout
@@ -1856,20 +1928,34 @@ class ClairvoyantPlanner(RecedingHorizonPlanner):
     >>> planner.settings.deadline_s
     inf
     >>> run = rollout(planner, ScenarioConfig(), seed=0, steps=2)
-    >>> int(run.violations.sum()), planner.deadline_hits
-    (0, 0)
+    >>> int(run.violations.sum()), planner.deadline_hits, planner.scores_on_true_draws
+    (0, 0, True)
     """
 
     name = "clairvoyant"
 
-    def __init__(self, settings: RecedingHorizonSettings | None = None, **overrides: Any) -> None:
+    def __init__(
+        self,
+        settings: RecedingHorizonSettings | None = None,
+        *,
+        true_draws: bool = True,
+        **overrides: Any,
+    ) -> None:
         defaults = {} if settings is not None else {
             k: v for k, v in CLAIRVOYANT_DEFAULTS.items() if k not in overrides
         }  # fmt: skip
         super().__init__(settings, **defaults, **overrides)
         # its defaults are not the caller's choice: the size rule may still change them
         self._named = self._named - set(defaults)
+        #: score the candidates on the future's true channel draws where it carries them
+        self.true_draws: bool = validate("true_draws", true_draws, Boolean())
         self._future: EpisodeFuture | None = None
+
+    @property
+    def scores_on_true_draws(self) -> bool:
+        """Whether the candidates are scored on the true channel draws: ``true_draws`` and
+        a foreseen future that carries them (False before ``foresee``)."""
+        return self.true_draws and self._future is not None and self._future.draws is not None
 
     def foresee(self, future: EpisodeFuture) -> None:
         """Take the coming episode's whole future (what :func:`mapopt.planning.rollout`
@@ -1920,7 +2006,9 @@ class ClairvoyantPlanner(RecedingHorizonPlanner):
 
     def _predict(self, state: PlannerState) -> np.ndarray:
         """(H, K, 3) the true UE positions of the next H slots (the last row repeated past the
-        episode's end); sets their demands and masks for the NLP and the scores."""
+        episode's end); sets their demands and masks for the NLP and the scores, and with
+        :attr:`scores_on_true_draws` the channel draws of the next H + continuation_slots
+        slots for the scores (past the end too the last slot's)."""
         future = self._need_future("act")
         self._check_row(future, state)
         t, h = int(state.t), self.settings.horizon
@@ -1932,14 +2020,26 @@ class ClairvoyantPlanner(RecedingHorizonPlanner):
         # inactive rows weigh 0, but NaN * 0 is NaN: park a non-finite placeholder
         pred = np.where(np.isfinite(pred), pred, park)
         self._traffic = (np.array(future.demand_bps[slots]), np.array(future.ue_mask[rows]))
+        if self.scores_on_true_draws:
+            assert future.draws is not None
+            # the env draws after moving: the move made at slot t is scored on slot t's
+            # draws (row t, with demand row t and position row t + 1), the next on t + 1's
+            n_slots = h + self.settings.continuation_slots
+            drawn = np.minimum(np.arange(t, t + n_slots), future.steps - 1)
+            self._draws = _take_draws(future.draws, drawn)
         return pred
 
 
-def _planner_signature(overrides: Mapping[str, Any] | None = None) -> inspect.Signature:
+def _planner_signature(
+    overrides: Mapping[str, Any] | None = None, extra: Mapping[str, Any] | None = None
+) -> inspect.Signature:
     """``(settings=None, *, horizon=5, ...)``: the keywords the planner accepts, for
     ``help()`` and for the checks of policy strings (``**overrides`` would hide them);
-    ``overrides``: defaults of a subclass that differ from the settings'."""
+    ``overrides``: defaults of a subclass that differ from the settings'; ``extra``: a
+    subclass's own keywords and their defaults, first."""
     params = [inspect.Parameter("settings", inspect.Parameter.POSITIONAL_OR_KEYWORD, default=None)]
+    for name, default in (extra or {}).items():
+        params.append(inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default))
     for f in dataclasses.fields(RecedingHorizonSettings):
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
         default = (overrides or {}).get(f.name, default)
@@ -1948,7 +2048,9 @@ def _planner_signature(overrides: Mapping[str, Any] | None = None) -> inspect.Si
 
 
 RecedingHorizonPlanner.__signature__ = _planner_signature()  # type: ignore[attr-defined]
-ClairvoyantPlanner.__signature__ = _planner_signature(CLAIRVOYANT_DEFAULTS)  # type: ignore[attr-defined]
+ClairvoyantPlanner.__signature__ = _planner_signature(  # type: ignore[attr-defined]
+    CLAIRVOYANT_DEFAULTS, {"true_draws": True}
+)
 
 
 def _tile_draws(draws: ChannelDraws, reps: int) -> ChannelDraws:
@@ -1958,6 +2060,15 @@ def _tile_draws(draws: ChannelDraws, reps: int) -> ChannelDraws:
         v = getattr(draws, f.name)
         tiled[f.name] = None if v is None else np.tile(v, (reps,) + (1,) * (v.ndim - 1))
     return ChannelDraws(**tiled)
+
+
+def _take_draws(draws: ChannelDraws, rows: np.ndarray) -> ChannelDraws:
+    """The scenarios ``rows`` (R,) of ``draws``, in that order (a row may repeat)."""
+    taken = {}
+    for f in dataclasses.fields(draws):
+        v = getattr(draws, f.name)
+        taken[f.name] = None if v is None else v[rows]
+    return ChannelDraws(**taken)
 
 
 def _line(p0: np.ndarray, goal: np.ndarray, step_m: float, n: int) -> np.ndarray:

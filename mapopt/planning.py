@@ -30,13 +30,14 @@ attribute ``map_observation = True``, and :func:`rollout` builds its environment
 
 Foresight is opt-in and explicit: a planner that defines ``foresee(future)`` (an offline
 planner, e.g. ``baselines.receding_horizon.ClairvoyantPlanner``) is handed the episode's
-:class:`EpisodeFuture` (every slot's UE positions, masks and demands,
-:func:`episode_future`) by :func:`rollout` before ``reset``; a causal planner defines no
-``foresee`` and never sees it.
+:class:`EpisodeFuture` (every slot's UE positions, masks and demands, and the channel
+draws where they hold for every planner: :func:`episode_future`) by :func:`rollout` before
+``reset``; a causal planner defines no ``foresee`` and never sees it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
@@ -47,6 +48,7 @@ import numpy as np
 from mapopt.config import MAX_SLOTS, ScenarioConfig
 from mapopt.env.core import VectorEnv, env_bytes
 from mapopt.kinematics import as_displacements
+from mapopt.network import ChannelDraws, draw_channel
 from mapopt.validation import (
     InstanceOf,
     Integer,
@@ -309,8 +311,10 @@ class EpisodeFuture:
     an offline planner is given (``foresee``), never a causal one.
 
     Row ``t`` of the positions and mask is the state a planner sees at ``PlannerState.t ==
-    t`` (row 0 the start); slot ``t`` is evaluated at row ``t + 1`` with ``demand_bps[t]``.
-    The channel draws are not in it (see :func:`episode_future`).
+    t`` (row 0 the start); slot ``t`` is evaluated at row ``t + 1`` with ``demand_bps[t]``
+    and ``draws`` row ``t``: the move a planner returns at ``PlannerState.t == t`` is the
+    one scored on them (the environment draws after moving). The draws are there only
+    where they hold for every planner (see :func:`episode_future`).
     """
 
     seed: int
@@ -321,6 +325,11 @@ class EpisodeFuture:
     """(T + 1, K_max) bool: active UEs, the start included."""
     demand_bps: np.ndarray
     """(T, K_max) demand D_j(t) of slot t (0 for the inactive UE slots)."""
+    draws: ChannelDraws | None = None
+    """The channel draws of every slot, a :class:`~mapopt.network.ChannelDraws` whose batch
+    axis is the slot (arrays (T, K_max, M) and (T, K_max); ``los_map`` never set), exactly
+    what ``info["draws"]`` of the environment holds at slot t; None where they depend on
+    the paths flown (``link.shadowing_correlation`` ``'distance'`` or ``'field'``)."""
 
     @property
     def steps(self) -> int:
@@ -330,7 +339,8 @@ class EpisodeFuture:
 
 def episode_future_bytes(config: ScenarioConfig, steps: int) -> int:
     """Estimated memory (bytes) of :func:`episode_future`: its replay (:func:`rollout_bytes`)
-    and the :class:`EpisodeFuture` arrays.
+    and the :class:`EpisodeFuture` arrays, the channel draws included where it keeps them
+    (:func:`channel_draw_bytes` per slot).
 
     >>> episode_future_bytes(ScenarioConfig(), 10) > rollout_bytes(ScenarioConfig(), 10)
     True
@@ -338,18 +348,44 @@ def episode_future_bytes(config: ScenarioConfig, steps: int) -> int:
     validate("config", config, InstanceOf(ScenarioConfig))
     steps = validate("steps", steps, Integer(1))
     k = config.ue_capacity
-    return rollout_bytes(config, steps) + (steps + 1) * k * (3 * 8 + 1) + steps * k * 8
+    ues = (steps + 1) * k * (3 * 8 + 1) + steps * k * 8
+    draws = steps * channel_draw_bytes(config) if _keeps_draws(config) else 0
+    return rollout_bytes(config, steps) + ues + draws
+
+
+def channel_draw_bytes(config: ScenarioConfig) -> int:
+    """Bytes of one slot's :func:`~mapopt.network.draw_channel` for one scenario of
+    ``config`` (its M MAPs and ``ue_capacity`` UE slots): what the config draws is read
+    from one draw of a single link, so the count follows ``draw_channel`` itself.
+
+    >>> channel_draw_bytes(ScenarioConfig())  # shadowing, fading: 2 x 8 B x (25 x 3 + 25)
+    1600
+    """
+    validate("config", config, InstanceOf(ScenarioConfig))
+    one = draw_channel(np.random.default_rng(0), 1, 1, 1, config)
+    per_link = {3: config.ue_capacity * config.n_maps, 2: config.ue_capacity}  # by ndim
+    arrays = (getattr(one, f.name) for f in dataclasses.fields(one))
+    return sum(a.itemsize * per_link[a.ndim] for a in arrays if a is not None)
+
+
+def _keeps_draws(config: ScenarioConfig) -> bool:
+    """Whether :func:`episode_future` keeps the draws: only where no move changes them."""
+    return config.link.shadowing_correlation == "independent"
 
 
 class _Replay:
-    """Every MAP hovers, and the UE side of each slot is kept: :func:`episode_future`'s run."""
+    """Every MAP hovers, and the UE side of each slot is kept (and, with ``steps``, the
+    channel draws, in arrays of ``steps`` slots filled in place so that no second copy is
+    made): :func:`episode_future`'s run."""
 
     name = "hover"
 
-    def __init__(self) -> None:
+    def __init__(self, steps: int | None = None) -> None:
         self.positions: list[np.ndarray] = []
         self.masks: list[np.ndarray] = []
         self.demands: list[np.ndarray] = []
+        self._steps = steps
+        self.draws: dict[str, np.ndarray | None] | None = None
 
     def reset(self, initial_state: PlannerState, rng: np.random.Generator) -> None:
         self._m = initial_state.map_positions_m.shape[0]
@@ -363,6 +399,26 @@ class _Replay:
         self.positions.append(np.array(info["state"]["ue_positions_m"][0]))
         self.masks.append(np.array(info["state"]["ue_mask"][0]))
         self.demands.append(np.array(info["demand_bps"][0]))
+        if self._steps is None:
+            return
+        draws: ChannelDraws = info["draws"]
+        if self.draws is None:  # allocated at the first slot, when the shapes are known
+            self.draws = {}
+            for f in dataclasses.fields(draws):
+                v = getattr(draws, f.name)
+                # los_map is the hovering MAPs' LoS (geometry mode), no draw: not kept
+                keep = v is not None and f.name != "los_map"
+                self.draws[f.name] = (
+                    np.empty((self._steps, *v.shape[1:]), v.dtype) if keep else None
+                )
+        for name, out in self.draws.items():
+            if out is not None:
+                out[t] = getattr(draws, name)[0]
+
+    def channel_draws(self) -> ChannelDraws:
+        """The kept draws, one batch row per slot."""
+        assert self.draws is not None, "no slot was recorded with steps"
+        return ChannelDraws(**self.draws)
 
 
 def episode_future(config: ScenarioConfig, seed: int, steps: int) -> EpisodeFuture:
@@ -371,13 +427,20 @@ def episode_future(config: ScenarioConfig, seed: int, steps: int) -> EpisodeFutu
     The UEs (mobility, joins and leaves) and the demands come from their own random streams
     of the seed (``ues``, ``traffic``: :mod:`mapopt.env.core`), advanced by nothing the MAPs
     do, so one replay with every MAP hovering gives them for every planner (a test checks it
-    against another planner's record). The channel draws are left out: in
-    ``link.shadowing_correlation='distance'`` they depend on the paths flown, so no draws
-    would hold for every planner. Refuses ``steps`` whose arrays would not fit in memory.
+    against another planner's record). So do the channel draws (``channel`` stream, whose
+    :func:`~mapopt.network.draw_channel` reads only the shapes) in
+    ``link.shadowing_correlation='independent'``: the future keeps them (``draws``; in
+    ``los_mode='geometry'`` without the replay's ``los_map``, which is the LoS of the
+    hovering MAPs, not a draw). In ``'distance'`` the shadowing is each link's AR(1) in the
+    distance its ends moved and in ``'field'`` the field at the slot's positions, so the
+    draws depend on the paths flown and none would hold for every planner: ``draws`` is
+    None there. Refuses ``steps`` whose arrays would not fit in memory.
 
     >>> future = episode_future(ScenarioConfig(), seed=0, steps=3)
     >>> future.ue_positions_m.shape, future.demand_bps.shape, future.steps
     ((4, 25, 3), (3, 25), 3)
+    >>> future.draws.fading_map.shape  # (T, K_max, M): slot t's draws are row t
+    (3, 25, 3)
     """
     validate("config", config, InstanceOf(ScenarioConfig))
     seed = validate("seed", seed, Integer(0))
@@ -387,13 +450,15 @@ def episode_future(config: ScenarioConfig, seed: int, steps: int) -> EpisodeFutu
         episode_future_bytes(config, steps),
         "use fewer steps (the future keeps every slot's UEs) or UEs",
     )
-    replay = _Replay()
+    keep = _keeps_draws(config)
+    replay = _Replay(steps if keep else None)
     rollout(replay, config, seed, steps, on_step=replay.record)
     return EpisodeFuture(
         seed=seed,
         ue_positions_m=np.stack(replay.positions),
         ue_mask=np.stack(replay.masks),
         demand_bps=np.stack(replay.demands),
+        draws=replay.channel_draws() if keep else None,
     )
 
 

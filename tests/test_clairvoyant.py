@@ -150,3 +150,119 @@ def test_clairvoyant_is_level_with_or_above_causal_and_below_the_bound():
         causal.append(rh.mean_sum_rate_bps)
         offline.append(cv.mean_sum_rate_bps)
     assert np.mean(offline) >= np.mean(causal) * (1 - 5e-3), (offline, causal)
+
+
+# -- the channel draws of the future (true_draws) ------------------------------------------
+def _draw_arrays(draws) -> dict[str, np.ndarray]:
+    return {
+        f: getattr(draws, f) for f in draws.__dataclass_fields__ if getattr(draws, f) is not None
+    }
+
+
+def test_the_future_s_draws_are_those_every_planner_sees_slot_for_slot():
+    cfg = ScenarioConfig(n_ues=20).replace(**CHURN)  # UEs join: the draws cover every slot
+    steps = 12
+    seen = []
+    rollout(_Seer(), cfg, seed=5, steps=steps, on_step=lambda t, env, info: seen.append(
+        _draw_arrays(info["draws"])))  # fmt: skip
+    future = episode_future(cfg, seed=5, steps=steps)
+    kept = _draw_arrays(future.draws)
+    # the default channel draws shadowing and Rayleigh fading of both tiers
+    assert set(kept) == {"shadow_map", "shadow_mbs", "fading_map", "fading_mbs"}
+    k, m = cfg.ue_capacity, cfg.n_maps
+    assert kept["fading_map"].shape == (steps, k, m) and kept["fading_mbs"].shape == (steps, k)
+    for t, slot in enumerate(seen):  # row t: the draws of the slot after the move made at t
+        assert set(slot) == set(kept)
+        for name, value in slot.items():
+            np.testing.assert_array_equal(kept[name][t], value[0], err_msg=f"{name}, slot {t}")
+    # the memory estimate counts exactly these arrays, and nothing where none are kept
+    cfg_dist = cfg.replace(**{"link.shadowing_correlation": "distance"})
+    extra = planning.episode_future_bytes(cfg, steps) - planning.episode_future_bytes(
+        cfg_dist, steps
+    )
+    assert extra == sum(v.nbytes for v in kept.values()) == steps * planning.channel_draw_bytes(cfg)
+
+
+@pytest.mark.parametrize("correlation", ["distance", "field"])
+def test_no_draws_where_they_depend_on_the_paths_flown(correlation):
+    cfg = ScenarioConfig().replace(**{**MOVING, "link.shadowing_correlation": correlation})
+    future = episode_future(cfg, seed=0, steps=2)
+    assert future.draws is None and future.demand_bps.shape == (2, cfg.ue_capacity)
+    planner = ClairvoyantPlanner(horizon=1, n_random_starts=0)
+    planner.foresee(future)
+    assert planner.true_draws and not planner.scores_on_true_draws  # mean channel there
+    independent = ClairvoyantPlanner(horizon=1, n_random_starts=0)
+    independent.foresee(episode_future(ScenarioConfig().replace(**MOVING), seed=0, steps=2))
+    assert independent.scores_on_true_draws
+    assert not RecedingHorizonPlanner().scores_on_true_draws
+
+
+def test_the_future_keeps_no_los_map_in_geometry_mode():
+    cfg = ScenarioConfig.preset("city")
+    assert cfg.link.los_mode == "geometry"
+    future = episode_future(cfg, seed=0, steps=2)
+    assert future.draws is not None and future.draws.los_map is None  # the hovering MAPs' LoS
+    assert future.draws.fading_map.shape == (2, cfg.ue_capacity, cfg.n_maps)
+
+
+def _scored(planner: ClairvoyantPlanner) -> list[np.ndarray]:
+    """Wrap the planner's exact scores to keep each slot's candidate scores."""
+    scores, exact = [], planner._exact_scores
+
+    def keep(*args, **kwargs):
+        out = exact(*args, **kwargs)
+        scores.append(out)
+        return out
+
+    planner._exact_scores = keep
+    return scores
+
+
+def test_true_draws_score_a_move_on_the_draws_of_the_slot_it_arrives_in():
+    """Horizon 1, no continuation, the screened move flown as scored: with the true draws
+    the best candidate's score is the slot's realised sum-rate, bit for bit (one slot off,
+    or the mean channel, and it is not)."""
+    cfg = ScenarioConfig().replace(**MOVING)
+    steps, options = 6, dict(horizon=1, continuation_slots=0, n_random_starts=0)
+    for true_draws in (True, False):
+        planner = ClairvoyantPlanner(**options, osqp_projection=False, true_draws=true_draws)
+        scores = _scored(planner)
+        run = rollout(planner, cfg, seed=3, steps=steps)
+        assert run.violations.sum() == 0 and len(scores) == steps
+        best = np.array([s.max() for s in scores])
+        if true_draws:
+            np.testing.assert_allclose(best, run.sum_rate_bps, rtol=1e-12)
+        else:  # the mean channel's rate is no slot's realised one
+            assert np.all(np.abs(best / run.sum_rate_bps - 1) > 1e-3)
+
+
+def test_true_draws_option_through_policy_strings():
+    assert parse_policy("clairvoyant").make().true_draws is True
+    made = parse_policy("clairvoyant:true_draws=false,horizon=4").make()
+    assert isinstance(made, ClairvoyantPlanner) and made.true_draws is False
+    assert made.settings.horizon == 4
+    with pytest.raises(ValueError, match="true_draws"):
+        parse_policy("clairvoyant:true_draws=2").make()
+    with pytest.raises(ValueError, match="true_draws"):
+        parse_policy("receding-horizon:true_draws=false").make()  # the causal one has none
+
+
+@pytest.mark.slow
+def test_true_draws_change_the_flight_and_stay_below_the_bound():
+    """M=3, K=25 moving UEs, one seed, 6 slots: scoring on the true draws changes what the
+    offline planner flies, and neither variant exceeds U(t) on the bounded slots.
+
+    Not "higher": the true draws only rank the few candidates the mean-channel NLP proposes,
+    and the plans they score are re-planned a slot later, so the choice can go either way
+    (+0.3 % on the 3 x 60-slot comparison of docs/optimality.md, not separable)."""
+    cfg = ScenarioConfig().replace(**MOVING)
+    steps, seed = 6, 1
+    runs = [
+        rollout(ClairvoyantPlanner(true_draws=td, horizon=5), cfg, seed, steps)
+        for td in (False, True)
+    ]
+    bound = bound_episode(cfg, seed, steps, slots=2, max_programmes=1)
+    for run in runs:
+        assert run.violations.sum() == 0 and run.failures == 0
+        assert np.all(run.sum_rate_bps[bound.slots] <= bound.bound_bps * (1 + 1e-9))
+    assert not np.allclose(runs[0].map_positions_m, runs[1].map_positions_m, rtol=1e-9)
