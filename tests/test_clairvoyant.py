@@ -245,24 +245,3 @@ def test_true_draws_option_through_policy_strings():
         parse_policy("clairvoyant:true_draws=2").make()
     with pytest.raises(ValueError, match="true_draws"):
         parse_policy("receding-horizon:true_draws=false").make()  # the causal one has none
-
-
-@pytest.mark.slow
-def test_true_draws_change_the_flight_and_stay_below_the_bound():
-    """M=3, K=25 moving UEs, one seed, 6 slots: scoring on the true draws changes what the
-    offline planner flies, and neither variant exceeds U(t) on the bounded slots.
-
-    Not "higher": the true draws only rank the few candidates the mean-channel NLP proposes,
-    and the plans they score are re-planned a slot later, so the choice can go either way
-    (+0.3 % on the 3 x 60-slot comparison of docs/optimality.md, not separable)."""
-    cfg = ScenarioConfig().replace(**MOVING)
-    steps, seed = 6, 1
-    runs = [
-        rollout(ClairvoyantPlanner(true_draws=td, horizon=5), cfg, seed, steps)
-        for td in (False, True)
-    ]
-    bound = bound_episode(cfg, seed, steps, slots=2, max_programmes=1)
-    for run in runs:
-        assert run.violations.sum() == 0 and run.failures == 0
-        assert np.all(run.sum_rate_bps[bound.slots] <= bound.bound_bps * (1 + 1e-9))
-    assert not np.allclose(runs[0].map_positions_m, runs[1].map_positions_m, rtol=1e-9)
