@@ -24,9 +24,12 @@ relaxations, each an inequality proved in ``docs/optimality.md``:
    every segment from the UE to the cell (then NLoS): sound for every placement in the
    region, those inside buildings included, so for the feasible ones.
 
-The cells the programme's optimum uses are then split (branch and bound) and the
-programme solved again until the gap to the best placement found (evaluated exactly, and
-with a city outside its buildings) is below ``gap_target`` or the time budget ends.
+Before any programme the certificate is the assignment bound (step 0 of the doc: each
+MAP's box as one cell, capacity as a b-matching), which holds at any scale. The cells
+the programme's optimum uses are then split (branch and bound) and the programme solved
+again until the gap to the best placement found (evaluated exactly, and with a city
+outside its buildings; improved by a local search on the exact model) is below
+``gap_target`` or the time budget ends.
 
 :func:`bound_episode` bounds every (or a stated subsample of the) slot(s) of a seeded
 episode: the slot's UEs, demands and draws, and per MAP the box it can have reached from
@@ -114,6 +117,16 @@ REACH_SLACK_REL = 1e-6
 #: With draws the MAPs differ: the KMeans and NLP incumbents are tried in every order of
 #: the MAPs up to this many MAPs (M! orders), beyond it in one order (nearest boxes).
 MAX_PERMUTED_MAPS = 5
+#: The local search on the exact model (:meth:`_Problem.local_search`): first step, least
+#: step (m) and most rounds (each one batch of moves scored by the exact model).
+SEARCH_STEP_M = 8.0
+SEARCH_MIN_STEP_M = 0.25
+SEARCH_ROUNDS = 40
+#: Joint random moves of every MAP per round, beside the single-MAP axis moves.
+SEARCH_JOINT_MOVES = 8
+#: Most placement x UE x MAP link evaluations of one search (fewer rounds at scale: at
+#: (20, 1000) one round scores 128 placements, about 1.5 s).
+SEARCH_MAX_LINKS = 10**7
 
 #: A TR 36.777 LoS probability range is widened by this much on each side (rounding of the
 #: law at the cell's corners against its value at a point inside).
@@ -274,19 +287,35 @@ def bound_snapshot(
         )
 
     lo, hi, grp = prob.initial_cells()
-    bound = prob.demand_cap()
+    bound = min(prob.demand_cap(), prob.assignment_bound())
+    deadline = t0 + budget if work is None else math.inf
+    if _gap(bound, best) > target:  # a local search on the exact model from the best start
+        best_pos, best = prob.local_search(best_pos, best, args["seed"], deadline)
+    # a first partition past MAX_CELL_LINKS (the (20, 1000) scale: 20 boxes x 320 cells x
+    # 1000 UEs) is not solved (its programme alone overruns any budget): the certificate
+    # stays the assignment bound and the budget goes to the search
+    programme = lo.shape[0] * max(prob.k, 1) <= MAX_CELL_LINKS
     iterations = 0
     while True:
         gap = _gap(bound, best)
         left = budget - (time.perf_counter() - t0) if work is None else math.inf
         if gap <= target or left <= 0 or (work is not None and iterations >= work):
             break
+        if not programme:
+            iterations += 1
+            cand = prob.local_search(best_pos, best, args["seed"] + iterations, deadline)
+            if cand[1] <= best:
+                break
+            best_pos, best = cand
+            continue
         sol = prob.solve(lo, hi, grp, left)
         iterations += 1
         if sol is None:  # timed out without a dual bound: keep the last certificate
             break
         bound = min(bound, sol.bound_bps)
         cand = prob.primal(sol, lo, hi, grp, best_pos)
+        if _gap(bound, max(best, cand[1])) > target:  # the programme's point, searched
+            cand = prob.local_search(*cand, args["seed"] + iterations, deadline)
         if cand[1] > best:
             best_pos, best = cand
         nlp_applies = _nlp_applies(boxes, ues, cfg) or (
@@ -300,6 +329,8 @@ def bound_snapshot(
                 cand = prob.best_of(np.clip(nlp, boxes[0, 0], boxes[0, 1])[None])
             else:  # the mean-channel optimum, in every order of the MAPs
                 cand = prob.best_of(np.stack(_orders(nlp, boxes)))
+            if _gap(bound, max(best, cand[1])) > target:
+                cand = prob.local_search(*cand, args["seed"], deadline)
             if cand[1] > best:
                 best_pos, best = cand
         used = np.flatnonzero(sol.counts > 0.5)
@@ -1155,6 +1186,30 @@ class _Problem:
         """The trivial bound: every UE at its demand."""
         return float(np.sum(self.demand)) * (1.0 + SLACK_REL)
 
+    def assignment_bound(self) -> float:
+        """A bound without cells (step 0 of the doc): each MAP's whole box as one cell, so
+        UE j on MAP i gets at most ``cap[j, i] = min(D_j, B se_ub)`` of that box (steps 1-3),
+        each MAP serves at most ``min(P, K)`` UEs and each UE one AP; the rest get at most
+        their MBS cap. The best such association is a b-matching, solved exactly as an
+        assignment (each MAP repeated ``min(P, K)`` times). With a shared MBS band its UEs
+        get at most ``B_MBS max_j se_j`` together instead. Cheap at any scale (no
+        programme), and at least as low as :meth:`demand_cap` wherever capacity binds."""
+        if self.k == 0:
+            return 0.0
+        g = self.boxes.shape[0]
+        se, _, _ = self.link_bounds(self.boxes[:, 0], self.boxes[:, 1], np.arange(g))
+        cap = np.minimum(self.demand[:, None], self.cfg.map_radio.bandwidth_hz * se)  # (K, G)
+        if self.mbs_shared:
+            base = min(float(np.sum(self.mbs_cap)),
+                       self.cfg.mbs.bandwidth_hz * float(np.max(self.mbs_se)))  # fmt: skip
+            gain = cap
+        else:
+            base, gain = float(np.sum(self.mbs_cap)), cap - self.mbs_cap[:, None]
+        seats = min(int(self.cfg.map_radio.capacity_ues), self.k)
+        cols = np.repeat(np.maximum(gain, 0.0), self.sizes * seats, axis=1)  # (K, M seats)
+        rows, picked = linear_sum_assignment(cols, maximize=True)
+        return (base + float(np.sum(cols[rows, picked]))) * (1.0 + SLACK_REL)
+
     def initial_cells(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Each box cut into cells of about :data:`INITIAL_CELL_M`."""
         los, his, grps = [], [], []
@@ -1434,6 +1489,42 @@ class _Problem:
         rates = np.where(ok, rates, -np.inf)  # a MAP inside a building: not a placement
         i = int(np.argmax(rates))
         return placements[i].copy(), float(rates[i])
+
+    def local_search(
+        self, pos: np.ndarray, value: float, seed: int, deadline: float = math.inf
+    ) -> tuple[np.ndarray, float]:
+        """A better placement near ``pos`` (M, 3) of exact value ``value``: a pattern search
+        on the exact model itself (with the slot's draws, where the programme's cells and
+        the mean-channel NLP only see relaxations of it). Each round scores, in one batch,
+        every MAP moved alone by +-step along each axis and :data:`SEARCH_JOINT_MOVES`
+        random moves of every MAP at once (each clipped into its box), keeps the best if it
+        is better and halves the step otherwise, from :data:`SEARCH_STEP_M` down to
+        :data:`SEARCH_MIN_STEP_M`, at most :data:`SEARCH_ROUNDS` rounds and
+        :data:`SEARCH_MAX_LINKS` link evaluations (a fixed amount of work given ``seed``,
+        so the work limit stays deterministic), or until
+        ``deadline`` (``time.perf_counter``). Only incumbents change: the bound is not
+        touched."""
+        rng = np.random.default_rng(seed)
+        m = pos.shape[0]
+        lo, hi = self.map_boxes[:, 0], self.map_boxes[:, 1]
+        axes = np.concatenate([np.eye(3), -np.eye(3)])  # (6, 3)
+        best_pos, best = pos.copy(), value
+        step = SEARCH_STEP_M
+        per_round = (6 * m + SEARCH_JOINT_MOVES) * m * max(self.k, 1)
+        for _ in range(min(SEARCH_ROUNDS, max(1, SEARCH_MAX_LINKS // per_round))):
+            if step < SEARCH_MIN_STEP_M or time.perf_counter() > deadline:
+                break
+            single = np.repeat(best_pos[None], 6 * m, axis=0)  # (6M, M, 3)
+            rows = np.arange(6 * m)
+            single[rows, rows // 6] += step * axes[rows % 6]
+            joint = best_pos[None] + step * rng.uniform(-1, 1, (SEARCH_JOINT_MOVES, m, 3))
+            trial = np.clip(np.concatenate([single, joint]), lo, hi)
+            p, v = self.best_of(trial)
+            if v > best:
+                best_pos, best = p, v
+            else:
+                step /= 2.0
+        return best_pos, best
 
     def outside(self, placements: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(B, M, 3) ``placements`` with each MAP inside a building of the city moved out
