@@ -1922,6 +1922,8 @@ class ClairvoyantPlanner(RecedingHorizonPlanner):
     without a future, or with one of another episode, and ``act`` on a state that is not
     the foreseen episode's are refused (``ValueError``).
 
+    true_draws: score candidates on the future's true channel draws, else the mean channel.
+
     >>> from mapopt import ScenarioConfig
     >>> from mapopt.planning import rollout
     >>> planner = ClairvoyantPlanner(horizon=2, n_random_starts=0)

@@ -854,7 +854,8 @@ def _describe(name: str) -> dict[str, Any]:
     if isinstance(factory, LazyFactory) and factory.settings is not None:
         settings = factory._get(factory.settings)
     defaults = {f.name: f for f in dataclass_fields(settings)} if settings else {}
-    docs = _field_docs(settings) if settings else {}
+    # a settings class documents its fields; a keyword of the planner's own, in its docstring
+    docs = {**_docstring_options(target), **_field_docs(settings)} if settings else {}
     if not isinstance(factory, LazyFactory):
         docs = {**_docstring_options(target), **(_LEARNED_HELP if name in LEARNED else {})}
     try:
