@@ -1935,6 +1935,8 @@ class ClairvoyantPlanner(RecedingHorizonPlanner):
     """
 
     name = "clairvoyant"
+    #: its own keyword beside the settings' fields (``evaluation.policies`` reads it)
+    option_constraints: dict[str, Constraint] = {"true_draws": Boolean()}
 
     def __init__(
         self,
@@ -1950,7 +1952,8 @@ class ClairvoyantPlanner(RecedingHorizonPlanner):
         # its defaults are not the caller's choice: the size rule may still change them
         self._named = self._named - set(defaults)
         #: score the candidates on the future's true channel draws where it carries them
-        self.true_draws: bool = validate("true_draws", true_draws, Boolean())
+        rule = self.option_constraints["true_draws"]
+        self.true_draws: bool = validate("true_draws", true_draws, rule)
         self._future: EpisodeFuture | None = None
 
     @property

@@ -1142,6 +1142,8 @@ def fitting_jobs(
     would not: a large sweep then runs on fewer cores instead of being refused. An explicit
     count is the caller's choice and is kept (:func:`check_fits` refuses it if it does not
     fit), and so is ``-1`` when even one run at a time does not fit."""
+    jobs = validate("jobs", jobs, v.AnyOf(v.Integer(1), v.Options((-1,))))
+    validate("backend", backend, v.Options(BACKENDS))
     if jobs != -1 or backend != "local":
         return jobs
     if estimate_sweep(config, policies, runs, steps, -1, backend, bound_slots).fits:

@@ -86,10 +86,13 @@ class LazyFactory:
         return self._get(self.attribute)
 
     def option_constraints(self) -> Mapping[str, Constraint]:
-        """The constraint of each option the settings class declares (imports its module)."""
-        if self.settings is None:
-            return {}
-        return dict(getattr(self._get(self.settings), "_parameter_constraints", {}))
+        """The constraint of each option the settings class declares (imports its module),
+        and of the target's own keywords (its ``option_constraints``, if it has one)."""
+        found = {}
+        if self.settings is not None:
+            found = dict(getattr(self._get(self.settings), "_parameter_constraints", {}))
+        own = getattr(self.target(), "option_constraints", None)
+        return {**found, **own} if isinstance(own, Mapping) else found
 
     def __call__(self, **options: Any) -> Planner:
         return self.target()(**options)
@@ -165,7 +168,7 @@ DESCRIPTIONS: dict[str, str] = {  # one line per policy name, for mapopt compare
     "random": "uniform feasible moves",
     "centralized": "KMeans + Hungarian + Dijkstra, re-planned every tau slots (tau=1)",
     "receding-horizon": "receding-horizon optimisation over the next slots",
-    "clairvoyant": "offline: receding horizon that knows the episode's UEs and demands ahead",
+    "clairvoyant": "offline: receding horizon that knows the episode's UEs, demands and draws",
     "da-ppo": "dual-attention PPO agents (link-state messages)",
     "sa-ppo": "single-attention PPO agents (link-state messages)",
     "da-ppo-paper": "DA-PPO as in the paper (position messages, static training)",
