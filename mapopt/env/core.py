@@ -398,10 +398,8 @@ class VectorEnv:
         moved, violations = apply_moves(self.map_positions_m, disp, cfg)
         city = self.model.city
         if city is not None:  # the MAPs start and stay outside, so a blocked path holds
-            blocked = ~los_mask(city, self.map_positions_m, moved)
-            if blocked.any():
-                moved = np.where(blocked[..., None], self.map_positions_m, moved)
-                violations = violations | blocked
+            moved, blocked = _hold_blocked(city, self.map_positions_m, moved)
+            violations = violations | blocked
         self.map_positions_m = moved
         was_active = self.ues.active.copy()
         step_ues(self._rngs["ues"], self.ues, cfg, city=city)
@@ -509,11 +507,19 @@ def move_positions_m(
     start = np.broadcast_to(positions_m[..., None, :], (*positions_m.shape[:-1], N_ACTIONS, 3))
     disp = np.broadcast_to(unit_moves() * config.step_m, start.shape)
     moved, _ = apply_moves(start, disp, config)
-    if city is not None:
-        blocked = ~los_mask(city, start, moved)
-        if blocked.any():
-            moved = np.where(blocked[..., None], start, moved)
-    return moved
+    return moved if city is None else _hold_blocked(city, start, moved)[0]
+
+
+def _hold_blocked(
+    city: City, start_m: np.ndarray, moved_m: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``moved_m`` with each move whose path from ``start_m`` meets a building held at its
+    start (both (..., 3)), and which were held (...) bool: the step's rule, and the rule its
+    map observation predicts."""
+    blocked = ~los_mask(city, start_m, moved_m)
+    if blocked.any():
+        moved_m = np.where(blocked[..., None], start_m, moved_m)
+    return moved_m, blocked
 
 
 def segment_clearance(
