@@ -153,8 +153,9 @@ def compare_trees(other: Path, num_envs: int, steps: int, rounds: int) -> float:
 
 def preset_configs() -> dict[str, ScenarioConfig]:
     """The configurations of :func:`compare_presets`: the paper preset, the paper with
-    distance-correlated shadowing and the MBS band shared (issue 12's benchmark), and the
-    realistic preset (those two and the TR 36.777 air-to-ground channel)."""
+    distance-correlated shadowing and the MBS band shared (issue 12's benchmark), the paper
+    with shadowing as a field over positions, and the realistic preset (those two and the
+    TR 36.777 air-to-ground channel)."""
     paper = ScenarioConfig.preset("paper")
     shared = paper.replace(
         **{"link.shadowing_correlation": "distance", "mbs.bandwidth_mode": "shared"}
@@ -162,6 +163,7 @@ def preset_configs() -> dict[str, ScenarioConfig]:
     return {
         "paper": paper,
         "paper+shadowing+mbs-share": shared,
+        "paper+shadowing-field": paper.replace(**{"link.shadowing_correlation": "field"}),
         "realistic": ScenarioConfig.preset("realistic"),
     }
 
