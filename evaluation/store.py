@@ -27,6 +27,7 @@ from mapopt.validation import REJECT, Constraint, InstanceOf, Integer, Optional,
 __all__ = [
     "BOUND_ARRAY_KEYS",
     "BOUND_SCHEMA",
+    "FINGERPRINT_NEUTRAL_FIELDS",
     "RUN_SCHEMA",
     "RUN_SCHEMA_VERSION",
     "StoredRunError",
@@ -567,11 +568,31 @@ def run_is_stored(out_dir: str | os.PathLike, policy: str, run: int, identity: A
     return "planner_identity" in record and record["planner_identity"] == identity
 
 
+#: Config fields added after sweeps were first stored, each with its neutral value: the one
+#: that behaves as the code before the field did. A config holding it is fingerprinted as if
+#: the field did not exist, so the runs stored before it was added stay this sweep's runs
+#: instead of being refused as another's (hours of stored work). A field added to
+#: ScenarioConfig goes here with that value, or every stored sweep is recomputed once;
+#: tests/test_store_fingerprint.py fails on a new field that is in neither list.
+FINGERPRINT_NEUTRAL_FIELDS: dict[str, Any] = {
+    "link.shadowing_field_features": 64,  # read only by shadowing_correlation='field' (new)
+}
+
+
 def sweep_fingerprint(config: ScenarioConfig, seed: int, steps: int) -> str:
-    """What makes two sweeps' runs interchangeable: the config, the seed and the slot count."""
+    """What makes two sweeps' runs interchangeable: the config, the seed and the slot count
+    (a field of :data:`FINGERPRINT_NEUTRAL_FIELDS` at its neutral value left out)."""
     validate("config", config, InstanceOf(ScenarioConfig))
     seed, steps = validate("seed", seed, _SEED), validate("steps", steps, Integer(1))
-    data = {"config": config.to_dict(), "seed": seed, "steps": steps}
+    as_dict = config.to_dict()
+    for dotted, neutral in FINGERPRINT_NEUTRAL_FIELDS.items():
+        *parents, name = dotted.split(".")
+        section = as_dict
+        for part in parents:
+            section = section[part]
+        if section[name] == neutral:
+            del section[name]
+    data = {"config": as_dict, "seed": seed, "steps": steps}
     text = json.dumps(data, sort_keys=True, default=json_default)
     return hashlib.sha256(text.encode()).hexdigest()
 
