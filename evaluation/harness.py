@@ -105,12 +105,21 @@ machine and under any load (a time budget's bound depends on how far the search 
 (3, 25) two programmes cost about what the 0.5 s budget measured before did)."""
 BOUND_GAP_TARGET = 0.01  # the gap a slot's certificate stops at ("proven")
 BOUND_CPU_S_PER_SLOT = 0.4  # the estimate's CPU s per bounded slot: 6.9 s / 16 at (3, 25)
+BOUND_CPU_S_EXPONENT = 2.6
+"""How a bounded slot's CPU seconds grow with M x K: as (M K / 75) ** 2.6 from
+:data:`BOUND_CPU_S_PER_SLOT` at (3, 25). One slot of the moving grid at the harness's work
+limit, one process on the 2-core machine: (2, 100) 3.4 s, (4, 50) 7 s, (6, 50) 8 s,
+(4, 100) 43 s, (6, 100) 95 s (the law gives 5, 5, 15, 31, 89)."""
+BOUND_CPU_S_MAX_PER_SLOT = 100.0  # the law's cap: beyond (6, 100) the programmes are skipped
 
 
-def bound_cpu_s(steps: int, bound_slots: int) -> float:
+def bound_cpu_s(steps: int, bound_slots: int, n_maps: int = 3, n_ues: int = 25) -> float:
     """Estimated CPU seconds of one run seed's certified bound: ``bound_slots`` slots of a
-    ``steps``-slot episode (at most ``steps``), :data:`BOUND_CPU_S_PER_SLOT` each."""
-    return min(bound_slots, steps) * BOUND_CPU_S_PER_SLOT
+    ``steps``-slot episode (at most ``steps``) of ``n_maps`` MAPs and ``n_ues`` UEs, each
+    :data:`BOUND_CPU_S_PER_SLOT` scaled by :data:`BOUND_CPU_S_EXPONENT`, at most
+    :data:`BOUND_CPU_S_MAX_PER_SLOT`."""
+    each = BOUND_CPU_S_PER_SLOT * (n_maps * n_ues / 75) ** BOUND_CPU_S_EXPONENT
+    return min(bound_slots, steps) * min(each, BOUND_CPU_S_MAX_PER_SLOT)
 
 
 BOUND_COLUMNS = ("run", "slot", "bound_bps", "best_bps", "gap", "proven")
@@ -122,6 +131,12 @@ _BOUND_KEY = "U(t)"  # the bound's tasks in the progress bar (no policy string h
 # store.BOUND_SETTINGS, kept in its record.
 _BoundJob = namedtuple("_BoundJob", "slots_requested max_programmes gap_target")
 _BOUND_SLOTS = v.Integer(0, MAX_SLOTS)  # bound_slots: 0 (none) or N slots per run seed
+_BOUND_RUNS = v.Optional(v.Integer(1))  # bound_runs: the first N run seeds (None: every one)
+
+
+def _bounded_runs(runs: int, bound_runs: int | None) -> int:
+    """How many run seeds a sweep of ``runs`` bounds: the first ``bound_runs`` (None: all)."""
+    return runs if bound_runs is None else min(runs, bound_runs)
 
 
 class PlannerRunError(PolicyError):
@@ -374,13 +389,13 @@ def _score(
 
 
 def _bound_share(runs: list[dict], bound: Any, seed: int) -> dict[str, float | None]:
-    """The scores ``bound_share*``: per run, the sum of R(t) over the bounded slots over the sum
-    of U(t) there; their mean and in-range 95 % interval (None without a bound, or where every
-    run's U sums to 0)."""
+    """The scores ``bound_share*``: per bounded run, the sum of R(t) over the bounded slots over
+    the sum of U(t) there; their mean and in-range 95 % interval (None without a bound, or
+    where every run's U sums to 0)."""
     if bound is None:
         return dict.fromkeys(("bound_share", "bound_share_low", "bound_share_high"))
-    slots, u = bound
-    served = np.stack([r["sum_rate_bps"][slots] for r in runs]).sum(axis=1)
+    slots, u = bound  # u: (N, S) of the first N runs, the ones bounded
+    served = np.stack([r["sum_rate_bps"][slots] for r in runs[: len(u)]]).sum(axis=1)
     total = u.sum(axis=1)
     share = served[total > 0] / total[total > 0]
     if share.size == 0:
@@ -568,7 +583,7 @@ class Summary:
         head = line.format(t["name_header"], *(c["header"] for c in cols))
         rows = [line.format(name, *(text(name, s, c) for c in cols))
                 for name, s in self.policies.items()]  # fmt: skip
-        bound = [] if self.bound is None else [_bound_line(self.bound)]  # under the rows
+        bound = [] if self.bound is None else [_bound_line(self.bound, self.runs)]  # under rows
         cut = [_TABLE["deadline"]["line"].format(policy=name, hits=s.deadline_hits,
                                                  decisions=s.runs * self.steps)
                for name, s in self.policies.items() if s.deadline_hits]  # fmt: skip
@@ -576,11 +591,12 @@ class Summary:
                           "-" * len(head), *rows, *bound, *cut, *_ranking_lines(rank)])  # fmt: skip
 
 
-def _bound_line(b: BoundSummary) -> str:
+def _bound_line(b: BoundSummary, runs: int) -> str:
     """The table's line on U(t): what it is and on how many slots, or why there is none."""
     if not b.available:
         return _TABLE["bound"]["unavailable"].format(note=b.note)
-    return _TABLE["bound"]["line"].format(slots=len(b.slots), steps=b.steps,
+    some = _TABLE["bound"]["some_runs"].format(bounded=b.runs, runs=runs) if b.runs < runs else ""
+    return _TABLE["bound"]["line"].format(slots=len(b.slots), steps=b.steps, some_runs=some,
                                           gap_pct=100 * b.gap_target,
                                           proven_pct=100 * b.proven_share)  # fmt: skip
 
@@ -632,6 +648,7 @@ def summarise(
     preset: str | None = None,
     reference: str | None = None,
     bound_slots: int = 0,
+    bound_runs: int | None = None,
 ) -> Summary:
     """Scores from the run files in ``out_dir`` (every (policy, run) must be there), each one
     checked first (one that fails raises :class:`~evaluation.store.StoredRunError`);
@@ -641,6 +658,7 @@ def summarise(
     out = as_path("out_dir", out_dir)
     runs, steps, seed, energy = _checked(config, runs, steps, seed, energy_model, preset)
     bound_slots = validate("bound_slots", bound_slots, _BOUND_SLOTS)
+    bounded_runs = _bounded_runs(runs, validate("bound_runs", bound_runs, _BOUND_RUNS))
     if isinstance(policies, str) or not isinstance(policies, Iterable):
         raise v.invalid_type("policies", policies, "a list of policy strings")
     text = v.InstanceOf(str, "a policy string")
@@ -655,9 +673,9 @@ def summarise(
             raise v.invalid("runs", runs, f"at most the runs stored in {out} (no run {r} of {p!r})")
     bound, u = None, None
     if bound_slots:
-        bound = _summarise_bound(out, config, runs, steps, seed, bound_slots, fp)
+        bound = _summarise_bound(out, config, bounded_runs, steps, seed, bound_slots, fp)
         if bound.available:
-            u = np.stack([bound.per_run[r]["bound_bps"] for r in range(runs)])
+            u = np.stack([bound.per_run[r]["bound_bps"] for r in range(bounded_runs)])
             u = (np.asarray(bound.slots, dtype=np.int64), u)
     scores, slots = {}, {}
     for p in policies:
@@ -1070,14 +1088,16 @@ def estimate_sweep(
     jobs=1,
     backend="local",
     bound_slots: int = 0,
+    bound_runs: int | None = None,
 ) -> SweepEstimate:
     """Time (:data:`COST_MODEL`) and peak memory of a sweep, as if no run were done: each process
     running episodes holds :data:`PROCESS_BYTES`, an episode's arrays, its run twice and every
     policy's planner; this one also one policy's runs and run 0 of each policy. ``bound_slots``
-    (as :func:`run_sweep`'s; default 0: none) adds :data:`BOUND_CPU_S_PER_SLOT` per bounded slot
-    and run (measured at (3, 25); larger deployments cost more)."""
+    and ``bound_runs`` (as :func:`run_sweep`'s; default 0: none) add :func:`bound_cpu_s` per
+    bounded run."""
     runs, steps, _, _ = _checked(config, runs, steps, 0, None, None)
     bound_slots = validate("bound_slots", bound_slots, _BOUND_SLOTS)
+    bounded_runs = _bounded_runs(runs, validate("bound_runs", bound_runs, _BOUND_RUNS))
     policies = [spec.text for spec in parse_policies(policies)]
     jobs = validate("jobs", jobs, v.AnyOf(v.Integer(1), v.Options((-1,))))
     validate("backend", backend, v.Options(BACKENDS))
@@ -1093,7 +1113,7 @@ def estimate_sweep(
     driver = PROCESS_BYTES + (runs + len(policies)) * stored
     workers = episode if in_process else parallel * (PROCESS_BYTES + episode)
     cpu = sum(_run_cpu_s(config, p, steps) for p in policies) * runs
-    cpu += runs * bound_cpu_s(steps, bound_slots)
+    cpu += bounded_runs * bound_cpu_s(steps, bound_slots, config.n_maps, config.n_ues)
     return SweepEstimate(tasks, cpu, cpu / parallel, parallel, int(driver + workers),
                          available_memory_bytes())  # fmt: skip
 
@@ -1136,6 +1156,7 @@ def fitting_jobs(
     jobs=1,
     backend="local",
     bound_slots: int = 0,
+    bound_runs: int | None = None,
 ) -> int:
     """``jobs`` itself, except that ``-1`` (all cores) with the local back-end becomes the
     most runs at once whose estimated memory fits (:func:`estimate_sweep`), when all cores
@@ -1146,10 +1167,11 @@ def fitting_jobs(
     validate("backend", backend, v.Options(BACKENDS))
     if jobs != -1 or backend != "local":
         return jobs
-    if estimate_sweep(config, policies, runs, steps, -1, backend, bound_slots).fits:
+    size = (config, policies, runs, steps)
+    if estimate_sweep(*size, -1, backend, bound_slots, bound_runs).fits:
         return -1
     for fewer in range(cores() - 1, 0, -1):
-        if estimate_sweep(config, policies, runs, steps, fewer, backend, bound_slots).fits:
+        if estimate_sweep(*size, fewer, backend, bound_slots, bound_runs).fits:
             return fewer
     return -1
 
@@ -1181,6 +1203,7 @@ def run_sweep(
     write_root: str | os.PathLike | None = None,
     reference: str | None = None,
     bound_slots: int = DEFAULT_BOUND_SLOTS,
+    bound_runs: int | None = None,
 ) -> Summary:
     """Run every policy on ``runs`` common seeded realisations of ``steps`` slots; score them.
 
@@ -1194,7 +1217,8 @@ def run_sweep(
     blocks of each run seed's episode, once per run seed, as a task of the same pool, stored
     under ``out_dir/bound/`` (kept on resume; a damaged one is computed again) and scored as
     ``bound_share`` (``% of bound``); a config it refuses (the realistic preset) gets a note in
-    the summary instead; 0: no bound. Holds
+    the summary instead; 0: no bound. ``bound_runs``: bound only the first N run seeds (None:
+    every one), where a bounded slot costs minutes; ``% of bound`` is then over those runs. Holds
     ``out_dir/.lock`` (a second sweep raises :class:`~evaluation.store.DirectoryBusy`).
     ``progress``: a bar on stderr whose postfix says the time left, from the cost model until
     runs finish, then from their measured wall times. ``ValueError`` (``PolicyError``:
@@ -1206,6 +1230,7 @@ def run_sweep(
     if address is not None and backend != "ray":
         raise v.invalid("address", address, "None unless backend is 'ray'")
     bound_slots = validate("bound_slots", bound_slots, _BOUND_SLOTS)
+    bounded_runs = _bounded_runs(runs, validate("bound_runs", bound_runs, _BOUND_RUNS))
     names = [s.text for s in parse_policies(policies)]
     _check_reference(reference, names)
     bounded = 0
@@ -1214,12 +1239,12 @@ def run_sweep(
 
         bounded = bound_slots if unsupported(config) is None else 0
     bound_job = _BoundJob(bounded, BOUND_MAX_PROGRAMMES, BOUND_GAP_TARGET)
-    fitting = fitting_jobs(config, names, runs, steps, jobs, backend, bounded)
+    fitting = fitting_jobs(config, names, runs, steps, jobs, backend, bounded, bounded_runs)
     if fitting != jobs:
         print(f"mapopt: {fitting} runs at once of {cores()} cores: all would not fit in memory",
               file=sys.stderr, flush=True)  # fmt: skip
         jobs = fitting
-    estimate = estimate_sweep(config, names, runs, steps, jobs, backend, bounded)
+    estimate = estimate_sweep(config, names, runs, steps, jobs, backend, bounded, bounded_runs)
     check_fits(estimate)
     sweep = uuid.uuid4().hex  # fail fast on a planner, before any run; the runs here reuse it
     identities = {name: planner_identity(_planner(name, sweep)) for name in names}
@@ -1238,7 +1263,7 @@ def run_sweep(
         job = _Sweep(config, seed, steps, fp, sweep, os.getcwd())
         # run-major order: an interrupted sweep holds every policy for its first runs (and the
         # run seed's bound, first: the longest task of a run at small sizes)
-        bounds = [(job, bound_job, r) for r in range(runs)] if bounded else []
+        bounds = [(job, bound_job, r) for r in range(bounded_runs)] if bounded else []
         every = [t for r in range(runs) for t in bounds[r : r + 1] + [(job, p, r) for p in names]]
         pending = [t for t in every if not (_bound_done(out, *t) if isinstance(t[1], _BoundJob)
                                             else _is_done(out, *t, identities[t[1]]))]  # fmt: skip
@@ -1247,7 +1272,7 @@ def run_sweep(
         bar = tqdm(total=len(every), initial=len(every) - len(pending), desc="runs", unit="run",
                    disable=not progress, file=sys.stderr, dynamic_ncols=True)  # fmt: skip
         model_s = {p: _run_cpu_s(config, p, steps) for p in names}
-        model_s[_BOUND_KEY] = bound_cpu_s(steps, bounded)
+        model_s[_BOUND_KEY] = bound_cpu_s(steps, bounded, config.n_maps, config.n_ues)
         left = [_BOUND_KEY if isinstance(t[1], _BoundJob) else t[1] for t in pending]
         measured = {p: [] for p in [*names, _BOUND_KEY]}
 
@@ -1281,7 +1306,8 @@ def run_sweep(
             bar.close()
             _built["sweep"], _built["planners"] = None, {}  # free this process's planners
         summary = summarise(
-            out, config, names, runs, steps, seed, energy, preset, reference, bound_slots
-        )
+            out, config, names, runs, steps, seed, energy, preset, reference, bound_slots,
+            bounded_runs,
+        )  # fmt: skip
         write_outputs(summary, plots=plots, root=root)
         return summary

@@ -239,6 +239,10 @@ class Experiment:
     steps: int
     seed: int
     preset: str = "paper"
+    bound_slots: int = 0
+    """Slots per bounded run of the certified U(t) (``run_sweep``'s; 0: none)."""
+    bound_runs: int | None = None
+    """The run seeds bounded: the first N (``run_sweep``'s; None: every one)."""
 
     @property
     def config(self) -> ScenarioConfig:
@@ -271,15 +275,16 @@ def plan(s: StudySettings) -> list[Experiment]:
         for sc, v, m, k in itertools.product(*axes):
             name = e["name"].format(scenario=sc, maps=m, ues=k, speed=f"{v:g}")
             sizes = getattr(s, e["runs"]), getattr(s, e["steps"]), s.seed, s.preset
-            out.append(Experiment(name, sc, m, k, float(v), _refs(pol, s), *sizes))
+            # an experiment's own bound sizes are at most the study's (--bound-slots 0: none)
+            bound = min(s.bound_slots, getattr(s, e.get("bound_slots", "bound_slots")))
+            some = getattr(s, e["bound_runs"]) if "bound_runs" in e else None
+            out.append(Experiment(name, sc, m, k, float(v), _refs(pol, s), *sizes, bound, some))
     return out
 
 
-def _estimate(
-    experiments: Sequence[Experiment], root: Path, jobs: int, bound_slots: int = 0
-) -> dict[str, Any]:
-    """Runs still to compute, their CPU seconds (the certified bound's on ``bound_slots`` slots
-    of each run seed not bounded yet included), and the wall seconds with ``jobs`` at once."""
+def _estimate(experiments: Sequence[Experiment], root: Path, jobs: int) -> dict[str, Any]:
+    """Runs still to compute, their CPU seconds (each experiment's certified bound on the run
+    seeds it bounds and has not stored included), and the wall seconds with ``jobs`` at once."""
     cpu_s, pending, identities, total, cost = {}, {}, {}, 0, harness.COST_MODEL
     for e in experiments:
         cpu_s[e.name], pending[e.name], sweep = 0.0, 0, root / "sweeps" / e.name
@@ -298,11 +303,12 @@ def _estimate(
             stored = sum(store.run_is_stored(sweep, p, r, identities[p]) for r in ok)
             total, pending[e.name] = total + e.runs, pending[e.name] + e.runs - stored
             cpu_s[e.name] += one * (e.runs - stored)
-        if bound_slots:  # the harness's estimate per bounded slot, for each run seed not stored
+        if e.bound_slots:  # the harness's estimate per bounded slot, per run seed not stored
             kept = store.bound_paths(sweep, 0)[1].parent  # listed once, as the runs above
             done = {q.stem for q in kept.glob("run_*.json")} if kept.is_dir() else set()
-            todo = e.runs - sum(q[4:].isdigit() and int(q[4:]) < e.runs for q in done)
-            cpu_s[e.name] += todo * harness.bound_cpu_s(e.steps, bound_slots)
+            n = e.runs if e.bound_runs is None else min(e.runs, e.bound_runs)
+            todo = n - sum(q[4:].isdigit() and int(q[4:]) < n for q in done)
+            cpu_s[e.name] += todo * harness.bound_cpu_s(e.steps, e.bound_slots, e.maps, e.ues)
     parallel = harness.cores() if jobs == -1 else min(jobs, harness.cores())
     wall = cost.reproduce_start_s  # one experiment at a time: a small one fills few cores
     wall += sum(c / max(1, min(parallel, pending[n] or 1)) + cost.sweep_s for n, c in cpu_s.items())
@@ -837,7 +843,7 @@ def estimate(study: str, s: StudySettings, out_dir: str | os.PathLike) -> dict[s
     out, est, text, rob = as_path("out_dir", out_dir), {}, [], _decl(study) is ROB
     why = _robustness_check(s) if rob else check(s)  # check: None, or a ValueError
     for side, (ss, root) in (_sides(s, out) if rob else {"": (s, out)}).items():
-        e = est[side] = _estimate(plan(ss), root, ss.jobs, ss.bound_slots)
+        e = est[side] = _estimate(plan(ss), root, ss.jobs)
         text += [_say("side", side=side, root=root)] if side else []
         for x in plan(ss):
             cpu = harness.format_duration(e["per_experiment_cpu_s"][x.name])
@@ -893,7 +899,7 @@ def _reproduce(s, out: Path, root: Path | None, progress: bool, command: str, sa
     r = StudyResult(out, s, root=root, plan=plan(s))
     for e in r.plan:  # a link planted at sweeps/ or sweeps/<name>: refused up front
         make_directory(r.sweep_dir(e.name), root=root)
-    est = r.estimate = _estimate(r.plan, root, s.jobs, s.bound_slots)
+    est = r.estimate = _estimate(r.plan, root, s.jobs)
     say(_say("start", sweeps=len(r.plan), **est, **_took(est)))
 
     def draw(ready: Callable[[list[Experiment]], bool]) -> None:
@@ -912,7 +918,8 @@ def _reproduce(s, out: Path, root: Path | None, progress: bool, command: str, sa
         say(_say("sweep", **dataclasses.asdict(e), planners=len(e.policies)))
         sweep_dir = make_directory(r.sweep_dir(e.name), root=root)  # checked again just before
         kw = dict(runs=e.runs, steps=e.steps, seed=e.seed, out_dir=sweep_dir, jobs=s.jobs)
-        kw.update(progress=progress, plots=False, write_root=root, bound_slots=s.bound_slots)
+        kw.update(progress=progress, plots=False, write_root=root, bound_slots=e.bound_slots)
+        kw.update(bound_runs=e.bound_runs)
         r.summaries[e.name] = harness.run_sweep(e.config, list(e.policies), **kw)
         r.wall_s[e.name] = time.perf_counter() - t0
         draw(lambda exps: bool(exps) and all(x.name in r.summaries for x in exps))

@@ -243,7 +243,8 @@ def test_bad_bound_slots_are_refused(tmp_path, value):
 def test_the_estimate_counts_the_bound():
     off = harness.estimate_sweep(CFG, POLICIES, RUNS, STEPS)
     on = harness.estimate_sweep(CFG, POLICIES, RUNS, STEPS, bound_slots=SLOTS)
-    assert on.cpu_s == pytest.approx(off.cpu_s + RUNS * SLOTS * harness.BOUND_CPU_S_PER_SLOT)
+    each = harness.BOUND_CPU_S_PER_SLOT * (CFG.n_maps * CFG.n_ues / 75) ** 2.6  # (3, 12)
+    assert on.cpu_s == pytest.approx(off.cpu_s + RUNS * SLOTS * each)
 
 
 def test_the_realistic_preset_has_no_bound_and_says_why(tmp_path, monkeypatch):
@@ -276,3 +277,34 @@ def test_the_bound_runs_in_the_worker_pool(tmp_path):
         u = s.bound.per_run[r]["bound_bps"]
         for p in POLICIES:
             assert np.all(load_run(tmp_path, p, r)["sum_rate_bps"][[5, 15]] <= u * (1 + 1e-9))
+
+
+def test_bound_runs_bounds_the_first_runs_only(bounded, tmp_path):
+    """bound_runs=1 of 2 runs: one run seed's U(t) stored, % of bound over that run alone (the
+    same as the full sweep's run 0), and the table says on which runs."""
+    out, full = bounded
+    summary = _sweep(tmp_path, bound_runs=1)
+    assert sorted(p.name for p in (tmp_path / "bound").iterdir()) == [
+        "run_00000.json",
+        "run_00000.npz",
+    ]
+    assert summary.bound.runs == 1 and set(summary.bound.per_run) == {0}
+    u = summary.bound.per_run[0]["bound_bps"]
+    np.testing.assert_array_equal(u, full.bound.per_run[0]["bound_bps"])
+    slots = np.asarray(summary.bound.slots)
+    for p in POLICIES:
+        share = load_run(out, p, 0)["sum_rate_bps"][slots].sum() / u.sum()
+        assert summary.policies[p].bound_share == pytest.approx(share, rel=1e-12)
+    assert f"slots per run of the first 1 of {RUNS} runs; proven" in summary.table()
+    est = harness.estimate_sweep(CFG, POLICIES, RUNS, STEPS, 1, "local", SLOTS, 1)
+    every = harness.estimate_sweep(CFG, POLICIES, RUNS, STEPS, 1, "local", SLOTS)
+    one = harness.bound_cpu_s(STEPS, SLOTS, CFG.n_maps, CFG.n_ues)
+    assert every.cpu_s - est.cpu_s == pytest.approx(one)
+
+
+def test_the_bound_cost_grows_with_the_deployment():
+    """The estimate's bounded slot: 0.4 s at (3, 25), more at (6, 100), capped."""
+    assert harness.bound_cpu_s(300, 4) == pytest.approx(4 * harness.BOUND_CPU_S_PER_SLOT)
+    assert harness.bound_cpu_s(300, 1, 6, 100) == pytest.approx(95, rel=0.1)  # measured 95 s
+    assert harness.bound_cpu_s(300, 1, 20, 1000) == harness.BOUND_CPU_S_MAX_PER_SLOT
+    assert harness.bound_cpu_s(3, 4) == pytest.approx(3 * harness.BOUND_CPU_S_PER_SLOT)

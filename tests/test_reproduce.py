@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from baselines.receding_horizon import SCALE_OPTIONS
-from evaluation import cli, study
+from evaluation import cli, harness, study
 from evaluation.harness import BOUND_CPU_S_PER_SLOT, COST_MODEL, CostModel
 from evaluation.policies import PolicySpec, parse_policy
 from evaluation.stats import FAILS, HOLDS, UNSEPARATED
@@ -342,7 +342,8 @@ def test_the_estimate_prices_each_run_with_the_cost_model(tmp_path):
     est = study.estimate("reproduce", s, tmp_path)
     policies = ("hover", "centralized", s.da_policy, s.scale_rh_policy)
     cost = sum(COST_MODEL.run_cpu_s(p, 2, 12, 4, 0.8, False) for p in policies)
-    bound = min(s.bound_slots, 4) * BOUND_CPU_S_PER_SLOT
+    bound = harness.bound_cpu_s(4, s.bound_slots, 2, 12)
+    assert bound == pytest.approx(min(s.bound_slots, 4) * BOUND_CPU_S_PER_SLOT * (24 / 75) ** 2.6)
     assert s.bound_slots > 0
     scale = est["per_experiment_cpu_s"]["scale-M2-K12"]
     assert scale == pytest.approx(s.scale_runs * (cost + bound))
@@ -620,3 +621,17 @@ def test_the_estimate_counts_a_run_of_another_planner_identity_as_pending(tmp_pa
     record["planner_identity"]["tensors_sha256"] = "0" * 64  # played by other weights
     js.write_text(json.dumps(record))
     assert study.estimate("reproduce", s, tmp_path)["runs_pending"] == 1
+
+
+def test_the_grid_bounds_a_stated_subsample():
+    """The grid bounds 1 slot of the first 5 runs of each cell (a (6, 100) slot costs minutes),
+    the other experiments --bound-slots slots of every run; --bound-slots 0 bounds nothing."""
+    s = study.study_settings("reproduce")
+    exps = study.plan(s)
+    grid = [e for e in exps if e.name.startswith("grid-")]
+    assert len(grid) == 18 and {(e.bound_slots, e.bound_runs) for e in grid} == {(1, 5)}
+    rest = [e for e in exps if not e.name.startswith("grid-")]
+    assert {(e.bound_slots, e.bound_runs) for e in rest} == {(s.bound_slots, None)}
+    assert s.bound_slots == 4
+    off = study.plan(s.replace(bound_slots=0))
+    assert {e.bound_slots for e in off} == {0}
