@@ -100,6 +100,12 @@ INITIAL_CELL_M = 25.0
 MAX_INITIAL_CELLS = 4096
 #: Largest partition: cells x UEs link bounds (8 bytes each, a few copies).
 MAX_CELL_LINKS = 2 * 10**6
+#: Largest first partition that is solved at all (cells x UEs): at (20, 1000) a first
+#: programme of 1.93e6 links (1930 cells of reachable boxes at slot 12) ran for over 40
+#: minutes inside HiGHS under the harness's work limit, which counts nodes and has no
+#: clock; the largest the studies solve is (6, 100)'s 1.92e5 (about 95 s for a slot).
+#: A size, not a time: the bound stays the same on any machine.
+MAX_FIRST_PROGRAMME_LINKS = 5 * 10**5
 #: A cell whose longest edge is below this is not split again (m).
 MIN_CELL_M = 0.05
 #: Safety margins of the certificate, on the safe side of floating-point rounding: a
@@ -291,10 +297,10 @@ def bound_snapshot(
     deadline = t0 + budget if work is None else math.inf
     if _gap(bound, best) > target:  # a local search on the exact model from the best start
         best_pos, best = prob.local_search(best_pos, best, args["seed"], deadline)
-    # a first partition past MAX_CELL_LINKS (the (20, 1000) scale: 20 boxes x 320 cells x
-    # 1000 UEs) is not solved (its programme alone overruns any budget): the certificate
-    # stays the assignment bound and the budget goes to the search
-    programme = lo.shape[0] * max(prob.k, 1) <= MAX_CELL_LINKS
+    # a first partition past MAX_FIRST_PROGRAMME_LINKS (the (20, 1000) scale: 20 boxes x
+    # 320 cells x 1000 UEs) is not solved (its programme alone overruns any budget): the
+    # certificate stays the assignment bound and the budget goes to the search
+    programme = lo.shape[0] * max(prob.k, 1) <= MAX_FIRST_PROGRAMME_LINKS
     iterations = 0
     while True:
         gap = _gap(bound, best)

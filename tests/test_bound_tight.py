@@ -117,3 +117,29 @@ def test_the_search_lowers_the_proven_gap(monkeypatch):
     assert with_search.best_sum_rate_bps > without.best_sum_rate_bps * 1.05
     assert with_search.gap < without.gap and without.gap > 0.05 and with_search.proven
     assert with_search.best_sum_rate_bps <= with_search.bound_bps
+
+
+def test_a_first_partition_past_the_size_limit_is_not_solved(monkeypatch):
+    """MAX_FIRST_PROGRAMME_LINKS is a size, not a clock: past it no programme runs under the
+    work limit (a 1.93e6-link one at (20, 1000) ran over 40 minutes inside HiGHS), the
+    certificate is step 0's, and below it the same call solves its programme."""
+    ues, demand, boxes, draws = _case(3, 8, 2)
+    calls = []
+    real = bound_mod._Problem.solve
+
+    def counted(self, *args):
+        calls.append(1)
+        return real(self, *args)
+
+    monkeypatch.setattr(bound_mod._Problem, "solve", counted)
+    kw = dict(region=boxes, max_programmes=2, gap_target=1e-9)
+    solved = bound_snapshot(ues, demand, 2, PAPER, **kw)
+    assert len(calls) >= 1 and solved.iterations >= 1
+    calls.clear()
+    monkeypatch.setattr(bound_mod, "MAX_FIRST_PROGRAMME_LINKS", 1)
+    skipped = bound_snapshot(ues, demand, 2, PAPER, **kw)
+    assert calls == []  # no programme at all
+    prob = bound_mod._Problem(PAPER, ues, demand, boxes, 2, None)
+    step0 = min(prob.demand_cap(), prob.assignment_bound())
+    assert skipped.bound_bps == pytest.approx(max(step0, skipped.best_sum_rate_bps), rel=1e-12)
+    assert skipped.bound_bps >= solved.bound_bps * (1 - 1e-9)  # a programme only lowers it
