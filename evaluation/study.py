@@ -410,6 +410,10 @@ def _rate_panel(f: dict, sm: harness.Summary, pols, colours, title: str, key="su
         items.append(plots.Line(label(p), unit(c[f"{key}_mean"]), unit(ci), colours[p], _style(p)))
     if rate:
         items.append(plots.Line(DEMAND_LABEL, _gbps(_demand(sm)), None, "k", "--"))
+    b = sm.bound
+    if rate and b is not None and b.available and b.slots:  # U(t), its mean on the slots
+        u = _gbps(np.asarray(b.slot_bound_mbps))
+        items.append(plots.Line(plots.BOUND_LABEL, u, None, "k", "D", xs=np.asarray(b.slots)))
     ylabel, xlabel = f["ylabel"] if rate else f["ylabel_load"], plots.time_label(sm.config)
     return plots.Panel(title, xlabel, ylabel, items=items, ylim=(0, None))
 

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from baselines.receding_horizon import SCALE_OPTIONS
-from evaluation import cli, harness, study
+from evaluation import cli, harness, plots, study
 from evaluation.harness import BOUND_CPU_S_PER_SLOT, COST_MODEL, CostModel
 from evaluation.policies import PolicySpec, parse_policy
 from evaluation.stats import FAILS, HOLDS, UNSEPARATED
@@ -635,3 +635,18 @@ def test_the_grid_bounds_a_stated_subsample():
     assert s.bound_slots == 4
     off = study.plan(s.replace(bound_slots=0))
     assert {e.bound_slots for e in off} == {0}
+
+
+def test_the_rate_figures_draw_the_bound(done):
+    """Figures 4 and 5 draw U(t) at the bounded slots (its mean across the runs), as the
+    compare figure does, beside the demand bound."""
+    _, r = done
+    sm = r.summaries["moving-long"]
+    assert sm.bound is not None and sm.bound.available and len(sm.bound.slots) > 0
+    f = next(f for f in study.REP["figures"] if f["key"] == "5")
+    pols = study._refs(f["policies"], TINY)
+    panel = study._rate_panel(f, sm, pols, plots.policy_colours(list(pols)), "")
+    bound = [i for i in panel.items if i.label == plots.BOUND_LABEL]
+    assert len(bound) == 1
+    np.testing.assert_array_equal(bound[0].xs, sm.bound.slots)
+    np.testing.assert_allclose(bound[0].mean, np.asarray(sm.bound.slot_bound_mbps) / 1e3)
