@@ -344,6 +344,8 @@ def test_units_of_the_readme_are_those_of_the_cli():
     for line in shown:  # every planner row of the README's table
         policy = line.split("`")[1]
         assert readme_rate_cells(policy, rows[policy]) in line, line
+        # and its share of the certified bound U(t), in percent (docs/optimality.md)
+        assert f"| {100 * float(rows[policy]['bound_share']):.1f} |" in line, line
 
 
 def readme_rate_cells(policy: str, row: dict[str, str]) -> str:
