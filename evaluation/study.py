@@ -54,6 +54,7 @@ REP, ROB = _decl("reproduce"), _decl("robustness")
 FIGURE_KEYS: tuple[str, ...] = tuple(REP["settings"]["figures"][0])
 TAU_VALUES: tuple[int, ...] = tuple(REP["tau_values"])
 DEMAND_LABEL: str = REP["demand_label"]
+BOUND_LABEL: str = REP["bound_label"]
 _TEXT, _LONG = {**REP["text"], **ROB["text"]}, "moving-long"  # the long moving experiment
 _FIGURES_OK = f"a comma-separated list of {', '.join(FIGURE_KEYS)} {REP['text']['figures_ok']}"
 
@@ -413,7 +414,7 @@ def _rate_panel(f: dict, sm: harness.Summary, pols, colours, title: str, key="su
     b = sm.bound
     if rate and b is not None and b.available and b.slots:  # U(t), its mean on the slots
         u = _gbps(np.asarray(b.slot_bound_mbps))
-        items.append(plots.Line(plots.BOUND_LABEL, u, None, "k", "D", xs=np.asarray(b.slots)))
+        items.append(plots.Line(BOUND_LABEL, u, None, "k", "D", xs=np.asarray(b.slots)))
     ylabel, xlabel = f["ylabel"] if rate else f["ylabel_load"], plots.time_label(sm.config)
     return plots.Panel(title, xlabel, ylabel, items=items, ylim=(0, None))
 

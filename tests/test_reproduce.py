@@ -646,7 +646,7 @@ def test_the_rate_figures_draw_the_bound(done):
     f = next(f for f in study.REP["figures"] if f["key"] == "5")
     pols = study._refs(f["policies"], TINY)
     panel = study._rate_panel(f, sm, pols, plots.policy_colours(list(pols)), "")
-    bound = [i for i in panel.items if i.label == plots.BOUND_LABEL]
+    bound = [i for i in panel.items if i.label == study.BOUND_LABEL]
     assert len(bound) == 1
     np.testing.assert_array_equal(bound[0].xs, sm.bound.slots)
     np.testing.assert_allclose(bound[0].mean, np.asarray(sm.bound.slot_bound_mbps) / 1e3)
