@@ -1032,12 +1032,7 @@ def planner_bytes(policy: str, config: ScenarioConfig, steps: int = 1) -> int:
     memory does not grow with K."""
     spec, k = parse_policy(policy), config.mobility.max_ues or config.n_ues
     if spec.name in ("receding-horizon", "clairvoyant"):
-        # the NLP has a column per UE group, at the horizon the size rule gives this size
-        # (at (20, 1000): 32 groups, H = 3; 4.0 GiB peak for the whole in-process sweep of
-        # the reproduction's table at scale, where K columns estimated 13 GiB)
-        s = spec.make().settings_for(config.n_maps, k)
-        columns = k if s.max_ue_groups is None else min(k, s.max_ue_groups)
-        nlp = RH_BYTES_PER_UE_MAP_STEP * columns * config.n_maps * s.horizon
+        nlp = RH_BYTES_PER_UE_MAP_STEP * k * config.n_maps * _horizon(spec)
         future = episode_future_bytes(config, steps) if spec.name == "clairvoyant" else 0
         return nlp + future
     return CENTRALIZED_BYTES_PER_UE * k if spec.name == "centralized" else 0

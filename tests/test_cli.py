@@ -398,17 +398,9 @@ def test_memory_estimate_grows_with_the_sizes():
     b = estimate_sweep(big, ["hover"], 4, 200, jobs=2)
     assert b.memory_bytes > a.memory_bytes + 4 * run_bytes(big, 200)
     assert b.cpu_s > a.cpu_s and b.parallel == a.parallel == 2
-    # the receding horizon's NLP grows with its UE columns (K, at most max_ue_groups: 64 by
-    # default), M and the horizon (measured 3.4 MB per UE), as the size rule sets them
-    rh = harness.planner_bytes("receding-horizon", small.replace(n_ues=50))
-    assert rh == 230_000 * 50 * 3 * 5
+    # the receding horizon's NLP grows with K, M and the horizon (measured 3.4 MB per UE)
     rh = harness.planner_bytes("receding-horizon", small.replace(n_ues=100))
-    assert rh == 230_000 * 64 * 3 * 5
-    scale = small.replace(n_maps=20, n_ues=1000)  # SCALE_OPTIONS: 32 groups, H = 3
-    assert harness.planner_bytes("receding-horizon", scale) == 230_000 * 32 * 20 * 3
-    assert harness.planner_bytes("receding-horizon:max_ue_groups=none", scale) == (
-        230_000 * 1000 * 20 * 3
-    )
+    assert rh == 230_000 * 100 * 3 * 5
     assert harness.planner_bytes("receding-horizon:horizon=10", small) == 2 * (
         harness.planner_bytes("receding-horizon", small)
     )
