@@ -331,7 +331,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     _check_size(cfg, policies, args.runs, args.steps, args.jobs, args.backend, args.bound_slots)
     args.kept, before = args.out, _load()
     keys = ("runs", "steps", "seed", "backend", "jobs", "address", "reference", "bound_slots")
-    sweep = {k: getattr(args, k) for k in keys}
+    sweep = {k: getattr(args, k) for k in keys} | {"bound_runs": args.bound_runs or None}
     opts = {"progress": not args.no_progress, "plots": not args.no_plots, "preset": args.preset}
     summary = run_sweep(cfg, policies, out_dir=args.out, energy_model=energy, **sweep, **opts)
     if args.json:

@@ -110,7 +110,9 @@ BOUND_CPU_S_EXPONENT = 2.6
 :data:`BOUND_CPU_S_PER_SLOT` at (3, 25). One slot of the moving grid at the harness's work
 limit, one process on the 2-core machine: (2, 100) 3.4 s, (4, 50) 7 s, (6, 50) 8 s,
 (4, 100) 43 s, (6, 100) 95 s (the law gives 5, 5, 15, 31, 89)."""
-BOUND_CPU_S_MAX_PER_SLOT = 100.0  # the law's cap: beyond (6, 100) the programmes are skipped
+# the law's cap, (6, 100)'s 95 s; at (20, 1000) the programme is skipped and a slot took 3 s
+# (median of the table at scale), so the estimate is high there
+BOUND_CPU_S_MAX_PER_SLOT = 100.0
 
 
 def bound_cpu_s(steps: int, bound_slots: int, n_maps: int = 3, n_ues: int = 25) -> float:

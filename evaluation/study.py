@@ -256,6 +256,9 @@ class Experiment:
         argv = ["--preset", e.preset] if e.preset != "paper" else []  # as before presets
         argv += ["--scenario", e.scenario, "--maps", e.maps, "--ues", e.ues, "--ue-speed-mps"]
         argv += [f"{e.speed_mps:g}", "--runs", e.runs, "--steps", e.steps, "--seed", e.seed]
+        if e.bound_slots != harness.DEFAULT_BOUND_SLOTS:  # the grid's stated subsample
+            argv += ["--bound-slots", e.bound_slots]
+        argv += ["--bound-runs", e.bound_runs] if e.bound_runs is not None else []
         argv += ["--policies", ",".join(e.policies), "--out", out, "--no-plots"]
         return shlex.join(["mapopt", "compare", *map(str, argv)])
 

@@ -303,17 +303,19 @@ def test_a_second_run_resumes_without_new_runs(done, tmp_path):
 @pytest.mark.slow
 def test_the_printed_compare_commands_resume_the_same_sweeps(done, capsys):
     """``mapopt compare`` with the printed arguments builds the same config and seeds: the
-    stored runs are resumed (none played again, no file of them touched)."""
+    stored runs and bounds are resumed (none computed again, no file of them touched)."""
     out, _ = done
     commands = _compare_commands((out / "results.md").read_text())
     assert len(commands) >= len(SWEEPS)
     for command in dict.fromkeys(commands):
         argv = shlex.split(command)[1:]
         runs = Path(argv[argv.index("--out") + 1]) / "runs"
-        before = _tree(runs)
-        assert before, command
+        bound = runs.parent / "bound"  # the bounds too: the grid's subsample is in the command
+        before, bounds = _tree(runs), _tree(bound)
+        assert before and bounds, command
         assert cli.main([*argv, "--jobs", "1", "--no-progress"]) == 0, capsys.readouterr().err
         assert _tree(runs) == before, command
+        assert _tree(bound) == bounds, command
     capsys.readouterr()
 
 
